@@ -1,0 +1,1 @@
+"""deploy: supervisor and topology of the sarl services."""

@@ -1,0 +1,150 @@
+"""`sarl bench env`: control steps per second of the environment core, beside bare pybullet.
+
+Measured side by side, interleaved round by round in one run:
+
+- bare: the same world (built by the core), driven by `setJointMotorControlArray` plus
+  physics_hz/control_hz `stepSimulation` calls per control step and nothing else;
+- core: `RescueEnvCore.step` (clipping, kinematics, physics, pose, observation, reward, termination);
+- core + resets: the same with a fresh episode (`resetSimulation` + reload) every `episode_len` steps;
+- two processes: two worker processes running the core loop at the same time (each its own DIRECT
+  client), started together after both have built their world.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pybullet as pb
+
+from sarl.bench.stats import interleaved, median, rate
+from services.environment.config import EnvConfig
+from services.environment.core import RescueEnvCore
+from services.environment.robot import wheel_speeds
+from services.world_control.tasks import paper_task
+
+#: A gentle circle (radius 1.67 m) that keeps the robot inside the arena for any number of steps.
+COMMAND = (0.5, 0.3)
+
+
+def _core(task_index: int = 1, config: EnvConfig | None = None) -> RescueEnvCore:
+    core = RescueEnvCore(config or EnvConfig(), paper_task(task_index))
+    core.reset(np.random.default_rng(0), start=(0.0, -1.6, 0.0), target=(0.0, 1.0), max_steps=10**5)
+    return core
+
+
+def bare_steps_per_s(core: RescueEnvCore, steps: int) -> float:
+    sim = core.sim
+    cid, body, wheels = sim._client, sim._robot, sim._wheels
+    left, right = wheel_speeds(*COMMAND)
+    forces = (sim.motor_force, sim.motor_force)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        pb.setJointMotorControlArray(
+            body, wheels, pb.VELOCITY_CONTROL, targetVelocities=(left, right), forces=forces, physicsClientId=cid
+        )
+        for _ in range(sim.substeps):
+            pb.stepSimulation(physicsClientId=cid)
+    return rate(steps, time.perf_counter() - t0)
+
+
+def core_steps_per_s(core: RescueEnvCore, steps: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        core.step(*COMMAND)
+    return rate(steps, time.perf_counter() - t0)
+
+
+def core_with_resets_steps_per_s(core: RescueEnvCore, steps: int, episode_len: int = 200) -> float:
+    """Episodes from random draws; a new one every `episode_len` steps or when one ends."""
+    rng = np.random.default_rng(1)
+    t0 = time.perf_counter()
+    o = core.reset(rng, max_steps=episode_len)
+    for _ in range(steps):
+        if o.terminated or o.truncated:
+            o = core.reset(rng, max_steps=episode_len)
+        o = core.step(*COMMAND)
+    result = rate(steps, time.perf_counter() - t0)
+    core.reset(np.random.default_rng(0), start=(0.0, -1.6, 0.0), target=(0.0, 1.0), max_steps=10**5)
+    return result
+
+
+def worker(steps: int) -> None:
+    """Subprocess entry: build, say ready, wait for 'go', run the core loop, print JSON."""
+    core = _core()
+    print("ready", flush=True)
+    sys.stdin.readline()
+    print(json.dumps({"steps_per_s": core_steps_per_s(core, steps)}), flush=True)
+    core.close()
+
+
+def two_processes(steps: int) -> list[float]:
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "sarl.bench.env", "--worker", str(steps)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
+    try:
+        for p in procs:
+            assert p.stdout is not None
+            while p.stdout.readline().strip() != "ready":
+                pass
+        for p in procs:
+            assert p.stdin is not None
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        return [json.loads(p.stdout.readline())["steps_per_s"] for p in procs]  # type: ignore[union-attr]
+    finally:
+        for p in procs:
+            p.wait(timeout=120)
+
+
+def run(steps: int = 2000, rounds: int = 5) -> dict[str, float]:
+    core = _core()
+    results = interleaved(
+        rounds,
+        {
+            "bare": lambda: bare_steps_per_s(core, steps),
+            "core": lambda: core_steps_per_s(core, steps),
+            "core_resets": lambda: core_with_resets_steps_per_s(core, steps),
+        },
+    )
+    core.close()
+    ratios = [b / c for b, c in zip(results["bare"], results["core"], strict=True)]
+    pair = [two_processes(steps) for _ in range(max(1, rounds // 2))]
+    return {
+        "bare_steps_per_s": median(results["bare"]),
+        "core_steps_per_s": median(results["core"]),
+        "core_with_resets_steps_per_s": median(results["core_resets"]),
+        "bare_over_core": median(ratios),
+        "two_process_per_process_steps_per_s": median([min(p) for p in pair]),
+        "two_process_total_steps_per_s": median([sum(p) for p in pair]),
+    }
+
+
+def report(figures: dict[str, float], steps: int, rounds: int) -> str:
+    f = figures
+    return "\n".join(
+        [
+            f"sarl bench env: {steps} control steps x {rounds} interleaved rounds, 10 Hz control / 240 Hz physics",
+            f"  bare pybullet (motors + 24 stepSimulation)   {f['bare_steps_per_s']:8.0f} control steps/s",
+            f"  environment core, one process                {f['core_steps_per_s']:8.0f} control steps/s"
+            f"   (core costs {f['bare_over_core']:.3f}x bare; target <= 1.2x)",
+            f"  environment core incl. a reset every 200     {f['core_with_resets_steps_per_s']:8.0f} control steps/s",
+            f"  two processes, slower of the two             "
+            f"{f['two_process_per_process_steps_per_s']:8.0f} control steps/s"
+            f"   (total {f['two_process_total_steps_per_s']:.0f}; target >= 450 per process)",
+        ]
+    )
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        worker(int(sys.argv[2]))

@@ -1,0 +1,123 @@
+"""The `sarl` command. Argument parsing only; each subcommand calls into a module."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from schemas.keys import KEY_SPACE
+    from schemas.messages import json_schemas
+
+    doc = {
+        "messages": json_schemas(),
+        "keys": [
+            {"key": k.pattern, "kind": k.kind, "request": k.request, "reply": k.reply, "description": k.description}
+            for k in KEY_SPACE
+        ],
+    }
+    if args.name:
+        if args.name not in doc["messages"]:
+            print(f"unknown message {args.name!r}; one of {', '.join(doc['messages'])}", file=sys.stderr)
+            return 2
+        doc = doc["messages"][args.name]
+    print(json.dumps(doc, indent=2))
+    return 0
+
+
+def _cmd_demo_scripted(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from sarl.scripted import run_scripted
+
+    table = Table(title="One scripted episode per paper task (proportional controller, same start)")
+    for col in ("task", "(μ1, μ2)", "steps", "driven m", "final d m", "final ω °", "reached", "return"):
+        table.add_column(col, justify="right")
+    for r in run_scripted(args.seed):
+        table.add_row(
+            str(r.task_index),
+            f"({r.mu[0]:g}, {r.mu[1]:g})",
+            str(r.steps),
+            f"{r.distance_driven:.2f}",
+            f"{r.final_d:.2f}",
+            f"{r.final_omega_deg:+.1f}",
+            "yes" if r.reached else "no",
+            f"{r.total_reward:.1f}",
+        )
+    Console(width=120).print(table)
+    return 0
+
+
+def _cmd_tasks(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from services.environment.signature import motion_signature
+    from services.world_control.tasks import TaskCatalog
+
+    catalog = TaskCatalog(seed=args.seed)
+    table = Table(title="Task catalog: motion signatures over 3 s (straight 1.5 m/s; arc 1.5 m/s, 1.5 rad/s; spin)")
+    for col in ("task", "name", "straight m", "arc yaw °", "arc side-slip m/s", "spin yaw °"):
+        table.add_column(col, justify="right")
+    for index in range(1, args.count + 1):
+        task = catalog.get(index)
+        s = motion_signature(task)
+        table.add_row(
+            str(index),
+            task.name,
+            f"{s.straight_m:.2f}",
+            f"{s.arc_yaw_deg:.0f}",
+            f"{s.arc_side_slip:.2f}",
+            f"{s.spin_yaw_deg:.0f}",
+        )
+    Console(width=120).print(table)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "env":
+        from sarl.bench import env
+
+        print(env.report(env.run(args.steps, args.rounds), args.steps, args.rounds))
+        return 0
+    print(f"unknown benchmark {args.what!r}", file=sys.stderr)
+    return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sarl", description="Search-and-rescue lifelong RL on a simulated TurtleBot 2"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("schema", help="print the JSON Schema of every wire message and the key space")
+    p.add_argument("name", nargs="?", help="only this message")
+    p.set_defaults(func=_cmd_schema)
+
+    p = sub.add_parser("demo", help="the main job (for now: one scripted episode per paper task)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the start/target draw")
+    p.set_defaults(func=_cmd_demo_scripted)
+
+    p = sub.add_parser("tasks", help="print the task catalog with each task's measured motion signature")
+    p.add_argument("--count", type=int, default=8, help="tasks to list (1-5 are the paper's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampled family")
+    p.set_defaults(func=_cmd_tasks)
+
+    p = sub.add_parser("bench", help="benchmarks (not tests)")
+    p.add_argument("what", choices=["env"], help="which benchmark")
+    p.add_argument("--steps", type=int, default=2000, help="control steps per measurement")
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

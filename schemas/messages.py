@@ -1,0 +1,392 @@
+"""The wire contract: one frozen pydantic model per message.
+
+Every model forbids extra fields, refuses NaN and infinity in floats, and states units in the field
+descriptions. On the wire a message is a msgpack map keyed by these field names (see `schemas.codec`).
+Angles: ω (omega) is the counter-clockwise angle from the robot's heading to the target, in degrees,
+signed in (-180, 180]; β (beta) the world angle of the robot→target vector and ζ (zeta) the robot's
+world heading, both in degrees in [0, 360).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+
+from schemas.arrays import array_field, values_equal
+
+#: The paper clips both action components to this magnitude (m/s for v_l, rad/s for v_ω).
+ACTION_LIMIT = 1.5
+#: Number of 12-degree angle bins in a full turn.
+ANGLE_BINS = 30
+
+RobotId = Annotated[
+    str,
+    StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,32}$"),
+    Field(description="robot id, a key-expression chunk: letters, digits, '_' or '-' (default 'tb0')"),
+]
+Algorithm = Literal["q-learning", "reinforce", "pg-ella"]
+EpisodeMode = Literal["continuous", "discrete"]
+PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
+TruncationReason = Literal["", "step_limit", "left_arena"]
+
+
+class Message(BaseModel):
+    """Common configuration of every wire model (frozen, no extra fields, finite floats)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, validate_default=True)
+
+    def __eq__(self, other: object) -> bool:  # ndarray-aware; pydantic's would raise on arrays
+        return type(self) is type(other) and values_equal(self.__dict__, other.__dict__)  # type: ignore[union-attr]
+
+    __hash__ = None  # type: ignore[assignment]  # fields may hold arrays
+
+
+# ----------------------------------------------------------------------------------------- motion
+
+
+class Vector3(Message):
+    """geometry_msgs/Vector3."""
+
+    x: float = Field(0.0, description="x component (m/s for linear, rad/s for angular)")
+    y: float = Field(0.0, description="y component (m/s for linear, rad/s for angular)")
+    z: float = Field(0.0, description="z component (m/s for linear, rad/s for angular)")
+
+
+class Twist(Message):
+    """geometry_msgs/Twist: a velocity command. A differential drive uses linear.x and angular.z."""
+
+    linear: Vector3 = Field(default_factory=Vector3, description="linear velocity, m/s, robot frame")
+    angular: Vector3 = Field(default_factory=Vector3, description="angular velocity, rad/s, robot frame")
+
+
+class Pose2D(Message):
+    """A planar pose in the world frame."""
+
+    x: float = Field(description="x position, m")
+    y: float = Field(description="y position, m")
+    yaw: float = Field(0.0, description="heading, rad, counter-clockwise from the world x axis")
+
+
+class Point2D(Message):
+    """A point in the world frame."""
+
+    x: float = Field(description="x position, m")
+    y: float = Field(description="y position, m")
+
+
+class Action(Message):
+    """One control decision of the agent, answered by one StepResult (lockstep mode)."""
+
+    robot: RobotId = "tb0"
+    episode: int = Field(ge=0, description="episode number this action belongs to")
+    step: int = Field(ge=0, description="index of this action within the episode, from 0")
+    linear: float = Field(0.0, description="v_l, forward speed command, m/s (clipped to ±1.5 by the env)")
+    angular: float = Field(0.0, description="v_ω, turn-rate command, rad/s, CCW positive (clipped to ±1.5)")
+    discrete: int | None = Field(
+        None, ge=0, le=2, description="discrete action 0 Forward, 1 Left, 2 Right; if set, linear/angular are ignored"
+    )
+
+
+# ------------------------------------------------------------------------------------ environment
+
+
+class Observation(Message):
+    """The robot's view of the target, continuous and discretized (paper §2.1, notes/sim.md §6)."""
+
+    d: float = Field(ge=0.0, description="distance robot→target, m")
+    omega_deg: float = Field(ge=-180.0, le=180.0, description="ω, CCW angle heading→target, deg, (-180, 180]")
+    beta_deg: float = Field(ge=0.0, lt=360.0, description="β, world angle of the robot→target vector, deg")
+    zeta_deg: float = Field(ge=0.0, lt=360.0, description="ζ, world heading of the robot, deg")
+    d_bin: int = Field(ge=0, description="[d]: round(d), capped at the last distance bin")
+    omega_bin: int = Field(ge=0, lt=ANGLE_BINS, description="[ω]/12: round(ω/12) mod 30")
+    beta_bin: int = Field(ge=0, lt=ANGLE_BINS, description="[β]/12: round(β/12) mod 30")
+    zeta_bin: int = Field(ge=0, lt=ANGLE_BINS, description="[ζ]/12: round(ζ/12) mod 30")
+    pose: Pose2D = Field(description="ground-truth robot pose (base_link on the ground)")
+    target: Point2D = Field(description="target position")
+
+
+class ResetRequest(Message):
+    """Start a new episode (query `sarl/<robot>/env/reset`); answered by a StepResult with step 0."""
+
+    robot: RobotId = "tb0"
+    episode: int = Field(ge=0, description="episode number to start")
+    seed: int = Field(ge=0, le=2**63 - 1, description="seed of the episode's start pose and target draw")
+    mode: EpisodeMode = Field("continuous", description="continuous: PG reward and actions; discrete: Q-learning")
+    start: Pose2D | None = Field(None, description="fixed start pose instead of a random draw")
+    target: Point2D | None = Field(None, description="fixed target position instead of a random draw")
+    max_steps: int | None = Field(None, ge=1, le=100_000, description="step limit override (control steps)")
+
+
+class StepResult(Message):
+    """The environment's answer to a reset or an action."""
+
+    robot: RobotId = "tb0"
+    episode: int = Field(ge=0, description="episode number")
+    step: int = Field(ge=0, description="control steps taken so far in this episode (0 after reset)")
+    observation: Observation
+    reward: float = Field(description="reward of the last step under the episode's mode (0 after reset)")
+    terminated: bool = Field(description="target reached (an MDP terminal state)")
+    truncated: bool = Field(description="episode cut short: step limit or left the arena")
+    success: bool = Field(description="success test of the episode's mode holds in this state")
+    truncation_reason: TruncationReason = Field("", description="why truncated, empty if not")
+    applied_linear: float = Field(0.0, description="v_l actually applied after clipping, m/s")
+    applied_angular: float = Field(0.0, description="v_ω actually applied after clipping, rad/s")
+    sim_time: float = Field(0.0, ge=0.0, description="simulated time since reset, s")
+    distance_driven: float = Field(0.0, ge=0.0, description="path length driven since reset, m")
+    task_index: int | None = Field(None, description="index of the task in force, if it has one")
+
+
+# ------------------------------------------------------------------------------------------ tasks
+
+
+class TerrainPatch(Message):
+    """An axis-aligned ground region with its own friction (sand, carpet, ...)."""
+
+    kind: Literal["sand", "carpet", "custom"] = Field("custom", description="what the patch stands for")
+    x_min: float = Field(description="lower x edge, m")
+    y_min: float = Field(description="lower y edge, m")
+    x_max: float = Field(description="upper x edge, m")
+    y_max: float = Field(description="upper y edge, m")
+    mu1: float = Field(ge=0.0, description="Gazebo μ1 on the patch (rolling direction), dimensionless")
+    mu2: float = Field(ge=0.0, description="Gazebo μ2 on the patch (axle direction), dimensionless")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> TerrainPatch:
+        if not (self.x_min < self.x_max and self.y_min < self.y_max):
+            raise ValueError("patch needs x_min < x_max and y_min < y_max")
+        return self
+
+
+class Obstacle(Message):
+    """A static box on the ground (a wall segment or a block)."""
+
+    x: float = Field(description="centre x, m")
+    y: float = Field(description="centre y, m")
+    yaw: float = Field(0.0, description="rotation about z, rad")
+    length: float = Field(gt=0.0, le=100.0, description="extent along its own x axis, m")
+    width: float = Field(gt=0.0, le=100.0, description="extent along its own y axis, m")
+    height: float = Field(0.3, gt=0.0, le=10.0, description="height, m")
+
+
+class TaskSpec(Message):
+    """One task: ground friction in Gazebo's (μ1, μ2) sense, plus optional terrain and obstacles.
+
+    μ1 acts along the wheels' rolling direction and μ2 along the axle (notes/sim.md §2.5). Values above
+    about 2 saturate traction for this robot, so (100, 50) and (5, 5) are physically the same task.
+    """
+
+    index: int | None = Field(None, ge=0, description="catalog index (paper tasks 1-5), if any")
+    name: str = Field("", max_length=64, description="human-readable name")
+    mu1: float = Field(ge=0.0, le=1e6, description="Gazebo μ1, rolling direction, dimensionless")
+    mu2: float = Field(ge=0.0, le=1e6, description="Gazebo μ2, axle direction, dimensionless")
+    arena_half_extent: float = Field(5.0, gt=1.0, le=100.0, description="arena is the square |x|,|y| <= this, m")
+    patches: tuple[TerrainPatch, ...] = Field((), max_length=64, description="terrain patches; later ones win")
+    obstacles: tuple[Obstacle, ...] = Field((), max_length=256, description="static boxes")
+
+    @model_validator(mode="after")
+    def _inside_arena(self) -> TaskSpec:
+        h = self.arena_half_extent
+        for i, p in enumerate(self.patches):
+            if min(p.x_min, p.y_min) < -h or max(p.x_max, p.y_max) > h:
+                raise ValueError(f"patches[{i}] extends outside the arena |x|,|y| <= {h} m")
+        for i, o in enumerate(self.obstacles):
+            c, s = math.cos(o.yaw), math.sin(o.yaw)
+            for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                lx, ly = sx * o.length / 2, sy * o.width / 2
+                if max(abs(o.x + c * lx - s * ly), abs(o.y + s * lx + c * ly)) > h + 1e-9:
+                    raise ValueError(f"obstacles[{i}] extends outside the arena |x|,|y| <= {h} m")
+        return self
+
+
+class TaskRequest(Message):
+    """Ask world_control for a task (query `sarl/world/task`); answered by the TaskSpec it applied."""
+
+    index: int = Field(ge=1, description="task index: 1-5 the paper's tasks, above that the sampled family")
+    robot: RobotId = Field("tb0", description="environment to apply the task to")
+    apply: bool = Field(True, description="apply the task's dynamics to the environment, not only describe it")
+
+
+# ------------------------------------------------------------------------------------- experience
+
+
+class Transition(Message):
+    """One step of experience (s, a, r, s')."""
+
+    robot: RobotId = "tb0"
+    episode: int = Field(ge=0)
+    step: int = Field(ge=0, description="index of the action within the episode")
+    state: array_field("float64", 1) = Field(description="continuous state (d m, ω deg)")
+    discrete_state: array_field("int64", 1) = Field(description="([d], [ω]/12, [β]/12, [ζ]/12)")
+    action: array_field("float64", 1) = Field(description="(v_l m/s, v_ω rad/s) as emitted by the policy")
+    action_index: int = Field(-1, ge=-1, le=2, description="discrete action (0 F, 1 L, 2 R), -1 if continuous")
+    reward: float
+    next_state: array_field("float64", 1)
+    next_discrete_state: array_field("int64", 1)
+    terminated: bool
+    truncated: bool
+
+
+class Trajectory(Message):
+    """One episode of experience, as arrays. H = number of actions taken.
+
+    | field            | shape    | meaning                                                   |
+    |------------------|----------|-----------------------------------------------------------|
+    | states           | (H+1, 2) | (d m, ω deg) before each action, then the final state     |
+    | discrete_states  | (H+1, 4) | ([d], [ω]/12, [β]/12, [ζ]/12)                              |
+    | actions          | (H, 2)   | (v_l m/s, v_ω rad/s) as sampled by the policy, unclipped  |
+    | action_indices   | (H,)     | discrete action (0 F, 1 L, 2 R), -1 for continuous        |
+    | rewards          | (H,)     | reward after each action                                  |
+    """
+
+    robot: RobotId = "tb0"
+    episode: int = Field(ge=0, description="episode number on this robot")
+    seq: int = Field(ge=0, description="per-robot trajectory sequence number, from 0, no gaps")
+    task_index: int = Field(ge=0, description="task the episode ran on")
+    mode: EpisodeMode = "continuous"
+    policy_source: PolicySource = Field("learned", description="which policy acted")
+    policy_algorithm: Algorithm | None = Field(None, description="algorithm of the learned policy that acted")
+    policy_version: int = Field(-1, ge=-1, description="version of the policy parameters used, -1 if none")
+    states: array_field("float64", 2)
+    discrete_states: array_field("int64", 2)
+    actions: array_field("float64", 2)
+    action_indices: array_field("int64", 1)
+    rewards: array_field("float64", 1)
+    terminated: bool
+    truncated: bool
+    success: bool
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Trajectory:
+        h = self.rewards.shape[0]
+        expect = {
+            "states": ((h + 1, 2), self.states.shape),
+            "discrete_states": ((h + 1, 4), self.discrete_states.shape),
+            "actions": ((h, 2), self.actions.shape),
+            "action_indices": ((h,), self.action_indices.shape),
+        }
+        for name, (want, got) in expect.items():
+            if want != got:
+                raise ValueError(f"{name} has shape {got}, expected {want} for {h} rewards")
+        return self
+
+    @property
+    def horizon(self) -> int:
+        return int(self.rewards.shape[0])
+
+
+class Demonstration(Message):
+    """A user's teleoperated episode (the paper's user trajectories, §5.1.1). N = recorded steps."""
+
+    robot: RobotId = "tb0"
+    task_index: int | None = Field(None, description="task the demonstration was recorded on")
+    states: array_field("float64", 2) = Field(description="(N, 2): (d m, ω deg) when each command was sent")
+    discrete_states: array_field("int64", 2) = Field(description="(N, 4): ([d], [ω]/12, [β]/12, [ζ]/12)")
+    twists: array_field("float64", 2) = Field(description="(N, 2): (linear.x m/s, angular.z rad/s) sent")
+    action_indices: array_field("int64", 1) = Field(description="(N,): nearest of F/L/R, -1 for a stop")
+    success: bool = Field(False, description="the target was reached")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Demonstration:
+        n = self.action_indices.shape[0]
+        for name, cols in (("states", 2), ("discrete_states", 4), ("twists", 2)):
+            if getattr(self, name).shape != (n, cols):
+                raise ValueError(f"{name} has shape {getattr(self, name).shape}, expected {(n, cols)}")
+        return self
+
+
+# ---------------------------------------------------------------------------------------- learner
+
+
+class PolicyParams(Message):
+    """Parameters of a learned policy for one task (published on `sarl/learner/policy/<alg>/<task>`).
+
+    PG policies: a ~ N(θ φ(s), diag σ²) with θ of shape (2, n_features); Q-learning: a greedy table.
+    """
+
+    algorithm: Algorithm
+    task_index: int = Field(ge=0)
+    version: int = Field(ge=0, description="increases with every update the learner publishes")
+    features: str = Field("", max_length=64, description="name of the feature map φ the θ rows apply to")
+    theta: array_field("float64", 2) | None = Field(None, description="(2, n_features) PG weights")
+    sigma: array_field("float64", 1) | None = Field(None, description="(2,) PG exploration std (m/s, rad/s)")
+    q_table: array_field("float64", 2) | None = Field(None, description="(n_states, 3) Q values")
+    state_kind: Literal["2d", "3d"] | None = Field(None, description="Q-learning state: 2-D or 3-D discrete")
+    p_random: float = Field(0.0, ge=0.0, le=1.0, description="Q exploration: random-action probability p")
+    q_user: float = Field(0.0, ge=0.0, le=1.0, description="Q exploration: user-policy probability q")
+
+
+class LearnerCommand(Message):
+    """A query on `sarl/learner/control`."""
+
+    command: Literal["status", "checkpoint", "swap"]
+    algorithm: Algorithm | None = Field(None, description="target of a swap")
+    path: str | None = Field(None, max_length=4096, description="checkpoint file for 'checkpoint'")
+
+    @model_validator(mode="after")
+    def _swap_needs_target(self) -> LearnerCommand:
+        if self.command == "swap" and self.algorithm is None:
+            raise ValueError("swap needs 'algorithm'")
+        return self
+
+
+class LearnerStatus(Message):
+    """The learner's reply to every LearnerCommand."""
+
+    ok: bool = True
+    active: Algorithm
+    trajectories_consumed: int = Field(ge=0)
+    consumed_per_robot: dict[str, int] = Field(default_factory=dict)
+    tasks_seen: tuple[int, ...] = ()
+    policy_version: int = Field(ge=0)
+    carried_over: tuple[str, ...] = Field((), description="state kept across the last swap")
+    checkpoint_path: str | None = None
+    message: str = ""
+
+
+class EpisodeMetrics(Message):
+    """Per-episode summary published by the agent."""
+
+    robot: RobotId = "tb0"
+    episode: int = Field(ge=0)
+    task_index: int = Field(ge=0)
+    algorithm: Algorithm | None = None
+    policy_source: PolicySource = "learned"
+    policy_version: int = Field(-1, ge=-1)
+    steps: int = Field(ge=0)
+    total_reward: float = Field(description="undiscounted return")
+    success: bool
+    final_d: float = Field(ge=0.0, description="distance to target at the end, m")
+    final_omega_deg: float = Field(ge=-180.0, le=180.0, description="ω at the end, deg")
+    distance_driven: float = Field(ge=0.0, description="path length, m")
+    truncation_reason: TruncationReason = ""
+
+
+#: Every wire model, for `sarl schema` and tests.
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    Vector3,
+    Twist,
+    Pose2D,
+    Point2D,
+    Action,
+    Observation,
+    ResetRequest,
+    StepResult,
+    TerrainPatch,
+    Obstacle,
+    TaskSpec,
+    TaskRequest,
+    Transition,
+    Trajectory,
+    Demonstration,
+    PolicyParams,
+    LearnerCommand,
+    LearnerStatus,
+    EpisodeMetrics,
+)
+
+
+def json_schemas() -> dict[str, Any]:
+    """JSON Schema of every message, keyed by model name."""
+    return {m.__name__: m.model_json_schema() for m in ALL_MESSAGES}

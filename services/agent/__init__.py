@@ -1,0 +1,1 @@
+"""agent service (see the issues that build it)."""

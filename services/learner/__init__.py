@@ -1,0 +1,1 @@
+"""learner service (see the issues that build it)."""

@@ -1,0 +1,1 @@
+"""teleop service (see the issues that build it)."""

@@ -1,0 +1,22 @@
+"""Shared fixtures. Real pybullet (DIRECT); no mocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.environment.config import EnvConfig
+from services.environment.core import RescueEnvCore
+from services.world_control.tasks import paper_task
+
+
+@pytest.fixture
+def core():
+    env = RescueEnvCore(EnvConfig(), paper_task(1))
+    yield env
+    env.close()
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

@@ -1,0 +1,259 @@
+"""The wire contract: every message round-trips; every kind of bad payload raises CodecError."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from schemas import messages as m
+from schemas.arrays import DEFAULT_MAX_ELEMENTS
+from schemas.codec import CodecError, decode, encode
+
+
+def _obs() -> m.Observation:
+    return m.Observation(
+        d=1.2,
+        omega_deg=-33.0,
+        beta_deg=10.0,
+        zeta_deg=43.0,
+        d_bin=1,
+        omega_bin=27,
+        beta_bin=1,
+        zeta_bin=4,
+        pose=m.Pose2D(x=0.1, y=-0.2, yaw=0.75),
+        target=m.Point2D(x=1.0, y=0.5),
+    )
+
+
+def _trajectory(h: int = 3) -> m.Trajectory:
+    rng = np.random.default_rng(0)
+    return m.Trajectory(
+        robot="tb1",
+        episode=4,
+        seq=2,
+        task_index=3,
+        policy_source="mix",
+        policy_algorithm="reinforce",
+        policy_version=7,
+        states=rng.normal(size=(h + 1, 2)),
+        discrete_states=rng.integers(0, 30, size=(h + 1, 4)),
+        actions=rng.normal(size=(h, 2)),
+        action_indices=np.full(h, -1),
+        rewards=rng.normal(size=h),
+        terminated=True,
+        truncated=False,
+        success=True,
+    )
+
+
+SAMPLES: list[m.Message] = [
+    m.Vector3(x=1.0, y=-2.0, z=0.5),
+    m.Twist(linear=m.Vector3(x=0.5), angular=m.Vector3(z=-1.0)),
+    m.Pose2D(x=1.0, y=2.0, yaw=0.1),
+    m.Point2D(x=-1.0, y=3.0),
+    m.Action(robot="tb0", episode=1, step=5, linear=0.3, angular=-0.2),
+    m.Action(episode=1, step=6, discrete=2),
+    _obs(),
+    m.ResetRequest(episode=3, seed=99, mode="discrete", start=m.Pose2D(x=0, y=0, yaw=1), target=m.Point2D(x=2, y=2)),
+    m.StepResult(
+        episode=3,
+        step=10,
+        observation=_obs(),
+        reward=-0.25,
+        terminated=False,
+        truncated=True,
+        success=False,
+        truncation_reason="step_limit",
+        applied_linear=0.5,
+        applied_angular=1.5,
+        sim_time=1.0,
+        distance_driven=0.4,
+        task_index=2,
+    ),
+    m.TerrainPatch(kind="sand", x_min=-1, y_min=-1, x_max=1, y_max=1, mu1=0.3, mu2=0.25),
+    m.Obstacle(x=1.0, y=1.0, yaw=0.3, length=2.0, width=0.1),
+    m.TaskSpec(
+        index=3,
+        name="paper-3",
+        mu1=10,
+        mu2=0.1,
+        patches=(m.TerrainPatch(x_min=0, y_min=0, x_max=1, y_max=1, mu1=2, mu2=2),),
+        obstacles=(m.Obstacle(x=-2, y=0, length=1, width=0.1),),
+    ),
+    m.TaskRequest(index=4, robot="tb1"),
+    m.Transition(
+        episode=0,
+        step=0,
+        state=[1.0, 2.0],
+        discrete_state=[1, 0, 3, 4],
+        action=[0.1, 0.2],
+        reward=-0.05,
+        next_state=[0.9, 1.0],
+        next_discrete_state=[1, 0, 3, 4],
+        terminated=False,
+        truncated=False,
+    ),
+    _trajectory(),
+    m.Demonstration(
+        task_index=1,
+        states=np.ones((2, 2)),
+        discrete_states=np.zeros((2, 4), dtype=np.int64),
+        twists=np.ones((2, 2)),
+        action_indices=[0, 1],
+        success=True,
+    ),
+    m.PolicyParams(
+        algorithm="pg-ella",
+        task_index=2,
+        version=5,
+        features="bias-d-omega",
+        theta=np.arange(6.0).reshape(2, 3),
+        sigma=[0.2, 0.3],
+    ),
+    m.PolicyParams(
+        algorithm="q-learning",
+        task_index=1,
+        version=1,
+        q_table=np.zeros((240, 3)),
+        state_kind="2d",
+        p_random=0.2,
+        q_user=0.65,
+    ),
+    m.LearnerCommand(command="swap", algorithm="pg-ella"),
+    m.LearnerStatus(
+        active="reinforce",
+        trajectories_consumed=10,
+        consumed_per_robot={"tb0": 6, "tb1": 4},
+        tasks_seen=(1, 2),
+        policy_version=3,
+        carried_over=("trajectory counts",),
+    ),
+    m.EpisodeMetrics(
+        episode=1,
+        task_index=1,
+        algorithm="q-learning",
+        steps=20,
+        total_reward=81.0,
+        success=True,
+        final_d=0.4,
+        final_omega_deg=3.0,
+        distance_driven=2.5,
+    ),
+]
+
+
+def test_every_message_has_a_sample():
+    assert {type(s) for s in SAMPLES} == set(m.ALL_MESSAGES)
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda s: type(s).__name__)
+def test_round_trip(msg):
+    data = encode(msg)
+    back = decode(type(msg), data)
+    assert back == msg
+    assert isinstance(msgpack.unpackb(data), dict)  # a plain map keyed by field names
+
+
+def test_numpy_arrays_round_trip_exactly():
+    t = _trajectory(50)
+    back = decode(m.Trajectory, encode(t))
+    for name in ("states", "discrete_states", "actions", "action_indices", "rewards"):
+        got, want = getattr(back, name), getattr(t, name)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert np.array_equal(got, want)
+        assert not got.flags.writeable  # frozen model, frozen arrays
+
+
+def test_wire_map_is_language_neutral():
+    raw = msgpack.unpackb(encode(_trajectory(2)))
+    assert set(raw) == set(m.Trajectory.model_fields)
+    arr = raw["actions"]
+    assert arr["__ndarray__"] is True and arr["dtype"] == "<f8" and arr["shape"] == [2, 2]
+    assert len(arr["data"]) == 2 * 2 * 8
+
+
+def test_models_are_frozen_and_forbid_extra_fields():
+    p = m.Pose2D(x=1, y=2)
+    with pytest.raises(ValueError):
+        p.x = 3.0  # type: ignore[misc]
+    with pytest.raises(ValueError, match="extra"):
+        m.Pose2D(x=1, y=2, z=3)  # type: ignore[call-arg]
+
+
+def _bad_payloads() -> dict[str, bytes]:
+    good = encode(SAMPLES[11])  # a TaskSpec
+    rng = np.random.default_rng(7)
+    huge = {"__ndarray__": True, "dtype": "<f8", "shape": [DEFAULT_MAX_ELEMENTS + 1], "data": b""}
+    return {
+        "random bytes": rng.bytes(64),
+        "empty": b"",
+        "truncated": good[: len(good) // 2],
+        "trailing garbage": good + b"\x01",
+        "not a map": msgpack.packb([1, 2, 3]),
+        "string for float": msgpack.packb({"mu1": "1.0", "mu2": 1.0}),
+        "nan": msgpack.packb({"mu1": math.nan, "mu2": 1.0}),
+        "inf": msgpack.packb({"mu1": math.inf, "mu2": 1.0}),
+        "negative friction": msgpack.packb({"mu1": -1.0, "mu2": 1.0}),
+        "missing field": msgpack.packb({"mu1": 1.0}),
+        "extra field": msgpack.packb({"mu1": 1.0, "mu2": 1.0, "colour": "red"}),
+        "wrong nested type": msgpack.packb({"mu1": 1.0, "mu2": 1.0, "patches": [17]}),
+        "int keys": msgpack.packb({1: 2}),
+        "bool for int": msgpack.packb({"mu1": 1.0, "mu2": 1.0, "index": True}),
+        "oversized array": msgpack.packb({"mu1": 1.0, "mu2": 1.0, "patches": [huge]}),
+    }
+
+
+@pytest.mark.parametrize("name", list(_bad_payloads()))
+def test_bad_payload_raises_codec_error(name):
+    with pytest.raises(CodecError) as info:
+        decode(m.TaskSpec, _bad_payloads()[name])
+    assert "TaskSpec" in str(info.value)
+
+
+def test_random_bytes_fuzz_only_ever_raise_codec_error():
+    rng = np.random.default_rng(2024)
+    good = encode(_trajectory(4))
+    for i in range(400):
+        if i % 2:
+            data = rng.bytes(int(rng.integers(0, 200)))
+        else:  # mutate a valid message: flip bytes, keeps the msgpack mostly well-formed
+            buf = bytearray(good)
+            for pos in rng.integers(0, len(buf), size=3):
+                buf[pos] = int(rng.integers(0, 256))
+            data = bytes(buf)
+        with contextlib.suppress(CodecError):
+            decode(m.Trajectory, data)
+
+
+def test_array_errors_are_codec_errors():
+    def traj_with(**override):
+        raw = msgpack.unpackb(encode(_trajectory(2)))
+        raw.update(override)
+        return msgpack.packb(raw, use_bin_type=True)
+
+    nan_rewards = {"__ndarray__": True, "dtype": "<f8", "shape": [2], "data": np.array([1.0, np.nan]).tobytes()}
+    bad_len = {"__ndarray__": True, "dtype": "<f8", "shape": [3], "data": b"\x00" * 8}
+    bad_dtype = {"__ndarray__": True, "dtype": "<c16", "shape": [2], "data": b"\x00" * 32}
+    bad_shape = {"__ndarray__": True, "dtype": "<f8", "shape": [5, 2], "data": b"\x00" * 80}
+    for override, needle in ((nan_rewards, "NaN"), (bad_len, "length"), (bad_dtype, "dtype"), (bad_shape, "shape")):
+        with pytest.raises(CodecError, match=needle):
+            decode(m.Trajectory, traj_with(**({"rewards": override} if needle != "shape" else {"actions": override})))
+
+
+def test_encode_refuses_non_messages():
+    with pytest.raises(CodecError):
+        encode({"x": 1})  # type: ignore[arg-type]
+
+
+def test_json_schema_lists_every_message_with_units():
+    schemas = m.json_schemas()
+    assert set(schemas) == {c.__name__ for c in m.ALL_MESSAGES}
+    json.dumps(schemas)
+    props = schemas["Observation"]["properties"]
+    assert "m" in props["d"]["description"] and "deg" in props["omega_deg"]["description"]
+    assert schemas["Trajectory"]["properties"]["states"]["type"] == "array"

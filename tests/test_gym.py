@@ -1,0 +1,74 @@
+"""Gymnasium registration, check_env and seeded determinism."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import services.environment as environment
+
+
+@pytest.mark.parametrize(
+    "env_id,kwargs",
+    [(environment.CONTINUOUS_ID, {}), (environment.DISCRETE_ID, {}), (environment.DISCRETE_ID, {"state": "3d"})],
+)
+def test_check_env_passes(env_id, kwargs):
+    env = gym.make(env_id, **kwargs)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # any checker warning fails the test, except:
+            warnings.filterwarnings("ignore", message=".*normalized space.*")  # raw ±1.5 kept on purpose
+            check_env(env.unwrapped)
+    finally:
+        env.close()
+
+
+def test_registered_on_import():
+    assert environment.CONTINUOUS_ID in gym.registry and environment.DISCRETE_ID in gym.registry
+
+
+def test_spaces():
+    env = gym.make(environment.CONTINUOUS_ID)
+    assert env.action_space.shape == (2,) and env.action_space.high[0] == pytest.approx(1.5)
+    assert env.observation_space.low[1] == -180.0
+    env.close()
+    env = gym.make(environment.DISCRETE_ID, state="3d")
+    assert env.action_space.n == 3 and list(env.observation_space.nvec) == [8, 30, 30]
+    env.close()
+
+
+def test_seeded_episodes_repeat_and_options_select_the_task():
+    env = gym.make(environment.CONTINUOUS_ID)
+    try:
+        runs = []
+        for _ in range(2):
+            obs, info = env.reset(seed=5, options={"task": 4})
+            trace = [obs]
+            for _ in range(15):
+                obs, _reward, _terminated, _truncated, info = env.step(np.array([1.0, 0.5], dtype=np.float32))
+                trace.append(obs)
+            runs.append(np.array(trace))
+        assert info["task_index"] == 4
+        assert np.array_equal(runs[0], runs[1])
+        obs3, _ = env.reset(seed=5, options={"task": 1})
+        for _ in range(15):
+            obs3 = env.step(np.array([1.0, 0.5], dtype=np.float32))[0]
+        assert not np.array_equal(obs3, runs[0][-1])  # different ground, different motion
+        with pytest.raises(ValueError, match="unknown reset options"):
+            env.reset(options={"friction": 3})
+    finally:
+        env.close()
+
+
+def test_bad_action_shape_and_nan():
+    env = gym.make(environment.CONTINUOUS_ID).unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="2 components"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.0]))
+    env.close()

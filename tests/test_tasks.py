@@ -1,0 +1,118 @@
+"""The task family: paper tasks, the sampled distribution, terrain, obstacles, validation, mapping."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from schemas.messages import Obstacle, TaskSpec, TerrainPatch
+from services.world_control import friction, tasks
+
+
+def test_paper_tasks_by_index():
+    assert [(tasks.paper_task(i).mu1, tasks.paper_task(i).mu2) for i in range(1, 6)] == [
+        (100, 50),
+        (5, 5),
+        (10, 0.1),
+        (0.1, 50),
+        (0.2, 0.2),
+    ]
+    with pytest.raises(ValueError, match="1-5"):
+        tasks.paper_task(6)
+
+
+def test_sampler_is_seeded_and_spans_slippery_to_grippy():
+    a = [tasks.sample_friction_task(np.random.default_rng(3), i) for i in range(5)]
+    b = [tasks.sample_friction_task(np.random.default_rng(3), i) for i in range(5)]
+    assert a == b
+    rng = np.random.default_rng(0)
+    mus = np.array([(t.mu1, t.mu2) for t in (tasks.sample_friction_task(rng) for _ in range(2000))])
+    lo, hi = tasks.SAMPLED_MU_RANGE
+    assert mus.min() >= lo and mus.max() <= hi
+    assert (mus < 0.1).mean() > 0.1 and (mus > 2.0).mean() > 0.1  # both ends well represented
+    logs = np.log10(mus).ravel()
+    assert abs(logs.mean() - (math.log10(lo) + math.log10(hi)) / 2) < 0.05  # log-uniform
+
+
+def test_catalog_indices_are_stable_and_independent_of_order():
+    c1, c2 = tasks.TaskCatalog(seed=4), tasks.TaskCatalog(seed=4)
+    forward = [c1.get(i) for i in range(1, 12)]
+    backward = [c2.get(i) for i in reversed(range(1, 12))][::-1]
+    assert forward == backward
+    assert forward[0] == tasks.paper_task(1)
+    assert tasks.TaskCatalog(seed=5).get(6) != forward[5]
+    with pytest.raises(ValueError, match="task index"):
+        c1.get(0)
+    with pytest.raises(ValueError, match="terrain layout"):
+        tasks.TaskCatalog(terrain="lava")
+
+
+def test_invalid_taskspec_names_the_field():
+    with pytest.raises(ValidationError, match="mu1"):
+        TaskSpec(mu1=-1.0, mu2=1.0)
+    with pytest.raises(ValidationError, match="mu2"):
+        TaskSpec(mu1=1.0, mu2=math.nan)
+    with pytest.raises(ValidationError, match=r"patches\[0\] extends outside the arena"):
+        TaskSpec(
+            mu1=1,
+            mu2=1,
+            arena_half_extent=3.0,
+            patches=(TerrainPatch(x_min=2, y_min=0, x_max=4, y_max=1, mu1=1, mu2=1),),
+        )
+    with pytest.raises(ValidationError, match=r"obstacles\[0\] extends outside the arena"):
+        TaskSpec(mu1=1, mu2=1, arena_half_extent=3.0, obstacles=(Obstacle(x=2.9, y=0, length=1, width=0.1),))
+    with pytest.raises(ValidationError, match="x_min < x_max"):
+        TerrainPatch(x_min=1, y_min=0, x_max=0, y_max=1, mu1=1, mu2=1)
+
+
+def test_layouts_fit_their_arena_and_leave_room():
+    for arena in (3.0, 5.0, 10.0):
+        for name in ("walls", "maze"):
+            obstacles = tasks.obstacle_layout(name, arena)
+            TaskSpec(mu1=1, mu2=1, arena_half_extent=arena, obstacles=obstacles)  # validates inside arena
+            free = [
+                tasks.is_free(x, y, obstacles)
+                for x in np.linspace(-arena, arena, 15)
+                for y in np.linspace(-arena, arena, 15)
+            ]
+            assert 0.3 < np.mean(free) < 1.0
+        TaskSpec(mu1=1, mu2=1, arena_half_extent=arena, patches=tasks.patch_layout("sand_carpet", arena))
+
+
+def test_friction_at_uses_last_matching_patch():
+    sand = tasks.terrain_patch("sand", -1, -1, 1, 1)
+    carpet = tasks.terrain_patch("carpet", 0, 0, 2, 2)
+    task = TaskSpec(mu1=5, mu2=5, patches=(sand, carpet))
+    assert tasks.friction_at(task, -0.5, -0.5) == tasks.TERRAIN_FRICTION["sand"]
+    assert tasks.friction_at(task, 0.5, 0.5) == tasks.TERRAIN_FRICTION["carpet"]
+    assert tasks.friction_at(task, 3, 3) == (5, 5)
+
+
+def test_distance_to_rotated_obstacle():
+    o = Obstacle(x=0, y=0, yaw=math.pi / 2, length=2.0, width=0.2)  # a wall along y
+    assert tasks.distance_to_obstacle(0.0, 0.9, o) == 0.0
+    assert tasks.distance_to_obstacle(1.1, 0.0, o) == pytest.approx(1.0)
+
+
+def test_robot_mapping_clamps_before_ratios():
+    f = friction.robot_frame(0.1, 50.0)
+    assert f.wheels.lateral == 10.0  # clamped, not 50
+    assert f.wheels.anisotropic == pytest.approx((0.01, 0.01, 1.0))  # 0.1/10, not 0.1/50
+    assert friction.robot_frame(100, 50) == friction.robot_frame(10, 10)  # the clamp makes tasks 1, 2 alike
+    assert f.ground.lateral == 1.0
+    frictionless = friction.robot_frame(0.0, 0.0)
+    assert frictionless.wheels.lateral == 0.0
+
+
+def test_gazebo_world_mapping():
+    f = friction.gazebo_world(10.0, 0.1)
+    assert f.ground.lateral == 10.0 and f.ground.anisotropic == pytest.approx((0.01, 1.0, 1.0))
+    capped = friction.gazebo_world(100, 50, wheel_mu_cap=1.0)  # Gazebo's min rule with stock wheels
+    assert capped.ground.lateral == 1.0
+    with pytest.raises(ValueError, match="mu1"):
+        friction.to_bullet(-1, 1)
+    with pytest.raises(ValueError, match="friction_mode"):
+        friction.to_bullet(1, 1, "magic")  # type: ignore[arg-type]
