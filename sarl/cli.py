@@ -83,6 +83,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         print(env.report(env.run(args.steps, args.rounds), args.steps, args.rounds))
         return 0
+    if args.what == "learn":
+        from sarl.bench import learn
+
+        print(learn.run(cap=args.cap, n_user=args.n_user, n_learned=args.n_learned, grid=args.grid))
+        return 0
     print(f"unknown benchmark {args.what!r}", file=sys.stderr)
     return 2
 
@@ -107,9 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_tasks)
 
     p = sub.add_parser("bench", help="benchmarks (not tests)")
-    p.add_argument("what", choices=["env"], help="which benchmark")
+    p.add_argument("what", choices=["env", "learn"], help="which benchmark")
     p.add_argument("--steps", type=int, default=2000, help="control steps per measurement")
     p.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    p.add_argument("--cap", type=int, default=2000, help="learn: Q-learning episode cap")
+    p.add_argument("--n-user", type=int, default=400, help="learn: REINFORCE episodes following π_u")
+    p.add_argument("--n-learned", type=int, default=400, help="learn: REINFORCE episodes under π")
+    p.add_argument("--grid", action="store_true", help="learn: also run the Table 1 grid search (slow)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

@@ -118,3 +118,37 @@ def _tuples_for_strict(obj: Any) -> Any:
     if isinstance(obj, list):
         return tuple(_tuples_for_strict(v) for v in obj)
     return obj
+
+
+def encode_many(models: list[Message]) -> bytes:
+    """Serialize a list of messages as one msgpack array of maps (used for demonstration files)."""
+    for m in models:
+        if not isinstance(m, Message):
+            raise CodecError(f"encode_many expects schemas messages, got {type(m).__name__}")
+    try:
+        return msgpack.packb([m.model_dump(mode="python") for m in models], default=_pack_default, use_bin_type=True)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise CodecError(f"cannot encode messages: {exc}") from exc
+
+
+def decode_many(model_type: type[M], data: bytes) -> list[M]:
+    """Parse a msgpack array of maps into `model_type` messages. Raises CodecError on any problem."""
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise CodecError(f"{model_type.__name__} list: payload of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        items = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, object_hook=_unpack_hook)
+    except CodecError as exc:
+        raise CodecError(f"{model_type.__name__} list: {exc}") from None
+    except Exception as exc:
+        raise CodecError(f"{model_type.__name__} list: not valid msgpack ({type(exc).__name__}: {exc})") from None
+    if not isinstance(items, list):
+        raise CodecError(f"{model_type.__name__} list: expected a msgpack array, got {type(items).__name__}")
+    out = []
+    for i, obj in enumerate(items):
+        if not isinstance(obj, dict):
+            raise CodecError(f"{model_type.__name__} list: item {i} is not a map")
+        try:
+            out.append(model_type.model_validate(_tuples_for_strict(obj), strict=True))
+        except pydantic.ValidationError as exc:
+            raise CodecError(f"invalid {model_type.__name__} at item {i}: {_describe(exc)}") from None
+    return out

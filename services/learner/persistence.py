@@ -1,0 +1,132 @@
+"""Checkpoints: a learner's full state to one file and back, bit-exactly, written atomically.
+
+File format: an uncompressed ``.npz`` (a zip of ``.npy`` arrays, no pickles) with one extra entry
+``__meta__``: UTF-8 JSON holding the format version, the learner kind, its scalar state and the SHA-256
+of every array (name, dtype, shape, bytes). Loading checks all of it; a corrupt, truncated or
+mismatched file raises `CheckpointError` naming the problem. Saving writes a temporary file in the
+same directory, fsyncs it and renames it over the target, so an interrupted save leaves the previous
+checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "sarl-learner-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint could not be written or read back."""
+
+
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save(path: str | os.PathLike, kind: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
+    """Write a checkpoint atomically; returns the path."""
+    path = Path(path)
+    if "__meta__" in arrays:
+        raise CheckpointError("array name __meta__ is reserved")
+    header = {"format": FORMAT, "version": VERSION, "kind": kind, "meta": meta, "sha256": _digest(arrays)}
+    try:
+        blob = json.dumps(header, sort_keys=True, allow_nan=False).encode()
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"meta of {kind} is not JSON-serializable: {exc}") from exc
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, __meta__=np.frombuffer(blob, dtype=np.uint8), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def kind_of(path: str | os.PathLike) -> str:
+    """The learner kind a checkpoint holds (checks format only; `load` verifies everything)."""
+    return str(_read(Path(path))[0].get("kind"))
+
+
+def _read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "__meta__" not in z.files:
+                raise CheckpointError(f"{path}: not a sarl checkpoint (no __meta__ entry)")
+            header = json.loads(z["__meta__"].tobytes().decode())
+            arrays = {name: z[name] for name in z.files if name != "__meta__"}
+    except CheckpointError:
+        raise
+    except FileNotFoundError as exc:
+        raise CheckpointError(f"{path}: no such checkpoint") from exc
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a sarl checkpoint")
+    return header, arrays
+
+
+def load(path: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read a checkpoint of `kind`; returns (meta, arrays). Raises CheckpointError on any problem."""
+    path = Path(path)
+    header, arrays = _read(path)
+    if header.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {header.get('version')} is not {VERSION}")
+    if header.get("kind") != kind:
+        raise CheckpointError(f"{path}: checkpoint holds a {header.get('kind')!r} learner, expected {kind!r}")
+    if header.get("sha256") != _digest(arrays):
+        raise CheckpointError(f"{path}: checksum mismatch, the arrays are corrupt")
+    return header["meta"], arrays
+
+
+# --------------------------------------------------------------- helpers for per-task containers
+
+
+def pack_task_arrays(prefix: str, values: dict[int, np.ndarray]) -> dict[str, np.ndarray]:
+    return {f"{prefix}/{task}": np.asarray(v) for task, v in values.items()}
+
+
+def unpack_task_arrays(prefix: str, arrays: dict[str, np.ndarray]) -> dict[int, np.ndarray]:
+    head = f"{prefix}/"
+    return {
+        int(k[len(head) :]): v.copy() for k, v in arrays.items() if k.startswith(head) and "/" not in k[len(head) :]
+    }
+
+
+def pack_episode_lists(prefix: str, values: dict[int, list[tuple[np.ndarray, ...]]]) -> dict[str, np.ndarray]:
+    """Per task, a list of tuples of arrays (pending batches) -> flat named arrays."""
+    out = {}
+    for task, items in values.items():
+        for i, item in enumerate(items):
+            for j, a in enumerate(item):
+                out[f"{prefix}/{task}/{i}/{j}"] = np.asarray(a)
+    return out
+
+
+def unpack_episode_lists(prefix: str, arrays: dict[str, np.ndarray], width: int) -> dict[int, list[tuple]]:
+    grouped: dict[int, dict[int, dict[int, np.ndarray]]] = {}
+    head = f"{prefix}/"
+    for name, a in arrays.items():
+        if not name.startswith(head):
+            continue
+        task, i, j = (int(p) for p in name[len(head) :].split("/"))
+        grouped.setdefault(task, {}).setdefault(i, {})[j] = a.copy()
+    return {task: [tuple(items[i][j] for j in range(width)) for i in sorted(items)] for task, items in grouped.items()}

@@ -1,0 +1,141 @@
+"""Checkpoints: bit-exact round trips for every learner; corrupt, truncated, mismatched files refused;
+an interrupted save leaves the previous checkpoint intact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.messages import Trajectory
+from services.learner import algorithms, persistence
+from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.q_learning import DemonstrationPolicy
+from services.learner.reinforce import ReinforceConfig
+
+
+def _trajectory(rng, task, mode="continuous", source="learned", h=12, seq=0):
+    return Trajectory(
+        episode=seq,
+        seq=seq,
+        task_index=task,
+        mode=mode,
+        policy_source=source,
+        states=np.column_stack([rng.uniform(0.5, 3, h + 1), rng.uniform(-90, 90, h + 1)]),
+        discrete_states=np.column_stack([rng.integers(0, 4, h + 1), rng.integers(0, 30, (h + 1, 3))]),
+        actions=rng.normal(size=(h, 2)),
+        action_indices=rng.integers(0, 3, h) if mode == "discrete" else np.full(h, -1),
+        rewards=rng.normal(size=h),
+        terminated=bool(rng.integers(2)),
+        truncated=False,
+        success=False,
+    )
+
+
+def _fed(name, rng):
+    if name == "q-learning":
+        demo = DemonstrationPolicy()
+        demo.add(np.array([[1, 0, 0, 0]]), np.array([0]))
+        algo = algorithms.make(name, user=demo)
+        trajs = [_trajectory(rng, t, "discrete", seq=i) for i, t in enumerate([1, 2, 1])]
+    elif name == "reinforce":
+        algo = algorithms.make(name, config=ReinforceConfig(batch_size=3))
+        trajs = [_trajectory(rng, 1, source="user")] + [
+            _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 1, 2, 1])
+        ]
+    else:
+        algo = algorithms.make(name, config=PGELLAConfig(session_size=2))
+        trajs = [_trajectory(rng, 1, source="user")] + [
+            _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 2, 2, 2, 3, 1])
+        ]
+    for t in trajs:
+        algo.consume(t)
+    return algo
+
+
+def _arrays(algo, path):
+    algo.save(path)
+    return persistence.load(path, algo.name)
+
+
+@pytest.mark.parametrize("name", algorithms.ALGORITHMS)
+def test_round_trip_is_bit_exact(name, tmp_path):
+    rng = np.random.default_rng(0)
+    algo = _fed(name, rng)
+    path = algo.save(tmp_path / "ckpt.npz")
+    loaded = algorithms.load(path)
+    assert type(loaded) is type(algo)
+    meta_a, arr_a = _arrays(algo, tmp_path / "a.npz")
+    meta_b, arr_b = _arrays(loaded, tmp_path / "b.npz")
+    assert meta_a == meta_b and arr_a.keys() == arr_b.keys()
+    for key in arr_a:
+        assert arr_a[key].dtype == arr_b[key].dtype and np.array_equal(arr_a[key], arr_b[key]), key
+    # and they go on identically
+    more = _trajectory(np.random.default_rng(5), 1, "discrete" if name == "q-learning" else "continuous", seq=50)
+    assert algo.consume(more) == loaded.consume(more)
+    for task in (1, 2):
+        assert algo.policy_params(task, 3) == loaded.policy_params(task, 3)
+
+
+def test_pg_ella_checkpoint_keeps_the_basis(tmp_path):
+    algo = _fed("pg-ella", np.random.default_rng(1))
+    assert algo.core.model.T >= 1
+    loaded = algorithms.load(algo.save(tmp_path / "p.npz"))
+    assert np.array_equal(loaded.core.model.L, algo.core.model.L) and loaded.core.model.T == algo.core.model.T
+    assert list(loaded.core.model.tasks) == list(algo.core.model.tasks)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty"])
+def test_damaged_files_raise_a_clear_error(damage, tmp_path):
+    path = _fed("reinforce", np.random.default_rng(2)).save(tmp_path / "r.npz")
+    data = bytearray(path.read_bytes())
+    if damage == "truncate":
+        data = data[: len(data) // 2]
+    elif damage == "flip":
+        # flip bytes inside the array payload region (past the zip local headers)
+        for pos in range(len(data) // 3, len(data) // 3 + 16):
+            data[pos] ^= 0xFF
+    elif damage == "garbage":
+        data = bytearray(np.random.default_rng(0).bytes(500))
+    else:
+        data = bytearray()
+    path.write_bytes(bytes(data))
+    with pytest.raises(persistence.CheckpointError, match=r"r\.npz"):
+        algorithms.load(path)
+
+
+def test_mismatched_kind_and_missing_file(tmp_path):
+    path = _fed("q-learning", np.random.default_rng(3)).save(tmp_path / "q.npz")
+    with pytest.raises(persistence.CheckpointError, match="expected 'reinforce'"):
+        algorithms.ReinforceAlgorithm.load(path)
+    with pytest.raises(persistence.CheckpointError, match="no such checkpoint"):
+        algorithms.load(tmp_path / "nothing.npz")
+
+
+def test_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
+    path = tmp_path / "keep.npz"
+    persistence.save(path, "reinforce", {"x": 1}, {"a": np.arange(3)})
+    before = path.read_bytes()
+    with pytest.raises(persistence.CheckpointError, match="JSON"):
+        persistence.save(path, "reinforce", {"x": object()}, {"a": np.arange(5)})
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.npz"]  # no temporary file left behind
+    meta, arrays = persistence.load(path, "reinforce")
+    assert meta == {"x": 1} and np.array_equal(arrays["a"], np.arange(3))
+
+
+def test_demonstration_files_round_trip_and_fail_clearly(tmp_path):
+    from schemas.messages import Demonstration
+    from services.learner.demonstrations import load_demonstrations, pg_pairs, save_demonstrations
+
+    demos = [Demonstration(task_index=1, states=np.ones((3, 2)), discrete_states=np.zeros((3, 4), dtype=np.int64),
+                           twists=np.full((3, 2), 0.5), action_indices=np.array([0, 1, -1]), success=True)]
+    path = save_demonstrations(tmp_path / "demos.msgpack", demos * 2)
+    back = load_demonstrations(path)
+    assert back == demos * 2
+    states, twists = pg_pairs(back)
+    assert states.shape == (6, 2) and twists.shape == (6, 2)
+    path.write_bytes(path.read_bytes()[:-7])
+    with pytest.raises(ValueError, match=r"demos\.msgpack"):
+        load_demonstrations(path)
+    with pytest.raises(ValueError, match="no such demonstration file"):
+        load_demonstrations(tmp_path / "missing.msgpack")
