@@ -92,6 +92,58 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 2
 
 
+SERVICES = {
+    "environment": "services.environment.service",
+    "world_control": "services.world_control.service",
+    "agent": "services.agent.service",
+    "learner": "services.learner.service",
+    "teleop": "services.teleop.service",
+}
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    from deploy.supervisor import Supervisor, SupervisorError
+
+    listen = tuple(args.listen.split(",")) if args.listen else None
+    extra = {"agent": ["--wait"] + (["--episodes", str(args.episodes)] if args.episodes else [])}
+    sup = Supervisor(
+        robots=tuple(args.robots.split(",")),
+        listen=listen,
+        skip=("learner",) if args.no_learner else (),
+        extra_args=extra,
+    )
+    sup.install_signal_handlers()
+    try:
+        sup.start()
+    except SupervisorError as exc:
+        sup.say("supervisor", f"ERROR: {exc}")
+        sup.stop()
+        return 1
+    return sup.run()
+
+
+def _cmd_learner_control(args: argparse.Namespace) -> int:
+    from schemas import keys
+    from schemas.messages import LearnerCommand, LearnerStatus
+    from services.runtime import QueryError, query
+    from services.session import SessionConfig, open_session
+
+    cmd = LearnerCommand(
+        command=args.action,
+        algorithm=getattr(args, "algorithm", None),
+        path=str(args.path) if getattr(args, "path", None) else None,
+    )
+    cfg = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
+    with open_session(cfg) as session:
+        try:
+            status = query(session, keys.LEARNER_CONTROL, cmd, LearnerStatus, timeout=args.timeout)
+        except QueryError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+    print(status.model_dump_json(indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sarl", description="Search-and-rescue lifelong RL on a simulated TurtleBot 2"
@@ -111,6 +163,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled family")
     p.set_defaults(func=_cmd_tasks)
 
+    for name, module in SERVICES.items():
+        p = sub.add_parser(name, help=f"run the {name} service", add_help=False)
+        p.set_defaults(func=lambda a, module=module: __import__(module, fromlist=["main"]).main(a.rest), rest=[])
+
+    p = sub.add_parser("up", help="the supervisor: router plus every service, until stopped")
+    p.add_argument("--robots", default="tb0", help="comma-separated robot ids (one environment+agent each)")
+    p.add_argument("--no-learner", action="store_true", help="leave the learner to another host")
+    p.add_argument("--listen", help="router endpoints, comma-separated (default tcp/127.0.0.1:7447)")
+    p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
+    p.set_defaults(func=_cmd_up)
+
+    lp = sub.add_parser("learner-control", help=argparse.SUPPRESS)
+    lsub = lp.add_subparsers(dest="action", required=True)
+    for action in ("status", "checkpoint", "swap"):
+        q = lsub.add_parser(action)
+        if action == "swap":
+            q.add_argument("algorithm", choices=["q-learning", "reinforce", "pg-ella"])
+        if action == "checkpoint":
+            q.add_argument("--path", help="checkpoint directory")
+        q.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
+        q.add_argument("--timeout", type=float, default=10.0)
+        q.set_defaults(func=_cmd_learner_control)
+
     p = sub.add_parser("bench", help="benchmarks (not tests)")
     p.add_argument("what", choices=["env", "learn"], help="which benchmark")
     p.add_argument("--steps", type=int, default=2000, help="control steps per measurement")
@@ -124,6 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SERVICES:  # a service parses its own arguments
+        return int(__import__(SERVICES[argv[0]], fromlist=["main"]).main(argv[1:]) or 0)
+    if len(argv) >= 2 and argv[0] == "learner" and argv[1] in ("status", "checkpoint", "swap"):
+        argv = ["learner-control", *argv[1:]]  # `sarl learner swap pg-ella` is a control query
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

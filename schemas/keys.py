@@ -81,6 +81,13 @@ def learner_policy(algorithm: str, task_index: int) -> str:
     return f"{ROOT}/learner/policy/{algorithm}/{int(task_index)}"
 
 
+def learner_policy_query(task_index: int) -> str:
+    """Selector for the current policy of a task under whichever algorithm is active."""
+    if task_index < 0:
+        raise ValueError(f"task index must be >= 0, got {task_index}")
+    return f"{ROOT}/learner/policy/*/{int(task_index)}"
+
+
 def alive(service: str, instance: str = "0") -> str:
     """Liveliness token of one service instance: ``sarl/alive/<service>/<instance>``."""
     return f"{ROOT}/alive/{_chunk(service, 'service')}/{_chunk(instance, 'instance')}"

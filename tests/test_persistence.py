@@ -127,8 +127,16 @@ def test_demonstration_files_round_trip_and_fail_clearly(tmp_path):
     from schemas.messages import Demonstration
     from services.learner.demonstrations import load_demonstrations, pg_pairs, save_demonstrations
 
-    demos = [Demonstration(task_index=1, states=np.ones((3, 2)), discrete_states=np.zeros((3, 4), dtype=np.int64),
-                           twists=np.full((3, 2), 0.5), action_indices=np.array([0, 1, -1]), success=True)]
+    demos = [
+        Demonstration(
+            task_index=1,
+            states=np.ones((3, 2)),
+            discrete_states=np.zeros((3, 4), dtype=np.int64),
+            twists=np.full((3, 2), 0.5),
+            action_indices=np.array([0, 1, -1]),
+            success=True,
+        )
+    ]
     path = save_demonstrations(tmp_path / "demos.msgpack", demos * 2)
     back = load_demonstrations(path)
     assert back == demos * 2

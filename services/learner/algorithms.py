@@ -231,6 +231,42 @@ class PGELLAAlgorithm:
         return algo
 
 
+# ------------------------------------------------------------------------------------ carry-over
+
+
+def carry_over(old: Algorithm, new: Algorithm) -> list[str]:
+    """Seed `new` from `old` at a swap; returns what carried over, in words.
+
+    PG -> PG: every task's acting policy (θ, σ) becomes the new learner's starting policy for that task
+    (REINFORCE's θ; PG-ELLA's exploration policy α⁽ᵗ⁾, which its next session folds into L).
+    Q-learning <-> PG: the state spaces differ, so nothing algorithm-specific carries over.
+    """
+    if isinstance(old, ReinforceAlgorithm | PGELLAAlgorithm) and isinstance(new, ReinforceAlgorithm | PGELLAAlgorithm):
+        policies = {t: old.core.acting_policy(t) for t in _pg_tasks(old)}
+        for task, policy in policies.items():
+            if isinstance(new, ReinforceAlgorithm):
+                new.core.policies[task] = GaussianPolicy(policy.theta.copy(), policy.sigma.copy())
+            else:
+                new.core.alpha[task] = policy.theta.reshape(-1).copy()
+                new.core.sigma[task] = policy.sigma.copy()
+                new.core.warm_started.add(task)
+        return [f"policies of tasks {sorted(policies)} from {old.name}"] if policies else []
+    return []
+
+
+def _pg_tasks(algo: ReinforceAlgorithm | PGELLAAlgorithm) -> list[int]:
+    if isinstance(algo, ReinforceAlgorithm):
+        return sorted(algo.core.policies)
+    return sorted(set(algo.core.alpha) | set(algo.core.model.tasks))
+
+
+def known_tasks(algo: Algorithm) -> list[int]:
+    """Tasks the algorithm holds a policy for."""
+    if isinstance(algo, QLearningAlgorithm):
+        return sorted(algo.core.tables)
+    return _pg_tasks(algo)  # type: ignore[arg-type]
+
+
 # -------------------------------------------------------------------------------------- registry
 
 _CLASSES: dict[str, Any] = {

@@ -1,1 +1,1 @@
-"""teleop service (see the issues that build it)."""
+"""teleop: keyboard client; key mapping in keys.py, recording in recorder.py."""

@@ -1,0 +1,287 @@
+"""The supervisor (`sarl up`): an embedded zenoh router, then the services in dependency order.
+
+- The router is a zenoh session in router mode inside this process, listening on tcp/127.0.0.1:7447
+  (zenoh's default port) unless told otherwise. Its liveliness subscriber on ``sarl/alive/**`` is how
+  readiness is seen: a service's dependants start once its token appears (no fixed sleeps).
+- A crashed service (non-zero exit, or its token gone while the process lives) is restarted with
+  exponential backoff (`RestartPolicy`): 0.5 s, 1 s, 2 s ... capped at 8 s, reset after 10 s of stable
+  running, at most 5 restarts in 60 s, then the supervisor gives up loudly and stops everything.
+- Every child's output is prefixed with its name. Stop (Ctrl-C, SIGTERM, or `stop()`): reverse order,
+  SIGTERM to each child's process group, SIGKILL after the grace period; no process is left behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TextIO
+
+import zenoh
+
+from deploy.topology import Topology, load_topology
+from schemas import keys
+from services.session import SessionConfig, open_session
+
+
+@dataclass
+class RestartPolicy:
+    """Exponential backoff with a stability reset and a cap per window. Pure: time is passed in."""
+
+    initial: float = 0.5
+    factor: float = 2.0
+    maximum: float = 8.0
+    stable_after: float = 10.0
+    window: float = 60.0
+    max_restarts: int = 5
+    _delay: float = field(default=0.0, init=False)
+    _restarts: list[float] = field(default_factory=list, init=False)
+
+    def on_exit(self, now: float, ran_for: float) -> float | None:
+        """Delay before the restart, or None to give up."""
+        if ran_for >= self.stable_after:
+            self._delay = 0.0
+        self._restarts = [t for t in self._restarts if now - t < self.window]
+        if len(self._restarts) >= self.max_restarts:
+            return None
+        self._restarts.append(now)
+        self._delay = self.initial if self._delay == 0.0 else min(self._delay * self.factor, self.maximum)
+        return self._delay
+
+
+@dataclass
+class Child:
+    name: str  # e.g. "environment" or "environment/tb1"
+    service: str
+    instance: str
+    argv: list[str]
+    finishes: bool
+    policy: RestartPolicy
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    restart_at: float | None = None
+    done: bool = False
+    restarts: int = 0
+
+
+class SupervisorError(RuntimeError):
+    pass
+
+
+class Supervisor:
+    def __init__(
+        self,
+        robots: tuple[str, ...] = (keys.DEFAULT_ROBOT,),
+        topology: Topology | None = None,
+        listen: tuple[str, ...] | None = None,
+        skip: tuple[str, ...] = (),
+        extra_args: dict[str, list[str]] | None = None,
+        env: dict[str, str] | None = None,
+        out: TextIO | None = None,
+        ready_timeout: float = 30.0,
+        grace: float = 5.0,
+        policy_factory: Callable[[], RestartPolicy] = RestartPolicy,
+    ):
+        self.topology = topology or load_topology()
+        self.robots, self.skip = robots, set(skip)
+        self.listen = listen or self.topology.router_listen
+        self.extra_args = extra_args or {}
+        self.ready_timeout, self.grace = ready_timeout, grace
+        self.out = out or sys.stdout
+        self._out_lock = threading.Lock()
+        self.alive: set[str] = set()
+        self._alive_changed = threading.Condition()
+        self.children: list[Child] = []
+        self.stop_event = threading.Event()
+        self.failure: str | None = None
+        self.router = None
+        self._env = {
+            **os.environ,
+            "PYTHONUNBUFFERED": "1",
+            "SARL_ZENOH_CONNECT": self._connect_endpoint(),
+            **(env or {}),
+        }
+        for name in self.topology.start_order():
+            if name in self.skip:
+                continue
+            spec = self.topology.services[name]
+            for robot in robots if spec.per_robot else ("0",):
+                argv = spec.argv(robot) + self.extra_args.get(name, [])
+                label = f"{name}/{robot}" if spec.per_robot and len(robots) > 1 else name
+                self.children.append(Child(label, name, robot, argv, spec.finishes, policy_factory()))
+
+    def _connect_endpoint(self) -> str:
+        ep = self.listen[0]
+        return ep.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1")
+
+    # ------------------------------------------------------------------------------------ output
+
+    def say(self, name: str, line: str) -> None:
+        with self._out_lock:
+            self.out.write(f"[{name:<13}] {line.rstrip()}\n")
+            self.out.flush()
+
+    def _pump(self, child: Child, stream) -> None:
+        for line in iter(stream.readline, ""):
+            self.say(child.name, line)
+        stream.close()
+
+    # ------------------------------------------------------------------------------------ router
+
+    def _on_liveliness(self, sample) -> None:
+        key = str(sample.key_expr)
+        with self._alive_changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(key)
+            else:
+                self.alive.discard(key)
+            self._alive_changed.notify_all()
+
+    def start_router(self) -> None:
+        cfg = SessionConfig(mode="router", connect=(), listen=tuple(self.listen))
+        self.router = open_session(cfg)
+        self.router.liveliness().declare_subscriber(keys.ALIVE_ALL, self._on_liveliness, history=True)
+        self.say("supervisor", f"router listening on {', '.join(self.listen)}")
+
+    def token(self, child: Child) -> str:
+        return keys.alive(child.service, child.instance)
+
+    def wait_alive(self, tokens: set[str], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        with self._alive_changed:
+            while not tokens <= self.alive:
+                left = deadline - time.monotonic()
+                if left <= 0 or self.stop_event.is_set():
+                    return False
+                self._alive_changed.wait(min(left, 0.2))
+        return True
+
+    # ----------------------------------------------------------------------------------- children
+
+    def _spawn(self, child: Child) -> None:
+        child.proc = subprocess.Popen(
+            child.argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            stdin=subprocess.DEVNULL,
+            env=self._env,
+            start_new_session=True,
+        )
+        child.started_at, child.restart_at = time.monotonic(), None
+        threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True).start()
+        self.say("supervisor", f"started {child.name} (pid {child.proc.pid})")
+
+    def start(self) -> float:
+        """Router, then every service in waves: all whose dependencies are alive start together, each wave
+        gated on its tokens. Returns the cold-start time in seconds."""
+        t0 = time.monotonic()
+        self.start_router()
+        remote = {s for s in self.skip if self.topology.services.get(s) and self.topology.services[s].remote_ok}
+        pending = list(self.children)
+        while pending:
+            ready_services = {c.service for c in self.children if c not in pending} | remote
+            wave = [
+                c
+                for c in pending
+                if all(d in ready_services or d in self.skip for d in self.topology.services[c.service].depends_on)
+            ]
+            if not wave:
+                raise SupervisorError("no service can start: check depends_on in the topology")
+            for child in wave:
+                self._spawn(child)
+            if not self.wait_alive({self.token(c) for c in wave}, self.ready_timeout):
+                missing = sorted(self.token(c) for c in wave if self.token(c) not in self.alive)
+                raise SupervisorError(f"not ready within {self.ready_timeout:.0f} s: {', '.join(missing)}")
+            for child in wave:
+                pending.remove(child)
+        elapsed = time.monotonic() - t0
+        self.say("supervisor", f"all services ready in {elapsed:.2f} s")
+        return elapsed
+
+    def poll(self) -> None:
+        """Check the children once: restart the crashed, note the finished."""
+        now = time.monotonic()
+        for child in self.children:
+            if child.done or child.proc is None:
+                continue
+            rc = child.proc.poll()
+            if rc is None:
+                if child.restart_at is None and now - child.started_at > 5.0 and self.token(child) not in self.alive:
+                    self.say("supervisor", f"{child.name} lost its liveliness token: hung, restarting")
+                    self._kill(child)
+                    rc = child.proc.poll() if child.proc else -9
+                else:
+                    continue
+            if child.restart_at is not None:
+                if now >= child.restart_at:
+                    child.restarts += 1
+                    self._spawn(child)
+                continue
+            if rc == 0 and child.finishes:
+                child.done = True
+                self.say("supervisor", f"{child.name} finished")
+                continue
+            delay = child.policy.on_exit(now, now - child.started_at)
+            if delay is None:
+                self.failure = f"{child.name} crashed too often (rc={rc}); giving up"
+                self.say("supervisor", f"ERROR: {self.failure}")
+                self.stop_event.set()
+                return
+            self.say("supervisor", f"{child.name} exited with {rc}; restarting in {delay:.1f} s")
+            child.restart_at = now + delay
+
+    def finished(self, service: str) -> bool:
+        """True when every instance of `service` has finished."""
+        mine = [c for c in self.children if c.service == service]
+        return bool(mine) and all(c.done for c in mine)
+
+    def run(self, until: Callable[[], bool] | None = None) -> int:
+        """Supervise until stopped (or `until()` holds); returns 0, or 1 after giving up."""
+        try:
+            while not self.stop_event.is_set():
+                self.poll()
+                if until is not None and until():
+                    break
+                self.stop_event.wait(0.1)
+        finally:
+            self.stop()
+        return 1 if self.failure else 0
+
+    # ------------------------------------------------------------------------------------- stop
+
+    def _kill(self, child: Child, grace: float | None = None) -> None:
+        proc = child.proc
+        if proc is None or proc.poll() is not None:
+            return
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=self.grace if grace is None else grace)
+        except subprocess.TimeoutExpired:
+            self.say("supervisor", f"{child.name} ignored SIGTERM; killing")
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+        except ProcessLookupError:
+            pass
+
+    def stop(self) -> None:
+        """Reverse start order: TERM, then KILL after the grace period; then close the router."""
+        self.stop_event.set()
+        for child in reversed(self.children):
+            self._kill(child)
+        if self.router is not None:
+            self.router.close()
+            self.router = None
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum, _frame):
+            self.say("supervisor", f"got signal {signum}, stopping")
+            self.stop_event.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, handler)

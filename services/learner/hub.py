@@ -1,0 +1,142 @@
+"""The learner service's core, without a network: which algorithm is active, trajectory bookkeeping,
+swaps and checkpoints.
+
+Exactly-once consumption: each robot numbers its trajectories 0, 1, 2, ... (`Trajectory.seq`). A
+trajectory whose seq was already consumed is dropped and counted as a duplicate; a jump forward is
+accepted and the skipped numbers are counted as lost. Swaps happen between two trajectories (the
+service applies both from one queue), so none is lost or consumed twice across a swap.
+Swapping back to an algorithm used before resumes its own state.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from schemas.messages import LearnerStatus, PolicyParams, Trajectory
+from services.learner import algorithms
+from services.learner.algorithms import Algorithm, carry_over, known_tasks
+
+
+class LearnerHub:
+    def __init__(self, active: str = "pg-ella", factories: dict | None = None):
+        self.factories = factories or {}
+        self.instances: dict[str, Algorithm] = {}
+        self.active_name = ""
+        self._activate(active)
+        self.version = 0
+        self.consumed = 0
+        self.per_robot: dict[str, int] = {}
+        self.next_seq: dict[str, int] = {}
+        self.duplicates = 0
+        self.lost = 0
+        self.tasks_seen: set[int] = set()
+        self.carried: tuple[str, ...] = ()
+
+    # ------------------------------------------------------------------------------- algorithms
+
+    def _activate(self, name: str) -> Algorithm:
+        if name not in algorithms.ALGORITHMS:
+            raise ValueError(f"unknown algorithm {name!r}; one of {', '.join(algorithms.ALGORITHMS)}")
+        if name not in self.instances:
+            self.instances[name] = algorithms.make(name, **self.factories.get(name, {}))
+        self.active_name = name
+        return self.instances[name]
+
+    @property
+    def active(self) -> Algorithm:
+        return self.instances[self.active_name]
+
+    def policy(self, task: int) -> PolicyParams:
+        return self.active.policy_params(task, self.version)
+
+    def _publishable(self, tasks: list[int]) -> list[PolicyParams]:
+        out = []
+        for task in tasks:
+            self.version += 1
+            out.append(self.active.policy_params(task, self.version))
+        return out
+
+    # --------------------------------------------------------------------------- trajectories
+
+    def consume(self, traj: Trajectory) -> list[PolicyParams]:
+        """Feed one trajectory to the active algorithm; returns the policies to publish."""
+        expected = self.next_seq.get(traj.robot, 0)
+        if traj.seq < expected:
+            self.duplicates += 1
+            return []
+        self.lost += traj.seq - expected
+        self.next_seq[traj.robot] = traj.seq + 1
+        self.consumed += 1
+        self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
+        self.tasks_seen.add(traj.task_index)
+        return self._publishable(self.active.consume(traj))
+
+    # -------------------------------------------------------------------------------- commands
+
+    def swap(self, name: str) -> tuple[LearnerStatus, list[PolicyParams]]:
+        """Make `name` active; returns the status and every known task's policy under it."""
+        old = self.active
+        if name == old.name:
+            return self.status(f"{name} is already active"), []
+        resumed = name in self.instances
+        new = self._activate(name)
+        carried = ["trajectory counts and sequence numbers", f"tasks seen {sorted(self.tasks_seen)}"]
+        if resumed:
+            carried.append(f"{name}'s own state from before")
+        carried += carry_over(old, new)
+        self.carried = tuple(carried)
+        tasks = sorted(set(known_tasks(new)) | self.tasks_seen)
+        return self.status(f"swapped {old.name} -> {name}"), self._publishable(tasks)
+
+    def checkpoint(self, path: str | Path) -> LearnerStatus:
+        """Save every algorithm's state and the bookkeeping under `path` (a directory)."""
+        root = Path(path)
+        root.mkdir(parents=True, exist_ok=True)
+        for name, algo in self.instances.items():
+            algo.save(root / f"{name}.npz")
+        meta = {
+            "active": self.active_name,
+            "version": self.version,
+            "consumed": self.consumed,
+            "per_robot": self.per_robot,
+            "next_seq": self.next_seq,
+            "duplicates": self.duplicates,
+            "lost": self.lost,
+            "tasks_seen": sorted(self.tasks_seen),
+        }
+        tmp = root / ".hub.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        tmp.replace(root / "hub.json")
+        return self.status(f"checkpoint written to {root}", str(root))
+
+    @classmethod
+    def restore(cls, path: str | Path) -> LearnerHub:
+        root = Path(path)
+        try:
+            meta = json.loads((root / "hub.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{root}: no readable hub.json ({exc})") from exc
+        hub = cls(meta["active"])
+        hub.instances = {p.stem: algorithms.load(p) for p in sorted(root.glob("*.npz"))}
+        hub.active_name = meta["active"]
+        if hub.active_name not in hub.instances:
+            raise ValueError(f"{root}: checkpoint of the active algorithm {hub.active_name} is missing")
+        hub.version, hub.consumed, hub.per_robot = meta["version"], meta["consumed"], meta["per_robot"]
+        hub.next_seq, hub.duplicates, hub.lost = meta["next_seq"], meta["duplicates"], meta["lost"]
+        hub.tasks_seen = set(meta["tasks_seen"])
+        return hub
+
+    def status(self, message: str = "", checkpoint_path: str | None = None) -> LearnerStatus:
+        extra = f"duplicates dropped {self.duplicates}, lost {self.lost}"
+        return LearnerStatus(
+            ok=True,
+            active=self.active_name,
+            trajectories_consumed=self.consumed,  # type: ignore[arg-type]
+            consumed_per_robot=dict(self.per_robot),
+            tasks_seen=tuple(sorted(self.tasks_seen)),
+            policy_version=self.version,
+            carried_over=self.carried,
+            checkpoint_path=checkpoint_path,
+            message=f"{message}; {extra}" if message else extra,
+        )

@@ -1,0 +1,82 @@
+"""The world_control service: serves the task catalog and applies tasks to environments.
+
+- queryable ``sarl/world/task``: TaskRequest(index i, robot r) -> TaskSpec of task i, after applying its
+  dynamics to environment r through its ``sarl/r/env/task`` queryable (the paper's taskIndex flow).
+  Unknown indices and unreachable environments are answered with an error reply naming the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+
+from schemas import keys
+from schemas.messages import TaskRequest, TaskSpec
+from services.runtime import QueryError, ServiceRuntime, query, reply_error, reply_ok, setup_logging
+from services.session import SessionConfig
+from services.world_control.tasks import TaskCatalog
+
+SERVICE = "world_control"
+
+
+def declared_keys(robot: str) -> dict[str, list[str]]:
+    return {"publishes": [], "subscribes": [], "queryables": [keys.WORLD_TASK], "queries": [keys.env_task(robot)]}
+
+
+class WorldControlService:
+    def __init__(self, rt: ServiceRuntime, catalog: TaskCatalog, apply_timeout: float = 10.0):
+        self.rt, self.catalog, self.apply_timeout = rt, catalog, apply_timeout
+        self.jobs: queue.Queue = queue.Queue(maxsize=256)
+        self.applied: dict[str, TaskSpec] = {}
+        rt.queryable(keys.WORLD_TASK, self._on_task)
+
+    def _on_task(self, q) -> None:
+        req = self.rt.decode_or_drop(TaskRequest, q.payload.to_bytes() if q.payload else b"", "world/task")
+        if req is None:
+            return reply_error(q, "malformed TaskRequest")
+        try:
+            self.jobs.put_nowait((req, q))
+        except queue.Full:
+            reply_error(q, "world_control busy")
+
+    def handle(self, req: TaskRequest) -> TaskSpec:
+        """Look task i up and, if asked, apply it to the robot's environment. Raises ValueError/QueryError."""
+        task = self.catalog.get(req.index)
+        if req.apply:
+            assert self.rt.session is not None
+            applied = query(self.rt.session, keys.env_task(req.robot), task, TaskSpec, timeout=self.apply_timeout)
+            self.applied[req.robot] = applied
+            self.rt.log.info("task %d applied to %s: %s", req.index, req.robot, applied.name)
+            return applied
+        return task
+
+    def run(self) -> None:
+        self.rt.announce()
+        while not self.rt.stopping:
+            try:
+                req, q = self.jobs.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                reply_ok(q, keys.WORLD_TASK, self.handle(req))
+            except (ValueError, QueryError) as exc:
+                reply_error(q, str(exc))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sarl world_control", description="serve and apply the task catalog")
+    parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampled task family")
+    parser.add_argument("--terrain", default="none", help="terrain layout: none, sand_carpet")
+    parser.add_argument("--obstacles", default="none", help="obstacle layout: none, walls, maze")
+    args = parser.parse_args(argv)
+    setup_logging()
+    catalog = TaskCatalog(seed=args.seed, terrain=args.terrain, obstacles=args.obstacles)
+    session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
+    with ServiceRuntime(SERVICE, "0", session) as rt:
+        WorldControlService(rt, catalog).run()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
