@@ -3,7 +3,8 @@
 - The router is a zenoh session in router mode inside this process, listening on tcp/127.0.0.1:7447
   (zenoh's default port) unless told otherwise. Its liveliness subscriber on ``sarl/alive/**`` is how
   readiness is seen: a service's dependants start once its token appears (no fixed sleeps).
-- A crashed service (non-zero exit, or its token gone while the process lives) is restarted with
+- A crashed service (non-zero exit, or its token gone for `hung_after` s while the process lives: hung or
+  cut off, seen through the 1.5 s lease) is restarted with
   exponential backoff (`RestartPolicy`): 0.5 s, 1 s, 2 s ... capped at 8 s, reset after 10 s of stable
   running, at most 5 restarts in 60 s, then the supervisor gives up loudly and stops everything.
 - Every child's output is prefixed with its name. Stop (Ctrl-C, SIGTERM, or `stop()`): reverse order,
@@ -67,6 +68,7 @@ class Child:
     restart_at: float | None = None
     done: bool = False
     restarts: int = 0
+    token_missing_since: float | None = None
 
 
 class SupervisorError(RuntimeError):
@@ -85,6 +87,8 @@ class Supervisor:
         out: TextIO | None = None,
         ready_timeout: float = 30.0,
         grace: float = 5.0,
+        hung_after: float = 5.0,
+        startup_grace: float = 10.0,
         policy_factory: Callable[[], RestartPolicy] = RestartPolicy,
     ):
         self.topology = topology or load_topology()
@@ -92,13 +96,15 @@ class Supervisor:
         self.listen = listen or self.topology.router_listen
         self.extra_args = extra_args or {}
         self.ready_timeout, self.grace = ready_timeout, grace
+        self.hung_after, self.startup_grace = hung_after, startup_grace
         self.out = out or sys.stdout
-        self._out_lock = threading.Lock()
+        self._out_lock = threading.RLock()
         self.alive: set[str] = set()
         self._alive_changed = threading.Condition()
         self.children: list[Child] = []
         self.stop_event = threading.Event()
         self.failure: str | None = None
+        self.signalled: int | None = None
         self.router = None
         self._env = {
             **os.environ,
@@ -173,7 +179,7 @@ class Supervisor:
             env=self._env,
             start_new_session=True,
         )
-        child.started_at, child.restart_at = time.monotonic(), None
+        child.started_at, child.restart_at, child.token_missing_since = time.monotonic(), None, None
         threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True).start()
         self.say("supervisor", f"started {child.name} (pid {child.proc.pid})")
 
@@ -212,12 +218,14 @@ class Supervisor:
                 continue
             rc = child.proc.poll()
             if rc is None:
-                if child.restart_at is None and now - child.started_at > 5.0 and self.token(child) not in self.alive:
-                    self.say("supervisor", f"{child.name} lost its liveliness token: hung, restarting")
-                    self._kill(child)
-                    rc = child.proc.poll() if child.proc else -9
-                else:
+                if child.restart_at is not None or not self._hung(child, now):
                     continue
+                self.say(
+                    "supervisor",
+                    f"{child.name} lost its liveliness token {self.hung_after:.0f} s ago: hung, restarting",
+                )
+                self._kill(child)
+                rc = child.proc.poll()
             if child.restart_at is not None:
                 if now >= child.restart_at:
                     child.restarts += 1
@@ -236,21 +244,38 @@ class Supervisor:
             self.say("supervisor", f"{child.name} exited with {rc}; restarting in {delay:.1f} s")
             child.restart_at = now + delay
 
+    def _hung(self, child: Child, now: float) -> bool:
+        """Alive process, token gone for `hung_after` s (longer than the lease, and than an exit takes)."""
+        if self.token(child) in self.alive or now - child.started_at < self.startup_grace:
+            child.token_missing_since = None
+            return False
+        if child.token_missing_since is None:
+            child.token_missing_since = now
+        return now - child.token_missing_since >= self.hung_after
+
     def finished(self, service: str) -> bool:
         """True when every instance of `service` has finished."""
         mine = [c for c in self.children if c.service == service]
         return bool(mine) and all(c.done for c in mine)
 
     def run(self, until: Callable[[], bool] | None = None) -> int:
-        """Supervise until stopped (or `until()` holds); returns 0, or 1 after giving up."""
+        """Supervise until stopped or until `until()` holds; returns 0, or 1 after giving up.
+
+        On a stop request or a give-up everything is stopped; when `until()` holds the services are
+        left running for the caller (who calls `stop()`).
+        """
         try:
             while not self.stop_event.is_set():
                 self.poll()
                 if until is not None and until():
-                    break
+                    return 0
                 self.stop_event.wait(0.1)
-        finally:
+        except BaseException:
             self.stop()
+            raise
+        if self.signalled is not None:
+            self.say("supervisor", f"got signal {self.signalled}, stopping")
+        self.stop()
         return 1 if self.failure else 0
 
     # ------------------------------------------------------------------------------------- stop
@@ -279,8 +304,11 @@ class Supervisor:
             self.router = None
 
     def install_signal_handlers(self) -> None:
+        """SIGINT/SIGTERM only set the stop event: a handler that logged could deadlock on the output lock
+        the interrupted main thread may hold."""
+
         def handler(signum, _frame):
-            self.say("supervisor", f"got signal {signum}, stopping")
+            self.signalled = signum
             self.stop_event.set()
 
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -200,10 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in SERVICES:  # a service parses its own arguments
-        return int(__import__(SERVICES[argv[0]], fromlist=["main"]).main(argv[1:]) or 0)
     if len(argv) >= 2 and argv[0] == "learner" and argv[1] in ("status", "checkpoint", "swap"):
         argv = ["learner-control", *argv[1:]]  # `sarl learner swap pg-ella` is a control query
+    elif argv and argv[0] in SERVICES:  # a service parses its own arguments
+        return int(__import__(SERVICES[argv[0]], fromlist=["main"]).main(argv[1:]) or 0)
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -1,0 +1,135 @@
+"""Helpers for tests that run real services: free ports, an in-test router, service processes."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import zenoh
+
+from services.session import SessionConfig, open_session
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint(port: int, host: str = "127.0.0.1") -> str:
+    return f"tcp/{host}:{port}"
+
+
+@contextlib.contextmanager
+def router(port: int):
+    """A router session on 127.0.0.1:port (multicast off), closed on exit."""
+    session = open_session(SessionConfig(mode="router", connect=(), listen=(endpoint(port),)))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+@contextlib.contextmanager
+def client(port: int):
+    session = open_session(SessionConfig(connect=(endpoint(port),)))
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def service_env(port: int) -> dict[str, str]:
+    return {**os.environ, "SARL_ZENOH_CONNECT": endpoint(port), "PYTHONUNBUFFERED": "1"}
+
+
+def spawn(args: list[str], port: int, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "sarl.cli", *args],
+        env=service_env(port),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        **kwargs,
+    )
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.0) -> tuple[int, str]:
+    """Signal, wait, return (rc, output). Kills the group if it does not exit in time (and says so)."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, sig)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        raise AssertionError(f"process did not exit within {timeout} s after signal {sig}:\n{out}") from None
+    return proc.returncode, out
+
+
+class Tokens:
+    """Watches sarl/alive/** on a session; `wait(key)` blocks until the token is there."""
+
+    def __init__(self, session: zenoh.Session):
+        self.alive: set[str] = set()
+        self.cond = threading.Condition()
+        self.sub = session.liveliness().declare_subscriber("sarl/alive/**", self._on, history=True)
+
+    def _on(self, sample) -> None:
+        with self.cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(str(sample.key_expr))
+            else:
+                self.alive.discard(str(sample.key_expr))
+            self.cond.notify_all()
+
+    def wait(self, key: str, present: bool = True, timeout: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            while (key in self.alive) != present:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.cond.wait(left)
+        return True
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+class Collector:
+    """Decodes every message on a key into a list; `wait(n)` blocks until n arrived."""
+
+    def __init__(self, session: zenoh.Session, key: str, model):
+        from schemas.codec import decode
+
+        self.items: list = []
+        self.cond = threading.Condition()
+        self._decode = lambda data: decode(model, data)
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        item = self._decode(sample.payload.to_bytes())
+        with self.cond:
+            self.items.append(item)
+            self.cond.notify_all()
+
+    def wait(self, n: int, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            while len(self.items) < n:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.cond.wait(left)
+        return True
+
+    def close(self) -> None:
+        self.sub.undeclare()

@@ -1,0 +1,196 @@
+"""Each service as a real process on a real zenoh router (127.0.0.1, free port, multicast off)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from schemas import keys
+from schemas.codec import encode
+from schemas.messages import Action, ResetRequest, StepResult, TaskRequest, TaskSpec, Twist, Vector3
+from services.learner.demonstrations import load_demonstrations
+from services.runtime import QueryError, query
+from tests.system import Collector, Tokens, client, free_port, router, service_env, spawn, stop
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture
+def net():
+    port = free_port()
+    with router(port), client(port) as session:
+        tokens = Tokens(session)
+        yield port, session, tokens
+        tokens.close()
+
+
+def test_environment_lockstep_serves_and_survives_bad_input(net):
+    port, session, tokens = net
+    env = spawn(["environment", "--robot", "tb3"], port)
+    try:
+        assert tokens.wait(keys.alive("environment", "tb3")), "environment never became ready"
+        states = Collector(session, keys.env_state("tb3"), StepResult)
+        first = query(session, keys.env_reset("tb3"), ResetRequest(robot="tb3", episode=4, seed=1), StepResult)
+        assert first.episode == 4 and first.step == 0 and 1.4 < first.observation.d < 3.1
+
+        # garbage everywhere: dropped and counted, errors returned for queries, the service keeps serving
+        session.put(keys.env_action("tb3"), b"\x93\xff garbage")
+        session.put(keys.env_action("tb3"), encode(Action(robot="tb3", episode=99, step=0, linear=1.0)))  # stale
+        with pytest.raises(QueryError, match="malformed ResetRequest"):
+            replies = session.get(keys.env_reset("tb3"), payload=b"not msgpack", timeout=5)
+            for r in replies:
+                raise QueryError(r.err.payload.to_bytes().decode() if r.err else "unexpected ok")
+        session.put(keys.env_action("tb3"), encode(Action(robot="tb3", episode=4, step=0, linear=0.5, angular=0.2)))
+        assert states.wait(2)  # the reset's and the real step's
+        step = states.items[-1]
+        assert step.step == 1 and step.applied_linear == 0.5 and step.episode == 4
+        again = query(session, keys.env_reset("tb3"), ResetRequest(robot="tb3", episode=5, seed=1), StepResult)
+        assert again.observation == first.observation  # same seed, same start: deterministic over the wire
+        rc, out = stop(env, signal.SIGTERM)
+        assert rc == 0, out
+        assert "dropped messages" in out and "env/action" in out and "stale action" in out
+    finally:
+        if env.poll() is None:
+            stop(env, signal.SIGKILL)
+
+
+def test_sigint_exits_cleanly(net):
+    port, _session, tokens = net
+    learner = spawn(["learner"], port)
+    assert tokens.wait(keys.alive("learner", "0"))
+    rc, out = stop(learner, signal.SIGINT)
+    assert rc == 0, out
+    assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=5)
+
+
+def test_realtime_mode_latest_command_wins_and_stops_when_stale(net):
+    port, session, tokens = net
+    env = spawn(["environment", "--robot", "tb4", "--mode", "realtime"], port)
+    try:
+        assert tokens.wait(keys.alive("environment", "tb4"))
+        states = Collector(session, keys.env_state("tb4"), StepResult)
+        pub = session.declare_publisher(keys.env_cmd_vel("tb4"), express=True)
+        assert states.wait(3)
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:  # 10 Hz commands for 1 s: forward at 0.5 m/s
+            pub.put(encode(Twist(linear=Vector3(x=0.5))))
+            time.sleep(0.1)
+        moving = states.items[-1]
+        assert moving.applied_linear == pytest.approx(0.5)
+        n = len(states.items)
+        assert states.wait(n + 12, timeout=5)  # 1.2 s later, no command for 1.2 s
+        late = states.items[-1]
+        assert late.applied_linear == 0.0 and late.applied_angular == 0.0  # stale: zero velocity
+        assert late.distance_driven > 0.3  # it did drive
+        rate = (len(states.items) - n) / 1.2
+        assert 6 < rate < 14  # a 10 Hz clock
+        pub.undeclare()
+    finally:
+        rc, out = stop(env)
+        assert rc == 0, out
+
+
+def test_world_control_applies_the_task_to_the_environment(net):
+    port, session, tokens = net
+    env = spawn(["environment", "--robot", "tb5"], port)
+    world = spawn(["world_control"], port)
+    try:
+        assert tokens.wait(keys.alive("environment", "tb5")) and tokens.wait(keys.alive("world_control", "0"))
+        spec = query(session, keys.WORLD_TASK, TaskRequest(index=3, robot="tb5"), TaskSpec, timeout=10)
+        assert (spec.index, spec.mu1, spec.mu2) == (3, 10.0, 0.1)
+        first = query(session, keys.env_reset("tb5"), ResetRequest(robot="tb5", episode=0, seed=0), StepResult)
+        assert first.task_index == 3  # the environment now runs task 3
+        with pytest.raises(QueryError, match="task index must be in"):
+            query(session, keys.WORLD_TASK, TaskRequest(index=5000, robot="tb5"), TaskSpec, timeout=10)
+        with pytest.raises(QueryError, match="no service answered"):
+            query(session, keys.WORLD_TASK, TaskRequest(index=2, robot="nobody"), TaskSpec, timeout=10)
+    finally:
+        for p in (world, env):
+            rc, out = stop(p)
+            assert rc == 0, out
+
+
+def test_teleop_refuses_a_non_terminal_without_a_script():
+    out = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "teleop"],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2 and "not a terminal" in out.stderr
+
+
+def test_scripted_teleop_drives_the_robot_and_records_demonstrations(net, tmp_path):
+    port, session, tokens = net
+    env = spawn(["environment", "--robot", "tb6", "--mode", "realtime"], port)
+    try:
+        assert tokens.wait(keys.alive("environment", "tb6"))
+        states = Collector(session, keys.env_state("tb6"), StepResult)
+        twists = Collector(session, keys.env_cmd_vel("tb6"), Twist)
+        assert states.wait(2)
+        record = tmp_path / "demos.msgpack"
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "sarl.cli",
+                "teleop",
+                "--robot",
+                "tb6",
+                "--keys",
+                "iiiiijjjiiik",
+                "--record",
+                str(record),
+            ],
+            env=service_env(port),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            stdin=subprocess.DEVNULL,
+        )
+        assert out.returncode == 0, out.stderr
+        assert twists.wait(13)
+        sent = twists.items
+        assert sent[0].linear.x == 0.5 and sent[5].angular.z == 1.0 and sent[-1] == Twist()  # zero at the end
+        for s in sent:
+            assert s.linear.y == s.linear.z == s.angular.x == s.angular.y == 0.0
+        assert any(r.applied_linear == 0.5 for r in states.items)  # the robot followed the keys
+        demos = load_demonstrations(record)
+        assert len(demos) == 1 and set(demos[0].action_indices.tolist()) <= {0, 1}
+        assert 0 in demos[0].action_indices and 1 in demos[0].action_indices
+    finally:
+        rc, out = stop(env)
+        assert rc == 0, out
+
+
+def test_teleop_gives_up_cleanly_without_a_router():
+    port = free_port()
+    out = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i", "--connect", f"tcp/127.0.0.1:{port}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+        env={**service_env(port), "SARL_ZENOH_CONNECT": ""},
+    )
+    assert out.returncode != 0 and "cannot open a zenoh client session" in out.stderr
+
+
+def test_reply_key_selector_for_unknown_policy_task(net):
+    port, session, tokens = net
+    learner = spawn(["learner", "--algorithm", "reinforce"], port)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        replies = list(session.get("sarl/learner/policy/*/2", timeout=5))
+        assert len(replies) == 1 and replies[0].ok is not None
+        assert "reinforce" in str(replies[0].ok.key_expr)
+        bad = list(session.get("sarl/learner/policy/x/notanumber", timeout=5))
+        assert bad and bad[0].err is not None
+    finally:
+        rc, out = stop(learner)
+        assert rc == 0, out

@@ -1,0 +1,214 @@
+"""The whole system under the supervisor: cold start gated on liveliness, a training run end to end,
+a runtime learner swap, crash restarts with backoff, and a clean stop that leaves no process behind."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from deploy.supervisor import RestartPolicy, Supervisor
+from schemas import keys
+from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, Trajectory
+from services.runtime import query
+from tests.system import Collector, client, endpoint, free_port, service_env
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _supervisor(port, **kwargs) -> Supervisor:
+    return Supervisor(listen=(endpoint(port),), out=kwargs.pop("out", io.StringIO()), **kwargs)
+
+
+def _run_in_background(sup: Supervisor, until=None) -> threading.Thread:
+    t = threading.Thread(target=sup.run, kwargs={"until": until}, daemon=True)
+    t.start()
+    return t
+
+
+def test_training_run_end_to_end_and_clean_stop():
+    port = free_port()
+    log = io.StringIO()
+    sup = _supervisor(port, out=log, robots=("tb0", "tb1"), extra_args={"agent": ["--episodes", "2"]})
+    pids = []
+    try:
+        cold = sup.start()
+        assert cold < 30
+        text = log.getvalue()
+        # dependency order, each wave gated on tokens: world_control after environment, agent last
+        assert text.index("started world_control") > text.index("started environment/tb0")
+        assert text.index("started agent/tb0") > text.index("started world_control")
+        pids = [c.proc.pid for c in sup.children]
+        with client(port) as session:
+            metrics = Collector(session, keys.AGENT_METRICS_ALL, EpisodeMetrics)
+            trajectories = Collector(session, keys.AGENT_TRAJECTORY_ALL, Trajectory)
+            runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
+            runner.join(timeout=180)
+            assert sup.finished("agent"), log.getvalue()[-3000:]
+            # both robots ran the five paper tasks twice each; the collectors may have joined late
+            status = None
+            for _ in range(50):
+                status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+                if status.trajectories_consumed == 20:
+                    break
+                time.sleep(0.1)
+    finally:
+        sup.stop()
+    assert status is not None and status.trajectories_consumed == 20, status
+    assert status.consumed_per_robot == {"tb0": 10, "tb1": 10} and "lost 0" in status.message
+    assert set(status.tasks_seen) == {1, 2, 3, 4, 5}
+    assert {m.robot for m in metrics.items} <= {"tb0", "tb1"}
+    for robot in ("tb0", "tb1"):  # the collectors joined after start-up, but nothing arrives twice
+        seqs = [t.seq for t in trajectories.items if t.robot == robot]
+        assert seqs == sorted(set(seqs)) and (not seqs or seqs[-1] == 9)
+    assert all(not _alive(pid) for pid in pids)
+    out = log.getvalue()
+    for name in ("environment/tb0", "learner", "agent/tb1", "world_control"):
+        assert f"[{name:<13}]" in out  # every line prefixed with its service
+
+
+def test_runtime_swap_keeps_the_run_going_and_loses_nothing():
+    port = free_port()
+    sup = _supervisor(
+        port,
+        extra_args={"agent": ["--episodes", "12", "--user-episodes", "2"], "learner": ["--algorithm", "reinforce"]},
+    )
+    try:
+        sup.start()
+        with client(port) as session:
+            trajectories = Collector(session, keys.agent_trajectory("tb0"), Trajectory)
+            runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
+            assert trajectories.wait(15, timeout=60)
+            swap = subprocess.run(
+                [sys.executable, "-m", "sarl.cli", "learner", "swap", "pg-ella", "--connect", endpoint(port)],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                env=service_env(port),
+            )
+            assert swap.returncode == 0, swap.stderr
+            reply = LearnerStatus.model_validate_json(swap.stdout)
+            assert reply.active == "pg-ella" and any("reinforce" in c for c in reply.carried_over)
+            swapped_at = len(trajectories.items)
+            runner.join(timeout=180)
+            assert sup.finished("agent")
+            status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+    finally:
+        sup.stop()
+    sent = trajectories.items
+    assert len(sent) == 60 and [t.seq for t in sent] == list(range(60))  # the run went on to the end
+    assert status.trajectories_consumed == 60 and "duplicates dropped 0, lost 0" in status.message
+    learned_after = [t.policy_algorithm for t in sent[swapped_at + 3 :] if t.policy_source == "learned"]
+    assert learned_after and set(learned_after) == {"pg-ella"}  # later policies come from the new algorithm
+    assert "reinforce" in {t.policy_algorithm for t in sent[:swapped_at]}
+
+
+def test_crashed_service_is_restarted_with_backoff_then_given_up():
+    port = free_port()
+    log = io.StringIO()
+    sup = _supervisor(
+        port,
+        out=log,
+        skip=("agent",),
+        policy_factory=lambda: RestartPolicy(initial=0.2, maximum=0.4, max_restarts=2, window=60),
+    )
+    try:
+        sup.start()
+        learner = next(c for c in sup.children if c.service == "learner")
+        runner = _run_in_background(sup)
+        for _ in range(2):
+            old = learner.proc.pid
+            os.kill(old, signal.SIGKILL)
+            deadline = time.monotonic() + 30
+            while (
+                learner.proc.pid == old or not sup.wait_alive({keys.alive("learner", "0")}, 0.1)
+            ) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert learner.proc.pid != old, log.getvalue()
+            assert sup.wait_alive({keys.alive("learner", "0")}, 20)
+        assert learner.restarts == 2
+        os.kill(learner.proc.pid, signal.SIGKILL)  # third crash in the window: give up loudly
+        runner.join(timeout=60)
+        assert not runner.is_alive()
+    finally:
+        sup.stop()
+    text = log.getvalue()
+    assert "restarting in 0.2 s" in text and "restarting in 0.4 s" in text
+    assert "crashed too often" in text and sup.failure
+    assert all(c.proc.poll() is not None for c in sup.children)
+
+
+def test_hung_service_is_detected_by_its_lease_and_restarted():
+    port = free_port()
+    log = io.StringIO()
+    sup = _supervisor(port, out=log, skip=("agent", "world_control"), hung_after=1.0, startup_grace=1.0)
+    try:
+        sup.start()
+        learner = next(c for c in sup.children if c.service == "learner")
+        hung = learner.proc.pid
+        runner = _run_in_background(sup)
+        os.kill(hung, signal.SIGSTOP)  # alive but silent: only the 1.5 s lease can tell
+        deadline = time.monotonic() + 30
+        while learner.proc.pid == hung and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert learner.proc.pid != hung, log.getvalue()
+        assert sup.wait_alive({keys.alive("learner", "0")}, 20)
+        assert not _alive(hung)  # killed and reaped
+        sup.stop_event.set()
+        runner.join(timeout=30)
+    finally:
+        sup.stop()
+    assert "lost its liveliness token" in log.getvalue()
+
+
+def test_sarl_up_stops_everything_on_sigterm():
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sarl.cli", "up", "--listen", endpoint(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def read():
+        for line in proc.stdout:
+            lines.append(line)
+            if "all services ready" in line:
+                ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        assert ready.wait(60), "".join(lines)
+        pids = [int(ln.split("pid ")[1].rstrip(")\n")) for ln in lines if "(pid " in ln]
+        assert len(pids) == 4
+        proc.send_signal(signal.SIGTERM)
+        try:
+            assert proc.wait(timeout=30) == 0
+        except subprocess.TimeoutExpired:
+            raise AssertionError("sarl up did not stop:\n" + "".join(lines)) from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 5
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in pids), "a service outlived the supervisor"
+    text = "".join(lines)
+    assert text.index("[agent        ] ") < text.rindex("[environment  ]")  # reverse order on the way down
