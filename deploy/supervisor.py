@@ -89,6 +89,7 @@ class Supervisor:
         grace: float = 5.0,
         hung_after: float = 5.0,
         startup_grace: float = 10.0,
+        remote_timeout: float = 120.0,
         policy_factory: Callable[[], RestartPolicy] = RestartPolicy,
     ):
         self.topology = topology or load_topology()
@@ -96,7 +97,7 @@ class Supervisor:
         self.listen = listen or self.topology.router_listen
         self.extra_args = extra_args or {}
         self.ready_timeout, self.grace = ready_timeout, grace
-        self.hung_after, self.startup_grace = hung_after, startup_grace
+        self.hung_after, self.startup_grace, self.remote_timeout = hung_after, startup_grace, remote_timeout
         self.out = out or sys.stdout
         self._out_lock = threading.RLock()
         self.alive: set[str] = set()
@@ -191,14 +192,27 @@ class Supervisor:
         remote = {s for s in self.skip if self.topology.services.get(s) and self.topology.services[s].remote_ok}
         pending = list(self.children)
         while pending:
-            ready_services = {c.service for c in self.children if c not in pending} | remote
+            seen_remote = {r for r in remote if keys.alive(r, "0") in self.alive}
+            ready_services = {c.service for c in self.children if c not in pending} | seen_remote
+            skipped = self.skip - remote
             wave = [
                 c
                 for c in pending
-                if all(d in ready_services or d in self.skip for d in self.topology.services[c.service].depends_on)
+                if all(d in ready_services or d in skipped for d in self.topology.services[c.service].depends_on)
             ]
             if not wave:
-                raise SupervisorError("no service can start: check depends_on in the topology")
+                awaited = {d for c in pending for d in self.topology.services[c.service].depends_on} & remote
+                awaited -= seen_remote
+                if not awaited:
+                    raise SupervisorError("no service can start: check depends_on in the topology")
+                # a service on another host is not supervised here, only awaited through its token
+                self.say("supervisor", f"waiting for remote {', '.join(sorted(awaited))}")
+                tokens = {keys.alive(name, "0") for name in awaited}
+                if not self.wait_alive(tokens, self.remote_timeout):
+                    raise SupervisorError(
+                        f"remote service not seen within {self.remote_timeout:.0f} s: {', '.join(sorted(tokens))}"
+                    )
+                continue
             for child in wave:
                 self._spawn(child)
             if not self.wait_alive({self.token(c) for c in wave}, self.ready_timeout):

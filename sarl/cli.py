@@ -27,6 +27,18 @@ def _cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    if args.scripted:
+        return _cmd_demo_scripted(args)
+    from pathlib import Path
+
+    from sarl.demo import run_demo
+
+    listen = tuple(args.listen.split(",")) if args.listen else None
+    run_demo(Path(args.runs), args.episodes, args.second_round, listen)
+    return 0
+
+
 def _cmd_demo_scripted(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
@@ -82,6 +94,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from sarl.bench import env
 
         print(env.report(env.run(args.steps, args.rounds), args.steps, args.rounds))
+        return 0
+    if args.what == "transport":
+        from sarl.bench import transport
+
+        print(transport.run(args.steps, min(args.rounds, 3)))
         return 0
     if args.what == "learn":
         from sarl.bench import learn
@@ -154,9 +171,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", nargs="?", help="only this message")
     p.set_defaults(func=_cmd_schema)
 
-    p = sub.add_parser("demo", help="the main job (for now: one scripted episode per paper task)")
-    p.add_argument("--seed", type=int, default=7, help="seed of the start/target draw")
-    p.set_defaults(func=_cmd_demo_scripted)
+    p = sub.add_parser("demo", help="the main job: a lifelong PG-ELLA run of the whole system, results in runs/")
+    p.add_argument("--episodes", type=int, default=40, help="episodes per task in the first round")
+    p.add_argument("--second-round", type=int, default=20, help="episodes per task in the second round")
+    p.add_argument("--runs", default="runs", help="results directory")
+    p.add_argument("--listen", help="router endpoints (default tcp/127.0.0.1:7447)")
+    p.add_argument("--scripted", action="store_true", help="instead: one scripted episode per paper task")
+    p.add_argument("--seed", type=int, default=7, help="--scripted: seed of the start/target draw")
+    p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("tasks", help="print the task catalog with each task's measured motion signature")
     p.add_argument("--count", type=int, default=8, help="tasks to list (1-5 are the paper's)")
@@ -187,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_learner_control)
 
     p = sub.add_parser("bench", help="benchmarks (not tests)")
-    p.add_argument("what", choices=["env", "learn"], help="which benchmark")
+    p.add_argument("what", choices=["env", "learn", "transport"], help="which benchmark")
     p.add_argument("--steps", type=int, default=2000, help="control steps per measurement")
     p.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
     p.add_argument("--cap", type=int, default=2000, help="learn: Q-learning episode cap")

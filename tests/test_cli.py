@@ -25,7 +25,7 @@ def test_schema_prints_every_message_and_the_key_space():
 
 
 def test_scripted_demo_reports_each_paper_task():
-    out = _sarl("demo")
+    out = _sarl("demo", "--scripted")
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("│")]
     assert len(lines) == 5

@@ -58,6 +58,7 @@ class AgentService:
         self._lock = threading.Lock()
         self.seq = 0
         self.episode = 0
+        self.steps_done = 0
         self._action_pub = rt.publisher(keys.env_action(robot), express=True)
         self._traj_pub = rt.publisher(keys.agent_trajectory(robot), congestion_control=zenoh.CongestionControl.BLOCK)
         self._metrics_pub = rt.publisher(keys.agent_metrics(robot), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -150,6 +151,7 @@ class AgentService:
         self._metrics_pub.put(encode(builder.metrics(self.robot, self.episode, task, algorithm, source, version)))
         self.seq += 1
         self.episode += 1
+        self.steps_done += traj.horizon
         return True
 
     def _wait_result(self, step: int) -> StepResult | None:

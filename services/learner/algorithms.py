@@ -20,7 +20,7 @@ from services.learner.features import FEATURES_NAME
 from services.learner.pg_ella import TaskModel
 from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner
 from services.learner.q_learning import DemonstrationPolicy, QConfig, QLearning
-from services.learner.reinforce import GaussianPolicy, Reinforce, ReinforceConfig
+from services.learner.reinforce import CloningStats, GaussianPolicy, Reinforce, ReinforceConfig
 
 ALGORITHMS = ("q-learning", "reinforce", "pg-ella")
 
@@ -115,6 +115,18 @@ def _pg_params(name: str, task: int, version: int, policy: GaussianPolicy) -> Po
     )
 
 
+def _pack_cloning(stats: dict[int, CloningStats]) -> dict:
+    return {
+        **ps.pack_task_arrays("user_gram", {t: v.gram for t, v in stats.items()}),
+        **ps.pack_task_arrays("user_cross", {t: v.cross for t, v in stats.items()}),
+    }
+
+
+def _unpack_cloning(arrays: dict) -> dict[int, CloningStats]:
+    grams, crosses = ps.unpack_task_arrays("user_gram", arrays), ps.unpack_task_arrays("user_cross", arrays)
+    return {t: CloningStats(grams[t], crosses[t]) for t in grams}
+
+
 def _reinforce_config(meta: dict) -> ReinforceConfig:
     return ReinforceConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta.items()})
 
@@ -146,7 +158,7 @@ class ReinforceAlgorithm:
             **ps.pack_task_arrays("theta", {t: p.theta for t, p in c.policies.items()}),
             **ps.pack_task_arrays("sigma", {t: p.sigma for t, p in c.policies.items()}),
             **ps.pack_episode_lists("batch", c.batches),
-            **ps.pack_episode_lists("user", {t: list(zip(*sa, strict=True)) for t, sa in c.user_data.items()}),
+            **_pack_cloning(c.user_data),
         }
         meta = {"config": _config_meta(c.config), "updates": {str(t): n for t, n in c.updates.items()}}
         return ps.save(path, self.name, meta, arrays)
@@ -158,10 +170,7 @@ class ReinforceAlgorithm:
         thetas, sigmas = ps.unpack_task_arrays("theta", arrays), ps.unpack_task_arrays("sigma", arrays)
         algo.core.policies = {t: GaussianPolicy(thetas[t], sigmas[t]) for t in thetas}
         algo.core.batches = ps.unpack_episode_lists("batch", arrays, 3)
-        algo.core.user_data = {
-            t: ([s for s, _ in items], [a for _, a in items])
-            for t, items in ps.unpack_episode_lists("user", arrays, 2).items()
-        }
+        algo.core.user_data = _unpack_cloning(arrays)
         algo.core.updates = {int(t): n for t, n in meta["updates"].items()}
         return algo
 
@@ -202,7 +211,7 @@ class PGELLAAlgorithm:
             **ps.pack_task_arrays("alpha", c.alpha),
             **ps.pack_task_arrays("sigma", c.sigma),
             **ps.pack_episode_lists("session", c.sessions),
-            **ps.pack_episode_lists("user", {t: list(zip(*sa, strict=True)) for t, sa in c.user_data.items()}),
+            **_pack_cloning(c.user_data),
         }
         config = dataclasses.asdict(c.config)
         meta = {"config": json_safe(config), "warm_started": sorted(c.warm_started), "model_order": list(m.tasks)}
@@ -223,10 +232,7 @@ class PGELLAAlgorithm:
         m.tasks = {t: TaskModel(alphas[t], hessians[t], codes[t]) for t in meta["model_order"]}
         c.alpha, c.sigma = ps.unpack_task_arrays("alpha", arrays), ps.unpack_task_arrays("sigma", arrays)
         c.sessions = ps.unpack_episode_lists("session", arrays, 3)
-        c.user_data = {
-            t: ([s for s, _ in items], [a for _, a in items])
-            for t, items in ps.unpack_episode_lists("user", arrays, 2).items()
-        }
+        c.user_data = _unpack_cloning(arrays)
         c.warm_started = set(meta["warm_started"])
         return algo
 

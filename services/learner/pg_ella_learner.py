@@ -20,7 +20,7 @@ import numpy as np
 
 from services.learner.features import N_ACTIONS, N_FEATURES, phi
 from services.learner.pg_ella import PGELLA, gaussian_hessian
-from services.learner.reinforce import GaussianPolicy, ReinforceConfig, discounted_return, fit_to_demonstrations
+from services.learner.reinforce import CloningStats, GaussianPolicy, ReinforceConfig, discounted_return
 from services.learner.reinforce import update as reinforce_step
 
 D = N_ACTIONS * N_FEATURES
@@ -54,7 +54,7 @@ class PGELLALearner:
         self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
         self.sigma: dict[int, np.ndarray] = {}
         self.sessions: dict[int, list] = {}
-        self.user_data: dict[int, tuple[list, list]] = {}
+        self.user_data: dict[int, CloningStats] = {}
         self.warm_started: set[int] = set()
 
     # --------------------------------------------------------------------------------- policies
@@ -85,10 +85,9 @@ class PGELLALearner:
     ) -> bool:
         """Take one episode; returns True when the acting policy of `task` changed."""
         if from_user:
-            s, a = self.user_data.setdefault(task, ([], []))
-            s.append(states[: len(rewards)])
-            a.append(actions)
-            self.alpha[task] = to_vec(fit_to_demonstrations(np.concatenate(s), np.concatenate(a)))
+            stats = self.user_data.setdefault(task, CloningStats())
+            stats.add(states[: len(rewards)], actions)
+            self.alpha[task] = to_vec(stats.theta())
             self.warm_started.add(task)  # the user policy is its start
             return True
         session = self.sessions.setdefault(task, [])

@@ -130,6 +130,24 @@ def update(policy: GaussianPolicy, batch, config: ReinforceConfig) -> GaussianPo
     return GaussianPolicy(policy.theta + step, sigma)
 
 
+@dataclass
+class CloningStats:
+    """Running least-squares statistics ΦᵀΦ (n, n) and ΦᵀA (n, 2) of a user's (state, action) pairs, so
+    cloning costs the same however many user episodes came before."""
+
+    gram: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_FEATURES)))
+    cross: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_ACTIONS)))
+
+    def add(self, states: np.ndarray, actions: np.ndarray) -> None:
+        features = phi(states)
+        self.gram = self.gram + features.T @ features
+        self.cross = self.cross + features.T @ actions
+
+    def theta(self, ridge: float = 1e-6) -> np.ndarray:
+        """θ (2, n) = argmin Σ ||a - θ φ(s)||² + ridge ||θ||²."""
+        return np.linalg.solve(self.gram + ridge * np.eye(N_FEATURES), self.cross).T
+
+
 def fit_to_demonstrations(states: np.ndarray, actions: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
     """θ by least squares of actions (N, 2) on φ(states) (N, 2): behaviour cloning of the user policy."""
     features = phi(states)
@@ -150,7 +168,7 @@ class Reinforce:
         self.config = config or ReinforceConfig()
         self.policies: dict[int, GaussianPolicy] = {}
         self.batches: dict[int, list] = {}
-        self.user_data: dict[int, tuple[list, list]] = {}
+        self.user_data: dict[int, CloningStats] = {}
         self.updates: dict[int, int] = {}
 
     def policy(self, task: int) -> GaussianPolicy:
@@ -165,11 +183,9 @@ class Reinforce:
     ) -> bool:
         """Take one episode; returns True when the task's policy changed."""
         if from_user:
-            s, a = self.user_data.setdefault(task, ([], []))
-            s.append(states[: len(rewards)])
-            a.append(actions)
-            theta = fit_to_demonstrations(np.concatenate(s), np.concatenate(a))
-            self.policies[task] = GaussianPolicy(theta, self.policy(task).sigma.copy())
+            stats = self.user_data.setdefault(task, CloningStats())
+            stats.add(states[: len(rewards)], actions)
+            self.policies[task] = GaussianPolicy(stats.theta(), self.policy(task).sigma.copy())
             return True
         batch = self.batches.setdefault(task, [])
         batch.append((states, actions, rewards))

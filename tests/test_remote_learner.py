@@ -1,0 +1,139 @@
+"""The learner on another host: its own network namespace joined to the robot host by a veth pair.
+
+The robot host (this namespace) runs `sarl up --no-learner` with the router also listening on the veth
+address; the learner runs under `ip netns exec`, connects to that address with deploy/remote-learner.json5,
+and a short training run completes through it. Where namespaces are unavailable the test falls back to a
+second loopback address (127.0.0.2) and says so.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import pytest
+
+from deploy.supervisor import Supervisor
+from schemas import keys
+from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
+from services.runtime import query
+from tests.system import Collector, client, endpoint, free_port, service_env, stop
+
+pytestmark = pytest.mark.timeout(240)
+REMOTE_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "remote-learner.json5"
+
+
+def _sh(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(args, capture_output=True, text=True, timeout=30)
+
+
+class Host:
+    """A second host: a network namespace with a veth link to this one (or a loopback fallback)."""
+
+    def __init__(self):
+        tag = f"{os.getpid() % 10000}"
+        self.ns, self.veth_a, self.veth_b = f"sarl-lrn-{tag}", f"sla{tag}", f"slb{tag}"
+        octet = os.getpid() % 200 + 20
+        self.robot_ip, self.learner_ip = f"10.213.{octet}.1", f"10.213.{octet}.2"
+        self.netns = False
+
+    def __enter__(self) -> Host:
+        if shutil.which("ip") and os.geteuid() == 0:
+            steps = [
+                ("ip", "netns", "add", self.ns),
+                ("ip", "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b),
+                ("ip", "link", "set", self.veth_b, "netns", self.ns),
+                ("ip", "addr", "add", f"{self.robot_ip}/30", "dev", self.veth_a),
+                ("ip", "link", "set", self.veth_a, "up"),
+                ("ip", "-n", self.ns, "addr", "add", f"{self.learner_ip}/30", "dev", self.veth_b),
+                ("ip", "-n", self.ns, "link", "set", self.veth_b, "up"),
+                ("ip", "-n", self.ns, "link", "set", "lo", "up"),
+            ]
+            for step in steps:
+                if _sh(*step).returncode != 0:
+                    self.__exit__()
+                    break
+            else:
+                self.netns = True
+        if not self.netns:
+            warnings.warn(
+                "network namespaces unavailable: the learner runs on a second loopback address, 127.0.0.2", stacklevel=2
+            )
+            print("netns unavailable: falling back to a second loopback address (127.0.0.2)")
+            self.robot_ip = "127.0.0.2"
+        return self
+
+    def command(self, argv: list[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.ns, *argv] if self.netns else argv
+
+    def __exit__(self, *exc) -> None:
+        _sh("ip", "link", "del", self.veth_a)
+        _sh("ip", "netns", "del", self.ns)
+
+
+def test_training_run_through_a_learner_on_another_host():
+    port = free_port()
+    log = io.StringIO()
+    with Host() as host:
+        sup = Supervisor(
+            listen=(endpoint(port), endpoint(port, host.robot_ip)),
+            skip=("learner",),
+            out=log,
+            extra_args={"agent": ["--episodes", "3", "--user-episodes", "1"]},
+            remote_timeout=60,
+        )
+        starter = threading.Thread(target=sup.start, daemon=True)
+        starter.start()  # blocks in "waiting for remote learner" until the remote learner's token appears
+        learner_env = {**service_env(port), "SARL_ZENOH_CONFIG": str(REMOTE_CONFIG)}
+        learner_env.pop("SARL_ZENOH_CONNECT")
+        learner = subprocess.Popen(
+            host.command(
+                [
+                    sys.executable,
+                    "-m",
+                    "sarl.cli",
+                    "learner",
+                    "--algorithm",
+                    "reinforce",
+                    "--connect",
+                    endpoint(port, host.robot_ip),
+                ]
+            ),
+            env=learner_env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            starter.join(timeout=90)
+            assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
+            with client(port) as session:
+                trajectories = Collector(session, keys.agent_trajectory("tb0"), Trajectory)
+                runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+                runner.start()
+                runner.join(timeout=120)
+                assert sup.finished("agent"), log.getvalue()[-2000:]
+                status = None
+                for _ in range(50):
+                    status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+                    if status.trajectories_consumed >= 15:
+                        break
+                    time.sleep(0.1)
+        finally:
+            sup.stop()
+            rc, out = stop(learner)
+    assert status is not None and status.trajectories_consumed == 15, status
+    assert status.active == "reinforce" and "lost 0" in status.message
+    # the policies the agent ran came back from the remote learner
+    assert any(t.policy_algorithm == "reinforce" and t.policy_version >= 0 for t in trajectories.items)
+    assert rc == 0, out
+    if host.netns:
+        assert host.robot_ip.startswith("10.213.")
