@@ -42,17 +42,22 @@ def _free_port() -> int:
 
 
 def _user_curriculum(episodes: int) -> Curriculum:
-    return Curriculum(stages=(Stage(tasks=(1,), episodes_per_task=episodes, policy="user"),), seed=3,
-                      default_algorithm="reinforce")
+    return Curriculum(
+        stages=(Stage(tasks=(1,), episodes_per_task=episodes, policy="user"),), seed=3, default_algorithm="reinforce"
+    )
 
 
 def loop_rates(steps: int, rounds: int) -> dict[str, list[float]]:
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
-    env = subprocess.Popen([sys.executable, "-m", "sarl.cli", "environment", "--robot", "bench"],
-                           env={**os.environ, "SARL_ZENOH_CONNECT": ep}, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL, start_new_session=True)
+    env = subprocess.Popen(
+        [sys.executable, "-m", "sarl.cli", "environment", "--robot", "bench"],
+        env={**os.environ, "SARL_ZENOH_CONNECT": ep},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     core = RescueEnvCore(task=paper_task(1))
     try:
         with ServiceRuntime("bench-agent", "0", SessionConfig(connect=(ep,)), handle_signals=False) as rt:
@@ -90,11 +95,16 @@ def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3
     port = _free_port()
     curriculum = Path(os.environ.get("TMPDIR", "/tmp")) / f"sarl-bench-{os.getpid()}-{port}.json"
     curriculum.write_text(_user_curriculum(10**6).model_dump_json())
-    sup = Supervisor(robots=robots, listen=(f"tcp/127.0.0.1:{port}",), out=io.StringIO(),
-                     extra_args={"agent": ["--curriculum", str(curriculum)], "learner": ["--algorithm", "reinforce"]})
+    sup = Supervisor(
+        robots=robots,
+        listen=(f"tcp/127.0.0.1:{port}",),
+        out=io.StringIO(),
+        extra_args={"agent": ["--curriculum", str(curriculum)], "learner": ["--algorithm", "reinforce"]},
+    )
     try:
         sup.start()
         with open_session(SessionConfig(connect=(f"tcp/127.0.0.1:{port}",))) as session:
+
             def consumed() -> int:
                 cmd = LearnerCommand(command="status")
                 return query(session, keys.LEARNER_CONTROL, cmd, LearnerStatus).trajectories_consumed
@@ -111,8 +121,11 @@ def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3
 def cold_starts(n: int) -> list[float]:
     out = []
     for _ in range(n):
-        sup = Supervisor(listen=(f"tcp/127.0.0.1:{_free_port()}",), out=io.StringIO(),
-                         extra_args={"agent": ["--episodes", "1", "--wait"]})
+        sup = Supervisor(
+            listen=(f"tcp/127.0.0.1:{_free_port()}",),
+            out=io.StringIO(),
+            extra_args={"agent": ["--episodes", "1", "--wait"]},
+        )
         try:
             out.append(sup.start())
         finally:
@@ -126,14 +139,17 @@ def run(steps: int = 2000, rounds: int = 3, window: float = 10.0) -> str:
     one = [trajectories_per_s(("tb0",), window) for _ in range(2)]
     two = [trajectories_per_s(("tb0", "tb1"), window) for _ in range(2)]
     cold = cold_starts(3)
-    return "\n".join([
-        f"sarl bench transport ({steps} control steps x {rounds} interleaved rounds; medians)",
-        f"  agent-environment loop in-process     {median(loops['in_process']):7.0f} control steps/s",
-        f"  agent-environment loop over zenoh     {median(loops['zenoh']):7.0f} control steps/s"
-        f"   ({median(ratios):.3f} of in-process; target >= 0.85)",
-        f"  trajectories/s into one learner, 1 pair   {median(one):6.1f}",
-        f"  trajectories/s into one learner, 2 pairs  {median(two):6.1f}   ({median(two) / median(one):.2f}x;"
-        " target 1.6x on 2 cores)",
-        f"  supervisor cold start to all ready    {median(cold):7.2f} s   (runs: "
-        + ", ".join(f"{c:.2f}" for c in cold) + "; target < 3 s)",
-    ])
+    return "\n".join(
+        [
+            f"sarl bench transport ({steps} control steps x {rounds} interleaved rounds; medians)",
+            f"  agent-environment loop in-process     {median(loops['in_process']):7.0f} control steps/s",
+            f"  agent-environment loop over zenoh     {median(loops['zenoh']):7.0f} control steps/s"
+            f"   ({median(ratios):.3f} of in-process; target >= 0.85)",
+            f"  trajectories/s into one learner, 1 pair   {median(one):6.1f}",
+            f"  trajectories/s into one learner, 2 pairs  {median(two):6.1f}   ({median(two) / median(one):.2f}x;"
+            " target 1.6x on 2 cores)",
+            f"  supervisor cold start to all ready    {median(cold):7.2f} s   (runs: "
+            + ", ".join(f"{c:.2f}" for c in cold)
+            + "; target < 3 s)",
+        ]
+    )
