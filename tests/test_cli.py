@@ -31,3 +31,18 @@ def test_scripted_demo_reports_each_paper_task():
     assert len(lines) == 5
     reached = [ln.split("│")[7].strip() for ln in lines]
     assert reached.count("yes") >= 3 and set(reached) <= {"yes", "no"}
+
+
+def test_every_service_runs_as_a_module_and_as_a_sarl_command():
+
+    for name in ("environment", "world_control", "agent", "learner", "teleop"):
+        for argv in (
+            [sys.executable, "-m", f"services.{name}", "--help"],
+            [sys.executable, "-m", "sarl.cli", name, "--help"],
+        ):
+            out = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+            assert out.returncode == 0 and "usage:" in out.stdout, (argv, out.stderr)
+    bad = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "environment", "--mode", "turbo"], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "--mode" in bad.stderr

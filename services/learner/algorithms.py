@@ -115,6 +115,20 @@ def _pg_params(name: str, task: int, version: int, policy: GaussianPolicy) -> Po
     )
 
 
+def _consume_pg(core: Reinforce | PGELLALearner, trajectory: Trajectory) -> list[int]:
+    """Feed a continuous episode to a PG learner; user episodes go to its cloning start."""
+    if trajectory.mode != "continuous":
+        return []  # F/L/R episodes carry no Gaussian-policy actions
+    changed = core.observe(
+        trajectory.task_index,
+        trajectory.states,
+        trajectory.actions,
+        trajectory.rewards,
+        from_user=trajectory.policy_source == "user",
+    )
+    return [trajectory.task_index] if changed else []
+
+
 def _pack_cloning(stats: dict[int, CloningStats]) -> dict:
     return {
         **ps.pack_task_arrays("user_gram", {t: v.gram for t, v in stats.items()}),
@@ -138,19 +152,10 @@ class ReinforceAlgorithm:
         self.core = Reinforce(config)
 
     def consume(self, trajectory: Trajectory) -> list[int]:
-        if trajectory.mode != "continuous":
-            return []
-        changed = self.core.observe(
-            trajectory.task_index,
-            trajectory.states,
-            trajectory.actions,
-            trajectory.rewards,
-            from_user=trajectory.policy_source == "user",
-        )
-        return [trajectory.task_index] if changed else []
+        return _consume_pg(self.core, trajectory)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
-        return _pg_params(self.name, task, version, self.core.policy(task))
+        return _pg_params(self.name, task, version, self.core.acting_policy(task))
 
     def save(self, path: str | Path) -> Path:
         c = self.core
@@ -185,16 +190,7 @@ class PGELLAAlgorithm:
         self.core = PGELLALearner(config)
 
     def consume(self, trajectory: Trajectory) -> list[int]:
-        if trajectory.mode != "continuous":
-            return []
-        changed = self.core.observe(
-            trajectory.task_index,
-            trajectory.states,
-            trajectory.actions,
-            trajectory.rewards,
-            from_user=trajectory.policy_source == "user",
-        )
-        return [trajectory.task_index] if changed else []
+        return _consume_pg(self.core, trajectory)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return _pg_params(self.name, task, version, self.core.acting_policy(task))
