@@ -185,9 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled family")
     p.set_defaults(func=_cmd_tasks)
 
-    for name, module in SERVICES.items():
-        p = sub.add_parser(name, help=f"run the {name} service", add_help=False)
-        p.set_defaults(func=lambda a, module=module: __import__(module, fromlist=["main"]).main(a.rest), rest=[])
+    for name in SERVICES:  # listed for --help; `main` hands their arguments to the service itself
+        sub.add_parser(name, help=f"run the {name} service (sarl {name} --help)", add_help=False)
 
     p = sub.add_parser("up", help="the supervisor: router plus every service, until stopped")
     p.add_argument("--robots", default="tb0", help="comma-separated robot ids (one environment+agent each)")
@@ -196,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
     p.set_defaults(func=_cmd_up)
 
-    lp = sub.add_parser("learner-control", help=argparse.SUPPRESS)
+    lp = sub.add_parser("learner-control", help="learner queries: sarl learner status|checkpoint|swap ALGORITHM")
     lsub = lp.add_subparsers(dest="action", required=True)
     for action in ("status", "checkpoint", "swap"):
         q = lsub.add_parser(action)

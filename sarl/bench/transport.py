@@ -6,6 +6,7 @@
 2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs (robots tb0, tb1) under the
    supervisor, counted by the learner over a fixed window after warm-up.
 3. Supervisor cold start: router up to every service's liveliness token seen.
+4. A bare zenoh echo through the router, back-to-back and after 1 ms of quiet: the floor under (1).
 """
 
 from __future__ import annotations
@@ -91,6 +92,30 @@ def loop_rates(steps: int, rounds: int) -> dict[str, list[float]]:
         router.close()
 
 
+def echo_round_trips(n: int = 300) -> dict[str, float]:
+    """Bare zenoh round trips through a router to another process: back-to-back and after 1 ms of idle."""
+    from sarl.bench.echo import round_trips
+
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
+    out = {}
+    try:
+        with open_session(SessionConfig(connect=(ep,))) as session:
+            for label, idle in (("back_to_back", 0.0), ("after_1ms_idle", 0.001)):
+                echo = subprocess.Popen(
+                    [sys.executable, "-m", "sarl.bench.echo", ep], stdout=subprocess.PIPE, text=True
+                )
+                try:
+                    assert echo.stdout is not None and echo.stdout.readline().strip() == "ready"
+                    out[label] = round_trips(session, n, idle)
+                finally:
+                    echo.wait(timeout=20)
+    finally:
+        router.close()
+    return out
+
+
 def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3.0) -> float:
     port = _free_port()
     curriculum = Path(os.environ.get("TMPDIR", "/tmp")) / f"sarl-bench-{os.getpid()}-{port}.json"
@@ -139,6 +164,7 @@ def run(steps: int = 2000, rounds: int = 3, window: float = 10.0) -> str:
     one = [trajectories_per_s(("tb0",), window) for _ in range(2)]
     two = [trajectories_per_s(("tb0", "tb1"), window) for _ in range(2)]
     cold = cold_starts(3)
+    echo = echo_round_trips()
     return "\n".join(
         [
             f"sarl bench transport ({steps} control steps x {rounds} interleaved rounds; medians)",
@@ -151,5 +177,7 @@ def run(steps: int = 2000, rounds: int = 3, window: float = 10.0) -> str:
             f"  supervisor cold start to all ready    {median(cold):7.2f} s   (runs: "
             + ", ".join(f"{c:.2f}" for c in cold)
             + "; target < 3 s)",
+            f"  bare zenoh round trip via the router  {echo['back_to_back'] * 1e3:7.2f} ms back-to-back, "
+            f"{echo['after_1ms_idle'] * 1e3:.2f} ms after 1 ms idle",
         ]
     )
