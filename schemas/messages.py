@@ -242,7 +242,8 @@ class Trajectory(Message):
 
     robot: RobotId = "tb0"
     episode: int = Field(ge=0, description="episode number on this robot")
-    seq: int = Field(ge=0, description="per-robot trajectory sequence number, from 0, no gaps")
+    seq: int = Field(ge=0, description="trajectory sequence number within the agent's run, from 0, no gaps")
+    run: str = Field("", max_length=64, description="id of the agent run (process start); seq restarts with it")
     task_index: int = Field(ge=0, description="task the episode ran on")
     mode: EpisodeMode = "continuous"
     policy_source: PolicySource = Field("learned", description="which policy acted")

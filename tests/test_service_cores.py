@@ -50,6 +50,10 @@ def test_hub_consumes_exactly_once_per_robot():
     s = hub.status()
     assert s.trajectories_consumed == 5 and s.consumed_per_robot == {"tb0": 4, "tb1": 1}
     assert hub.duplicates == 2 and hub.lost == 2
+    restarted = _traj("tb0", 0).model_copy(update={"run": "second-run"})  # a restarted agent counts anew
+    hub.consume(restarted)
+    hub.consume(restarted)
+    assert hub.consumed == 6 and hub.duplicates == 3
     assert "duplicates dropped 2, lost 2" in s.message
 
 

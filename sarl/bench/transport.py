@@ -161,8 +161,14 @@ def cold_starts(n: int) -> list[float]:
 def run(steps: int = 2000, rounds: int = 3, window: float = 10.0) -> str:
     loops = loop_rates(steps, rounds)
     ratios = [z / i for z, i in zip(loops["zenoh"], loops["in_process"], strict=True)]
-    one = [trajectories_per_s(("tb0",), window) for _ in range(2)]
-    two = [trajectories_per_s(("tb0", "tb1"), window) for _ in range(2)]
+    pairs = interleaved(
+        3,
+        {
+            "one": lambda: trajectories_per_s(("tb0",), window),
+            "two": lambda: trajectories_per_s(("tb0", "tb1"), window),
+        },
+    )
+    one, two = pairs["one"], pairs["two"]
     cold = cold_starts(3)
     echo = echo_round_trips()
     return "\n".join(
@@ -173,7 +179,7 @@ def run(steps: int = 2000, rounds: int = 3, window: float = 10.0) -> str:
             f"   ({median(ratios):.3f} of in-process; target >= 0.85)",
             f"  trajectories/s into one learner, 1 pair   {median(one):6.1f}",
             f"  trajectories/s into one learner, 2 pairs  {median(two):6.1f}   ({median(two) / median(one):.2f}x;"
-            " target 1.6x on 2 cores)",
+            " target 1.6x on 2 cores; runs " + ", ".join(f"{t / o:.2f}" for o, t in zip(one, two, strict=True)) + ")",
             f"  supervisor cold start to all ready    {median(cold):7.2f} s   (runs: "
             + ", ".join(f"{c:.2f}" for c in cold)
             + "; target < 3 s)",

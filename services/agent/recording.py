@@ -37,12 +37,22 @@ class TrajectoryBuilder:
         self.last = result
 
     def trajectory(
-        self, robot: str, episode: int, seq: int, task: int, mode: str, source: str, algorithm: str | None, version: int
+        self,
+        robot: str,
+        episode: int,
+        seq: int,
+        task: int,
+        mode: str,
+        source: str,
+        algorithm: str | None,
+        version: int,
+        run: str = "",
     ) -> Trajectory:
         return Trajectory(
             robot=robot,
             episode=episode,
             seq=seq,
+            run=run,
             task_index=task,
             mode=mode,  # type: ignore[arg-type]
             policy_source=source,

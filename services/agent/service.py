@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +61,8 @@ class AgentService:
         self.seq = 0
         self.episode = 0
         self.steps_done = 0
+        # Names this run: sequence numbers restart at 0 when a restarted agent starts a new one.
+        self.run_id = f"{os.getpid()}-{time.time_ns()}"
         self._action_pub = rt.publisher(keys.env_action(robot), express=True)
         self._traj_pub = rt.publisher(keys.agent_trajectory(robot), congestion_control=zenoh.CongestionControl.BLOCK)
         self._metrics_pub = rt.publisher(keys.agent_metrics(robot), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -146,7 +150,9 @@ class AgentService:
                 )
                 return False
             builder.add((linear, angular), index, result)
-        traj = builder.trajectory(self.robot, self.episode, self.seq, task, actor.mode, source, algorithm, version)
+        traj = builder.trajectory(
+            self.robot, self.episode, self.seq, task, actor.mode, source, algorithm, version, self.run_id
+        )
         self._traj_pub.put(encode(traj))
         self._metrics_pub.put(encode(builder.metrics(self.robot, self.episode, task, algorithm, source, version)))
         self.seq += 1

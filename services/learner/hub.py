@@ -1,9 +1,10 @@
 """The learner service's core, without a network: which algorithm is active, trajectory bookkeeping,
 swaps and checkpoints.
 
-Exactly-once consumption: each robot numbers its trajectories 0, 1, 2, ... (`Trajectory.seq`). A
-trajectory whose seq was already consumed is dropped and counted as a duplicate; a jump forward is
-accepted and the skipped numbers are counted as lost. Swaps happen between two trajectories (the
+Exactly-once consumption: each agent run numbers its trajectories 0, 1, 2, ... (`Trajectory.seq`, with
+`Trajectory.run` naming the run, so a restarted agent starts a new count). A trajectory whose seq was
+already consumed in its run is dropped and counted as a duplicate; a jump forward is accepted and the
+skipped numbers are counted as lost. Swaps happen between two trajectories (the
 service applies both from one queue), so none is lost or consumed twice across a swap.
 Swapping back to an algorithm used before resumes its own state.
 """
@@ -61,12 +62,13 @@ class LearnerHub:
 
     def consume(self, traj: Trajectory) -> list[PolicyParams]:
         """Feed one trajectory to the active algorithm; returns the policies to publish."""
-        expected = self.next_seq.get(traj.robot, 0)
+        stream = f"{traj.robot}/{traj.run}"
+        expected = self.next_seq.get(stream, 0)
         if traj.seq < expected:
             self.duplicates += 1
             return []
         self.lost += traj.seq - expected
-        self.next_seq[traj.robot] = traj.seq + 1
+        self.next_seq[stream] = traj.seq + 1
         self.consumed += 1
         self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
         self.tasks_seen.add(traj.task_index)

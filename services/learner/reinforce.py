@@ -34,7 +34,7 @@ from services.learner.features import N_ACTIONS, N_FEATURES, phi
 
 @dataclass(frozen=True)
 class ReinforceConfig:
-    alpha: tuple[float, float] = (1e-5, 1e-5)  # (α_l, α_ω); the best pair of the paper's grid U×U here
+    alpha: tuple[float, float] = (1e-5, 1e-5)  # (α_l, α_ω); α_l = 1e-4 diverges on task 3 within 300 episodes
     alpha_sigma: float = 2e-4
     sigma_init: tuple[float, float] = (0.15, 0.3)  # (m/s, rad/s)
     sigma_min: float = 0.02
