@@ -113,9 +113,21 @@ class ServiceRuntime:
         try:
             return decode(model, payload)
         except CodecError as exc:
-            self.dropped[where] += 1
-            self.log.warning("dropped malformed message on %s (%d so far): %s", where, self.dropped[where], exc)
+            self._count(where, exc)
             return None
+
+    def decode_query(self, q: zenoh.Query, model: type[M], where: str) -> M | None:
+        """Decode a query's payload; a malformed one is counted and answered with the reason, and None returned."""
+        try:
+            return decode(model, q.payload.to_bytes() if q.payload is not None else b"")
+        except CodecError as exc:
+            self._count(where, exc)
+            reply_error(q, f"malformed {model.__name__}: {exc}")
+            return None
+
+    def _count(self, where: str, exc: Exception) -> None:
+        self.dropped[where] += 1
+        self.log.warning("dropped malformed message on %s (%d so far): %s", where, self.dropped[where], exc)
 
 
 class QueryError(RuntimeError):

@@ -131,3 +131,43 @@ def test_every_service_declares_exactly_the_topology_keys(robot):
             assert set(got) == want[kind], (name, kind)
     assert topo.start_order().index("environment") < topo.start_order().index("world_control")
     assert topo.start_order()[-1] == "agent"
+
+
+def test_demonstrations_drive_both_user_policies():
+    from schemas.messages import Demonstration, Observation, Point2D, Pose2D, StepResult
+    from services.learner.demonstrations import pg_pairs
+    from services.learner.q_learning import DemonstrationPolicy
+    from services.learner.reinforce import fit_to_demonstrations
+
+    rng = np.random.default_rng(0)
+    states = np.column_stack([rng.uniform(0.5, 3.0, 40), rng.uniform(-90, 90, 40)])
+    theta = np.array([[0.4, 0.0, 0.05], [0.0, 1.5, 0.0]])
+    from services.learner.features import phi
+
+    twists = phi(states) @ theta.T
+    bins = np.column_stack([np.ones(40, int), np.full(40, 3), np.zeros((40, 2), int)])
+    demo = Demonstration(states=states, discrete_states=bins, twists=twists, action_indices=np.full(40, 1))
+    s, t = pg_pairs([demo])
+    assert np.allclose(fit_to_demonstrations(s, t), theta, atol=1e-6)  # θ_u cloned from the recording
+    user = DemonstrationPolicy()
+    user.add(demo.discrete_states, demo.action_indices)
+    stage = Stage(tasks=(1,), episodes_per_task=3, policy="user")
+    actor, source = make_actor(LearnerHub("q-learning").policy(1), stage, 0, "q-learning", rng, user)
+    obs = Observation(
+        d=1.0,
+        omega_deg=36.0,
+        beta_deg=0.0,
+        zeta_deg=0.0,
+        d_bin=1,
+        omega_bin=3,
+        beta_bin=0,
+        zeta_bin=0,
+        pose=Pose2D(x=0, y=0),
+        target=Point2D(x=1, y=0),
+    )
+    result = StepResult(
+        episode=0, step=0, observation=obs, reward=0.0, terminated=False, truncated=False, success=False
+    )
+    assert source == "user" and actor.act(result) == (0.0, 0.0, 1)  # the demonstrated choice in that state
+    pg_actor, _ = make_actor(None, stage, 0, "pg-ella", rng, user_theta=theta)
+    assert np.array_equal(pg_actor.pg.theta, theta)

@@ -194,3 +194,25 @@ def test_reply_key_selector_for_unknown_policy_task(net):
     finally:
         rc, out = stop(learner)
         assert rc == 0, out
+
+
+def test_learner_drops_malformed_input_and_keeps_serving(net):
+    from schemas.messages import LearnerCommand, LearnerStatus
+
+    port, session, tokens = net
+    learner = spawn(["learner", "--algorithm", "q-learning"], port)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        session.put(keys.agent_trajectory("tb0"), b"\x00\x01garbage")
+        session.put(keys.agent_trajectory("tb0"), encode(TaskRequest(index=1)))  # valid msgpack, wrong message
+        with pytest.raises(QueryError, match="malformed LearnerCommand"):
+            query(session, keys.LEARNER_CONTROL, TaskRequest(index=1), LearnerStatus)
+        with pytest.raises(QueryError, match=r"unknown algorithm|swap"):
+            replies = list(session.get(keys.LEARNER_CONTROL, payload=b"\x81\xa7command\xa4swap", timeout=5))
+            raise QueryError(replies[0].err.payload.to_bytes().decode() if replies[0].err else "ok?")
+        status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+        assert status.active == "q-learning" and status.trajectories_consumed == 0
+    finally:
+        rc, out = stop(learner)
+    assert rc == 0, out
+    assert "agent/trajectory" in out and "dropped messages" in out

@@ -27,6 +27,7 @@ from schemas.codec import encode
 from schemas.messages import Action, PolicyParams, ResetRequest, StepResult, TaskRequest, TaskSpec
 from services.agent.curriculum import Curriculum, Stage, lifelong_paper_curriculum, make_actor
 from services.agent.recording import TrajectoryBuilder
+from services.learner.features import THETA_USER
 from services.learner.q_learning import DemonstrationPolicy
 from services.runtime import QueryError, ServiceRuntime, query, setup_logging
 from services.session import SessionConfig
@@ -51,8 +52,10 @@ class AgentService:
         curriculum: Curriculum,
         user: DemonstrationPolicy | None = None,
         step_timeout: float = 5.0,
+        user_theta: np.ndarray | None = None,
     ):
         self.rt, self.robot, self.curriculum, self.user = rt, robot, curriculum, user
+        self.user_theta = THETA_USER if user_theta is None else user_theta  # π_u of the PG learners
         self.step_timeout = step_timeout
         self.rng = np.random.default_rng(curriculum.seed)
         self.results: queue.Queue[StepResult] = queue.Queue()
@@ -110,7 +113,7 @@ class AgentService:
         """One episode; returns False if the run should stop."""
         params = self.policy_for(task)
         actor, source = make_actor(
-            params, stage, episode_on_task, self.curriculum.default_algorithm, self.rng, self.user
+            params, stage, episode_on_task, self.curriculum.default_algorithm, self.rng, self.user, self.user_theta
         )
         algorithm = params.algorithm if params is not None else None
         version = params.version if params is not None else -1
@@ -201,21 +204,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--curriculum", type=Path, help="curriculum JSON (default: the five paper tasks)")
     parser.add_argument("--episodes", type=int, help="episodes per task of the default curriculum")
     parser.add_argument("--user-episodes", type=int, help="π_u episodes first on each task (default 10)")
-    parser.add_argument("--demos", type=Path, help="demonstration file for the Q-learning user policy")
+    parser.add_argument(
+        "--demos",
+        type=Path,
+        help="demonstrations (sarl teleop --record): the user policy for "
+        "Q-learning, and θ_u cloned from them for the PG learners",
+    )
     parser.add_argument("--wait", action="store_true", help="stay alive after the curriculum until stopped")
     args = parser.parse_args(argv)
     setup_logging()
     curriculum = load_curriculum(args.curriculum, args.episodes, args.user_episodes)
-    user = None
+    user, user_theta = None, None
     if args.demos:
-        from services.learner.demonstrations import load_demonstrations
+        from services.learner.demonstrations import load_demonstrations, pg_pairs
+        from services.learner.reinforce import fit_to_demonstrations
 
+        demos = load_demonstrations(args.demos)
         user = DemonstrationPolicy()
-        for d in load_demonstrations(args.demos):
+        for d in demos:
             user.add(d.discrete_states, d.action_indices)
+        states, twists = pg_pairs(demos)
+        if len(states) >= 10:  # the PG user policy θ_u, cloned from the same demonstrations
+            user_theta = fit_to_demonstrations(states, twists)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
-        AgentService(rt, args.robot, curriculum, user).run()
+        AgentService(rt, args.robot, curriculum, user, user_theta=user_theta).run()
         while args.wait and not rt.stopping:
             rt.stop_event.wait(0.2)
     return 0

@@ -71,15 +71,15 @@ class EnvironmentService:
     # ------------------------------------------------------------------ callbacks: decode, enqueue
 
     def _on_reset(self, q) -> None:
-        req = self.rt.decode_or_drop(ResetRequest, q.payload.to_bytes() if q.payload else b"", "env/reset")
+        req = self.rt.decode_query(q, ResetRequest, "env/reset")
         if req is None:
-            return reply_error(q, "malformed ResetRequest")
+            return
         self._enqueue(_Job("reset", req, q))
 
     def _on_task(self, q) -> None:
-        task = self.rt.decode_or_drop(TaskSpec, q.payload.to_bytes() if q.payload else b"", "env/task")
+        task = self.rt.decode_query(q, TaskSpec, "env/task")
         if task is None:
-            return reply_error(q, "malformed TaskSpec")
+            return
         self._enqueue(_Job("task", task, q))
 
     def _on_action(self, sample) -> None:

@@ -51,9 +51,9 @@ class LearnerService:
             self.jobs.put(("trajectory", traj, None))
 
     def _on_control(self, q) -> None:
-        cmd = self.rt.decode_or_drop(LearnerCommand, q.payload.to_bytes() if q.payload else b"", "learner/control")
+        cmd = self.rt.decode_query(q, LearnerCommand, "learner/control")
         if cmd is None:
-            return reply_error(q, "malformed LearnerCommand")
+            return
         self.jobs.put(("control", cmd, q))
 
     def _on_policy_query(self, q) -> None:

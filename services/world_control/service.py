@@ -31,9 +31,10 @@ class WorldControlService:
         rt.queryable(keys.WORLD_TASK, self._on_task)
 
     def _on_task(self, q) -> None:
-        req = self.rt.decode_or_drop(TaskRequest, q.payload.to_bytes() if q.payload else b"", "world/task")
+        req = self.rt.decode_query(q, TaskRequest, "world/task")
         if req is None:
-            return reply_error(q, "malformed TaskRequest")
+            return
+
         try:
             self.jobs.put_nowait((req, q))
         except queue.Full:
