@@ -87,28 +87,36 @@ def _describe(exc: pydantic.ValidationError) -> str:
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
 
 
-def decode(model_type: type[M], data: bytes | bytearray | memoryview) -> M:
-    """Parse msgpack bytes into `model_type`, validating strictly. Raises CodecError on any problem."""
+def _unpack(data: Any, label: str) -> Any:
+    """bytes -> Python objects (arrays restored); any msgpack failure becomes a CodecError."""
     if hasattr(data, "to_bytes"):  # zenoh.ZBytes
         data = data.to_bytes()
     if not isinstance(data, bytes | bytearray | memoryview):
-        raise CodecError(f"{model_type.__name__}: payload must be bytes, got {type(data).__name__}")
+        raise CodecError(f"{label}: payload must be bytes, got {type(data).__name__}")
     if len(data) > MAX_MESSAGE_BYTES:
-        raise CodecError(f"{model_type.__name__}: payload of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        raise CodecError(f"{label}: payload of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
     try:
-        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, object_hook=_unpack_hook)
+        return msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, object_hook=_unpack_hook)
     except CodecError as exc:
-        raise CodecError(f"{model_type.__name__}: {exc}") from None
+        raise CodecError(f"{label}: {exc}") from None
     except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, TypeError, ...)
-        raise CodecError(f"{model_type.__name__}: not valid msgpack ({type(exc).__name__}: {exc})") from None
+        raise CodecError(f"{label}: not valid msgpack ({type(exc).__name__}: {exc})") from None
+
+
+def _validate(model_type: type[M], obj: Any, where: str = "") -> M:
     if not isinstance(obj, dict):
-        raise CodecError(f"{model_type.__name__}: expected a msgpack map, got {type(obj).__name__}")
+        raise CodecError(f"{model_type.__name__}{where}: expected a msgpack map, got {type(obj).__name__}")
     try:
         return model_type.model_validate(_tuples_for_strict(obj), strict=True)
     except pydantic.ValidationError as exc:
-        raise CodecError(f"invalid {model_type.__name__}: {_describe(exc)}") from None
+        raise CodecError(f"invalid {model_type.__name__}{where}: {_describe(exc)}") from None
     except (TypeError, ValueError, RecursionError) as exc:
-        raise CodecError(f"invalid {model_type.__name__}: {exc}") from None
+        raise CodecError(f"invalid {model_type.__name__}{where}: {exc}") from None
+
+
+def decode(model_type: type[M], data: bytes | bytearray | memoryview) -> M:
+    """Parse msgpack bytes into `model_type`, validating strictly. Raises CodecError on any problem."""
+    return _validate(model_type, _unpack(data, model_type.__name__))
 
 
 def _tuples_for_strict(obj: Any) -> Any:
@@ -133,22 +141,7 @@ def encode_many(models: list[Message]) -> bytes:
 
 def decode_many(model_type: type[M], data: bytes) -> list[M]:
     """Parse a msgpack array of maps into `model_type` messages. Raises CodecError on any problem."""
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise CodecError(f"{model_type.__name__} list: payload of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
-    try:
-        items = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, object_hook=_unpack_hook)
-    except CodecError as exc:
-        raise CodecError(f"{model_type.__name__} list: {exc}") from None
-    except Exception as exc:
-        raise CodecError(f"{model_type.__name__} list: not valid msgpack ({type(exc).__name__}: {exc})") from None
+    items = _unpack(data, f"{model_type.__name__} list")
     if not isinstance(items, list):
         raise CodecError(f"{model_type.__name__} list: expected a msgpack array, got {type(items).__name__}")
-    out = []
-    for i, obj in enumerate(items):
-        if not isinstance(obj, dict):
-            raise CodecError(f"{model_type.__name__} list: item {i} is not a map")
-        try:
-            out.append(model_type.model_validate(_tuples_for_strict(obj), strict=True))
-        except pydantic.ValidationError as exc:
-            raise CodecError(f"invalid {model_type.__name__} at item {i}: {_describe(exc)}") from None
-    return out
+    return [_validate(model_type, obj, f" at item {i}") for i, obj in enumerate(items)]

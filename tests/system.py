@@ -74,6 +74,17 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.
     return proc.returncode, out
 
 
+def wait_until(cond: threading.Condition, predicate, timeout: float) -> bool:
+    """Wait on `cond` (held by the caller) until predicate() holds or `timeout` s pass."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        cond.wait(left)
+    return True
+
+
 class Tokens:
     """Watches sarl/alive/** on a session; `wait(key)` blocks until the token is there."""
 
@@ -91,14 +102,8 @@ class Tokens:
             self.cond.notify_all()
 
     def wait(self, key: str, present: bool = True, timeout: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout
         with self.cond:
-            while (key in self.alive) != present:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self.cond.wait(left)
-        return True
+            return wait_until(self.cond, lambda: (key in self.alive) == present, timeout)
 
     def close(self) -> None:
         self.sub.undeclare()
@@ -122,14 +127,8 @@ class Collector:
             self.cond.notify_all()
 
     def wait(self, n: int, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
         with self.cond:
-            while len(self.items) < n:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self.cond.wait(left)
-        return True
+            return wait_until(self.cond, lambda: len(self.items) >= n, timeout)
 
     def close(self) -> None:
         self.sub.undeclare()

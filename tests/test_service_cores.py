@@ -23,6 +23,16 @@ def test_latch_latest_wins_and_goes_stale():
     assert latch.command(1.65) == (0.0, 0.0) and latch.stale(1.65) and not latch.stale(1.5)
 
 
+def test_lockstep_takes_only_the_next_action_of_the_current_episode():
+    from services.environment.realtime import lockstep_refusal
+
+    assert lockstep_refusal(3, 5, 3, 5, False) is None
+    assert lockstep_refusal(3, 4, 3, 5, False) == "stale action"  # a replay
+    assert lockstep_refusal(2, 5, 3, 5, False) == "stale action"  # an older episode's
+    assert lockstep_refusal(3, 0, 3, None, False) == "stale action"  # before any reset
+    assert lockstep_refusal(3, 5, 3, 5, True) == "action after episode end"
+
+
 def _traj(robot, seq, task=1, h=5, source="learned"):
     rng = np.random.default_rng(seq)
     return Trajectory(

@@ -1,5 +1,9 @@
-"""Real-time (teleop) mode rules, without a clock of their own: the latest command wins, and a command
-older than `timeout` seconds reads as zero velocity (a dead-man: the robot stops when its driver does)."""
+"""The environment service's two modes as pure rules, without a clock or a network of their own.
+
+- real-time (teleop): the latest command wins, and a command older than `timeout` seconds reads as zero
+  velocity (a dead-man: the robot stops when its driver does);
+- lockstep (training): an Action is taken only if it is the next one of the current episode.
+"""
 
 from __future__ import annotations
 
@@ -30,3 +34,17 @@ class CommandLatch:
 
     def stale(self, now: float) -> bool:
         return now - self._stamp > self.timeout
+
+
+def lockstep_refusal(
+    action_episode: int, action_step: int, episode: int, last_step: int | None, ended: bool
+) -> str | None:
+    """Why an Action must not be applied (a counter name), or None if it is the current episode's next one.
+
+    last_step is the step count of the latest result (None before the first reset).
+    """
+    if last_step is None or action_episode != episode or action_step != last_step:
+        return "stale action"  # not for this episode or step: a replay or a late one
+    if ended:
+        return "action after episode end"
+    return None

@@ -27,7 +27,7 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
-from services.environment.realtime import CommandLatch
+from services.environment.realtime import CommandLatch, lockstep_refusal
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
 from services.world_control.tasks import paper_task
@@ -146,11 +146,15 @@ class EnvironmentService:
 
     def _act(self, action: Action) -> None:
         last = self.core.last
-        if action.episode != self.episode or last is None or action.step != last.step:
-            self.rt.dropped["stale action"] += 1  # not for this episode or step: a replay or a late one
-            return
-        if last.terminated or last.truncated:
-            self.rt.dropped["action after episode end"] += 1
+        refusal = lockstep_refusal(
+            action.episode,
+            action.step,
+            self.episode,
+            None if last is None else last.step,
+            last is not None and (last.terminated or last.truncated),
+        )
+        if refusal is not None:
+            self.rt.dropped[refusal] += 1
             return
         try:
             if self.core.mode == "discrete":
