@@ -110,7 +110,7 @@ class Supervisor:
         self._env = {
             **os.environ,
             "PYTHONUNBUFFERED": "1",
-            "SARL_ZENOH_CONNECT": self._connect_endpoint(),
+            "SARL_ZENOH_CONNECT": self.connect_endpoint(),
             **(env or {}),
         }
         for name in self.topology.start_order():
@@ -122,7 +122,8 @@ class Supervisor:
                 label = f"{name}/{robot}" if spec.per_robot and len(robots) > 1 else name
                 self.children.append(Child(label, name, robot, argv, spec.finishes, policy_factory()))
 
-    def _connect_endpoint(self) -> str:
+    def connect_endpoint(self) -> str:
+        """The endpoint a local client uses to reach this router."""
         ep = self.listen[0]
         return ep.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1")
 

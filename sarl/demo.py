@@ -117,11 +117,57 @@ def summarize(metrics: list[EpisodeMetrics], curriculum: Curriculum) -> str:
     return "\n".join(lines)
 
 
+class MetricsWatcher:
+    """Collects EpisodeMetrics from every robot; `changed` is set on each arrival."""
+
+    def __init__(self, session):
+        self.items: list[EpisodeMetrics] = []
+        self.changed = threading.Event()
+        self.sub = session.declare_subscriber(keys.AGENT_METRICS_ALL, self._on)
+
+    def _on(self, sample) -> None:
+        from schemas.codec import CodecError, decode
+
+        try:
+            self.items.append(decode(EpisodeMetrics, sample.payload.to_bytes()))
+        except CodecError:
+            return
+        self.changed.set()
+
+    def info(self, window: int = 20) -> str:
+        recent = self.items[-window:]
+        if not recent:
+            return ""
+        return (
+            f"task {recent[-1].task_index}  success({window}) {np.mean([m.success for m in recent]):.0%}  "
+            f"return({window}) {np.mean([m.total_reward for m in recent]):.1f}"
+        )
+
+
+def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, console) -> None:
+    """A progress bar over the episodes until the supervisor's run ends."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[info]}"),
+    )
+    with Progress(*columns, console=console) as progress:
+        bar = progress.add_task("episodes", total=total, info="")
+        while runner.is_alive():
+            watcher.changed.wait(0.5)
+            watcher.changed.clear()
+            progress.update(bar, completed=len(watcher.items), info=watcher.info())
+        progress.update(bar, completed=len(watcher.items))
+
+
 def run_demo(
     runs_dir: Path = Path("runs"), episodes: int = 40, second_round: int = 20, listen: tuple[str, ...] | None = None
 ) -> Path:
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     console = Console()
     out = runs_dir / datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -137,63 +183,24 @@ def run_demo(
             "learner": ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint")],
         },
     )
-    metrics: list[EpisodeMetrics] = []
-    got = threading.Event()
     t0 = time.monotonic()
     try:
         cold = sup.start()
         console.print(f"[bold]sarl demo[/]: router and 4 services up in {cold:.2f} s; results in {out}")
-        session = open_session(SessionConfig(connect=(sup._connect_endpoint(),)))
-        try:
-
-            def on_metrics(sample):
-                from schemas.codec import CodecError, decode
-
-                try:
-                    metrics.append(decode(EpisodeMetrics, sample.payload.to_bytes()))
-                except CodecError:
-                    return
-                got.set()
-
-            sub = session.declare_subscriber(keys.AGENT_METRICS_ALL, on_metrics)
+        with open_session(SessionConfig(connect=(sup.connect_endpoint(),))) as session:
+            watcher = MetricsWatcher(session)
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
-            columns = (
-                TextColumn("{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeElapsedColumn(),
-                TextColumn("{task.fields[info]}"),
-            )
-            with Progress(*columns, console=console) as progress:
-                bar = progress.add_task("episodes", total=curriculum.total_episodes, info="")
-                while runner.is_alive():
-                    got.wait(0.5)
-                    got.clear()
-                    recent = metrics[-20:]
-                    if recent:
-                        info = (
-                            f"task {recent[-1].task_index}  success(20) "
-                            f"{np.mean([m.success for m in recent]):.0%}  return(20) "
-                            f"{np.mean([m.total_reward for m in recent]):.1f}"
-                        )
-                        progress.update(bar, completed=len(metrics), info=info)
-                progress.update(bar, completed=len(metrics))
+            _follow(runner, watcher, curriculum.total_episodes, console)
             if sup.failure:
                 raise SupervisorError(sup.failure)
-            status = query(
-                session,
-                keys.LEARNER_CONTROL,
-                LearnerCommand(command="checkpoint", path=str(out / "checkpoint")),
-                LearnerStatus,
-                30.0,
-            )
-            sub.undeclare()
-        finally:
-            session.close()
+            command = LearnerCommand(command="checkpoint", path=str(out / "checkpoint"))
+            status = query(session, keys.LEARNER_CONTROL, command, LearnerStatus, 30.0)
+            watcher.sub.undeclare()
     finally:
         sup.stop()
         (out / "supervisor.log").write_text(log.getvalue())
+    metrics = watcher.items
     write_csv(out / "metrics.csv", metrics)
     plot_learning_curve(out / "learning_curve.png", metrics)
     summary = summarize(metrics, curriculum)

@@ -75,26 +75,41 @@ class TurtleBotSim:
         )
         self.task = task
         friction = to_bullet(task.mu1, task.mu2, self.friction_mode, self.wheel_mu_cap)  # type: ignore[arg-type]
-
-        plane_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
-        plane = pb.createMultiBody(0.0, plane_shape, physicsClientId=cid)
+        plane = pb.createMultiBody(
+            0.0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid
+        )
         self._apply(plane, -1, friction.ground)
+        self._load_robot(start)
+        # The base shell rides 15 mm above the ground on its casters and never touches it; skipping that
+        # pair saves a cylinder-plane narrowphase test per substep (about 15% of the step time).
+        pb.setCollisionFilterPair(plane, self._robot, -1, -1, 0, physicsClientId=cid)
+        self._wheel_mu = [None, None]
+        self._update_wheel_friction(*start)
+        self._add_target(target)
+        for patch in task.patches:
+            self._add_patch_visual(patch)
+        for obstacle in task.obstacles:
+            self._add_obstacle(obstacle)
+        for _ in range(self.settle_substeps):
+            pb.stepSimulation(physicsClientId=cid)
 
+    def _load_robot(self, start: tuple[float, float, float]) -> None:
+        cid = self._client
         x, y, yaw = start
-        orn = pb.getQuaternionFromEuler((0.0, 0.0, yaw))
         self._robot = pb.loadURDF(
             str(robot.URDF_PATH),
             (x, y, 0.0),
-            orn,
+            pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
             flags=pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_IMPLICIT_CYLINDER,
             physicsClientId=cid,
         )
-        names = {
-            pb.getJointInfo(self._robot, j, physicsClientId=cid)[1].decode(): j
+        infos = [
+            pb.getJointInfo(self._robot, j, physicsClientId=cid)
             for j in range(pb.getNumJoints(self._robot, physicsClientId=cid))
-        }
-        links = {pb.getJointInfo(self._robot, j, physicsClientId=cid)[12].decode(): j for j in names.values()}
-        self._wheels = (names[robot.LEFT_WHEEL_JOINT], names[robot.RIGHT_WHEEL_JOINT])
+        ]
+        joints = {info[1].decode(): info[0] for info in infos}
+        links = {info[12].decode(): info[0] for info in infos}
+        self._wheels = (joints[robot.LEFT_WHEEL_JOINT], joints[robot.RIGHT_WHEEL_JOINT])
         # Motors at zero on every reset: a stale velocity target makes "identical" episodes diverge.
         pb.setJointMotorControlArray(
             self._robot,
@@ -113,19 +128,6 @@ class TurtleBotSim:
                 spinningFriction=0.0,
                 physicsClientId=cid,
             )
-        # The base shell rides 15 mm above the ground on its casters and never touches it; skipping that
-        # pair saves a cylinder-plane narrowphase test per substep (about 15% of the step time).
-        pb.setCollisionFilterPair(plane, self._robot, -1, -1, 0, physicsClientId=cid)
-        self._wheel_mu = [None, None]
-        self._update_wheel_friction(x, y, yaw)
-
-        self._add_target(target)
-        for patch in task.patches:
-            self._add_patch_visual(patch)
-        for obstacle in task.obstacles:
-            self._add_obstacle(obstacle)
-        for _ in range(self.settle_substeps):
-            pb.stepSimulation(physicsClientId=cid)
 
     # ------------------------------------------------------------------------------- stepping
 
