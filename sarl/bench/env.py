@@ -72,6 +72,19 @@ def core_with_resets_steps_per_s(core: RescueEnvCore, steps: int, episode_len: i
     return result
 
 
+def core_step_ms_after_idle(core: RescueEnvCore, steps: int, idle: float) -> float:
+    """Median time of one core step (ms) when the process sleeps `idle` s before each one, as a lockstep
+    service does while its request travels."""
+    times = []
+    for _ in range(steps):
+        if idle:
+            time.sleep(idle)  # the quiet being measured, not a synchronisation
+        t0 = time.perf_counter()
+        core.step(*COMMAND)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * median(times)
+
+
 def worker(steps: int) -> None:
     """Subprocess entry: build, say ready, wait for 'go', run the core loop, print JSON."""
     core = _core()
@@ -116,8 +129,10 @@ def run(steps: int = 2000, rounds: int = 5) -> dict[str, float]:
             "core_resets": lambda: core_with_resets_steps_per_s(core, steps),
         },
     )
-    core.close()
     ratios = [b / c for b, c in zip(results["bare"], results["core"], strict=True)]
+    hot = core_step_ms_after_idle(core, steps // 4, 0.0)
+    idle = core_step_ms_after_idle(core, steps // 4, 0.001)
+    core.close()
     pair = [two_processes(steps) for _ in range(max(1, rounds // 2))]
     return {
         "bare_steps_per_s": median(results["bare"]),
@@ -126,6 +141,8 @@ def run(steps: int = 2000, rounds: int = 5) -> dict[str, float]:
         "bare_over_core": median(ratios),
         "two_process_per_process_steps_per_s": median([min(p) for p in pair]),
         "two_process_total_steps_per_s": median([sum(p) for p in pair]),
+        "step_ms_hot": hot,
+        "step_ms_after_1ms_idle": idle,
     }
 
 
@@ -141,6 +158,8 @@ def report(figures: dict[str, float], steps: int, rounds: int) -> str:
             f"  two processes, slower of the two             "
             f"{f['two_process_per_process_steps_per_s']:8.0f} control steps/s"
             f"   (total {f['two_process_total_steps_per_s']:.0f}; target >= 450 per process)",
+            f"  one core step back-to-back {f['step_ms_hot']:.3f} ms; "
+            f"after 1 ms of idle {f['step_ms_after_1ms_idle']:.3f} ms",
         ]
     )
 
