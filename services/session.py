@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -64,9 +64,6 @@ class SessionConfig:
             kwargs["config_file"] = env["SARL_ZENOH_CONFIG"]
         kwargs.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kwargs)
-
-    def with_connect(self, *endpoints: str) -> SessionConfig:
-        return replace(self, connect=tuple(endpoints))
 
 
 def zenoh_config(cfg: SessionConfig) -> zenoh.Config:

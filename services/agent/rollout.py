@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.messages import Trajectory
 from services.environment.core import RescueEnvCore, StepOutcome
 
 
@@ -42,28 +41,6 @@ class EpisodeRecord:
     @property
     def total_reward(self) -> float:
         return float(self.rewards.sum())
-
-    def to_message(
-        self, robot: str, episode: int, seq: int, mode: str, policy_source: str, algorithm: str | None, version: int
-    ) -> Trajectory:
-        return Trajectory(
-            robot=robot,
-            episode=episode,
-            seq=seq,
-            task_index=self.task,
-            mode=mode,  # type: ignore[arg-type]
-            policy_source=policy_source,
-            policy_algorithm=algorithm,
-            policy_version=version,  # type: ignore[arg-type]
-            states=self.states,
-            discrete_states=self.discrete_states,
-            actions=self.actions,
-            action_indices=self.action_indices,
-            rewards=self.rewards,
-            terminated=self.terminated,
-            truncated=self.truncated,
-            success=self.success,
-        )
 
 
 class EpisodeRecorder:

@@ -28,7 +28,7 @@ class CommandLatch:
 
     def command(self, now: float) -> tuple[float, float]:
         """(v_l, v_ω) to apply at time `now`: the latest command, or zero once it is stale."""
-        if now - self._stamp > self.timeout:
+        if self.stale(now):
             return 0.0, 0.0
         return self._linear, self._angular
 
