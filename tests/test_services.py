@@ -216,3 +216,48 @@ def test_learner_drops_malformed_input_and_keeps_serving(net):
         rc, out = stop(learner)
     assert rc == 0, out
     assert "agent/trajectory" in out and "dropped messages" in out
+
+
+def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(net):
+    """The terminal path: raw keys from a pty, the 0.5 s dead-man, Ctrl-C to quit, zero on the way out."""
+    import fcntl
+    import os
+    import pty
+    import select
+    import termios
+
+    port, session, tokens = net
+    twists = Collector(session, keys.env_cmd_vel("tb8"), Twist)
+    master, slave = pty.openpty()
+    def controlling_terminal():  # in the child, before exec: its own session, the pty as its terminal
+        os.setsid()
+        fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+    proc = subprocess.Popen([sys.executable, "-m", "sarl.cli", "teleop", "--robot", "tb8"], stdin=slave,
+                            stdout=slave, stderr=subprocess.PIPE, env=service_env(port), text=True,
+                            preexec_fn=controlling_terminal)
+    os.close(slave)
+    try:
+        assert tokens.wait(keys.alive("teleop", "tb8"))
+        seen, deadline = b"", time.monotonic() + 20
+        while b"Ctrl-C: quit" not in seen and time.monotonic() < deadline:  # the banner: keys are live
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                seen += os.read(master, 4096)
+        assert b"Ctrl-C: quit" in seen, seen
+        os.write(master, b"i")
+        assert twists.wait(3)
+        deadline = time.monotonic() + 10
+        while not any(t.linear.x == 0.5 for t in twists.items) and time.monotonic() < deadline:
+            twists.wait(len(twists.items) + 1, timeout=1)
+        assert any(t.linear.x == 0.5 for t in twists.items), "the key did not drive"
+        n = len(twists.items)
+        assert twists.wait(n + 10, timeout=5)  # 1 s later, with no key pressed since
+        assert twists.items[-1] == Twist()  # the dead-man stopped the robot
+        os.write(master, b"\x03")  # Ctrl-C: SIGINT from the terminal, as for a person at the keyboard
+        assert proc.wait(timeout=15) == 0
+        assert twists.items[-1] == Twist()
+    finally:
+        if proc.poll() is None:
+            stop(proc, signal.SIGKILL)
+        os.close(master)

@@ -113,9 +113,10 @@ class Teleop:
             self.rt.stop_event.wait(max(0.0, next_tick - time.monotonic()))
         self.send(Twist())
 
-    def run_terminal(self, fd: int) -> None:
+    def run_terminal(self, fd: int, banner: str = BANNER) -> None:
         last_key = time.monotonic()
         with raw_terminal(fd):
+            print(banner, flush=True)  # once keys are read one by one: a script can start typing now
             while not self.rt.stopping:
                 key = read_key(fd, self.period)
                 now = time.monotonic()
@@ -156,7 +157,6 @@ def main(argv: list[str] | None = None) -> int:
             if args.keys is not None:
                 teleop.run_scripted(args.keys)
             else:
-                print(BANNER, flush=True)
                 teleop.run_terminal(sys.stdin.fileno())
         finally:
             teleop.send(Twist())  # whatever happened, the robot stops
