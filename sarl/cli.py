@@ -122,7 +122,17 @@ def _cmd_up(args: argparse.Namespace) -> int:
     from deploy.supervisor import Supervisor, SupervisorError
 
     listen = tuple(args.listen.split(",")) if args.listen else None
-    extra = {"agent": ["--wait"] + (["--episodes", str(args.episodes)] if args.episodes else [])}
+    agent, learner = ["--wait"], ["--algorithm", args.algorithm]
+    if args.episodes:
+        agent += ["--episodes", str(args.episodes)]
+    if args.curriculum:
+        agent += ["--curriculum", args.curriculum]
+    if args.demos:
+        agent += ["--demos", args.demos]
+        learner += ["--demos", args.demos]
+    if args.checkpoint_dir:
+        learner += ["--checkpoint-dir", args.checkpoint_dir]
+    extra = {"agent": agent, "learner": learner}
     sup = Supervisor(
         robots=tuple(args.robots.split(",")),
         listen=listen,
@@ -193,6 +203,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-learner", action="store_true", help="leave the learner to another host")
     p.add_argument("--listen", help="router endpoints, comma-separated (default tcp/127.0.0.1:7447)")
     p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
+    p.add_argument("--curriculum", help="curriculum JSON for the agents (see services/agent/curriculum.py)")
+    p.add_argument(
+        "--algorithm",
+        default="pg-ella",
+        choices=["q-learning", "reinforce", "pg-ella"],
+        help="the learner's starting algorithm",
+    )
+    p.add_argument("--demos", help="demonstration file (sarl teleop --record) for the user policies")
+    p.add_argument("--checkpoint-dir", help="where the learner checkpoints (also on exit)")
     p.set_defaults(func=_cmd_up)
 
     lp = sub.add_parser("learner-control", help="learner queries: sarl learner status|checkpoint|swap ALGORITHM")
