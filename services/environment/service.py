@@ -111,8 +111,10 @@ class EnvironmentService:
             timeout = 0.1 if self.mode == "lockstep" else max(0.0, next_tick - time.monotonic())
             with contextlib.suppress(queue.Empty):
                 self._handle(self.jobs.get(timeout=timeout))
-            if self.mode == "realtime" and time.monotonic() >= next_tick:
-                next_tick += self.period
+            now = time.monotonic()
+            if self.mode == "realtime" and now >= next_tick:
+                # a fixed 10 Hz grid; after a stall (a slow reset) skip the missed ticks instead of bursting
+                next_tick = next_tick + self.period if now - next_tick < self.period else now + self.period
                 self._tick()
 
     def _handle(self, job: _Job) -> None:
