@@ -229,13 +229,20 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(net):
     port, session, tokens = net
     twists = Collector(session, keys.env_cmd_vel("tb8"), Twist)
     master, slave = pty.openpty()
+
     def controlling_terminal():  # in the child, before exec: its own session, the pty as its terminal
         os.setsid()
         fcntl.ioctl(0, termios.TIOCSCTTY, 0)
 
-    proc = subprocess.Popen([sys.executable, "-m", "sarl.cli", "teleop", "--robot", "tb8"], stdin=slave,
-                            stdout=slave, stderr=subprocess.PIPE, env=service_env(port), text=True,
-                            preexec_fn=controlling_terminal)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sarl.cli", "teleop", "--robot", "tb8"],
+        stdin=slave,
+        stdout=slave,
+        stderr=subprocess.PIPE,
+        env=service_env(port),
+        text=True,
+        preexec_fn=controlling_terminal,
+    )
     os.close(slave)
     try:
         assert tokens.wait(keys.alive("teleop", "tb8"))
@@ -261,3 +268,60 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(net):
         if proc.poll() is None:
             stop(proc, signal.SIGKILL)
         os.close(master)
+
+
+def test_learner_resumes_from_its_checkpoint_dir_and_stays_exactly_once(net, tmp_path):
+    import numpy as np
+
+    from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
+
+    port, session, tokens = net
+
+    def traj(seq):
+        rng = np.random.default_rng(seq)
+        return Trajectory(
+            robot="tb9",
+            episode=seq,
+            seq=seq,
+            run="r1",
+            task_index=2,
+            policy_source="user",
+            states=rng.uniform(0.5, 2, (6, 2)),
+            discrete_states=np.zeros((6, 4), dtype=np.int64),
+            actions=rng.normal(size=(5, 2)),
+            action_indices=np.full(5, -1),
+            rewards=np.zeros(5),
+            terminated=False,
+            truncated=True,
+            success=False,
+        )
+
+    def status():
+        return query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+
+    def consumed_reaches(n):
+        deadline = time.monotonic() + 20
+        while status().trajectories_consumed < n and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the learner's own count, with a deadline
+        return status().trajectories_consumed
+
+    args = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "ck")]
+    first = spawn(args, port)
+    assert tokens.wait(keys.alive("learner", "0"))
+    for seq in range(3):
+        session.put(keys.agent_trajectory("tb9"), encode(traj(seq)))
+    assert consumed_reaches(3) == 3
+    rc, out = stop(first)
+    assert rc == 0, out
+    assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=10)
+    second = spawn(args, port)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        assert status().trajectories_consumed == 3  # resumed, not started over
+        session.put(keys.agent_trajectory("tb9"), encode(traj(2)))  # a replay across the restart
+        session.put(keys.agent_trajectory("tb9"), encode(traj(3)))
+        assert consumed_reaches(4) == 4
+        assert "duplicates dropped 1, lost 0" in status().message
+    finally:
+        rc, out = stop(second)
+    assert rc == 0 and "resumed from" in out, out

@@ -16,6 +16,7 @@ import argparse
 import queue
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from schemas import keys
@@ -38,8 +39,11 @@ def declared_keys() -> dict[str, list[str]]:
 
 
 class LearnerService:
-    def __init__(self, rt: ServiceRuntime, hub: LearnerHub, checkpoint_dir: Path | None = None):
+    def __init__(
+        self, rt: ServiceRuntime, hub: LearnerHub, checkpoint_dir: Path | None = None, checkpoint_every: int = 100
+    ):
         self.rt, self.hub, self.checkpoint_dir = rt, hub, checkpoint_dir
+        self.checkpoint_every = checkpoint_every
         self.jobs: queue.Queue = queue.Queue()
         rt.subscribe(keys.AGENT_TRAJECTORY_ALL, self._on_trajectory)
         rt.queryable(keys.LEARNER_CONTROL, self._on_control)
@@ -79,12 +83,22 @@ class LearnerService:
             except queue.Empty:
                 continue
             if kind == "trajectory":
-                self._publish(self.hub.consume(message))
+                self._consume(message)
             elif kind == "policy":
                 params = self.hub.policy(message)
                 reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
             else:
                 self._command(message, q)
+
+    def _consume(self, traj: Trajectory) -> None:
+        try:
+            self._publish(self.hub.consume(traj))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # a bad batch must not kill the run
+            self.rt.dropped["unlearnable trajectory"] += 1
+            self.rt.log.error("trajectory %s/%s seq %d not learned: %s", traj.robot, traj.run, traj.seq, exc)
+            return
+        if self.checkpoint_dir is not None and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
+            self.hub.checkpoint(self.checkpoint_dir)  # bounds what a crash can lose
 
     def _command(self, cmd: LearnerCommand, q) -> None:
         try:
@@ -113,7 +127,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sarl learner", description="fit the active algorithm, publish policies")
     parser.add_argument("--algorithm", choices=["q-learning", "reinforce", "pg-ella"], default="pg-ella")
     parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
-    parser.add_argument("--checkpoint-dir", type=Path, help="default checkpoint directory (also written on exit)")
+    parser.add_argument(
+        "--checkpoint-dir",
+        type=Path,
+        help="checkpoint directory: resumed from if it holds one, written every --checkpoint-every "
+        "trajectories and on exit",
+    )
+    parser.add_argument("--checkpoint-every", type=int, default=100, help="trajectories between checkpoints")
     parser.add_argument("--restore", type=Path, help="start from a checkpoint directory")
     parser.add_argument("--demos", type=Path, help="demonstration file for the Q-learning user policy")
     args = parser.parse_args(argv)
@@ -127,10 +147,15 @@ def main(argv: list[str] | None = None) -> int:
         for d in load_demonstrations(args.demos):
             demo.add(d.discrete_states, d.action_indices)
         factories["q-learning"] = {"user": demo}
-    hub = LearnerHub.restore(args.restore) if args.restore else LearnerHub(args.algorithm, factories)
+    resume = args.restore or (
+        args.checkpoint_dir if args.checkpoint_dir and (args.checkpoint_dir / "hub.json").exists() else None
+    )
+    hub = LearnerHub.restore(resume) if resume else LearnerHub(args.algorithm, factories)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, "0", session) as rt:
-        service = LearnerService(rt, hub, args.checkpoint_dir)
+        if resume:
+            rt.log.info("resumed from %s: %s", resume, hub.status().message)
+        service = LearnerService(rt, hub, args.checkpoint_dir, args.checkpoint_every)
         try:
             service.run()
         finally:
