@@ -6,6 +6,8 @@
 - REINFORCE (task 1): the paper's Table 2 schedule, `n_user` episodes following π_u then `n_learned`
   under π; episodes (of the π phase) until 90% moving success; then the average cumulative reward and
   steps of π against π_u, both run deterministically (mean action) on the same 25 starts.
+- PG-ELLA jumpstart: trained on four paper tasks, a fifth (held out) warm-started at θ₀ = L s from one
+  exploratory batch, against θ = 0 (the paper's "zero initialization of s") and the user policy θ_u.
 - PG-ELLA: wall time of one `observe` at T = 10, 100 and 1,000 distinct tasks (d = 6, k = 3), and the
   memory its state holds at T = 1,000.
 - optional `--grid`: the paper's Table 1, REINFORCE's (α_l, α_ω) grid search per task over a reduced U.
@@ -119,6 +121,35 @@ def pg_ella_timing(d: int = 6, k: int = 3, checkpoints=(10, 100, 1000), repeats:
     }
 
 
+def pg_ella_jumpstart(held_out: int, seed: int = 0) -> dict[str, tuple[float, float, float]]:
+    """Train PG-ELLA on the other four paper tasks (10 π_u + 40 learned episodes each), then warm-start the
+    held-out task from one exploratory batch (θ₀ = L s, L untouched) and evaluate θ₀, θ = 0 and θ_u
+    deterministically on the same 20 starts: (success rate, mean return, mean steps) each."""
+    from services.agent.rollout import run_continuous
+    from services.learner.pg_ella_learner import PGELLALearner
+
+    core = RescueEnvCore(EnvConfig(), paper_task(1))
+    learner = PGELLALearner()
+    rng, env_rng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    try:
+        for task in (t for t in range(1, 6) if t != held_out):
+            core.set_task(paper_task(task))
+            follow_schedule(learner, core, task, 10, 40, rng, env_rng)
+        core.set_task(paper_task(held_out))
+        explore = learner.acting_policy(held_out)
+        batch = []
+        for _ in range(20):
+            r = run_continuous(core, lambda st: explore.sample(st, rng), env_rng, held_out)
+            batch.append((r.states, r.actions, r.rewards))
+        theta0 = learner.warm_start(batch)
+        return {
+            name: evaluate(theta, core, held_out, 20, np.random.default_rng(99))
+            for name, theta in (("theta0", theta0), ("zero", np.zeros((2, 3))), ("user", THETA_USER))
+        }
+    finally:
+        core.close()
+
+
 def grid_table(grid=(1e-4, 1e-5, 1e-6), n_user: int = 20, n_learned: int = 60) -> dict[int, tuple]:
     out = {}
     for task in range(1, 6):
@@ -144,6 +175,7 @@ def run(cap: int = 2000, n_user: int = 400, n_learned: int = 400, grid: bool = F
     with_user, without_user = q_learning_run(0.65, cap), q_learning_run(0.0, cap)
     rf = reinforce_run(n_user, n_learned)
     pe = pg_ella_timing()
+    jump = {t: pg_ella_jumpstart(t) for t in (5, 4)}
     lines = [
         "sarl bench learn (in-process, seeded; paper figures in brackets)",
         "Q-learning, 2-D state, task 1: episodes until 100-episode moving success >= 90%",
@@ -155,6 +187,12 @@ def run(cap: int = 2000, n_user: int = 400, n_learned: int = 400, grid: bool = F
         "   [π 93.839 / 17.088]",
         f"  π_u average cumulative reward {rf['pi_u'][1]:7.3f}, steps {rf['pi_u'][2]:6.3f}, "
         f"success {rf['pi_u'][0]:.0%}   [π_u 92.394 / 16.198]",
+        "PG-ELLA jumpstart on a held-out task (trained on the other four; 20 starts; success / return):",
+        *[
+            f"  task {t}: θ₀ = L s {j['theta0'][0]:.0%} / {j['theta0'][1]:6.1f}   θ = 0 {j['zero'][0]:.0%} / "
+            f"{j['zero'][1]:6.1f}   θ_u {j['user'][0]:.0%} / {j['user'][1]:6.1f}"
+            for t, j in jump.items()
+        ],
         "PG-ELLA observe (d=6, k=3):",
         *[f"  T = {T:5d}: {s * 1e6:8.1f} µs" for T, s in pe["observe_s"].items()],
         f"  T = 1000 / T = 10: {pe['observe_s'][1000] / pe['observe_s'][10]:.2f}x   (target <= 1.5x)",
