@@ -88,6 +88,14 @@ def learner_policy_query(task_index: int) -> str:
     return f"{ROOT}/learner/policy/*/{int(task_index)}"
 
 
+def task_of_policy_key(key: str) -> int:
+    """The task index at the end of a ``sarl/learner/policy/<algorithm>/<task>`` key; ValueError otherwise."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[:3] != [ROOT, "learner", "policy"] or not parts[4].isdigit():
+        raise ValueError(f"expected {ROOT}/learner/policy/<algorithm>/<task>, got {key}")
+    return int(parts[4])
+
+
 def alive(service: str, instance: str = "0") -> str:
     """Liveliness token of one service instance: ``sarl/alive/<service>/<instance>``."""
     return f"{ROOT}/alive/{_chunk(service, 'service')}/{_chunk(instance, 'instance')}"

@@ -50,3 +50,11 @@ def test_bad_policy_key_arguments():
         keys.learner_policy("dqn", 1)
     with pytest.raises(ValueError, match="task index"):
         keys.learner_policy("reinforce", -1)
+
+
+def test_task_of_policy_key():
+    assert keys.task_of_policy_key(keys.learner_policy("pg-ella", 12)) == 12
+    assert keys.task_of_policy_key("sarl/learner/policy/*/3") == 3
+    for bad in ("sarl/learner/policy/x/notanumber", "sarl/learner/policy/3", "other/learner/policy/a/1"):
+        with pytest.raises(ValueError, match="learner/policy"):
+            keys.task_of_policy_key(bad)

@@ -61,8 +61,10 @@ def test_environment_lockstep_serves_and_survives_bad_input(net):
 def test_sigint_exits_cleanly(net):
     port, _session, tokens = net
     learner = spawn(["learner"], port)
-    assert tokens.wait(keys.alive("learner", "0"))
-    rc, out = stop(learner, signal.SIGINT)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+    finally:
+        rc, out = stop(learner, signal.SIGINT)
     assert rc == 0, out
     assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=5)
 
@@ -307,11 +309,13 @@ def test_learner_resumes_from_its_checkpoint_dir_and_stays_exactly_once(net, tmp
 
     args = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "ck")]
     first = spawn(args, port)
-    assert tokens.wait(keys.alive("learner", "0"))
-    for seq in range(3):
-        session.put(keys.agent_trajectory("tb9"), encode(traj(seq)))
-    assert consumed_reaches(3) == 3
-    rc, out = stop(first)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        for seq in range(3):
+            session.put(keys.agent_trajectory("tb9"), encode(traj(seq)))
+        assert consumed_reaches(3) == 3
+    finally:
+        rc, out = stop(first)
     assert rc == 0, out
     assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=10)
     second = spawn(args, port)

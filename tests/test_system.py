@@ -194,6 +194,7 @@ def test_sarl_up_stops_everything_on_sigterm():
                 ready.set()
 
     threading.Thread(target=read, daemon=True).start()
+    pids: list[int] = []
     try:
         assert ready.wait(60), "".join(lines)
         pids = [int(ln.split("pid ")[1].rstrip(")\n")) for ln in lines if "(pid " in ln]
@@ -206,9 +207,12 @@ def test_sarl_up_stops_everything_on_sigterm():
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 5
-    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not any(_alive(p) for p in pids), "a service outlived the supervisor"
+        deadline = time.monotonic() + 5
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling pids that have no event to wait on, with a deadline
+        survivors = [p for p in pids if _alive(p)]
+        for pid in survivors:  # never leave them behind, even when the test fails
+            os.killpg(pid, signal.SIGKILL)
+    assert not survivors, "a service outlived the supervisor"
     text = "".join(lines)
     assert text.index("[agent        ] ") < text.rindex("[environment  ]")  # reverse order on the way down

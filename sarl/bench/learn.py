@@ -6,6 +6,7 @@
 - REINFORCE (task 1): the paper's Table 2 schedule, `n_user` episodes following π_u then `n_learned`
   under π; episodes (of the π phase) until 90% moving success; then the average cumulative reward and
   steps of π against π_u, both run deterministically (mean action) on the same 25 starts.
+- feature choice: two hand controllers on the skidding task 3, one linear in (d, ω, 1), one in φ.
 - PG-ELLA jumpstart: trained on four paper tasks, a fifth (held out) warm-started at θ₀ = L s from one
   exploratory batch, against θ = 0 (the paper's "zero initialization of s") and the user policy θ_u.
 - PG-ELLA: wall time of one `observe` at T = 10, 100 and 1,000 distinct tasks (d = 6, k = 3), and the
@@ -150,6 +151,28 @@ def pg_ella_jumpstart(held_out: int, seed: int = 0) -> dict[str, tuple[float, fl
         core.close()
 
 
+def feature_choice(task: int = 3, episodes: int = 20) -> dict[str, float]:
+    """Why φ has d·cos ω: success of two hand controllers on the skidding task, same seeded starts.
+    (v = 0.8 d, v_ω = 2 ω) is linear in (d, ω, 1); (v = 0.3 d cos ω, v_ω = 2 ω) is linear in φ."""
+    import math
+
+    from services.agent.rollout import run_continuous
+
+    controllers = {
+        "v = 0.8 d": lambda st: (0.8 * st[0], 2.0 * math.radians(st[1])),
+        "v = 0.3 d cos ω": lambda st: (0.3 * st[0] * math.cos(math.radians(st[1])), 2.0 * math.radians(st[1])),
+    }
+    core = RescueEnvCore(EnvConfig(), paper_task(task))
+    try:
+        out = {}
+        for name, act in controllers.items():
+            env_rng = np.random.default_rng(0)
+            out[name] = float(np.mean([run_continuous(core, act, env_rng, task).success for _ in range(episodes)]))
+        return out
+    finally:
+        core.close()
+
+
 def grid_table(grid=(1e-4, 1e-5, 1e-6), n_user: int = 20, n_learned: int = 60) -> dict[int, tuple]:
     out = {}
     for task in range(1, 6):
@@ -176,6 +199,7 @@ def run(cap: int = 2000, n_user: int = 400, n_learned: int = 400, grid: bool = F
     rf = reinforce_run(n_user, n_learned)
     pe = pg_ella_timing()
     jump = {t: pg_ella_jumpstart(t) for t in (5, 4)}
+    features = feature_choice()
     lines = [
         "sarl bench learn (in-process, seeded; paper figures in brackets)",
         "Q-learning, 2-D state, task 1: episodes until 100-episode moving success >= 90%",
@@ -187,6 +211,8 @@ def run(cap: int = 2000, n_user: int = 400, n_learned: int = 400, grid: bool = F
         "   [π 93.839 / 17.088]",
         f"  π_u average cumulative reward {rf['pi_u'][1]:7.3f}, steps {rf['pi_u'][2]:6.3f}, "
         f"success {rf['pi_u'][0]:.0%}   [π_u 92.394 / 16.198]",
+        "Feature choice, task 3 (10, 0.1), 20 seeded starts: success "
+        + ", ".join(f"{name}: {rate:.0%}" for name, rate in features.items()),
         "PG-ELLA jumpstart on a held-out task (trained on the other four; 20 starts; success / return):",
         *[
             f"  task {t}: θ₀ = L s {j['theta0'][0]:.0%} / {j['theta0'][1]:6.1f}   θ = 0 {j['zero'][0]:.0%} / "

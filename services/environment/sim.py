@@ -81,7 +81,7 @@ class TurtleBotSim:
         self._apply(plane, -1, friction.ground)
         self._load_robot(start)
         # The base shell rides 15 mm above the ground on its casters and never touches it; skipping that
-        # pair saves a cylinder-plane narrowphase test per substep (about 15% of the step time).
+        # pair saves a cylinder-plane narrowphase test per substep.
         pb.setCollisionFilterPair(plane, self._robot, -1, -1, 0, physicsClientId=cid)
         self._wheel_mu = [None, None]
         self._update_wheel_friction(*start)

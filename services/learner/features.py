@@ -7,7 +7,7 @@ State s = (d m, ω deg). The Gaussian policies act on
 - d·cos ω is the distance *along the heading*: it is large when the target is ahead and far, zero when
   the target is abeam and negative behind, so v_l = θ·φ slows down (or backs off) while the robot still has
   to turn. Without it a linear policy on (d, ω, 1) drives fast arcs and, on (10, 0.1), skids into orbits
-  around the target (measured: 5% success for v = 0.8 d against 100% for v = 0.3 d cos ω).
+  around the target (`sarl bench learn`: 5% success for v = 0.8 d against 100% for v = 0.3 d cos ω).
 - ω (rad) drives the turn: v_ω = 2 ω is a proportional heading controller.
 - 1 is the bias (constant creep or turn).
 All three are O(1) over the arena (|d cos ω| <= 14 m, |ω| <= π), so no further scaling is needed.

@@ -61,10 +61,11 @@ class LearnerService:
         self.jobs.put(("control", cmd, q))
 
     def _on_policy_query(self, q) -> None:
-        tail = str(q.key_expr).rsplit("/", 1)[-1]
-        if not tail.isdigit():
-            return reply_error(q, f"ask for sarl/learner/policy/*/<task>, got {q.key_expr}")
-        self.jobs.put(("policy", int(tail), q))
+        try:
+            task = keys.task_of_policy_key(str(q.key_expr))
+        except ValueError as exc:
+            return reply_error(q, str(exc))
+        self.jobs.put(("policy", task, q))
 
     def _publish(self, params_list) -> None:
         assert self.rt.session is not None
