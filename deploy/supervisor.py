@@ -27,6 +27,8 @@ import zenoh
 
 from deploy.topology import Topology, load_topology
 from schemas import keys
+from services.inbox import choose_pace
+from services.runtime import set_from_signal_handler
 from services.session import SessionConfig, open_session
 
 
@@ -91,11 +93,14 @@ class Supervisor:
         startup_grace: float = 10.0,
         remote_timeout: float = 120.0,
         policy_factory: Callable[[], RestartPolicy] = RestartPolicy,
+        link: str = "peer",
+        pace: str | None = None,
     ):
         self.topology = topology or load_topology()
         self.robots, self.skip = robots, set(skip)
         self.listen = listen or self.topology.router_listen
         self.extra_args = extra_args or {}
+        self.pace = pace or choose_pace(len(robots))  # hot for one pair per two cores, else economical
         self.ready_timeout, self.grace = ready_timeout, grace
         self.hung_after, self.startup_grace, self.remote_timeout = hung_after, startup_grace, remote_timeout
         self.out = out or sys.stdout
@@ -119,6 +124,10 @@ class Supervisor:
             spec = self.topology.services[name]
             for robot in robots if spec.per_robot else ("0",):
                 argv = spec.argv(robot) + self.extra_args.get(name, [])
+                if spec.peer_link and link == "peer":
+                    argv += ["--link", "peer"]
+                if spec.peer_link:
+                    argv += ["--pace", self.pace]
                 label = f"{name}/{robot}" if spec.per_robot and len(robots) > 1 else name
                 self.children.append(Child(label, name, robot, argv, spec.finishes, policy_factory()))
 
@@ -319,12 +328,13 @@ class Supervisor:
             self.router = None
 
     def install_signal_handlers(self) -> None:
-        """SIGINT/SIGTERM only set the stop event: a handler that logged could deadlock on the output lock
-        the interrupted main thread may hold."""
+        """SIGINT/SIGTERM only set the stop event, from a helper thread: a handler that logged could
+        deadlock on the output lock the interrupted main thread may hold, and one that set the event
+        itself on the event's own lock (`set_from_signal_handler`)."""
 
         def handler(signum, _frame):
             self.signalled = signum
-            self.stop_event.set()
+            set_from_signal_handler(self.stop_event)
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, handler)

@@ -8,13 +8,16 @@ import sys
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
-    from schemas.keys import KEY_SPACE
+    from schemas.keys import KEY_SPACE, markdown_table
     from schemas.messages import json_schemas
 
+    if args.markdown:
+        print(markdown_table())
+        return 0
     doc = {
         "messages": json_schemas(),
         "keys": [
-            {"key": k.pattern, "kind": k.kind, "request": k.request, "reply": k.reply, "description": k.description}
+            {"key": k.display, "kind": k.kind, "request": k.request, "reply": k.reply, "description": k.description}
             for k in KEY_SPACE
         ],
     }
@@ -90,23 +93,20 @@ def _cmd_tasks(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    """Every benchmark's `run` returns a dict of figures; `--json` prints it, otherwise its `report`."""
+    import importlib
+
+    module = importlib.import_module(f"sarl.bench.{args.what}")
     if args.what == "env":
-        from sarl.bench import env
-
-        print(env.report(env.run(args.steps, args.rounds), args.steps, args.rounds))
-        return 0
-    if args.what == "transport":
-        from sarl.bench import transport
-
-        print(transport.run(args.steps, min(args.rounds, 3)))
-        return 0
-    if args.what == "learn":
-        from sarl.bench import learn
-
-        print(learn.run(cap=args.cap, n_user=args.n_user, n_learned=args.n_learned, grid=args.grid))
-        return 0
-    print(f"unknown benchmark {args.what!r}", file=sys.stderr)
-    return 2
+        figures = module.run(args.steps or 2000, args.rounds or 5)
+    elif args.what == "transport":
+        figures = module.run(args.steps or 100, args.rounds or 40)
+    elif args.what == "learn":
+        figures = module.run(cap=args.cap, n_user=args.n_user, n_learned=args.n_learned, grid=args.grid)
+    else:
+        figures = module.run(count=args.count)
+    print(json.dumps(figures, indent=2, default=str) if args.json else module.report(figures))
+    return 0
 
 
 SERVICES = {
@@ -129,7 +129,6 @@ def _cmd_up(args: argparse.Namespace) -> int:
         agent += ["--curriculum", args.curriculum]
     if args.demos:
         agent += ["--demos", args.demos]
-        learner += ["--demos", args.demos]
     if args.checkpoint_dir:
         learner += ["--checkpoint-dir", args.checkpoint_dir]
     extra = {"agent": agent, "learner": learner}
@@ -138,6 +137,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         listen=listen,
         skip=("learner",) if args.no_learner else (),
         extra_args=extra,
+        link=args.link,
+        pace=args.pace,
     )
     sup.install_signal_handlers()
     try:
@@ -152,8 +153,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
 def _cmd_learner_control(args: argparse.Namespace) -> int:
     from schemas import keys
     from schemas.messages import LearnerCommand, LearnerStatus
-    from services.runtime import QueryError, query
-    from services.session import SessionConfig, open_session
+    from services.runtime import QueryError, ServiceRuntime
+    from services.session import SessionConfig
 
     cmd = LearnerCommand(
         command=args.action,
@@ -161,9 +162,9 @@ def _cmd_learner_control(args: argparse.Namespace) -> int:
         path=str(args.path) if getattr(args, "path", None) else None,
     )
     cfg = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
-    with open_session(cfg) as session:
+    with ServiceRuntime("operator", "0", cfg, handle_signals=False) as rt:
         try:
-            status = query(session, keys.LEARNER_CONTROL, cmd, LearnerStatus, timeout=args.timeout)
+            status = rt.query(keys.LEARNER_CONTROL, cmd, LearnerStatus, timeout=args.timeout)
         except QueryError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
@@ -172,6 +173,8 @@ def _cmd_learner_control(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from schemas.messages import ALGORITHM_NAMES
+
     parser = argparse.ArgumentParser(
         prog="sarl", description="Search-and-rescue lifelong RL on a simulated TurtleBot 2"
     )
@@ -179,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("schema", help="print the JSON Schema of every wire message and the key space")
     p.add_argument("name", nargs="?", help="only this message")
+    p.add_argument("--markdown", action="store_true", help="instead: the key table as markdown (as in the README)")
     p.set_defaults(func=_cmd_schema)
 
     p = sub.add_parser("demo", help="the main job: a lifelong PG-ELLA run of the whole system, results in runs/")
@@ -204,11 +208,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", help="router endpoints, comma-separated (default tcp/127.0.0.1:7447)")
     p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
     p.add_argument("--curriculum", help="curriculum JSON for the agents (see services/agent/curriculum.py)")
+    p.add_argument("--algorithm", default="pg-ella", choices=ALGORITHM_NAMES, help="the learner's starting algorithm")
     p.add_argument(
-        "--algorithm",
-        default="pg-ella",
-        choices=["q-learning", "reinforce", "pg-ella"],
-        help="the learner's starting algorithm",
+        "--link",
+        default="peer",
+        choices=("peer", "router"),
+        help="agent-environment traffic: a direct peer link per robot (default) or through the router",
+    )
+    p.add_argument(
+        "--pace",
+        choices=("hot", "economical"),
+        help="how agents and environments wait in lockstep (default: hot for one pair per two cores)",
     )
     p.add_argument("--demos", help="demonstration file (sarl teleop --record) for the user policies")
     p.add_argument("--checkpoint-dir", help="where the learner checkpoints (also on exit)")
@@ -219,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     for action in ("status", "checkpoint", "swap"):
         q = lsub.add_parser(action)
         if action == "swap":
-            q.add_argument("algorithm", choices=["q-learning", "reinforce", "pg-ella"])
+            q.add_argument("algorithm", choices=ALGORITHM_NAMES)
         if action == "checkpoint":
             q.add_argument("--path", help="checkpoint directory")
         q.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
@@ -227,9 +237,11 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_learner_control)
 
     p = sub.add_parser("bench", help="benchmarks (not tests)")
-    p.add_argument("what", choices=["env", "learn", "transport"], help="which benchmark")
-    p.add_argument("--steps", type=int, default=2000, help="control steps per measurement")
-    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    p.add_argument("what", choices=["env", "learn", "learner", "transport"], help="which benchmark")
+    p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
+    p.add_argument("--steps", type=int, help="control steps per measurement (env 2000, transport 100 per block)")
+    p.add_argument("--rounds", type=int, help="interleaved rounds (env 5, transport 40)")
+    p.add_argument("--count", type=int, default=2000, help="learner: trajectories replayed per algorithm")
     p.add_argument("--cap", type=int, default=2000, help="learn: Q-learning episode cap")
     p.add_argument("--n-user", type=int, default=400, help="learn: REINFORCE episodes following π_u")
     p.add_argument("--n-learned", type=int, default=400, help="learn: REINFORCE episodes under π")

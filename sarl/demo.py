@@ -25,8 +25,8 @@ from deploy.supervisor import Supervisor, SupervisorError
 from schemas import keys
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum, Stage
-from services.runtime import query
-from services.session import SessionConfig, open_session
+from services.runtime import ServiceRuntime
+from services.session import SessionConfig
 
 FIELDS = (
     "episode",
@@ -120,19 +120,17 @@ def summarize(metrics: list[EpisodeMetrics], curriculum: Curriculum) -> str:
 class MetricsWatcher:
     """Collects EpisodeMetrics from every robot; `changed` is set on each arrival."""
 
-    def __init__(self, session):
+    def __init__(self, rt: ServiceRuntime):
+        self.rt = rt
         self.items: list[EpisodeMetrics] = []
         self.changed = threading.Event()
-        self.sub = session.declare_subscriber(keys.AGENT_METRICS_ALL, self._on)
+        self.sub = rt.subscribe(keys.AGENT_METRICS_ALL, self._on)
 
     def _on(self, sample) -> None:
-        from schemas.codec import CodecError, decode
-
-        try:
-            self.items.append(decode(EpisodeMetrics, sample.payload.to_bytes()))
-        except CodecError:
-            return
-        self.changed.set()
+        metrics = self.rt.decode_or_drop(EpisodeMetrics, sample.payload.to_bytes(), "agent/metrics")
+        if metrics is not None:
+            self.items.append(metrics)
+            self.changed.set()
 
     def info(self, window: int = 20) -> str:
         recent = self.items[-window:]
@@ -187,16 +185,16 @@ def run_demo(
     try:
         cold = sup.start()
         console.print(f"[bold]sarl demo[/]: router and 4 services up in {cold:.2f} s; results in {out}")
-        with open_session(SessionConfig(connect=(sup.connect_endpoint(),))) as session:
-            watcher = MetricsWatcher(session)
+        operator = SessionConfig(connect=(sup.connect_endpoint(),))
+        with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
+            watcher = MetricsWatcher(rt)
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             _follow(runner, watcher, curriculum.total_episodes, console)
             if sup.failure:
                 raise SupervisorError(sup.failure)
             command = LearnerCommand(command="checkpoint", path=str(out / "checkpoint"))
-            status = query(session, keys.LEARNER_CONTROL, command, LearnerStatus, 30.0)
-            watcher.sub.undeclare()
+            status = rt.query(keys.LEARNER_CONTROL, command, LearnerStatus, 30.0)
     finally:
         sup.stop()
         (out / "supervisor.log").write_text(log.getvalue())

@@ -1,12 +1,18 @@
-"""Key expressions of the wire contract, declared beside the models they carry.
+"""Key expressions of the wire contract: one `KeySpec` per key, declared beside the models they carry.
 
-Everything lives under ``sarl/``. Services build keys only through these functions, never inline.
-`KEY_SPACE` is the table the README, `sarl schema` and the topology test are generated from.
+`KEY_SPACE` is the single definition. The key builders below (`env_state(robot)`, ...), the README's key
+table (`sarl schema --markdown`), `deploy/topology.toml` (which names these specs) and the services'
+declared entities (checked against the topology by `services.runtime`) all derive from it.
+
+Everything lives under ``sarl/``. A placeholder chunk is validated when a key is built: robot ids are
+letters, digits, '_' or '-' (1-32 characters), algorithms one of the wire's `ALGORITHM_NAMES`, task
+indices ASCII decimal integers in [0, 2**31).
 """
 
 from __future__ import annotations
 
 import re
+import string
 from dataclasses import dataclass
 from typing import Literal
 
@@ -14,135 +20,253 @@ from schemas import messages as m
 
 ROOT = "sarl"
 DEFAULT_ROBOT = "tb0"
+MAX_TASK_INDEX = 2**31 - 1
 _CHUNK = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+_DIGITS = re.compile(r"^[0-9]{1,10}$")  # ASCII only: str.isdigit() also accepts '١' and '²'
 
 
 def _chunk(value: str, what: str) -> str:
-    if not _CHUNK.match(value):
+    if not isinstance(value, str) or not _CHUNK.match(value):
         raise ValueError(f"{what} {value!r} is not a valid key chunk (letters, digits, '_', '-', 1-32 chars)")
     return value
 
 
-# -------------------------------------------------------------------------------- per robot
+def _task_chunk(chunk: str) -> int:
+    """A task index read from a key chunk: ASCII decimal digits, in range."""
+    if not _DIGITS.match(chunk):
+        raise ValueError(f"task index {chunk!r} is not an ASCII decimal integer")
+    return int(_task(int(chunk)))
 
 
-def env_cmd_vel(robot: str = DEFAULT_ROBOT) -> str:
-    """Twist stream to the environment (teleop, real-time mode)."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/env/cmd_vel"
+def _task(value: int) -> str:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_TASK_INDEX:
+        raise ValueError(f"task index must be an integer in [0, {MAX_TASK_INDEX}], got {value!r}")
+    return str(value)
 
 
-def env_action(robot: str = DEFAULT_ROBOT) -> str:
-    """Action from the agent (lockstep mode): the environment steps once per action."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/env/action"
+def _algorithm(value: str) -> str:
+    if value not in m.ALGORITHM_NAMES:
+        raise ValueError(f"unknown algorithm {value!r}; one of {', '.join(m.ALGORITHM_NAMES)}")
+    return value
 
 
-def env_state(robot: str = DEFAULT_ROBOT) -> str:
-    """StepResult after every reset and step."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/env/state"
-
-
-def env_reset(robot: str = DEFAULT_ROBOT) -> str:
-    """Queryable: ResetRequest -> StepResult."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/env/reset"
-
-
-def env_task(robot: str = DEFAULT_ROBOT) -> str:
-    """Queryable: TaskSpec -> TaskSpec (the environment applies the dynamics and echoes what it applied)."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/env/task"
-
-
-def agent_trajectory(robot: str = DEFAULT_ROBOT) -> str:
-    """Trajectory of every finished episode."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/agent/trajectory"
-
-
-def agent_metrics(robot: str = DEFAULT_ROBOT) -> str:
-    """EpisodeMetrics of every finished episode."""
-    return f"{ROOT}/{_chunk(robot, 'robot')}/agent/metrics"
-
-
-AGENT_TRAJECTORY_ALL = f"{ROOT}/*/agent/trajectory"
-AGENT_METRICS_ALL = f"{ROOT}/*/agent/metrics"
-
-# ----------------------------------------------------------------------------------- shared
-
-LEARNER_POLICY_ALL = f"{ROOT}/learner/policy/**"
-LEARNER_CONTROL = f"{ROOT}/learner/control"
-WORLD_TASK = f"{ROOT}/world/task"
-ALIVE_ALL = f"{ROOT}/alive/**"
-
-
-def learner_policy(algorithm: str, task_index: int) -> str:
-    """PolicyParams for one task: ``sarl/learner/policy/<algorithm>/<task>``."""
-    if algorithm not in ("q-learning", "reinforce", "pg-ella"):
-        raise ValueError(f"unknown algorithm {algorithm!r}")
-    if task_index < 0:
-        raise ValueError(f"task index must be >= 0, got {task_index}")
-    return f"{ROOT}/learner/policy/{algorithm}/{int(task_index)}"
-
-
-def learner_policy_query(task_index: int) -> str:
-    """Selector for the current policy of a task under whichever algorithm is active."""
-    if task_index < 0:
-        raise ValueError(f"task index must be >= 0, got {task_index}")
-    return f"{ROOT}/learner/policy/*/{int(task_index)}"
-
-
-def task_of_policy_key(key: str) -> int:
-    """The task index at the end of a ``sarl/learner/policy/<algorithm>/<task>`` key; ValueError otherwise."""
-    parts = str(key).split("/")
-    if len(parts) != 5 or parts[:3] != [ROOT, "learner", "policy"] or not parts[4].isdigit():
-        raise ValueError(f"expected {ROOT}/learner/policy/<algorithm>/<task>, got {key}")
-    return int(parts[4])
-
-
-def alive(service: str, instance: str = "0") -> str:
-    """Liveliness token of one service instance: ``sarl/alive/<service>/<instance>``."""
-    return f"{ROOT}/alive/{_chunk(service, 'service')}/{_chunk(instance, 'instance')}"
-
-
-# ------------------------------------------------------------------------------------ table
+_VALIDATORS = {
+    "robot": lambda v: _chunk(v, "robot"),
+    "service": lambda v: _chunk(v, "service"),
+    "instance": lambda v: _chunk(v, "instance"),
+    "algorithm": _algorithm,
+    "task": _task,
+}
 
 
 @dataclass(frozen=True)
 class KeySpec:
+    """One key of the wire contract. `pattern` has ``{placeholder}`` chunks (robot, algorithm, task,
+    service, instance); `request`/`reply` name the message models it carries."""
+
+    name: str
     pattern: str
     kind: Literal["pub/sub", "query", "liveliness"]
     request: str
     reply: str
     description: str
 
+    @property
+    def placeholders(self) -> tuple[str, ...]:
+        return tuple(f for _, f, _, _ in string.Formatter().parse(self.pattern) if f)
+
+    @property
+    def display(self) -> str:
+        """The pattern as documentation writes it: ``sarl/<robot>/env/state``."""
+        return self.pattern.replace("{", "<").replace("}", ">")
+
+    def key(self, **parts: object) -> str:
+        """The concrete key; every placeholder must be given and valid (ValueError otherwise)."""
+        missing = set(self.placeholders) - set(parts)
+        if missing or set(parts) - set(self.placeholders):
+            raise ValueError(f"key {self.name} needs exactly {self.placeholders}, got {sorted(parts)}")
+        return self.pattern.format(**{k: _VALIDATORS[k](v) for k, v in parts.items()})
+
+    def selector(self, **parts: object) -> str:
+        """A key expression with the given placeholders filled and every other one a ``*`` wildcard."""
+        unknown = set(parts) - set(self.placeholders)
+        if unknown:
+            raise ValueError(f"key {self.name} has no placeholder {sorted(unknown)}")
+        filled = {p: (_VALIDATORS[p](parts[p]) if parts.get(p) not in (None, "*") else "*") for p in self.placeholders}
+        return self.pattern.format(**filled)
+
+    def parse(self, key: str) -> dict[str, str]:
+        """The placeholder chunks of a key matching this spec (a chunk may be a ``*`` wildcard)."""
+        want, got = self.pattern.split("/"), str(key).split("/")
+        if len(want) != len(got):
+            raise ValueError(f"expected {self.display}, got {key}")
+        parts = {}
+        for w, g in zip(want, got, strict=True):
+            if w.startswith("{"):
+                parts[w[1:-1]] = g
+            elif w != g:
+                raise ValueError(f"expected {self.display}, got {key}")
+        return parts
+
 
 KEY_SPACE: tuple[KeySpec, ...] = (
     KeySpec(
-        "sarl/<robot>/env/cmd_vel",
+        "env_cmd_vel",
+        f"{ROOT}/{{robot}}/env/cmd_vel",
         "pub/sub",
         m.Twist.__name__,
         "",
         "velocity command stream (teleop); real-time mode, latest wins, zero after 0.5 s",
     ),
     KeySpec(
-        "sarl/<robot>/env/action", "pub/sub", m.Action.__name__, "", "agent action; lockstep mode steps once per action"
+        "env_action",
+        f"{ROOT}/{{robot}}/env/action",
+        "pub/sub",
+        m.Action.__name__,
+        "",
+        "agent action; lockstep mode steps once per action",
     ),
-    KeySpec("sarl/<robot>/env/state", "pub/sub", m.StepResult.__name__, "", "result of every reset and step"),
-    KeySpec("sarl/<robot>/env/reset", "query", m.ResetRequest.__name__, m.StepResult.__name__, "start an episode"),
     KeySpec(
-        "sarl/<robot>/env/task",
+        "env_state",
+        f"{ROOT}/{{robot}}/env/state",
+        "pub/sub",
+        m.StepResult.__name__,
+        "",
+        "result of every reset and step",
+    ),
+    KeySpec(
+        "env_reset",
+        f"{ROOT}/{{robot}}/env/reset",
+        "query",
+        m.ResetRequest.__name__,
+        m.StepResult.__name__,
+        "start an episode",
+    ),
+    KeySpec(
+        "env_task",
+        f"{ROOT}/{{robot}}/env/task",
         "query",
         m.TaskSpec.__name__,
         m.TaskSpec.__name__,
         "apply a task's dynamics (sent by world_control)",
     ),
-    KeySpec("sarl/<robot>/agent/trajectory", "pub/sub", m.Trajectory.__name__, "", "one finished episode"),
-    KeySpec("sarl/<robot>/agent/metrics", "pub/sub", m.EpisodeMetrics.__name__, "", "per-episode summary"),
-    KeySpec("sarl/learner/policy/<algorithm>/<task>", "pub/sub", m.PolicyParams.__name__, "", "policy for one task"),
-    KeySpec(LEARNER_CONTROL, "query", m.LearnerCommand.__name__, m.LearnerStatus.__name__, "status, checkpoint, swap"),
     KeySpec(
-        WORLD_TASK,
+        "agent_trajectory",
+        f"{ROOT}/{{robot}}/agent/trajectory",
+        "pub/sub",
+        m.Trajectory.__name__,
+        "",
+        "one finished episode",
+    ),
+    KeySpec(
+        "agent_metrics",
+        f"{ROOT}/{{robot}}/agent/metrics",
+        "pub/sub",
+        m.EpisodeMetrics.__name__,
+        "",
+        "per-episode summary",
+    ),
+    KeySpec(
+        "learner_policy",
+        f"{ROOT}/learner/policy/{{algorithm}}/{{task}}",
+        "pub/sub",
+        m.PolicyParams.__name__,
+        "",
+        "policy for one task (also a queryable: get `sarl/learner/policy/*/<task>` for the current one)",
+    ),
+    KeySpec(
+        "learner_control",
+        f"{ROOT}/learner/control",
+        "query",
+        m.LearnerCommand.__name__,
+        m.LearnerStatus.__name__,
+        "status, checkpoint, swap",
+    ),
+    KeySpec(
+        "world_task",
+        f"{ROOT}/world/task",
         "query",
         m.TaskRequest.__name__,
         m.TaskSpec.__name__,
         "task i: apply its dynamics, reply with its TaskSpec",
     ),
-    KeySpec("sarl/alive/<service>/<instance>", "liveliness", "", "", "presence of each running service"),
+    KeySpec(
+        "alive",
+        f"{ROOT}/alive/{{service}}/{{instance}}",
+        "liveliness",
+        "",
+        "",
+        "presence of each running service",
+    ),
 )
+KEYS: dict[str, KeySpec] = {spec.name: spec for spec in KEY_SPACE}
+
+
+# ------------------------------------------------------------------------------- key builders
+
+
+def env_cmd_vel(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["env_cmd_vel"].key(robot=robot)
+
+
+def env_action(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["env_action"].key(robot=robot)
+
+
+def env_state(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["env_state"].key(robot=robot)
+
+
+def env_reset(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["env_reset"].key(robot=robot)
+
+
+def env_task(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["env_task"].key(robot=robot)
+
+
+def agent_trajectory(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["agent_trajectory"].key(robot=robot)
+
+
+def agent_metrics(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["agent_metrics"].key(robot=robot)
+
+
+def learner_policy(algorithm: str, task_index: int) -> str:
+    """PolicyParams for one task: ``sarl/learner/policy/<algorithm>/<task>``."""
+    return KEYS["learner_policy"].key(algorithm=algorithm, task=task_index)
+
+
+def learner_policy_query(task_index: int) -> str:
+    """Selector for the current policy of a task under whichever algorithm is active."""
+    return KEYS["learner_policy"].selector(task=task_index)
+
+
+def parse_policy_key(key: str) -> tuple[str | None, int]:
+    """(algorithm or None for a ``*`` wildcard, task index) of a policy key or query; ValueError otherwise."""
+    parts = KEYS["learner_policy"].parse(key)
+    algorithm = None if parts["algorithm"] == "*" else _algorithm(parts["algorithm"])
+    return algorithm, _task_chunk(parts["task"])
+
+
+def alive(service: str, instance: str = "0") -> str:
+    """Liveliness token of one service instance: ``sarl/alive/<service>/<instance>``."""
+    return KEYS["alive"].key(service=service, instance=instance)
+
+
+LEARNER_CONTROL = KEYS["learner_control"].key()
+WORLD_TASK = KEYS["world_task"].key()
+AGENT_TRAJECTORY_ALL = KEYS["agent_trajectory"].selector()
+AGENT_METRICS_ALL = KEYS["agent_metrics"].selector()
+LEARNER_POLICY_ALL = KEYS["learner_policy"].selector()
+ALIVE_ALL = KEYS["alive"].selector()
+
+
+def markdown_table() -> str:
+    """The key table of the README, generated from `KEY_SPACE` (`sarl schema --markdown`)."""
+    rows = ["| key | kind | payload | meaning |", "|---|---|---|---|"]
+    for s in KEY_SPACE:
+        payload = f"{s.request} → {s.reply}" if s.reply else (s.request or "—")
+        rows.append(f"| `{s.display}` | {s.kind} | {payload} | {s.description} |")
+    return "\n".join(rows)

@@ -10,7 +10,7 @@ world heading, both in degrees in [0, 360).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
@@ -26,7 +26,9 @@ RobotId = Annotated[
     StringConstraints(pattern=r"^[A-Za-z0-9_-]{1,32}$"),
     Field(description="robot id, a key-expression chunk: letters, digits, '_' or '-' (default 'tb0')"),
 ]
+#: The learners, by their wire name: the one definition every registry and CLI choice derives from.
 Algorithm = Literal["q-learning", "reinforce", "pg-ella"]
+ALGORITHM_NAMES: tuple[str, ...] = get_args(Algorithm)
 EpisodeMode = Literal["continuous", "discrete"]
 PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
 TruncationReason = Literal["", "step_limit", "left_arena"]
@@ -93,7 +95,7 @@ class Action(Message):
 
 
 class Observation(Message):
-    """The robot's view of the target, continuous and discretized (paper §2.1, notes/sim.md §6)."""
+    """The robot's view of the target, continuous and discretized (paper §2.1, docs/environment.md)."""
 
     d: float = Field(ge=0.0, description="distance robot→target, m")
     omega_deg: float = Field(ge=-180.0, le=180.0, description="ω, CCW angle heading→target, deg, (-180, 180]")
@@ -173,7 +175,7 @@ class Obstacle(Message):
 class TaskSpec(Message):
     """One task: ground friction in Gazebo's (μ1, μ2) sense, plus optional terrain and obstacles.
 
-    μ1 acts along the wheels' rolling direction and μ2 along the axle (notes/sim.md §2.5). Values above
+    μ1 acts along the wheels' rolling direction and μ2 along the axle (docs/friction.md). Values above
     about 2 saturate traction for this robot, so (100, 50) and (5, 5) are physically the same task.
     """
 
@@ -211,23 +213,6 @@ class TaskRequest(Message):
 # ------------------------------------------------------------------------------------- experience
 
 
-class Transition(Message):
-    """One step of experience (s, a, r, s')."""
-
-    robot: RobotId = "tb0"
-    episode: int = Field(ge=0)
-    step: int = Field(ge=0, description="index of the action within the episode")
-    state: array_field("float64", 1) = Field(description="continuous state (d m, ω deg)")
-    discrete_state: array_field("int64", 1) = Field(description="([d], [ω]/12, [β]/12, [ζ]/12)")
-    action: array_field("float64", 1) = Field(description="(v_l m/s, v_ω rad/s) as emitted by the policy")
-    action_index: int = Field(-1, ge=-1, le=2, description="discrete action (0 F, 1 L, 2 R), -1 if continuous")
-    reward: float
-    next_state: array_field("float64", 1)
-    next_discrete_state: array_field("int64", 1)
-    terminated: bool
-    truncated: bool
-
-
 class Trajectory(Message):
     """One episode of experience, as arrays. H = number of actions taken.
 
@@ -257,6 +242,8 @@ class Trajectory(Message):
     terminated: bool
     truncated: bool
     success: bool
+    truncation_reason: TruncationReason = Field("", description="why truncated, empty if not")
+    distance_driven: float = Field(0.0, ge=0.0, description="path length driven in the episode, m")
 
     @model_validator(mode="after")
     def _shapes(self) -> Trajectory:
@@ -378,7 +365,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     Obstacle,
     TaskSpec,
     TaskRequest,
-    Transition,
     Trajectory,
     Demonstration,
     PolicyParams,

@@ -1,13 +1,14 @@
-"""What every service process shares: signals, one session, a liveliness token, decode-or-drop.
+"""What every service process shares: signals, one session, a liveliness token, the topology's key
+rules, decode-or-drop.
 
 Usage, in a service's `main`:
 
     with ServiceRuntime("environment", robot, session_config) as rt:
-        ... declare subscribers whose callbacks only decode and enqueue ...
-        while not rt.stopping: do work from the queue
+        ... declare entities (each checked against deploy/topology.toml) ...
+        while not rt.stopping: take work from an Inbox (services/inbox.py) or a queue
 
 SIGINT and SIGTERM set the stop event; leaving the block undeclares everything and closes the session
-(an unclosed session with Python callbacks hangs the interpreter at exit, notes/zenoh.md §1.9).
+(an unclosed session with Python callbacks hangs the interpreter at exit: docs/zenoh.md).
 A malformed message is logged, counted in `rt.dropped` and dropped; the service keeps serving.
 """
 
@@ -22,8 +23,9 @@ from typing import TypeVar
 
 import zenoh
 
+from deploy.topology import Topology, default_topology
 from schemas import keys
-from schemas.codec import CodecError, decode
+from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message
 from services.session import SessionConfig, open_session
 
@@ -34,12 +36,33 @@ def setup_logging(level: int = logging.INFO) -> None:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)-7s %(name)s: %(message)s", force=True)
 
 
+def set_from_signal_handler(event: threading.Event) -> None:
+    """Set `event` from a signal handler without deadlocking.
+
+    The handler runs on the main thread between two bytecodes; if that thread is inside `event.wait()` it
+    may hold the event's (non-reentrant) lock, and `event.set()` would wait for itself forever. A helper
+    thread takes the lock once the interrupted wait has let go of it.
+    """
+    threading.Thread(target=event.set, name="signal-stop", daemon=True).start()
+
+
+class UndeclaredKey(PermissionError):
+    """A service tried to use a key that deploy/topology.toml does not give it."""
+
+
 class ServiceRuntime:
     def __init__(
-        self, service: str, instance: str = "0", session: SessionConfig | None = None, handle_signals: bool = True
+        self,
+        service: str,
+        instance: str = "0",
+        session: SessionConfig | None = None,
+        handle_signals: bool = True,
+        topology: Topology | None = None,
     ):
         self.service, self.instance = service, instance
         self.session_config = session or SessionConfig.from_env()
+        spec = (topology or default_topology()).spec(service)
+        self.allowed = {kind: [zenoh.KeyExpr(k) for k in ks] for kind, ks in spec.allowed(instance).items()}
         self.log = logging.getLogger(f"sarl.{service}")
         self.stop_event = threading.Event()
         self.dropped: collections.Counter[str] = collections.Counter()
@@ -59,8 +82,7 @@ class ServiceRuntime:
 
     def announce(self) -> None:
         """Declare the liveliness token: the supervisor starts dependants once it sees it."""
-        assert self.session is not None
-        self._token = self.session.liveliness().declare_token(keys.alive(self.service, self.instance))
+        self._token = self._session.liveliness().declare_token(keys.alive(self.service, self.instance))
         self.log.info("ready (%s)", keys.alive(self.service, self.instance))
 
     def __exit__(self, *exc) -> None:
@@ -76,8 +98,7 @@ class ServiceRuntime:
             self.log.info("dropped messages: %s", dict(self.dropped))
 
     def _on_signal(self, signum, _frame) -> None:
-        self.log.info("got signal %d, stopping", signum)
-        self.stop_event.set()
+        set_from_signal_handler(self.stop_event)
 
     @property
     def stopping(self) -> bool:
@@ -86,25 +107,44 @@ class ServiceRuntime:
     def stop(self) -> None:
         self.stop_event.set()
 
+    @property
+    def _session(self) -> zenoh.Session:
+        if self.session is None:
+            raise RuntimeError(f"{self.service}: the session is not open (use the runtime as a context manager)")
+        return self.session
+
     # ---------------------------------------------------------------------------- declarations
 
-    def subscribe(self, key: str, callback, **kwargs):
-        assert self.session is not None
-        sub = self.session.declare_subscriber(key, callback, **kwargs)
+    def check(self, kind: str, key: str) -> str:
+        """`key` if the topology lets this service use it as `kind`; UndeclaredKey otherwise."""
+        expr = zenoh.KeyExpr(key)
+        if not any(a.includes(expr) for a in self.allowed[kind]):
+            raise UndeclaredKey(
+                f"{self.service} {kind} {key}, which deploy/topology.toml does not give it "
+                f"({kind}: {', '.join(str(a) for a in self.allowed[kind]) or 'none'})"
+            )
+        return key
+
+    def subscribe(self, key: str, handler, **kwargs):
+        sub = self._session.declare_subscriber(self.check("subscribes", key), handler, **kwargs)
         self._declared.append(sub)
         return sub
 
-    def queryable(self, key: str, callback, **kwargs):
-        assert self.session is not None
-        q = self.session.declare_queryable(key, callback, **kwargs)
+    def queryable(self, key: str, handler, **kwargs):
+        q = self._session.declare_queryable(self.check("queryables", key), handler, **kwargs)
         self._declared.append(q)
         return q
 
     def publisher(self, key: str, **kwargs):
-        assert self.session is not None
-        pub = self.session.declare_publisher(key, **kwargs)
+        pub = self._session.declare_publisher(self.check("publishes", key), **kwargs)
         self._declared.append(pub)
         return pub
+
+    def put(self, key: str, message: Message, **kwargs) -> None:
+        self._session.put(self.check("publishes", key), encode(message), **kwargs)
+
+    def query(self, key: str, request: Message | None, reply_type: type[M], timeout: float = 5.0) -> M:
+        return query(self._session, self.check("queries", key), request, reply_type, timeout)
 
     # -------------------------------------------------------------------------------- decoding
 
@@ -113,7 +153,7 @@ class ServiceRuntime:
         try:
             return decode(model, payload)
         except CodecError as exc:
-            self._count(where, exc)
+            self.count_drop(where, exc)
             return None
 
     def decode_query(self, q: zenoh.Query, model: type[M], where: str) -> M | None:
@@ -121,13 +161,13 @@ class ServiceRuntime:
         try:
             return decode(model, q.payload.to_bytes() if q.payload is not None else b"")
         except CodecError as exc:
-            self._count(where, exc)
+            self.count_drop(where, exc)
             reply_error(q, f"malformed {model.__name__}: {exc}")
             return None
 
-    def _count(self, where: str, exc: Exception) -> None:
+    def count_drop(self, where: str, reason: object) -> None:
         self.dropped[where] += 1
-        self.log.warning("dropped malformed message on %s (%d so far): %s", where, self.dropped[where], exc)
+        self.log.warning("dropped a message on %s (%d so far): %s", where, self.dropped[where], reason)
 
 
 class QueryError(RuntimeError):
@@ -140,8 +180,6 @@ def query(session: zenoh.Session, key: str, request: Message | None, reply_type:
     Raises QueryError: nobody serves the key, the timeout passed, or the server replied with an error
     (its text is in the message).
     """
-    from schemas.codec import encode
-
     replies = session.get(key, payload=None if request is None else encode(request), timeout=timeout)
     for reply in replies:
         if reply.ok is not None:
@@ -163,8 +201,6 @@ def reply_error(q: zenoh.Query, message: str) -> None:
 
 
 def reply_ok(q: zenoh.Query, key: str, message: Message) -> None:
-    from schemas.codec import encode
-
     try:
         q.reply(key, encode(message))
     finally:

@@ -12,19 +12,31 @@ within 1.5 s. Settings come from arguments or the environment:
 | SARL_ZENOH_LISTEN     | comma-separated endpoints to listen on          | (none)                  |
 | SARL_ZENOH_USER/PASSWORD | usrpwd credentials                           | (none)                  |
 | SARL_ZENOH_CONFIG     | a zenoh JSON5 file, applied first               | (none)                  |
+| SARL_ZENOH_SHM        | 1: send every message through shared memory     | (zenoh's: above 3 KiB)  |
+
+A co-located agent and environment can also talk over a direct *peer link* (`with_peer_link`): both
+become peers of the router, the environment listens on a Unix socket in a directory only its user can
+enter, and the agent connects to it; their lockstep traffic then skips the router (docs/transport.md).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import os
+import stat
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
 
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LEASE_MS = 1500
-MSGPACK = zenoh.Encoding("application/msgpack")
+Link = Literal["router", "peer"]
+LINKS: tuple[str, ...] = ("router", "peer")
 
 
 @dataclass(frozen=True)
@@ -37,6 +49,7 @@ class SessionConfig:
     user: str | None = None
     password: str | None = None
     config_file: str | None = None
+    shm_all: bool = False  # shared memory for every message, not only those above zenoh's 3 KiB threshold
     extra: dict[str, str] = field(default_factory=dict)  # raw json5 inserts, key -> value text
 
     def __post_init__(self) -> None:
@@ -62,6 +75,8 @@ class SessionConfig:
             kwargs["user"], kwargs["password"] = env["SARL_ZENOH_USER"], env.get("SARL_ZENOH_PASSWORD", "")
         if env.get("SARL_ZENOH_CONFIG"):
             kwargs["config_file"] = env["SARL_ZENOH_CONFIG"]
+        if env.get("SARL_ZENOH_SHM"):
+            kwargs["shm_all"] = env["SARL_ZENOH_SHM"] == "1"
         kwargs.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kwargs)
 
@@ -79,6 +94,9 @@ def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
             c.insert_json5("connect/timeout_ms", str(cfg.connect_timeout_ms))
         if cfg.mode == "router":
             c.insert_json5("scouting/delay", "0")
+        if cfg.shm_all:
+            c.insert_json5("transport/shared_memory/enabled", "true")
+            c.insert_json5("transport/shared_memory/transport_optimization/message_size_threshold", "1")
         if cfg.user is not None:
             c.insert_json5("transport/auth/usrpwd/user", json.dumps(cfg.user))
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(cfg.password or ""))
@@ -90,9 +108,51 @@ def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
 
 
 def open_session(cfg: SessionConfig | None = None) -> zenoh.Session:
-    """Open a session; a client raises ConnectionError naming the endpoints if no router answers."""
+    """Open a session; raises ConnectionError naming the endpoints if no router answers.
+
+    A client fails inside zenoh; a peer would open anyway and retry in the background, so a peer with
+    connect endpoints waits up to `connect_timeout_ms` for a router and fails the same way.
+    """
     cfg = cfg or SessionConfig.from_env()
     try:
-        return zenoh.open(zenoh_config(cfg))
+        session = zenoh.open(zenoh_config(cfg))
     except zenoh.ZError as exc:
         raise ConnectionError(f"cannot open a zenoh {cfg.mode} session to {list(cfg.connect)}: {exc}") from exc
+    if cfg.mode == "peer" and cfg.connect:
+        wait = float("inf") if cfg.connect_timeout_ms < 0 else cfg.connect_timeout_ms / 1000.0
+        deadline = time.monotonic() + wait
+        while not list(session.info.routers_zid()):
+            if time.monotonic() > deadline:
+                session.close()
+                raise ConnectionError(f"cannot open a zenoh peer session: no router at {list(cfg.connect)}")
+            time.sleep(0.01)  # polling zenoh's own link table, with a deadline
+    return session
+
+
+def peer_socket(robot: str, router: str) -> Path:
+    """The Unix socket of robot `robot`'s peer link under router `router`: in a per-user 0700 directory,
+    named by the router endpoint so that two systems on one host never share a socket."""
+    base = Path(os.environ.get("SARL_RUN_DIR") or f"/tmp/sarl-{os.getuid()}")
+    base.mkdir(mode=0o700, parents=True, exist_ok=True)
+    info = base.lstat()
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or info.st_mode & 0o077:
+        raise PermissionError(f"{base} must be a directory owned by uid {os.getuid()} with mode 0700")
+    tag = hashlib.sha1(router.encode()).hexdigest()[:10]
+    return base / f"{tag}-{robot}.sock"
+
+
+def with_peer_link(cfg: SessionConfig, socket: Path, serve: bool) -> SessionConfig:
+    """`cfg` as a peer of the same router that also listens on (`serve`) or connects to a Unix socket.
+
+    Gossip is off so that peers link only where told to; the router still routes everything else.
+    """
+    endpoint = f"unixsock-stream/{socket}"
+    if serve and socket.is_socket():
+        socket.unlink()  # left by a killed environment; the bind would fail on it
+    return dataclasses.replace(
+        cfg,
+        mode="peer",
+        connect=cfg.connect + (() if serve else (endpoint,)),
+        listen=cfg.listen + ((endpoint,) if serve else ()),
+        extra={**cfg.extra, "scouting/gossip/enabled": "false"},
+    )

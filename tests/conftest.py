@@ -7,6 +7,7 @@ import pytest
 
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
+from services.environment.lockstep import LockstepEnv
 from services.world_control.tasks import paper_task
 
 
@@ -15,6 +16,12 @@ def core():
     env = RescueEnvCore(EnvConfig(), paper_task(1))
     yield env
     env.close()
+
+
+@pytest.fixture
+def env(core):
+    """The lockstep environment in process: the same rules the environment service applies."""
+    return LockstepEnv(core, "tb0")
 
 
 @pytest.fixture

@@ -86,18 +86,6 @@ SAMPLES: list[m.Message] = [
         obstacles=(m.Obstacle(x=-2, y=0, length=1, width=0.1),),
     ),
     m.TaskRequest(index=4, robot="tb1"),
-    m.Transition(
-        episode=0,
-        step=0,
-        state=[1.0, 2.0],
-        discrete_state=[1, 0, 3, 4],
-        action=[0.1, 0.2],
-        reward=-0.05,
-        next_state=[0.9, 1.0],
-        next_discrete_state=[1, 0, 3, 4],
-        terminated=False,
-        truncated=False,
-    ),
     _trajectory(),
     m.Demonstration(
         task_index=1,

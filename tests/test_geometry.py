@@ -1,4 +1,4 @@
-"""The paper's state, bins and rewards (notes/sim.md §6) as pure functions."""
+"""The paper's state, bins and rewards (docs/environment.md, "Readings of the paper") as pure functions."""
 
 from __future__ import annotations
 

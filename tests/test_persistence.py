@@ -9,7 +9,6 @@ import pytest
 from schemas.messages import Trajectory
 from services.learner import algorithms, persistence
 from services.learner.pg_ella_learner import PGELLAConfig
-from services.learner.q_learning import DemonstrationPolicy
 from services.learner.reinforce import ReinforceConfig
 
 
@@ -33,9 +32,7 @@ def _trajectory(rng, task, mode="continuous", source="learned", h=12, seq=0):
 
 def _fed(name, rng):
     if name == "q-learning":
-        demo = DemonstrationPolicy()
-        demo.add(np.array([[1, 0, 0, 0]]), np.array([0]))
-        algo = algorithms.make(name, user=demo)
+        algo = algorithms.make(name)
         trajs = [_trajectory(rng, t, "discrete", seq=i) for i, t in enumerate([1, 2, 1])]
     elif name == "reinforce":
         algo = algorithms.make(name, config=ReinforceConfig(batch_size=3))
@@ -53,15 +50,15 @@ def _fed(name, rng):
 
 
 def _arrays(algo, path):
-    algo.save(path)
+    algorithms.save(algo, path)
     return persistence.load(path, algo.name)
 
 
-@pytest.mark.parametrize("name", algorithms.ALGORITHMS)
+@pytest.mark.parametrize("name", algorithms.REGISTRY)
 def test_round_trip_is_bit_exact(name, tmp_path):
     rng = np.random.default_rng(0)
     algo = _fed(name, rng)
-    path = algo.save(tmp_path / "ckpt.npz")
+    path = algorithms.save(algo, tmp_path / "ckpt.npz")
     loaded = algorithms.load(path)
     assert type(loaded) is type(algo)
     meta_a, arr_a = _arrays(algo, tmp_path / "a.npz")
@@ -74,19 +71,29 @@ def test_round_trip_is_bit_exact(name, tmp_path):
     assert algo.consume(more) == loaded.consume(more)
     for task in (1, 2):
         assert algo.policy_params(task, 3) == loaded.policy_params(task, 3)
+    assert algo.known_tasks() == loaded.known_tasks()
 
 
 def test_pg_ella_checkpoint_keeps_the_basis(tmp_path):
     algo = _fed("pg-ella", np.random.default_rng(1))
-    assert algo.core.model.T >= 1
-    loaded = algorithms.load(algo.save(tmp_path / "p.npz"))
-    assert np.array_equal(loaded.core.model.L, algo.core.model.L) and loaded.core.model.T == algo.core.model.T
-    assert list(loaded.core.model.tasks) == list(algo.core.model.tasks)
+    assert algo.model.T >= 1
+    loaded = algorithms.load(algorithms.save(algo, tmp_path / "p.npz"))
+    assert np.array_equal(loaded.model.L, algo.model.L) and loaded.model.T == algo.model.T
+    assert list(loaded.model.tasks) == list(algo.model.tasks)
+
+
+def test_inconsistent_state_is_a_checkpoint_error(tmp_path):
+    algo = _fed("q-learning", np.random.default_rng(4))
+    meta, arrays = algo.state_dict()
+    arrays["table/1"] = np.zeros((5, 3))  # a table that does not fit the state space
+    path = persistence.save(tmp_path / "bad.npz", "q-learning", meta, arrays)
+    with pytest.raises(persistence.CheckpointError, match=r"bad\.npz.*table/1"):
+        algorithms.load(path)
 
 
 @pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty"])
 def test_damaged_files_raise_a_clear_error(damage, tmp_path):
-    path = _fed("reinforce", np.random.default_rng(2)).save(tmp_path / "r.npz")
+    path = algorithms.save(_fed("reinforce", np.random.default_rng(2)), tmp_path / "r.npz")
     data = bytearray(path.read_bytes())
     if damage == "truncate":
         data = data[: len(data) // 2]
@@ -104,9 +111,9 @@ def test_damaged_files_raise_a_clear_error(damage, tmp_path):
 
 
 def test_mismatched_kind_and_missing_file(tmp_path):
-    path = _fed("q-learning", np.random.default_rng(3)).save(tmp_path / "q.npz")
+    path = algorithms.save(_fed("q-learning", np.random.default_rng(3)), tmp_path / "q.npz")
     with pytest.raises(persistence.CheckpointError, match="expected 'reinforce'"):
-        algorithms.ReinforceAlgorithm.load(path)
+        persistence.load(path, "reinforce")
     with pytest.raises(persistence.CheckpointError, match="no such checkpoint"):
         algorithms.load(tmp_path / "nothing.npz")
 
@@ -125,7 +132,7 @@ def test_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
 
 def test_demonstration_files_round_trip_and_fail_clearly(tmp_path):
     from schemas.messages import Demonstration
-    from services.learner.demonstrations import load_demonstrations, pg_pairs, save_demonstrations
+    from services.demonstrations import load_demonstrations, pg_pairs, save_demonstrations
 
     demos = [
         Demonstration(

@@ -1,4 +1,4 @@
-"""PG-ELLA's testable properties (notes/pgella.md §5.4). Pure numpy, no environment."""
+"""PG-ELLA's testable properties (docs/pgella.md, "Testable properties"). Pure numpy, no environment."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Pure cores of the services: the real-time command latch, the learner hub (exactly-once, swap,
-checkpoint), the restart policy, the curriculum and actors, and the topology against each service."""
+"""Pure cores of the services: the real-time rules, the lockstep rules, the learner hub (exactly-once,
+swap, checkpoint), the restart policy, the curriculum's policy choice, and the topology."""
 
 from __future__ import annotations
 
@@ -8,10 +8,15 @@ import pytest
 
 from deploy.supervisor import RestartPolicy
 from deploy.topology import load_topology
-from schemas.messages import Trajectory, Twist, Vector3
-from services.agent.curriculum import Curriculum, Stage, lifelong_paper_curriculum, make_actor
-from services.environment.realtime import CommandLatch
+from schemas.keys import KEYS
+from schemas.messages import Action, Demonstration, ResetRequest, Trajectory, Twist, Vector3
+from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy, lifelong_paper_curriculum
+from services.demonstrations import user_policies
+from services.environment.lockstep import Refused, lockstep_refusal
+from services.environment.realtime import CommandLatch, next_tick
 from services.learner.hub import LearnerHub
+from services.policies import phi
+from tests.test_policies import observation
 
 
 def test_latch_latest_wins_and_goes_stale():
@@ -23,14 +28,33 @@ def test_latch_latest_wins_and_goes_stale():
     assert latch.command(1.65) == (0.0, 0.0) and latch.stale(1.65) and not latch.stale(1.5)
 
 
-def test_lockstep_takes_only_the_next_action_of_the_current_episode():
-    from services.environment.realtime import lockstep_refusal
+def test_realtime_grid_skips_missed_ticks():
+    assert next_tick(1.05, 1.0, 0.1) == pytest.approx(1.1)
+    assert next_tick(1.35, 1.0, 0.1) == pytest.approx(1.45)  # after a stall: no burst of catch-up ticks
 
+
+def test_lockstep_takes_only_the_next_action_of_the_current_episode():
     assert lockstep_refusal(3, 5, 3, 5, False) is None
     assert lockstep_refusal(3, 4, 3, 5, False) == "stale action"  # a replay
     assert lockstep_refusal(2, 5, 3, 5, False) == "stale action"  # an older episode's
     assert lockstep_refusal(3, 0, 3, None, False) == "stale action"  # before any reset
     assert lockstep_refusal(3, 5, 3, 5, True) == "action after episode end"
+
+
+def test_lockstep_env_answers_messages_and_refuses_stale_actions(env):
+    first = env.reset(ResetRequest(robot="tb0", episode=4, seed=1))
+    assert (first.episode, first.step, first.reward) == (4, 0, 0.0)
+    step = env.step(Action(episode=4, step=0, linear=0.5, angular=0.2))
+    assert step.step == 1 and step.applied_linear == 0.5
+    for stale in (Action(episode=4, step=0), Action(episode=3, step=1)):
+        with pytest.raises(Refused) as refused:
+            env.step(stale)
+        assert refused.value.reason == "stale action"
+    env.reset(ResetRequest(episode=5, seed=1, mode="discrete"))
+    with pytest.raises(Refused, match=r"needs Action\.discrete") as refused:
+        env.step(Action(episode=5, step=0, linear=1.0))
+    assert refused.value.reason == "bad action"
+    assert env.step(Action(episode=5, step=0, discrete=0)).step == 1
 
 
 def _traj(robot, seq, task=1, h=5, source="learned"):
@@ -100,84 +124,59 @@ def test_restart_policy_backs_off_resets_and_gives_up():
     assert q.on_exit(100, 30.0) == 0.5  # a stable run resets the backoff (and the window has moved on)
 
 
-def test_curriculum_and_actors():
+def test_curriculum_chooses_the_policy_for_each_episode():
     c = lifelong_paper_curriculum(episodes_per_task=4, user_episodes=2)
     assert c.total_episodes == 20 and c.stages[0].tasks == (1, 2, 3, 4, 5)
     with pytest.raises(ValueError, match="episodes_per_task"):
         Stage(tasks=(1,), episodes_per_task=0)
     with pytest.raises(ValueError, match="stages"):
         Curriculum(stages=())
-    stage, rng = c.stages[0], np.random.default_rng(0)
-    assert make_actor(None, stage, 0, "pg-ella", rng)[1] == "user"
-    hub = LearnerHub("pg-ella")
-    params = hub.policy(1)
-    actor, source = make_actor(params, stage, 3, "pg-ella", rng)
-    assert source == "learned" and actor.mode == "continuous"
-    q_actor, _ = make_actor(LearnerHub("q-learning").policy(1), stage, 3, "pg-ella", rng)
-    assert q_actor.mode == "discrete"
+    stage, user = c.stages[0], UserPolicies()
+    assert choose_policy(None, stage, 0, "pg-ella", user)[1] == "user"  # nothing learned yet: π_u
+    params = LearnerHub("pg-ella").policy(1)
+    assert choose_policy(params, stage, 1, "pg-ella", user)[1] == "user"  # the first 2 follow π_u
+    policy, source = choose_policy(params, stage, 3, "pg-ella", user)
+    assert source == "learned" and policy.mode == "continuous"
+    q_policy, q_source = choose_policy(LearnerHub("q-learning").policy(1), stage, 3, "pg-ella", user)
+    assert q_policy.mode == "discrete" and q_source == "mix"
+    with pytest.raises(ValueError, match="demonstrations"):
+        choose_policy(None, Stage(tasks=(1,), episodes_per_task=1, policy="user"), 0, "q-learning", user)
 
 
-@pytest.mark.parametrize("robot", ["tb0", "tb7"])
-def test_every_service_declares_exactly_the_topology_keys(robot):
-    from services.agent import service as agent
-    from services.environment import service as environment
-    from services.learner import service as learner
-    from services.teleop import service as teleop
-    from services.world_control import service as world_control
-
+def test_topology_names_real_keys_and_binds_robots():
     topo = load_topology()
-    declared = {
-        "environment": environment.declared_keys(robot),
-        "world_control": world_control.declared_keys(robot),
-        "learner": learner.declared_keys(),
-        "agent": agent.declared_keys(robot),
-        "teleop": teleop.declared_keys(robot),
-    }
-    specs = {**topo.services, **topo.clients}
-    assert set(declared) == set(specs)
-    for name, keys_ in declared.items():
-        want = specs[name].keys_for(robot)
-        for kind, got in keys_.items():
-            assert set(got) == want[kind], (name, kind)
-    assert topo.start_order().index("environment") < topo.start_order().index("world_control")
-    assert topo.start_order()[-1] == "agent"
+    order = topo.start_order()
+    assert order.index("environment") < order.index("world_control") and order[-1] == "agent"
+    env, learner = topo.spec("environment").allowed("tb7"), topo.spec("learner").allowed("0")
+    assert env["publishes"] == ("sarl/tb7/env/state",)
+    assert set(env["queryables"]) == {"sarl/tb7/env/reset", "sarl/tb7/env/task"}
+    assert learner["subscribes"] == ("sarl/*/agent/trajectory",)  # not per robot: every robot's
+    used = {n for s in [*topo.services.values(), *topo.clients.values()] for names in s.keys.values() for n in names}
+    assert used == set(KEYS) - {"alive"}  # every key has a user; liveliness tokens are every service's
+    with pytest.raises(KeyError, match="not in the topology"):
+        topo.spec("nobody")
+
+
+def test_a_bad_topology_fails_naming_the_field(tmp_path):
+    path = tmp_path / "t.toml"
+    path.write_text('[router]\nlisten = ["tcp/127.0.0.1:1"]\n[services.a]\ncommand = ["x"]\npublishes = ["env_stat"]\n')
+    with pytest.raises(ValueError, match=r"services\.a\.publishes names unknown keys \['env_stat'\]"):
+        load_topology(path)
 
 
 def test_demonstrations_drive_both_user_policies():
-    from schemas.messages import Demonstration, Observation, Point2D, Pose2D, StepResult
-    from services.learner.demonstrations import pg_pairs
-    from services.learner.q_learning import DemonstrationPolicy
-    from services.learner.reinforce import fit_to_demonstrations
-
     rng = np.random.default_rng(0)
     states = np.column_stack([rng.uniform(0.5, 3.0, 40), rng.uniform(-90, 90, 40)])
     theta = np.array([[0.4, 0.0, 0.05], [0.0, 1.5, 0.0]])
-    from services.learner.features import phi
-
     twists = phi(states) @ theta.T
-    bins = np.column_stack([np.ones(40, int), np.full(40, 3), np.zeros((40, 2), int)])
+    obs = observation(1.0, 36.0)
+    bins = np.tile([obs.d_bin, obs.omega_bin, obs.beta_bin, obs.zeta_bin], (40, 1))
     demo = Demonstration(states=states, discrete_states=bins, twists=twists, action_indices=np.full(40, 1))
-    s, t = pg_pairs([demo])
-    assert np.allclose(fit_to_demonstrations(s, t), theta, atol=1e-6)  # θ_u cloned from the recording
-    user = DemonstrationPolicy()
-    user.add(demo.discrete_states, demo.action_indices)
+    demonstrations, theta_u = user_policies([demo])
+    assert np.allclose(theta_u, theta, atol=1e-6)  # θ_u cloned from the recording
+    user = UserPolicies(theta_u, demonstrations)
     stage = Stage(tasks=(1,), episodes_per_task=3, policy="user")
-    actor, source = make_actor(LearnerHub("q-learning").policy(1), stage, 0, "q-learning", rng, user)
-    obs = Observation(
-        d=1.0,
-        omega_deg=36.0,
-        beta_deg=0.0,
-        zeta_deg=0.0,
-        d_bin=1,
-        omega_bin=3,
-        beta_bin=0,
-        zeta_bin=0,
-        pose=Pose2D(x=0, y=0),
-        target=Point2D(x=1, y=0),
-    )
-    result = StepResult(
-        episode=0, step=0, observation=obs, reward=0.0, terminated=False, truncated=False, success=False
-    )
-    assert source == "user" and actor.act(result) == (0.0, 0.0, 1)  # the demonstrated choice in that state
-    pg_actor, _ = make_actor(None, stage, 0, "pg-ella", rng, user_theta=theta)
-    assert np.array_equal(pg_actor.pg.theta, theta)
+    q_policy, source = choose_policy(LearnerHub("q-learning").policy(1), stage, 0, "q-learning", user)
+    assert source == "user" and q_policy.act(obs, rng).discrete == 1  # the demonstrated choice in that state
+    pg_policy, _ = choose_policy(None, stage, 0, "pg-ella", user)
+    assert np.array_equal(pg_policy.theta, theta_u)

@@ -12,7 +12,7 @@ import pytest
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskRequest, TaskSpec, Twist, Vector3
-from services.learner.demonstrations import load_demonstrations
+from services.demonstrations import load_demonstrations
 from services.runtime import QueryError, query
 from tests.system import Collector, Tokens, client, free_port, router, service_env, spawn, stop
 

@@ -32,8 +32,20 @@ def round_trips(session, n: int, idle: float) -> float:
     sub = session.declare_subscriber("bench/echo/out", lambda s: inbox.put(time.perf_counter()))
     pub = session.declare_publisher("bench/echo/in", express=True)
     try:
-        pub.put(b"warm-up")
-        inbox.get(timeout=10)
+        deadline = time.monotonic() + 10
+        while True:  # until the echo's subscription has reached us through the router
+            pub.put(b"warm-up")
+            try:
+                inbox.get(timeout=0.2)
+                break
+            except queue.Empty:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the echo process never answered") from None
+        while not inbox.empty():  # late answers to the other warm-ups
+            inbox.get_nowait()
+        time.sleep(0.2)  # ... and any still on the way
+        while not inbox.empty():
+            inbox.get_nowait()
         rtts = []
         for _ in range(n):
             if idle:

@@ -135,6 +135,8 @@ def run(steps: int = 2000, rounds: int = 5) -> dict[str, float]:
     core.close()
     pair = [two_processes(steps) for _ in range(max(1, rounds // 2))]
     return {
+        "steps": steps,
+        "rounds": rounds,
         "bare_steps_per_s": median(results["bare"]),
         "core_steps_per_s": median(results["core"]),
         "core_with_resets_steps_per_s": median(results["core_resets"]),
@@ -146,11 +148,12 @@ def run(steps: int = 2000, rounds: int = 5) -> dict[str, float]:
     }
 
 
-def report(figures: dict[str, float], steps: int, rounds: int) -> str:
+def report(figures: dict[str, float]) -> str:
     f = figures
     return "\n".join(
         [
-            f"sarl bench env: {steps} control steps x {rounds} interleaved rounds, 10 Hz control / 240 Hz physics",
+            f"sarl bench env: {f['steps']} control steps x {f['rounds']} interleaved rounds, 10 Hz control / 240 Hz "
+            "physics",
             f"  bare pybullet (motors + 24 stepSimulation)   {f['bare_steps_per_s']:8.0f} control steps/s",
             f"  environment core, one process                {f['core_steps_per_s']:8.0f} control steps/s"
             f"   (core costs {f['bare_over_core']:.3f}x bare; target <= 1.2x)",

@@ -1,22 +1,40 @@
 """`sarl bench transport`: what the distributed shape costs, measured side by side in one run.
 
-1. Control steps/s of the agent-environment loop: the agent's own episode loop (`AgentService`) in this
-   process talking over zenoh (through a router) to the environment service in another process, against
-   the same policy driving `RescueEnvCore` in-process; interleaved rounds, same policy (π_u with noise).
-2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs (robots tb0, tb1) under the
-   supervisor, counted by the learner over a fixed window after warm-up.
+1. The lockstep loop: the agent's own `rollout` (π_u with noise, full episodes with their resets) over
+   zenoh to the environment service in another process, against the same rollout on the in-process
+   `LockstepEnv`. Short blocks of each alternate, both sides run the very same episodes (same seeds, a
+   deterministic environment), and a variant's ratio is the median over block pairs of
+   (over-zenoh steps/s) / (in-process steps/s), so machine noise hits both sides of a ratio alike.
+   One environment process per variant (docs/transport.md explains each):
+
+   | variant          | receive  | spin: environment / agent | link                         |
+   |------------------|----------|---------------------------|------------------------------|
+   | callback         | callback | - / -                     | through the router (before)  |
+   | channel          | channel  | 0 / 0                     | through the router           |
+   | channel+spin     | channel  | 2 ms / 0                  | through the router           |
+   | direct+spin      | direct   | 2 ms / 0                  | through the router           |
+   | peer             | channel  | 2 ms / 0                  | direct peer link (default)   |
+   | peer+shm         | channel  | 2 ms / 0                  | peer link, shared memory     |
+   | peer+agent-spin  | channel  | 2 ms / 3 ms               | peer link                    |
+   | peer economical  | channel  | 0.5 ms / naps 60% of wait | peer link (several pairs)    |
+
+2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs under the supervisor
+   (default link and pace: `hot` for one pair, `economical` for two on two cores), counted by the
+   learner over a fixed window after warm-up.
 3. Supervisor cold start: router up to every service's liveliness token seen.
 4. A bare zenoh echo through the router, back-to-back and after 1 ms of quiet: the floor under (1).
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,14 +44,40 @@ from sarl.bench.stats import interleaved, median, rate
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum, Stage
-from services.agent.rollout import run_continuous
-from services.agent.service import AgentService
+from services.agent.link import RemoteEnv
+from services.agent.rollout import Env, EpisodeTag, rollout
 from services.environment.core import RescueEnvCore
-from services.learner.features import THETA_USER
-from services.learner.reinforce import GaussianPolicy
-from services.runtime import ServiceRuntime, query
-from services.session import SessionConfig, open_session
+from services.environment.lockstep import LockstepEnv
+from services.inbox import Inbox, Wait
+from services.policies import SIGMA_DEFAULT, THETA_USER, GaussianLinearPolicy
+from services.runtime import ServiceRuntime
+from services.session import SessionConfig, open_session, peer_socket, with_peer_link
 from services.world_control.tasks import paper_task
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    receive: str
+    spin: float  # s the environment spins for the next action
+    link: str
+    shm: bool = False
+    agent_spin: float = 0.0  # s the agent spins for a StepResult before sleeping
+    agent_lead: float = 0.0  # share of its average wait the agent sleeps in one go (0: polls only)
+
+
+VARIANTS = (
+    Variant("callback", "callback", 0.0, "router"),
+    Variant("channel", "channel", 0.0, "router"),
+    Variant("channel+spin", "channel", 0.002, "router"),
+    Variant("direct+spin", "direct", 0.002, "router"),
+    Variant("peer", "channel", 0.002, "peer"),
+    Variant("peer+shm", "channel", 0.002, "peer", shm=True),
+    Variant("peer+agent-spin", "channel", 0.002, "peer", agent_spin=0.003),
+    Variant("peer economical", "channel", 0.0005, "peer", agent_lead=0.6),
+)
+DEFAULT_VARIANT = "peer"
+ROBOT = "bench"
 
 
 def _free_port() -> int:
@@ -42,67 +86,84 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _user_curriculum(episodes: int) -> Curriculum:
-    return Curriculum(
-        stages=(Stage(tasks=(1,), episodes_per_task=episodes, policy="user"),), seed=3, default_algorithm="reinforce"
-    )
+def _steps(env: Env, steps: int, rng: np.random.Generator, counter: list[int]) -> float:
+    """Rollouts of π_u until at least `steps` control steps are done; returns steps/s. Two calls with
+    equal generators run the very same episodes (the environment is deterministic)."""
+    policy = GaussianLinearPolicy(THETA_USER, np.array(SIGMA_DEFAULT))
+    done, t0 = 0, time.perf_counter()
+    while done < steps:
+        traj = rollout(env, policy, rng, EpisodeTag(robot=ROBOT, episode=counter[0], task=1), int(rng.integers(2**62)))
+        counter[0] += 1
+        done += traj.horizon
+    return rate(done, time.perf_counter() - t0)
 
 
-def loop_rates(steps: int, rounds: int) -> dict[str, list[float]]:
-    port = _free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+@contextlib.contextmanager
+def _remote_env(variant: Variant):
+    """A router, the environment service in its own process, and a RemoteEnv to it from this one."""
+    ep = f"tcp/127.0.0.1:{_free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
-    env = subprocess.Popen(
-        [sys.executable, "-m", "sarl.cli", "environment", "--robot", "bench"],
-        env={**os.environ, "SARL_ZENOH_CONNECT": ep},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    core = RescueEnvCore(task=paper_task(1))
+    env_vars = {**os.environ, "SARL_ZENOH_CONNECT": ep, "SARL_ZENOH_SHM": "1" if variant.shm else "0"}
+    argv = [sys.executable, "-m", "services.environment", "--robot", ROBOT, "--receive", variant.receive]
+    argv += ["--spin", str(variant.spin), "--link", variant.link]
+    proc = subprocess.Popen(argv, env=env_vars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    session = SessionConfig(connect=(ep,), shm_all=variant.shm)
+    if variant.link == "peer":
+        session = with_peer_link(session, peer_socket(ROBOT, ep), serve=False)
     try:
-        with ServiceRuntime("bench-agent", "0", SessionConfig(connect=(ep,)), handle_signals=False) as rt:
+        with ServiceRuntime("agent", ROBOT, session, handle_signals=False) as rt:
             deadline = time.monotonic() + 30
-            while not list(rt.session.liveliness().get(keys.alive("environment", "bench"), timeout=1)):
-                if time.monotonic() > deadline:
-                    raise RuntimeError("environment service did not start")
-            agent = AgentService(rt, "bench", _user_curriculum(10**6))
-            stage = agent.curriculum.stages[0]
-            policy = GaussianPolicy(THETA_USER, np.array([0.15, 0.3]))
-            rng, env_rng = np.random.default_rng(0), np.random.default_rng(1)
-
-            def over_zenoh() -> float:
-                start, t0 = agent.steps_done, time.perf_counter()
-                while agent.steps_done - start < steps:
-                    agent.run_episode(1, stage, 0)
-                return rate(agent.steps_done - start, time.perf_counter() - t0)
-
-            def in_process() -> float:
-                done, t0 = 0, time.perf_counter()
-                while done < steps:
-                    done += run_continuous(core, lambda s: policy.sample(s, rng), env_rng, 1).steps
-                return rate(done, time.perf_counter() - t0)
-
-            over_zenoh()  # warm-up: imports, first queries
-            return interleaved(rounds, {"in_process": in_process, "zenoh": over_zenoh})
+            while not list(rt.session.liveliness().get(keys.alive("environment", ROBOT), timeout=1)):  # type: ignore[union-attr]
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError(f"environment service ({variant.name}) did not start")
+            wait = Wait(spin=variant.agent_spin, lead=variant.agent_lead)
+            yield RemoteEnv(rt, ROBOT, Inbox(rt, variant.receive, wait))
     finally:
-        core.close()
-        env.terminate()
-        env.wait(timeout=20)
+        proc.terminate()
+        proc.wait(timeout=20)
         router.close()
+
+
+def _variant_ratios(local: LockstepEnv, variant: Variant, steps: int, rounds: int) -> dict[str, float]:
+    with _remote_env(variant) as remote:
+        rng_z, rng_l, count = np.random.default_rng(0), np.random.default_rng(0), [0]
+        _steps(remote, 100, rng_z, count)  # warm-up: imports, first queries, peer link up
+        runs = interleaved(
+            rounds,
+            {
+                "in_process": lambda: _steps(local, steps, rng_l, count),
+                "zenoh": lambda: _steps(remote, steps, rng_z, count),
+            },
+        )
+    ratios = [z / i for z, i in zip(runs["zenoh"], runs["in_process"], strict=True)]
+    return {
+        "ratio": median(ratios),
+        "ratio_min": min(ratios),
+        "ratio_max": max(ratios),
+        "zenoh_steps_per_s": median(runs["zenoh"]),
+        "in_process_steps_per_s": median(runs["in_process"]),
+    }
+
+
+def lockstep_ratios(steps: int, rounds: int, variants=VARIANTS) -> dict[str, dict[str, float]]:
+    """Per variant: median over rounds of the zenoh/in-process ratio, and both medians in steps/s."""
+    local = LockstepEnv(RescueEnvCore(task=paper_task(1)), ROBOT)
+    try:
+        return {v.name: _variant_ratios(local, v, steps, rounds) for v in variants}
+    finally:
+        local.core.close()
 
 
 def echo_round_trips(n: int = 300) -> dict[str, float]:
     """Bare zenoh round trips through a router to another process: back-to-back and after 1 ms of idle."""
     from sarl.bench.echo import round_trips
 
-    port = _free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+    ep = f"tcp/127.0.0.1:{_free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
     out = {}
     try:
         with open_session(SessionConfig(connect=(ep,))) as session:
-            for label, idle in (("back_to_back", 0.0), ("after_1ms_idle", 0.001)):
+            for label, idle in (("back_to_back_s", 0.0), ("after_1ms_idle_s", 0.001)):
                 echo = subprocess.Popen(
                     [sys.executable, "-m", "sarl.bench.echo", ep], stdout=subprocess.PIPE, text=True
                 )
@@ -114,6 +175,12 @@ def echo_round_trips(n: int = 300) -> dict[str, float]:
     finally:
         router.close()
     return out
+
+
+def _user_curriculum(episodes: int) -> Curriculum:
+    return Curriculum(
+        stages=(Stage(tasks=(1,), episodes_per_task=episodes, policy="user"),), seed=3, default_algorithm="reinforce"
+    )
 
 
 def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3.0) -> float:
@@ -128,11 +195,12 @@ def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3
     )
     try:
         sup.start()
-        with open_session(SessionConfig(connect=(f"tcp/127.0.0.1:{port}",))) as session:
+        with ServiceRuntime("operator", "0", SessionConfig(connect=(f"tcp/127.0.0.1:{port}",)), False) as rt:
 
             def consumed() -> int:
-                cmd = LearnerCommand(command="status")
-                return query(session, keys.LEARNER_CONTROL, cmd, LearnerStatus).trajectories_consumed
+                return rt.query(
+                    keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus
+                ).trajectories_consumed
 
             time.sleep(warmup)  # a benchmark's measurement window, not a synchronisation
             n0, t0 = consumed(), time.perf_counter()
@@ -158,32 +226,56 @@ def cold_starts(n: int) -> list[float]:
     return out
 
 
-def run(steps: int = 2000, rounds: int = 3, window: float = 10.0) -> str:
-    loops = loop_rates(steps, rounds)
-    ratios = [z / i for z, i in zip(loops["zenoh"], loops["in_process"], strict=True)]
+def run(steps: int = 100, rounds: int = 40, window: float = 10.0, pair_rounds: int = 3) -> dict:
+    """Every figure of the benchmark, as a JSON-ready dict."""
+    loops = lockstep_ratios(steps, rounds)
     pairs = interleaved(
-        3,
+        pair_rounds,
         {
             "one": lambda: trajectories_per_s(("tb0",), window),
             "two": lambda: trajectories_per_s(("tb0", "tb1"), window),
         },
     )
-    one, two = pairs["one"], pairs["two"]
     cold = cold_starts(3)
-    echo = echo_round_trips()
-    return "\n".join(
-        [
-            f"sarl bench transport ({steps} control steps x {rounds} interleaved rounds; medians)",
-            f"  agent-environment loop in-process     {median(loops['in_process']):7.0f} control steps/s",
-            f"  agent-environment loop over zenoh     {median(loops['zenoh']):7.0f} control steps/s"
-            f"   ({median(ratios):.3f} of in-process; target >= 0.85)",
-            f"  trajectories/s into one learner, 1 pair   {median(one):6.1f}",
-            f"  trajectories/s into one learner, 2 pairs  {median(two):6.1f}   ({median(two) / median(one):.2f}x;"
-            " target 1.6x on 2 cores; runs " + ", ".join(f"{t / o:.2f}" for o, t in zip(one, two, strict=True)) + ")",
-            f"  supervisor cold start to all ready    {median(cold):7.2f} s   (runs: "
-            + ", ".join(f"{c:.2f}" for c in cold)
-            + "; target < 3 s)",
-            f"  bare zenoh round trip via the router  {echo['back_to_back'] * 1e3:7.2f} ms back-to-back, "
-            f"{echo['after_1ms_idle'] * 1e3:.2f} ms after 1 ms idle",
-        ]
-    )
+    return {
+        "steps_per_block": steps,
+        "rounds": rounds,
+        "lockstep": loops,
+        "lockstep_ratio": loops[DEFAULT_VARIANT]["ratio"],
+        "default_variant": DEFAULT_VARIANT,
+        "trajectories_per_s_one_pair": median(pairs["one"]),
+        "trajectories_per_s_two_pairs": median(pairs["two"]),
+        "two_pair_scaling": median(pairs["two"]) / median(pairs["one"]),
+        "two_pair_scaling_runs": [t / o for o, t in zip(pairs["one"], pairs["two"], strict=True)],
+        "cold_start_s": median(cold),
+        "cold_start_runs_s": cold,
+        "echo": echo_round_trips(),
+    }
+
+
+def report(f: dict) -> str:
+    lines = [
+        f"sarl bench transport (lockstep: {f['rounds']} interleaved rounds of {f['steps_per_block']} control steps "
+        "each side; medians)",
+        "  lockstep loop over zenoh / in-process, per variant (min-max over rounds); steps/s zenoh | in-process",
+    ]
+    for name, v in f["lockstep"].items():
+        mark = "  <- default" if name == f["default_variant"] else ""
+        lines.append(
+            f"    {name:<13} {v['ratio']:.3f} ({v['ratio_min']:.2f}-{v['ratio_max']:.2f})   "
+            f"{v['zenoh_steps_per_s']:6.0f} | {v['in_process_steps_per_s']:6.0f}{mark}"
+        )
+    lines += [
+        f"  lockstep ratio (default): {f['lockstep_ratio']:.3f}   (target >= 0.85, moonshot 0.95)",
+        f"  trajectories/s into one learner, 1 pair   {f['trajectories_per_s_one_pair']:6.1f}",
+        f"  trajectories/s into one learner, 2 pairs  {f['trajectories_per_s_two_pairs']:6.1f}   "
+        f"({f['two_pair_scaling']:.2f}x; target 1.6x on 2 cores; runs "
+        + ", ".join(f"{r:.2f}" for r in f["two_pair_scaling_runs"])
+        + ")",
+        f"  supervisor cold start to all ready    {f['cold_start_s']:7.2f} s   (runs: "
+        + ", ".join(f"{c:.2f}" for c in f["cold_start_runs_s"])
+        + "; target < 3 s)",
+        f"  bare zenoh round trip via the router  {f['echo']['back_to_back_s'] * 1e3:7.2f} ms back-to-back, "
+        f"{f['echo']['after_1ms_idle_s'] * 1e3:.2f} ms after 1 ms idle",
+    ]
+    return "\n".join(lines)

@@ -14,16 +14,23 @@ policies continuous ones; with no policy yet, `default_algorithm` decides.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import PolicyParams, StepResult
-from services.learner.features import N_ACTIONS, N_FEATURES, THETA_USER
-from services.learner.q_learning import DemonstrationPolicy, QConfig, QLearning, greedy
-from services.learner.reinforce import GaussianPolicy
+from schemas.messages import Algorithm, PolicyParams
+from services.policies import (
+    SIGMA_DEFAULT,
+    THETA_USER,
+    DemonstrationPolicy,
+    GaussianLinearPolicy,
+    GreedyQPolicy,
+    Policy,
+    PQMixPolicy,
+    from_params,
+)
 
 
 class Stage(BaseModel):
@@ -38,7 +45,7 @@ class Curriculum(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
     stages: tuple[Stage, ...] = Field(min_length=1)
     seed: int = Field(0, ge=0, description="seeds episode starts and policy noise")
-    default_algorithm: Literal["q-learning", "reinforce", "pg-ella"] = "pg-ella"
+    default_algorithm: Algorithm = "pg-ella"
     max_steps: int | None = Field(None, ge=1, description="per-episode step limit override")
 
     @property
@@ -54,61 +61,45 @@ def lifelong_paper_curriculum(
     return Curriculum(stages=(stage,) * rounds, seed=seed)
 
 
-@dataclass
-class Actor:
-    """Chooses the actions of one episode. `act(result)` -> (linear, angular, discrete or None)."""
+@dataclass(frozen=True)
+class UserPolicies:
+    """The user policy π_u in both forms: θ_u for the PG learners, demonstrations for Q-learning."""
 
-    mode: Literal["continuous", "discrete"]
-    source: Literal["learned", "user", "mix"]
-    rng: np.random.Generator
-    pg: GaussianPolicy | None = None
-    q_table: np.ndarray | None = None
-    q_helper: QLearning | None = None
-    user: DemonstrationPolicy | None = None
+    theta: np.ndarray = field(default_factory=lambda: THETA_USER.copy())
+    demonstrations: DemonstrationPolicy | None = None
 
-    def act(self, result: StepResult) -> tuple[float, float, int | None]:
-        o = result.observation
-        if self.mode == "continuous":
-            assert self.pg is not None
-            a = self.pg.sample(np.array((o.d, o.omega_deg)), self.rng)
-            return float(a[0]), float(a[1]), None
-        bins = (o.d_bin, o.omega_bin, o.beta_bin, o.zeta_bin)
-        assert self.q_helper is not None and self.q_table is not None
-        if self.source == "user":
-            if self.user is None or self.user.empty:
-                raise ValueError("the user policy for Q-learning needs demonstrations (--demos)")
-            cols = (0, 1) if self.q_helper.config.kind == "2d" else (0, 2, 3)
-            return 0.0, 0.0, self.user.act(tuple(bins[c] for c in cols))
-        if self.source == "mix":
-            return 0.0, 0.0, self.q_helper.act(-1, bins, self.rng)
-        return 0.0, 0.0, greedy(self.q_table[self.q_helper.index(bins)], self.rng)
+    def gaussian(self) -> GaussianLinearPolicy:
+        return GaussianLinearPolicy(np.array(self.theta, dtype=np.float64), np.array(SIGMA_DEFAULT))
+
+    def discrete(self) -> DemonstrationPolicy:
+        if self.demonstrations is None or self.demonstrations.empty:
+            raise ValueError("the user policy for Q-learning needs demonstrations (--demos)")
+        return self.demonstrations
 
 
-def make_actor(
-    params: PolicyParams | None,
-    stage: Stage,
-    episode_on_task: int,
-    default_algorithm: str,
-    rng: np.random.Generator,
-    user: DemonstrationPolicy | None = None,
-    user_theta: np.ndarray = THETA_USER,
-    sigma: tuple[float, float] = (0.15, 0.3),
-) -> tuple[Actor, str]:
-    """The actor for the next episode and the policy source it represents ("learned", "user", "mix")."""
+def choose_policy(
+    params: PolicyParams | None, stage: Stage, episode_on_task: int, default_algorithm: str, user: UserPolicies
+) -> tuple[Policy, str]:
+    """The policy for the next episode and the source it stands for ("learned", "user", "mix").
+
+    `params` is the learner's latest policy for the task (None before it has published one). Raises
+    ValueError when the parameters do not fit a policy (services.policies.from_params).
+    """
     algorithm = params.algorithm if params is not None else default_algorithm
     if algorithm == "q-learning":
-        kind = (params.state_kind if params is not None else None) or "2d"
-        helper = QLearning(
-            QConfig(kind=kind, p_random=params.p_random if params else 0.2, q_user=params.q_user if params else 0.0),
-            user,
-        )
-        table = params.q_table if params is not None and params.q_table is not None else helper.table(-1)
-        helper.tables[-1] = np.array(table)
-        source = stage.policy
-        return Actor("discrete", source, rng, q_table=helper.tables[-1], q_helper=helper, user=user), source
+        if params is None:  # an empty table, with the learner's default exploration
+            table, p, q = GreedyQPolicy.empty(), 0.2, 0.0
+        else:
+            known = from_params(params)
+            table = known.greedy if isinstance(known, PQMixPolicy) else known
+            p, q = params.p_random, params.q_user
+        assert isinstance(table, GreedyQPolicy)
+        if stage.policy == "user":
+            return user.discrete(), "user"
+        if stage.policy == "mix":
+            return PQMixPolicy(table, user.demonstrations, p, q), "mix"
+        return table, "learned"
     follow_user = stage.policy == "user" or (stage.policy == "mix" and episode_on_task < stage.user_episodes)
     if follow_user or params is None or params.theta is None:  # no learned policy yet: π_u drives
-        return Actor("continuous", "user", rng, pg=GaussianPolicy(np.array(user_theta, float), np.array(sigma))), "user"
-    theta = np.asarray(params.theta).reshape(N_ACTIONS, N_FEATURES)
-    sig = np.asarray(params.sigma) if params.sigma is not None else np.array(sigma)
-    return Actor("continuous", "learned", rng, pg=GaussianPolicy(theta, sig)), "learned"
+        return user.gaussian(), "user"
+    return from_params(params), "learned"

@@ -1,111 +1,148 @@
-"""Run one episode on an environment core in-process and record it as arrays (a Trajectory's body).
+"""One rollout: run a policy for one episode on an environment and record it as a `Trajectory`.
 
-The agent service runs the same loop over zenoh; tests and benchmarks run it here, without a network.
+`rollout` is the only episode loop in sarl. The agent service runs it over zenoh (`link.RemoteEnv`: a
+reset query, then an Action out and a StepResult back per step), and the in-process runners, the
+benchmarks and the experiments run it on `services.environment.lockstep.LockstepEnv`, the same rules the
+environment service applies. Either way the result is the Trajectory a learner's `consume` takes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from services.environment.core import RescueEnvCore, StepOutcome
+from schemas.keys import DEFAULT_ROBOT
+from schemas.messages import Action, EpisodeMetrics, Point2D, Pose2D, ResetRequest, StepResult, Trajectory
+from services.policies import Policy
+
+
+class Env(Protocol):
+    """An environment driven by wire messages: a reset, then one StepResult per Action."""
+
+    def reset(self, request: ResetRequest) -> StepResult: ...
+    def step(self, action: Action) -> StepResult: ...
+
+
+class Interrupted(RuntimeError):
+    """The rollout was asked to stop before its episode ended."""
 
 
 @dataclass(frozen=True)
-class EpisodeRecord:
-    """One episode. H = actions taken. States are (d m, ω deg); discrete states ([d], [ω], [β], [ζ])."""
+class EpisodeTag:
+    """What a trajectory says about where it came from (the Trajectory's bookkeeping fields)."""
 
-    task: int
-    states: np.ndarray  # (H+1, 2)
-    discrete_states: np.ndarray  # (H+1, 4)
-    actions: np.ndarray  # (H, 2) as sampled by the policy, before clipping
-    action_indices: np.ndarray  # (H,) discrete action or -1
-    rewards: np.ndarray  # (H,)
-    terminated: bool
-    truncated: bool
-    distance_driven: float
-    final_d: float
-    final_omega_deg: float
-    truncation_reason: str
-
-    @property
-    def steps(self) -> int:
-        return len(self.rewards)
-
-    @property
-    def success(self) -> bool:
-        return self.terminated
-
-    @property
-    def total_reward(self) -> float:
-        return float(self.rewards.sum())
+    robot: str = DEFAULT_ROBOT
+    episode: int = 0
+    seq: int = 0
+    run: str = ""
+    task: int = 0
+    source: str = "learned"  # which policy acted: learned, user, mix, random, teleop
+    algorithm: str | None = None
+    version: int = -1
 
 
-class EpisodeRecorder:
-    """Accumulates outcomes of one episode into arrays."""
+def rollout(
+    env: Env,
+    policy: Policy,
+    rng: np.random.Generator,
+    tag: EpisodeTag,
+    seed: int,
+    max_steps: int | None = None,
+    start: tuple[float, float, float] | None = None,
+    target: tuple[float, float] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> Trajectory:
+    """One episode of `policy` from the start drawn by `seed` (or the given start and target).
 
-    def __init__(self, first: StepOutcome):
-        self.states = [first.state]
-        self.discrete = [first.bins]
-        self.actions: list[tuple[float, float]] = []
-        self.indices: list[int] = []
-        self.rewards: list[float] = []
-        self.last = first
-
-    def add(self, action: tuple[float, float], index: int, outcome: StepOutcome) -> None:
-        self.actions.append(action)
-        self.indices.append(index)
-        self.rewards.append(outcome.reward)
-        self.states.append(outcome.state)
-        self.discrete.append(outcome.bins)
-        self.last = outcome
-
-    def record(self, task: int) -> EpisodeRecord:
-        o = self.last
-        return EpisodeRecord(
-            task=task,
-            states=np.array(self.states),
-            discrete_states=np.array(self.discrete, np.int64),
-            actions=np.array(self.actions, dtype=np.float64).reshape(-1, 2),
-            action_indices=np.array(self.indices, dtype=np.int64),
-            rewards=np.array(self.rewards),
-            terminated=o.terminated,
-            truncated=o.truncated,
-            distance_driven=o.distance_driven,
-            final_d=o.geometry.d,
-            final_omega_deg=o.geometry.omega_deg,
-            truncation_reason=o.truncation_reason,
+    The episode runs in the policy's mode. Actions are recorded as the policy chose them (a Gaussian
+    policy's sample, before the environment clips it); a discrete action's (v_l, v_ω) is the command the
+    environment applied. Raises Interrupted when `stop()` turns true, and whatever `env` raises.
+    """
+    request = ResetRequest(
+        robot=tag.robot,
+        episode=tag.episode,
+        seed=seed,
+        mode=policy.mode,
+        max_steps=max_steps,
+        start=None if start is None else Pose2D(x=start[0], y=start[1], yaw=start[2]),
+        target=None if target is None else Point2D(x=target[0], y=target[1]),
+    )
+    result = env.reset(request)
+    states, bins = [_state(result)], [_bins(result)]
+    actions: list[tuple[float, float]] = []
+    indices: list[int] = []
+    rewards: list[float] = []
+    while not (result.terminated or result.truncated):
+        if stop is not None and stop():
+            raise Interrupted(f"episode {tag.episode} stopped at step {result.step}")
+        command = policy.act(result.observation, rng)
+        result = env.step(
+            Action(
+                robot=tag.robot,
+                episode=tag.episode,
+                step=result.step,
+                linear=command.linear,
+                angular=command.angular,
+                discrete=command.discrete,
+            )
         )
+        continuous = command.discrete is None
+        actions.append(
+            (command.linear, command.angular) if continuous else (result.applied_linear, result.applied_angular)
+        )
+        indices.append(-1 if continuous else command.discrete)
+        rewards.append(result.reward)
+        states.append(_state(result))
+        bins.append(_bins(result))
+    return Trajectory(
+        robot=tag.robot,
+        episode=tag.episode,
+        seq=tag.seq,
+        run=tag.run,
+        task_index=tag.task,
+        mode=policy.mode,
+        policy_source=tag.source,  # type: ignore[arg-type]
+        policy_algorithm=tag.algorithm,  # type: ignore[arg-type]
+        policy_version=tag.version,
+        states=np.array(states),
+        discrete_states=np.array(bins, dtype=np.int64),
+        actions=np.array(actions, dtype=np.float64).reshape(-1, 2),
+        action_indices=np.array(indices, dtype=np.int64),
+        rewards=np.array(rewards, dtype=np.float64),
+        terminated=result.terminated,
+        truncated=result.truncated,
+        success=result.terminated,
+        truncation_reason=result.truncation_reason,
+        distance_driven=result.distance_driven,
+    )
 
 
-def run_continuous(
-    core: RescueEnvCore,
-    act: Callable[[np.ndarray], np.ndarray],
-    rng: np.random.Generator,
-    task: int,
-    max_steps: int | None = None,
-) -> EpisodeRecord:
-    """One continuous episode: `act(state (2,)) -> (v_l, v_ω)`; the start is drawn from `rng`."""
-    rec = EpisodeRecorder(core.reset(rng, "continuous", max_steps=max_steps))
-    while not (rec.last.terminated or rec.last.truncated):
-        a = np.asarray(act(rec.last.state), dtype=np.float64)
-        rec.add((float(a[0]), float(a[1])), -1, core.step(a[0], a[1]))
-    return rec.record(task)
+def episode_metrics(t: Trajectory) -> EpisodeMetrics:
+    """The per-episode summary of a trajectory."""
+    return EpisodeMetrics(
+        robot=t.robot,
+        episode=t.episode,
+        task_index=t.task_index,
+        algorithm=t.policy_algorithm,
+        policy_source=t.policy_source,
+        policy_version=t.policy_version,
+        steps=t.horizon,
+        total_reward=float(t.rewards.sum()),
+        success=t.success,
+        final_d=float(t.states[-1, 0]),
+        final_omega_deg=float(t.states[-1, 1]),
+        distance_driven=t.distance_driven,
+        truncation_reason=t.truncation_reason,
+    )
 
 
-def run_discrete(
-    core: RescueEnvCore,
-    act: Callable[[tuple[int, int, int, int]], int],
-    rng: np.random.Generator,
-    task: int,
-    max_steps: int | None = None,
-) -> EpisodeRecord:
-    """One discrete episode: `act(bins) -> 0 F | 1 L | 2 R`."""
-    rec = EpisodeRecorder(core.reset(rng, "discrete", max_steps=max_steps))
-    while not (rec.last.terminated or rec.last.truncated):
-        index = int(act(rec.last.bins))
-        command = core.config.discrete_actions[index]
-        rec.add((command.linear, command.angular), index, core.step_discrete(index))
-    return rec.record(task)
+def _state(r: StepResult) -> tuple[float, float]:
+    return r.observation.d, r.observation.omega_deg
+
+
+def _bins(r: StepResult) -> tuple[int, int, int, int]:
+    o = r.observation
+    return o.d_bin, o.omega_bin, o.beta_bin, o.zeta_bin

@@ -19,7 +19,7 @@ class DiscreteAction(BaseModel):
 
 
 class EnvConfig(BaseModel):
-    """Everything the environment core can be told. Defaults follow the paper and notes/sim.md."""
+    """Everything the environment core can be told. Defaults follow the paper and docs/environment.md."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -33,7 +33,7 @@ class EnvConfig(BaseModel):
     friction_mode: Literal["robot", "gazebo_world"] = Field("robot", description="(μ1, μ2) mapping, friction.py")
     wheel_mu_cap: float | None = Field(None, gt=0.0, description="gazebo_world: cap μ at the wheel's own μ")
     reward_reading: Literal["signed", "literal"] = Field(
-        "signed", description="signed: |ω| tests on (-180,180] (notes/sim.md §6); literal: ω in [0,360), ω < x"
+        "signed", description="signed: |ω| tests on (-180,180] (docs/environment.md); literal: ω in [0,360), ω < x"
     )
     distance_bins: int = Field(8, ge=2, le=1000, description="number of [d] bins; the last holds the rest")
     pg_success_distance: float = Field(0.55, gt=0.0, description="PG success needs d below this, m")

@@ -92,10 +92,8 @@ class RescueEnvCore:
     def __init__(self, config: EnvConfig | None = None, task: TaskSpec | None = None):
         self.config = config or EnvConfig()
         c = self.config
-        self.sim = TurtleBotSim(
-            c.physics_hz, c.control_hz, c.motor_force, c.friction_mode, c.wheel_mu_cap, c.settle_substeps
-        )
-        self.task = task or TaskSpec(index=1, name="paper-1 (100,50)", mu1=100.0, mu2=50.0)
+        self.sim = TurtleBotSim(c)
+        self.task = self.set_task(task or TaskSpec(index=1, name="paper-1 (100,50)", mu1=100.0, mu2=50.0))
         self._mode: Mode = "continuous"
         self._max_steps = c.max_steps
         self._last: StepOutcome | None = None
@@ -106,9 +104,17 @@ class RescueEnvCore:
     # -------------------------------------------------------------------------------- episodes
 
     def set_task(self, task: TaskSpec) -> TaskSpec:
-        """Use `task` from the next reset on (the world is rebuilt per episode)."""
-        if task.patches and self.config.friction_mode != "robot":
-            raise ValueError("terrain patches need friction_mode='robot'")
+        """Use `task` from the next reset on (the world is rebuilt per episode). ValueError, naming the
+        field, for a task this configuration cannot run."""
+        c = self.config
+        if task.patches and c.friction_mode != "robot":
+            raise ValueError("patches: terrain patches need friction_mode='robot' (wheel-frame friction)")
+        room = 2.0 * (task.arena_half_extent - c.target_margin)  # the square a start and target must fit in
+        if room < c.start_distance[0]:
+            raise ValueError(
+                f"arena_half_extent: {task.arena_half_extent} m leaves a {room:.2f} m square inside the "
+                f"{c.target_margin} m margin, too small for a start {c.start_distance[0]} m from the target"
+            )
         self.task = task
         return task
 

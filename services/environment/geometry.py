@@ -1,4 +1,4 @@
-"""The paper's state, discretization and rewards, as pure functions (notes/sim.md §6).
+"""The paper's state, discretization and rewards, as pure functions (docs/environment.md, "Readings of the paper").
 
 Readings (``reward_reading``):
 

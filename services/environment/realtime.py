@@ -1,8 +1,8 @@
-"""The environment service's two modes as pure rules, without a clock or a network of their own.
+"""The real-time (teleop) rules, without a clock or a network of their own.
 
-- real-time (teleop): the latest command wins, and a command older than `timeout` seconds reads as zero
-  velocity (a dead-man: the robot stops when its driver does);
-- lockstep (training): an Action is taken only if it is the next one of the current episode.
+The robot moves on a fixed control grid; the latest velocity command wins, and a command older than
+`timeout` seconds reads as zero velocity (a dead-man: the robot stops when its driver does). An episode
+that ends is followed at once by the next one.
 """
 
 from __future__ import annotations
@@ -10,7 +10,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from schemas.messages import Twist
+from schemas.messages import ResetRequest, Twist
+
+#: Real-time episodes are long drives: they end on reaching the target or leaving the arena, not on a count.
+REALTIME_MAX_STEPS = 100_000
 
 
 @dataclass
@@ -19,12 +22,10 @@ class CommandLatch:
     _linear: float = 0.0
     _angular: float = 0.0
     _stamp: float = -math.inf
-    received: int = 0
 
     def update(self, twist: Twist, now: float) -> None:
         """Keep the newest command (m/s, rad/s from linear.x and angular.z)."""
         self._linear, self._angular, self._stamp = twist.linear.x, twist.angular.z, now
-        self.received += 1
 
     def command(self, now: float) -> tuple[float, float]:
         """(v_l, v_ω) to apply at time `now`: the latest command, or zero once it is stale."""
@@ -36,15 +37,12 @@ class CommandLatch:
         return now - self._stamp > self.timeout
 
 
-def lockstep_refusal(
-    action_episode: int, action_step: int, episode: int, last_step: int | None, ended: bool
-) -> str | None:
-    """Why an Action must not be applied (a counter name), or None if it is the current episode's next one.
+def realtime_reset(robot: str, episode: int) -> ResetRequest:
+    """The request that starts real-time episode `episode` (its seed is its number)."""
+    return ResetRequest(robot=robot, episode=episode, seed=episode, max_steps=REALTIME_MAX_STEPS)
 
-    last_step is the step count of the latest result (None before the first reset).
-    """
-    if last_step is None or action_episode != episode or action_step != last_step:
-        return "stale action"  # not for this episode or step: a replay or a late one
-    if ended:
-        return "action after episode end"
-    return None
+
+def next_tick(now: float, scheduled: float, period: float) -> float:
+    """The tick after `scheduled` on a fixed grid; after a stall (a slow reset) the missed ticks are
+    skipped rather than run in a burst."""
+    return scheduled + period if now - scheduled < period else now + period

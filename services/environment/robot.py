@@ -1,7 +1,7 @@
 """The Kobuki / TurtleBot 2 base: dimensions and differential-drive kinematics.
 
 The URDF (`assets/kobuki.urdf`) was written for this project from the published Kobuki dimensions
-(notes/sim.md §1). Its base_link frame sits on the ground below the wheel axle.
+(docs/environment.md, "The robot"). Its base_link frame sits on the ground below the wheel axle.
 """
 
 from __future__ import annotations

@@ -1,195 +1,158 @@
 """The environment service: owns pybullet; resets, steps and applies tasks on request.
 
-Key expressions (robot r):
-- queryable ``sarl/r/env/reset``  ResetRequest -> StepResult
-- queryable ``sarl/r/env/task``   TaskSpec -> TaskSpec (takes effect from the next reset)
-- subscribes ``sarl/r/env/action`` (lockstep) and ``sarl/r/env/cmd_vel`` (real-time)
-- publishes ``sarl/r/env/state``  StepResult after every reset and step
+Its keys are `environment` in deploy/topology.toml. Two modes, two loops:
 
-Modes: ``lockstep`` (training) steps once per Action whose (episode, step) matches, as fast as physics
-allows; ``realtime`` (teleop) runs a 10 Hz clock, applies the latest cmd_vel (zero after 0.5 s without
-one) and starts a new episode when one ends. Callbacks only decode and enqueue; the main thread does
-all physics.
+- ``lockstep`` (training): steps once per Action whose (episode, step) is the current one, as fast as
+  physics allows (`lockstep.LockstepEnv`); stale or replayed actions are dropped and counted;
+- ``realtime`` (teleop): a fixed control clock applies the latest cmd_vel (zero after 0.5 s without one)
+  and starts a new episode when one ends (`realtime.py`).
+
+All work runs on the main thread from one inbox of typed jobs (services/inbox.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import queue
 import time
 from dataclasses import dataclass
 
-import numpy as np
+import zenoh
 
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
-from services.environment.realtime import CommandLatch, lockstep_refusal
+from services.environment.lockstep import LockstepEnv, Refused
+from services.environment.realtime import CommandLatch, next_tick, realtime_reset
+from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
-from services.session import SessionConfig
+from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 from services.world_control.tasks import paper_task
 
 SERVICE = "environment"
 
 
-def declared_keys(robot: str) -> dict[str, list[str]]:
-    return {
-        "publishes": [keys.env_state(robot)],
-        "subscribes": [keys.env_action(robot), keys.env_cmd_vel(robot)],
-        "queryables": [keys.env_reset(robot), keys.env_task(robot)],
-        "queries": [],
-    }
+@dataclass(frozen=True)
+class Reset:
+    request: ResetRequest
+    query: zenoh.Query
 
 
-@dataclass
-class _Job:
-    kind: str  # "reset" | "task" | "action"
-    message: object
-    query: object = None
+@dataclass(frozen=True)
+class ApplyTask:
+    task: TaskSpec
+    query: zenoh.Query
+
+
+@dataclass(frozen=True)
+class Step:
+    action: Action
+
+
+@dataclass(frozen=True)
+class Drive:
+    twist: Twist
+    received: float  # time.monotonic() when it arrived
 
 
 class EnvironmentService:
-    def __init__(self, rt: ServiceRuntime, robot: str, mode: str, config: EnvConfig, control_hz: float = 10.0):
-        if mode not in ("lockstep", "realtime"):
-            raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
-        self.rt, self.robot, self.mode = rt, robot, mode
-        self.core = RescueEnvCore(config, paper_task(1))
-        self.jobs: queue.Queue[_Job] = queue.Queue(maxsize=1024)
-        self.latch = CommandLatch()
-        self.period = 1.0 / control_hz
-        self.episode = -1
-        self.steps_done = 0
+    """The declarations and the decoding shared by both loops."""
+
+    def __init__(self, rt: ServiceRuntime, robot: str, core: RescueEnvCore, inbox: Inbox, realtime: bool):
+        self.rt, self.robot, self.inbox = rt, robot, inbox
+        self.env = LockstepEnv(core, robot)
         self._state_pub = rt.publisher(keys.env_state(robot), express=True)
-        rt.queryable(keys.env_reset(robot), self._on_reset)
-        rt.queryable(keys.env_task(robot), self._on_task)
-        rt.subscribe(keys.env_action(robot), self._on_action)
-        rt.subscribe(keys.env_cmd_vel(robot), self._on_cmd_vel)
+        inbox.serve(keys.env_reset(robot), self._reset_job)
+        inbox.serve(keys.env_task(robot), self._task_job)
+        if realtime:  # ring of one: only the newest command matters
+            inbox.subscribe(keys.env_cmd_vel(robot), self._drive_job, ring=1)
+        else:
+            inbox.subscribe(keys.env_action(robot), self._step_job, ring=16)
 
-    # ------------------------------------------------------------------ callbacks: decode, enqueue
-
-    def _on_reset(self, q) -> None:
+    def _reset_job(self, q) -> Reset | None:
         req = self.rt.decode_query(q, ResetRequest, "env/reset")
-        if req is None:
-            return
-        self._enqueue(_Job("reset", req, q))
+        return None if req is None else Reset(req, q)
 
-    def _on_task(self, q) -> None:
+    def _task_job(self, q) -> ApplyTask | None:
         task = self.rt.decode_query(q, TaskSpec, "env/task")
-        if task is None:
-            return
-        self._enqueue(_Job("task", task, q))
+        return None if task is None else ApplyTask(task, q)
 
-    def _on_action(self, sample) -> None:
+    def _step_job(self, sample) -> Step | None:
         action = self.rt.decode_or_drop(Action, sample.payload.to_bytes(), "env/action")
-        if action is not None:
-            self._enqueue(_Job("action", action))
+        return None if action is None else Step(action)
 
-    def _on_cmd_vel(self, sample) -> None:
+    def _drive_job(self, sample) -> Drive | None:
         twist = self.rt.decode_or_drop(Twist, sample.payload.to_bytes(), "env/cmd_vel")
-        if twist is not None:
-            self.latch.update(twist, time.monotonic())
+        return None if twist is None else Drive(twist, time.monotonic())
 
-    def _enqueue(self, job: _Job) -> None:
+    def publish(self, result: StepResult) -> StepResult:
+        self._state_pub.put(encode(result))
+        return result
+
+    def reset(self, job: Reset) -> None:
         try:
-            self.jobs.put_nowait(job)
-        except queue.Full:
-            self.rt.dropped["queue full"] += 1
-            if job.query is not None:
-                reply_error(job.query, "environment busy: job queue full")
-
-    # ------------------------------------------------------------------------- work (main thread)
-
-    def run(self) -> None:
-        self.rt.announce()
-        if self.mode == "realtime":
-            self._reset(ResetRequest(robot=self.robot, episode=0, seed=0, max_steps=100_000))
-        next_tick = time.monotonic()
-        while not self.rt.stopping:
-            timeout = 0.1 if self.mode == "lockstep" else max(0.0, next_tick - time.monotonic())
-            with contextlib.suppress(queue.Empty):
-                self._handle(self.jobs.get(timeout=timeout))
-            now = time.monotonic()
-            if self.mode == "realtime" and now >= next_tick:
-                # a fixed 10 Hz grid; after a stall (a slow reset) skip the missed ticks instead of bursting
-                next_tick = next_tick + self.period if now - next_tick < self.period else now + self.period
-                self._tick()
-
-    def _handle(self, job: _Job) -> None:
-        if job.kind == "reset":
-            try:
-                reply_ok(job.query, keys.env_reset(self.robot), self._reset(job.message))
-            except (ValueError, RuntimeError) as exc:
-                reply_error(job.query, f"reset failed: {exc}")
-        elif job.kind == "task":
-            try:
-                applied = self.core.set_task(job.message)
-                if self.mode == "realtime":
-                    self._reset(
-                        ResetRequest(
-                            robot=self.robot, episode=self.episode + 1, seed=self.episode + 1, max_steps=100_000
-                        )
-                    )
-                reply_ok(job.query, keys.env_task(self.robot), applied)
-                self.rt.log.info("task applied: %s", applied.name)
-            except ValueError as exc:
-                reply_error(job.query, f"task refused: {exc}")
-        elif job.kind == "action" and self.mode == "lockstep":
-            self._act(job.message)
-
-    def _reset(self, req: ResetRequest) -> StepResult:
-        start = None if req.start is None else (req.start.x, req.start.y, req.start.yaw)
-        target = None if req.target is None else (req.target.x, req.target.y)
-        outcome = self.core.reset(np.random.default_rng(req.seed), req.mode, start, target, req.max_steps)
-        self.episode, self.steps_done = req.episode, 0
-        return self._publish(outcome)
-
-    def _act(self, action: Action) -> None:
-        last = self.core.last
-        refusal = lockstep_refusal(
-            action.episode,
-            action.step,
-            self.episode,
-            None if last is None else last.step,
-            last is not None and (last.terminated or last.truncated),
-        )
-        if refusal is not None:
-            self.rt.dropped[refusal] += 1
-            return
-        try:
-            if self.core.mode == "discrete":
-                if action.discrete is None:
-                    raise ValueError("discrete episode needs Action.discrete")
-                outcome = self.core.step_discrete(action.discrete)
-            else:
-                outcome = self.core.step(action.linear, action.angular)
+            reply_ok(job.query, keys.env_reset(self.robot), self.publish(self.env.reset(job.request)))
         except (ValueError, RuntimeError) as exc:
-            self.rt.dropped["bad action"] += 1
-            self.rt.log.warning("action refused: %s", exc)
-            return
-        self._publish(outcome)
+            reply_error(job.query, f"reset failed: {exc}")
 
-    def _tick(self) -> None:
-        last = self.core.last
+    def apply_task(self, job: ApplyTask, then_reset: ResetRequest | None = None) -> None:
+        """Apply a task; in real time (`then_reset`) the episode restarts on it at once."""
+        try:
+            applied = self.env.set_task(job.task)
+            if then_reset is not None:
+                self.publish(self.env.reset(then_reset))
+        except (ValueError, RuntimeError) as exc:
+            return reply_error(job.query, f"task refused: {exc}")
+        reply_ok(job.query, keys.env_task(self.robot), applied)
+        self.rt.log.info("task applied: %s", applied.name)
+
+    # ------------------------------------------------------------------------------- the loops
+
+    def run_lockstep(self) -> None:
+        self.rt.announce()
+        while not self.rt.stopping:
+            match self.inbox.next(timeout=0.1):
+                case Step(action):
+                    try:
+                        self.publish(self.env.step(action))
+                    except Refused as exc:
+                        self.rt.dropped[exc.reason] += 1
+                case Reset() as job:
+                    self.reset(job)
+                case ApplyTask() as job:
+                    self.apply_task(job)
+
+    def run_realtime(self, period: float) -> None:
+        self.rt.announce()
+        latch = CommandLatch()
+        self.publish(self.env.reset(realtime_reset(self.robot, 0)))
+        tick = time.monotonic() + period
+        while not self.rt.stopping:
+            match self.inbox.next(timeout=max(0.0, tick - time.monotonic())):
+                case Drive(twist, received):
+                    latch.update(twist, received)
+                case Reset(request, q) if request.mode != "continuous":
+                    reply_error(q, "reset refused: real-time mode drives continuous episodes only")
+                case Reset() as job:
+                    self.reset(job)
+                case ApplyTask() as job:
+                    self.apply_task(job, then_reset=realtime_reset(self.robot, self.env.episode + 1))
+            now = time.monotonic()
+            if now >= tick:
+                tick = next_tick(now, tick, period)
+                self._tick(latch, now)
+
+    def _tick(self, latch: CommandLatch, now: float) -> None:
+        last = self.env.core.last
         if last is None:
             return
         if last.terminated or last.truncated:
-            self._reset(
-                ResetRequest(robot=self.robot, episode=self.episode + 1, seed=self.episode + 1, max_steps=100_000)
-            )
+            self.publish(self.env.reset(realtime_reset(self.robot, self.env.episode + 1)))
             return
-        self._publish(self.core.step(*self.latch.command(time.monotonic())))
-
-    def _publish(self, outcome) -> StepResult:
-        msg = outcome.as_message(self.robot, self.episode, self.core.task.index)
-        self._state_pub.put(encode(msg))
-        self.steps_done += 1
-        return msg
-
-    def close(self) -> None:
-        self.core.close()
+        linear, angular = latch.command(now)
+        action = Action(robot=self.robot, episode=self.env.episode, step=last.step, linear=linear, angular=angular)
+        self.publish(self.env.step(action))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,16 +162,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
     parser.add_argument("--physics-hz", type=int, default=240)
     parser.add_argument("--control-hz", type=int, default=10)
+    parser.add_argument("--receive", choices=RECEIVE_MODES, default="channel", help="how messages are taken in")
+    parser.add_argument("--pace", choices=PACES, default="hot", help="lockstep: how to wait (docs/transport.md)")
+    parser.add_argument("--spin", type=float, help="lockstep: s to spin for the next action (overrides --pace)")
+    parser.add_argument("--link", choices=LINKS, default="router", help="peer: a direct link for a co-located agent")
     args = parser.parse_args(argv)
     setup_logging()
-    config = EnvConfig(physics_hz=args.physics_hz, control_hz=args.control_hz)
+    try:
+        config = EnvConfig(physics_hz=args.physics_hz, control_hz=args.control_hz)
+    except ValueError as exc:
+        parser.error(str(exc))
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
-    with ServiceRuntime(SERVICE, args.robot, session) as rt:
-        service = EnvironmentService(rt, args.robot, args.mode, config, args.control_hz)
-        try:
-            service.run()
-        finally:
-            service.close()
+    if args.link == "peer":
+        session = with_peer_link(session, peer_socket(args.robot, session.connect[0]), serve=True)
+    realtime = args.mode == "realtime"
+    core = RescueEnvCore(config, paper_task(1))
+    try:
+        with ServiceRuntime(SERVICE, args.robot, session) as rt:
+            wait = PACES[args.pace][SERVICE]
+            if realtime or args.spin is not None:
+                wait = Wait(spin=0.0 if realtime else args.spin, lead=wait.lead)
+            inbox = Inbox(rt, args.receive, wait)
+            service = EnvironmentService(rt, args.robot, core, inbox, realtime)
+            if realtime:
+                service.run_realtime(1.0 / config.control_hz)
+            else:
+                service.run_lockstep()
+    finally:
+        core.close()
     return 0
 
 

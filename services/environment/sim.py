@@ -14,6 +14,7 @@ import pybullet as pb
 
 from schemas.messages import TaskSpec
 from services.environment import robot
+from services.environment.config import EnvConfig
 from services.world_control.friction import SurfaceFriction, to_bullet
 from services.world_control.tasks import friction_at
 
@@ -21,24 +22,12 @@ _PATCH_COLOURS = {"sand": (0.85, 0.75, 0.45, 1.0), "carpet": (0.6, 0.15, 0.15, 1
 
 
 class TurtleBotSim:
-    """A pybullet world. Units: m, rad, s. Not thread-safe; one per process for throughput."""
+    """A pybullet world built from an `EnvConfig` (already validated). Units: m, rad, s. Not thread-safe;
+    one per process for throughput. Tasks are not checked here: `RescueEnvCore.set_task` does that."""
 
-    def __init__(
-        self,
-        physics_hz: int = 240,
-        control_hz: int = 10,
-        motor_force: float = 10.0,
-        friction_mode: str = "robot",
-        wheel_mu_cap: float | None = None,
-        settle_substeps: int = 12,
-    ):
-        if physics_hz % control_hz:
-            raise ValueError(f"physics_hz ({physics_hz}) must be a multiple of control_hz ({control_hz})")
-        self.physics_hz, self.control_hz = physics_hz, control_hz
-        self.substeps = physics_hz // control_hz
-        self.motor_force = motor_force
-        self.friction_mode, self.wheel_mu_cap = friction_mode, wheel_mu_cap
-        self.settle_substeps = settle_substeps
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = c = config or EnvConfig()
+        self.control_hz, self.substeps, self.motor_force = c.control_hz, c.substeps, c.motor_force
         self._client = pb.connect(pb.DIRECT)
         self.task: TaskSpec | None = None
         self._robot = -1
@@ -65,16 +54,14 @@ class TurtleBotSim:
         """Rebuild the world for one episode: robot at start (x, y, yaw), target marker at (x, y)."""
         if self._client < 0:
             raise RuntimeError("simulator is closed")
-        if task.patches and self.friction_mode != "robot":
-            raise ValueError("terrain patches need friction_mode='robot' (wheel-frame friction)")
-        cid = self._client
+        c, cid = self.config, self._client
         pb.resetSimulation(physicsClientId=cid)
         pb.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
         pb.setPhysicsEngineParameter(
-            fixedTimeStep=1.0 / self.physics_hz, numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=cid
+            fixedTimeStep=1.0 / c.physics_hz, numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=cid
         )
         self.task = task
-        friction = to_bullet(task.mu1, task.mu2, self.friction_mode, self.wheel_mu_cap)  # type: ignore[arg-type]
+        friction = to_bullet(task.mu1, task.mu2, c.friction_mode, c.wheel_mu_cap)
         plane = pb.createMultiBody(
             0.0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid
         )
@@ -90,7 +77,7 @@ class TurtleBotSim:
             self._add_patch_visual(patch)
         for obstacle in task.obstacles:
             self._add_obstacle(obstacle)
-        for _ in range(self.settle_substeps):
+        for _ in range(c.settle_substeps):
             pb.stepSimulation(physicsClientId=cid)
 
     def _load_robot(self, start: tuple[float, float, float]) -> None:
@@ -178,7 +165,7 @@ class TurtleBotSim:
         for i, (ox, oy) in enumerate(robot.WHEEL_OFFSETS):
             mu = friction_at(self.task, x + c * ox - s * oy, y + s * ox + c * oy)
             if mu != self._wheel_mu[i]:
-                wheels = to_bullet(mu[0], mu[1], self.friction_mode, self.wheel_mu_cap).wheels  # type: ignore[arg-type]
+                wheels = to_bullet(mu[0], mu[1], self.config.friction_mode, self.config.wheel_mu_cap).wheels
                 self._apply(self._robot, self._wheels[i], wheels)
                 self._wheel_mu[i] = mu
 

@@ -15,14 +15,27 @@ import json
 from pathlib import Path
 
 from schemas.messages import LearnerStatus, PolicyParams, Trajectory
+from services.files import atomic_write
 from services.learner import algorithms
-from services.learner.algorithms import Algorithm, carry_over, known_tasks
+from services.learner.algorithms import Learner, carry_over
+
+#: hub.json's fields and their types; a checkpoint missing one fails to load, naming it.
+_HUB_FIELDS = {
+    "active": str,
+    "version": int,
+    "consumed": int,
+    "per_robot": dict,
+    "next_seq": dict,
+    "duplicates": int,
+    "lost": int,
+    "tasks_seen": list,
+}
 
 
 class LearnerHub:
     def __init__(self, active: str = "pg-ella", factories: dict | None = None):
         self.factories = factories or {}
-        self.instances: dict[str, Algorithm] = {}
+        self.instances: dict[str, Learner] = {}
         self.active_name = ""
         self._activate(active)
         self.version = 0
@@ -36,16 +49,14 @@ class LearnerHub:
 
     # ------------------------------------------------------------------------------- algorithms
 
-    def _activate(self, name: str) -> Algorithm:
-        if name not in algorithms.ALGORITHMS:
-            raise ValueError(f"unknown algorithm {name!r}; one of {', '.join(algorithms.ALGORITHMS)}")
+    def _activate(self, name: str) -> Learner:
         if name not in self.instances:
             self.instances[name] = algorithms.make(name, **self.factories.get(name, {}))
         self.active_name = name
         return self.instances[name]
 
     @property
-    def active(self) -> Algorithm:
+    def active(self) -> Learner:
         return self.instances[self.active_name]
 
     def policy(self, task: int) -> PolicyParams:
@@ -88,15 +99,15 @@ class LearnerHub:
             carried.append(f"{name}'s own state from before")
         carried += carry_over(old, new)
         self.carried = tuple(carried)
-        tasks = sorted(set(known_tasks(new)) | self.tasks_seen)
+        tasks = sorted(set(new.known_tasks()) | self.tasks_seen)
         return self.status(f"swapped {old.name} -> {name}"), self._publishable(tasks)
 
     def checkpoint(self, path: str | Path) -> LearnerStatus:
         """Save every algorithm's state and the bookkeeping under `path` (a directory)."""
         root = Path(path)
         root.mkdir(parents=True, exist_ok=True)
-        for name, algo in self.instances.items():
-            algo.save(root / f"{name}.npz")
+        for name, learner in self.instances.items():
+            algorithms.save(learner, root / f"{name}.npz")
         meta = {
             "active": self.active_name,
             "version": self.version,
@@ -107,9 +118,7 @@ class LearnerHub:
             "lost": self.lost,
             "tasks_seen": sorted(self.tasks_seen),
         }
-        tmp = root / ".hub.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2))
-        tmp.replace(root / "hub.json")
+        atomic_write(root / "hub.json", json.dumps(meta, indent=2).encode())
         return self.status(f"checkpoint written to {root}", str(root))
 
     @classmethod
@@ -119,6 +128,11 @@ class LearnerHub:
             meta = json.loads((root / "hub.json").read_text())
         except (OSError, ValueError) as exc:
             raise ValueError(f"{root}: no readable hub.json ({exc})") from exc
+        if not isinstance(meta, dict):
+            raise ValueError(f"{root}/hub.json: expected a JSON object")
+        for name, kind in _HUB_FIELDS.items():
+            if not isinstance(meta.get(name), kind):
+                raise ValueError(f"{root}/hub.json: field {name!r} is missing or not a {kind.__name__}")
         hub = cls(meta["active"])
         hub.instances = {p.stem: algorithms.load(p) for p in sorted(root.glob("*.npz"))}
         hub.active_name = meta["active"]

@@ -3,9 +3,8 @@
 File format: an uncompressed ``.npz`` (a zip of ``.npy`` arrays, no pickles) with one extra entry
 ``__meta__``: UTF-8 JSON holding the format version, the learner kind, its scalar state and the SHA-256
 of every array (name, dtype, shape, bytes). Loading checks all of it; a corrupt, truncated or
-mismatched file raises `CheckpointError` naming the problem. Saving writes a temporary file in the
-same directory, fsyncs it and renames it over the target, so an interrupted save leaves the previous
-checkpoint intact.
+mismatched file raises `CheckpointError` naming the problem. Saving goes through
+`services.files.atomic_write`, so an interrupted save leaves the previous checkpoint intact.
 """
 
 from __future__ import annotations
@@ -13,12 +12,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from services.files import atomic_write
+from services.policies import CloningStats
 
 FORMAT = "sarl-learner-checkpoint"
 VERSION = 1
@@ -47,18 +48,7 @@ def save(path: str | os.PathLike, kind: str, meta: dict[str, Any], arrays: dict[
         blob = json.dumps(header, sort_keys=True, allow_nan=False).encode()
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"meta of {kind} is not JSON-serializable: {exc}") from exc
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, __meta__=np.frombuffer(blob, dtype=np.uint8), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda f: np.savez(f, __meta__=np.frombuffer(blob, dtype=np.uint8), **arrays))
 
 
 def kind_of(path: str | os.PathLike) -> str:
@@ -130,3 +120,16 @@ def unpack_episode_lists(prefix: str, arrays: dict[str, np.ndarray], width: int)
         task, i, j = (int(p) for p in name[len(head) :].split("/"))
         grouped.setdefault(task, {}).setdefault(i, {})[j] = a.copy()
     return {task: [tuple(items[i][j] for j in range(width)) for i in sorted(items)] for task, items in grouped.items()}
+
+
+def pack_cloning(stats: dict[int, CloningStats]) -> dict[str, np.ndarray]:
+    """Per-task behaviour-cloning statistics -> named arrays."""
+    return {
+        **pack_task_arrays("user_gram", {t: v.gram for t, v in stats.items()}),
+        **pack_task_arrays("user_cross", {t: v.cross for t, v in stats.items()}),
+    }
+
+
+def unpack_cloning(arrays: dict[str, np.ndarray]) -> dict[int, CloningStats]:
+    grams, crosses = unpack_task_arrays("user_gram", arrays), unpack_task_arrays("user_cross", arrays)
+    return {t: CloningStats(grams[t], crosses[t]) for t in grams}

@@ -1,7 +1,8 @@
 """PG-ELLA (Bou Ammar, Eaton, Ruvolo, Taylor, ICML 2014): lifelong policy gradients with a shared basis.
 
 Each task t has policy parameters θ⁽ᵗ⁾ = L s⁽ᵗ⁾, with L (d×k) shared by all tasks and s⁽ᵗ⁾ (k) sparse.
-Following ../shared/notes/pgella.md §2 and §5:
+The equations, the choices made where the paper is silent and the bugs of public implementations
+that this file avoids are in docs/pgella.md.
 
 | symbol | shape   | meaning                                                                      |
 |--------|---------|------------------------------------------------------------------------------|
@@ -85,7 +86,7 @@ def kkt_violation(Q: np.ndarray, q: np.ndarray, mu: float, s: np.ndarray) -> flo
 def gaussian_hessian(
     features: list[np.ndarray], returns: np.ndarray, sigma: np.ndarray, eig_floor: float = 1e-3
 ) -> np.ndarray:
-    """Γ for the Gaussian linear policy, block-diagonal over action dimensions (notes/pgella.md §2.3, §5.2.3).
+    """Γ for the Gaussian linear policy, block-diagonal over action dimensions (docs/pgella.md, "The Hessian").
 
     Γ = blockdiag_j σ_j⁻² (1/n) Σ_i w_i (1/H_i) Σ_h φ_h φ_hᵀ, with the positive weighting
     w_i = (R_i - min R + ε) / mean(R - min R + ε): the exact Hessian carries R(τ), which is not PSD for

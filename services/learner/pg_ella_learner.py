@@ -1,4 +1,4 @@
-"""PG-ELLA's Algorithm 1 as a session loop over incoming trajectories (notes/pgella.md §2.4-2.5, §5.2-5.3).
+"""PG-ELLA's Algorithm 1 as a session loop over incoming trajectories (docs/pgella.md).
 
 Per task t, trajectories arrive in sessions of `session_size`:
 
@@ -14,14 +14,17 @@ Acting: the agent explores with α⁽ᵗ⁾ (the paper's choice); `theta(t)` = L
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from services.learner.features import N_ACTIONS, N_FEATURES, phi
-from services.learner.pg_ella import PGELLA, gaussian_hessian
-from services.learner.reinforce import CloningStats, GaussianPolicy, ReinforceConfig, discounted_return
+from schemas.messages import PolicyParams, Trajectory
+from services.learner import persistence as ps
+from services.learner.pg_ella import PGELLA, TaskModel, gaussian_hessian
+from services.learner.reinforce import Batch, ReinforceConfig, adoptable_theta, discounted_return, reinforce_config
 from services.learner.reinforce import update as reinforce_step
+from services.policies import N_ACTIONS, N_FEATURES, CloningStats, GaussianLinearPolicy, gaussian_params, phi
 
 D = N_ACTIONS * N_FEATURES
 
@@ -45,7 +48,7 @@ class PGELLAConfig:
 
 
 class PGELLALearner:
-    name = "pg-ella"
+    name: ClassVar[str] = "pg-ella"
 
     def __init__(self, config: PGELLAConfig | None = None):
         self.config = config or PGELLAConfig()
@@ -53,7 +56,7 @@ class PGELLALearner:
         self.model = PGELLA(D, c.k, c.mu, c.lam)
         self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
         self.sigma: dict[int, np.ndarray] = {}
-        self.sessions: dict[int, list] = {}
+        self.sessions: dict[int, Batch] = {}
         self.user_data: dict[int, CloningStats] = {}
         self.warm_started: set[int] = set()
 
@@ -66,13 +69,13 @@ class PGELLALearner:
         s_bar = np.mean([m.s for m in self.model.tasks.values()], axis=0)
         return self.model.L @ s_bar
 
-    def acting_policy(self, task: int) -> GaussianPolicy:
+    def acting_policy(self, task: int) -> GaussianLinearPolicy:
         """The policy the agent should run on `task` now."""
         alpha = self.alpha.get(task)
         if alpha is None:
             alpha = self.mean_policy()
         sigma = self.sigma.get(task, np.array(self.config.reinforce.sigma_init))
-        return GaussianPolicy(to_theta(alpha), sigma.copy())
+        return GaussianLinearPolicy(to_theta(alpha), sigma.copy())
 
     def theta(self, task: int) -> np.ndarray:
         """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n)."""
@@ -98,7 +101,7 @@ class PGELLALearner:
         self._session(task, session)
         return True
 
-    def _step(self, policy: GaussianPolicy, batch: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _step(self, policy: GaussianLinearPolicy, batch: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One REINFORCE step from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
         stepped = reinforce_step(policy, batch, self.config.reinforce)
         features = [phi(s[: len(r)]) for s, _, r in batch]
@@ -118,6 +121,68 @@ class PGELLALearner:
 
     def warm_start(self, batch: list) -> np.ndarray:
         """θ₀ = L s (2, n) from one exploratory batch run with `mean_policy()`; L is not touched."""
-        policy = GaussianPolicy(to_theta(self.mean_policy()), np.array(self.config.reinforce.sigma_init))
+        policy = GaussianLinearPolicy(to_theta(self.mean_policy()), np.array(self.config.reinforce.sigma_init))
         alpha, hessian, _ = self._step(policy, batch)
         return to_theta(self.model.L @ self.model.encode(alpha, hessian))
+
+    # ------------------------------------------------------------------ the learner interface
+
+    def consume(self, trajectory: Trajectory) -> list[int]:
+        """Learn from a continuous episode; F/L/R episodes carry no Gaussian-policy actions."""
+        t = trajectory
+        if t.mode != "continuous":
+            return []
+        changed = self.observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
+        return [t.task_index] if changed else []
+
+    def policy_params(self, task: int, version: int) -> PolicyParams:
+        return gaussian_params(self.name, task, version, self.acting_policy(task))
+
+    def known_tasks(self) -> list[int]:
+        return sorted(set(self.alpha) | set(self.model.tasks))
+
+    def adopt(self, params: PolicyParams) -> bool:
+        """Start a task's exploration policy α⁽ᵗ⁾ from another PG learner's policy; the task's next
+        session folds it into L."""
+        found = adoptable_theta(params)
+        if found is None:
+            return False
+        theta, sigma = found
+        self.alpha[params.task_index], self.sigma[params.task_index] = to_vec(theta), sigma
+        self.warm_started.add(params.task_index)
+        return True
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        m = self.model
+        arrays = {
+            "L": m.L,
+            "A": m.A,
+            "b": m.b,
+            **ps.pack_task_arrays("model_alpha", {t: v.alpha for t, v in m.tasks.items()}),
+            **ps.pack_task_arrays("model_hessian", {t: v.hessian for t, v in m.tasks.items()}),
+            **ps.pack_task_arrays("model_s", {t: v.s for t, v in m.tasks.items()}),
+            **ps.pack_task_arrays("alpha", self.alpha),
+            **ps.pack_task_arrays("sigma", self.sigma),
+            **ps.pack_episode_lists("session", self.sessions),
+            **ps.pack_cloning(self.user_data),
+        }
+        meta = {"config": asdict(self.config), "warm_started": sorted(self.warm_started), "model_order": list(m.tasks)}
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> PGELLALearner:
+        cfg = dict(meta["config"])
+        cfg["reinforce"] = reinforce_config(cfg["reinforce"])
+        learner = cls(PGELLAConfig(**cfg))
+        m = learner.model
+        if arrays["L"].shape != (m.d, m.k):
+            raise ValueError(f"L has shape {arrays['L'].shape}, expected {(m.d, m.k)}")
+        m.L, m.A, m.b = arrays["L"].copy(), arrays["A"].copy(), arrays["b"].copy()
+        alphas = ps.unpack_task_arrays("model_alpha", arrays)
+        hessians, codes = ps.unpack_task_arrays("model_hessian", arrays), ps.unpack_task_arrays("model_s", arrays)
+        m.tasks = {t: TaskModel(alphas[t], hessians[t], codes[t]) for t in meta["model_order"]}
+        learner.alpha, learner.sigma = ps.unpack_task_arrays("alpha", arrays), ps.unpack_task_arrays("sigma", arrays)
+        learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
+        learner.user_data = ps.unpack_cloning(arrays)
+        learner.warm_started = set(meta["warm_started"])
+        return learner

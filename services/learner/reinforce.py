@@ -1,6 +1,6 @@
 """Episodic REINFORCE (Williams 1992) with a Gaussian linear policy, as in the paper §2.2.
 
-Policy, per action dimension j (v_l, v_ω):   a_j ~ N(θ_j · φ(s), σ_j²),  φ from `features.py`.
+Policy, per action dimension j (v_l, v_ω):   a_j ~ N(θ_j · φ(s), σ_j²),  φ from `services.policies`.
 
 | symbol | shape   | meaning                                                        |
 |--------|---------|----------------------------------------------------------------|
@@ -20,23 +20,38 @@ Update from a batch of N trajectories τ_i (Peters & Schaal 2008, episodic REINF
 σ is adapted through ρ = log σ, with ∇_ρ log π = (a - μ)²/σ² - 1 and the same baseline; the paper's
 σ += α_σ ∇_σ can make σ negative, the log form cannot, and the clip keeps it away from 0.
 The actions in a trajectory are the *sampled* ones, before the environment clips them to ±1.5.
+
+Episodes that followed the user policy (`policy_source == "user"`, the paper's Table 2 schedule) are cloned
+into θ instead (least squares on φ), so learning starts from π_u.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from services.learner.features import N_ACTIONS, N_FEATURES, phi
+from schemas.messages import PolicyParams, Trajectory
+from services.learner import persistence as ps
+from services.policies import (
+    FEATURES_NAME,
+    N_ACTIONS,
+    N_FEATURES,
+    SIGMA_DEFAULT,
+    CloningStats,
+    GaussianLinearPolicy,
+    gaussian_params,
+    phi,
+)
 
 
 @dataclass(frozen=True)
 class ReinforceConfig:
     alpha: tuple[float, float] = (1e-5, 1e-5)  # (α_l, α_ω); α_l = 1e-4 diverges on task 3 within 300 episodes
     alpha_sigma: float = 2e-4
-    sigma_init: tuple[float, float] = (0.15, 0.3)  # (m/s, rad/s)
+    sigma_init: tuple[float, float] = SIGMA_DEFAULT  # (m/s, rad/s)
     sigma_min: float = 0.02
     sigma_max: float = 1.0
     # γ = 1: success comes after 25-70 steps, and γ = 0.9 would shrink its +100 to under 7 against the motion
@@ -54,20 +69,6 @@ class ReinforceConfig:
             raise ValueError(f"batch_size must be >= 2 (the baseline needs a batch), got {self.batch_size}")
         if not 0 < self.sigma_min <= min(self.sigma_init) and max(self.sigma_init) <= self.sigma_max:
             raise ValueError("need 0 < sigma_min <= sigma_init <= sigma_max")
-
-
-@dataclass
-class GaussianPolicy:
-    """a ~ N(θ φ(s), diag σ²)."""
-
-    theta: np.ndarray = field(default_factory=lambda: np.zeros((N_ACTIONS, N_FEATURES)))
-    sigma: np.ndarray = field(default_factory=lambda: np.array([0.15, 0.3]))
-
-    def mean(self, state: np.ndarray) -> np.ndarray:
-        return self.theta @ phi(state)
-
-    def sample(self, state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        return self.mean(state) + self.sigma * rng.standard_normal(N_ACTIONS)
 
 
 def discounted_return(rewards: np.ndarray, gamma: float) -> float:
@@ -111,7 +112,7 @@ def gradient_from_features(
 
 
 def gradient(
-    policy: GaussianPolicy, batch: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], gamma: float
+    policy: GaussianLinearPolicy, batch: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], gamma: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """REINFORCE estimate from trajectories (states (H+1, 2), actions (H, 2), rewards (H,)) of the task."""
     features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
@@ -119,7 +120,7 @@ def gradient(
     return gradient_from_features(policy.theta, policy.sigma, features, [a for _, a, _ in batch], returns)
 
 
-def update(policy: GaussianPolicy, batch, config: ReinforceConfig) -> GaussianPolicy:
+def update(policy: GaussianLinearPolicy, batch, config: ReinforceConfig) -> GaussianLinearPolicy:
     """One REINFORCE step (eq. R4) on a batch; returns the new policy."""
     g_theta, g_rho = gradient(policy, batch, config.gamma)
     step = np.asarray(config.alpha)[:, None] * g_theta
@@ -127,56 +128,46 @@ def update(policy: GaussianPolicy, batch, config: ReinforceConfig) -> GaussianPo
     step = step * np.minimum(1.0, config.max_step / np.maximum(norms, 1e-12))
     rho = np.log(policy.sigma) + np.clip(config.alpha_sigma * g_rho, -0.2, 0.2)
     sigma = np.clip(np.exp(rho), config.sigma_min, config.sigma_max)
-    return GaussianPolicy(policy.theta + step, sigma)
+    return GaussianLinearPolicy(policy.theta + step, sigma)
 
 
-@dataclass
-class CloningStats:
-    """Running least-squares statistics ΦᵀΦ (n, n) and ΦᵀA (n, 2) of a user's (state, action) pairs, so
-    cloning costs the same however many user episodes came before."""
-
-    gram: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_FEATURES)))
-    cross: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_ACTIONS)))
-
-    def add(self, states: np.ndarray, actions: np.ndarray) -> None:
-        features = phi(states)
-        self.gram = self.gram + features.T @ features
-        self.cross = self.cross + features.T @ actions
-
-    def theta(self, ridge: float = 1e-6) -> np.ndarray:
-        """θ (2, n) = argmin Σ ||a - θ φ(s)||² + ridge ||θ||²."""
-        return np.linalg.solve(self.gram + ridge * np.eye(N_FEATURES), self.cross).T
+Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (states (H+1, 2), actions (H, 2), rewards (H,))
 
 
-def fit_to_demonstrations(states: np.ndarray, actions: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
-    """θ by least squares of actions (N, 2) on φ(states) (N, 2): behaviour cloning of the user policy."""
-    features = phi(states)
-    gram = features.T @ features + ridge * np.eye(N_FEATURES)
-    return np.linalg.solve(gram, features.T @ actions).T
+def reinforce_config(meta: dict) -> ReinforceConfig:
+    """A ReinforceConfig back from its JSON form (lists become tuples)."""
+    return ReinforceConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta.items()})
+
+
+def adoptable_theta(params: PolicyParams) -> tuple[np.ndarray, np.ndarray] | None:
+    """(θ, σ) of another PG learner's policy in our feature space, or None if it does not fit."""
+    if params.theta is None or params.features != FEATURES_NAME or params.theta.shape != (N_ACTIONS, N_FEATURES):
+        return None
+    sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma)
+    if sigma.shape != (N_ACTIONS,) or np.any(sigma <= 0):
+        return None
+    return np.array(params.theta), sigma.copy()
 
 
 class Reinforce:
-    """Per-task REINFORCE: buffers learned-policy episodes and steps θ every `batch_size` of them.
+    """Per-task REINFORCE: buffers learned-policy episodes and steps θ every `batch_size` of them."""
 
-    Episodes that followed the user policy (the paper's Table 2 schedule) are cloned into θ instead:
-    θ ← least squares of the user's actions on φ, so learning starts from π_u.
-    """
-
-    name = "reinforce"
+    name: ClassVar[str] = "reinforce"
 
     def __init__(self, config: ReinforceConfig | None = None):
         self.config = config or ReinforceConfig()
-        self.policies: dict[int, GaussianPolicy] = {}
-        self.batches: dict[int, list] = {}
+        self.policies: dict[int, GaussianLinearPolicy] = {}
+        self.batches: dict[int, Batch] = {}
         self.user_data: dict[int, CloningStats] = {}
         self.updates: dict[int, int] = {}
 
-    def policy(self, task: int) -> GaussianPolicy:
+    def policy(self, task: int) -> GaussianLinearPolicy:
+        """The policy the agent runs on `task` (θ = 0 until it has one)."""
         if task not in self.policies:
-            self.policies[task] = GaussianPolicy(np.zeros((N_ACTIONS, N_FEATURES)), np.array(self.config.sigma_init))
+            self.policies[task] = GaussianLinearPolicy(
+                np.zeros((N_ACTIONS, N_FEATURES)), np.array(self.config.sigma_init)
+            )
         return self.policies[task]
-
-    acting_policy = policy  # the policy the agent runs on `task` (same interface as PGELLALearner)
 
     def observe(
         self, task: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
@@ -185,13 +176,56 @@ class Reinforce:
         if from_user:
             stats = self.user_data.setdefault(task, CloningStats())
             stats.add(states[: len(rewards)], actions)
-            self.policies[task] = GaussianPolicy(stats.theta(), self.policy(task).sigma.copy())
+            self.policies[task] = GaussianLinearPolicy(stats.theta(), self.policy(task).sigma.copy())
             return True
         batch = self.batches.setdefault(task, [])
         batch.append((states, actions, rewards))
         if len(batch) < self.config.batch_size:
             return False
-        self.policies[task] = update(self.policy(task), batch, self.config)
+        self.policies[task] = update(self.policy(task), batch, self.config)  # eq. R4
         self.batches[task] = []
         self.updates[task] = self.updates.get(task, 0) + 1
         return True
+
+    # ------------------------------------------------------------------ the learner interface
+
+    def consume(self, trajectory: Trajectory) -> list[int]:
+        """Learn from a continuous episode; F/L/R episodes carry no Gaussian-policy actions."""
+        t = trajectory
+        if t.mode != "continuous":
+            return []
+        changed = self.observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
+        return [t.task_index] if changed else []
+
+    def policy_params(self, task: int, version: int) -> PolicyParams:
+        return gaussian_params(self.name, task, version, self.policy(task))
+
+    def known_tasks(self) -> list[int]:
+        return sorted(self.policies)
+
+    def adopt(self, params: PolicyParams) -> bool:
+        """Start a task from another PG learner's policy (θ, σ)."""
+        found = adoptable_theta(params)
+        if found is None:
+            return False
+        self.policies[params.task_index] = GaussianLinearPolicy(*found)
+        return True
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        arrays = {
+            **ps.pack_task_arrays("theta", {t: p.theta for t, p in self.policies.items()}),
+            **ps.pack_task_arrays("sigma", {t: p.sigma for t, p in self.policies.items()}),
+            **ps.pack_episode_lists("batch", self.batches),
+            **ps.pack_cloning(self.user_data),
+        }
+        return {"config": asdict(self.config), "updates": {str(t): n for t, n in self.updates.items()}}, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> Reinforce:
+        learner = cls(reinforce_config(meta["config"]))
+        thetas, sigmas = ps.unpack_task_arrays("theta", arrays), ps.unpack_task_arrays("sigma", arrays)
+        learner.policies = {t: GaussianLinearPolicy(thetas[t], sigmas[t]) for t in thetas}
+        learner.batches = ps.unpack_episode_lists("batch", arrays, 3)
+        learner.user_data = ps.unpack_cloning(arrays)
+        learner.updates = {int(t): n for t, n in meta["updates"].items()}
+        return learner

@@ -1,27 +1,22 @@
 """The learner service: consumes trajectories, fits the active algorithm, publishes policies.
 
-Key expressions:
-- subscribes ``sarl/*/agent/trajectory`` (every robot)
-- publishes ``sarl/learner/policy/<algorithm>/<task>`` PolicyParams whenever a task's policy changes
-- queryable ``sarl/learner/policy/**``: the current PolicyParams of a task (``.../<any>/<task>``)
-- queryable ``sarl/learner/control``: LearnerCommand -> LearnerStatus (status, checkpoint, swap)
-
-Trajectories and commands go through one queue, worked by the main thread, so a swap falls between two
-trajectories: none is lost or applied twice.
+Its keys are `learner` in deploy/topology.toml. Trajectories, policy queries and control commands go
+through one queue, worked by the main thread, so a swap falls between two trajectories: none is lost or
+applied twice. The rules (exactly-once, swap, checkpoint) are in `hub.py`; this shell decodes and encodes.
 """
 
 from __future__ import annotations
 
 import argparse
 import queue
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from schemas import keys
-from schemas.codec import encode
-from schemas.messages import LearnerCommand, Trajectory
+from schemas.messages import ALGORITHM_NAMES, LearnerCommand, PolicyParams, Trajectory
 from services.learner.hub import LearnerHub
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
@@ -29,13 +24,22 @@ from services.session import SessionConfig
 SERVICE = "learner"
 
 
-def declared_keys() -> dict[str, list[str]]:
-    return {
-        "publishes": [keys.LEARNER_POLICY_ALL],
-        "subscribes": [keys.AGENT_TRAJECTORY_ALL],
-        "queryables": [keys.LEARNER_CONTROL, keys.LEARNER_POLICY_ALL],
-        "queries": [],
-    }
+@dataclass(frozen=True)
+class Learn:
+    trajectory: Trajectory
+
+
+@dataclass(frozen=True)
+class AnswerPolicy:
+    algorithm: str | None  # None: whichever is active
+    task: int
+    query: zenoh.Query
+
+
+@dataclass(frozen=True)
+class Command:
+    command: LearnerCommand
+    query: zenoh.Query
 
 
 class LearnerService:
@@ -44,77 +48,81 @@ class LearnerService:
     ):
         self.rt, self.hub, self.checkpoint_dir = rt, hub, checkpoint_dir
         self.checkpoint_every = checkpoint_every
-        self.jobs: queue.Queue = queue.Queue()
+        self.jobs: queue.Queue[Learn | AnswerPolicy | Command] = queue.Queue()
         rt.subscribe(keys.AGENT_TRAJECTORY_ALL, self._on_trajectory)
         rt.queryable(keys.LEARNER_CONTROL, self._on_control)
         rt.queryable(keys.LEARNER_POLICY_ALL, self._on_policy_query)
 
+    # ------------------------------------------------------------------ callbacks: decode, enqueue
+
     def _on_trajectory(self, sample) -> None:
         traj = self.rt.decode_or_drop(Trajectory, sample.payload.to_bytes(), "agent/trajectory")
         if traj is not None:
-            self.jobs.put(("trajectory", traj, None))
+            self.jobs.put(Learn(traj))
 
     def _on_control(self, q) -> None:
         cmd = self.rt.decode_query(q, LearnerCommand, "learner/control")
-        if cmd is None:
-            return
-        self.jobs.put(("control", cmd, q))
+        if cmd is not None:
+            self.jobs.put(Command(cmd, q))
 
     def _on_policy_query(self, q) -> None:
         try:
-            task = keys.task_of_policy_key(str(q.key_expr))
+            algorithm, task = keys.parse_policy_key(str(q.key_expr))
         except ValueError as exc:
+            self.rt.count_drop("learner/policy query", exc)
             return reply_error(q, str(exc))
-        self.jobs.put(("policy", task, q))
+        self.jobs.put(AnswerPolicy(algorithm, task, q))
 
-    def _publish(self, params_list) -> None:
-        assert self.rt.session is not None
-        for params in params_list:
-            self.rt.session.put(
-                keys.learner_policy(params.algorithm, params.task_index),
-                encode(params),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
+    # ------------------------------------------------------------------------- work (main thread)
 
     def run(self) -> None:
         self.rt.announce()
         while not self.rt.stopping:
             try:
-                kind, message, q = self.jobs.get(timeout=0.1)
+                job = self.jobs.get(timeout=0.1)
             except queue.Empty:
                 continue
-            if kind == "trajectory":
-                self._consume(message)
-            elif kind == "policy":
-                params = self.hub.policy(message)
-                reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
-            else:
-                self._command(message, q)
+            match job:
+                case Learn(trajectory):
+                    self._consume(trajectory)
+                case AnswerPolicy(algorithm, task, q):
+                    if algorithm not in (None, self.hub.active_name):
+                        reply_error(q, f"{algorithm} is not the active learner ({self.hub.active_name} is)")
+                    else:
+                        params = self.hub.policy(task)
+                        reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
+                case Command(command, q):
+                    self._command(command, q)
+
+    def _publish(self, params_list: list[PolicyParams]) -> None:
+        for params in params_list:
+            key = keys.learner_policy(params.algorithm, params.task_index)
+            self.rt.put(key, params, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _consume(self, traj: Trajectory) -> None:
         try:
             self._publish(self.hub.consume(traj))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # a bad batch must not kill the run
-            self.rt.dropped["unlearnable trajectory"] += 1
-            self.rt.log.error("trajectory %s/%s seq %d not learned: %s", traj.robot, traj.run, traj.seq, exc)
+            self.rt.count_drop("unlearnable trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
             return
         if self.checkpoint_dir is not None and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
             self.hub.checkpoint(self.checkpoint_dir)  # bounds what a crash can lose
 
     def _command(self, cmd: LearnerCommand, q) -> None:
         try:
-            if cmd.command == "status":
-                status = self.hub.status()
-            elif cmd.command == "swap":
-                assert cmd.algorithm is not None
-                status, params = self.hub.swap(cmd.algorithm)
-                self._publish(params)
-                self.rt.log.info("%s (carried over: %s)", status.message, "; ".join(status.carried_over))
-            else:
-                path = Path(cmd.path) if cmd.path else self.checkpoint_dir
-                if path is None:
-                    return reply_error(q, "checkpoint needs a path (none given and no --checkpoint-dir)")
-                status = self.hub.checkpoint(path)
+            match cmd.command:
+                case "status":
+                    status = self.hub.status()
+                case "swap":
+                    assert cmd.algorithm is not None  # the schema requires it for a swap
+                    status, params = self.hub.swap(cmd.algorithm)
+                    self._publish(params)
+                    self.rt.log.info("%s (carried over: %s)", status.message, "; ".join(status.carried_over))
+                case "checkpoint":
+                    path = Path(cmd.path) if cmd.path else self.checkpoint_dir
+                    if path is None:
+                        return reply_error(q, "checkpoint needs a path (none given and no --checkpoint-dir)")
+                    status = self.hub.checkpoint(path)
             reply_ok(q, keys.LEARNER_CONTROL, status)
         except (ValueError, OSError) as exc:
             reply_error(q, f"{cmd.command} failed: {exc}")
@@ -126,7 +134,7 @@ class LearnerService:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sarl learner", description="fit the active algorithm, publish policies")
-    parser.add_argument("--algorithm", choices=["q-learning", "reinforce", "pg-ella"], default="pg-ella")
+    parser.add_argument("--algorithm", choices=ALGORITHM_NAMES, default="pg-ella")
     parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
     parser.add_argument(
         "--checkpoint-dir",
@@ -136,22 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--checkpoint-every", type=int, default=100, help="trajectories between checkpoints")
     parser.add_argument("--restore", type=Path, help="start from a checkpoint directory")
-    parser.add_argument("--demos", type=Path, help="demonstration file for the Q-learning user policy")
     args = parser.parse_args(argv)
     setup_logging()
-    factories = {}
-    if args.demos:
-        from services.learner.demonstrations import load_demonstrations
-        from services.learner.q_learning import DemonstrationPolicy
-
-        demo = DemonstrationPolicy()
-        for d in load_demonstrations(args.demos):
-            demo.add(d.discrete_states, d.action_indices)
-        factories["q-learning"] = {"user": demo}
     resume = args.restore or (
         args.checkpoint_dir if args.checkpoint_dir and (args.checkpoint_dir / "hub.json").exists() else None
     )
-    hub = LearnerHub.restore(resume) if resume else LearnerHub(args.algorithm, factories)
+    hub = LearnerHub.restore(resume) if resume else LearnerHub(args.algorithm)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, "0", session) as rt:
         if resume:

@@ -41,15 +41,6 @@ BANNER = (
 )
 
 
-def declared_keys(robot: str) -> dict[str, list[str]]:
-    return {
-        "publishes": [keys.env_cmd_vel(robot)],
-        "subscribes": [keys.env_state(robot)],
-        "queryables": [],
-        "queries": [],
-    }
-
-
 @contextlib.contextmanager
 def raw_terminal(fd: int):
     """cbreak mode (keys one at a time, no echo, Ctrl-C still a signal); always restored."""
@@ -83,7 +74,6 @@ class Teleop:
         self.recorder = recorder
         self.latest: StepResult | None = None
         self._lock = threading.Lock()
-        self.sent = 0
         self._pub = rt.publisher(keys.env_cmd_vel(robot), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH)
         rt.subscribe(keys.env_state(robot), self._on_state)
 
@@ -95,7 +85,6 @@ class Teleop:
 
     def send(self, twist: Twist) -> None:
         self._pub.put(encode(twist))
-        self.sent += 1
         if self.recorder is not None:
             with self._lock:
                 latest = self.latest
@@ -161,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             teleop.send(Twist())  # whatever happened, the robot stops
     if recorder is not None:
-        from services.learner.demonstrations import load_demonstrations, save_demonstrations
+        from services.demonstrations import load_demonstrations, save_demonstrations
 
         demos = recorder.finish()
         previous = load_demonstrations(args.record) if args.record.exists() else []

@@ -1,4 +1,4 @@
-"""Gazebo (μ1, μ2) friction → pybullet contact parameters (notes/sim.md §2).
+"""Gazebo (μ1, μ2) friction → pybullet contact parameters (docs/friction.md).
 
 Gazebo/ODE bounds the two tangential contact forces independently, |F1| <= μ1 N along the first
 friction direction and |F2| <= μ2 N across it, and combines two surfaces by taking the minimum.

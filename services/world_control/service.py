@@ -1,8 +1,9 @@
 """The world_control service: serves the task catalog and applies tasks to environments.
 
-- queryable ``sarl/world/task``: TaskRequest(index i, robot r) -> TaskSpec of task i, after applying its
-  dynamics to environment r through its ``sarl/r/env/task`` queryable (the paper's taskIndex flow).
-  Unknown indices and unreachable environments are answered with an error reply naming the problem.
+Its keys are `world_control` in deploy/topology.toml. A TaskRequest(index i, robot r) is answered with the
+TaskSpec of task i after its dynamics were applied to environment r through that environment's task
+query (the paper's taskIndex flow). Unknown indices and unreachable environments are answered with an
+error reply naming the problem.
 """
 
 from __future__ import annotations
@@ -12,22 +13,17 @@ import queue
 
 from schemas import keys
 from schemas.messages import TaskRequest, TaskSpec
-from services.runtime import QueryError, ServiceRuntime, query, reply_error, reply_ok, setup_logging
+from services.runtime import QueryError, ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
 from services.world_control.tasks import TaskCatalog
 
 SERVICE = "world_control"
 
 
-def declared_keys(robot: str) -> dict[str, list[str]]:
-    return {"publishes": [], "subscribes": [], "queryables": [keys.WORLD_TASK], "queries": [keys.env_task(robot)]}
-
-
 class WorldControlService:
     def __init__(self, rt: ServiceRuntime, catalog: TaskCatalog, apply_timeout: float = 10.0):
         self.rt, self.catalog, self.apply_timeout = rt, catalog, apply_timeout
         self.jobs: queue.Queue = queue.Queue(maxsize=256)
-        self.applied: dict[str, TaskSpec] = {}
         rt.queryable(keys.WORLD_TASK, self._on_task)
 
     def _on_task(self, q) -> None:
@@ -44,9 +40,7 @@ class WorldControlService:
         """Look task i up and, if asked, apply it to the robot's environment. Raises ValueError/QueryError."""
         task = self.catalog.get(req.index)
         if req.apply:
-            assert self.rt.session is not None
-            applied = query(self.rt.session, keys.env_task(req.robot), task, TaskSpec, timeout=self.apply_timeout)
-            self.applied[req.robot] = applied
+            applied = self.rt.query(keys.env_task(req.robot), task, TaskSpec, timeout=self.apply_timeout)
             self.rt.log.info("task %d applied to %s: %s", req.index, req.robot, applied.name)
             return applied
         return task

@@ -33,8 +33,6 @@ PAPER_FRICTIONS: dict[int, tuple[float, float]] = {
     4: (0.1, 50.0),
     5: (0.2, 0.2),
 }
-#: Paper tasks 1 and 2 are the same physics (traction saturates); documented and tested.
-PHYSICALLY_EQUIVALENT_PAPER_TASKS = (1, 2)
 
 SAMPLED_MU_RANGE = (0.05, 5.0)
 #: Friction of the terrain kinds (Gazebo μ1, μ2): loose sand has little traction; carpet grips.

@@ -1,32 +1,25 @@
-"""Demonstration files: the user's teleoperated episodes (paper §5.1.1), read by both user policies.
+"""Demonstration files: the user's teleoperated episodes (paper §5.1.1), and the two user policies
+built from them (the Q-learning π_u and the PG learners' θ_u).
 
 A file is one msgpack array of `Demonstration` maps (schemas.codec.encode_many), written atomically.
+Teleop writes them (`sarl teleop --record`); the agent reads them (`sarl agent --demos`).
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from schemas.codec import CodecError, decode_many, encode_many
 from schemas.messages import Demonstration
+from services.files import atomic_write
+from services.policies import DemonstrationPolicy, clone_theta
 
 
 def save_demonstrations(path: str | os.PathLike, demos: list[Demonstration]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(encode_many(demos))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, encode_many(demos))
 
 
 def load_demonstrations(path: str | os.PathLike) -> list[Demonstration]:
@@ -45,3 +38,12 @@ def pg_pairs(demos: list[Demonstration]) -> tuple[np.ndarray, np.ndarray]:
     if not demos:
         return np.zeros((0, 2)), np.zeros((0, 2))
     return np.concatenate([d.states for d in demos]), np.concatenate([d.twists for d in demos])
+
+
+def user_policies(demos: list[Demonstration], min_pairs: int = 10) -> tuple[DemonstrationPolicy, np.ndarray | None]:
+    """(π_u for Q-learning, θ_u cloned for the PG learners or None when under `min_pairs` pairs)."""
+    user = DemonstrationPolicy()
+    for d in demos:
+        user.add(d.discrete_states, d.action_indices)
+    states, twists = pg_pairs(demos)
+    return user, clone_theta(states, twists) if len(states) >= min_pairs else None

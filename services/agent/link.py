@@ -1,0 +1,51 @@
+"""The environment service seen from the agent: an `Env` over zenoh (reset by query, then an Action out
+and a StepResult back per step). The agent's rollout runs on it exactly as it runs in process."""
+
+from __future__ import annotations
+
+import time
+
+from schemas import keys
+from schemas.codec import encode
+from schemas.messages import Action, ResetRequest, StepResult
+from services.inbox import Inbox
+from services.runtime import ServiceRuntime
+
+
+class StepTimeout(TimeoutError):
+    """The environment did not answer an action in time (killed, hung, or the episode was reset)."""
+
+
+class RemoteEnv:
+    def __init__(
+        self, rt: ServiceRuntime, robot: str, inbox: Inbox, step_timeout: float = 5.0, reset_timeout: float = 10.0
+    ):
+        self.rt, self.robot, self.inbox = rt, robot, inbox
+        self.step_timeout, self.reset_timeout = step_timeout, reset_timeout
+        self._action_pub = rt.publisher(keys.env_action(robot), express=True)
+        inbox.subscribe(keys.env_state(robot), self._result)
+
+    def _result(self, sample) -> StepResult | None:
+        return self.rt.decode_or_drop(StepResult, sample.payload.to_bytes(), "env/state")
+
+    def reset(self, request: ResetRequest) -> StepResult:
+        return self.rt.query(keys.env_reset(self.robot), request, StepResult, self.reset_timeout)
+
+    def step(self, action: Action) -> StepResult:
+        """Publish `action` and return the StepResult of the step it asks for; older results (a reset's
+        step 0, a replay) are skipped and counted. Raises StepTimeout."""
+        self._action_pub.put(encode(action))
+        deadline = time.monotonic() + self.step_timeout
+        while (left := deadline - time.monotonic()) > 0:
+            result = self.inbox.next(timeout=left)
+            if result is None:
+                if self.rt.stopping:
+                    break
+                continue
+            if result.episode == action.episode and result.step == action.step + 1:
+                return result
+            if result.step != 0:  # step 0 is the reset's result, already had as the query reply
+                self.rt.dropped["unexpected state"] += 1
+        raise StepTimeout(
+            f"no StepResult for episode {action.episode} step {action.step + 1} within {self.step_timeout} s"
+        )

@@ -1,0 +1,80 @@
+"""The agent's work without a network: a curriculum of episodes, each one `rollout`, each trajectory
+handed on. The agent service gives it zenoh-backed callables; in-process runs (tests, benchmarks,
+experiments) give it a `LockstepEnv` and a learner directly, so both paths run the same code:
+
+    env = LockstepEnv(RescueEnvCore(), "tb0")
+    learner = Reinforce()
+    agent = AgentRunner(env, curriculum, policy_for=lambda t: learner.policy_params(t, 0),
+                        select_task=lambda i: env.set_task(catalog.get(i)), emit=learner.consume)
+    agent.run()
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.keys import DEFAULT_ROBOT
+from schemas.messages import PolicyParams, TaskSpec, Trajectory
+from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
+from services.agent.rollout import Env, EpisodeTag, rollout
+
+
+def new_run_id() -> str:
+    """Names one agent run: sequence numbers restart at 0 when a restarted agent starts a new one."""
+    return f"{os.getpid()}-{time.time_ns()}"
+
+
+@dataclass
+class AgentRunner:
+    env: Env
+    curriculum: Curriculum
+    policy_for: Callable[[int], PolicyParams | None]  # the learner's latest policy for a task
+    select_task: Callable[[int], TaskSpec]  # apply task i to the environment
+    emit: Callable[[Trajectory], object]  # hand a finished episode on (publish, or learner.consume)
+    robot: str = DEFAULT_ROBOT
+    user: UserPolicies = field(default_factory=UserPolicies)
+    stop: Callable[[], bool] | None = None
+    run_id: str = field(default_factory=new_run_id)
+    on_task: Callable[[int, TaskSpec], None] | None = None
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng(self.curriculum.seed)  # episode starts and policy noise
+        self.episode = 0
+        self.seq = 0
+
+    def run_episode(self, task: int, stage: Stage, episode_on_task: int) -> Trajectory:
+        """One episode of the curriculum on `task` (already selected); emits and returns its trajectory."""
+        params = self.policy_for(task)
+        policy, source = choose_policy(params, stage, episode_on_task, self.curriculum.default_algorithm, self.user)
+        tag = EpisodeTag(
+            robot=self.robot,
+            episode=self.episode,
+            seq=self.seq,
+            run=self.run_id,
+            task=task,
+            source=source,
+            algorithm=None if params is None else params.algorithm,
+            version=-1 if params is None else params.version,
+        )
+        seed = int(self.rng.integers(2**62))
+        traj = rollout(self.env, policy, self.rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+        self.emit(traj)
+        self.seq += 1
+        self.episode += 1
+        return traj
+
+    def run(self) -> int:
+        """The whole curriculum; returns the number of episodes done. Raises rollout.Interrupted on stop."""
+        for stage in self.curriculum.stages:
+            for task in stage.tasks:
+                spec = self.select_task(task)
+                if self.on_task is not None:
+                    self.on_task(task, spec)
+                for k in range(stage.episodes_per_task):
+                    self.run_episode(task, stage, k)
+        return self.episode

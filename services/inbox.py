@@ -1,0 +1,192 @@
+"""An inbox of typed jobs from several zenoh sources, taken one at a time on the service's main thread.
+
+Three ways to receive (`Receive`), selectable per service because they trade latency, CPU and generality
+(measured side by side by `sarl bench transport`; docs/transport.md):
+
+- ``"channel"`` (default): each source is a zenoh channel handler the main thread pulls with `try_recv`;
+  zenoh's receive thread never takes the GIL and no Python callback thread sits in between. Waiting
+  first spins for `Wait.spin` seconds (yielding the CPU to any runnable thread), which keeps the process
+  and its caches hot for a message that comes within a physics step. Nothing can wake a thread waiting on
+  several channels, so then it polls every `Wait.sleep_min` seconds (with the thread's timer slack cut to
+  1 ns so a poll sleeps what it asks), and once nothing has come for `Wait.idle_after` seconds, in steps
+  doubling to `Wait.sleep_max`. A wait that usually lasts long (the agent's, through a physics step)
+  first sleeps `Wait.lead` of its running average in one go, so it wakes a few times per step, not tens.
+- ``"direct"``: a callback run on zenoh's own receive thread only appends the raw sample to one queue; the
+  main thread decodes it, spinning on the queue first and then blocking on it (woken at once by an
+  append). The receive thread must take the GIL for every sample.
+- ``"callback"``: zenoh's default, a Python callback thread per source that decodes and puts the job on
+  the queue: one thread hand-off more per message.
+
+A source's `wrap` turns a Sample or Query into a job, or None when the message was malformed (it is then
+counted by the runtime's decode helpers). A full queue drops the message and counts it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import queue
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import zenoh
+
+from services.runtime import ServiceRuntime, reply_error
+
+Receive = Literal["channel", "direct", "callback"]
+RECEIVE_MODES: tuple[str, ...] = ("channel", "direct", "callback")
+
+
+@dataclass(frozen=True)
+class Wait:
+    """How an inbox waits: spin (yielding) first; a channel inbox then sleeps, short then doubling. Seconds."""
+
+    spin: float = 0.002
+    sleep_min: float = 0.0001
+    idle_after: float = 0.02
+    sleep_max: float = 0.005
+    lead: float = 0.0  # share of the average wait slept in one go (channel mode); 0: poll throughout
+
+    def __post_init__(self) -> None:
+        if not (self.spin >= 0 and self.idle_after >= 0 and 0 < self.sleep_min <= self.sleep_max):
+            raise ValueError(f"need spin, idle_after >= 0 and 0 < sleep_min <= sleep_max, got {self}")
+        if not 0 <= self.lead < 1:
+            raise ValueError(f"lead must be in [0, 1), got {self.lead}")
+
+
+def tighten_timer_slack() -> bool:
+    """Ask Linux to wake this thread's sleeps on time (1 ns slack instead of 50 µs), so that a 0.1 ms poll
+    sleeps 0.1 ms rather than 0.15 ms. Per thread; False where the call is not available."""
+    try:
+        return ctypes.CDLL(None).prctl(29, 1, 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
+#: How the two ends of a lockstep pair wait (their pace). `hot` is fastest for one pair on a host with a core
+#: to spare; `economical` leaves more CPU to the physics when pairs outnumber half the cores (the
+#: supervisor picks it then). docs/transport.md, and `sarl bench transport`, measure both.
+PACES: dict[str, dict[str, Wait]] = {
+    "hot": {"environment": Wait(spin=0.002), "agent": Wait(spin=0.0)},
+    "economical": {"environment": Wait(spin=0.0005), "agent": Wait(spin=0.0, lead=0.6)},
+}
+
+
+def choose_pace(pairs: int, cores: int | None = None) -> str:
+    """The pace for `pairs` co-located agent+environment pairs on `cores` cores (default: this host's)."""
+    cores = cores or os.cpu_count() or 1
+    return "hot" if 2 * pairs <= cores else "economical"
+
+
+class Inbox:
+    def __init__(
+        self, rt: ServiceRuntime, receive: Receive = "channel", wait: Wait | None = None, capacity: int = 1024
+    ):
+        if receive not in RECEIVE_MODES:
+            raise ValueError(f"receive must be one of {RECEIVE_MODES}, got {receive!r}")
+        self.rt, self.receive, self.wait = rt, receive, wait or Wait()
+        self._sources: list[tuple[Any, Callable[[Any], Any]]] = []  # channel mode
+        self._queue: queue.Queue = queue.Queue(maxsize=capacity)  # direct: (wrap, raw); callback: jobs
+        self._typical_wait = 0.0  # running average of how long a channel wait took until a job, s
+        if receive == "channel":
+            tighten_timer_slack()  # the thread that will poll is the one building the inbox
+
+    # ------------------------------------------------------------------------------ sources
+
+    def subscribe(self, key: str, wrap: Callable[[zenoh.Sample], Any], ring: int | None = None, fifo: int = 256):
+        """Take samples of `key`; in channel mode `ring=N` keeps only the newest N (streams where only the
+        latest counts) and `fifo` bounds the channel."""
+        if self.receive == "direct":
+            return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put((wrap, s), None), indirect=False))
+        if self.receive == "callback":
+            return self.rt.subscribe(key, lambda s: self._put(wrap(s), None))
+        handler = zenoh.handlers.RingChannel(ring) if ring else zenoh.handlers.FifoChannel(fifo)
+        entity = self.rt.subscribe(key, handler)
+        self._sources.append((entity, wrap))
+        return entity
+
+    def serve(self, key: str, wrap: Callable[[zenoh.Query], Any], fifo: int = 64):
+        """Answer queries on `key`; `wrap` must answer malformed ones itself (ServiceRuntime.decode_query)."""
+        if self.receive == "direct":
+            return self.rt.queryable(key, zenoh.handlers.Callback(lambda q: self._put((wrap, q), q), indirect=False))
+        if self.receive == "callback":
+            return self.rt.queryable(key, lambda q: self._put(wrap(q), q))
+        entity = self.rt.queryable(key, zenoh.handlers.FifoChannel(fifo))
+        self._sources.append((entity, wrap))
+        return entity
+
+    def _put(self, item: Any, q: zenoh.Query | None) -> None:
+        if item is None:
+            return
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.rt.count_drop("queue full", f"a message dropped: the inbox holds {self._queue.maxsize}")
+            if q is not None:
+                reply_error(q, "busy: the service's inbox is full")
+
+    # -------------------------------------------------------------------------------- taking
+
+    def next(self, timeout: float) -> Any | None:
+        """The next job, or None after `timeout` seconds (or once the service is stopping)."""
+        if self.receive == "channel":
+            return self._next_from_channels(timeout)
+        deadline = time.perf_counter() + timeout
+        while True:
+            item = self._take(deadline)
+            if item is None:
+                return None
+            if self.receive == "callback":
+                return item
+            wrap, raw = item
+            job = wrap(raw)
+            if job is not None:
+                return job
+
+    def _take(self, deadline: float) -> Any | None:
+        spin_until = min(time.perf_counter() + self.wait.spin, deadline)
+        while time.perf_counter() < spin_until:
+            try:
+                return self._queue.get_nowait()
+            except queue.Empty:
+                os.sched_yield()
+        while not self.rt.stopping:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return None
+            try:
+                return self._queue.get(timeout=min(left, 0.1))  # wakes on a put; 0.1 s to notice a stop
+            except queue.Empty:
+                continue
+        return None
+
+    def _next_from_channels(self, timeout: float) -> Any | None:
+        start = time.perf_counter()
+        spin_until, deadline = start + self.wait.spin, start + timeout
+        idle_from, sleep = start + self.wait.idle_after, self.wait.sleep_min
+        nap = self.wait.lead * self._typical_wait  # one sleep through most of a wait that is usually long
+        while True:
+            for entity, wrap in self._sources:
+                item = entity.try_recv()
+                if item is not None:
+                    job = wrap(item)
+                    if job is not None:
+                        self._typical_wait += 0.1 * (time.perf_counter() - start - self._typical_wait)
+                        return job
+                    now = time.perf_counter()  # a dropped message counts as activity
+                    spin_until, idle_from, sleep = now + self.wait.spin, now + self.wait.idle_after, self.wait.sleep_min
+            now = time.perf_counter()
+            if now >= deadline or self.rt.stopping:
+                return None
+            if now < spin_until:
+                os.sched_yield()
+                continue
+            if nap > sleep:
+                time.sleep(min(nap, deadline - now, self.wait.sleep_max))
+                nap = 0.0
+                continue
+            time.sleep(min(sleep, deadline - now))
+            if now > idle_from:
+                sleep = min(sleep * 2.0, self.wait.sleep_max)

@@ -1,0 +1,332 @@
+"""The policies that drive the robot, in one place: the agent acts with them, the learners fit their
+parameters, and `from_params` turns the wire's `PolicyParams` into one.
+
+Every policy has a `mode` (the episode mode it acts in), `act(observation, rng) -> Command` and
+`deterministic()` (itself without exploration: the Gaussian's mean, greedy Q), which is what evaluation
+runs. Randomness comes only from the generator passed to `act`.
+
+| policy                 | mode       | acts                                                            |
+|------------------------|------------|-----------------------------------------------------------------|
+| GaussianLinearPolicy   | continuous | a ~ N(θ φ(s), diag σ²), φ below; the PG learners' policy         |
+| ProportionalController | continuous | v_l = k_d · d (· cos ω), v_ω = k_ω ω: hand-tuned baselines       |
+| GreedyQPolicy          | discrete   | argmax_a Q(s, a)                                                 |
+| DemonstrationPolicy    | discrete   | π_u: the user's most frequent action in s (nearest seen state)   |
+| PQMixPolicy            | discrete   | the paper's scheme: random w.p. p, π_u w.p. q, else greedy       |
+
+Feature map of the Gaussian policies, state s = (d m, ω deg), ω in radians below:
+
+    φ(s) = (d·cos ω, ω, 1)
+
+d·cos ω is the distance *along the heading*: large when the target is ahead and far, zero when it is
+abeam, negative behind, so v_l = θ·φ slows down (or backs off) while the robot still has to turn; a
+linear policy on (d, ω, 1) instead drives fast arcs and, on (10, 0.1), skids into orbits around the
+target (`sarl bench learn`, "feature choice"). All three features are O(1) over the arena.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal, NamedTuple, Protocol
+
+import numpy as np
+
+from schemas.messages import ANGLE_BINS, Observation, PolicyParams
+
+Mode = Literal["continuous", "discrete"]
+
+# ----------------------------------------------------------------------------- continuous (PG)
+
+FEATURES_NAME = "dcos-omega-bias"
+N_FEATURES = 3
+N_ACTIONS = 2  # (v_l m/s, v_ω rad/s)
+#: Exploration std of a new Gaussian policy (m/s, rad/s).
+SIGMA_DEFAULT = (0.15, 0.3)
+#: The user policy π_u of the PG learners: v_l = 0.5 d cos ω, v_ω = 2 ω. Hand-found like the paper's θ_u.
+THETA_USER = np.array([[0.5, 0.0, 0.0], [0.0, 2.0, 0.0]])
+
+
+def phi(states: np.ndarray) -> np.ndarray:
+    """φ for states (..., 2) of (d m, ω deg) -> (..., 3)."""
+    s = np.asarray(states, dtype=np.float64)
+    d, omega = s[..., 0], np.radians(s[..., 1])
+    return np.stack((d * np.cos(omega), omega, np.ones_like(d)), axis=-1)
+
+
+class Command(NamedTuple):
+    """One decision: (v_l m/s, v_ω rad/s) for a continuous episode, or a discrete action (0 F, 1 L, 2 R)."""
+
+    linear: float = 0.0
+    angular: float = 0.0
+    discrete: int | None = None
+
+
+class Policy(Protocol):
+    mode: Mode
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command: ...
+    def deterministic(self) -> Policy: ...
+
+
+def _state(o: Observation) -> np.ndarray:
+    return np.array((o.d, o.omega_deg))
+
+
+@dataclass
+class GaussianLinearPolicy:
+    """a ~ N(θ φ(s), diag σ²); θ (2, n_features), σ (2,). With `exploring=False` it acts with the mean."""
+
+    theta: np.ndarray = field(default_factory=lambda: np.zeros((N_ACTIONS, N_FEATURES)))
+    sigma: np.ndarray = field(default_factory=lambda: np.array(SIGMA_DEFAULT))
+    exploring: bool = True
+    mode: Mode = "continuous"
+
+    def mean(self, state: np.ndarray) -> np.ndarray:
+        return self.theta @ phi(state)
+
+    def sample(self, state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.mean(state) + self.sigma * rng.standard_normal(N_ACTIONS)
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        s = _state(observation)
+        a = self.sample(s, rng) if self.exploring else self.mean(s)
+        return Command(float(a[0]), float(a[1]))
+
+    def deterministic(self) -> GaussianLinearPolicy:
+        return replace(self, exploring=False)
+
+
+@dataclass
+class CloningStats:
+    """Running least-squares statistics ΦᵀΦ (n, n) and ΦᵀA (n, 2) of a user's (state, action) pairs, so
+    that cloning θ costs the same however many user episodes came before."""
+
+    gram: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_FEATURES)))
+    cross: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_ACTIONS)))
+
+    def add(self, states: np.ndarray, actions: np.ndarray) -> None:
+        """states (N, 2) of (d, ω deg), actions (N, 2) the user took there."""
+        features = phi(states)
+        self.gram = self.gram + features.T @ features
+        self.cross = self.cross + features.T @ actions
+
+    def theta(self, ridge: float = 1e-6) -> np.ndarray:
+        """θ (2, n) = argmin Σ ||a - θ φ(s)||² + ridge ||θ||²: behaviour cloning of the user."""
+        return np.linalg.solve(self.gram + ridge * np.eye(N_FEATURES), self.cross).T
+
+
+def clone_theta(states: np.ndarray, actions: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
+    """θ (2, n) by least squares of actions (N, 2) on φ(states): θ_u from demonstrations."""
+    stats = CloningStats()
+    stats.add(states, actions)
+    return stats.theta(ridge)
+
+
+@dataclass(frozen=True)
+class ProportionalController:
+    """v_l = k_d · d · cos ω (`along_heading`) or k_d · d, and v_ω = k_ω · ω (ω in radians)."""
+
+    k_d: float = 0.8
+    k_omega: float = 2.0
+    along_heading: bool = False
+    mode: Mode = "continuous"
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        omega = math.radians(observation.omega_deg)
+        reach = observation.d * (math.cos(omega) if self.along_heading else 1.0)
+        return Command(self.k_d * reach, self.k_omega * omega)
+
+    def deterministic(self) -> ProportionalController:
+        return self
+
+
+# -------------------------------------------------------------------------------- discrete (Q)
+
+Q_ACTIONS = 3  # 0 Forward, 1 Left, 2 Right
+StateKind = Literal["2d", "3d"]
+
+
+def state_columns(kind: str) -> tuple[int, ...]:
+    """Which columns of ([d], [ω]/12, [β]/12, [ζ]/12) form the Q state."""
+    if kind == "2d":
+        return (0, 1)
+    if kind == "3d":
+        return (0, 2, 3)
+    raise ValueError(f"state kind must be '2d' or '3d', got {kind!r}")
+
+
+def state_shape(kind: str, distance_bins: int) -> tuple[int, ...]:
+    return (distance_bins, ANGLE_BINS) if kind == "2d" else (distance_bins, ANGLE_BINS, ANGLE_BINS)
+
+
+def q_state(bins: tuple[int, ...] | np.ndarray, kind: str, distance_bins: int) -> tuple[int, ...]:
+    """The Q state (its columns of the full bins, [d] capped at the last bin)."""
+    shape = state_shape(kind, distance_bins)
+    return tuple(int(min(int(np.asarray(bins)[c]), n - 1)) for c, n in zip(state_columns(kind), shape, strict=True))
+
+
+def q_row(bins: tuple[int, ...] | np.ndarray, kind: str, distance_bins: int) -> int:
+    """Flat table row of a full ([d], [ω], [β], [ζ]) bin tuple."""
+    return int(np.ravel_multi_index(q_state(bins, kind, distance_bins), state_shape(kind, distance_bins)))
+
+
+def q_rows(discrete_states: np.ndarray, kind: str, distance_bins: int) -> np.ndarray:
+    """`q_row` of every row of full bins (N, 4) -> (N,), vectorized."""
+    shape = state_shape(kind, distance_bins)
+    cols = np.asarray(discrete_states, dtype=np.int64)[:, list(state_columns(kind))]
+    cols = np.minimum(cols, np.array(shape) - 1)
+    return np.ravel_multi_index(tuple(cols.T), shape)
+
+
+def _bins(o: Observation) -> tuple[int, int, int, int]:
+    return o.d_bin, o.omega_bin, o.beta_bin, o.zeta_bin
+
+
+def greedy(values: np.ndarray, rng: np.random.Generator | None) -> int:
+    """argmax; ties broken at random with `rng` (a zero table must not always pick Forward), or by the
+    first index when `rng` is None (the deterministic policy)."""
+    best = np.flatnonzero(values == values.max())
+    return int(best[0] if len(best) == 1 or rng is None else rng.choice(best))
+
+
+@dataclass
+class GreedyQPolicy:
+    """argmax_a Q(s, a) over a table (n_states, 3) indexed by `q_row`."""
+
+    table: np.ndarray
+    kind: StateKind = "2d"
+    distance_bins: int = 8
+    random_ties: bool = True
+    mode: Mode = "discrete"
+
+    @classmethod
+    def empty(cls, kind: StateKind = "2d", distance_bins: int = 8) -> GreedyQPolicy:
+        """All-zero table: every action ties, so the random tie-break makes it a random walk."""
+        return cls(np.zeros((int(np.prod(state_shape(kind, distance_bins))), Q_ACTIONS)), kind, distance_bins)
+
+    def __post_init__(self) -> None:
+        want = (int(np.prod(state_shape(self.kind, self.distance_bins))), Q_ACTIONS)
+        if np.shape(self.table) != want:
+            raise ValueError(f"Q table has shape {np.shape(self.table)}, expected {want} for a {self.kind} state")
+
+    def choose(self, bins: tuple[int, ...], rng: np.random.Generator) -> int:
+        row = self.table[q_row(bins, self.kind, self.distance_bins)]
+        return greedy(row, rng if self.random_ties else None)
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        return Command(discrete=self.choose(_bins(observation), rng))
+
+    def deterministic(self) -> GreedyQPolicy:
+        return replace(self, random_ties=False)
+
+
+def bin_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|Δ[d]| + Σ circular |Δ angle bin| between state a (k,) and states b (m, k)."""
+    diff = np.abs(b - a)
+    angle = np.minimum(diff[:, 1:], ANGLE_BINS - diff[:, 1:])
+    return diff[:, 0] + angle.sum(axis=1)
+
+
+class DemonstrationPolicy:
+    """π_u(s, a) = n(s, a) / Σ_a n(s, a), the frequency of a in s over the user's demonstrations; acts by
+    argmax. A state never demonstrated uses the nearest demonstrated one (`bin_distance`)."""
+
+    mode: Mode = "discrete"
+
+    def __init__(self, kind: StateKind = "2d", distance_bins: int = 8, counts: np.ndarray | None = None):
+        self.kind, self.distance_bins = kind, distance_bins
+        shape = (*state_shape(kind, distance_bins), Q_ACTIONS)
+        if counts is not None and np.shape(counts) != shape:
+            raise ValueError(f"demonstration counts have shape {np.shape(counts)}, expected {shape}")
+        self.counts = np.zeros(shape, dtype=np.int64) if counts is None else np.array(counts, dtype=np.int64)
+
+    def add(self, discrete_states: np.ndarray, action_indices: np.ndarray) -> None:
+        """Count demonstrated pairs. discrete_states: (N, 4) full bins; action_indices: (N,), -1 ignored."""
+        for bins, a in zip(np.asarray(discrete_states), np.asarray(action_indices), strict=True):
+            if 0 <= a < Q_ACTIONS:
+                self.counts[q_state(bins, self.kind, self.distance_bins)][a] += 1
+
+    @property
+    def empty(self) -> bool:
+        return not self.counts.any()
+
+    def probabilities(self, state: tuple[int, ...]) -> np.ndarray:
+        """π_u(s, ·) at the Q state itself, or at the nearest demonstrated state."""
+        n = self.counts[tuple(state)]
+        if n.sum() == 0:
+            n = self.counts[tuple(self.nearest(state))]
+        return n / n.sum()
+
+    def nearest(self, state: tuple[int, ...]) -> tuple[int, ...]:
+        if self.empty:
+            raise ValueError("no demonstrations loaded: the user policy is undefined (--demos)")
+        seen = np.argwhere(self.counts.sum(axis=-1) > 0)
+        return tuple(int(v) for v in seen[int(np.argmin(bin_distance(np.asarray(state), seen)))])
+
+    def choose(self, bins: tuple[int, ...]) -> int:
+        return int(np.argmax(self.probabilities(q_state(bins, self.kind, self.distance_bins))))
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        return Command(discrete=self.choose(_bins(observation)))
+
+    def deterministic(self) -> DemonstrationPolicy:
+        return self
+
+
+@dataclass
+class PQMixPolicy:
+    """The paper's exploration (§2.1): a random action with probability p, the user policy's with
+    probability q (when there are demonstrations), else greedy."""
+
+    greedy: GreedyQPolicy
+    user: DemonstrationPolicy | None
+    p: float
+    q: float
+    mode: Mode = "discrete"
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        u = rng.random()
+        if u < self.p:
+            return Command(discrete=int(rng.integers(Q_ACTIONS)))
+        if u < self.p + self.q and self.user is not None and not self.user.empty:
+            return self.user.act(observation, rng)
+        return self.greedy.act(observation, rng)
+
+    def deterministic(self) -> GreedyQPolicy:
+        return self.greedy.deterministic()
+
+
+# ------------------------------------------------------------------------------------ the wire
+
+
+def from_params(params: PolicyParams, user: DemonstrationPolicy | None = None) -> Policy:
+    """The policy a `PolicyParams` describes: Gaussian for the PG learners; for Q-learning the p/q mix
+    (with `user` as π_u) when p or q is positive, else greedy. ValueError for parameters that do not fit."""
+    if params.q_table is not None:
+        kind = params.state_kind or "2d"
+        rows = params.q_table.shape[0]
+        bins = rows // int(np.prod(state_shape(kind, 1)))
+        table = GreedyQPolicy(params.q_table, kind, bins)
+        return PQMixPolicy(table, user, params.p_random, params.q_user) if params.p_random or params.q_user else table
+    if params.theta is None:
+        raise ValueError(f"{params.algorithm} policy for task {params.task_index} has neither theta nor q_table")
+    theta = np.asarray(params.theta)
+    if theta.shape != (N_ACTIONS, N_FEATURES) or params.features not in ("", FEATURES_NAME):
+        raise ValueError(
+            f"theta of shape {theta.shape} on features {params.features!r} does not fit φ = {FEATURES_NAME}"
+        )
+    sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma)
+    if sigma.shape != (N_ACTIONS,) or np.any(sigma < 0):
+        raise ValueError(f"sigma must be 2 non-negative stds, got {sigma.tolist()}")
+    return GaussianLinearPolicy(theta.copy(), sigma.copy())
+
+
+def gaussian_params(algorithm: str, task: int, version: int, policy: GaussianLinearPolicy) -> PolicyParams:
+    return PolicyParams(
+        algorithm=algorithm,  # type: ignore[arg-type]
+        task_index=task,
+        version=version,
+        features=FEATURES_NAME,
+        theta=policy.theta,
+        sigma=policy.sigma,
+    )

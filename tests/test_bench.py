@@ -1,0 +1,45 @@
+"""The benchmarks, shrunk: each runs end to end and reports its figures as JSON (`sarl bench ... --json`).
+The figures themselves are measured by the benchmark commands, not asserted here."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from sarl.bench import learner, transport
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_bench_env_prints_one_json_object():
+    out = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "bench", "env", "--json", "--steps", "40", "--rounds", "1"],
+        capture_output=True,
+        text=True,
+        timeout=200,
+    )
+    assert out.returncode == 0, out.stderr
+    figures = json.loads(out.stdout)
+    assert figures["bare_over_core"] > 0 and figures["two_process_total_steps_per_s"] > 0
+
+
+def test_bench_learner_replays_trajectories_at_a_learner_service():
+    figures = learner.run(count=30, recorded=2)
+    json.dumps(figures)
+    assert set(figures["algorithms"]) == {"q-learning", "reinforce", "pg-ella"}
+    for a in figures["algorithms"].values():
+        assert a["trajectories_per_s"] > 0 and a["robots_served"] == pytest.approx(a["trajectories_per_s"] * 20)
+        assert a["payload_bytes"] > 200 * 16  # 200-step trajectories
+
+
+def test_bench_transport_compares_a_variant_with_the_in_process_loop():
+    variants = [v for v in transport.VARIANTS if v.name in ("callback", transport.DEFAULT_VARIANT)]
+    figures = transport.lockstep_ratios(steps=30, rounds=2, variants=variants)
+    json.dumps(figures)
+    assert set(figures) == {"callback", transport.DEFAULT_VARIANT}
+    for v in figures.values():
+        assert 0 < v["ratio_min"] <= v["ratio"] <= v["ratio_max"]
+        assert v["zenoh_steps_per_s"] > 0 and v["in_process_steps_per_s"] > 0

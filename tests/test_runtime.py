@@ -1,0 +1,170 @@
+"""The shared service runtime on real zenoh: the topology's key rules, the inbox in each receive mode, the
+peer link, the signal-safe stop, and crash-safe writes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+import zenoh
+
+from schemas import keys
+from schemas.codec import encode
+from schemas.messages import Action, ResetRequest, StepResult
+from services.files import atomic_write
+from services.inbox import RECEIVE_MODES, Inbox, Wait
+from services.runtime import ServiceRuntime, UndeclaredKey, reply_ok
+from services.session import SessionConfig, open_session, peer_socket, with_peer_link
+from tests.system import client, endpoint, free_port, router
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture
+def net():
+    port = free_port()
+    with router(port):
+        yield port
+
+
+def test_the_runtime_refuses_keys_the_topology_does_not_give(net):
+    with ServiceRuntime("environment", "tb3", SessionConfig(connect=(endpoint(net),)), handle_signals=False) as rt:
+        rt.publisher(keys.env_state("tb3"))  # its own
+        with pytest.raises(UndeclaredKey, match=r"environment publishes sarl/tb4/env/state.*topology"):
+            rt.publisher(keys.env_state("tb4"))  # another robot's
+        with pytest.raises(UndeclaredKey, match="publishes"):
+            rt.put(keys.agent_trajectory("tb3"), Action(episode=0, step=0))
+        with pytest.raises(UndeclaredKey, match="queries"):
+            rt.query(keys.LEARNER_CONTROL, None, StepResult)
+    with ServiceRuntime("learner", "0", SessionConfig(connect=(endpoint(net),)), handle_signals=False) as rt:
+        rt.subscribe(keys.AGENT_TRAJECTORY_ALL, lambda s: None)  # every robot's, as the topology says
+        with pytest.raises(UndeclaredKey, match="subscribes"):
+            rt.subscribe("sarl/**", lambda s: None)  # broader than allowed
+
+
+@pytest.mark.parametrize("receive", RECEIVE_MODES)
+def test_the_inbox_takes_jobs_from_several_sources_and_drops_malformed_ones(net, receive):
+    with (
+        ServiceRuntime("environment", "tb5", SessionConfig(connect=(endpoint(net),)), handle_signals=False) as rt,
+        client(net) as other,
+    ):
+        inbox = Inbox(rt, receive, Wait(spin=0.001))
+
+        def step(sample):
+            action = rt.decode_or_drop(Action, sample.payload.to_bytes(), "env/action")
+            return None if action is None else ("step", action)
+
+        def reset(q):
+            req = rt.decode_query(q, ResetRequest, "env/reset")
+            return None if req is None else ("reset", req, q)
+
+        inbox.subscribe(keys.env_action("tb5"), step, ring=8)
+        inbox.serve(keys.env_reset("tb5"), reset)
+        t0 = time.perf_counter()
+        assert inbox.next(timeout=0.2) is None and time.perf_counter() - t0 >= 0.19  # nothing came
+        other.put(keys.env_action("tb5"), b"\xc1 not msgpack")
+        other.put(keys.env_action("tb5"), encode(Action(episode=1, step=3)))
+        job = inbox.next(timeout=5)
+        assert job is not None and job[0] == "step" and job[1].step == 3
+        assert rt.dropped["env/action"] == 1  # the malformed one was counted, not returned
+        replies = other.get(keys.env_reset("tb5"), payload=encode(ResetRequest(episode=2, seed=1)), timeout=5)
+        job = inbox.next(timeout=5)
+        assert job is not None and job[0] == "reset" and job[1].episode == 2
+        reply_ok(job[2], keys.env_reset("tb5"), Action(episode=2, step=0))
+        assert [r.ok is not None for r in replies] == [True]
+        bad = other.get(keys.env_reset("tb5"), payload=b"junk", timeout=5)
+        assert inbox.next(timeout=0.5) is None  # a malformed query becomes no job ...
+        answers = list(bad)
+        assert len(answers) == 1 and answers[0].err is not None  # ... but an error reply with the reason
+        assert "malformed ResetRequest" in answers[0].err.payload.to_bytes().decode()
+        assert rt.dropped["env/reset"] == 1
+        rt.stop()
+        assert inbox.next(timeout=30) is None  # a stopping service is not kept waiting
+
+
+def test_peer_link_connects_the_pair_directly_in_a_private_directory(net, tmp_path, monkeypatch):
+    run_dir = tmp_path / "run"
+    monkeypatch.setenv("SARL_RUN_DIR", str(run_dir))
+    base = SessionConfig(connect=(endpoint(net),))
+    sock = peer_socket("tb6", endpoint(net))
+    assert sock.parent == run_dir and (run_dir.stat().st_mode & 0o777) == 0o700
+    assert peer_socket("tb6", endpoint(free_port())) != sock  # another router, another socket
+    env = open_session(with_peer_link(base, sock, serve=True))
+    agent = open_session(with_peer_link(base, sock, serve=False))
+    try:
+        assert sock.is_socket()
+        deadline = time.monotonic() + 10
+        while env.info.zid() not in list(agent.info.peers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.02)  # polling zenoh's link table, with a deadline
+        assert env.info.zid() in list(agent.info.peers_zid())  # a direct link, not only via the router
+        assert list(agent.info.routers_zid())  # and the router for everything else
+        got = agent.declare_subscriber(keys.env_state("tb6"), zenoh.handlers.FifoChannel(4))
+        time.sleep(0.2)  # let the subscription propagate before the one put this test makes
+        env.put(keys.env_state("tb6"), b"x")
+        assert got.recv().payload.to_bytes() == b"x"
+        got.undeclare()
+    finally:
+        agent.close()
+        env.close()
+    os.chmod(run_dir, 0o755)  # anyone could then plant or reach the socket
+    with pytest.raises(PermissionError, match="0700"):
+        peer_socket("tb6", endpoint(net))
+
+
+def test_a_peer_session_without_a_router_fails_fast():
+    cfg = SessionConfig(mode="peer", connect=(endpoint(free_port()),), connect_timeout_ms=300)
+    with pytest.raises(ConnectionError, match="no router"):
+        open_session(cfg)
+
+
+def test_signals_never_deadlock_a_thread_waiting_on_the_stop_event():
+    """The handler may interrupt the main thread inside `stop_event.wait()`, which holds the event's own
+    lock; setting the event in the handler would then deadlock. 300 signals into a tight wait loop."""
+    child = textwrap.dedent(
+        """
+        import signal, sys, threading
+        from services.runtime import set_from_signal_handler
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: set_from_signal_handler(stop))
+        print("ready", flush=True)
+        for _ in range(300):
+            while not stop.wait(0.00001):
+                pass
+            stop.clear()
+            print("ack", flush=True)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        for i in range(300):
+            proc.send_signal(signal.SIGTERM)
+            assert proc.stdout.readline().strip() == "ack", f"no answer to signal {i}"
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_atomic_write_replaces_whole_files_and_never_writes_through_a_planted_link(tmp_path):
+    target, victim = tmp_path / "hub.json", tmp_path / "victim"
+    victim.write_text("precious")
+    atomic_write(target, b"one")
+    (tmp_path / ".hub.json.tmp").symlink_to(victim)  # where a naive writer would put its temporary file
+    atomic_write(target, lambda f: f.write(b"two"))
+    assert target.read_bytes() == b"two" and victim.read_text() == "precious"
+
+    def fail(f):
+        f.write(b"half")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(target, fail)
+    assert target.read_bytes() == b"two"  # the old content survives a failed write
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".hub.json.tmp", "hub.json", "victim"]
