@@ -1,12 +1,14 @@
 """The supervisor (`sarl up`): an embedded zenoh router, then the services in dependency order.
 
 - The router is a zenoh session in router mode inside this process, listening on tcp/127.0.0.1:7447
-  (zenoh's default port) unless told otherwise. Its liveliness subscriber on ``sarl/alive/**`` is how
+  (zenoh's default port) unless told otherwise. Its liveliness subscriber on the services' tokens is how
   readiness is seen: a service's dependants start once its token appears (no fixed sleeps).
 - A crashed service (non-zero exit, or its token gone for `hung_after` s while the process lives: hung or
   cut off, seen through the 1.5 s lease) is restarted with
   exponential backoff (`RestartPolicy`): 0.5 s, 1 s, 2 s ... capped at 8 s, reset after 10 s of stable
   running, at most 5 restarts in 60 s, then the supervisor gives up loudly and stops everything.
+- Each co-located agent and environment are told to talk over a direct peer link (`link="peer"`) at a
+  pace fit for the host: `hot` while there are two cores per pair, else `economical` (docs/transport.md).
 - Every child's output is prefixed with its name. Stop (Ctrl-C, SIGTERM, or `stop()`): reverse order,
   SIGTERM to each child's process group, SIGKILL after the grace period; no process is left behind.
 """

@@ -1,7 +1,7 @@
 """`sarl demo` / `make demo`: the real system on a short lifelong PG-ELLA run over the five paper tasks.
 
 The supervisor starts the router and every service; the agent runs the curriculum below; this process
-watches `sarl/*/agent/metrics` with a progress bar. Results go to `runs/<timestamp>/`: `metrics.csv`
+watches every robot's episode metrics with a progress bar. Results go to `runs/<timestamp>/`: `metrics.csv`
 (one row per episode), `checkpoint/` (the learner's state, by a `checkpoint` query), `curriculum.json`,
 `learning_curve.png` and `summary.txt`.
 

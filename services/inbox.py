@@ -9,8 +9,9 @@ Three ways to receive (`Receive`), selectable per service because they trade lat
   and its caches hot for a message that comes within a physics step. Nothing can wake a thread waiting on
   several channels, so then it polls every `Wait.sleep_min` seconds (with the thread's timer slack cut to
   1 ns so a poll sleeps what it asks), and once nothing has come for `Wait.idle_after` seconds, in steps
-  doubling to `Wait.sleep_max`. A wait that usually lasts long (the agent's, through a physics step)
-  first sleeps `Wait.lead` of its running average in one go, so it wakes a few times per step, not tens.
+  doubling to `Wait.sleep_max`. A wait that usually lasts long (the agent's, through a physics step) can
+  spin again from `Wait.spin_from` of its running average on, so the reply is taken at once and worked on
+  hot, or first sleep `Wait.lead` of it in one go, so that it wakes a few times per step, not tens.
 - ``"direct"``: a callback run on zenoh's own receive thread only appends the raw sample to one queue; the
   main thread decodes it, spinning on the queue first and then blocking on it (woken at once by an
   append). The receive thread must take the GIL for every sample.
@@ -48,12 +49,13 @@ class Wait:
     idle_after: float = 0.02
     sleep_max: float = 0.005
     lead: float = 0.0  # share of the average wait slept in one go (channel mode); 0: poll throughout
+    spin_from: float = 0.0  # share of the average wait after which to spin again until a job (0: never)
 
     def __post_init__(self) -> None:
         if not (self.spin >= 0 and self.idle_after >= 0 and 0 < self.sleep_min <= self.sleep_max):
             raise ValueError(f"need spin, idle_after >= 0 and 0 < sleep_min <= sleep_max, got {self}")
-        if not 0 <= self.lead < 1:
-            raise ValueError(f"lead must be in [0, 1), got {self.lead}")
+        if not (0 <= self.lead < 1 and 0 <= self.spin_from < 1):
+            raise ValueError(f"lead and spin_from must be in [0, 1), got {self.lead} and {self.spin_from}")
 
 
 def tighten_timer_slack() -> bool:
@@ -69,7 +71,7 @@ def tighten_timer_slack() -> bool:
 #: to spare; `economical` leaves more CPU to the physics when pairs outnumber half the cores (the
 #: supervisor picks it then). docs/transport.md, and `sarl bench transport`, measure both.
 PACES: dict[str, dict[str, Wait]] = {
-    "hot": {"environment": Wait(spin=0.002), "agent": Wait(spin=0.0)},
+    "hot": {"environment": Wait(spin=0.002), "agent": Wait(spin=0.0, spin_from=0.7)},
     "economical": {"environment": Wait(spin=0.0005), "agent": Wait(spin=0.0, lead=0.6)},
 }
 
@@ -167,6 +169,10 @@ class Inbox:
         spin_until, deadline = start + self.wait.spin, start + timeout
         idle_from, sleep = start + self.wait.idle_after, self.wait.sleep_min
         nap = self.wait.lead * self._typical_wait  # one sleep through most of a wait that is usually long
+        if self.wait.spin_from:  # and the end of a usual wait spun through, so the reply is taken hot
+            late_spin, late_end = start + self.wait.spin_from * self._typical_wait, start + 2.0 * self._typical_wait
+        else:
+            late_spin = late_end = start
         while True:
             for entity, wrap in self._sources:
                 item = entity.try_recv()
@@ -180,7 +186,7 @@ class Inbox:
             now = time.perf_counter()
             if now >= deadline or self.rt.stopping:
                 return None
-            if now < spin_until:
+            if now < spin_until or late_spin <= now < late_end:
                 os.sched_yield()
                 continue
             if nap > sleep:

@@ -17,7 +17,7 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
 from services.files import atomic_write
-from services.inbox import RECEIVE_MODES, Inbox, Wait
+from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
 from services.runtime import ServiceRuntime, UndeclaredKey, reply_ok
 from services.session import SessionConfig, open_session, peer_socket, with_peer_link
 from tests.system import client, endpoint, free_port, router
@@ -47,6 +47,16 @@ def test_the_runtime_refuses_keys_the_topology_does_not_give(net):
             rt.subscribe("sarl/**", lambda s: None)  # broader than allowed
 
 
+def _until_subscribed(session, key: str, probe: bytes, inbox: Inbox) -> None:
+    """Put `probe` until the inbox has one: the subscription has then reached the router."""
+    deadline = time.monotonic() + 10
+    while inbox.next(timeout=0.05) is None:
+        assert time.monotonic() < deadline, f"{key}: the subscription never reached the router"
+        session.put(key, probe)
+    while inbox.next(timeout=0.1) is not None:  # the other probes on the way
+        pass
+
+
 @pytest.mark.parametrize("receive", RECEIVE_MODES)
 def test_the_inbox_takes_jobs_from_several_sources_and_drops_malformed_ones(net, receive):
     with (
@@ -65,6 +75,7 @@ def test_the_inbox_takes_jobs_from_several_sources_and_drops_malformed_ones(net,
 
         inbox.subscribe(keys.env_action("tb5"), step, ring=8)
         inbox.serve(keys.env_reset("tb5"), reset)
+        _until_subscribed(other, keys.env_action("tb5"), encode(Action(episode=0, step=99)), inbox)
         t0 = time.perf_counter()
         assert inbox.next(timeout=0.2) is None and time.perf_counter() - t0 >= 0.19  # nothing came
         other.put(keys.env_action("tb5"), b"\xc1 not msgpack")
@@ -85,6 +96,22 @@ def test_the_inbox_takes_jobs_from_several_sources_and_drops_malformed_ones(net,
         assert rt.dropped["env/reset"] == 1
         rt.stop()
         assert inbox.next(timeout=30) is None  # a stopping service is not kept waiting
+
+
+@pytest.mark.parametrize("pace", sorted(PACES))
+def test_every_pace_takes_a_job_that_arrives_mid_wait(net, pace):
+    with (
+        ServiceRuntime("agent", "tb8", SessionConfig(connect=(endpoint(net),)), handle_signals=False) as rt,
+        client(net) as other,
+    ):
+        inbox = Inbox(rt, "channel", PACES[pace]["agent"])
+        inbox.subscribe(keys.env_state("tb8"), lambda s: s.payload.to_bytes())
+        _until_subscribed(other, keys.env_state("tb8"), b"probe", inbox)
+        inbox._typical_wait = 0.02  # as if results usually took 20 ms: naps and late spins are planned
+        for i in range(3):
+            other.put(keys.env_state("tb8"), f"r{i}".encode())
+            assert inbox.next(timeout=5) == f"r{i}".encode()
+        assert inbox.next(timeout=0.05) is None
 
 
 def test_peer_link_connects_the_pair_directly_in_a_private_directory(net, tmp_path, monkeypatch):

@@ -7,16 +7,17 @@
    (over-zenoh steps/s) / (in-process steps/s), so machine noise hits both sides of a ratio alike.
    One environment process per variant (docs/transport.md explains each):
 
-   | variant          | receive  | spin: environment / agent | link                         |
-   |------------------|----------|---------------------------|------------------------------|
-   | callback         | callback | - / -                     | through the router (before)  |
-   | channel          | channel  | 0 / 0                     | through the router           |
-   | channel+spin     | channel  | 2 ms / 0                  | through the router           |
-   | direct+spin      | direct   | 2 ms / 0                  | through the router           |
-   | peer             | channel  | 2 ms / 0                  | direct peer link (default)   |
-   | peer+shm         | channel  | 2 ms / 0                  | peer link, shared memory     |
-   | peer+agent-spin  | channel  | 2 ms / 3 ms               | peer link                    |
-   | peer economical  | channel  | 0.5 ms / naps 60% of wait | peer link (several pairs)    |
+   | variant          | receive  | environment spins | agent waits                            | link        |
+   |------------------|----------|-------------------|----------------------------------------|-------------|
+   | callback         | callback | -                 | blocks on a queue                      | router      |
+   | channel          | channel  | no                | polls every 0.1 ms                     | router      |
+   | channel+spin     | channel  | 2 ms              | polls, spins from 70% of a usual wait  | router      |
+   | direct+spin      | direct   | 2 ms              | blocks on a queue                      | router      |
+   | peer (default)   | channel  | 2 ms              | polls, spins from 70% of a usual wait  | peer link   |
+   | peer+shm         | channel  | 2 ms              | polls, spins from 70% of a usual wait  | peer, SHM   |
+   | peer economical  | channel  | 0.5 ms            | naps through 60% of a usual wait       | peer link   |
+
+   `peer` is the `hot` pace and `peer economical` the `economical` one (services/inbox.py `PACES`).
 
 2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs under the supervisor
    (default link and pace: `hot` for one pair, `economical` for two on two cores), counted by the
@@ -48,7 +49,7 @@ from services.agent.link import RemoteEnv
 from services.agent.rollout import Env, EpisodeTag, rollout
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
-from services.inbox import Inbox, Wait
+from services.inbox import PACES, Inbox, Wait
 from services.policies import SIGMA_DEFAULT, THETA_USER, GaussianLinearPolicy
 from services.runtime import ServiceRuntime
 from services.session import SessionConfig, open_session, peer_socket, with_peer_link
@@ -60,21 +61,20 @@ class Variant:
     name: str
     receive: str
     spin: float  # s the environment spins for the next action
+    agent: Wait  # how the agent waits for a StepResult
     link: str
     shm: bool = False
-    agent_spin: float = 0.0  # s the agent spins for a StepResult before sleeping
-    agent_lead: float = 0.0  # share of its average wait the agent sleeps in one go (0: polls only)
 
 
+HOT, ECONOMICAL = PACES["hot"], PACES["economical"]
 VARIANTS = (
-    Variant("callback", "callback", 0.0, "router"),
-    Variant("channel", "channel", 0.0, "router"),
-    Variant("channel+spin", "channel", 0.002, "router"),
-    Variant("direct+spin", "direct", 0.002, "router"),
-    Variant("peer", "channel", 0.002, "peer"),
-    Variant("peer+shm", "channel", 0.002, "peer", shm=True),
-    Variant("peer+agent-spin", "channel", 0.002, "peer", agent_spin=0.003),
-    Variant("peer economical", "channel", 0.0005, "peer", agent_lead=0.6),
+    Variant("callback", "callback", 0.0, Wait(spin=0.0), "router"),
+    Variant("channel", "channel", 0.0, Wait(spin=0.0), "router"),
+    Variant("channel+spin", "channel", HOT["environment"].spin, HOT["agent"], "router"),
+    Variant("direct+spin", "direct", HOT["environment"].spin, Wait(spin=0.0), "router"),
+    Variant("peer", "channel", HOT["environment"].spin, HOT["agent"], "peer"),
+    Variant("peer+shm", "channel", HOT["environment"].spin, HOT["agent"], "peer", shm=True),
+    Variant("peer economical", "channel", ECONOMICAL["environment"].spin, ECONOMICAL["agent"], "peer"),
 )
 DEFAULT_VARIANT = "peer"
 ROBOT = "bench"
@@ -116,8 +116,7 @@ def _remote_env(variant: Variant):
             while not list(rt.session.liveliness().get(keys.alive("environment", ROBOT), timeout=1)):  # type: ignore[union-attr]
                 if time.monotonic() > deadline or proc.poll() is not None:
                     raise RuntimeError(f"environment service ({variant.name}) did not start")
-            wait = Wait(spin=variant.agent_spin, lead=variant.agent_lead)
-            yield RemoteEnv(rt, ROBOT, Inbox(rt, variant.receive, wait))
+            yield RemoteEnv(rt, ROBOT, Inbox(rt, variant.receive, variant.agent))
     finally:
         proc.terminate()
         proc.wait(timeout=20)
@@ -262,7 +261,7 @@ def report(f: dict) -> str:
     for name, v in f["lockstep"].items():
         mark = "  <- default" if name == f["default_variant"] else ""
         lines.append(
-            f"    {name:<13} {v['ratio']:.3f} ({v['ratio_min']:.2f}-{v['ratio_max']:.2f})   "
+            f"    {name:<16} {v['ratio']:.3f} ({v['ratio_min']:.2f}-{v['ratio_max']:.2f})   "
             f"{v['zenoh_steps_per_s']:6.0f} | {v['in_process_steps_per_s']:6.0f}{mark}"
         )
     lines += [

@@ -9,6 +9,7 @@ Trajectory (per-run seq 0, 1, 2, ...) with its EpisodeMetrics.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import threading
 from pathlib import Path
@@ -22,7 +23,7 @@ from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_c
 from services.agent.link import RemoteEnv, StepTimeout
 from services.agent.rollout import Interrupted, episode_metrics
 from services.agent.runner import AgentRunner
-from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
+from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.runtime import QueryError, ServiceRuntime, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
@@ -150,8 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.link == "peer":
         session = with_peer_link(session, peer_socket(args.robot, session.connect[0]), serve=False)
     profile = PACES[args.pace][SERVICE]
-    wait = Wait(
-        spin=profile.spin if args.spin is None else args.spin, lead=profile.lead if args.lead is None else args.lead
+    wait = dataclasses.replace(
+        profile,
+        spin=profile.spin if args.spin is None else args.spin,
+        lead=profile.lead if args.lead is None else args.lead,
     )
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
         AgentService(rt, args.robot, curriculum, user, Inbox(rt, args.receive, wait)).run()

@@ -22,7 +22,14 @@ import numpy as np
 from schemas.messages import PolicyParams, Trajectory
 from services.learner import persistence as ps
 from services.learner.pg_ella import PGELLA, TaskModel, gaussian_hessian
-from services.learner.reinforce import Batch, ReinforceConfig, adoptable_theta, discounted_return, reinforce_config
+from services.learner.reinforce import (
+    Batch,
+    ReinforceConfig,
+    adoptable_theta,
+    consume_continuous,
+    discounted_return,
+    reinforce_config,
+)
 from services.learner.reinforce import update as reinforce_step
 from services.policies import N_ACTIONS, N_FEATURES, CloningStats, GaussianLinearPolicy, gaussian_params, phi
 
@@ -128,12 +135,7 @@ class PGELLALearner:
     # ------------------------------------------------------------------ the learner interface
 
     def consume(self, trajectory: Trajectory) -> list[int]:
-        """Learn from a continuous episode; F/L/R episodes carry no Gaussian-policy actions."""
-        t = trajectory
-        if t.mode != "continuous":
-            return []
-        changed = self.observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
-        return [t.task_index] if changed else []
+        return consume_continuous(self.observe, trajectory)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.acting_policy(task))

@@ -139,6 +139,16 @@ def reinforce_config(meta: dict) -> ReinforceConfig:
     return ReinforceConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta.items()})
 
 
+def consume_continuous(observe, trajectory: Trajectory) -> list[int]:
+    """The PG learners' `consume`: a continuous episode goes to `observe` (user episodes to cloning);
+    F/L/R episodes carry no Gaussian-policy actions. Returns the task if its policy changed."""
+    t = trajectory
+    if t.mode != "continuous":
+        return []
+    changed = observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
+    return [t.task_index] if changed else []
+
+
 def adoptable_theta(params: PolicyParams) -> tuple[np.ndarray, np.ndarray] | None:
     """(θ, σ) of another PG learner's policy in our feature space, or None if it does not fit."""
     if params.theta is None or params.features != FEATURES_NAME or params.theta.shape != (N_ACTIONS, N_FEATURES):
@@ -190,12 +200,7 @@ class Reinforce:
     # ------------------------------------------------------------------ the learner interface
 
     def consume(self, trajectory: Trajectory) -> list[int]:
-        """Learn from a continuous episode; F/L/R episodes carry no Gaussian-policy actions."""
-        t = trajectory
-        if t.mode != "continuous":
-            return []
-        changed = self.observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
-        return [t.task_index] if changed else []
+        return consume_continuous(self.observe, trajectory)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.policy(task))

@@ -1,4 +1,4 @@
-"""Keyboard teleop: keys become Twists on ``sarl/<robot>/env/cmd_vel`` at 10 Hz (express, high priority).
+"""Keyboard teleop: keys become Twists on the robot's cmd_vel key at 10 Hz (express, high priority).
 
 Zero velocity is sent when no key arrived within `--key-timeout` and on exit. With `--record FILE` the
 (state, twist) pairs are saved as demonstrations (appended to FILE) that the Q-learning and PG user
