@@ -43,3 +43,5 @@ def test_bench_transport_compares_a_variant_with_the_in_process_loop():
     for v in figures.values():
         assert 0 < v["ratio_min"] <= v["ratio"] <= v["ratio_max"]
         assert v["zenoh_steps_per_s"] > 0 and v["in_process_steps_per_s"] > 0
+        assert v["same_steps_both_sides"] is True  # identical episodes on both sides of the ratio
+        assert v["zenoh_step_ms"] > v["in_process_step_ms"] * 0.5 and v["agent_turnaround_zenoh_us"] > 0

@@ -130,10 +130,13 @@ def test_peer_link_connects_the_pair_directly_in_a_private_directory(net, tmp_pa
             time.sleep(0.02)  # polling zenoh's link table, with a deadline
         assert env.info.zid() in list(agent.info.peers_zid())  # a direct link, not only via the router
         assert list(agent.info.routers_zid())  # and the router for everything else
-        got = agent.declare_subscriber(keys.env_state("tb6"), zenoh.handlers.FifoChannel(4))
-        time.sleep(0.2)  # let the subscription propagate before the one put this test makes
-        env.put(keys.env_state("tb6"), b"x")
-        assert got.recv().payload.to_bytes() == b"x"
+        got = agent.declare_subscriber(keys.env_state("tb6"), zenoh.handlers.FifoChannel(64))
+        deadline, sample = time.monotonic() + 10, None
+        while sample is None and time.monotonic() < deadline:  # until the subscription has reached the env
+            env.put(keys.env_state("tb6"), b"x")
+            time.sleep(0.01)  # polling the channel between puts, with a deadline
+            sample = got.try_recv()
+        assert sample is not None and sample.payload.to_bytes() == b"x"
         got.undeclare()
     finally:
         agent.close()

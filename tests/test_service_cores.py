@@ -124,6 +124,17 @@ def test_restart_policy_backs_off_resets_and_gives_up():
     assert q.on_exit(100, 30.0) == 0.5  # a stable run resets the backoff (and the window has moved on)
 
 
+def test_the_agent_keeps_the_newest_policy_per_task():
+    from services.agent.runner import LatestPolicies
+
+    hub, latest = LearnerHub("reinforce"), LatestPolicies()
+    v3, v5 = hub.active.policy_params(1, 3), hub.active.policy_params(1, 5)
+    assert latest.get(1) is None and latest.offer(v3) and latest.offer(v5)
+    assert not latest.offer(v3)  # a late, older publication does not replace a newer one
+    assert latest.get(1).version == 5 and latest.offer(hub.active.policy_params(1, 5))  # an equal one does
+    assert latest.offer(hub.active.policy_params(2, 0)) and latest.get(2).version == 0  # per task
+
+
 def test_curriculum_chooses_the_policy_for_each_episode():
     c = lifelong_paper_curriculum(episodes_per_task=4, user_episodes=2)
     assert c.total_episodes == 20 and c.stages[0].tasks == (1, 2, 3, 4, 5)

@@ -123,10 +123,34 @@ def _remote_env(variant: Variant):
         router.close()
 
 
-def _variant_ratios(local: LockstepEnv, variant: Variant, steps: int, rounds: int) -> dict[str, float]:
-    with _remote_env(variant) as remote:
-        rng_z, rng_l, count = np.random.default_rng(0), np.random.default_rng(0), [0]
-        _steps(remote, 100, rng_z, count)  # warm-up: imports, first queries, peer link up
+class _Timed:
+    """An Env that records how long each step took (s) and how long the agent took between a step's
+    result and its next action (its turnaround, s)."""
+
+    def __init__(self, env: Env):
+        self.env, self.steps, self.turnarounds = env, [], []
+        self._returned: float | None = None
+
+    def reset(self, request):
+        self._returned = None
+        return self.env.reset(request)
+
+    def step(self, action):
+        t0 = time.perf_counter()
+        if self._returned is not None:
+            self.turnarounds.append(t0 - self._returned)
+        result = self.env.step(action)
+        self._returned = time.perf_counter()
+        self.steps.append(self._returned - t0)
+        return result
+
+
+def _variant_ratios(local_env: LockstepEnv, variant: Variant, steps: int, rounds: int) -> dict[str, float]:
+    with _remote_env(variant) as remote_env:
+        count = [0]
+        _steps(remote_env, 100, np.random.default_rng(99), count)  # warm-up: imports, first queries, peer link
+        local, remote = _Timed(local_env), _Timed(remote_env)
+        rng_z, rng_l = np.random.default_rng(0), np.random.default_rng(0)  # the same episodes on both sides
         runs = interleaved(
             rounds,
             {
@@ -141,6 +165,11 @@ def _variant_ratios(local: LockstepEnv, variant: Variant, steps: int, rounds: in
         "ratio_max": max(ratios),
         "zenoh_steps_per_s": median(runs["zenoh"]),
         "in_process_steps_per_s": median(runs["in_process"]),
+        "same_steps_both_sides": len(remote.steps) == len(local.steps),
+        "zenoh_step_ms": 1e3 * median(remote.steps),
+        "in_process_step_ms": 1e3 * median(local.steps),
+        "agent_turnaround_zenoh_us": 1e6 * median(remote.turnarounds),
+        "agent_turnaround_in_process_us": 1e6 * median(local.turnarounds),
     }
 
 
@@ -262,7 +291,9 @@ def report(f: dict) -> str:
         mark = "  <- default" if name == f["default_variant"] else ""
         lines.append(
             f"    {name:<16} {v['ratio']:.3f} ({v['ratio_min']:.2f}-{v['ratio_max']:.2f})   "
-            f"{v['zenoh_steps_per_s']:6.0f} | {v['in_process_steps_per_s']:6.0f}{mark}"
+            f"{v['zenoh_steps_per_s']:6.0f} | {v['in_process_steps_per_s']:6.0f}   "
+            f"{v['zenoh_step_ms']:.2f} | {v['in_process_step_ms']:.2f}   "
+            f"{v['agent_turnaround_zenoh_us']:4.0f} | {v['agent_turnaround_in_process_us']:4.0f}{mark}"
         )
     lines += [
         f"  lockstep ratio (default): {f['lockstep_ratio']:.3f}   (target >= 0.85, moonshot 0.95)",

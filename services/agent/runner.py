@@ -12,6 +12,7 @@ experiments) give it a `LockstepEnv` and a learner directly, so both paths run t
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,6 +28,28 @@ from services.agent.rollout import Env, EpisodeTag, rollout
 def new_run_id() -> str:
     """Names one agent run: sequence numbers restart at 0 when a restarted agent starts a new one."""
     return f"{os.getpid()}-{time.time_ns()}"
+
+
+class LatestPolicies:
+    """The newest PolicyParams per task: a publication replaces the held one unless its version is older
+    (a late or replayed message). Thread-safe: the learner's publications arrive on a callback thread."""
+
+    def __init__(self) -> None:
+        self._policies: dict[int, PolicyParams] = {}
+        self._lock = threading.Lock()
+
+    def offer(self, params: PolicyParams) -> bool:
+        """Keep `params` if it is not older than what is held for its task; True if kept."""
+        with self._lock:
+            old = self._policies.get(params.task_index)
+            if old is not None and params.version < old.version:
+                return False
+            self._policies[params.task_index] = params
+            return True
+
+    def get(self, task: int) -> PolicyParams | None:
+        with self._lock:
+            return self._policies.get(task)
 
 
 @dataclass

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import threading
 from pathlib import Path
 
 import zenoh
@@ -22,7 +21,7 @@ from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_curriculum
 from services.agent.link import RemoteEnv, StepTimeout
 from services.agent.rollout import Interrupted, episode_metrics
-from services.agent.runner import AgentRunner
+from services.agent.runner import AgentRunner, LatestPolicies
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.runtime import QueryError, ServiceRuntime, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
@@ -31,36 +30,28 @@ SERVICE = "agent"
 
 
 class PolicyCache:
-    """The newest PolicyParams per task, as the learner publishes them (callback thread -> main thread)."""
+    """The learner's publications, newest per task (`LatestPolicies`); for a task with none yet, the
+    learner's policy queryable is asked once."""
 
     def __init__(self, rt: ServiceRuntime):
-        self.rt = rt
-        self._policies: dict[int, PolicyParams] = {}
-        self._lock = threading.Lock()
+        self.rt, self.latest = rt, LatestPolicies()
         rt.subscribe(keys.LEARNER_POLICY_ALL, self._on_policy)
 
     def _on_policy(self, sample) -> None:
         params = self.rt.decode_or_drop(PolicyParams, sample.payload.to_bytes(), "learner/policy")
         if params is not None:
-            self.offer(params)
-
-    def offer(self, params: PolicyParams) -> None:
-        with self._lock:
-            old = self._policies.get(params.task_index)
-            if old is None or params.version >= old.version:
-                self._policies[params.task_index] = params
+            self.latest.offer(params)
 
     def get(self, task: int) -> PolicyParams | None:
-        with self._lock:
-            params = self._policies.get(task)
+        params = self.latest.get(task)
         if params is not None:
             return params
-        try:  # nothing published for this task yet: ask the learner once
+        try:
             params = self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 1.0)
         except QueryError:
             return None
-        self.offer(params)
-        return params
+        self.latest.offer(params)
+        return self.latest.get(task)
 
 
 class AgentService:
