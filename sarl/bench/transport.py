@@ -19,7 +19,9 @@
 
    `peer` is the `hot` pace and `peer economical` the `economical` one (services/inbox.py `PACES`).
 
-2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs under the supervisor
+2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs under the supervisor, in
+   alternating rounds; the scaling is the median over rounds of each 2-pair run against the 1-pair run
+   before it
    (default link and pace: `hot` for one pair, `economical` for two on two cores), counted by the
    learner over a fixed window after warm-up.
 3. Supervisor cold start: router up to every service's liveliness token seen.
@@ -254,7 +256,7 @@ def cold_starts(n: int) -> list[float]:
     return out
 
 
-def run(steps: int = 100, rounds: int = 40, window: float = 10.0, pair_rounds: int = 3) -> dict:
+def run(steps: int = 100, rounds: int = 40, window: float = 8.0, pair_rounds: int = 5) -> dict:
     """Every figure of the benchmark, as a JSON-ready dict."""
     loops = lockstep_ratios(steps, rounds)
     pairs = interleaved(
@@ -273,7 +275,8 @@ def run(steps: int = 100, rounds: int = 40, window: float = 10.0, pair_rounds: i
         "default_variant": DEFAULT_VARIANT,
         "trajectories_per_s_one_pair": median(pairs["one"]),
         "trajectories_per_s_two_pairs": median(pairs["two"]),
-        "two_pair_scaling": median(pairs["two"]) / median(pairs["one"]),
+        # each round's 2-pair run against the 1-pair run just before it, so host drift cancels
+        "two_pair_scaling": median([t / o for o, t in zip(pairs["one"], pairs["two"], strict=True)]),
         "two_pair_scaling_runs": [t / o for o, t in zip(pairs["one"], pairs["two"], strict=True)],
         "cold_start_s": median(cold),
         "cold_start_runs_s": cold,
