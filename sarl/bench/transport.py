@@ -19,11 +19,11 @@
 
    `peer` is the `hot` pace and `peer economical` the `economical` one (services/inbox.py `PACES`).
 
-2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs under the supervisor, in
-   alternating rounds; the scaling is the median over rounds of each 2-pair run against the 1-pair run
-   before it
-   (default link and pace: `hot` for one pair, `economical` for two on two cores), counted by the
-   learner over a fixed window after warm-up.
+2. Trajectories/s into one learner from 1 and from 2 agent+environment pairs under the supervisor, counted
+   by the learner over a fixed window after warm-up, in alternating rounds: one pair at the supervisor's
+   pace for it (`hot`), one pair at `economical`, two pairs at the supervisor's pace for them
+   (`economical`). The scaling is the median over rounds of the two pairs against the one pair at the same
+   pace; the hot single pair shows what using the spare core buys.
 3. Supervisor cold start: router up to every service's liveliness token seen.
 4. A bare zenoh echo through the router, back-to-back and after 1 ms of quiet: the floor under (1).
 """
@@ -213,7 +213,9 @@ def _user_curriculum(episodes: int) -> Curriculum:
     )
 
 
-def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3.0) -> float:
+def trajectories_per_s(robots: tuple[str, ...], window: float, pace: str | None = None, warmup: float = 3.0) -> float:
+    """Trajectories/s the learner counts from `robots` pairs under the supervisor (its default pace
+    unless `pace` is given)."""
     port = _free_port()
     curriculum = Path(os.environ.get("TMPDIR", "/tmp")) / f"sarl-bench-{os.getpid()}-{port}.json"
     curriculum.write_text(_user_curriculum(10**6).model_dump_json())
@@ -222,6 +224,7 @@ def trajectories_per_s(robots: tuple[str, ...], window: float, warmup: float = 3
         listen=(f"tcp/127.0.0.1:{port}",),
         out=io.StringIO(),
         extra_args={"agent": ["--curriculum", str(curriculum)], "learner": ["--algorithm", "reinforce"]},
+        pace=pace,
     )
     try:
         sup.start()
@@ -262,10 +265,12 @@ def run(steps: int = 100, rounds: int = 40, window: float = 8.0, pair_rounds: in
     pairs = interleaved(
         pair_rounds,
         {
-            "one": lambda: trajectories_per_s(("tb0",), window),
-            "two": lambda: trajectories_per_s(("tb0", "tb1"), window),
+            "one": lambda: trajectories_per_s(("tb0",), window),  # the supervisor's pace: hot
+            "one_economical": lambda: trajectories_per_s(("tb0",), window, pace="economical"),
+            "two": lambda: trajectories_per_s(("tb0", "tb1"), window),  # the supervisor's pace: economical
         },
     )
+    per_round = [t / o for o, t in zip(pairs["one_economical"], pairs["two"], strict=True)]
     cold = cold_starts(3)
     return {
         "steps_per_block": steps,
@@ -274,10 +279,12 @@ def run(steps: int = 100, rounds: int = 40, window: float = 8.0, pair_rounds: in
         "lockstep_ratio": loops[DEFAULT_VARIANT]["ratio"],
         "default_variant": DEFAULT_VARIANT,
         "trajectories_per_s_one_pair": median(pairs["one"]),
+        "trajectories_per_s_one_pair_economical": median(pairs["one_economical"]),
         "trajectories_per_s_two_pairs": median(pairs["two"]),
-        # each round's 2-pair run against the 1-pair run just before it, so host drift cancels
-        "two_pair_scaling": median([t / o for o, t in zip(pairs["one"], pairs["two"], strict=True)]),
-        "two_pair_scaling_runs": [t / o for o, t in zip(pairs["one"], pairs["two"], strict=True)],
+        # scaling at one pace: each round's 2-pair run against that round's 1-pair run, so host drift cancels
+        "two_pair_scaling": median(per_round),
+        "two_pair_scaling_runs": per_round,
+        "two_pairs_over_one_hot_pair": median([t / o for o, t in zip(pairs["one"], pairs["two"], strict=True)]),
         "cold_start_s": median(cold),
         "cold_start_runs_s": cold,
         "echo": echo_round_trips(),
@@ -300,11 +307,12 @@ def report(f: dict) -> str:
         )
     lines += [
         f"  lockstep ratio (default): {f['lockstep_ratio']:.3f}   (target >= 0.85, moonshot 0.95)",
-        f"  trajectories/s into one learner, 1 pair   {f['trajectories_per_s_one_pair']:6.1f}",
-        f"  trajectories/s into one learner, 2 pairs  {f['trajectories_per_s_two_pairs']:6.1f}   "
-        f"({f['two_pair_scaling']:.2f}x; target 1.6x on 2 cores; runs "
+        f"  trajectories/s into one learner, 1 pair (hot | economical)  {f['trajectories_per_s_one_pair']:6.1f} | "
+        f"{f['trajectories_per_s_one_pair_economical']:.1f}",
+        f"  trajectories/s into one learner, 2 pairs (economical)       {f['trajectories_per_s_two_pairs']:6.1f}   "
+        f"({f['two_pair_scaling']:.2f}x one economical pair; target 1.6x on 2 cores; runs "
         + ", ".join(f"{r:.2f}" for r in f["two_pair_scaling_runs"])
-        + ")",
+        + f"; {f['two_pairs_over_one_hot_pair']:.2f}x one hot pair)",
         f"  supervisor cold start to all ready    {f['cold_start_s']:7.2f} s   (runs: "
         + ", ".join(f"{c:.2f}" for c in f["cold_start_runs_s"])
         + "; target < 3 s)",
