@@ -86,7 +86,7 @@ class Supervisor:
         topology: Topology | None = None,
         listen: tuple[str, ...] | None = None,
         skip: tuple[str, ...] = (),
-        extra_args: dict[str, list[str]] | None = None,
+        extra_args: dict[str, list[str]] | None = None,  # by service, or by "service/robot"
         env: dict[str, str] | None = None,
         out: TextIO | None = None,
         ready_timeout: float = 30.0,
@@ -125,7 +125,7 @@ class Supervisor:
                 continue
             spec = self.topology.services[name]
             for robot in robots if spec.per_robot else ("0",):
-                argv = spec.argv(robot) + self.extra_args.get(name, [])
+                argv = spec.argv(robot) + self.extra_args.get(name, []) + self.extra_args.get(f"{name}/{robot}", [])
                 if spec.peer_link and link == "peer":
                     argv += ["--link", "peer"]
                 if spec.peer_link:

@@ -35,11 +35,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         return _cmd_demo_scripted(args)
     from pathlib import Path
 
-    from sarl.demo import run_demo
+    from sarl.demo import DemoPlan, run_demo
 
     listen = tuple(args.listen.split(",")) if args.listen else None
-    run_demo(Path(args.runs), args.episodes, args.second_round, listen)
-    return 0
+    plan = DemoPlan(evaluate=args.evaluate, **({"skid": args.skid_episodes} if args.skid_episodes else {}))
+    out = run_demo(Path(args.runs), plan, listen)
+    return 0 if json.loads((out / "summary.json").read_text())["every_task_ends_at_90"] else 1
 
 
 def _cmd_demo_scripted(args: argparse.Namespace) -> int:
@@ -73,7 +74,7 @@ def _cmd_tasks(args: argparse.Namespace) -> int:
     from services.environment.signature import motion_signature
     from services.world_control.tasks import TaskCatalog
 
-    catalog = TaskCatalog(seed=args.seed)
+    catalog = TaskCatalog(seed=args.seed, family=args.family)
     table = Table(title="Task catalog: motion signatures over 3 s (straight 1.5 m/s; arc 1.5 m/s, 1.5 rad/s; spin)")
     for col in ("task", "name", "straight m", "arc yaw °", "arc side-slip m/s", "spin yaw °"):
         table.add_column(col, justify="right")
@@ -102,7 +103,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "transport":
         figures = module.run(args.steps or 100, args.rounds or 40)
     elif args.what == "learn":
-        figures = module.run(cap=args.cap, n_user=args.n_user, n_learned=args.n_learned, grid=args.grid)
+        sections = tuple(args.sections.split(",")) if args.sections else module.SECTIONS
+        figures = module.run(sections, seeds=args.seeds, workers=args.workers)
     else:
         figures = module.run(count=args.count)
     print(json.dumps(figures, indent=2, default=str) if args.json else module.report(figures))
@@ -186,8 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_schema)
 
     p = sub.add_parser("demo", help="the main job: a lifelong PG-ELLA run of the whole system, results in runs/")
-    p.add_argument("--episodes", type=int, default=40, help="episodes per task in the first round")
-    p.add_argument("--second-round", type=int, default=20, help="episodes per task in the second round")
+    p.add_argument("--skid-episodes", type=int, help="training episodes on task 3 (default: sarl/demo.py DemoPlan)")
+    p.add_argument("--evaluate", type=int, default=50, help="evaluation starts per task, at its start and end")
     p.add_argument("--runs", default="runs", help="results directory")
     p.add_argument("--listen", help="router endpoints (default tcp/127.0.0.1:7447)")
     p.add_argument("--scripted", action="store_true", help="instead: one scripted episode per paper task")
@@ -197,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tasks", help="print the task catalog with each task's measured motion signature")
     p.add_argument("--count", type=int, default=8, help="tasks to list (1-5 are the paper's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled family")
+    p.add_argument("--family", default="skid", choices=("skid", "broad"), help="sampled family (tasks.py)")
     p.set_defaults(func=_cmd_tasks)
 
     for name in SERVICES:  # listed for --help; `main` hands their arguments to the service itself
@@ -242,10 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="control steps per measurement (env 2000, transport 100 per block)")
     p.add_argument("--rounds", type=int, help="interleaved rounds (env 5, transport 40)")
     p.add_argument("--count", type=int, default=2000, help="learner: trajectories replayed per algorithm")
-    p.add_argument("--cap", type=int, default=2000, help="learn: Q-learning episode cap")
-    p.add_argument("--n-user", type=int, default=400, help="learn: REINFORCE episodes following π_u")
-    p.add_argument("--n-learned", type=int, default=400, help="learn: REINFORCE episodes under π")
-    p.add_argument("--grid", action="store_true", help="learn: also run the Table 1 grid search (slow)")
+    p.add_argument("--sections", help="learn: comma-separated, of pg, stretch, headroom, q, pg-ella (default all)")
+    p.add_argument("--seeds", type=int, default=5, help="learn: seeds per learning figure")
+    p.add_argument("--workers", type=int, help="learn: worker processes (default: one per core)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

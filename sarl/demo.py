@@ -1,21 +1,25 @@
 """`sarl demo` / `make demo`: the real system on a short lifelong PG-ELLA run over the five paper tasks.
 
-The supervisor starts the router and every service; the agent runs the curriculum below; this process
-watches every robot's episode metrics with a progress bar. Results go to `runs/<timestamp>/`: `metrics.csv`
-(one row per episode), `checkpoint/` (the learner's state, by a `checkpoint` query), `curriculum.json`,
-`learning_curve.png` and `summary.txt`.
+The supervisor starts the router and every service with two robots (tb0, tb1: one pair per core); each
+agent runs its curriculum below, and this process watches every episode's metrics with a progress bar.
+Results go to `runs/<timestamp>/`: `metrics.csv` (one row per episode, evaluation episodes marked),
+`checkpoint/` (the learner's state), `curricula/`, `learning_curve.png`, `summary.txt` and `summary.json`.
 
-Curriculum (PG-ELLA): tasks 1 and 2 start from the user policy π_u (10 episodes each, the paper's
-schedule); tasks 3, 4, 5 are new to the learner and start from its shared basis (no π_u); then a second
-round over all five tasks under the learned policies.
+Curricula (PG-ELLA, eNAC as its base learner): tb0 runs task 1 from π_u (the paper's schedule: 10
+episodes following π_u, then learned ones), then task 3, the skidding task, new to the learner and started
+from its shared basis; tb1 runs task 2 from π_u, then tasks 4 and 5 from the basis. Every task is
+evaluated at its start and its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u
+on the same starts (docs/learning.md).
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import threading
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -41,19 +45,40 @@ FIELDS = (
     "final_omega_deg",
     "distance_driven",
     "truncation_reason",
+    "robot",
+    "evaluation",
 )
 
 
-def demo_curriculum(episodes: int = 40, second_round: int = 20, seed: int = 0) -> Curriculum:
-    return Curriculum(
-        seed=seed,
-        default_algorithm="pg-ella",
-        stages=(
-            Stage(tasks=(1, 2), episodes_per_task=episodes, policy="mix", user_episodes=10),
-            Stage(tasks=(3, 4, 5), episodes_per_task=episodes, policy="learned"),
-            Stage(tasks=(1, 2, 3, 4, 5), episodes_per_task=second_round, policy="learned"),
+@dataclass(frozen=True)
+class DemoPlan:
+    """How long the demo runs: training episodes per task and evaluation starts per evaluation."""
+
+    from_user: int = 20  # tasks 1 and 2: 10 following π_u, then learned
+    skid: int = 300  # task 3
+    others: int = 20  # tasks 4 and 5
+    evaluate: int = 50
+    user_episodes: int = 10
+
+
+def demo_curricula(plan: DemoPlan = DemoPlan(), seed: int = 0) -> dict[str, Curriculum]:
+    """The two robots' curricula (module docstring)."""
+    n_user = min(plan.user_episodes, plan.from_user)
+
+    def user_stage(task: int) -> Stage:
+        return Stage(
+            tasks=(task,), episodes_per_task=plan.from_user, policy="mix", user_episodes=n_user, evaluate=plan.evaluate
+        )
+
+    def learned(tasks: tuple[int, ...], n: int) -> Stage:
+        return Stage(tasks=tasks, episodes_per_task=n, policy="learned", evaluate=plan.evaluate)
+
+    return {
+        "tb0": Curriculum(seed=seed, default_algorithm="pg-ella", stages=(user_stage(1), learned((3,), plan.skid))),
+        "tb1": Curriculum(
+            seed=seed + 1, default_algorithm="pg-ella", stages=(user_stage(2), learned((4, 5), plan.others))
         ),
-    )
+    }
 
 
 def write_csv(path: Path, metrics: list[EpisodeMetrics]) -> None:
@@ -65,55 +90,95 @@ def write_csv(path: Path, metrics: list[EpisodeMetrics]) -> None:
 
 
 def plot_learning_curve(path: Path, metrics: list[EpisodeMetrics], window: int = 10) -> None:
+    """Per robot: training returns with a moving mean, and each task's evaluation success at start and end."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ms = sorted(metrics, key=lambda m: m.episode)
-    ep = np.array([m.episode for m in ms])
-    ret = np.array([m.total_reward for m in ms])
-    succ = np.array([m.success for m in ms], dtype=float)
-    task = np.array([m.task_index for m in ms])
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    robots = sorted({m.robot for m in metrics}) or ["tb0"]
+    fig, axes = plt.subplots(2, len(robots), figsize=(6 * len(robots), 6.5), squeeze=False)
     colours = plt.cm.tab10(np.arange(10))
-    for t in sorted(set(task)):
-        sel = task == t
-        a1.scatter(ep[sel], ret[sel], s=9, color=colours[t % 10], label=f"task {t}")
-    kernel = np.ones(window) / window
-    if len(ret) >= window:
-        a1.plot(ep[window - 1 :], np.convolve(ret, kernel, "valid"), color="black", lw=1.5, label=f"mean of {window}")
-        a2.plot(ep[window - 1 :], np.convolve(succ, kernel, "valid"), color="black", lw=1.5)
-    user = np.array([m.policy_source == "user" for m in ms])
-    a2.fill_between(ep, 0, 1, where=user, color="0.85", step="mid", label="following π_u")
-    a1.set_ylabel("return (paper PG reward)")
-    a2.set_ylabel(f"success rate ({window} episodes)")
-    a2.set_xlabel("episode")
-    a2.set_ylim(-0.02, 1.02)
-    a1.legend(ncol=6, fontsize=8, loc="lower right")
-    a2.legend(fontsize=8, loc="lower right")
-    a1.set_title("sarl: lifelong PG-ELLA over the paper's five friction tasks")
+    for col, robot in enumerate(robots):
+        ms = sorted((m for m in metrics if m.robot == robot), key=lambda m: m.episode)
+        train = [m for m in ms if not m.evaluation]
+        top, bottom = axes[0, col], axes[1, col]
+        for t in sorted({m.task_index for m in train}):
+            sel = [m for m in train if m.task_index == t]
+            top.scatter(
+                [m.episode for m in sel], [m.total_reward for m in sel], s=8, color=colours[t % 10], label=f"task {t}"
+            )
+        if len(train) >= window:
+            ret = np.convolve([m.total_reward for m in train], np.ones(window) / window, "valid")
+            top.plot([m.episode for m in train][window - 1 :], ret, color="black", lw=1.2, label=f"mean of {window}")
+        for (task, phase), group in _evaluations(ms).items():
+            x = np.mean([m.episode for m in group])
+            marker = {"user": "x", "start": "o", "end": "*"}[phase]
+            bottom.scatter([x], [np.mean([m.success for m in group])], marker=marker, s=70, color=colours[task % 10])
+            bottom.annotate(f"{task} {phase}", (x, np.mean([m.success for m in group])), fontsize=7)
+        top.set_title(f"{robot}: training episodes (return, paper PG reward)")
+        bottom.set_title("evaluation success (deterministic, 50 held-out starts): x θ_u, o start, * end")
+        bottom.set_ylim(-0.05, 1.08)
+        bottom.set_xlabel("episode")
+        top.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def summarize(metrics: list[EpisodeMetrics], curriculum: Curriculum) -> str:
-    ms = sorted(metrics, key=lambda m: m.episode)
-    lines = ["task  stage            episodes  success  mean return  first 10: success / return"]
-    start = 0
-    for i, stage in enumerate(curriculum.stages):
-        for t in stage.tasks:
-            chunk = ms[start : start + stage.episodes_per_task]
-            start += stage.episodes_per_task
-            if not chunk:
-                continue
-            head = chunk[:10]
-            lines.append(
-                f"{t:>4}  {i + 1} ({stage.policy:<7}, π_u {stage.user_episodes:>2})  {len(chunk):>8}  "
-                f"{np.mean([m.success for m in chunk]):7.0%}  {np.mean([m.total_reward for m in chunk]):11.1f}"
-                f"  {np.mean([m.success for m in head]):6.0%} / {np.mean([m.total_reward for m in head]):.1f}"
-            )
+def _evaluations(metrics: list[EpisodeMetrics]) -> dict[tuple[int, str], list[EpisodeMetrics]]:
+    groups: dict[tuple[int, str], list[EpisodeMetrics]] = {}
+    for m in metrics:
+        if m.evaluation:
+            groups.setdefault((m.task_index, m.evaluation), []).append(m)
+    return groups
+
+
+def _figures(group: list[EpisodeMetrics]) -> dict:
+    return {
+        "success": float(np.mean([m.success for m in group])),
+        "return": float(np.mean([m.total_reward for m in group])),
+        "path_m": float(np.mean([m.distance_driven for m in group])),
+        "starts": len(group),
+    }
+
+
+def summary_figures(metrics: list[EpisodeMetrics]) -> dict[str, dict]:
+    """Per task: θ_u's, the start policy's and the end policy's evaluation figures, and training episodes.
+    A task that starts from π_u has its θ_u figures in its start evaluation (the same policy)."""
+    groups = _evaluations(metrics)
+    out = {}
+    for task in sorted({m.task_index for m in metrics}):
+        start, end = groups.get((task, "start")), groups.get((task, "end"))
+        if not start or not end:
+            continue
+        from_user = start[0].policy_source == "user"
+        user = start if from_user else groups.get((task, "user"), [])
+        out[str(task)] = {
+            "robot": start[0].robot,
+            "starts_from": "π_u" if from_user else "PG-ELLA basis",
+            "training_episodes": sum(1 for m in metrics if m.task_index == task and not m.evaluation),
+            "pi_u": _figures(user) if user else None,
+            "start": _figures(start),
+            "end": _figures(end),
+        }
+    return out
+
+
+def summarize(figures: dict[str, dict]) -> str:
+    lines = [
+        "evaluation: deterministic policy, 50 held-out starts per task; success / mean return (paper reward)",
+        "task  robot  starts from     episodes   θ_u             start           end",
+    ]
+    for task, f in figures.items():
+
+        def cell(x):
+            return "-" if x is None else f"{x['success']:4.0%} / {x['return']:6.1f}"
+
+        lines.append(
+            f"{task:>4}  {f['robot']:<5}  {f['starts_from']:<14}  {f['training_episodes']:>8}   "
+            f"{cell(f['pi_u']):<14}  {cell(f['start']):<14}  {cell(f['end'])}"
+        )
     return "\n".join(lines)
 
 
@@ -132,14 +197,12 @@ class MetricsWatcher:
             self.items.append(metrics)
             self.changed.set()
 
-    def info(self, window: int = 20) -> str:
-        recent = self.items[-window:]
-        if not recent:
+    def info(self) -> str:
+        last = self.items[-1] if self.items else None
+        if last is None:
             return ""
-        return (
-            f"task {recent[-1].task_index}  success({window}) {np.mean([m.success for m in recent]):.0%}  "
-            f"return({window}) {np.mean([m.total_reward for m in recent]):.1f}"
-        )
+        what = f"evaluating ({last.evaluation})" if last.evaluation else "training"
+        return f"{last.robot} task {last.task_index}: {what}"
 
 
 def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, console) -> None:
@@ -162,35 +225,37 @@ def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, conso
         progress.update(bar, completed=len(watcher.items))
 
 
-def run_demo(
-    runs_dir: Path = Path("runs"), episodes: int = 40, second_round: int = 20, listen: tuple[str, ...] | None = None
-) -> Path:
+def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen: tuple[str, ...] | None = None) -> Path:
     from rich.console import Console
 
     console = Console()
     out = runs_dir / datetime.now().strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
-    curriculum = demo_curriculum(episodes, second_round)
-    (out / "curriculum.json").write_text(curriculum.model_dump_json(indent=2))
+    (out / "curricula").mkdir(parents=True, exist_ok=True)
+    curricula = demo_curricula(plan)
+    extra = {
+        "learner": ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint"), "--set", "pg-ella.base=enac"]
+    }
+    for robot, curriculum in curricula.items():
+        path = out / "curricula" / f"{robot}.json"
+        path.write_text(curriculum.model_dump_json(indent=2))
+        extra[f"agent/{robot}"] = ["--curriculum", str(path)]
     log = io.StringIO()
-    sup = Supervisor(
-        listen=listen,
-        out=log,
-        extra_args={
-            "agent": ["--curriculum", str(out / "curriculum.json")],
-            "learner": ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint")],
-        },
-    )
+    sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
+    total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
     t0 = time.monotonic()
     try:
         cold = sup.start()
-        console.print(f"[bold]sarl demo[/]: router and 4 services up in {cold:.2f} s; results in {out}")
+        console.print(f"[bold]sarl demo[/]: router and 6 services up in {cold:.2f} s; results in {out}")
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             watcher = MetricsWatcher(rt)
-            runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+            runner = threading.Thread(
+                target=sup.run,
+                kwargs={"until": lambda: all(sup.finished(f"agent/{r}") for r in curricula)},
+                daemon=True,
+            )
             runner.start()
-            _follow(runner, watcher, curriculum.total_episodes, console)
+            _follow(runner, watcher, total, console)
             if sup.failure:
                 raise SupervisorError(sup.failure)
             command = LearnerCommand(command="checkpoint", path=str(out / "checkpoint"))
@@ -201,14 +266,25 @@ def run_demo(
     metrics = watcher.items
     write_csv(out / "metrics.csv", metrics)
     plot_learning_curve(out / "learning_curve.png", metrics)
-    summary = summarize(metrics, curriculum)
+    figures = summary_figures(metrics)
+    seconds = time.monotonic() - t0
     footer = (
-        f"{len(metrics)} episodes in {time.monotonic() - t0:.0f} s; learner consumed "
-        f"{status.trajectories_consumed} trajectories ({status.message}); PG-ELLA saw tasks "
+        f"{len(metrics)} episodes ({sum(1 for m in metrics if m.evaluation)} of them evaluation) in {seconds:.0f} s; "
+        f"learner consumed {status.trajectories_consumed} trajectories ({status.message}); PG-ELLA saw tasks "
         f"{list(status.tasks_seen)}"
     )
-    (out / "summary.txt").write_text(summary + "\n" + footer + "\n")
-    console.print(summary)
+    text = summarize(figures)
+    (out / "summary.txt").write_text(text + "\n" + footer + "\n")
+    summary = {
+        "tasks": figures,
+        "every_task_ends_at_90": bool(figures) and all(f["end"]["success"] >= 0.9 for f in figures.values()),
+        "seconds": seconds,
+        "episodes": len(metrics),
+        "trajectories_consumed": status.trajectories_consumed,
+        "learner": status.message,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    console.print(text)
     console.print(footer)
-    console.print(f"results: {out}/ (metrics.csv, learning_curve.png, checkpoint/, summary.txt)")
+    console.print(f"results: {out}/ (metrics.csv, learning_curve.png, checkpoint/, summary.txt, summary.json)")
     return out

@@ -27,10 +27,13 @@ RobotId = Annotated[
     Field(description="robot id, a key-expression chunk: letters, digits, '_' or '-' (default 'tb0')"),
 ]
 #: The learners, by their wire name: the one definition every registry and CLI choice derives from.
-Algorithm = Literal["q-learning", "reinforce", "pg-ella"]
+Algorithm = Literal["q-learning", "reinforce", "pg-ella", "enac"]
 ALGORITHM_NAMES: tuple[str, ...] = get_args(Algorithm)
 EpisodeMode = Literal["continuous", "discrete"]
 PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
+#: Which evaluation an episode belongs to: "" a training episode; "user" θ_u alone, "start" the policy a
+#: task starts from, "end" the policy it ends with, each run deterministically on the evaluation starts.
+EvaluationPhase = Literal["", "user", "start", "end"]
 TruncationReason = Literal["", "step_limit", "left_arena"]
 
 
@@ -349,6 +352,7 @@ class EpisodeMetrics(Message):
     final_omega_deg: float = Field(ge=-180.0, le=180.0, description="ω at the end, deg")
     distance_driven: float = Field(ge=0.0, description="path length, m")
     truncation_reason: TruncationReason = ""
+    evaluation: EvaluationPhase = Field("", description="'' training; else user, start or end (deterministic)")
 
 
 #: Every wire model, for `sarl schema` and tests.

@@ -12,15 +12,19 @@ runs. Randomness comes only from the generator passed to `act`.
 | GreedyQPolicy          | discrete   | argmax_a Q(s, a)                                                 |
 | DemonstrationPolicy    | discrete   | π_u: the user's most frequent action in s (nearest seen state)   |
 | PQMixPolicy            | discrete   | the paper's scheme: random w.p. p, π_u w.p. q, else greedy       |
+| RandomPolicy           | either     | uniform actions: the floor of every comparison                   |
 
 Feature map of the Gaussian policies, state s = (d m, ω deg), ω in radians below:
 
-    φ(s) = (d·cos ω, ω, 1)
+    φ(s) = (d·cos ω, ω)
 
 d·cos ω is the distance *along the heading*: large when the target is ahead and far, zero when it is
 abeam, negative behind, so v_l = θ·φ slows down (or backs off) while the robot still has to turn; a
-linear policy on (d, ω, 1) instead drives fast arcs and, on (10, 0.1), skids into orbits around the
-target (`sarl bench learn`, "feature choice"). All three features are O(1) over the arena.
+linear policy on d instead drives fast arcs and, on (10, 0.1), skids into orbits around the target.
+There is no constant feature: with one, the mean policy v_l = k d cos ω + b stops where d cos ω = -b/k,
+and once that is past the 0.55 m success radius the deterministic policy never arrives (measured on
+task 3: b/k = -0.52 succeeds on 20 of 20 starts, -0.60 on none), a cliff the exploring policy, which
+jitters in, does not feel; docs/learning.md. Both features are O(1) over the arena.
 """
 
 from __future__ import annotations
@@ -31,26 +35,26 @@ from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 
-from schemas.messages import ANGLE_BINS, Observation, PolicyParams
+from schemas.messages import ACTION_LIMIT, ANGLE_BINS, Observation, PolicyParams
 
 Mode = Literal["continuous", "discrete"]
 
 # ----------------------------------------------------------------------------- continuous (PG)
 
-FEATURES_NAME = "dcos-omega-bias"
-N_FEATURES = 3
+FEATURES_NAME = "dcos-omega"
+N_FEATURES = 2
 N_ACTIONS = 2  # (v_l m/s, v_ω rad/s)
 #: Exploration std of a new Gaussian policy (m/s, rad/s).
 SIGMA_DEFAULT = (0.15, 0.3)
 #: The user policy π_u of the PG learners: v_l = 0.5 d cos ω, v_ω = 2 ω. Hand-found like the paper's θ_u.
-THETA_USER = np.array([[0.5, 0.0, 0.0], [0.0, 2.0, 0.0]])
+THETA_USER = np.array([[0.5, 0.0], [0.0, 2.0]])
 
 
 def phi(states: np.ndarray) -> np.ndarray:
-    """φ for states (..., 2) of (d m, ω deg) -> (..., 3)."""
+    """φ for states (..., 2) of (d m, ω deg) -> (..., 2)."""
     s = np.asarray(states, dtype=np.float64)
     d, omega = s[..., 0], np.radians(s[..., 1])
-    return np.stack((d * np.cos(omega), omega, np.ones_like(d)), axis=-1)
+    return np.stack((d * np.cos(omega), omega), axis=-1)
 
 
 class Command(NamedTuple):
@@ -137,6 +141,24 @@ class ProportionalController:
         return Command(self.k_d * reach, self.k_omega * omega)
 
     def deterministic(self) -> ProportionalController:
+        return self
+
+
+@dataclass(frozen=True)
+class RandomPolicy:
+    """The floor of every comparison: uniform actions, (v_l, v_ω) in ±`limit` or F/L/R. It has no
+    deterministic version; `deterministic()` is itself, drawing from the generator it is given."""
+
+    mode: Mode = "continuous"
+    limit: float = ACTION_LIMIT
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        if self.mode == "discrete":
+            return Command(discrete=int(rng.integers(Q_ACTIONS)))
+        v, w = rng.uniform(-self.limit, self.limit, size=2)
+        return Command(float(v), float(w))
+
+    def deterministic(self) -> RandomPolicy:
         return self
 
 

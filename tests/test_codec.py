@@ -100,7 +100,7 @@ SAMPLES: list[m.Message] = [
         task_index=2,
         version=5,
         features="bias-d-omega",
-        theta=np.arange(6.0).reshape(2, 3),
+        theta=np.arange(4.0).reshape(2, 2),
         sigma=[0.2, 0.3],
     ),
     m.PolicyParams(

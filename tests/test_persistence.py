@@ -8,8 +8,8 @@ import pytest
 
 from schemas.messages import Trajectory
 from services.learner import algorithms, persistence
+from services.learner.gaussian_tasks import PGConfig
 from services.learner.pg_ella_learner import PGELLAConfig
-from services.learner.reinforce import ReinforceConfig
 
 
 def _trajectory(rng, task, mode="continuous", source="learned", h=12, seq=0):
@@ -34,13 +34,13 @@ def _fed(name, rng):
     if name == "q-learning":
         algo = algorithms.make(name)
         trajs = [_trajectory(rng, t, "discrete", seq=i) for i, t in enumerate([1, 2, 1])]
-    elif name == "reinforce":
-        algo = algorithms.make(name, config=ReinforceConfig(batch_size=3))
+    elif name in ("reinforce", "enac"):
+        algo = algorithms.make(name, config=PGConfig(batch_size=3))
         trajs = [_trajectory(rng, 1, source="user")] + [
             _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 1, 2, 1])
         ]
     else:
-        algo = algorithms.make(name, config=PGELLAConfig(session_size=2))
+        algo = algorithms.make(name, config=PGELLAConfig(pg=PGConfig(batch_size=2)))
         trajs = [_trajectory(rng, 1, source="user")] + [
             _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 2, 2, 2, 3, 1])
         ]

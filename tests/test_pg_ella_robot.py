@@ -38,6 +38,6 @@ def test_warm_start_on_an_unseen_task_beats_theta_zero(env):
 
     seeds = evaluation_seeds(20)
     warm = evaluate(env, GaussianLinearPolicy(theta0), 5, seeds)
-    zero = evaluate(env, GaussianLinearPolicy(np.zeros((2, 3))), 5, seeds)
+    zero = evaluate(env, GaussianLinearPolicy(np.zeros((2, 2))), 5, seeds)
     assert zero.success_rate == 0.0 and zero.mean_return == 0.0  # θ = 0 stands still: never reaches, never pays
     assert warm.success_rate >= 0.8 and warm.mean_return > 50.0, warm

@@ -64,10 +64,10 @@ def test_gaussian_from_params_acts_with_theta_and_its_mean_when_deterministic():
 @pytest.mark.parametrize(
     ("theta", "sigma", "features", "match"),
     [
-        (np.zeros((2, 1)), None, "dcos-omega-bias", "theta of shape"),
-        (np.zeros((2, 3)), [-0.1, 0.3], "dcos-omega-bias", "sigma"),
-        (np.zeros((2, 3)), [0.1, 0.3, 0.2], "dcos-omega-bias", "sigma"),
-        (np.zeros((2, 3)), None, "some-other-map", "features"),
+        (np.zeros((2, 1)), None, "dcos-omega", "theta of shape"),
+        (np.zeros((2, 2)), [-0.1, 0.3], "dcos-omega", "sigma"),
+        (np.zeros((2, 2)), [0.1, 0.3, 0.2], "dcos-omega", "sigma"),
+        (np.zeros((2, 2)), None, "some-other-map", "features"),
     ],
 )
 def test_from_params_refuses_parameters_that_do_not_fit(theta, sigma, features, match):

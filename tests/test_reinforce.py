@@ -7,8 +7,9 @@ import pytest
 
 from services.agent.curriculum import Curriculum, Stage
 from services.agent.runner import AgentRunner
+from services.learner.gaussian_tasks import PGConfig
 from services.learner.grid_search import PAPER_GRID, grid_search
-from services.learner.reinforce import Reinforce, ReinforceConfig, gradient_from_features
+from services.learner.reinforce import Reinforce, gradient_from_features
 from services.policies import THETA_USER
 from services.world_control.tasks import paper_task
 
@@ -50,9 +51,9 @@ def test_grid_search_covers_U_by_U_and_picks_the_best():
 
 def test_config_is_validated():
     with pytest.raises(ValueError, match="gamma"):
-        ReinforceConfig(gamma=0.0)
+        PGConfig(gamma=0.0)
     with pytest.raises(ValueError, match="batch_size"):
-        ReinforceConfig(batch_size=1)
+        PGConfig(batch_size=1)
 
 
 def test_the_paper_schedule_clones_pi_u_then_steps_theta_through_the_agent_loop(env):
@@ -79,5 +80,5 @@ def test_the_paper_schedule_clones_pi_u_then_steps_theta_through_the_agent_loop(
     sources = [t.policy_source for t in trajectories]
     assert sources == ["user"] * 20 + ["learned"] * 60
     assert np.allclose(thetas[19], THETA_USER, atol=0.05)  # π_u cloned from its own noisy episodes
-    assert learner.updates[3] == 3 and not np.allclose(thetas[-1], thetas[19])
+    assert learner.tasks.updates[3] == 3 and not np.allclose(thetas[-1], thetas[19])
     assert all(np.array_equal(thetas[i], thetas[i - 1]) for i in range(21, 39))  # θ moves once per batch

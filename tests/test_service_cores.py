@@ -178,7 +178,7 @@ def test_a_bad_topology_fails_naming_the_field(tmp_path):
 def test_demonstrations_drive_both_user_policies():
     rng = np.random.default_rng(0)
     states = np.column_stack([rng.uniform(0.5, 3.0, 40), rng.uniform(-90, 90, 40)])
-    theta = np.array([[0.4, 0.0, 0.05], [0.0, 1.5, 0.0]])
+    theta = np.array([[0.4, 0.05], [0.1, 1.5]])
     twists = phi(states) @ theta.T
     obs = observation(1.0, 36.0)
     bins = np.tile([obs.d_bin, obs.omega_bin, obs.beta_bin, obs.zeta_bin], (40, 1))

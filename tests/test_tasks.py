@@ -24,17 +24,24 @@ def test_paper_tasks_by_index():
         tasks.paper_task(6)
 
 
-def test_sampler_is_seeded_and_spans_slippery_to_grippy():
-    a = [tasks.sample_friction_task(np.random.default_rng(3), i) for i in range(5)]
-    b = [tasks.sample_friction_task(np.random.default_rng(3), i) for i in range(5)]
+@pytest.mark.parametrize("family", ["skid", "broad"])
+def test_sampler_is_seeded_and_log_uniform_in_its_family(family):
+    a = [tasks.sample_friction_task(np.random.default_rng(3), i, family=family) for i in range(5)]
+    b = [tasks.sample_friction_task(np.random.default_rng(3), i, family=family) for i in range(5)]
     assert a == b
     rng = np.random.default_rng(0)
-    mus = np.array([(t.mu1, t.mu2) for t in (tasks.sample_friction_task(rng) for _ in range(2000))])
-    lo, hi = tasks.SAMPLED_MU_RANGE
-    assert mus.min() >= lo and mus.max() <= hi
-    assert (mus < 0.1).mean() > 0.1 and (mus > 2.0).mean() > 0.1  # both ends well represented
-    logs = np.log10(mus).ravel()
-    assert abs(logs.mean() - (math.log10(lo) + math.log10(hi)) / 2) < 0.05  # log-uniform
+    mus = np.array([(t.mu1, t.mu2) for t in (tasks.sample_friction_task(rng, family=family) for _ in range(2000))])
+    for column, (lo, hi) in enumerate(tasks.FAMILIES[family]):
+        assert mus[:, column].min() >= lo and mus[:, column].max() <= hi
+        logs = np.log10(mus[:, column])
+        assert abs(logs.mean() - (math.log10(lo) + math.log10(hi)) / 2) < 0.05  # log-uniform
+    if family == "skid":  # grip along the wheels, little sideways: μ1/μ2 from 10 to 500
+        assert (mus[:, 0] / mus[:, 1] >= 10).all() and (mus[:, 0] / mus[:, 1] > 50).mean() > 0.4
+
+
+def test_unknown_family_is_named():
+    with pytest.raises(ValueError, match="skid, broad"):
+        tasks.TaskCatalog(family="icy")
 
 
 def test_catalog_indices_are_stable_and_independent_of_order():

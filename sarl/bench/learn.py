@@ -1,44 +1,43 @@
-"""`sarl bench learn`: the learners in-process on the paper's tasks, each figure beside the paper's.
+"""`sarl bench learn`: the learners in process, every figure the deterministic policy on 50 held-out
+evaluation starts per task, beside π_u, a random policy and (where a claim needs one) the tuned controller
+(docs/learning.md). Sections (`--sections`, all by default):
 
-- Q-learning (2-D state, task 1): episodes until the 100-episode moving success rate reaches 90%, with
-  the user policy (p = 0.2, q = 0.65) and without (p = 0.2, q = 0). Paper: about 1,700 for both.
-  The user policy is built from 10 scripted demonstrations (turn toward the target, then go forward).
-- REINFORCE (task 1): the paper's Table 2 schedule, `n_user` episodes following π_u then `n_learned`
-  under π; episodes (of the π phase) until 90% moving success; then the average cumulative reward and
-  steps of π against π_u, both run deterministically (mean action) on the same 25 starts.
-- feature choice: two hand controllers on the skidding task 3, one linear in (d, ω, 1), one in φ.
+- ``pg``: REINFORCE and eNAC from θ_u on task 3 (10, 0.1) and task 1 (100, 50), `--seeds` seeds, 300
+  trajectories, evaluated every 50. Targets: task 3 >= 90% (median over seeds); task 1 a shorter mean
+  path and a higher mean return than π_u on the same starts.
+- ``stretch``: eNAC from θ = 0 on task 1 under the `progress` reward (the paper's reward stays the
+  default and the evaluation reward). Target: 80%.
+- ``headroom``: 30 sampled tasks of the `skid` family: θ_u, the tuned controller per task, and the mean of
+  the tuned controllers' θ (naive transfer's best case). Target: θ_u < 70% on >= 40% of tasks while the
+  tuned controller reaches >= 90%.
+- ``q``: Q-learning's greedy policy after 100, 300 and 600 episodes, with and without π_u in the
+  exploration mix, beside π_u (the demonstration policy) alone and a random policy.
+- ``pg-ella``: `observe` time at T = 10, 100, 1,000 and the memory it holds at T = 1,000.
 
-Every episode is the agent's own rollout on the in-process `LockstepEnv`, every learner is fed through
-the `consume` the learner service calls, and every evaluation is the deterministic policy on the
-evaluation starts (`services.agent.evaluation`).
-- PG-ELLA jumpstart: trained on four paper tasks, a fifth (held out) warm-started at θ₀ = L s from one
-  exploratory batch, against θ = 0 (the paper's "zero initialization of s") and the user policy θ_u.
-- PG-ELLA: wall time of one `observe` at T = 10, 100 and 1,000 distinct tasks (d = 6, k = 3), and the
-  memory its state holds at T = 1,000.
-- optional `--grid`: the paper's Table 1, REINFORCE's (α_l, α_ω) grid search per task over a reduced U.
+Every run is the agent's rollout of the learner's published policy and the learner's `consume`
+(`sarl/learning.py`), spread over `--workers` processes.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 
 import numpy as np
 
 from sarl.bench.stats import median
+from sarl.learning import HeadroomJob, LearnJob, headroom, make_env, run_jobs
 from services.agent.curriculum import Curriculum, Stage, UserPolicies
-from services.agent.evaluation import evaluate, evaluation_seeds
+from services.agent.evaluation import baselines, evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.agent.runner import AgentRunner
-from services.environment.config import EnvConfig
-from services.environment.core import RescueEnvCore
-from services.environment.lockstep import LockstepEnv
-from services.learner.grid_search import grid_search
 from services.learner.pg_ella import PGELLA
-from services.learner.pg_ella_learner import PGELLALearner
 from services.learner.q_learning import QConfig, QLearning
-from services.learner.reinforce import Reinforce, ReinforceConfig
-from services.policies import THETA_USER, DemonstrationPolicy, GaussianLinearPolicy, ProportionalController
-from services.world_control.tasks import paper_task
+from services.policies import Command, DemonstrationPolicy, GaussianLinearPolicy, RandomPolicy, from_params
+from services.world_control.tasks import TaskCatalog, paper_task
+
+SECTIONS = ("pg", "stretch", "headroom", "q", "pg-ella")
+PG_BUDGET, PG_EVAL_EVERY = 300, 50
 
 
 class ScriptedUser:
@@ -47,8 +46,6 @@ class ScriptedUser:
     mode = "discrete"
 
     def act(self, observation, rng):
-        from services.policies import Command
-
         b = observation.omega_bin
         return Command(discrete=0 if b in (0, 1, 29) else (1 if b < 15 else 2))
 
@@ -56,86 +53,145 @@ class ScriptedUser:
         return self
 
 
-def episodes_to(successes: list[bool], rate: float = 0.9, window: int = 100) -> int | None:
-    """First episode count at which the moving success rate over `window` reaches `rate`."""
-    s = np.asarray(successes, dtype=float)
-    for n in range(window, len(s) + 1):
-        if s[n - window : n].mean() >= rate:
-            return n
-    return None
+# ------------------------------------------------------------------------------------------- pg
 
 
-def _env(task: int = 1) -> LockstepEnv:
-    return LockstepEnv(RescueEnvCore(EnvConfig(), paper_task(task)), "tb0")
-
-
-def _schedule(env: LockstepEnv, learner, tasks, n_user: int, n_learned: int, algorithm: str, seed: int = 0):
-    """The paper's schedule through the agent's loop: `n_user` episodes of π_u, then learned, per task."""
-    stage = Stage(tasks=tuple(tasks), episodes_per_task=n_user + n_learned, policy="mix", user_episodes=n_user)
-    out = []
-
-    def emit(t):
-        out.append(t)
-        learner.consume(t)
-
-    curriculum = Curriculum(stages=(stage,), default_algorithm=algorithm, seed=seed)
-    AgentRunner(
-        env, curriculum, lambda t: learner.policy_params(t, 0), lambda i: env.set_task(paper_task(i)), emit
-    ).run()
-    return out
-
-
-def q_learning_run(q_user: float, cap: int, seed: int = 0) -> int | None:
-    env = _env(1)
+def _baseline_job(job: tuple[int, bool]) -> dict:
+    task, tuned = job
+    env = make_env(paper_task(task))
     try:
-        demo = DemonstrationPolicy()
-        demo_rng = np.random.default_rng(1000 + seed)
+        return {name: asdict(e) for name, e in baselines(env, task, evaluation_seeds(50), tuned=tuned).items()}
+    finally:
+        env.core.close()
+
+
+def summarize_runs(results: list) -> dict:
+    """Median (and range) over seeds of the final evaluation, and trajectories until >= 90%."""
+    finals = [r.final for r in results]
+
+    def reached(r) -> int | None:
+        return next((n for n, e in zip(r.trajectories, r.evaluations, strict=True) if e.success_rate >= 0.9), None)
+
+    return {
+        "seeds": len(results),
+        "final_success_median": median([e.success_rate for e in finals]),
+        "final_success_runs": [e.success_rate for e in finals],
+        "final_return_median": median([e.mean_return for e in finals]),
+        "final_distance_median": median([e.mean_distance for e in finals]),
+        "start_success": results[0].evaluations[0].success_rate,
+        "trajectories_to_90": [reached(r) for r in results],
+        "curve_median": [
+            median([r.evaluations[i].success_rate for r in results]) for i in range(len(results[0].trajectories))
+        ],
+        "curve_at": results[0].trajectories,
+        "runs": [r.as_dict() for r in results],
+    }
+
+
+def pg_section(seeds: int, workers: int | None) -> dict:
+    jobs = [
+        LearnJob(algo, paper_task(task), seed, PG_BUDGET, PG_EVAL_EVERY, pg={"initial": "user"}, label=f"{algo}/{task}")
+        for task in (3, 1)
+        for algo in ("reinforce", "enac")
+        for seed in range(seeds)
+    ]
+    results = run_jobs(jobs, workers=workers)
+    grouped: dict[str, list] = {}
+    for r in results:
+        grouped.setdefault(r.job.label, []).append(r)
+    return {
+        "runs": {label: summarize_runs(rs) for label, rs in grouped.items()},
+        "baselines": dict(
+            zip(("3", "1"), run_jobs([(3, True), (1, False)], fn=_baseline_job, workers=workers), strict=True)
+        ),
+    }
+
+
+def stretch_section(seeds: int, workers: int | None, budget: int = 600) -> dict:
+    jobs = [
+        LearnJob("enac", paper_task(1), seed, budget, 100, pg={"initial": "zero"}, reward="progress", label="enac/zero")
+        for seed in range(seeds)
+    ]
+    return {"reward": "progress", "initial": "zero", **summarize_runs(run_jobs(jobs, workers=workers))}
+
+
+# ------------------------------------------------------------------------------------- headroom
+
+
+def _mean_theta_job(job: tuple) -> dict:
+    task, theta = job
+    env = make_env(task)
+    try:
+        return asdict(evaluate(env, GaussianLinearPolicy(np.array(theta)), task.index, evaluation_seeds(50)))
+    finally:
+        env.core.close()
+
+
+def headroom_section(workers: int | None, count: int = 30, seed: int = 0) -> dict:
+    catalog = TaskCatalog(seed=seed, family="skid")
+    tasks = [catalog.get(i) for i in range(6, 6 + count)]
+    rows = run_jobs([HeadroomJob(t) for t in tasks], fn=headroom, workers=workers)
+    mean_theta = np.mean([r["tuned_theta"] for r in rows], axis=0)
+    for row, figures in zip(rows, run_jobs([(t, mean_theta.tolist()) for t in tasks], fn=_mean_theta_job), strict=True):
+        row["mean_tuned_theta"] = figures
+    hard = [r["pi_u"]["success_rate"] < 0.7 for r in rows]
+    solved = [r["tuned"]["success_rate"] >= 0.9 for r in rows]
+    return {
+        "family": "skid",
+        "tasks": rows,
+        "mean_tuned_theta": mean_theta.tolist(),
+        "fraction_pi_u_below_70": float(np.mean(hard)),
+        "fraction_tuned_at_least_90": float(np.mean(solved)),
+        "fraction_headroom": float(np.mean([h and s for h, s in zip(hard, solved, strict=True)])),
+        "mean_success": {
+            k: float(np.mean([r[k]["success_rate"] for r in rows])) for k in ("pi_u", "tuned", "mean_tuned_theta")
+        },
+    }
+
+
+# ------------------------------------------------------------------------------------------ q
+
+
+def _q_job(job: tuple[float, int, tuple[int, ...]]) -> dict:
+    """Q-learning on task 1 (2-D state) with exploration p = 0.2 and q = `q_user`; the greedy policy
+    evaluated after each count of `checkpoints` training episodes."""
+    q_user, seed, checkpoints = job
+    env = make_env(paper_task(1))
+    try:
+        demo, demo_rng = DemonstrationPolicy(), np.random.default_rng(1000 + seed)
         for i in range(10):
             t = rollout(env, ScriptedUser(), demo_rng, EpisodeTag(episode=i, task=1), int(demo_rng.integers(2**62)))
             demo.add(t.discrete_states[:-1], t.action_indices)
         learner = QLearning(QConfig(p_random=0.2, q_user=q_user))
-        stage = Stage(tasks=(1,), episodes_per_task=cap, policy="mix")
+        stage = Stage(tasks=(1,), episodes_per_task=max(checkpoints), policy="mix")
         curriculum = Curriculum(stages=(stage,), default_algorithm="q-learning", seed=seed)
-        successes: list[bool] = []
-
-        def emit(t):
-            learner.consume(t)
-            successes.append(t.success)
-
         runner = AgentRunner(
             env,
             curriculum,
             lambda t: learner.policy_params(t, 0),
             lambda i: env.set_task(paper_task(i)),
-            emit,
+            learner.consume,
             user=UserPolicies(demonstrations=demo),
         )
-        env.set_task(paper_task(1))
-        while len(successes) < cap and episodes_to(successes) is None:
-            runner.run_episode(1, stage, len(successes))
-        return episodes_to(successes)
+        seeds, out, done = evaluation_seeds(50), {}, 0
+        for n in checkpoints:
+            while done < n:
+                runner.run_episode(1, stage, done)
+                done += 1
+            out[str(n)] = asdict(evaluate(env, from_params(learner.policy_params(1, 0)).deterministic(), 1, seeds))
+        out["pi_u"] = asdict(evaluate(env, demo, 1, seeds))
+        out["random"] = asdict(evaluate(env, RandomPolicy(mode="discrete"), 1, seeds))
+        return out
     finally:
         env.core.close()
 
 
-def reinforce_run(n_user: int, n_learned: int, task: int = 1, alpha=(1e-5, 1e-5), seed: int = 0) -> dict:
-    env = _env(task)
-    try:
-        learner = Reinforce(ReinforceConfig(alpha=alpha))
-        records = _schedule(env, learner, (task,), n_user, n_learned, "reinforce", seed)
-        learned = [r.success for r in records[n_user:]]
-        seeds = evaluation_seeds(25)
-        pi = evaluate(env, learner.policy(task), task, seeds)
-        pi_u = evaluate(env, GaussianLinearPolicy(THETA_USER), task, seeds)
-        tail = records[-25:]
-        return {
-            "episodes_to_90": episodes_to(learned),
-            "pi": pi,
-            "pi_u": pi_u,
-            "train_tail_reward": float(np.mean([r.rewards.sum() for r in tail])),
-        }
-    finally:
-        env.core.close()
+def q_section(workers: int | None, checkpoints=(100, 300, 600)) -> dict:
+    with_user, without = run_jobs([(0.65, 0, checkpoints), (0.0, 0, checkpoints)], fn=_q_job, workers=workers)
+    return {"with_user": with_user, "without_user": without, "checkpoints": list(checkpoints)}
+
+
+# ------------------------------------------------------------------------------------- pg-ella
 
 
 def pg_ella_timing(d: int = 6, k: int = 3, checkpoints=(10, 100, 1000), repeats: int = 30) -> dict:
@@ -162,127 +218,96 @@ def pg_ella_timing(d: int = 6, k: int = 3, checkpoints=(10, 100, 1000), repeats:
     model.observe(task, *sample())
     per_task = sum(m.alpha.nbytes + m.hessian.nbytes + m.s.nbytes for m in model.tasks.values())
     return {
-        "observe_s": times,
-        "memory_bytes": model.L.nbytes + model.A.nbytes + model.b.nbytes + per_task,
-        "T": model.T,
+        "observe_s": {str(k): v for k, v in times.items()},
+        "observe_ratio_T1000_T10": times[1000] / times[10],
+        "memory_bytes_T1000": model.L.nbytes + model.A.nbytes + model.b.nbytes + per_task,
     }
 
 
-def pg_ella_jumpstart(held_out: int, seed: int = 0) -> dict:
-    """Train PG-ELLA on the other four paper tasks (10 π_u + 40 learned episodes each), then warm-start the
-    held-out task from one exploratory batch (θ₀ = L s, L untouched) and evaluate θ₀, θ = 0 and θ_u
-    deterministically on the same 20 evaluation starts."""
-    env = _env(1)
-    learner = PGELLALearner()
-    try:
-        _schedule(env, learner, [t for t in range(1, 6) if t != held_out], 10, 40, "pg-ella", seed)
-        env.set_task(paper_task(held_out))
-        explore, rng = learner.acting_policy(held_out), np.random.default_rng(seed)
-        batch = []
-        for i in range(20):
-            t = rollout(env, explore, rng, EpisodeTag(episode=i, task=held_out), int(rng.integers(2**62)))
-            batch.append((t.states, t.actions, t.rewards))
-        theta0 = learner.warm_start(batch)
-        seeds = evaluation_seeds(20)
-        return {
-            name: evaluate(env, GaussianLinearPolicy(theta), held_out, seeds)
-            for name, theta in (("theta0", theta0), ("zero", np.zeros((2, 3))), ("user", THETA_USER))
-        }
-    finally:
-        env.core.close()
-
-
-def feature_choice(task: int = 3, episodes: int = 20) -> dict[str, float]:
-    """Why φ has d·cos ω: success of two hand controllers on the skidding task, same evaluation starts.
-    (v = 0.8 d, v_ω = 2 ω) is linear in (d, ω, 1); (v = 0.3 d cos ω, v_ω = 2 ω) is linear in φ."""
-    controllers = {
-        "v = 0.8 d": ProportionalController(0.8, 2.0),
-        "v = 0.3 d cos ω": ProportionalController(0.3, 2.0, along_heading=True),
-    }
-    env = _env(task)
-    try:
-        return {
-            name: evaluate(env, c, task, evaluation_seeds(episodes)).success_rate for name, c in controllers.items()
-        }
-    finally:
-        env.core.close()
-
-
-def grid_table(grid=(1e-4, 1e-5, 1e-6), n_user: int = 20, n_learned: int = 60) -> dict[int, tuple]:
-    out = {}
-    for task in range(1, 6):
-
-        def score(pair, task=task):
-            env = _env(task)
-            try:
-                rs = _schedule(env, Reinforce(ReinforceConfig(alpha=pair)), (task,), n_user, n_learned, "reinforce")
-                return float(np.mean([r.rewards.sum() for r in rs[-25:]]))
-            finally:
-                env.core.close()
-
-        best, scores = grid_search(score, grid)
-        out[task] = (best, scores[best])
-    return out
-
-
-def run(cap: int = 2000, n_user: int = 400, n_learned: int = 400, grid: bool = False) -> dict:
-    """Every figure of the benchmark, as a JSON-ready dict."""
+def run(sections: tuple[str, ...] = SECTIONS, seeds: int = 5, workers: int | None = None) -> dict:
+    """Every figure of the chosen sections, as a JSON-ready dict."""
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"unknown sections {unknown}; choose from {', '.join(SECTIONS)}")
     t0 = time.perf_counter()
-    rf = reinforce_run(n_user, n_learned)
-    pe = pg_ella_timing()
-    out = {
-        "q_learning_episodes_to_90": {"with_user": q_learning_run(0.65, cap), "without_user": q_learning_run(0.0, cap)},
-        "q_learning_cap": cap,
-        "reinforce": {
-            "n_user": n_user,
-            "n_learned": n_learned,
-            "episodes_to_90": rf["episodes_to_90"],
-            "pi": vars(rf["pi"]),
-            "pi_u": vars(rf["pi_u"]),
-        },
-        "feature_choice_task3_success": feature_choice(),
-        "pg_ella_jumpstart": {t: {k: vars(v) for k, v in pg_ella_jumpstart(t).items()} for t in (5, 4)},
-        "pg_ella_observe_s": {str(k): v for k, v in pe["observe_s"].items()},
-        "pg_ella_observe_ratio_T1000_T10": pe["observe_s"][1000] / pe["observe_s"][10],
-        "pg_ella_memory_bytes_T1000": pe["memory_bytes"],
-    }
-    if grid:
-        out["reinforce_grid"] = {t: {"best": b, "reward": v} for t, (b, v) in grid_table().items()}
+    out: dict = {"sections": list(sections), "evaluation_starts": 50}
+    if "pg" in sections:
+        out["pg"] = pg_section(seeds, workers)
+    if "stretch" in sections:
+        out["stretch"] = stretch_section(seeds, workers)
+    if "headroom" in sections:
+        out["headroom"] = headroom_section(workers)
+    if "q" in sections:
+        out["q"] = q_section(workers)
+    if "pg-ella" in sections:
+        out["pg_ella"] = pg_ella_timing()
     out["seconds"] = time.perf_counter() - t0
     return out
 
 
+def _pct(x: float) -> str:
+    return f"{x:.0%}"
+
+
 def report(f: dict) -> str:
-    q, rf, cap = f["q_learning_episodes_to_90"], f["reinforce"], f["q_learning_cap"]
-    lines = [
-        "sarl bench learn (in-process, seeded; paper figures in brackets)",
-        "Q-learning, 2-D state, task 1: episodes until 100-episode moving success >= 90%",
-        f"  with the user policy (p=.2, q=.65)   {q['with_user'] or f'> {cap}'}   [about 1,700]",
-        f"  without it (p=.2, q=0)               {q['without_user'] or f'> {cap}'}   [about 1,700]",
-        f"REINFORCE, task 1, {rf['n_user']} episodes following π_u then {rf['n_learned']} under π:",
-        f"  episodes of π until 90% moving success   {rf['episodes_to_90'] or 'not reached'}",
-        f"  π   average cumulative reward {rf['pi']['mean_return']:7.3f}, steps {rf['pi']['mean_steps']:6.3f}, "
-        f"success {rf['pi']['success_rate']:.0%}   [π 93.839 / 17.088]",
-        f"  π_u average cumulative reward {rf['pi_u']['mean_return']:7.3f}, steps {rf['pi_u']['mean_steps']:6.3f}, "
-        f"success {rf['pi_u']['success_rate']:.0%}   [π_u 92.394 / 16.198]",
-        "Feature choice, task 3 (10, 0.1), 20 evaluation starts: success "
-        + ", ".join(f"{name}: {rate:.0%}" for name, rate in f["feature_choice_task3_success"].items()),
-        "PG-ELLA jumpstart on a held-out task (trained on the other four; 20 starts; success / return):",
-        *[
-            f"  task {t}: θ₀ = L s {j['theta0']['success_rate']:.0%} / {j['theta0']['mean_return']:6.1f}   "
-            f"θ = 0 {j['zero']['success_rate']:.0%} / {j['zero']['mean_return']:6.1f}   "
-            f"θ_u {j['user']['success_rate']:.0%} / {j['user']['mean_return']:6.1f}"
-            for t, j in f["pg_ella_jumpstart"].items()
-        ],
-        "PG-ELLA observe (d=6, k=3):",
-        *[f"  T = {int(T):5d}: {s * 1e6:8.1f} µs" for T, s in f["pg_ella_observe_s"].items()],
-        f"  T = 1000 / T = 10: {f['pg_ella_observe_ratio_T1000_T10']:.2f}x   (target <= 1.5x)",
-        f"  memory of the learner at T = 1000: {f['pg_ella_memory_bytes_T1000'] / 1024:.1f} KiB",
-    ]
-    if "reinforce_grid" in f:
-        lines.append("REINFORCE grid search (Table 1), U = {1e-4, 1e-5, 1e-6}: best (α_l, α_ω), avg reward")
-        paper = {1: 77.84, 2: 87.60, 3: 51.12, 4: 77.32, 5: 78.32}
-        for task, g in f["reinforce_grid"].items():
-            lines.append(f"  task {task}: {tuple(g['best'])}, {g['reward']:.2f}   [{paper[task]}]")
+    lines = ["sarl bench learn: deterministic policies on 50 held-out evaluation starts per task"]
+    if "pg" in f:
+        b3, b1 = f["pg"]["baselines"]["3"], f["pg"]["baselines"]["1"]
+        lines.append(
+            f"task 3 baselines: π_u {_pct(b3['pi_u']['success_rate'])}, random {_pct(b3['random']['success_rate'])}, "
+            f"tuned controller {_pct(b3['tuned']['success_rate'])}"
+        )
+        for label, s in f["pg"]["runs"].items():
+            algo, task = label.split("/")
+            line = (
+                f"  {algo:9s} task {task} from θ_u, {PG_BUDGET} trajectories: success {_pct(s['start_success'])} -> "
+                f"median {_pct(s['final_success_median'])} "
+                f"(seeds {', '.join(_pct(x) for x in s['final_success_runs'])}); "
+                f"first >= 90% at {s['trajectories_to_90']}"
+            )
+            if task == "1":
+                line += (
+                    f"; return {s['final_return_median']:.1f} vs π_u {b1['pi_u']['mean_return']:.1f}, path "
+                    f"{s['final_distance_median']:.2f} m vs π_u {b1['pi_u']['mean_distance']:.2f} m"
+                )
+            lines.append(line)
+    if "stretch" in f:
+        s = f["stretch"]
+        lines.append(
+            f"stretch: eNAC from θ = 0 on task 1, progress reward: evaluation success median "
+            f"{_pct(s['final_success_median'])} (seeds {', '.join(_pct(x) for x in s['final_success_runs'])}), "
+            f"curve {[_pct(x) for x in s['curve_median']]} at {s['curve_at']}"
+        )
+    if "headroom" in f:
+        h = f["headroom"]
+        lines.append(
+            f"headroom over {len(h['tasks'])} sampled skid tasks: θ_u < 70% on {_pct(h['fraction_pi_u_below_70'])}, "
+            f"tuned >= 90% on {_pct(h['fraction_tuned_at_least_90'])}, both on {_pct(h['fraction_headroom'])}; "
+            f"mean success θ_u {_pct(h['mean_success']['pi_u'])}, mean-θ of tuned "
+            f"{_pct(h['mean_success']['mean_tuned_theta'])}, tuned per task {_pct(h['mean_success']['tuned'])}"
+        )
+        for r in h["tasks"]:
+            lines.append(
+                f"  {r['name']:28s} θ_u {_pct(r['pi_u']['success_rate']):>4}  mean-θ "
+                f"{_pct(r['mean_tuned_theta']['success_rate']):>4}  tuned {_pct(r['tuned']['success_rate']):>4}  "
+                f"θ {np.round(r['tuned_theta'], 2).tolist()}"
+            )
+    if "q" in f:
+        q = f["q"]
+        for name in ("with_user", "without_user"):
+            runs = q[name]
+            lines.append(
+                f"Q-learning task 1 {name.replace('_', ' ')} π_u: greedy success "
+                + ", ".join(f"{n} episodes {_pct(runs[str(n)]['success_rate'])}" for n in q["checkpoints"])
+                + f"; π_u alone {_pct(runs['pi_u']['success_rate'])}, random {_pct(runs['random']['success_rate'])}"
+            )
+    if "pg_ella" in f:
+        p = f["pg_ella"]
+        lines.append(
+            "PG-ELLA observe (d=6, k=3): "
+            + ", ".join(f"T = {T}: {s * 1e6:.0f} µs" for T, s in p["observe_s"].items())
+            + f"; T=1000/T=10 {p['observe_ratio_T1000_T10']:.2f}x"
+            + f"; memory at T=1000 {p['memory_bytes_T1000'] / 1024:.0f} KiB"
+        )
     lines.append(f"(took {f['seconds']:.0f} s)")
     return "\n".join(lines)

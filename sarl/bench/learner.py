@@ -51,7 +51,7 @@ def record(n: int, mode: str, seed: int = 0) -> list[Trajectory]:
     """`n` full-length trajectories of a wandering policy (θ = 0 with wide noise, or random F/L/R)."""
     env = LockstepEnv(RescueEnvCore(EnvConfig(max_discrete_steps=EPISODE_STEPS), paper_task(1)), "bench")
     wander = (
-        GaussianLinearPolicy(np.zeros((2, 3)), np.array([0.3, 0.6]))
+        GaussianLinearPolicy(np.zeros((2, 2)), np.array([0.3, 0.6]))
         if mode == "continuous"
         else PQMixPolicy(GreedyQPolicy.empty(), None, p=1.0, q=0.0)
     )

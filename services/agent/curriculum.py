@@ -39,6 +39,9 @@ class Stage(BaseModel):
     episodes_per_task: int = Field(ge=1, le=1_000_000)
     policy: Literal["learned", "user", "mix"] = "mix"
     user_episodes: int = Field(0, ge=0, description="PG 'mix': episodes following π_u first on each task")
+    evaluate: int = Field(
+        0, ge=0, le=1000, description="evaluation starts run deterministically at each task's start and end"
+    )
 
 
 class Curriculum(BaseModel):
@@ -50,7 +53,13 @@ class Curriculum(BaseModel):
 
     @property
     def total_episodes(self) -> int:
+        """Training episodes (evaluation episodes not counted)."""
         return sum(len(s.tasks) * s.episodes_per_task for s in self.stages)
+
+    @property
+    def most_evaluation_episodes(self) -> int:
+        """An upper bound on evaluation episodes: θ_u, start and end on every evaluated task."""
+        return sum(3 * len(s.tasks) * s.evaluate for s in self.stages)
 
 
 def lifelong_paper_curriculum(

@@ -120,9 +120,10 @@ def rollout(
     )
 
 
-def episode_metrics(t: Trajectory) -> EpisodeMetrics:
-    """The per-episode summary of a trajectory."""
+def episode_metrics(t: Trajectory, evaluation: str = "") -> EpisodeMetrics:
+    """The per-episode summary of a trajectory (`evaluation`: its phase, "" for a training episode)."""
     return EpisodeMetrics(
+        evaluation=evaluation,  # type: ignore[arg-type]
         robot=t.robot,
         episode=t.episode,
         task_index=t.task_index,

@@ -22,6 +22,7 @@ import numpy as np
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
+from services.agent.evaluation import evaluation_seeds
 from services.agent.rollout import Env, EpisodeTag, rollout
 
 
@@ -64,6 +65,7 @@ class AgentRunner:
     stop: Callable[[], bool] | None = None
     run_id: str = field(default_factory=new_run_id)
     on_task: Callable[[int, TaskSpec], None] | None = None
+    evaluated: Callable[[Trajectory, str], object] | None = None  # an evaluation episode and its phase
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.curriculum.seed)  # episode starts and policy noise
@@ -91,13 +93,55 @@ class AgentRunner:
         self.episode += 1
         return traj
 
+    def evaluate(self, task: int, stage: Stage, phase: str) -> list[Trajectory]:
+        """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
+        task starts from (`start`), ends with (`end`) or of π_u (`user`), once from each of the first
+        `stage.evaluate` evaluation starts. Handed to `evaluated`, never to the learner."""
+        params = self.policy_for(task)
+        if phase == "user":
+            policy, source = self.user.gaussian(), "user"
+        else:
+            k = 0 if phase == "start" else stage.episodes_per_task + stage.user_episodes
+            policy, source = choose_policy(params, stage, k, self.curriculum.default_algorithm, self.user)
+        deterministic, rng = policy.deterministic(), np.random.default_rng(0)
+        out = []
+        for seed in evaluation_seeds(stage.evaluate):
+            tag = EpisodeTag(
+                robot=self.robot,
+                episode=self.episode,
+                run=self.run_id,
+                task=task,
+                source=source,
+                algorithm=None if params is None or source == "user" else params.algorithm,
+                version=-1 if params is None or source == "user" else params.version,
+            )
+            traj = rollout(self.env, deterministic, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+            self.episode += 1
+            if self.evaluated is not None:
+                self.evaluated(traj, phase)
+            out.append(traj)
+        return out
+
+    def _starts_from_user(self, task: int, stage: Stage) -> bool:
+        _, source = choose_policy(self.policy_for(task), stage, 0, self.curriculum.default_algorithm, self.user)
+        return source == "user"
+
     def run(self) -> int:
-        """The whole curriculum; returns the number of episodes done. Raises rollout.Interrupted on stop."""
+        """The whole curriculum; returns the number of episodes done (evaluation ones included). Raises
+        rollout.Interrupted on stop. A stage with `evaluate` > 0 evaluates each task before and after its
+        episodes, and θ_u too when the task does not start from it (PG only)."""
         for stage in self.curriculum.stages:
             for task in stage.tasks:
                 spec = self.select_task(task)
                 if self.on_task is not None:
                     self.on_task(task, spec)
+                if stage.evaluate:
+                    gaussian = self.curriculum.default_algorithm != "q-learning"
+                    if gaussian and not self._starts_from_user(task, stage):
+                        self.evaluate(task, stage, "user")
+                    self.evaluate(task, stage, "start")
                 for k in range(stage.episodes_per_task):
                     self.run_episode(task, stage, k)
+                if stage.evaluate:
+                    self.evaluate(task, stage, "end")
         return self.episode

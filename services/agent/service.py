@@ -71,6 +71,7 @@ class AgentService:
             user=user,
             stop=lambda: rt.stopping,
             on_task=lambda i, spec: rt.log.info("task %d: %s", i, spec.name),
+            evaluated=self.publish_evaluation,
         )
 
     def select_task(self, index: int) -> TaskSpec:
@@ -79,6 +80,10 @@ class AgentService:
     def publish(self, traj: Trajectory) -> None:
         self._traj_pub.put(encode(traj))
         self._metrics_pub.put(encode(episode_metrics(traj)))
+
+    def publish_evaluation(self, traj: Trajectory, phase: str) -> None:
+        """An evaluation episode: its metrics only; the learner never sees evaluation starts."""
+        self._metrics_pub.put(encode(episode_metrics(traj, phase)))
 
     def run(self) -> int:
         """Run the whole curriculum; returns the number of episodes done."""

@@ -35,6 +35,11 @@ class EnvConfig(BaseModel):
     reward_reading: Literal["signed", "literal"] = Field(
         "signed", description="signed: |ω| tests on (-180,180] (docs/environment.md); literal: ω in [0,360), ω < x"
     )
+    reward: Literal["paper", "progress"] = Field(
+        "paper",
+        description="continuous-mode reward: paper (+100 / -0.5|v_l|), or progress (paper + Φ(s') - Φ(s), "
+        "Φ = -(10 d + 5 |ω|); docs/learning.md)",
+    )
     distance_bins: int = Field(8, ge=2, le=1000, description="number of [d] bins; the last holds the rest")
     pg_success_distance: float = Field(0.55, gt=0.0, description="PG success needs d below this, m")
     pg_success_angle: float = Field(0.2, gt=0.0, description="PG success needs |ω| below this, rad")

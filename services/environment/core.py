@@ -4,7 +4,8 @@ An episode: `reset` draws a target in the arena and a start pose 1.5-3 m from it
 passed in) and rebuilds the world; each `step` (continuous: one control period of (v_l, v_ω)) or
 `step_discrete` (Forward/Left/Right held for `discrete_hold` control periods) returns a StepOutcome.
 
-- continuous mode: PG reward (+100 on success, else -0.5|v_l|), limit `max_steps` control steps;
+- continuous mode: PG reward (+100 on success, else -0.5|v_l|; `reward="progress"` adds potential-based
+  shaping toward the target), limit `max_steps` control steps;
 - discrete mode: Q reward (+100 on success, else -1), limit `max_discrete_steps` decisions;
 - terminated when the mode's success test holds; truncated at the limit or on leaving the arena.
 """
@@ -218,6 +219,9 @@ class RescueEnvCore:
         if after_action:
             if self._mode == "continuous":
                 reward = geometry.pg_reward(success, applied[0])
+                if self.config.reward == "progress" and self._last is not None:
+                    before = self._last.geometry
+                    reward += geometry.progress_shaping((before.d, before.omega_deg), (g.d, g.omega_deg))
             else:
                 reward = geometry.q_reward(success)
             if not success and self._left_arena():

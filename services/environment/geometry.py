@@ -116,3 +116,19 @@ def q_reward(success: bool) -> float:
 def pg_reward(success: bool, applied_linear: float) -> float:
     """+100 on success, else -0.5 |v_l| (v_l after clipping, m/s)."""
     return PG_SUCCESS_REWARD if success else -PG_MOTION_COST * abs(applied_linear)
+
+
+#: Weights of the progress potential Φ(s) = -(K_D d + K_OMEGA |ω|), per m and per rad (docs/learning.md).
+PROGRESS_K_D = 10.0
+PROGRESS_K_OMEGA = 5.0
+
+
+def progress_potential(d: float, omega_deg: float) -> float:
+    """Φ(s) of the `progress` reward option: higher nearer the target and facing it."""
+    return -(PROGRESS_K_D * d + PROGRESS_K_OMEGA * abs(math.radians(omega_deg)))
+
+
+def progress_shaping(before: tuple[float, float], after: tuple[float, float]) -> float:
+    """Φ(s') - Φ(s) for (d m, ω deg) before and after a step: potential-based shaping (Ng, Harada and
+    Russell 1999), which leaves the optimal policies of the undiscounted episodic task unchanged."""
+    return progress_potential(*after) - progress_potential(*before)

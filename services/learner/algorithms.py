@@ -21,6 +21,8 @@ import numpy as np
 
 from schemas.messages import ALGORITHM_NAMES, PolicyParams, Trajectory
 from services.learner import persistence as ps
+from services.learner.enac import ENAC
+from services.learner.gaussian_tasks import refusal
 from services.learner.pg_ella_learner import PGELLALearner
 from services.learner.q_learning import QLearning
 from services.learner.reinforce import Reinforce
@@ -36,7 +38,7 @@ class Learner(Protocol):
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]: ...
 
 
-REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner)}
+REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner, ENAC)}
 if tuple(REGISTRY) != ALGORITHM_NAMES:
     raise ImportError(f"learner registry {tuple(REGISTRY)} does not match the wire's {ALGORITHM_NAMES}")
 
@@ -68,6 +70,15 @@ def load(path: str | Path) -> Learner:
 def carry_over(old: Learner, new: Learner) -> list[str]:
     """Seed `new` from `old` at a swap: every task `old` knows is offered to `new` as a starting policy;
     what fits is taken (PG -> PG: θ and σ; Q-learning and PG do not share a state space). Returns what
-    carried over, in words."""
-    taken = [t for t in old.known_tasks() if new.adopt(old.policy_params(t, 0))]
-    return [f"policies of tasks {taken} from {old.name}"] if taken else []
+    carried over, and why the rest did not, in words."""
+    taken, refused = [], {}
+    for t in old.known_tasks():
+        params = old.policy_params(t, 0)
+        if new.adopt(params):
+            taken.append(t)
+        else:
+            reason = refusal(params) if new.name != "q-learning" else "Q-learning takes no PG policy"
+            refused.setdefault(reason or "refused", []).append(t)
+    out = [f"policies of tasks {taken} from {old.name}"] if taken else []
+    out += [f"not carried, tasks {tasks}: {reason}" for reason, tasks in refused.items()]
+    return out

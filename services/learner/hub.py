@@ -122,7 +122,8 @@ class LearnerHub:
         return self.status(f"checkpoint written to {root}", str(root))
 
     @classmethod
-    def restore(cls, path: str | Path) -> LearnerHub:
+    def restore(cls, path: str | Path, factories: dict | None = None) -> LearnerHub:
+        """The hub a checkpoint directory holds; algorithms it lacks are made from `factories` on a swap."""
         root = Path(path)
         try:
             meta = json.loads((root / "hub.json").read_text())
@@ -133,7 +134,7 @@ class LearnerHub:
         for name, kind in _HUB_FIELDS.items():
             if not isinstance(meta.get(name), kind):
                 raise ValueError(f"{root}/hub.json: field {name!r} is missing or not a {kind.__name__}")
-        hub = cls(meta["active"])
+        hub = cls(meta["active"], factories)
         hub.instances = {p.stem: algorithms.load(p) for p in sorted(root.glob("*.npz"))}
         hub.active_name = meta["active"]
         if hub.active_name not in hub.instances:

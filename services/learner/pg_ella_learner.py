@@ -1,12 +1,13 @@
 """PG-ELLA's Algorithm 1 as a session loop over incoming trajectories (docs/pgella.md).
 
-Per task t, trajectories arrive in sessions of `session_size`:
+Per task t, trajectories arrive in sessions of `pg.batch_size`, and the base learner (`base`: REINFORCE or
+eNAC) turns each into a step:
 
 - user episodes (the paper's π_u schedule) are cloned into α⁽ᵗ⁾ (least squares on φ), as for REINFORCE;
 - a new task's first session with a learned policy is its *exploratory batch*: it ran the basis's mean
-  policy L s̄ (s̄ the mean code of the observed tasks); its REINFORCE step gives α and Γ, and
+  policy L s̄ (s̄ the mean code of the observed tasks); its base-learner step gives α and Γ, and
   s = encode(α, Γ), without updating L. The task is warm started at θ₀ = L s and α⁽ᵗ⁾ = θ₀;
-- every later session: α⁽ᵗ⁾ ← α⁽ᵗ⁾ + one REINFORCE step on the session ("one run over the
+- every later session: α⁽ᵗ⁾ ← α⁽ᵗ⁾ + one base-learner step on the session ("one run over the
   trajectories"), Γ⁽ᵗ⁾ at the session's states, then observe(t, α, Γ), which re-fits s⁽ᵗ⁾ and L.
 
 Acting: the agent explores with α⁽ᵗ⁾ (the paper's choice); `theta(t)` = L s⁽ᵗ⁾ is the model's policy.
@@ -20,17 +21,11 @@ from typing import ClassVar
 import numpy as np
 
 from schemas.messages import PolicyParams, Trajectory
+from services.learner import enac, reinforce
 from services.learner import persistence as ps
+from services.learner.gaussian_tasks import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.pg_ella import PGELLA, TaskModel, gaussian_hessian
-from services.learner.reinforce import (
-    Batch,
-    ReinforceConfig,
-    adoptable_theta,
-    consume_continuous,
-    discounted_return,
-    reinforce_config,
-)
-from services.learner.reinforce import update as reinforce_step
+from services.learner.reinforce import discounted_return
 from services.policies import N_ACTIONS, N_FEATURES, CloningStats, GaussianLinearPolicy, gaussian_params, phi
 
 D = N_ACTIONS * N_FEATURES
@@ -45,13 +40,35 @@ def to_theta(alpha: np.ndarray) -> np.ndarray:
     return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, N_FEATURES)
 
 
+#: PG-ELLA's base learners: the single-task step that gives α⁽ᵗ⁾ from a session.
+BASE_LEARNERS = {"reinforce": reinforce.update, "enac": enac.update}
+
+
 @dataclass(frozen=True)
 class PGELLAConfig:
+    """k: basis columns; mu: L1 weight on s; lam: ridge on L; base: the base learner; pg: its settings
+    (its batch_size is the session size)."""
+
     k: int = 3
     mu: float = 1e-3
     lam: float = 1e-5
-    session_size: int = 20
-    reinforce: ReinforceConfig = field(default_factory=ReinforceConfig)
+    base: str = "enac"
+    pg: PGConfig = field(default_factory=PGConfig)
+
+    def __post_init__(self) -> None:
+        if self.base not in BASE_LEARNERS:
+            raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
+        if self.k < 1 or self.mu < 0 or self.lam <= 0:
+            raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> PGELLAConfig:
+        values = dict(values)
+        pg = PGConfig.from_dict(values.pop("pg", {}))
+        known = {"k", "mu", "lam", "base"}
+        if set(values) - known:
+            raise ValueError(f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: k, mu, lam, base, pg")
+        return cls(pg=pg, **values)
 
 
 class PGELLALearner:
@@ -81,7 +98,7 @@ class PGELLALearner:
         alpha = self.alpha.get(task)
         if alpha is None:
             alpha = self.mean_policy()
-        sigma = self.sigma.get(task, np.array(self.config.reinforce.sigma_init))
+        sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
         return GaussianLinearPolicy(to_theta(alpha), sigma.copy())
 
     def theta(self, task: int) -> np.ndarray:
@@ -102,15 +119,15 @@ class PGELLALearner:
             return True
         session = self.sessions.setdefault(task, [])
         session.append((states, actions, rewards))
-        if len(session) < self.config.session_size:
+        if len(session) < self.config.pg.batch_size:
             return False
         self.sessions[task] = []
         self._session(task, session)
         return True
 
     def _step(self, policy: GaussianLinearPolicy, batch: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One REINFORCE step from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
-        stepped = reinforce_step(policy, batch, self.config.reinforce)
+        """One base-learner step from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
+        stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg)
         features = [phi(s[: len(r)]) for s, _, r in batch]
         mean_rewards = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
         return to_vec(stepped.theta), gaussian_hessian(features, mean_rewards, stepped.sigma), stepped.sigma
@@ -128,7 +145,7 @@ class PGELLALearner:
 
     def warm_start(self, batch: list) -> np.ndarray:
         """θ₀ = L s (2, n) from one exploratory batch run with `mean_policy()`; L is not touched."""
-        policy = GaussianLinearPolicy(to_theta(self.mean_policy()), np.array(self.config.reinforce.sigma_init))
+        policy = GaussianLinearPolicy(to_theta(self.mean_policy()), np.array(self.config.pg.sigma_init))
         alpha, hessian, _ = self._step(policy, batch)
         return to_theta(self.model.L @ self.model.encode(alpha, hessian))
 
@@ -173,9 +190,7 @@ class PGELLALearner:
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> PGELLALearner:
-        cfg = dict(meta["config"])
-        cfg["reinforce"] = reinforce_config(cfg["reinforce"])
-        learner = cls(PGELLAConfig(**cfg))
+        learner = cls(PGELLAConfig.from_dict(meta["config"]))
         m = learner.model
         if arrays["L"].shape != (m.d, m.k):
             raise ValueError(f"L has shape {arrays['L'].shape}, expected {(m.d, m.k)}")

@@ -18,6 +18,7 @@ import zenoh
 from schemas import keys
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, PolicyParams, Trajectory
 from services.learner.hub import LearnerHub
+from services.learner.settings import learner_factories
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
 
@@ -144,12 +145,26 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--checkpoint-every", type=int, default=100, help="trajectories between checkpoints")
     parser.add_argument("--restore", type=Path, help="start from a checkpoint directory")
+    parser.add_argument(
+        "--config", type=Path, help="TOML file of hyper-parameters, a table per algorithm (learner/settings.py)"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="ALGORITHM.KEY=VALUE",
+        help="override one hyper-parameter, e.g. enac.epsilon=0.2 or pg-ella.base=reinforce (repeatable)",
+    )
     args = parser.parse_args(argv)
     setup_logging()
+    try:
+        factories = learner_factories(args.config, tuple(args.set))
+    except ValueError as exc:
+        parser.error(str(exc))
     resume = args.restore or (
         args.checkpoint_dir if args.checkpoint_dir and (args.checkpoint_dir / "hub.json").exists() else None
     )
-    hub = LearnerHub.restore(resume) if resume else LearnerHub(args.algorithm)
+    hub = LearnerHub.restore(resume, factories) if resume else LearnerHub(args.algorithm, factories)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, "0", session) as rt:
         if resume:

@@ -15,7 +15,7 @@ from schemas import keys
 from schemas.messages import TaskRequest, TaskSpec
 from services.runtime import QueryError, ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
-from services.world_control.tasks import TaskCatalog
+from services.world_control.tasks import FAMILIES, TaskCatalog
 
 SERVICE = "world_control"
 
@@ -62,11 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sarl world_control", description="serve and apply the task catalog")
     parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampled task family")
+    parser.add_argument("--family", default="skid", choices=tuple(FAMILIES), help="sampled task family (tasks.py)")
     parser.add_argument("--terrain", default="none", help="terrain layout: none, sand_carpet")
     parser.add_argument("--obstacles", default="none", help="obstacle layout: none, walls, maze")
     args = parser.parse_args(argv)
     setup_logging()
-    catalog = TaskCatalog(seed=args.seed, terrain=args.terrain, obstacles=args.obstacles)
+    catalog = TaskCatalog(seed=args.seed, terrain=args.terrain, obstacles=args.obstacles, family=args.family)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, "0", session) as rt:
         WorldControlService(rt, catalog).run()

@@ -11,10 +11,15 @@ Paper tasks (Lee et al. 2014, Gazebo (μ1, μ2)):
 | 4     | (0.1, 50) | wheelspin: slow acceleration, turns understeer                   |
 | 5     | (0.2, 0.2)| slippery everywhere                                              |
 
-Sampled family (index >= 6): log10 μ1 and log10 μ2 drawn independently and uniformly from
-[log10 0.05, log10 5]. This spans ice-like (0.05) to saturated grip (5) with as much mass on the
-slippery decades, where the dynamics change, as on the grippy one, and it contains every qualitative
-regime of the paper's five pairs (isotropic slip, rolling-only grip, axle-only grip).
+Sampled families (index >= 6), μ1 and μ2 drawn independently and log-uniformly:
+
+- ``skid`` (default): μ1 (rolling) in [2, 10], μ2 (side) in [0.02, 0.2], the regime of paper task 3: the
+  wheels grip along their rolling direction but hardly sideways, so a robot that turns at speed skids
+  outward. It is where the dynamics change what a good controller does: θ_u succeeds on every isotropic,
+  slippery and wheelspin pair measured, and fails here once μ1/μ2 passes about 50, while a slower
+  controller of the same class still arrives (docs/learning.md, "The task family", has the table).
+- ``broad``: both in [0.05, 5], ice-like to saturated grip, every qualitative regime of the paper's pairs;
+  θ_u succeeds on nearly all of it, so it has little transfer headroom.
 """
 
 from __future__ import annotations
@@ -34,7 +39,11 @@ PAPER_FRICTIONS: dict[int, tuple[float, float]] = {
     5: (0.2, 0.2),
 }
 
-SAMPLED_MU_RANGE = (0.05, 5.0)
+#: (μ1 range, μ2 range) of each sampled family.
+FAMILIES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
+    "skid": ((2.0, 10.0), (0.02, 0.2)),
+    "broad": ((0.05, 5.0), (0.05, 5.0)),
+}
 #: Friction of the terrain kinds (Gazebo μ1, μ2): loose sand has little traction; carpet grips.
 TERRAIN_FRICTION: dict[str, tuple[float, float]] = {"sand": (0.3, 0.25), "carpet": (2.0, 1.5)}
 
@@ -52,10 +61,13 @@ def paper_task(index: int, arena_half_extent: float = 5.0) -> TaskSpec:
     )
 
 
-def sample_friction_task(rng: np.random.Generator, index: int = 0, arena_half_extent: float = 5.0) -> TaskSpec:
-    """Draw one friction task from the documented log-uniform family."""
-    lo, hi = (math.log10(v) for v in SAMPLED_MU_RANGE)
-    mu1, mu2 = (float(10.0 ** rng.uniform(lo, hi)) for _ in range(2))
+def sample_friction_task(
+    rng: np.random.Generator, index: int = 0, arena_half_extent: float = 5.0, family: str = "skid"
+) -> TaskSpec:
+    """Draw one friction task from a documented log-uniform family (`FAMILIES`)."""
+    if family not in FAMILIES:
+        raise ValueError(f"task family must be one of {', '.join(FAMILIES)}, got {family!r}")
+    mu1, mu2 = (float(10.0 ** rng.uniform(math.log10(lo), math.log10(hi))) for lo, hi in FAMILIES[family])
     return TaskSpec(
         index=index,
         name=f"sampled-{index} ({mu1:.3g},{mu2:.3g})",
@@ -79,7 +91,11 @@ class TaskCatalog:
         size: int = 1000,
         terrain: str = "none",
         obstacles: str = "none",
+        family: str = "skid",
     ) -> None:
+        if family not in FAMILIES:
+            raise ValueError(f"task family must be one of {', '.join(FAMILIES)}, got {family!r}")
+        self.family = family
         if size < 5:
             raise ValueError(f"catalog size must be >= 5 (the paper tasks), got {size}")
         self.seed, self.arena_half_extent, self.size = seed, arena_half_extent, size
@@ -97,7 +113,7 @@ class TaskCatalog:
             task = paper_task(index, self.arena_half_extent)
         else:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, index]))
-            task = sample_friction_task(rng, index, self.arena_half_extent)
+            task = sample_friction_task(rng, index, self.arena_half_extent, self.family)
         return task.model_copy(
             update={
                 "patches": patch_layout(self.terrain, self.arena_half_extent),

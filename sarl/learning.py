@@ -1,0 +1,177 @@
+"""Learning runs in process, the way the services run them: every training episode is the agent's
+`rollout` of the policy the learner publishes (`policy_params` -> `from_params`), and every trajectory
+reaches the learner through the `consume` the learner service calls. Evaluation is the deterministic
+policy on the fixed evaluation starts (`services.agent.evaluation`), always under the paper's reward.
+
+Runs are independent jobs (`LearnJob`), so `run_jobs` spreads them over worker processes.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from schemas.messages import TaskSpec
+from services.agent.evaluation import (
+    EVALUATION_STARTS,
+    Evaluation,
+    evaluate,
+    evaluation_seeds,
+    tuned_controller,
+)
+from services.agent.rollout import EpisodeTag, rollout
+from services.environment.config import EnvConfig
+from services.environment.core import RescueEnvCore
+from services.environment.lockstep import LockstepEnv
+from services.learner import algorithms
+from services.learner.enac import ENAC
+from services.learner.gaussian_tasks import PGConfig
+from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner
+from services.learner.reinforce import Reinforce
+from services.policies import THETA_USER, GaussianLinearPolicy, from_params
+
+
+def make_env(task: TaskSpec, config: EnvConfig | None = None) -> LockstepEnv:
+    env = LockstepEnv(RescueEnvCore(config or EnvConfig()), "tb0")
+    env.set_task(task)
+    return env
+
+
+@dataclass(frozen=True)
+class LearnJob:
+    """One learner on one task from one seed: `budget` training trajectories, evaluated every `eval_every`.
+
+    algorithm: "reinforce", "enac" or "pg-ella"; pg: the base learner's settings (dict of PGConfig
+    fields); reward: the training reward option (evaluation always uses the paper's).
+    """
+
+    algorithm: str
+    task: TaskSpec
+    seed: int
+    budget: int = 300
+    eval_every: int = 100
+    n_eval: int = EVALUATION_STARTS
+    pg: dict = field(default_factory=dict)
+    reward: str = "paper"
+    label: str = ""
+
+
+@dataclass
+class LearnResult:
+    job: LearnJob
+    trajectories: list[int]
+    evaluations: list[Evaluation]
+    theta: list[list[float]]
+    train_success: list[bool]
+    sigma: list[float] = field(default_factory=list)
+
+    @property
+    def final(self) -> Evaluation:
+        return self.evaluations[-1]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "algorithm": self.job.algorithm,
+            "label": self.job.label,
+            "task": self.job.task.index,
+            "seed": self.job.seed,
+            "trajectories": self.trajectories,
+            "evaluations": [asdict(e) for e in self.evaluations],
+            "theta": self.theta,
+            "sigma": self.sigma,
+        }
+
+
+def make_learner(algorithm: str, pg: dict):
+    config = PGConfig.from_dict(pg)
+    if algorithm == "reinforce":
+        return Reinforce(config)
+    if algorithm == "enac":
+        return ENAC(config)
+    if algorithm == "pg-ella":
+        return PGELLALearner(PGELLAConfig(pg=config))
+    raise ValueError(f"unknown algorithm {algorithm!r}; one of {', '.join(algorithms.REGISTRY)}")
+
+
+def learn(job: LearnJob) -> LearnResult:
+    """Train and evaluate one job (see LearnJob)."""
+    learner = make_learner(job.algorithm, job.pg)
+    task = job.task.index
+    train_env = make_env(job.task, EnvConfig(reward=job.reward))  # type: ignore[arg-type]
+    eval_env = train_env if job.reward == "paper" else make_env(job.task)
+    seeds = evaluation_seeds(job.n_eval)
+    rng = np.random.default_rng(np.random.SeedSequence([job.seed, task]))
+    counts, evals, success = [], [], []
+    try:
+        for i in range(job.budget + 1):
+            if i % job.eval_every == 0 or i == job.budget:
+                policy = from_params(learner.policy_params(task, i))
+                counts.append(i)
+                evals.append(evaluate(eval_env, policy, task, seeds))
+            if i == job.budget:
+                break
+            params = learner.policy_params(task, i)
+            tag = EpisodeTag(episode=i, seq=i, task=task, source="learned", algorithm=job.algorithm, version=i)
+            trajectory = rollout(train_env, from_params(params), rng, tag, int(rng.integers(2**62)))
+            success.append(trajectory.success)
+            learner.consume(trajectory)
+        final = learner.policy_params(task, 0)
+        theta, sigma = np.asarray(final.theta).tolist(), np.asarray(final.sigma).tolist()
+        return LearnResult(job, counts, evals, theta, success, sigma)
+    finally:
+        train_env.core.close()
+        if eval_env is not train_env:
+            eval_env.core.close()
+
+
+def run_jobs(jobs: list, fn=learn, workers: int | None = None, on_done=None) -> list:
+    """`fn(job)` for every job, in worker processes (one per core by default); results in job order."""
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    if workers <= 1:
+        results = []
+        for job in jobs:
+            results.append(fn(job))
+            if on_done:
+                on_done(results[-1])
+        return results
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(fn, job) for job in jobs]
+        results = []
+        for f in futures:
+            results.append(f.result())
+            if on_done:
+                on_done(results[-1])
+        return results
+
+
+@dataclass(frozen=True)
+class HeadroomJob:
+    """θ_u against the per-task tuned controller on one task (`services.agent.evaluation`)."""
+
+    task: TaskSpec
+    n_eval: int = EVALUATION_STARTS
+    tuning_starts: int = 10
+
+
+def headroom(job: HeadroomJob) -> dict[str, Any]:
+    """{task, name, pi_u, tuned, tuned_theta}: evaluation figures on the task's starts. (The random
+    policy, which never succeeds and runs every episode to its limit, is left to the learning figures.)"""
+    env = make_env(job.task)
+    try:
+        seeds = evaluation_seeds(job.n_eval)
+        pi_u = evaluate(env, GaussianLinearPolicy(THETA_USER), job.task.index, seeds)
+        theta, _ = tuned_controller(env, job.task.index, job.tuning_starts)
+        tuned = evaluate(env, GaussianLinearPolicy(theta), job.task.index, seeds)
+        return {
+            "task": job.task.index,
+            "name": job.task.name,
+            "pi_u": asdict(pi_u),
+            "tuned": asdict(tuned),
+            "tuned_theta": theta.tolist(),
+        }
+    finally:
+        env.core.close()

@@ -1,0 +1,243 @@
+"""What REINFORCE and eNAC share: their configuration and the per-task store of Gaussian policies.
+
+Both learners keep, per task, a Gaussian linear policy (θ (2, n), σ (2,)), the learned-policy episodes of
+the batch in progress and the user's cloning statistics; they differ only in the update a full batch
+triggers (`reinforce.update`, `enac.update`). User episodes (the paper's π_u schedule) are cloned into θ
+(least squares on φ), so learning starts from π_u; a task without any starts from `initial`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+from typing import ClassVar, Literal
+
+import numpy as np
+
+from schemas.messages import PolicyParams, Trajectory
+from services.learner import persistence as ps
+from services.learner.step_size import StepRule
+from services.policies import (
+    FEATURES_NAME,
+    N_ACTIONS,
+    N_FEATURES,
+    SIGMA_DEFAULT,
+    THETA_USER,
+    CloningStats,
+    GaussianLinearPolicy,
+    gaussian_params,
+)
+
+Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (states (H+1, 2), actions (H, 2), rewards (H,))
+INITIAL_POLICIES = ("zero", "user")
+
+
+@dataclass(frozen=True)
+class PGConfig:
+    """Hyper-parameters of a Gaussian policy-gradient base learner (REINFORCE or eNAC).
+
+    step_rule/alpha/epsilon: `services.learner.step_size` (``kl``: ε nats of mean per-step KL per update;
+    ``fixed``: the paper's α per action row). alpha_sigma: REINFORCE's fixed rate on log σ (eNAC moves
+    log σ inside its natural step when learn_sigma). max_step: per-row norm cap of one θ step under
+    ``fixed``. ridge: eNAC's regression ridge. initial: a new task's θ, ``zero`` or ``user`` (θ_u).
+    """
+
+    step_rule: Literal["fixed", "kl"] = "kl"
+    alpha: tuple[float, float] = (1e-5, 1e-5)
+    epsilon: float = 0.1
+    alpha_sigma: float = 2e-4
+    learn_sigma: bool = True
+    sigma_init: tuple[float, float] = SIGMA_DEFAULT  # (m/s, rad/s)
+    sigma_min: float = 0.02
+    sigma_max: float = 1.0
+    # γ = 1: success comes after 25-70 steps, and γ = 0.9 would shrink its +100 to under 7 against the motion
+    # cost, making "stand still" nearly optimal; the paper's tables report undiscounted returns too.
+    gamma: float = 1.0
+    batch_size: int = 20
+    max_step: float = 0.25
+    ridge: float = 1e-6
+    initial: Literal["zero", "user"] = "zero"
+
+    def __post_init__(self) -> None:
+        StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        if self.batch_size < 2:
+            raise ValueError(f"batch_size must be >= 2 (the baseline needs a batch), got {self.batch_size}")
+        if not (len(self.sigma_init) == N_ACTIONS and 0 < self.sigma_min <= min(self.sigma_init)):
+            raise ValueError(f"need 0 < sigma_min <= sigma_init <= sigma_max, got sigma_init={self.sigma_init}")
+        if max(self.sigma_init) > self.sigma_max:
+            raise ValueError(f"need sigma_init <= sigma_max, got {self.sigma_init} > {self.sigma_max}")
+        if self.initial not in INITIAL_POLICIES:
+            raise ValueError(f"initial must be one of {', '.join(INITIAL_POLICIES)}, got {self.initial!r}")
+        if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
+            raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
+
+    @property
+    def step(self) -> StepRule:
+        return StepRule(self.step_rule, tuple(self.alpha), self.epsilon)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> PGConfig:
+        """A PGConfig from JSON/TOML values (lists become tuples); an unknown key is a ValueError naming it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown policy-gradient setting(s) {unknown}; known: {', '.join(sorted(known))}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def refusal(params: PolicyParams) -> str | None:
+    """Why another learner's policy cannot start a task of ours, or None if it fits."""
+    if params.theta is None:
+        return f"{params.algorithm} policy of task {params.task_index} has no theta (a Q table does not carry over)"
+    if params.features != FEATURES_NAME or params.theta.shape != (N_ACTIONS, N_FEATURES):
+        return (
+            f"theta of shape {params.theta.shape} on features {params.features!r} does not fit "
+            f"{FEATURES_NAME} ({N_ACTIONS}, {N_FEATURES})"
+        )
+    if not np.all(np.isfinite(params.theta)):
+        return "theta is not finite"
+    if params.sigma is not None and (np.shape(params.sigma) != (N_ACTIONS,) or np.any(np.asarray(params.sigma) <= 0)):
+        return f"sigma must be {N_ACTIONS} positive stds, got {np.asarray(params.sigma).tolist()}"
+    return None
+
+
+def adoptable_theta(params: PolicyParams) -> tuple[np.ndarray, np.ndarray] | None:
+    """(θ, σ) of another PG learner's policy in our feature space, or None if it does not fit (`refusal`)."""
+    if refusal(params) is not None:
+        return None
+    sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma, dtype=np.float64)
+    return np.array(params.theta), sigma.copy()
+
+
+class GaussianTasks:
+    """Per-task Gaussian policies, the batch in progress and the user's cloning statistics."""
+
+    def __init__(self, config: PGConfig):
+        self.config = config
+        self.policies: dict[int, GaussianLinearPolicy] = {}
+        self.batches: dict[int, Batch] = {}
+        self.user_data: dict[int, CloningStats] = {}
+        self.updates: dict[int, int] = {}
+
+    def initial_theta(self) -> np.ndarray:
+        return THETA_USER.copy() if self.config.initial == "user" else np.zeros((N_ACTIONS, N_FEATURES))
+
+    def policy(self, task: int) -> GaussianLinearPolicy:
+        """The policy the agent runs on `task` (`initial` until it has one)."""
+        if task not in self.policies:
+            self.policies[task] = GaussianLinearPolicy(self.initial_theta(), np.array(self.config.sigma_init))
+        return self.policies[task]
+
+    def observe(
+        self,
+        task: int,
+        episode: tuple[np.ndarray, np.ndarray, np.ndarray],
+        from_user: bool,
+        update: Callable[[GaussianLinearPolicy, Batch], GaussianLinearPolicy],
+    ) -> bool:
+        """Take one episode (states, actions, rewards); a full batch calls `update`. True if θ changed."""
+        states, actions, rewards = episode
+        if from_user:
+            stats = self.user_data.setdefault(task, CloningStats())
+            stats.add(states[: len(rewards)], actions)
+            self.policies[task] = GaussianLinearPolicy(stats.theta(), self.policy(task).sigma.copy())
+            return True
+        batch = self.batches.setdefault(task, [])
+        batch.append(episode)
+        if len(batch) < self.config.batch_size:
+            return False
+        self.policies[task] = update(self.policy(task), batch)
+        self.batches[task] = []
+        self.updates[task] = self.updates.get(task, 0) + 1
+        return True
+
+    def adopt(self, params: PolicyParams) -> bool:
+        found = adoptable_theta(params)
+        if found is None:
+            return False
+        self.policies[params.task_index] = GaussianLinearPolicy(*found)
+        return True
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        arrays = {
+            **ps.pack_task_arrays("theta", {t: p.theta for t, p in self.policies.items()}),
+            **ps.pack_task_arrays("sigma", {t: p.sigma for t, p in self.policies.items()}),
+            **ps.pack_episode_lists("batch", self.batches),
+            **ps.pack_cloning(self.user_data),
+        }
+        meta = {"config": self.config.as_dict(), "updates": {str(t): n for t, n in self.updates.items()}}
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> GaussianTasks:
+        store = cls(PGConfig.from_dict(meta["config"]))
+        thetas, sigmas = ps.unpack_task_arrays("theta", arrays), ps.unpack_task_arrays("sigma", arrays)
+        store.policies = {t: GaussianLinearPolicy(thetas[t], sigmas[t]) for t in thetas}
+        store.batches = ps.unpack_episode_lists("batch", arrays, 3)
+        store.user_data = ps.unpack_cloning(arrays)
+        store.updates = {int(t): n for t, n in meta["updates"].items()}
+        return store
+
+
+class GaussianPGLearner:
+    """The learner interface (`algorithms.py`) over a `GaussianTasks` store; REINFORCE and eNAC subclass
+    it with their `name` and `update` (one level, no more)."""
+
+    name: ClassVar[str]
+
+    def __init__(self, config: PGConfig | None = None):
+        self.config = config or PGConfig()
+        self.tasks = GaussianTasks(self.config)
+
+    @staticmethod
+    def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> GaussianLinearPolicy:
+        raise NotImplementedError
+
+    def policy(self, task: int) -> GaussianLinearPolicy:
+        """The policy the agent runs on `task`."""
+        return self.tasks.policy(task)
+
+    def observe(
+        self, task: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
+    ) -> bool:
+        """Take one episode; returns True when the task's policy changed."""
+        episode = (states, actions, rewards)
+        return self.tasks.observe(task, episode, from_user, lambda p, b: self.update(p, b, self.config))
+
+    def consume(self, trajectory: Trajectory) -> list[int]:
+        return consume_continuous(self.observe, trajectory)
+
+    def policy_params(self, task: int, version: int) -> PolicyParams:
+        return gaussian_params(self.name, task, version, self.policy(task))
+
+    def known_tasks(self) -> list[int]:
+        return sorted(self.tasks.policies)
+
+    def adopt(self, params: PolicyParams) -> bool:
+        """Start a task from another PG learner's policy (θ, σ)."""
+        return self.tasks.adopt(params)
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        return self.tasks.state_dict()
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]):
+        learner = cls()
+        learner.tasks = GaussianTasks.from_state(meta, arrays)
+        learner.config = learner.tasks.config
+        return learner
+
+
+def consume_continuous(observe, trajectory: Trajectory) -> list[int]:
+    """The PG learners' `consume`: a continuous episode goes to `observe` (user episodes to cloning);
+    F/L/R episodes carry no Gaussian-policy actions. Returns the task if its policy changed."""
+    t = trajectory
+    if t.mode != "continuous":
+        return []
+    changed = observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
+    return [t.task_index] if changed else []

@@ -1,0 +1,91 @@
+"""The learners' hyper-parameters from a TOML file and `--set` overrides, checked before anything starts.
+
+A file has one table per algorithm, each optional (every key is a field of that learner's config):
+
+    [reinforce]            # services.learner.gaussian_tasks.PGConfig
+    step_rule = "kl"
+    epsilon = 0.1
+    [enac]                 # PGConfig too
+    batch_size = 20
+    [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac")
+    base = "enac"
+    [pg-ella.pg]           # the base learner's PGConfig
+    epsilon = 0.1
+    [q-learning]           # QConfig
+    alpha = 0.1
+
+`--set enac.epsilon=0.2` or `--set pg-ella.pg.batch_size=10` overrides one key; values are read as TOML
+(numbers, strings in quotes or bare, `[0.1, 0.2]` arrays). A bad name or value is a ValueError naming it.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+from services.learner.gaussian_tasks import PGConfig
+from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.q_learning import QConfig
+
+ALGORITHMS = ("q-learning", "reinforce", "pg-ella", "enac")
+
+
+def _q_config(values: dict) -> QConfig:
+    known = {f.name for f in fields(QConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown Q-learning setting(s) {unknown}; known: {', '.join(sorted(known))}")
+    return QConfig(**values)
+
+
+_BUILDERS = {
+    "q-learning": _q_config,
+    "reinforce": PGConfig.from_dict,
+    "enac": PGConfig.from_dict,
+    "pg-ella": PGELLAConfig.from_dict,
+}
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word: a string such as kl or enac
+
+
+def apply_override(tables: dict, assignment: str) -> None:
+    """Apply one `algorithm.key[.key]=value` to the nested tables in place."""
+    path, sep, value = assignment.partition("=")
+    parts = path.strip().split(".")
+    if not sep or len(parts) < 2 or not all(parts):
+        raise ValueError(f"--set {assignment!r}: expected algorithm.key=value, e.g. enac.epsilon=0.2")
+    if parts[0] not in ALGORITHMS:
+        raise ValueError(f"--set {assignment!r}: unknown algorithm {parts[0]!r}; one of {', '.join(ALGORITHMS)}")
+    table = tables.setdefault(parts[0], {})
+    for part in parts[1:-1]:
+        table = table.setdefault(part, {})
+    table[parts[-1]] = _parse_value(value.strip())
+
+
+def learner_factories(config_file: Path | None = None, overrides: tuple[str, ...] = ()) -> dict[str, dict]:
+    """{algorithm: {"config": its config}} for `LearnerHub(factories=...)`. ValueError names what is wrong."""
+    tables: dict[str, Any] = {}
+    if config_file is not None:
+        try:
+            tables = tomllib.loads(Path(config_file).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"{config_file}: cannot read the learner config ({exc})") from exc
+    unknown = sorted(set(tables) - set(ALGORITHMS))
+    if unknown:
+        raise ValueError(f"{config_file}: unknown algorithm table(s) {unknown}; one of {', '.join(ALGORITHMS)}")
+    for assignment in overrides:
+        apply_override(tables, assignment)
+    out = {}
+    for name, values in tables.items():
+        try:
+            out[name] = {"config": _BUILDERS[name](values)}
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"[{name}]: {exc}") from exc
+    return out

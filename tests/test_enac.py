@@ -1,0 +1,98 @@
+"""eNAC and the step-size rules: the mechanisms behind "steps that do not depend on the reward's or the
+features' scale", without a simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.learner import enac, reinforce
+from services.learner.gaussian_tasks import PGConfig
+from services.learner.reinforce import score
+from services.learner.step_size import StepRule, fisher_form, step_scale
+from services.policies import GaussianLinearPolicy, phi
+
+
+def _batch(rng, policy, n=30, horizon=15, reward=None):
+    """Trajectories of `policy` over random (d, ω) states; reward(ψ_θ, ψ_ρ) -> per-step rewards."""
+    batch = []
+    for _ in range(n):
+        states = np.column_stack([rng.uniform(0.3, 3.0, horizon + 1), rng.uniform(-180, 180, horizon + 1)])
+        features = phi(states[:horizon])
+        actions = features @ policy.theta.T + policy.sigma * rng.standard_normal((horizon, 2))
+        rewards = np.zeros(horizon) if reward is None else reward(*score(policy.theta, policy.sigma, features, actions))
+        batch.append((states, actions, rewards))
+    return batch
+
+
+def test_enac_regression_recovers_the_natural_gradient_exactly():
+    """If every return is ψ_iᵀ w* + J, the eNAC regression (eq. N2) must return w* and J."""
+    rng = np.random.default_rng(0)
+    policy = GaussianLinearPolicy(np.array([[0.4, 0.1], [0.2, 1.5]]), np.array([0.2, 0.4]))
+    w_star = rng.normal(size=(2, 2))
+    w_rho_star = rng.normal(size=2)
+
+    def reward(psi_theta, psi_rho):
+        total = float(np.sum(psi_theta * w_star) + psi_rho @ w_rho_star + 7.0)
+        return np.r_[total, np.zeros(14)]  # the whole return on the first step
+
+    config = PGConfig(ridge=0.0)
+    w, w_rho, J = enac.natural_gradient(policy, _batch(rng, policy, reward=reward), config)
+    np.testing.assert_allclose(w, w_star, atol=1e-8)
+    np.testing.assert_allclose(w_rho, w_rho_star, atol=1e-8)
+    assert pytest.approx(7.0, abs=1e-8) == J
+
+
+@pytest.mark.parametrize("update", [enac.update, reinforce.update], ids=["enac", "reinforce"])
+def test_kl_rule_makes_the_step_independent_of_the_reward_scale(update):
+    rng = np.random.default_rng(1)
+    policy = GaussianLinearPolicy(np.array([[0.5, 0.0], [0.0, 2.0]]), np.array([0.15, 0.3]))
+    batch = _batch(rng, policy, reward=lambda psi, _: np.full(15, psi[0, 0] + 0.3 * psi[1, 1]) / 15)
+    scaled = [(s, a, 1000.0 * r) for s, a, r in batch]
+    config = PGConfig(step_rule="kl", epsilon=0.1, learn_sigma=False)
+    a, b = update(policy, batch, config), update(policy, scaled, config)
+    assert not np.allclose(a.theta, policy.theta)
+    np.testing.assert_allclose(a.theta, b.theta, rtol=1e-9, atol=1e-12)
+    # the paper's fixed rule does depend on it (for REINFORCE linearly, before the cap)
+    fixed = PGConfig(step_rule="fixed", alpha=(1e-6, 1e-6), learn_sigma=False)
+    assert not np.allclose(update(policy, batch, fixed).theta, update(policy, scaled, fixed).theta)
+
+
+def test_kl_step_moves_the_policy_by_epsilon():
+    rng = np.random.default_rng(2)
+    sigma = np.array([0.15, 0.3])
+    features = [phi(np.column_stack([rng.uniform(0.3, 3, 20), rng.uniform(-180, 180, 20)])) for _ in range(5)]
+    direction = rng.normal(size=(2, 2))
+    eta = step_scale(StepRule("kl", epsilon=0.05), direction, sigma, features)
+    # ½ (ηΔ)ᵀ F (ηΔ) is the mean per-step KL of the step (eq. S1)
+    assert 0.5 * fisher_form(eta * direction, sigma, features) == pytest.approx(0.05, rel=1e-9)
+    assert step_scale(StepRule("kl"), np.zeros((2, 2)), sigma, features).max() == 0.0  # no signal, no step
+
+
+def test_enac_is_invariant_to_rescaling_a_feature():
+    """Natural gradient: the policy a step reaches does not depend on the parameterization. Scaling the
+    ω feature by c is θ_ω -> θ_ω / c; the new policy's mean actions must be the same."""
+    rng = np.random.default_rng(3)
+    policy = GaussianLinearPolicy(np.array([[0.3, 0.1], [-0.1, 1.0]]), np.array([0.2, 0.3]))
+    batch = _batch(rng, policy, reward=lambda psi, _: np.full(15, psi[0, 1] - psi[1, 0]))
+    config = PGConfig(learn_sigma=False, ridge=0.0)
+    w, _, _ = enac.natural_gradient(policy, batch, config)
+    c = 10.0
+    psi = [score(policy.theta, policy.sigma, phi(s[:15]), a) for s, a, _ in batch]
+    # the same regression in the rescaled parameterization θ' = θ D⁻¹, φ' = D φ, D = diag(1, c)
+    D = np.diag([1.0, c])
+    psi_scaled = np.array([np.r_[(p[0] @ D).ravel(), 1.0] for p in psi])  # ψ' = ψ D
+    returns = np.array([r.sum() for _, _, r in batch])
+    w_scaled = np.linalg.lstsq(psi_scaled, returns, rcond=None)[0][:4].reshape(2, 2)
+    np.testing.assert_allclose(w_scaled @ D, w, rtol=1e-6, atol=1e-9)  # the same change of the mean action
+
+
+def test_config_errors_name_the_field_and_the_choices():
+    with pytest.raises(ValueError, match="step rule must be one of fixed, kl"):
+        PGConfig(step_rule="adam")
+    with pytest.raises(ValueError, match="epsilon"):
+        PGConfig(epsilon=0.0)
+    with pytest.raises(ValueError, match="initial must be one of zero, user"):
+        PGConfig(initial="random")
+    with pytest.raises(ValueError, match="unknown policy-gradient setting"):
+        PGConfig.from_dict({"learning_rate": 1.0})

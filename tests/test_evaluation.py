@@ -1,0 +1,112 @@
+"""The yardstick: evaluation starts apart from training's, baselines on the same starts, the tuned
+controller's grid, and the progress reward's shaping (real pybullet, DIRECT)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.agent.evaluation import (
+    EVALUATION_SEED,
+    TUNING_SEED,
+    controller_theta,
+    evaluate,
+    evaluation_seeds,
+    tuned_controller,
+)
+from services.agent.rollout import EpisodeTag, rollout
+from services.environment import geometry
+from services.environment.config import EnvConfig
+from services.environment.core import RescueEnvCore
+from services.environment.lockstep import LockstepEnv
+from services.policies import GaussianLinearPolicy, RandomPolicy
+from services.world_control.tasks import paper_task
+
+
+def test_evaluation_tuning_and_training_starts_are_disjoint_streams():
+    evaluation, tuning = set(evaluation_seeds(50)), set(evaluation_seeds(50, TUNING_SEED))
+    training = {int(s) for s in np.random.default_rng(0).integers(2**62, size=50)}
+    assert len(evaluation) == 50 and not evaluation & tuning and not evaluation & training
+    assert evaluation_seeds(50) == evaluation_seeds(50, EVALUATION_SEED)  # fixed: the same for every policy
+
+
+def test_random_policy_is_the_floor_and_repeats(env):
+    seeds = evaluation_seeds(3)
+    a, b = evaluate(env, RandomPolicy(), 1, seeds), evaluate(env, RandomPolicy(), 1, seeds)
+    assert a == b  # its generator is seeded: the same figures every call
+    assert a.success_rate == 0.0 and a.mean_distance > 0.1
+
+
+def test_tuned_controller_takes_the_grid_point_that_succeeds(env):
+    """On the skidding task 3, v = 0.8 d cos ω skids past the target and v = 0.1 d cos ω, v_ω = 4 ω
+    arrives; the tuner must pick the latter from a two-point grid, on its own tuning starts."""
+    env.set_task(paper_task(3))
+    theta, figures = tuned_controller(env, 3, n_starts=4, grid={"k_d": (0.8, 0.1), "k_omega": (4.0,)})
+    np.testing.assert_array_equal(theta, controller_theta(0.1, 4.0))
+    assert figures.episodes == 4 and figures.success_rate >= 0.75
+
+
+def test_progress_reward_adds_exactly_the_potential_difference():
+    """Same seed, same actions: the progress reward's return minus the paper's is Φ(s_T) - Φ(s_0)."""
+    returns, ends = {}, {}
+    for reward in ("paper", "progress"):
+        core = RescueEnvCore(EnvConfig(reward=reward), paper_task(1))
+        try:
+            env = LockstepEnv(core, "tb0")
+            policy = GaussianLinearPolicy(controller_theta(0.3, 2.0))
+            t = rollout(env, policy, np.random.default_rng(0), EpisodeTag(), 42)
+            returns[reward], ends[reward] = t.rewards.sum(), (t.states[0], t.states[-1])
+        finally:
+            core.close()
+    (d0, w0), (d1, w1) = ends["progress"]
+    np.testing.assert_allclose(ends["paper"], ends["progress"])
+    shaping = geometry.progress_potential(d1, w1) - geometry.progress_potential(d0, w0)
+    assert shaping > 10.0  # it drove toward the target
+    assert returns["progress"] - returns["paper"] == pytest.approx(shaping, abs=1e-6)
+
+
+def test_a_bad_reward_option_names_the_field():
+    with pytest.raises(ValueError, match="reward"):
+        EnvConfig(reward="dense")
+
+
+def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(env):
+    """A stage with `evaluate` runs the deterministic policy on the evaluation starts before and after the
+    task's episodes (and θ_u when the task does not start from it); only training episodes reach the
+    learner, and the end evaluation runs the learner's policy, not π_u."""
+    from services.agent.curriculum import Curriculum, Stage
+    from services.agent.runner import AgentRunner
+    from services.learner.enac import ENAC
+    from services.learner.gaussian_tasks import PGConfig
+
+    learner = ENAC(PGConfig(batch_size=2))
+    learner.tasks.policy(3).theta = controller_theta(0.1, 4.0)  # task 3 starts from a learned policy
+    curriculum = Curriculum(
+        stages=(
+            Stage(tasks=(1,), episodes_per_task=3, policy="mix", user_episodes=3, evaluate=2),
+            Stage(tasks=(3,), episodes_per_task=2, policy="learned", evaluate=2),
+        ),
+        default_algorithm="enac",
+    )
+    consumed, evaluated = [], []
+    runner = AgentRunner(
+        env,
+        curriculum,
+        lambda t: learner.policy_params(t, 0),
+        lambda i: env.set_task(paper_task(i)),
+        lambda t: (consumed.append(t), learner.consume(t)),
+        evaluated=lambda t, phase: evaluated.append((t.task_index, phase, t.policy_source, t.states[0])),
+    )
+    assert runner.run() == 5 + 2 * 2 + 3 * 2
+    assert [t.task_index for t in consumed] == [1, 1, 1, 3, 3] and [t.seq for t in consumed] == list(range(5))
+    phases = [(task, phase, source) for task, phase, source, _ in evaluated]
+    assert phases == [
+        (1, "start", "user"), (1, "start", "user"),  # task 1 starts from π_u: its start is θ_u's figure
+        (1, "end", "learned"), (1, "end", "learned"),
+        (3, "user", "user"), (3, "user", "user"),  # task 3 does not: θ_u evaluated beside it
+        (3, "start", "learned"), (3, "start", "learned"),
+        (3, "end", "learned"), (3, "end", "learned"),
+    ]  # fmt: skip
+    first_states = [tuple(np.round(s0, 9)) for *_, s0 in evaluated]
+    assert first_states[4:6] == first_states[6:8] == first_states[8:10]  # every phase, the same two starts
+    assert not set(first_states) & {tuple(np.round(t.states[0], 9)) for t in consumed}  # training never has them

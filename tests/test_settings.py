@@ -1,0 +1,74 @@
+"""The learners' hyper-parameters from a file and --set: what is set arrives, what is wrong is named."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.messages import PolicyParams
+from services.learner import algorithms
+from services.learner.gaussian_tasks import refusal
+from services.learner.hub import LearnerHub
+from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.settings import learner_factories
+
+
+def test_file_and_overrides_reach_the_learners(tmp_path):
+    path = tmp_path / "learner.toml"
+    path.write_text('[enac]\nepsilon = 0.3\nbatch_size = 10\n[pg-ella]\nbase = "enac"\n[pg-ella.pg]\nepsilon = 0.05\n')
+    factories = learner_factories(path, ("enac.batch_size=12", "pg-ella.base=reinforce", "reinforce.step_rule=fixed"))
+    assert factories["enac"]["config"].epsilon == 0.3 and factories["enac"]["config"].batch_size == 12
+    assert factories["pg-ella"]["config"].base == "reinforce" and factories["pg-ella"]["config"].pg.epsilon == 0.05
+    assert factories["reinforce"]["config"].step_rule == "fixed"
+    hub = LearnerHub("reinforce", factories)
+    assert hub.active.config.step_rule == "fixed"
+    hub.swap("enac")  # a swap builds the new algorithm from the same settings
+    assert hub.active.name == "enac" and hub.active.config.batch_size == 12
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (("enac.learning_rate=1",), "unknown policy-gradient setting"),
+        (("sac.epsilon=1",), "unknown algorithm 'sac'"),
+        (("enac.step_rule=adam",), "step rule must be one of fixed, kl"),
+        (("pg-ella.base=ppo",), "base learner must be one of reinforce, enac"),
+        (("enac.epsilon",), "expected algorithm.key=value"),
+        (("q-learning.alpha=2",), "alpha must be in"),
+    ],
+)
+def test_bad_settings_are_one_error_naming_the_choice(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        learner_factories(None, overrides)
+
+
+def test_unknown_table_and_unreadable_file_are_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ddpg]\nx = 1\n")
+    with pytest.raises(ValueError, match="unknown algorithm table"):
+        learner_factories(bad)
+    with pytest.raises(ValueError, match="cannot read"):
+        learner_factories(tmp_path / "missing.toml")
+
+
+def test_pg_ella_runs_either_base_learner():
+    for base in ("reinforce", "enac"):
+        assert algorithms.make("pg-ella", config=PGELLAConfig(base=base)).config.base == base
+
+
+def test_a_policy_that_does_not_fit_is_refused_with_its_reason():
+    """A swap offers every known task's policy to the new learner; what does not fit is refused and the
+    swap's status says why."""
+    wide = PolicyParams(algorithm="reinforce", task_index=4, version=0, features="other", theta=np.zeros((2, 5)))
+    new = algorithms.make("reinforce")
+    assert not new.adopt(wide) and 4 not in new.known_tasks()
+    assert "shape (2, 5) on features 'other' does not fit" in refusal(wide)
+    old = algorithms.make("enac")
+    old.tasks.policy(3)
+    assert algorithms.carry_over(old, new) == ["policies of tasks [3] from enac"]
+    q = algorithms.make("q-learning")
+    q.table(2)
+    assert algorithms.carry_over(q, algorithms.make("enac")) == [
+        "not carried, tasks [2]: q-learning policy of task 2 has no theta (a Q table does not carry over)"
+    ]
+    assert algorithms.carry_over(old, q) == ["not carried, tasks [3]: Q-learning takes no PG policy"]
