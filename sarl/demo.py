@@ -5,7 +5,7 @@ agent runs its curriculum below, and this process watches every episode's metric
 Results go to `runs/<timestamp>/`: `metrics.csv` (one row per episode, evaluation episodes marked),
 `checkpoint/` (the learner's state), `curricula/`, `learning_curve.png`, `summary.txt` and `summary.json`.
 
-Curricula (PG-ELLA, eNAC as its base learner): tb0 runs task 1 from π_u (the paper's schedule: 10
+Curricula (PG-ELLA, REINFORCE as its base learner): tb0 runs task 1 from π_u (the paper's schedule: 10
 episodes following π_u, then learned ones), then task 3, the skidding task, new to the learner and started
 from its shared basis; tb1 runs task 2 from π_u, then tasks 4 and 5 from the basis. Every task is
 evaluated at its start and its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u
@@ -233,7 +233,7 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     (out / "curricula").mkdir(parents=True, exist_ok=True)
     curricula = demo_curricula(plan)
     extra = {
-        "learner": ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint"), "--set", "pg-ella.base=enac"]
+        "learner": ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint"), "--set", "pg-ella.base=reinforce"]
     }
     for robot, curriculum in curricula.items():
         path = out / "curricula" / f"{robot}.json"

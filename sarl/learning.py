@@ -68,6 +68,7 @@ class LearnResult:
     theta: list[list[float]]
     train_success: list[bool]
     sigma: list[float] = field(default_factory=list)
+    theta_at_evaluations: list[list[list[float]]] = field(default_factory=list)
 
     @property
     def final(self) -> Evaluation:
@@ -83,6 +84,7 @@ class LearnResult:
             "evaluations": [asdict(e) for e in self.evaluations],
             "theta": self.theta,
             "sigma": self.sigma,
+            "theta_at_evaluations": self.theta_at_evaluations,
         }
 
 
@@ -105,11 +107,12 @@ def learn(job: LearnJob) -> LearnResult:
     eval_env = train_env if job.reward == "paper" else make_env(job.task)
     seeds = evaluation_seeds(job.n_eval)
     rng = np.random.default_rng(np.random.SeedSequence([job.seed, task]))
-    counts, evals, success = [], [], []
+    counts, evals, success, thetas = [], [], [], []
     try:
         for i in range(job.budget + 1):
             if i % job.eval_every == 0 or i == job.budget:
                 policy = from_params(learner.policy_params(task, i))
+                thetas.append(np.asarray(policy.theta).tolist())
                 counts.append(i)
                 evals.append(evaluate(eval_env, policy, task, seeds))
             if i == job.budget:
@@ -121,7 +124,7 @@ def learn(job: LearnJob) -> LearnResult:
             learner.consume(trajectory)
         final = learner.policy_params(task, 0)
         theta, sigma = np.asarray(final.theta).tolist(), np.asarray(final.sigma).tolist()
-        return LearnResult(job, counts, evals, theta, success, sigma)
+        return LearnResult(job, counts, evals, theta, success, sigma, thetas)
     finally:
         train_env.core.close()
         if eval_env is not train_env:

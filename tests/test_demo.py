@@ -28,7 +28,7 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     hub = LearnerHub.restore(out / "checkpoint")
     assert hub.active_name == "pg-ella" and hub.consumed == 10
-    assert hub.instances["pg-ella"].config.base == "enac"
+    assert hub.instances["pg-ella"].config.base == "reinforce"
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["tasks"]) == ["1", "2", "3", "4", "5"]
     assert summary["tasks"]["1"]["starts_from"] == "π_u" and summary["tasks"]["3"]["starts_from"] == "PG-ELLA basis"

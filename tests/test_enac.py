@@ -36,7 +36,7 @@ def test_enac_regression_recovers_the_natural_gradient_exactly():
         total = float(np.sum(psi_theta * w_star) + psi_rho @ w_rho_star + 7.0)
         return np.r_[total, np.zeros(14)]  # the whole return on the first step
 
-    config = PGConfig(ridge=0.0)
+    config = PGConfig(ridge=0.0, learn_sigma=True)
     w, w_rho, J = enac.natural_gradient(policy, _batch(rng, policy, reward=reward), config)
     np.testing.assert_allclose(w, w_star, atol=1e-8)
     np.testing.assert_allclose(w_rho, w_rho_star, atol=1e-8)
@@ -96,3 +96,23 @@ def test_config_errors_name_the_field_and_the_choices():
         PGConfig(initial="random")
     with pytest.raises(ValueError, match="unknown policy-gradient setting"):
         PGConfig.from_dict({"learning_rate": 1.0})
+
+
+def test_epsilon_shrinks_with_each_update_of_a_task():
+    """ε/√(1 + k) at a task's k-th update (eq. S2): on a plateau, where the gradient is noise, the
+    fixed-KL step would otherwise random-walk θ at full size."""
+    config = PGConfig(epsilon=0.08)
+    assert [round(config.at_update(k).epsilon, 6) for k in (0, 1, 3)] == [0.08, round(0.08 / 2**0.5, 6), 0.04]
+    assert PGConfig(epsilon=0.08, epsilon_decay=False).at_update(5).epsilon == 0.08
+    rng = np.random.default_rng(4)
+    learner = enac.ENAC(PGConfig(batch_size=8, epsilon=0.08))
+    kls = []
+    for _ in range(3):
+        before = learner.policy(1)
+        batch = _batch(rng, before, n=8, reward=lambda psi, _: np.full(15, psi[0, 0] - psi[1, 1]) / 15)
+        for states, actions, rewards in batch:
+            learner.observe(1, states, actions, rewards)
+        after = learner.policy(1)
+        features = [phi(s[:15]) for s, _, _ in batch]
+        kls.append(0.5 * fisher_form(after.theta - before.theta, before.sigma, features))
+    np.testing.assert_allclose(kls, [0.08, 0.08 / 2**0.5, 0.08 / 3**0.5], rtol=1e-9)

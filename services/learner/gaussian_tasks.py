@@ -8,8 +8,9 @@ triggers (`reinforce.update`, `enac.update`). User episodes (the paper's π_u sc
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -29,6 +30,10 @@ from services.policies import (
 )
 
 Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (states (H+1, 2), actions (H, 2), rewards (H,))
+#: The learners' exploration std (m/s, rad/s), twice π_u's: per-step noise at 10 Hz is smoothed by the
+#: robot's inertia, and with π_u's own (0.15, 0.3) the likelihood-ratio gradient on task 3 was too weak
+#: to move θ in 300 trajectories (docs/learning.md, "Exploration").
+PG_SIGMA = (0.3, 0.5)
 INITIAL_POLICIES = ("zero", "user")
 
 
@@ -36,18 +41,22 @@ INITIAL_POLICIES = ("zero", "user")
 class PGConfig:
     """Hyper-parameters of a Gaussian policy-gradient base learner (REINFORCE or eNAC).
 
-    step_rule/alpha/epsilon: `services.learner.step_size` (``kl``: ε nats of mean per-step KL per update;
-    ``fixed``: the paper's α per action row). alpha_sigma: REINFORCE's fixed rate on log σ (eNAC moves
-    log σ inside its natural step when learn_sigma). max_step: per-row norm cap of one θ step under
-    ``fixed``. ridge: eNAC's regression ridge. initial: a new task's θ, ``zero`` or ``user`` (θ_u).
+    step_rule/alpha/epsilon: `services.learner.step_size` (``kl``: ε nats of mean per-step KL per update,
+    ε/√(1 + k) at a task's k-th update with epsilon_decay; ``fixed``: the paper's α per action row).
+    learn_sigma: adapt σ (REINFORCE at the fixed rate alpha_sigma on log σ; eNAC inside its natural step).
+    max_step: per-row norm cap of one θ step under ``fixed``. ridge: eNAC's regression ridge.
+    initial: a new task's θ, ``zero`` or ``user`` (θ_u).
+    sigma_decay: σ ← max(σ_min, σ · sigma_decay) after every update (1: off).
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
     alpha: tuple[float, float] = (1e-5, 1e-5)
-    epsilon: float = 0.1
+    epsilon: float = 0.05
+    epsilon_decay: bool = True
     alpha_sigma: float = 2e-4
-    learn_sigma: bool = True
-    sigma_init: tuple[float, float] = SIGMA_DEFAULT  # (m/s, rad/s)
+    learn_sigma: bool = False
+    sigma_decay: float = 1.0
+    sigma_init: tuple[float, float] = PG_SIGMA  # (m/s, rad/s)
     sigma_min: float = 0.02
     sigma_max: float = 1.0
     # γ = 1: success comes after 25-70 steps, and γ = 0.9 would shrink its +100 to under 7 against the motion
@@ -70,12 +79,18 @@ class PGConfig:
             raise ValueError(f"need sigma_init <= sigma_max, got {self.sigma_init} > {self.sigma_max}")
         if self.initial not in INITIAL_POLICIES:
             raise ValueError(f"initial must be one of {', '.join(INITIAL_POLICIES)}, got {self.initial!r}")
+        if not 0.0 < self.sigma_decay <= 1.0:
+            raise ValueError(f"sigma_decay must be in (0, 1], got {self.sigma_decay}")
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
 
     @property
     def step(self) -> StepRule:
         return StepRule(self.step_rule, tuple(self.alpha), self.epsilon)
+
+    def at_update(self, k: int) -> PGConfig:
+        """The settings of a task's k-th update (k = 0, 1, ...): ε/√(1 + k) with epsilon_decay (eq. S2)."""
+        return replace(self, epsilon=self.epsilon / math.sqrt(1 + k)) if self.epsilon_decay and k else self
 
     @classmethod
     def from_dict(cls, values: dict) -> PGConfig:
@@ -151,7 +166,10 @@ class GaussianTasks:
         batch.append(episode)
         if len(batch) < self.config.batch_size:
             return False
-        self.policies[task] = update(self.policy(task), batch)
+        new = update(self.policy(task), batch)
+        if self.config.sigma_decay < 1.0:  # annealed exploration: under the kl rule, steps shrink with σ
+            new.sigma = np.maximum(new.sigma * self.config.sigma_decay, self.config.sigma_min)
+        self.policies[task] = new
         self.batches[task] = []
         self.updates[task] = self.updates.get(task, 0) + 1
         return True
@@ -206,8 +224,8 @@ class GaussianPGLearner:
         self, task: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
     ) -> bool:
         """Take one episode; returns True when the task's policy changed."""
-        episode = (states, actions, rewards)
-        return self.tasks.observe(task, episode, from_user, lambda p, b: self.update(p, b, self.config))
+        episode, k = (states, actions, rewards), self.tasks.updates.get(task, 0)
+        return self.tasks.observe(task, episode, from_user, lambda p, b: self.update(p, b, self.config.at_update(k)))
 
     def consume(self, trajectory: Trajectory) -> list[int]:
         return consume_continuous(self.observe, trajectory)

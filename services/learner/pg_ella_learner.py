@@ -52,7 +52,7 @@ class PGELLAConfig:
     k: int = 3
     mu: float = 1e-3
     lam: float = 1e-5
-    base: str = "enac"
+    base: str = "reinforce"
     pg: PGConfig = field(default_factory=PGConfig)
 
     def __post_init__(self) -> None:
@@ -83,6 +83,7 @@ class PGELLALearner:
         self.sessions: dict[int, Batch] = {}
         self.user_data: dict[int, CloningStats] = {}
         self.warm_started: set[int] = set()
+        self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
 
     # --------------------------------------------------------------------------------- policies
 
@@ -125,15 +126,19 @@ class PGELLALearner:
         self._session(task, session)
         return True
 
-    def _step(self, policy: GaussianLinearPolicy, batch: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One base-learner step from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
-        stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg)
+    def _step(
+        self, policy: GaussianLinearPolicy, batch: list, k: int = 0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One base-learner step (the task's k-th) from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
+        stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg.at_update(k))
         features = [phi(s[: len(r)]) for s, _, r in batch]
         mean_rewards = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
         return to_vec(stepped.theta), gaussian_hessian(features, mean_rewards, stepped.sigma), stepped.sigma
 
     def _session(self, task: int, batch: list) -> None:
-        alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch)
+        k = self.updates.get(task, 0)
+        alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch, k)
+        self.updates[task] = k + 1
         if task not in self.warm_started and task not in self.model.tasks and self.model.T > 0:
             s = self.model.encode(alpha, hessian)  # exploratory batch: encode only, L untouched
             self.alpha[task] = self.model.L @ s
@@ -185,7 +190,12 @@ class PGELLALearner:
             **ps.pack_episode_lists("session", self.sessions),
             **ps.pack_cloning(self.user_data),
         }
-        meta = {"config": asdict(self.config), "warm_started": sorted(self.warm_started), "model_order": list(m.tasks)}
+        meta = {
+            "config": asdict(self.config),
+            "warm_started": sorted(self.warm_started),
+            "model_order": list(m.tasks),
+            "updates": {str(t): n for t, n in self.updates.items()},
+        }
         return meta, arrays
 
     @classmethod
@@ -202,4 +212,5 @@ class PGELLALearner:
         learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
         learner.user_data = ps.unpack_cloning(arrays)
         learner.warm_started = set(meta["warm_started"])
+        learner.updates = {int(t): n for t, n in meta["updates"].items()}
         return learner
