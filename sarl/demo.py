@@ -5,11 +5,11 @@ agent runs its curriculum below, and this process watches every episode's metric
 Results go to `runs/<timestamp>/`: `metrics.csv` (one row per episode, evaluation episodes marked),
 `checkpoint/` (the learner's state), `curricula/`, `learning_curve.png`, `summary.txt` and `summary.json`.
 
-Curricula (PG-ELLA, REINFORCE as its base learner): tb0 runs task 1 from π_u (the paper's schedule: 10
-episodes following π_u, then learned ones), then task 3, the skidding task, new to the learner and started
-from its shared basis; tb1 runs task 2 from π_u, then tasks 4 and 5 from the basis. Every task is
-evaluated at its start and its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u
-on the same starts (docs/learning.md).
+Curricula (PG-ELLA, REINFORCE as its base learner): tb0 learns task 3, the skidding task, from π_u (the
+paper's schedule: 10 episodes following π_u, then learned ones); tb1 runs tasks 1 and 2 from π_u, then tasks
+4 and 5, new to the learner and started from its shared basis. Every task is evaluated at its start and
+its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u on the same starts
+(docs/learning.md). Task 3 is the one π_u fails (about 30%); the others it already solves.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ class DemoPlan:
     """How long the demo runs: training episodes per task and evaluation starts per evaluation."""
 
     from_user: int = 20  # tasks 1 and 2: 10 following π_u, then learned
-    skid: int = 300  # task 3
+    skid: int = 160  # task 3
     others: int = 20  # tasks 4 and 5
     evaluate: int = 50
     user_episodes: int = 10
@@ -65,18 +65,18 @@ def demo_curricula(plan: DemoPlan = DemoPlan(), seed: int = 0) -> dict[str, Curr
     """The two robots' curricula (module docstring)."""
     n_user = min(plan.user_episodes, plan.from_user)
 
-    def user_stage(task: int) -> Stage:
-        return Stage(
-            tasks=(task,), episodes_per_task=plan.from_user, policy="mix", user_episodes=n_user, evaluate=plan.evaluate
-        )
+    def user_stage(task: int, n: int) -> Stage:
+        return Stage(tasks=(task,), episodes_per_task=n, policy="mix", user_episodes=n_user, evaluate=plan.evaluate)
 
     def learned(tasks: tuple[int, ...], n: int) -> Stage:
         return Stage(tasks=tasks, episodes_per_task=n, policy="learned", evaluate=plan.evaluate)
 
     return {
-        "tb0": Curriculum(seed=seed, default_algorithm="pg-ella", stages=(user_stage(1), learned((3,), plan.skid))),
+        "tb0": Curriculum(seed=seed, default_algorithm="pg-ella", stages=(user_stage(3, plan.skid),)),
         "tb1": Curriculum(
-            seed=seed + 1, default_algorithm="pg-ella", stages=(user_stage(2), learned((4, 5), plan.others))
+            seed=seed + 1,
+            default_algorithm="pg-ella",
+            stages=(user_stage(1, plan.from_user), user_stage(2, plan.from_user), learned((4, 5), plan.others)),
         ),
     }
 
@@ -233,7 +233,14 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     (out / "curricula").mkdir(parents=True, exist_ok=True)
     curricula = demo_curricula(plan)
     extra = {
-        "learner": ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint"), "--set", "pg-ella.base=reinforce"]
+        "learner": [
+            "--algorithm",
+            "pg-ella",
+            "--checkpoint-dir",
+            str(out / "checkpoint"),
+            "--set",
+            "pg-ella.base=reinforce",
+        ]
     }
     for robot, curriculum in curricula.items():
         path = out / "curricula" / f"{robot}.json"
@@ -249,11 +256,7 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             watcher = MetricsWatcher(rt)
-            runner = threading.Thread(
-                target=sup.run,
-                kwargs={"until": lambda: all(sup.finished(f"agent/{r}") for r in curricula)},
-                daemon=True,
-            )
+            runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             _follow(runner, watcher, total, console)
             if sup.failure:

@@ -23,15 +23,15 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
     training = [r for r in rows if not r["evaluation"]]
     assert len(training) == 5 * 2 and {int(r["task_index"]) for r in training} == {1, 2, 3, 4, 5}
     assert {r["robot"] for r in rows} == {"tb0", "tb1"}
-    # tasks 1, 2 start from π_u (start is θ_u's figure); tasks 3, 4, 5 from the basis, with θ_u beside
-    assert len(rows) == len(training) + 2 * 2 * 2 + 3 * 3 * 2
+    # tasks 1, 2, 3 start from π_u (start is θ_u's figure); tasks 4, 5 from the basis, with θ_u beside
+    assert len(rows) == len(training) + 3 * 2 * 2 + 2 * 3 * 2
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     hub = LearnerHub.restore(out / "checkpoint")
     assert hub.active_name == "pg-ella" and hub.consumed == 10
     assert hub.instances["pg-ella"].config.base == "reinforce"
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["tasks"]) == ["1", "2", "3", "4", "5"]
-    assert summary["tasks"]["1"]["starts_from"] == "π_u" and summary["tasks"]["3"]["starts_from"] == "PG-ELLA basis"
+    assert summary["tasks"]["3"]["starts_from"] == "π_u" and summary["tasks"]["4"]["starts_from"] == "PG-ELLA basis"
     for figures in summary["tasks"].values():
         assert figures["start"]["starts"] == figures["end"]["starts"] == figures["pi_u"]["starts"] == 2
     assert summary["every_task_ends_at_90"] == all(f["end"]["success"] >= 0.9 for f in summary["tasks"].values())

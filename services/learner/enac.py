@@ -13,7 +13,7 @@ experiments.
 Update from a batch of N trajectories τ_i with returns R_i = Σ_h γ^h r_h:
 
     ψ_i = Σ_h ∇_(θ,ρ) log π(a_h | s_h)                                               (eq. N1)
-    [w; J] = argmin Σ_i (R_i - ψ_iᵀ w - J)² / H_i  (+ ridge ||w||²), weighted least squares (eq. N2)
+    [w; J] = argmin Σ_i (R_i - ψ_iᵀ w - J)²  (+ ridge ||w||²), by least squares       (eq. N2)
     θ ← θ + η w_θ,  ρ ← ρ + η w_ρ,  η from the step rule (`step_size.py`)             (eq. N3)
 
 The compatible-function regression (eq. N2) makes w the natural gradient: invariant to how θ is
@@ -43,12 +43,9 @@ def natural_gradient(
     psi = np.array([np.concatenate([s_theta.ravel(), rho_part(s_rho)]) for s_theta, s_rho in scores])
     returns = np.array([discounted_return(r, config.gamma) for _, _, r in batch])
     design = np.hstack([psi, np.ones((len(batch), 1))])  # eq. N2: [ψ_i, 1]
-    # Weighted least squares, weight 1/H_i: ψ_i sums H_i per-step scores, so its variance grows with the
-    # episode's length, and unweighted, the long (failed) episodes would dominate the fit.
-    weights = 1.0 / np.array([max(len(r), 1) for _, _, r in batch], dtype=np.float64)
-    gram = design.T @ (design * weights[:, None])
+    gram = design.T @ design
     gram[:-1, :-1] += config.ridge * np.eye(psi.shape[1]) * max(np.trace(gram) / len(gram), 1e-12)
-    solution = np.linalg.lstsq(gram, design.T @ (weights * returns), rcond=None)[0]
+    solution = np.linalg.lstsq(gram, design.T @ returns, rcond=None)[0]
     n_theta = policy.theta.size
     w_theta = solution[:n_theta].reshape(policy.theta.shape)
     w_rho = solution[n_theta:-1] if config.learn_sigma else np.zeros(N_ACTIONS)
