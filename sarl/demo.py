@@ -55,7 +55,7 @@ class DemoPlan:
     """How long the demo runs: training episodes per task and evaluation starts per evaluation."""
 
     from_user: int = 20  # tasks 1 and 2: 10 following π_u, then learned
-    skid: int = 160  # task 3
+    skid: int = 250  # task 3: REINFORCE reached 100% within 180-240 trajectories over three seeds
     others: int = 20  # tasks 4 and 5
     evaluate: int = 50
     user_episodes: int = 10
@@ -117,7 +117,7 @@ def plot_learning_curve(path: Path, metrics: list[EpisodeMetrics], window: int =
             bottom.scatter([x], [np.mean([m.success for m in group])], marker=marker, s=70, color=colours[task % 10])
             bottom.annotate(f"{task} {phase}", (x, np.mean([m.success for m in group])), fontsize=7)
         top.set_title(f"{robot}: training episodes (return, paper PG reward)")
-        bottom.set_title("evaluation success (deterministic, 50 held-out starts): x θ_u, o start, * end")
+        bottom.set_title("evaluation success, held-out starts (x θ_u, o start, * end)")
         bottom.set_ylim(-0.05, 1.08)
         bottom.set_xlabel("episode")
         top.legend(fontsize=7, loc="lower right")

@@ -62,7 +62,7 @@ class PGConfig:
     # γ = 1: success comes after 25-70 steps, and γ = 0.9 would shrink its +100 to under 7 against the motion
     # cost, making "stand still" nearly optimal; the paper's tables report undiscounted returns too.
     gamma: float = 1.0
-    batch_size: int = 20
+    batch_size: int = 10  # 30 updates in 300 trajectories: with 20, one seed in three stalled on task 3
     max_step: float = 0.25
     ridge: float = 1e-6
     initial: Literal["zero", "user"] = "zero"
