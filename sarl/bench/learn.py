@@ -3,9 +3,9 @@ evaluation starts per task, beside π_u, a random policy and (where a claim need
 (docs/learning.md). Sections (`--sections`, all by default):
 
 - ``pg``: REINFORCE and eNAC from θ_u on task 3 (10, 0.1) and task 1 (100, 50), `--seeds` seeds, 300
-  trajectories, evaluated every 50. Targets: task 3 >= 90% (median over seeds); task 1 a shorter mean
+  trajectories, evaluated every 100. Targets: task 3 >= 90% (median over seeds); task 1 a shorter mean
   path and a higher mean return than π_u on the same starts.
-- ``stretch``: eNAC from θ = 0 on task 1 under the `progress` reward (the paper's reward stays the
+- ``stretch``: REINFORCE from θ = 0 on task 1 under the `progress` reward (the paper's reward stays the
   default and the evaluation reward). Target: 80%.
 - ``headroom``: 30 sampled tasks of the `skid` family: θ_u, the tuned controller per task, and the mean of
   the tuned controllers' θ (naive transfer's best case). Target: θ_u < 70% on >= 40% of tasks while the
@@ -37,7 +37,7 @@ from services.policies import Command, DemonstrationPolicy, GaussianLinearPolicy
 from services.world_control.tasks import TaskCatalog, paper_task
 
 SECTIONS = ("pg", "stretch", "headroom", "q", "pg-ella")
-PG_BUDGET, PG_EVAL_EVERY = 300, 50
+PG_BUDGET, PG_EVAL_EVERY = 300, 100
 
 
 class ScriptedUser:
@@ -109,7 +109,9 @@ def pg_section(seeds: int, workers: int | None) -> dict:
 
 def stretch_section(seeds: int, workers: int | None, budget: int = 600) -> dict:
     jobs = [
-        LearnJob("enac", paper_task(1), seed, budget, 100, pg={"initial": "zero"}, reward="progress", label="enac/zero")
+        LearnJob(
+            "reinforce", paper_task(1), seed, budget, 200, pg={"initial": "zero"}, reward="progress", label="reinforce/zero"
+        )
         for seed in range(seeds)
     ]
     return {"reward": "progress", "initial": "zero", **summarize_runs(run_jobs(jobs, workers=workers))}
@@ -274,7 +276,7 @@ def report(f: dict) -> str:
     if "stretch" in f:
         s = f["stretch"]
         lines.append(
-            f"stretch: eNAC from θ = 0 on task 1, progress reward: evaluation success median "
+            f"stretch: REINFORCE from θ = 0 on task 1, progress reward: evaluation success median "
             f"{_pct(s['final_success_median'])} (seeds {', '.join(_pct(x) for x in s['final_success_runs'])}), "
             f"curve {[_pct(x) for x in s['curve_median']]} at {s['curve_at']}"
         )
