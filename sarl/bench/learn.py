@@ -110,7 +110,14 @@ def pg_section(seeds: int, workers: int | None) -> dict:
 def stretch_section(seeds: int, workers: int | None, budget: int = 600) -> dict:
     jobs = [
         LearnJob(
-            "reinforce", paper_task(1), seed, budget, 200, pg={"initial": "zero"}, reward="progress", label="reinforce/zero"
+            "reinforce",
+            paper_task(1),
+            seed,
+            budget,
+            200,
+            pg={"initial": "zero"},
+            reward="progress",
+            label="reinforce/zero",
         )
         for seed in range(seeds)
     ]
