@@ -58,9 +58,9 @@ def test_config_is_validated():
 
 def test_the_paper_schedule_clones_pi_u_then_steps_theta_through_the_agent_loop(env):
     """Paper task 3, (10, 0.1), with the Table 2 schedule: 20 episodes following π_u are cloned into θ,
-    then every 20 learned episodes make one REINFORCE step. The episodes run through the agent's own loop
-    and reach the learner through `consume`, as in the service. (Whether the steps *help* on this task is
-    the learners' issue: over six seeds the success of the last 50 of 300 learned episodes ranged 28-54%.)"""
+    then every `batch_size` (10) learned episodes make one REINFORCE step. The episodes run through the
+    agent's own loop and reach the learner through `consume`, as in the service. (Whether the steps help
+    is measured by `sarl bench learn`, on held-out evaluation starts.)"""
     learner = Reinforce()
     curriculum = Curriculum(
         stages=(Stage(tasks=(3,), episodes_per_task=80, policy="mix", user_episodes=20),),
@@ -80,5 +80,6 @@ def test_the_paper_schedule_clones_pi_u_then_steps_theta_through_the_agent_loop(
     sources = [t.policy_source for t in trajectories]
     assert sources == ["user"] * 20 + ["learned"] * 60
     assert np.allclose(thetas[19], THETA_USER, atol=0.05)  # π_u cloned from its own noisy episodes
-    assert learner.tasks.updates[3] == 3 and not np.allclose(thetas[-1], thetas[19])
-    assert all(np.array_equal(thetas[i], thetas[i - 1]) for i in range(21, 39))  # θ moves once per batch
+    assert learner.tasks.updates[3] == 60 // learner.config.batch_size and not np.allclose(thetas[-1], thetas[19])
+    moved = [i for i in range(20, 80) if not np.array_equal(thetas[i], thetas[i - 1])]
+    assert moved == list(range(29, 80, learner.config.batch_size))  # θ moves once per full batch
