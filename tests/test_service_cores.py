@@ -91,6 +91,31 @@ def test_hub_consumes_exactly_once_per_robot():
     assert "duplicates dropped 2, lost 2" in s.message
 
 
+def test_on_policy_learners_skip_episodes_of_an_older_policy(tmp_path):
+    """A PG batch boundary publishes version v; an episode the agent started before receiving v (its
+    policy_version < v) is counted stale and not learned from, and the count survives a checkpoint."""
+    hub = LearnerHub("reinforce")
+    batch = hub.active.config.batch_size
+    published = []
+    for seq in range(batch):
+        published += hub.consume(_traj("tb0", seq).model_copy(update={"policy_version": 0}))
+    assert [p.version for p in published] == [1] and hub.published == {1: 1}
+    learner = hub.active
+    late = _traj("tb0", batch).model_copy(update={"policy_version": 0})  # acted with the old θ
+    fresh = _traj("tb0", batch + 1).model_copy(update={"policy_version": 1})
+    assert hub.consume(late) == [] and hub.stale == 1 and len(learner.tasks.batches.get(1, [])) == 0
+    hub.consume(fresh)
+    assert len(learner.tasks.batches[1]) == 1 and hub.consumed == batch + 2  # stale ones still count as received
+    user = _traj("tb0", batch + 2, source="user").model_copy(update={"policy_version": 0})
+    hub.consume(user)  # user episodes are cloned whatever the version
+    assert hub.stale == 1 and "stale 1" in hub.status().message
+    hub.checkpoint(tmp_path)
+    assert LearnerHub.restore(tmp_path).stale == 1 and LearnerHub.restore(tmp_path).published == {1: 2}
+    q = LearnerHub("q-learning")  # off-policy: takes every episode
+    q.published = {1: 5}
+    assert not q.is_stale(late.model_copy(update={"mode": "discrete"})) and hub.is_stale(late)
+
+
 def test_hub_swap_carries_policies_over_and_resumes_old_state(tmp_path):
     hub = LearnerHub("reinforce")
     hub.consume(_traj("tb0", 0, task=3, source="user"))  # clones θ for task 3

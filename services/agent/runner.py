@@ -66,6 +66,8 @@ class AgentRunner:
     run_id: str = field(default_factory=new_run_id)
     on_task: Callable[[int, TaskSpec], None] | None = None
     evaluated: Callable[[Trajectory, str], object] | None = None  # an evaluation episode and its phase
+    # the learner's policy for a task after every trajectory sent so far (a query), for evaluation
+    fresh_policy_for: Callable[[int], PolicyParams | None] | None = None
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.curriculum.seed)  # episode starts and policy noise
@@ -97,7 +99,7 @@ class AgentRunner:
         """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
         task starts from (`start`), ends with (`end`) or of π_u (`user`), once from each of the first
         `stage.evaluate` evaluation starts. Handed to `evaluated`, never to the learner."""
-        params = self.policy_for(task)
+        params = (self.fresh_policy_for or self.policy_for)(task)
         if phase == "user":
             policy, source = self.user.gaussian(), "user"
         else:

@@ -9,6 +9,7 @@ Trajectory (per-run seq 0, 1, 2, ...) with its EpisodeMetrics.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 from pathlib import Path
@@ -42,6 +43,13 @@ class PolicyCache:
         if params is not None:
             self.latest.offer(params)
 
+    def fresh(self, task: int) -> PolicyParams | None:
+        """The learner's policy for `task` as of now: it answers after the trajectories already sent
+        (one queue), so an evaluation never runs a policy one update old. Falls back to the newest held."""
+        with contextlib.suppress(QueryError):
+            self.latest.offer(self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 5.0))
+        return self.latest.get(task)
+
     def get(self, task: int) -> PolicyParams | None:
         params = self.latest.get(task)
         if params is not None:
@@ -72,6 +80,7 @@ class AgentService:
             stop=lambda: rt.stopping,
             on_task=lambda i, spec: rt.log.info("task %d: %s", i, spec.name),
             evaluated=self.publish_evaluation,
+            fresh_policy_for=self.policies.fresh,
         )
 
     def select_task(self, index: int) -> TaskSpec:

@@ -207,6 +207,7 @@ class GaussianPGLearner:
     it with their `name` and `update` (one level, no more)."""
 
     name: ClassVar[str]
+    on_policy: ClassVar[bool] = True  # learns only from episodes of its newest policy (hub.py)
 
     def __init__(self, config: PGConfig | None = None):
         self.config = config or PGConfig()

@@ -7,6 +7,12 @@ already consumed in its run is dropped and counted as a duplicate; a jump forwar
 skipped numbers are counted as lost. Swaps happen between two trajectories (the
 service applies both from one queue), so none is lost or consumed twice across a swap.
 Swapping back to an algorithm used before resumes its own state.
+
+On-policy learners (REINFORCE, eNAC, PG-ELLA: `on_policy = True`) are given only trajectories of the
+task's newest published policy: a learned episode whose `policy_version` is older than the task's last
+publication was started before the agent received it (a race of a few ms at every batch boundary), and its
+score, computed against the new θ, would pull θ back toward the old one. Such a trajectory is counted as
+stale and not learned from; off-policy Q-learning takes it.
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ class LearnerHub:
         self.lost = 0
         self.tasks_seen: set[int] = set()
         self.carried: tuple[str, ...] = ()
+        self.published: dict[int, int] = {}  # task -> version of its last publication
+        self.stale = 0
 
     # ------------------------------------------------------------------------------- algorithms
 
@@ -66,8 +74,17 @@ class LearnerHub:
         out = []
         for task in tasks:
             self.version += 1
+            self.published[task] = self.version
             out.append(self.active.policy_params(task, self.version))
         return out
+
+    def is_stale(self, traj: Trajectory) -> bool:
+        """A learned episode of an on-policy learner that acted with an older policy than the newest."""
+        return (
+            getattr(self.active, "on_policy", False)
+            and traj.policy_source == "learned"
+            and traj.policy_version < self.published.get(traj.task_index, -1)
+        )
 
     # --------------------------------------------------------------------------- trajectories
 
@@ -83,6 +100,9 @@ class LearnerHub:
         self.consumed += 1
         self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
         self.tasks_seen.add(traj.task_index)
+        if self.is_stale(traj):
+            self.stale += 1
+            return []
         return self._publishable(self.active.consume(traj))
 
     # -------------------------------------------------------------------------------- commands
@@ -117,6 +137,8 @@ class LearnerHub:
             "duplicates": self.duplicates,
             "lost": self.lost,
             "tasks_seen": sorted(self.tasks_seen),
+            "published": {str(t): v for t, v in self.published.items()},
+            "stale": self.stale,
         }
         atomic_write(root / "hub.json", json.dumps(meta, indent=2).encode())
         return self.status(f"checkpoint written to {root}", str(root))
@@ -142,10 +164,12 @@ class LearnerHub:
         hub.version, hub.consumed, hub.per_robot = meta["version"], meta["consumed"], meta["per_robot"]
         hub.next_seq, hub.duplicates, hub.lost = meta["next_seq"], meta["duplicates"], meta["lost"]
         hub.tasks_seen = set(meta["tasks_seen"])
+        hub.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
+        hub.stale = int(meta.get("stale", 0))
         return hub
 
     def status(self, message: str = "", checkpoint_path: str | None = None) -> LearnerStatus:
-        extra = f"duplicates dropped {self.duplicates}, lost {self.lost}"
+        extra = f"duplicates dropped {self.duplicates}, lost {self.lost}, stale {self.stale}"
         return LearnerStatus(
             ok=True,
             active=self.active_name,

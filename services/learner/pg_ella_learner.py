@@ -73,6 +73,7 @@ class PGELLAConfig:
 
 class PGELLALearner:
     name: ClassVar[str] = "pg-ella"
+    on_policy: ClassVar[bool] = True  # its base learners' steps are on-policy (hub.py)
 
     def __init__(self, config: PGELLAConfig | None = None):
         self.config = config or PGELLAConfig()
