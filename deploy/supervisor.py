@@ -196,11 +196,15 @@ class Supervisor:
         threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True).start()
         self.say("supervisor", f"started {child.name} (pid {child.proc.pid})")
 
-    def start(self) -> float:
+    def start(self, on_router: Callable[[zenoh.Session], None] | None = None) -> float:
         """Router, then every service in waves: all whose dependencies are alive start together, each wave
-        gated on its tokens. Returns the cold-start time in seconds."""
+        gated on its tokens. `on_router(session)` runs once the router is up and before any service, e.g.
+        to subscribe to what the services will publish from their first moment. Returns the cold-start
+        time in seconds."""
         t0 = time.monotonic()
         self.start_router()
+        if on_router is not None:
+            on_router(self.router)
         remote = {s for s in self.skip if self.topology.services.get(s) and self.topology.services[s].remote_ok}
         pending = list(self.children)
         while pending:

@@ -27,6 +27,7 @@ import numpy as np
 
 from deploy.supervisor import Supervisor, SupervisorError
 from schemas import keys
+from schemas.codec import CodecError, decode
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum, Stage
 from services.runtime import ServiceRuntime
@@ -183,19 +184,26 @@ def summarize(figures: dict[str, dict]) -> str:
 
 
 class MetricsWatcher:
-    """Collects EpisodeMetrics from every robot; `changed` is set on each arrival."""
+    """Collects EpisodeMetrics from every robot, subscribed on the supervisor's router session before any
+    agent starts (so no episode is missed); `changed` is set on each arrival."""
 
-    def __init__(self, rt: ServiceRuntime):
-        self.rt = rt
+    def __init__(self) -> None:
         self.items: list[EpisodeMetrics] = []
+        self.malformed = 0
         self.changed = threading.Event()
-        self.sub = rt.subscribe(keys.AGENT_METRICS_ALL, self._on)
+        self.sub = None
+
+    def attach(self, session) -> None:
+        self.sub = session.declare_subscriber(keys.AGENT_METRICS_ALL, self._on)
 
     def _on(self, sample) -> None:
-        metrics = self.rt.decode_or_drop(EpisodeMetrics, sample.payload.to_bytes(), "agent/metrics")
-        if metrics is not None:
-            self.items.append(metrics)
-            self.changed.set()
+        try:
+            metrics = decode(EpisodeMetrics, sample.payload.to_bytes())
+        except CodecError:
+            self.malformed += 1
+            return
+        self.items.append(metrics)
+        self.changed.set()
 
     def info(self) -> str:
         last = self.items[-1] if self.items else None
@@ -250,12 +258,12 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
     t0 = time.monotonic()
+    watcher = MetricsWatcher()
     try:
-        cold = sup.start()
+        cold = sup.start(on_router=watcher.attach)
         console.print(f"[bold]sarl demo[/]: router and 6 services up in {cold:.2f} s; results in {out}")
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
-            watcher = MetricsWatcher(rt)
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             _follow(runner, watcher, total, console)
