@@ -68,9 +68,16 @@ def record(n: int, mode: str, seed: int = 0) -> list[Trajectory]:
 
 
 def _stream(recorded: list[Trajectory], count: int) -> list[bytes]:
-    """`count` encoded trajectories: the recordings in turn, seq 0, 1, 2, ..., tasks 1-5 in turn."""
+    """`count` encoded trajectories: the recordings in turn, seq 0, 1, 2, ..., tasks 1-5 in turn, each
+    marked as run with a policy newer than any the learner publishes in the run, so that the on-policy
+    learners learn from every one instead of skipping it as stale (hub.py)."""
+    newest = {"policy_version": 2 * count + TASKS}
     return [
-        encode(recorded[i % len(recorded)].model_copy(update={"seq": i, "episode": i, "task_index": 1 + i % TASKS}))
+        encode(
+            recorded[i % len(recorded)].model_copy(
+                update={"seq": i, "episode": i, "task_index": 1 + i % TASKS, **newest}
+            )
+        )
         for i in range(count)
     ]
 
@@ -85,7 +92,7 @@ def in_process(algorithm: str, payloads: list[bytes]) -> dict[str, float]:
         hub.consume(t)
     t2 = time.perf_counter()
     n = len(payloads)
-    return {"decode_s": (t1 - t0) / n, "consume_s": (t2 - t1) / n}
+    return {"decode_s": (t1 - t0) / n, "consume_s": (t2 - t1) / n, "stale": hub.stale}
 
 
 def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) -> float:
@@ -148,6 +155,7 @@ def run(count: int = 2000, recorded: int = 40) -> dict:
             "in_process_decode_ms": local["decode_s"] * 1e3,
             "in_process_consume_ms": local["consume_s"] * 1e3,
             "in_process_trajectories_per_s": 1.0 / (local["decode_s"] + local["consume_s"]),
+            "in_process_stale": local["stale"],
         }
     out["min_robots_served"] = min(a["robots_served"] for a in out["algorithms"].values())
     return out
