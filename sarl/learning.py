@@ -28,10 +28,8 @@ from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.learner import algorithms
-from services.learner.enac import ENAC
 from services.learner.gaussian_tasks import PGConfig
-from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner
-from services.learner.reinforce import Reinforce
+from services.learner.pg_ella_learner import PGELLAConfig
 from services.policies import THETA_USER, GaussianLinearPolicy, from_params
 
 
@@ -65,10 +63,13 @@ class LearnResult:
     job: LearnJob
     trajectories: list[int]
     evaluations: list[Evaluation]
-    theta: list[list[float]]
-    train_success: list[bool]
-    sigma: list[float] = field(default_factory=list)
-    theta_at_evaluations: list[list[list[float]]] = field(default_factory=list)
+    theta_at_evaluations: list[list[list[float]]]
+    sigma: list[float]
+
+    @property
+    def theta(self) -> list[list[float]]:
+        """The final θ (the one the last evaluation ran)."""
+        return self.theta_at_evaluations[-1]
 
     @property
     def final(self) -> Evaluation:
@@ -89,14 +90,11 @@ class LearnResult:
 
 
 def make_learner(algorithm: str, pg: dict):
+    """A PG learner (REINFORCE, eNAC or PG-ELLA) with the base-learner settings `pg` (PGConfig fields)."""
+    if algorithm not in ("reinforce", "enac", "pg-ella"):
+        raise ValueError(f"a learning job runs a PG learner (reinforce, enac, pg-ella), got {algorithm!r}")
     config = PGConfig.from_dict(pg)
-    if algorithm == "reinforce":
-        return Reinforce(config)
-    if algorithm == "enac":
-        return ENAC(config)
-    if algorithm == "pg-ella":
-        return PGELLALearner(PGELLAConfig(pg=config))
-    raise ValueError(f"unknown algorithm {algorithm!r}; one of {', '.join(algorithms.REGISTRY)}")
+    return algorithms.make(algorithm, config=PGELLAConfig(pg=config) if algorithm == "pg-ella" else config)
 
 
 def learn(job: LearnJob) -> LearnResult:
@@ -107,7 +105,7 @@ def learn(job: LearnJob) -> LearnResult:
     eval_env = train_env if job.reward == "paper" else make_env(job.task)
     seeds = evaluation_seeds(job.n_eval)
     rng = np.random.default_rng(np.random.SeedSequence([job.seed, task]))
-    counts, evals, success, thetas = [], [], [], []
+    counts, evals, thetas = [], [], []
     try:
         for i in range(job.budget + 1):
             if i % job.eval_every == 0 or i == job.budget:
@@ -120,11 +118,8 @@ def learn(job: LearnJob) -> LearnResult:
             params = learner.policy_params(task, i)
             tag = EpisodeTag(episode=i, seq=i, task=task, source="learned", algorithm=job.algorithm, version=i)
             trajectory = rollout(train_env, from_params(params), rng, tag, int(rng.integers(2**62)))
-            success.append(trajectory.success)
             learner.consume(trajectory)
-        final = learner.policy_params(task, 0)
-        theta, sigma = np.asarray(final.theta).tolist(), np.asarray(final.sigma).tolist()
-        return LearnResult(job, counts, evals, theta, success, sigma, thetas)
+        return LearnResult(job, counts, evals, thetas, np.asarray(learner.policy_params(task, 0).sigma).tolist())
     finally:
         train_env.core.close()
         if eval_env is not train_env:

@@ -22,9 +22,8 @@ d·cos ω is the distance *along the heading*: large when the target is ahead an
 abeam, negative behind, so v_l = θ·φ slows down (or backs off) while the robot still has to turn; a
 linear policy on d instead drives fast arcs and, on (10, 0.1), skids into orbits around the target.
 There is no constant feature: with one, the mean policy v_l = k d cos ω + b stops where d cos ω = -b/k,
-and once that is past the 0.55 m success radius the deterministic policy never arrives (measured on
-task 3: b/k = -0.52 succeeds on 20 of 20 starts, -0.60 on none), a cliff the exploring policy, which
-jitters in, does not feel; docs/learning.md. Both features are O(1) over the arena.
+and once that is past the 0.55 m success radius the deterministic policy never arrives, a cliff the
+exploring policy, which jitters in, does not feel (docs/learning.md). Both features are O(1) over the arena.
 """
 
 from __future__ import annotations

@@ -31,8 +31,7 @@ from services.policies import (
 
 Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (states (H+1, 2), actions (H, 2), rewards (H,))
 #: The learners' exploration std (m/s, rad/s), twice π_u's: per-step noise at 10 Hz is smoothed by the
-#: robot's inertia, and with π_u's own (0.15, 0.3) the likelihood-ratio gradient on task 3 was too weak
-#: to move θ in 300 trajectories (docs/learning.md, "Exploration").
+#: robot's inertia, so a small σ leaves the likelihood-ratio gradient weak (docs/learning.md, "Exploration").
 PG_SIGMA = (0.3, 0.5)
 INITIAL_POLICIES = ("zero", "user")
 
@@ -46,7 +45,6 @@ class PGConfig:
     learn_sigma: adapt σ (REINFORCE at the fixed rate alpha_sigma on log σ; eNAC inside its natural step).
     max_step: per-row norm cap of one θ step under ``fixed``. ridge: eNAC's regression ridge.
     initial: a new task's θ, ``zero`` or ``user`` (θ_u).
-    sigma_decay: σ ← max(σ_min, σ · sigma_decay) after every update (1: off).
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
@@ -55,14 +53,13 @@ class PGConfig:
     epsilon_decay: bool = True
     alpha_sigma: float = 2e-4
     learn_sigma: bool = False
-    sigma_decay: float = 1.0
     sigma_init: tuple[float, float] = PG_SIGMA  # (m/s, rad/s)
     sigma_min: float = 0.02
     sigma_max: float = 1.0
     # γ = 1: success comes after 25-70 steps, and γ = 0.9 would shrink its +100 to under 7 against the motion
     # cost, making "stand still" nearly optimal; the paper's tables report undiscounted returns too.
     gamma: float = 1.0
-    batch_size: int = 10  # 30 updates in 300 trajectories: with 20, one seed in three stalled on task 3
+    batch_size: int = 10  # 30 updates in 300 trajectories (docs/learning.md, "Exploration")
     max_step: float = 0.25
     ridge: float = 1e-6
     initial: Literal["zero", "user"] = "zero"
@@ -79,8 +76,6 @@ class PGConfig:
             raise ValueError(f"need sigma_init <= sigma_max, got {self.sigma_init} > {self.sigma_max}")
         if self.initial not in INITIAL_POLICIES:
             raise ValueError(f"initial must be one of {', '.join(INITIAL_POLICIES)}, got {self.initial!r}")
-        if not 0.0 < self.sigma_decay <= 1.0:
-            raise ValueError(f"sigma_decay must be in (0, 1], got {self.sigma_decay}")
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
 
@@ -166,10 +161,7 @@ class GaussianTasks:
         batch.append(episode)
         if len(batch) < self.config.batch_size:
             return False
-        new = update(self.policy(task), batch)
-        if self.config.sigma_decay < 1.0:  # annealed exploration: under the kl rule, steps shrink with σ
-            new.sigma = np.maximum(new.sigma * self.config.sigma_decay, self.config.sigma_min)
-        self.policies[task] = new
+        self.policies[task] = update(self.policy(task), batch)
         self.batches[task] = []
         self.updates[task] = self.updates.get(task, 0) + 1
         return True
