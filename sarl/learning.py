@@ -93,8 +93,10 @@ def make_learner(algorithm: str, pg: dict):
     """A PG learner (REINFORCE, eNAC or PG-ELLA) with the base-learner settings `pg` (PGConfig fields)."""
     if algorithm not in ("reinforce", "enac", "pg-ella"):
         raise ValueError(f"a learning job runs a PG learner (reinforce, enac, pg-ella), got {algorithm!r}")
-    config = PGConfig.from_dict(pg)
-    return algorithms.make(algorithm, config=PGELLAConfig(pg=config) if algorithm == "pg-ella" else config)
+    if algorithm == "pg-ella":
+        return algorithms.make(algorithm, config=PGELLAConfig(pg=PGConfig.from_dict(pg)))
+    defaults = algorithms.REGISTRY[algorithm].default_config
+    return algorithms.make(algorithm, config=PGConfig.from_dict(pg, defaults))
 
 
 def learn(job: LearnJob) -> LearnResult:

@@ -47,6 +47,10 @@ N_ACTIONS = 2  # (v_l m/s, v_ω rad/s)
 SIGMA_DEFAULT = (0.15, 0.3)
 #: The user policy π_u of the PG learners: v_l = 0.5 d cos ω, v_ω = 2 ω. Hand-found like the paper's θ_u.
 THETA_USER = np.array([[0.5, 0.0], [0.0, 2.0]])
+#: The weights a mirror-symmetric policy may use (docs/learning.md, "Mirror symmetry"). Reflecting the world
+#: left-right maps ω -> -ω and v_ω -> -v_ω and keeps v_l, and the arena, robot and friction are symmetric,
+#: so the best policy is symmetric too: v_l even in ω (from d cos ω only), v_ω odd (from ω only).
+MIRROR_MASK = np.array([[1.0, 0.0], [0.0, 1.0]])
 
 
 def phi(states: np.ndarray) -> np.ndarray:

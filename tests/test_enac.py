@@ -36,7 +36,7 @@ def test_enac_regression_recovers_the_natural_gradient_exactly():
         total = float(np.sum(psi_theta * w_star) + psi_rho @ w_rho_star + 7.0)
         return np.r_[total, np.zeros(14)]  # the whole return on the first step
 
-    config = PGConfig(ridge=0.0, learn_sigma=True)
+    config = PGConfig(ridge=0.0, learn_sigma=True, mirror=False)
     w, w_rho, J = enac.natural_gradient(policy, _batch(rng, policy, reward=reward), config)
     np.testing.assert_allclose(w, w_star, atol=1e-8)
     np.testing.assert_allclose(w_rho, w_rho_star, atol=1e-8)
@@ -75,7 +75,7 @@ def test_enac_is_invariant_to_rescaling_a_feature():
     rng = np.random.default_rng(3)
     policy = GaussianLinearPolicy(np.array([[0.3, 0.1], [-0.1, 1.0]]), np.array([0.2, 0.3]))
     batch = _batch(rng, policy, reward=lambda psi, _: np.full(15, psi[0, 1] - psi[1, 0]))
-    config = PGConfig(learn_sigma=False, ridge=0.0)
+    config = PGConfig(learn_sigma=False, ridge=0.0, mirror=False, start_baseline=False)
     w, _, _ = enac.natural_gradient(policy, batch, config)
     c = 10.0
     psi = [score(policy.theta, policy.sigma, phi(s[:15]), a) for s, a, _ in batch]
@@ -116,3 +116,43 @@ def test_epsilon_shrinks_with_each_update_of_a_task():
         features = [phi(s[:15]) for s, _, _ in batch]
         kls.append(0.5 * fisher_form(after.theta - before.theta, before.sigma, features))
     np.testing.assert_allclose(kls, [0.08, 0.08 / 2**0.5, 0.08 / 3**0.5], rtol=1e-9)
+
+
+@pytest.mark.parametrize("update", [enac.update, reinforce.update], ids=["enac", "reinforce"])
+def test_mirror_keeps_the_symmetry_breaking_weights_where_they_were(update):
+    """With `mirror` (the default) a step moves only v_l <- d cos ω and v_ω <- ω; the cross weights, which a
+    left-right symmetric task has no use for, stay put. Without it, noise moves them."""
+    rng = np.random.default_rng(4)
+    policy = GaussianLinearPolicy(np.array([[0.5, 0.05], [-0.02, 2.0]]), np.array([0.3, 0.5]))
+    batch = _batch(rng, policy, reward=lambda psi, _: np.full(15, psi[0, 0] + psi[0, 1] + psi[1, 0]) / 15)
+    mirrored = update(policy, batch, PGConfig(initial="user"))
+    np.testing.assert_array_equal(mirrored.theta[[0, 1], [1, 0]], policy.theta[[0, 1], [1, 0]])
+    assert not np.allclose(mirrored.theta[0, 0], policy.theta[0, 0])
+    free = update(policy, batch, PGConfig(initial="user", mirror=False))
+    assert not np.allclose(free.theta[[0, 1], [1, 0]], policy.theta[[0, 1], [1, 0]])
+
+
+def test_enac_with_mirror_regresses_on_the_symmetric_weights_only():
+    """Returns that are ψ_iᵀ w* + J over the two symmetric weights: the mirrored regression recovers w*."""
+    rng = np.random.default_rng(5)
+    policy = GaussianLinearPolicy(np.array([[0.4, 0.0], [0.0, 1.5]]), np.array([0.2, 0.4]))
+    w_star = np.array([[1.3, 0.0], [0.0, -0.7]])
+    batch = _batch(rng, policy, reward=lambda psi, _: np.r_[float(np.sum(psi * w_star)) + 3.0, np.zeros(14)])
+    w, _, J = enac.natural_gradient(policy, batch[:4], PGConfig(ridge=0.0))  # 3 unknowns: 4 episodes suffice
+    np.testing.assert_allclose(w, w_star, atol=1e-8)
+    assert pytest.approx(3.0, abs=1e-8) == J
+
+
+def test_start_state_baseline_removes_what_the_start_explains():
+    """Returns that depend only on the start (d_0, |ω_0|) leave no advantage, so no REINFORCE gradient."""
+    rng = np.random.default_rng(6)
+    policy = GaussianLinearPolicy(np.array([[0.5, 0.0], [0.0, 2.0]]), np.array([0.3, 0.5]))
+    batch = [
+        (s, a, np.r_[np.zeros(14), 50.0 - 7.0 * s[0, 0] + 3.0 * abs(np.radians(s[0, 1]))])
+        for s, a, _ in _batch(rng, policy)
+    ]
+    returns = np.array([r.sum() for _, _, r in batch])
+    np.testing.assert_allclose(reinforce.advantages(batch, returns), 0.0, atol=1e-9)
+    g_start, _ = reinforce.gradient(policy, batch, 1.0, start_baseline=True)
+    g_plain, _ = reinforce.gradient(policy, batch, 1.0, start_baseline=False)
+    assert np.abs(g_start).max() < 1e-9 * np.abs(g_plain).max()

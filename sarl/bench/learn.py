@@ -88,10 +88,24 @@ def summarize_runs(results: list) -> dict:
     }
 
 
+#: (task, base-learner settings beyond the defaults, label suffix) of the pg section's runs. Task 1 also runs
+#: with the start-state baseline: there every start succeeds and the start explains most of the returns'
+#: spread (docs/learning.md, "Baselines"); on task 3 it is off, as it costs success there.
+PG_RUNS = ((3, {}, ""), (1, {}, ""), (1, {"start_baseline": True}, "+start-baseline"))
+
+
 def pg_section(seeds: int, workers: int | None) -> dict:
     jobs = [
-        LearnJob(algo, paper_task(task), seed, PG_BUDGET, PG_EVAL_EVERY, pg={"initial": "user"}, label=f"{algo}/{task}")
-        for task in (3, 1)
+        LearnJob(
+            algo,
+            paper_task(task),
+            seed,
+            PG_BUDGET,
+            PG_EVAL_EVERY,
+            pg={"initial": "user", **extra},
+            label=f"{algo}{suffix}/{task}",
+        )
+        for task, extra, suffix in PG_RUNS
         for algo in ("reinforce", "enac")
         for seed in range(seeds)
     ]
@@ -269,7 +283,7 @@ def report(f: dict) -> str:
         for label, s in f["pg"]["runs"].items():
             algo, task = label.split("/")
             line = (
-                f"  {algo:9s} task {task} from θ_u, {PG_BUDGET} trajectories: success {_pct(s['start_success'])} -> "
+                f"  {algo:24s} task {task} from θ_u, {PG_BUDGET} trajectories: success {_pct(s['start_success'])} -> "
                 f"median {_pct(s['final_success_median'])} "
                 f"(seeds {', '.join(_pct(x) for x in s['final_success_runs'])}); "
                 f"first >= 90% at {s['trajectories_to_90']}"

@@ -9,11 +9,13 @@ experiments.
 | ψ_i    | (p,)       | Σ_h ∇ log π(a_h | s_h) of trajectory i over (θ, ρ), p = 2n (+ 2)      |
 | w      | (p,)       | the natural gradient, F⁻¹ ∇J                                         |
 | J      | scalar     | the regression's offset: the batch's value estimate (a baseline)     |
+| v      | (3,)       | with `start_baseline`: J(s_0) = vᵀ [1, d_0, |ω_0|] in place of J     |
 
 Update from a batch of N trajectories τ_i with returns R_i = Σ_h γ^h r_h:
 
     ψ_i = Σ_h ∇_(θ,ρ) log π(a_h | s_h)                                               (eq. N1)
     [w; J] = argmin Σ_i (R_i - ψ_iᵀ w - J)²  (+ ridge ||w||²), by least squares       (eq. N2)
+    (with `start_baseline`, J is J(s_0) = vᵀ [1, d_0, |ω_0|], the episodic NAC's value of the start state)
     θ ← θ + η w_θ,  ρ ← ρ + η w_ρ,  η from the step rule (`step_size.py`)             (eq. N3)
 
 The compatible-function regression (eq. N2) makes w the natural gradient: invariant to how θ is
@@ -28,28 +30,34 @@ from typing import ClassVar
 import numpy as np
 
 from services.learner.gaussian_tasks import Batch, GaussianPGLearner, PGConfig
-from services.learner.reinforce import discounted_return, score
+from services.learner.reinforce import discounted_return, score, start_features
 from services.learner.step_size import step_scale
-from services.policies import N_ACTIONS, GaussianLinearPolicy, phi
+from services.policies import MIRROR_MASK, N_ACTIONS, GaussianLinearPolicy, phi
 
 
 def natural_gradient(
     policy: GaussianLinearPolicy, batch: Batch, config: PGConfig
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """(w_θ (2, n), w_ρ (2,), J): the eNAC regression (eqs. N1-N2) on a batch of the task's trajectories."""
+    """(w_θ (2, n), w_ρ (2,), J): the eNAC regression (eqs. N1-N2) on a batch of the task's trajectories;
+    J is the batch's mean value estimate."""
     features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
     scores = [score(policy.theta, policy.sigma, f, a) for f, (_, a, _) in zip(features, batch, strict=True)]
+    free = (MIRROR_MASK if config.mirror else np.ones_like(policy.theta)).ravel() > 0  # the θ entries we move
     rho_part = (lambda s_rho: s_rho) if config.learn_sigma else (lambda s_rho: s_rho[:0])
-    psi = np.array([np.concatenate([s_theta.ravel(), rho_part(s_rho)]) for s_theta, s_rho in scores])
+    psi = np.array([np.concatenate([s_theta.ravel()[free], rho_part(s_rho)]) for s_theta, s_rho in scores])
     returns = np.array([discounted_return(r, config.gamma) for _, _, r in batch])
-    design = np.hstack([psi, np.ones((len(batch), 1))])  # eq. N2: [ψ_i, 1]
+    offset = start_features(batch) if config.start_baseline else np.ones((len(batch), 1))
+    design = np.hstack([psi, offset])  # eq. N2: [ψ_i, 1] or [ψ_i, 1, d_0, |ω_0|]
     gram = design.T @ design
-    gram[:-1, :-1] += config.ridge * np.eye(psi.shape[1]) * max(np.trace(gram) / len(gram), 1e-12)
+    p = psi.shape[1]
+    gram[:p, :p] += config.ridge * np.eye(p) * max(np.trace(gram) / len(gram), 1e-12)
     solution = np.linalg.lstsq(gram, design.T @ returns, rcond=None)[0]
-    n_theta = policy.theta.size
-    w_theta = solution[:n_theta].reshape(policy.theta.shape)
-    w_rho = solution[n_theta:-1] if config.learn_sigma else np.zeros(N_ACTIONS)
-    return w_theta, w_rho, float(solution[-1])
+    n_theta = int(free.sum())
+    w_theta = np.zeros(policy.theta.size)
+    w_theta[free] = solution[:n_theta]
+    w_theta = w_theta.reshape(policy.theta.shape)
+    w_rho = solution[n_theta:p] if config.learn_sigma else np.zeros(N_ACTIONS)
+    return w_theta, w_rho, float(np.mean(offset @ solution[p:]))
 
 
 def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> GaussianLinearPolicy:
@@ -69,4 +77,7 @@ class ENAC(GaussianPGLearner):
     """Per-task eNAC: buffers learned-policy episodes and takes a natural step every `batch_size`."""
 
     name: ClassVar[str] = "enac"
+    #: Batches of 5: the mirrored regression has 3 unknowns, and twice the updates of REINFORCE's batches
+    #: of 10 carried eNAC off the plateau around θ_u more often (docs/learning.md, "The base learners").
+    default_config: ClassVar[PGConfig] = PGConfig(batch_size=5)
     update = staticmethod(update)  # eq. N3

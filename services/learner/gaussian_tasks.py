@@ -45,6 +45,10 @@ class PGConfig:
     learn_sigma: adapt σ (REINFORCE at the fixed rate alpha_sigma on log σ; eNAC inside its natural step).
     max_step: per-row norm cap of one θ step under ``fixed``. ridge: eNAC's regression ridge.
     initial: a new task's θ, ``zero`` or ``user`` (θ_u).
+    mirror: updates move only the mirror-symmetric weights (`services.policies.MIRROR_MASK`); the others
+    keep what the task started with (0 for θ_u and θ = 0).
+    start_baseline: subtract a baseline fitted on each trajectory's start state (`reinforce.advantages`;
+    in eNAC, the start features join the regression's constant).
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
@@ -63,6 +67,8 @@ class PGConfig:
     max_step: float = 0.25
     ridge: float = 1e-6
     initial: Literal["zero", "user"] = "zero"
+    mirror: bool = True
+    start_baseline: bool = False
 
     def __post_init__(self) -> None:
         StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
@@ -88,13 +94,14 @@ class PGConfig:
         return replace(self, epsilon=self.epsilon / math.sqrt(1 + k)) if self.epsilon_decay and k else self
 
     @classmethod
-    def from_dict(cls, values: dict) -> PGConfig:
-        """A PGConfig from JSON/TOML values (lists become tuples); an unknown key is a ValueError naming it."""
+    def from_dict(cls, values: dict, defaults: PGConfig | None = None) -> PGConfig:
+        """A PGConfig from JSON/TOML values (lists become tuples) over `defaults` (the field defaults if
+        None); an unknown key is a ValueError naming it."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown policy-gradient setting(s) {unknown}; known: {', '.join(sorted(known))}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+        return replace(defaults or cls(), **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -200,9 +207,10 @@ class GaussianPGLearner:
 
     name: ClassVar[str]
     on_policy: ClassVar[bool] = True  # learns only from episodes of its newest policy (hub.py)
+    default_config: ClassVar[PGConfig] = PGConfig()
 
     def __init__(self, config: PGConfig | None = None):
-        self.config = config or PGConfig()
+        self.config = config or self.default_config
         self.tasks = GaussianTasks(self.config)
 
     @staticmethod

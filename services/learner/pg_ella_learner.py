@@ -127,9 +127,7 @@ class PGELLALearner:
         self._session(task, session)
         return True
 
-    def _step(
-        self, policy: GaussianLinearPolicy, batch: list, k: int = 0
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _step(self, policy: GaussianLinearPolicy, batch: list, k: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One base-learner step (the task's k-th) from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
         stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg.at_update(k))
         features = [phi(s[: len(r)]) for s, _, r in batch]

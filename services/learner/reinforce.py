@@ -13,10 +13,18 @@ Policy, per action dimension j (v_l, v_ω):   a_j ~ N(θ_j · φ(s), σ_j²),  �
 
 Update from a batch of N trajectories τ_i (Peters & Schaal 2008, episodic REINFORCE):
 
+    V̂(s_0) = vᵀ [1, d_0, |ω_0|],  v by least squares of R_i on the start states  (eq. R0)
     ψ_i   = Σ_h ∇_θ log π(a_h | s_h) = Σ_h (a_h - θ φ_h) / σ² ⊗ φ_h          (eq. R1)
-    b_k   = Σ_i ψ_ik² R_i / Σ_i ψ_ik²     (optimal per-parameter baseline)     (eq. R2)
-    g_k   = (1/N) Σ_i ψ_ik (R_i - b_k)                                         (eq. R3)
+    A_i   = R_i - V̂(s_0,i)               (or R_i without `start_baseline`)
+    b_k   = Σ_i ψ_ik² A_i / Σ_i ψ_ik²     (optimal per-parameter baseline)     (eq. R2)
+    g_k   = (1/N) Σ_i ψ_ik (A_i - b_k)                                         (eq. R3)
     θ_j  += η_j g_j   (under `fixed`, η_j = α_j and the step is capped at `max_step` per row) (eq. R4)
+
+The start-state baseline (eq. R0) removes what the start alone explains: a far target costs more motion
+and fails more often whatever θ does, and on a task every start succeeds on, that spread is most of the
+returns' variance (docs/learning.md, "Baselines"). It depends on the start, not on the actions, so the
+gradient stays unbiased (up to the usual bias of fitting it on the batch itself).
+With `mirror`, only the mirror-symmetric weights move (`services.policies.MIRROR_MASK`).
 
 σ is adapted through ρ = log σ, with ∇_ρ log π = (a - μ)²/σ² - 1 and the same baseline; the paper's
 σ += α_σ ∇_σ can make σ negative, the log form cannot, and the clip keeps it away from 0.
@@ -35,12 +43,26 @@ import numpy as np
 
 from services.learner.gaussian_tasks import Batch, GaussianPGLearner, PGConfig
 from services.learner.step_size import step_scale
-from services.policies import GaussianLinearPolicy, phi
+from services.policies import MIRROR_MASK, GaussianLinearPolicy, phi
 
 
 def discounted_return(rewards: np.ndarray, gamma: float) -> float:
     """R = Σ_h γ^h r_h."""
     return float(np.sum(rewards * gamma ** np.arange(len(rewards))))
+
+
+def start_features(batch: Batch) -> np.ndarray:
+    """(N, 3): [1, d_0 (m), |ω_0| (rad)] of each trajectory's first state; the value of a start is even
+    in ω_0 by mirror symmetry."""
+    s0 = np.array([states[0] for states, _, _ in batch], dtype=np.float64).reshape(len(batch), -1)
+    return np.column_stack([np.ones(len(batch)), s0[:, 0], np.abs(np.radians(s0[:, 1]))])
+
+
+def advantages(batch: Batch, returns: np.ndarray) -> np.ndarray:
+    """A_i = R_i - V̂(s_0,i), V̂ the least-squares fit of the returns on `start_features` (eq. R0)."""
+    X = start_features(batch)
+    v = np.linalg.lstsq(X, returns, rcond=None)[0]
+    return returns - X @ v
 
 
 def score(
@@ -79,17 +101,21 @@ def gradient_from_features(
 
 
 def gradient(
-    policy: GaussianLinearPolicy, batch: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], gamma: float
+    policy: GaussianLinearPolicy, batch: Batch, gamma: float, start_baseline: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """REINFORCE estimate from trajectories (states (H+1, 2), actions (H, 2), rewards (H,)) of the task."""
     features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
     returns = np.array([discounted_return(rewards, gamma) for _, _, rewards in batch])
+    if start_baseline:
+        returns = advantages(batch, returns)
     return gradient_from_features(policy.theta, policy.sigma, features, [a for _, a, _ in batch], returns)
 
 
 def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> GaussianLinearPolicy:
     """One REINFORCE step (eq. R4) on a batch, its size from `config.step_rule`; returns the new policy."""
-    g_theta, g_rho = gradient(policy, batch, config.gamma)
+    g_theta, g_rho = gradient(policy, batch, config.gamma, config.start_baseline)
+    if config.mirror:
+        g_theta = g_theta * MIRROR_MASK
     features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
     step = step_scale(config.step, g_theta, policy.sigma, features) * g_theta
     if config.step_rule == "fixed":  # the paper's α has no scale of its own: cap one step's length

@@ -25,6 +25,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from services.learner.enac import ENAC
 from services.learner.gaussian_tasks import PGConfig
 from services.learner.pg_ella_learner import PGELLAConfig
 from services.learner.q_learning import QConfig
@@ -43,7 +44,7 @@ def _q_config(values: dict) -> QConfig:
 _BUILDERS = {
     "q-learning": _q_config,
     "reinforce": PGConfig.from_dict,
-    "enac": PGConfig.from_dict,
+    "enac": lambda values: PGConfig.from_dict(values, ENAC.default_config),
     "pg-ella": PGELLAConfig.from_dict,
 }
 
