@@ -20,7 +20,7 @@ from schemas import messages as m
 
 ROOT = "sarl"
 DEFAULT_ROBOT = "tb0"
-MAX_TASK_INDEX = 2**31 - 1
+MAX_TASK_INDEX = m.MAX_TASK_INDEX
 _CHUNK = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _DIGITS = re.compile(r"^[0-9]{1,10}$")  # ASCII only: str.isdigit() also accepts '١' and '²'
 

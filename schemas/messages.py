@@ -20,6 +20,11 @@ from schemas.arrays import array_field, values_equal
 ACTION_LIMIT = 1.5
 #: Number of 12-degree angle bins in a full turn.
 ANGLE_BINS = 30
+#: The largest count (episode, step, seq, version) on the wire: msgpack and numpy carry int64, and a
+#: count one past an unbounded value would not encode.
+MAX_COUNT = 2**63 - 1
+#: The largest task index: a key carries it as at most 10 ASCII digits (schemas/keys.py).
+MAX_TASK_INDEX = 2**31 - 1
 
 RobotId = Annotated[
     str,
@@ -85,8 +90,8 @@ class Action(Message):
     """One control decision of the agent, answered by one StepResult (lockstep mode)."""
 
     robot: RobotId = "tb0"
-    episode: int = Field(ge=0, description="episode number this action belongs to")
-    step: int = Field(ge=0, description="index of this action within the episode, from 0")
+    episode: int = Field(ge=0, le=MAX_COUNT, description="episode number this action belongs to")
+    step: int = Field(ge=0, le=MAX_COUNT, description="index of this action within the episode, from 0")
     linear: float = Field(0.0, description="v_l, forward speed command, m/s (clipped to ±1.5 by the env)")
     angular: float = Field(0.0, description="v_ω, turn-rate command, rad/s, CCW positive (clipped to ±1.5)")
     discrete: int | None = Field(
@@ -116,7 +121,7 @@ class ResetRequest(Message):
     """Start a new episode (query `sarl/<robot>/env/reset`); answered by a StepResult with step 0."""
 
     robot: RobotId = "tb0"
-    episode: int = Field(ge=0, description="episode number to start")
+    episode: int = Field(ge=0, le=MAX_COUNT, description="episode number to start")
     seed: int = Field(ge=0, le=2**63 - 1, description="seed of the episode's start pose and target draw")
     mode: EpisodeMode = Field("continuous", description="continuous: PG reward and actions; discrete: Q-learning")
     start: Pose2D | None = Field(None, description="fixed start pose instead of a random draw")
@@ -128,8 +133,8 @@ class StepResult(Message):
     """The environment's answer to a reset or an action."""
 
     robot: RobotId = "tb0"
-    episode: int = Field(ge=0, description="episode number")
-    step: int = Field(ge=0, description="control steps taken so far in this episode (0 after reset)")
+    episode: int = Field(ge=0, le=MAX_COUNT, description="episode number")
+    step: int = Field(ge=0, le=MAX_COUNT, description="control steps taken so far in this episode (0 after reset)")
     observation: Observation
     reward: float = Field(description="reward of the last step under the episode's mode (0 after reset)")
     terminated: bool = Field(description="target reached (an MDP terminal state)")
@@ -140,7 +145,9 @@ class StepResult(Message):
     applied_angular: float = Field(0.0, description="v_ω actually applied after clipping, rad/s")
     sim_time: float = Field(0.0, ge=0.0, description="simulated time since reset, s")
     distance_driven: float = Field(0.0, ge=0.0, description="path length driven since reset, m")
-    task_index: int | None = Field(None, description="index of the task in force, if it has one")
+    task_index: int | None = Field(
+        None, ge=0, le=MAX_TASK_INDEX, description="index of the task in force, if it has one"
+    )
 
 
 # ------------------------------------------------------------------------------------------ tasks
@@ -182,7 +189,7 @@ class TaskSpec(Message):
     about 2 saturate traction for this robot, so (100, 50) and (5, 5) are physically the same task.
     """
 
-    index: int | None = Field(None, ge=0, description="catalog index (paper tasks 1-5), if any")
+    index: int | None = Field(None, ge=0, le=MAX_TASK_INDEX, description="catalog index (paper tasks 1-5), if any")
     name: str = Field("", max_length=64, description="human-readable name")
     mu1: float = Field(ge=0.0, le=1e6, description="Gazebo μ1, rolling direction, dimensionless")
     mu2: float = Field(ge=0.0, le=1e6, description="Gazebo μ2, axle direction, dimensionless")
@@ -208,7 +215,9 @@ class TaskSpec(Message):
 class TaskRequest(Message):
     """Ask world_control for a task (query `sarl/world/task`); answered by the TaskSpec it applied."""
 
-    index: int = Field(ge=1, description="task index: 1-5 the paper's tasks, above that the sampled family")
+    index: int = Field(
+        ge=1, le=MAX_TASK_INDEX, description="task index: 1-5 the paper's tasks, above that the sampled family"
+    )
     robot: RobotId = Field("tb0", description="environment to apply the task to")
     apply: bool = Field(True, description="apply the task's dynamics to the environment, not only describe it")
 
@@ -229,14 +238,18 @@ class Trajectory(Message):
     """
 
     robot: RobotId = "tb0"
-    episode: int = Field(ge=0, description="episode number on this robot")
-    seq: int = Field(ge=0, description="trajectory sequence number within the agent's run, from 0, no gaps")
+    episode: int = Field(ge=0, le=MAX_COUNT, description="episode number on this robot")
+    seq: int = Field(
+        ge=0, le=MAX_COUNT, description="trajectory sequence number within the agent's run, from 0, no gaps"
+    )
     run: str = Field("", max_length=64, description="id of the agent run (process start); seq restarts with it")
-    task_index: int = Field(ge=0, description="task the episode ran on")
+    task_index: int = Field(ge=0, le=MAX_TASK_INDEX, description="task the episode ran on")
     mode: EpisodeMode = "continuous"
     policy_source: PolicySource = Field("learned", description="which policy acted")
     policy_algorithm: Algorithm | None = Field(None, description="algorithm of the learned policy that acted")
-    policy_version: int = Field(-1, ge=-1, description="version of the policy parameters used, -1 if none")
+    policy_version: int = Field(
+        -1, ge=-1, le=MAX_COUNT, description="version of the policy parameters used, -1 if none"
+    )
     states: array_field("float64", 2)
     discrete_states: array_field("int64", 2)
     actions: array_field("float64", 2)
@@ -271,7 +284,7 @@ class Demonstration(Message):
     """A user's teleoperated episode (the paper's user trajectories, §5.1.1). N = recorded steps."""
 
     robot: RobotId = "tb0"
-    task_index: int | None = Field(None, description="task the demonstration was recorded on")
+    task_index: int | None = Field(None, ge=0, le=MAX_TASK_INDEX, description="task the demonstration was recorded on")
     states: array_field("float64", 2) = Field(description="(N, 2): (d m, ω deg) when each command was sent")
     discrete_states: array_field("int64", 2) = Field(description="(N, 4): ([d], [ω]/12, [β]/12, [ζ]/12)")
     twists: array_field("float64", 2) = Field(description="(N, 2): (linear.x m/s, angular.z rad/s) sent")
@@ -297,8 +310,8 @@ class PolicyParams(Message):
     """
 
     algorithm: Algorithm
-    task_index: int = Field(ge=0)
-    version: int = Field(ge=0, description="increases with every update the learner publishes")
+    task_index: int = Field(ge=0, le=MAX_TASK_INDEX)
+    version: int = Field(ge=0, le=MAX_COUNT, description="increases with every update the learner publishes")
     features: str = Field("", max_length=64, description="name of the feature map φ the θ rows apply to")
     theta: array_field("float64", 2) | None = Field(None, description="(2, n_features) PG weights")
     sigma: array_field("float64", 1) | None = Field(None, description="(2,) PG exploration std (m/s, rad/s)")
@@ -327,10 +340,10 @@ class LearnerStatus(Message):
 
     ok: bool = True
     active: Algorithm
-    trajectories_consumed: int = Field(ge=0)
+    trajectories_consumed: int = Field(ge=0, le=MAX_COUNT)
     consumed_per_robot: dict[str, int] = Field(default_factory=dict)
     tasks_seen: tuple[int, ...] = ()
-    policy_version: int = Field(ge=0)
+    policy_version: int = Field(ge=0, le=MAX_COUNT)
     carried_over: tuple[str, ...] = Field((), description="state kept across the last swap")
     checkpoint_path: str | None = None
     message: str = ""
@@ -340,12 +353,12 @@ class EpisodeMetrics(Message):
     """Per-episode summary published by the agent."""
 
     robot: RobotId = "tb0"
-    episode: int = Field(ge=0)
-    task_index: int = Field(ge=0)
+    episode: int = Field(ge=0, le=MAX_COUNT)
+    task_index: int = Field(ge=0, le=MAX_TASK_INDEX)
     algorithm: Algorithm | None = None
     policy_source: PolicySource = "learned"
-    policy_version: int = Field(-1, ge=-1)
-    steps: int = Field(ge=0)
+    policy_version: int = Field(-1, ge=-1, le=MAX_COUNT)
+    steps: int = Field(ge=0, le=MAX_COUNT)
     total_reward: float = Field(description="undiscounted return")
     success: bool
     final_d: float = Field(ge=0.0, description="distance to target at the end, m")

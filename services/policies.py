@@ -327,11 +327,19 @@ class PQMixPolicy:
 def from_params(params: PolicyParams, user: DemonstrationPolicy | None = None) -> Policy:
     """The policy a `PolicyParams` describes: Gaussian for the PG learners; for Q-learning the p/q mix
     (with `user` as π_u) when p or q is positive, else greedy. ValueError for parameters that do not fit."""
+    if (params.algorithm == "q-learning") != (params.q_table is not None):
+        want = "a q_table" if params.algorithm == "q-learning" else "theta and no q_table"
+        raise ValueError(f"a {params.algorithm} policy must carry {want}")
     if params.q_table is not None:
         kind = params.state_kind or "2d"
-        rows = params.q_table.shape[0]
-        bins = rows // int(np.prod(state_shape(kind, 1)))
-        table = GreedyQPolicy(params.q_table, kind, bins)
+        rows, cols = params.q_table.shape
+        per_bin = int(np.prod(state_shape(kind, 1)))
+        if cols != Q_ACTIONS or rows == 0 or rows % per_bin:
+            raise ValueError(
+                f"q_table of shape {params.q_table.shape} does not fit a {kind} state: "
+                f"need (k * {per_bin}, {Q_ACTIONS})"
+            )
+        table = GreedyQPolicy(params.q_table, kind, rows // per_bin)
         return PQMixPolicy(table, user, params.p_random, params.q_user) if params.p_random or params.q_user else table
     if params.theta is None:
         raise ValueError(f"{params.algorithm} policy for task {params.task_index} has neither theta nor q_table")
@@ -341,8 +349,8 @@ def from_params(params: PolicyParams, user: DemonstrationPolicy | None = None) -
             f"theta of shape {theta.shape} on features {params.features!r} does not fit φ = {FEATURES_NAME}"
         )
     sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma)
-    if sigma.shape != (N_ACTIONS,) or np.any(sigma < 0):
-        raise ValueError(f"sigma must be 2 non-negative stds, got {sigma.tolist()}")
+    if sigma.shape != (N_ACTIONS,) or np.any(sigma < 0):  # (the schema refuses NaN and infinity)
+        raise ValueError(f"sigma must be {N_ACTIONS} non-negative stds, got {sigma.tolist()}")
     return GaussianLinearPolicy(theta.copy(), sigma.copy())
 
 

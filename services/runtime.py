@@ -165,6 +165,20 @@ class ServiceRuntime:
             reply_error(q, f"malformed {model.__name__}: {exc}")
             return None
 
+    @contextlib.contextmanager
+    def guard(self, where: str, query: zenoh.Query | None = None):
+        """Handle one message inside this block: an exception the handler did not expect is logged with
+        its traceback, counted as a drop under `where` and, for a query, answered with an error. One
+        message never stops the service."""
+        try:
+            yield
+        except Exception as exc:  # the point: whatever one message raises, serving goes on
+            self.dropped[f"{where}: unexpected error"] += 1
+            self.log.exception("unexpected error handling %s; dropped", where)
+            if query is not None:
+                with contextlib.suppress(Exception):  # it may have been answered already
+                    reply_error(query, f"{where} failed: {type(exc).__name__}: {exc}")
+
     def count_drop(self, where: str, reason: object) -> None:
         self.dropped[where] += 1
         self.log.warning("dropped a message on %s (%d so far): %s", where, self.dropped[where], reason)
@@ -200,8 +214,16 @@ def reply_error(q: zenoh.Query, message: str) -> None:
         q.drop()
 
 
+def reply_key(q: zenoh.Query, key: str) -> str:
+    """The key to answer `q` on: the query's own key when it names one key (a reply must intersect the
+    query), else `key`, the one the answer is about."""
+    own = str(q.key_expr)
+    return own if not any(c in own for c in "*$") else key
+
+
 def reply_ok(q: zenoh.Query, key: str, message: Message) -> None:
+    """Answer a query with a message on `reply_key(q, key)`, then finish it."""
     try:
-        q.reply(key, encode(message))
+        q.reply(reply_key(q, key), encode(message))
     finally:
         q.drop()

@@ -74,8 +74,13 @@ def test_from_params_refuses_parameters_that_do_not_fit(theta, sigma, features, 
     params = PolicyParams(algorithm="reinforce", task_index=1, version=0, features=features, theta=theta, sigma=sigma)
     with pytest.raises(ValueError, match=match):
         from_params(params)
-    with pytest.raises(ValueError, match="Q table has shape"):
-        from_params(PolicyParams(algorithm="q-learning", task_index=1, version=0, q_table=np.zeros((7, 3))))
+    for table in (np.zeros((7, 3)), np.zeros((240, 2)), np.zeros((0, 3))):
+        with pytest.raises(ValueError, match="does not fit a 2d state"):
+            from_params(PolicyParams(algorithm="q-learning", task_index=1, version=0, q_table=table))
+    with pytest.raises(ValueError, match="must carry a q_table"):  # the agent would run a Q stage on it
+        from_params(PolicyParams(algorithm="q-learning", task_index=1, version=0, theta=np.zeros((2, 2))))
+    with pytest.raises(ValueError, match="must carry theta and no q_table"):
+        from_params(PolicyParams(algorithm="reinforce", task_index=1, version=0, q_table=np.zeros((240, 3))))
     with pytest.raises(ValueError, match="neither"):
         from_params(PolicyParams(algorithm="pg-ella", task_index=1, version=0))
 

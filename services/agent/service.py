@@ -24,6 +24,7 @@ from services.agent.link import RemoteEnv, StepTimeout
 from services.agent.rollout import Interrupted, episode_metrics
 from services.agent.runner import AgentRunner, LatestPolicies
 from services.inbox import PACES, RECEIVE_MODES, Inbox
+from services.policies import from_params
 from services.runtime import QueryError, ServiceRuntime, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
@@ -41,13 +42,21 @@ class PolicyCache:
     def _on_policy(self, sample) -> None:
         params = self.rt.decode_or_drop(PolicyParams, sample.payload.to_bytes(), "learner/policy")
         if params is not None:
-            self.latest.offer(params)
+            self.offer(params)
+
+    def offer(self, params: PolicyParams) -> None:
+        """Keep a policy that the agent can run (`from_params` accepts it); count and drop any other."""
+        try:
+            from_params(params)
+        except ValueError as exc:
+            return self.rt.count_drop("learner/policy", f"unusable {params.algorithm} policy: {exc}")
+        self.latest.offer(params)
 
     def fresh(self, task: int) -> PolicyParams | None:
         """The learner's policy for `task` as of now: it answers after the trajectories already sent
         (one queue), so an evaluation never runs a policy one update old. Falls back to the newest held."""
         with contextlib.suppress(QueryError):
-            self.latest.offer(self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 5.0))
+            self.offer(self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 5.0))
         return self.latest.get(task)
 
     def get(self, task: int) -> PolicyParams | None:
@@ -58,7 +67,7 @@ class PolicyCache:
             params = self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 1.0)
         except QueryError:
             return None
-        self.latest.offer(params)
+        self.offer(params)
         return self.latest.get(task)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from schemas.messages import ResetRequest, Twist
+from schemas.messages import MAX_COUNT, ResetRequest, Twist
 
 #: Real-time episodes are long drives: they end on reaching the target or leaving the arena, not on a count.
 REALTIME_MAX_STEPS = 100_000
@@ -40,6 +40,12 @@ class CommandLatch:
 def realtime_reset(robot: str, episode: int) -> ResetRequest:
     """The request that starts real-time episode `episode` (its seed is its number)."""
     return ResetRequest(robot=robot, episode=episode, seed=episode, max_steps=REALTIME_MAX_STEPS)
+
+
+def next_episode(episode: int) -> int:
+    """The episode after `episode`, wrapping to 0 past the wire's largest count (a client may have
+    started episode MAX_COUNT)."""
+    return 0 if episode >= MAX_COUNT else episode + 1
 
 
 def next_tick(now: float, scheduled: float, period: float) -> float:

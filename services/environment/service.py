@@ -24,7 +24,7 @@ from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv, Refused
-from services.environment.realtime import CommandLatch, next_tick, realtime_reset
+from services.environment.realtime import CommandLatch, next_episode, next_tick, realtime_reset
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
@@ -112,16 +112,21 @@ class EnvironmentService:
     def run_lockstep(self) -> None:
         self.rt.announce()
         while not self.rt.stopping:
-            match self.inbox.next(timeout=0.1):
-                case Step(action):
-                    try:
-                        self.publish(self.env.step(action))
-                    except Refused as exc:
-                        self.rt.dropped[exc.reason] += 1
-                case Reset() as job:
-                    self.reset(job)
-                case ApplyTask() as job:
-                    self.apply_task(job)
+            job = self.inbox.next(timeout=0.1)
+            with self.rt.guard(type(job).__name__, getattr(job, "query", None)):
+                self._lockstep_job(job)
+
+    def _lockstep_job(self, job) -> None:
+        match job:
+            case Step(action):
+                try:
+                    self.publish(self.env.step(action))
+                except Refused as exc:
+                    self.rt.dropped[exc.reason] += 1
+            case Reset() as job:
+                self.reset(job)
+            case ApplyTask() as job:
+                self.apply_task(job)
 
     def run_realtime(self, period: float) -> None:
         self.rt.announce()
@@ -129,26 +134,32 @@ class EnvironmentService:
         self.publish(self.env.reset(realtime_reset(self.robot, 0)))
         tick = time.monotonic() + period
         while not self.rt.stopping:
-            match self.inbox.next(timeout=max(0.0, tick - time.monotonic())):
-                case Drive(twist, received):
-                    latch.update(twist, received)
-                case Reset(request, q) if request.mode != "continuous":
-                    reply_error(q, "reset refused: real-time mode drives continuous episodes only")
-                case Reset() as job:
-                    self.reset(job)
-                case ApplyTask() as job:
-                    self.apply_task(job, then_reset=realtime_reset(self.robot, self.env.episode + 1))
+            job = self.inbox.next(timeout=max(0.0, tick - time.monotonic()))
+            with self.rt.guard(type(job).__name__, getattr(job, "query", None)):
+                self._realtime_job(job, latch)
             now = time.monotonic()
             if now >= tick:
                 tick = next_tick(now, tick, period)
-                self._tick(latch, now)
+                with self.rt.guard("control tick"):
+                    self._tick(latch, now)
+
+    def _realtime_job(self, job, latch: CommandLatch) -> None:
+        match job:
+            case Drive(twist, received):
+                latch.update(twist, received)
+            case Reset(request, q) if request.mode != "continuous":
+                reply_error(q, "reset refused: real-time mode drives continuous episodes only")
+            case Reset() as job:
+                self.reset(job)
+            case ApplyTask() as job:
+                self.apply_task(job, then_reset=realtime_reset(self.robot, next_episode(self.env.episode)))
 
     def _tick(self, latch: CommandLatch, now: float) -> None:
         last = self.env.core.last
         if last is None:
             return
         if last.terminated or last.truncated:
-            self.publish(self.env.reset(realtime_reset(self.robot, self.env.episode + 1)))
+            self.publish(self.env.reset(realtime_reset(self.robot, next_episode(self.env.episode))))
             return
         linear, angular = latch.command(now)
         action = Action(robot=self.robot, episode=self.env.episode, step=last.step, linear=linear, angular=angular)

@@ -83,17 +83,21 @@ class LearnerService:
                 job = self.jobs.get(timeout=0.1)
             except queue.Empty:
                 continue
-            match job:
-                case Learn(trajectory):
-                    self._consume(trajectory)
-                case AnswerPolicy(algorithm, task, q):
-                    if algorithm not in (None, self.hub.active_name):
-                        reply_error(q, f"{algorithm} is not the active learner ({self.hub.active_name} is)")
-                    else:
-                        params = self.hub.policy(task)
-                        reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
-                case Command(command, q):
-                    self._command(command, q)
+            with self.rt.guard(type(job).__name__, getattr(job, "query", None)):
+                self._work(job)
+
+    def _work(self, job: Learn | AnswerPolicy | Command) -> None:
+        match job:
+            case Learn(trajectory):
+                self._consume(trajectory)
+            case AnswerPolicy(algorithm, task, q):
+                if algorithm not in (None, self.hub.active_name):
+                    reply_error(q, f"{algorithm} is not the active learner ({self.hub.active_name} is)")
+                else:
+                    params = self.hub.policy(task)
+                    reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
+            case Command(command, q):
+                self._command(command, q)
 
     def _publish(self, params_list: list[PolicyParams]) -> None:
         for params in params_list:

@@ -52,10 +52,11 @@ class WorldControlService:
                 req, q = self.jobs.get(timeout=0.1)
             except queue.Empty:
                 continue
-            try:
-                reply_ok(q, keys.WORLD_TASK, self.handle(req))
-            except (ValueError, QueryError) as exc:
-                reply_error(q, str(exc))
+            with self.rt.guard("TaskRequest", q):
+                try:
+                    reply_ok(q, keys.WORLD_TASK, self.handle(req))
+                except (ValueError, QueryError) as exc:
+                    reply_error(q, str(exc))
 
 
 def main(argv: list[str] | None = None) -> int:
