@@ -30,6 +30,7 @@ import zenoh
 from deploy.topology import Topology, load_topology
 from schemas import keys
 from services.inbox import choose_pace
+from services.lifeline import SUPERVISOR_PID_ENV
 from services.runtime import set_from_signal_handler
 from services.session import SessionConfig, open_session
 
@@ -118,6 +119,7 @@ class Supervisor:
             **os.environ,
             "PYTHONUNBUFFERED": "1",
             "SARL_ZENOH_CONNECT": self.connect_endpoint(),
+            SUPERVISOR_PID_ENV: str(os.getpid()),  # services die with us (services/lifeline.py)
             **(env or {}),
         }
         for name in self.topology.start_order():

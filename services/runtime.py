@@ -27,6 +27,7 @@ from deploy.topology import Topology, default_topology
 from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message
+from services.lifeline import Watchdog, die_with_supervisor, refuse_twin
 from services.session import SessionConfig, open_session
 
 M = TypeVar("M", bound=Message)
@@ -69,24 +70,32 @@ class ServiceRuntime:
         self.session: zenoh.Session | None = None
         self._token = None
         self._declared: list = []
+        self._watchdog: Watchdog | None = None
         self._handle_signals = handle_signals and threading.current_thread() is threading.main_thread()
 
     # ------------------------------------------------------------------------------- lifecycle
 
     def __enter__(self) -> ServiceRuntime:
+        supervisor = die_with_supervisor()  # before anything that could leave an orphan behind
         if self._handle_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, self._on_signal)
         self.session = open_session(self.session_config)
+        if supervisor is not None:
+            self._watchdog = Watchdog(self.session, supervisor, self._lost).start()
         return self
 
     def announce(self) -> None:
-        """Declare the liveliness token: the supervisor starts dependants once it sees it."""
+        """Declare the liveliness token: the supervisor starts dependants once it sees it. A token already
+        alive means a twin of this service: TwinError (exit status 1)."""
+        refuse_twin(self._session, keys.alive(self.service, self.instance))
         self._token = self._session.liveliness().declare_token(keys.alive(self.service, self.instance))
         self.log.info("ready (%s)", keys.alive(self.service, self.instance))
 
     def __exit__(self, *exc) -> None:
         self.stop_event.set()
+        if self._watchdog is not None:
+            self._watchdog.close()
         for entity in [*reversed(self._declared), self._token]:
             if entity is not None:
                 with contextlib.suppress(Exception):  # already gone with the session
@@ -96,6 +105,10 @@ class ServiceRuntime:
             self.session = None
         if self.dropped:
             self.log.info("dropped messages: %s", dict(self.dropped))
+
+    def _lost(self, reason: str) -> None:
+        self.log.error("%s: stopping", reason)
+        self.stop_event.set()
 
     def _on_signal(self, signum, _frame) -> None:
         set_from_signal_handler(self.stop_event)

@@ -198,3 +198,29 @@ def test_atomic_write_replaces_whole_files_and_never_writes_through_a_planted_li
         atomic_write(target, fail)
     assert target.read_bytes() == b"two"  # the old content survives a failed write
     assert sorted(p.name for p in tmp_path.iterdir()) == [".hub.json.tmp", "hub.json", "victim"]
+
+
+def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():
+    import threading
+
+    from services.lifeline import Watchdog
+
+    port = free_port()
+    router_session = open_session(SessionConfig(mode="router", connect=(), listen=(endpoint(port),)))
+    lost: list[str] = []
+    event = threading.Event()
+
+    def on_lost(reason: str) -> None:
+        lost.append(reason)
+        event.set()
+
+    with client(port) as session:
+        dog = Watchdog(session, os.getppid(), on_lost, grace=0.5, period=0.05).start()
+        assert not event.wait(0.5), f"stopped with its router still up: {lost}"
+        router_session.close()
+        assert event.wait(10), "the watchdog never noticed the router had gone"
+        assert "no router" in lost[0]
+        dog.close()
+        orphaned = threading.Event()
+        Watchdog(session, os.getpid(), lambda reason: orphaned.set(), period=0.05).start()  # not our parent
+        assert orphaned.wait(5)

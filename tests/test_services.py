@@ -329,3 +329,18 @@ def test_learner_resumes_from_its_checkpoint_dir_and_stays_exactly_once(net, tmp
     finally:
         rc, out = stop(second)
     assert rc == 0 and "resumed from" in out, out
+
+
+def test_a_twin_refuses_to_start_beside_a_live_service(net):
+    port, session, tokens = net
+    env = spawn(["environment", "--robot", "tb8"], port)
+    try:
+        assert tokens.wait(keys.alive("environment", "tb8"))
+        twin = spawn(["environment", "--robot", "tb8"], port)
+        twin_out, _ = twin.communicate(timeout=60)
+        assert twin.returncode == 1 and "already alive" in twin_out, twin_out
+        first = query(session, keys.env_reset("tb8"), ResetRequest(robot="tb8", episode=1, seed=1), StepResult)
+        assert first.step == 0 and env.poll() is None  # the original still serves
+    finally:
+        rc, out = stop(env)
+    assert rc == 0, out

@@ -15,6 +15,7 @@ import pytest
 
 from deploy.supervisor import RestartPolicy, Supervisor
 from schemas import keys
+from schemas.codec import encode
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, Trajectory
 from services.runtime import query
 from tests.system import Collector, client, endpoint, free_port, service_env
@@ -216,3 +217,71 @@ def test_sarl_up_stops_everything_on_sigterm():
     assert not survivors, "a service outlived the supervisor"
     text = "".join(lines)
     assert text.index("[agent        ] ") < text.rindex("[environment  ]")  # reverse order on the way down
+
+
+def _running(pid: int) -> bool:
+    """True while `pid` runs (a zombie, exited but not yet reaped by its new parent, does not count)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+
+
+def _sarl_up(port: int) -> tuple[subprocess.Popen, list[str], threading.Event]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sarl.cli", "up", "--listen", endpoint(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def read():
+        for line in proc.stdout:
+            lines.append(line)
+            if "all services ready" in line:
+                ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    return proc, lines, ready
+
+
+def test_sarl_up_killed_leaves_no_orphans_and_a_new_one_starts_clean():
+    """kill -9 of the supervisor: every service is gone within its lease (1.5 s) plus 2 s; a new `sarl up`
+    then runs one of each, with no twin answering beside it."""
+    port = free_port()
+    first, lines, ready = _sarl_up(port)
+    pids: list[int] = []
+    second = None
+    try:
+        assert ready.wait(60), "".join(lines)
+        pids = [int(ln.split("pid ")[1].rstrip(")\n")) for ln in lines if "(pid " in ln]
+        assert len(pids) == 4
+        first.kill()
+        first.wait(timeout=10)
+        deadline = time.monotonic() + 3.5
+        while any(_running(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling pids that have no event to wait on, with a deadline
+        orphans = [p for p in pids if _running(p)]
+        assert not orphans, f"services outlived a killed supervisor by 3.5 s: {orphans}"
+
+        second, lines2, ready2 = _sarl_up(port)
+        assert ready2.wait(60), "".join(lines2)
+        with client(port) as session:
+            replies = list(
+                session.get(keys.LEARNER_CONTROL, payload=encode(LearnerCommand(command="status")), timeout=5)
+            )
+            assert len(replies) == 1 and replies[0].ok is not None, "exactly one learner must answer"
+        assert "already alive" not in "".join(lines2)
+        second.send_signal(signal.SIGTERM)
+        assert second.wait(timeout=30) == 0, "".join(lines2)
+    finally:
+        for proc in (first, second):
+            if proc is not None and proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        for pid in pids:  # never leave them behind, even when the test fails
+            if _running(pid):
+                os.killpg(pid, signal.SIGKILL)
