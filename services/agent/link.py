@@ -8,12 +8,17 @@ import time
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
+from services.agent.rollout import EpisodeLost
 from services.inbox import Inbox
-from services.runtime import ServiceRuntime
+from services.runtime import QueryError, ServiceRuntime
 
 
-class StepTimeout(TimeoutError):
+class StepTimeout(EpisodeLost):
     """The environment did not answer an action in time (killed, hung, or the episode was reset)."""
+
+
+class ResetFailed(EpisodeLost):
+    """The environment did not start the episode (no answer, or an error reply)."""
 
 
 class RemoteEnv:
@@ -29,7 +34,10 @@ class RemoteEnv:
         return self.rt.decode_or_drop(StepResult, sample.payload.to_bytes(), "env/state")
 
     def reset(self, request: ResetRequest) -> StepResult:
-        return self.rt.query(keys.env_reset(self.robot), request, StepResult, self.reset_timeout)
+        try:
+            return self.rt.query(keys.env_reset(self.robot), request, StepResult, self.reset_timeout)
+        except QueryError as exc:
+            raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
 
     def step(self, action: Action) -> StepResult:
         """Publish `action` and return the StepResult of the step it asks for; older results (a reset's

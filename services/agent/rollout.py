@@ -26,6 +26,11 @@ class Env(Protocol):
     def step(self, action: Action) -> StepResult: ...
 
 
+class EpisodeLost(RuntimeError):
+    """The environment stopped answering mid-episode (killed, hung, or the episode reset under us): the
+    episode cannot be completed and is abandoned, never sent as a trajectory."""
+
+
 class Interrupted(RuntimeError):
     """The rollout was asked to stop before its episode ended."""
 

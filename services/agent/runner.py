@@ -23,12 +23,17 @@ from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
 from services.agent.evaluation import evaluation_seeds
-from services.agent.rollout import Env, EpisodeTag, rollout
+from services.agent.rollout import Env, EpisodeLost, EpisodeTag, rollout
 
 
 def new_run_id() -> str:
     """Names one agent run: sequence numbers restart at 0 when a restarted agent starts a new one."""
     return f"{os.getpid()}-{time.time_ns()}"
+
+
+class NoProgress(RuntimeError):
+    """Episode after episode was lost: the agent cannot make progress (its process should exit non-zero,
+    so that a supervisor restarts it)."""
 
 
 class LatestPolicies:
@@ -68,32 +73,53 @@ class AgentRunner:
     evaluated: Callable[[Trajectory, str], object] | None = None  # an evaluation episode and its phase
     # the learner's policy for a task after every trajectory sent so far (a query), for evaluation
     fresh_policy_for: Callable[[int], PolicyParams | None] | None = None
+    on_lost: Callable[[int, Exception], None] | None = None  # an abandoned episode (its number, why)
+    max_lost_in_a_row: int = 5
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.curriculum.seed)  # episode starts and policy noise
         self.episode = 0
         self.seq = 0
+        self.lost = 0  # episodes abandoned because the environment stopped answering
 
     def run_episode(self, task: int, stage: Stage, episode_on_task: int) -> Trajectory:
         """One episode of the curriculum on `task` (already selected); emits and returns its trajectory."""
         params = self.policy_for(task)
         policy, source = choose_policy(params, stage, episode_on_task, self.curriculum.default_algorithm, self.user)
-        tag = EpisodeTag(
-            robot=self.robot,
-            episode=self.episode,
-            seq=self.seq,
-            run=self.run_id,
-            task=task,
-            source=source,
-            algorithm=None if params is None else params.algorithm,
-            version=-1 if params is None else params.version,
-        )
-        seed = int(self.rng.integers(2**62))
-        traj = rollout(self.env, policy, self.rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+
+        def one() -> Trajectory:  # the tag is read per attempt: a lost one moves the episode number on
+            tag = EpisodeTag(
+                robot=self.robot,
+                episode=self.episode,
+                seq=self.seq,
+                run=self.run_id,
+                task=task,
+                source=source,
+                algorithm=None if params is None else params.algorithm,
+                version=-1 if params is None else params.version,
+            )
+            seed = int(self.rng.integers(2**62))
+            return rollout(self.env, policy, self.rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+
+        traj = self._attempt(one)
         self.emit(traj)
         self.seq += 1
         self.episode += 1
         return traj
+
+    def _attempt(self, run_one: Callable[[], Trajectory]) -> Trajectory:
+        """`run_one()` until an episode completes. A lost episode (`EpisodeLost`) is abandoned: counted,
+        never emitted, and its number is not reused (a late StepResult of it is then stale). After
+        `max_lost_in_a_row` in a row the environment is taken for gone: NoProgress."""
+        for _ in range(self.max_lost_in_a_row):
+            try:
+                return run_one()
+            except EpisodeLost as exc:
+                self.lost += 1
+                if self.on_lost is not None:
+                    self.on_lost(self.episode, exc)
+                self.episode += 1
+        raise NoProgress(f"{self.max_lost_in_a_row} episodes in a row lost; the environment is not answering")
 
     def evaluate(self, task: int, stage: Stage, phase: str) -> list[Trajectory]:
         """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
@@ -107,17 +133,22 @@ class AgentRunner:
             policy, source = choose_policy(params, stage, k, self.curriculum.default_algorithm, self.user)
         deterministic, rng = policy.deterministic(), np.random.default_rng(0)
         out = []
+        learned = params is not None and source != "user"
         for seed in evaluation_seeds(stage.evaluate):
-            tag = EpisodeTag(
-                robot=self.robot,
-                episode=self.episode,
-                run=self.run_id,
-                task=task,
-                source=source,
-                algorithm=None if params is None or source == "user" else params.algorithm,
-                version=-1 if params is None or source == "user" else params.version,
-            )
-            traj = rollout(self.env, deterministic, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+
+            def one(seed: int = seed) -> Trajectory:
+                tag = EpisodeTag(
+                    robot=self.robot,
+                    episode=self.episode,
+                    run=self.run_id,
+                    task=task,
+                    source=source,
+                    algorithm=params.algorithm if learned else None,
+                    version=params.version if learned else -1,
+                )
+                return rollout(self.env, deterministic, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+
+            traj = self._attempt(one)
             self.episode += 1
             if self.evaluated is not None:
                 self.evaluated(traj, phase)

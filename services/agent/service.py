@@ -20,9 +20,9 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_curriculum
-from services.agent.link import RemoteEnv, StepTimeout
+from services.agent.link import RemoteEnv
 from services.agent.rollout import Interrupted, episode_metrics
-from services.agent.runner import AgentRunner, LatestPolicies
+from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
 from services.runtime import QueryError, ServiceRuntime, setup_logging
@@ -72,10 +72,18 @@ class PolicyCache:
 
 
 class AgentService:
-    def __init__(self, rt: ServiceRuntime, robot: str, curriculum: Curriculum, user: UserPolicies, inbox: Inbox):
+    def __init__(
+        self,
+        rt: ServiceRuntime,
+        robot: str,
+        curriculum: Curriculum,
+        user: UserPolicies,
+        inbox: Inbox,
+        step_timeout: float = 5.0,
+    ):
         self.rt, self.robot = rt, robot
         self.policies = PolicyCache(rt)
-        self.env = RemoteEnv(rt, robot, inbox)
+        self.env = RemoteEnv(rt, robot, inbox, step_timeout=step_timeout, reset_timeout=2 * step_timeout)
         self._traj_pub = rt.publisher(keys.agent_trajectory(robot), congestion_control=zenoh.CongestionControl.BLOCK)
         self._metrics_pub = rt.publisher(keys.agent_metrics(robot), congestion_control=zenoh.CongestionControl.BLOCK)
         self.runner = AgentRunner(
@@ -90,6 +98,7 @@ class AgentService:
             on_task=lambda i, spec: rt.log.info("task %d: %s", i, spec.name),
             evaluated=self.publish_evaluation,
             fresh_policy_for=self.policies.fresh,
+            on_lost=lambda episode, exc: rt.log.warning("episode %d abandoned, not sent: %s", episode, exc),
         )
 
     def select_task(self, index: int) -> TaskSpec:
@@ -104,16 +113,21 @@ class AgentService:
         self._metrics_pub.put(encode(episode_metrics(traj, phase)))
 
     def run(self) -> int:
-        """Run the whole curriculum; returns the number of episodes done."""
+        """Run the whole curriculum; returns the exit status: 0 when done or stopped, 3 when episode after
+        episode was lost (the supervisor then restarts the agent)."""
         self.rt.announce()
+        status = 0
         try:
             self.runner.run()
         except Interrupted:
             pass
-        except StepTimeout as exc:
-            self.rt.log.error("%s; stopping the run", exc)
-        self.rt.log.info("curriculum done: %d episodes, %d trajectories sent", self.runner.episode, self.runner.seq)
-        return self.runner.episode
+        except NoProgress as exc:
+            self.rt.log.error("%s; exiting", exc)
+            status = 3
+        r = self.runner
+        self.rt.log.info("curriculum %s: %d episodes, %d trajectories sent, %d episodes abandoned",
+                         "done" if status == 0 else "stopped", r.episode, r.seq, r.lost)  # fmt: skip
+        return status
 
 
 def load_curriculum(path: Path | None, episodes: int | None, user_episodes: int | None) -> Curriculum:
@@ -157,7 +171,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spin", type=float, help="s to spin for a StepResult before polling (overrides --pace)")
     parser.add_argument("--lead", type=float, help="share of the usual wait to sleep in one go (overrides --pace)")
     parser.add_argument("--link", choices=LINKS, default="router", help="peer: a direct link to a co-located env")
+    parser.add_argument(
+        "--step-timeout",
+        type=float,
+        default=5.0,
+        help="s to wait for a StepResult before the episode is abandoned (twice this for a reset)",
+    )
     args = parser.parse_args(argv)
+    if not args.step_timeout > 0:
+        parser.error(f"--step-timeout must be > 0, got {args.step_timeout}")
     setup_logging()
     curriculum = load_curriculum(args.curriculum, args.episodes, args.user_episodes)
     user = load_user(args.demos)
@@ -171,10 +193,11 @@ def main(argv: list[str] | None = None) -> int:
         lead=profile.lead if args.lead is None else args.lead,
     )
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
-        AgentService(rt, args.robot, curriculum, user, Inbox(rt, args.receive, wait)).run()
-        while args.wait and not rt.stopping:
+        service = AgentService(rt, args.robot, curriculum, user, Inbox(rt, args.receive, wait), args.step_timeout)
+        status = service.run()
+        while status == 0 and args.wait and not rt.stopping:
             rt.stop_event.wait(0.2)
-    return 0
+    return status
 
 
 if __name__ == "__main__":
