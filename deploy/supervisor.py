@@ -29,9 +29,10 @@ import zenoh
 
 from deploy.topology import Topology, load_topology
 from schemas import keys
+from schemas.messages import ServiceStatus
 from services.inbox import choose_pace
 from services.lifeline import SUPERVISOR_PID_ENV
-from services.runtime import set_from_signal_handler
+from services.runtime import reply_ok, set_from_signal_handler
 from services.session import SessionConfig, open_session
 
 
@@ -115,6 +116,7 @@ class Supervisor:
         self.failure: str | None = None
         self.signalled: int | None = None
         self.router = None
+        self._born = time.monotonic()
         self._env = {
             **os.environ,
             "PYTHONUNBUFFERED": "1",
@@ -167,7 +169,21 @@ class Supervisor:
         cfg = SessionConfig(mode="router", connect=(), listen=tuple(self.listen))
         self.router = open_session(cfg)
         self.router.liveliness().declare_subscriber(keys.ALIVE_ALL, self._on_liveliness, history=True)
+        self.router.declare_queryable(keys.service_status("supervisor", "0"), self._on_status)
         self.say("supervisor", f"router listening on {', '.join(self.listen)}")
+
+    def _on_status(self, q) -> None:
+        """`sarl status`: the supervisor's own line, with each child's restarts."""
+        status = ServiceStatus(
+            service="supervisor",
+            instance="0",
+            pid=os.getpid(),
+            uptime_s=time.monotonic() - self._born,
+            last_error=self.failure or "",
+            restarts={f"{c.service}/{c.instance}": c.restarts for c in self.children},
+            figures={"children_running": sum(c.proc is not None and c.proc.poll() is None for c in self.children)},
+        )
+        reply_ok(q, keys.service_status("supervisor", "0"), status)
 
     def token(self, child: Child) -> str:
         return keys.alive(child.service, child.instance)

@@ -174,6 +174,12 @@ def _cmd_learner_control(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_status(args: argparse.Namespace) -> int:
+    from sarl.status import main
+
+    return main(tuple(args.connect.split(",")) if args.connect else None, args.timeout)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from schemas.messages import ALGORITHM_NAMES
 
@@ -204,6 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name in SERVICES:  # listed for --help; `main` hands their arguments to the service itself
         sub.add_parser(name, help=f"run the {name} service (sarl {name} --help)", add_help=False)
+
+    p = sub.add_parser("status", help="the live services, their restarts, drops by cause and counters")
+    p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+    p.add_argument("--timeout", type=float, default=0.8, help="s to wait for the services' answers")
+    p.set_defaults(func=_cmd_status)
 
     p = sub.add_parser("up", help="the supervisor: router plus every service, until stopped")
     p.add_argument("--robots", default="tb0", help="comma-separated robot ids (one environment+agent each)")

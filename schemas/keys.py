@@ -191,6 +191,14 @@ KEY_SPACE: tuple[KeySpec, ...] = (
         "task i: apply its dynamics, reply with its TaskSpec",
     ),
     KeySpec(
+        "service_status",
+        f"{ROOT}/status/{{service}}/{{instance}}",
+        "query",
+        "",
+        m.ServiceStatus.__name__,
+        "a service's drops by cause, last error and counters (`sarl status`)",
+    ),
+    KeySpec(
         "alive",
         f"{ROOT}/alive/{{service}}/{{instance}}",
         "liveliness",
@@ -250,6 +258,11 @@ def parse_policy_key(key: str) -> tuple[str | None, int]:
     return algorithm, _task_chunk(parts["task"])
 
 
+def service_status(service: str, instance: str = "0") -> str:
+    """Status queryable of one service instance: ``sarl/status/<service>/<instance>``."""
+    return KEYS["service_status"].key(service=service, instance=instance)
+
+
 def alive(service: str, instance: str = "0") -> str:
     """Liveliness token of one service instance: ``sarl/alive/<service>/<instance>``."""
     return KEYS["alive"].key(service=service, instance=instance)
@@ -261,6 +274,7 @@ AGENT_TRAJECTORY_ALL = KEYS["agent_trajectory"].selector()
 AGENT_METRICS_ALL = KEYS["agent_metrics"].selector()
 LEARNER_POLICY_ALL = KEYS["learner_policy"].selector()
 ALIVE_ALL = KEYS["alive"].selector()
+SERVICE_STATUS_ALL = KEYS["service_status"].selector()
 
 
 def markdown_table() -> str:

@@ -349,6 +349,19 @@ class LearnerStatus(Message):
     message: str = ""
 
 
+class ServiceStatus(Message):
+    """A running service's own account (query `sarl/status/<service>/<instance>`; `sarl status`)."""
+
+    service: str = Field(max_length=64)
+    instance: str = Field(max_length=64)
+    pid: int = Field(ge=0, le=MAX_COUNT)
+    uptime_s: float = Field(ge=0.0, description="seconds since the service started")
+    dropped: dict[str, int] = Field(default_factory=dict, description="messages dropped, by cause")
+    last_error: str = Field("", max_length=4096, description="the newest drop or error, with its age")
+    figures: dict[str, int] = Field(default_factory=dict, description="the service's own counters")
+    restarts: dict[str, int] = Field(default_factory=dict, description="supervisor only: restarts per child")
+
+
 class EpisodeMetrics(Message):
     """Per-episode summary published by the agent."""
 
@@ -387,6 +400,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     PolicyParams,
     LearnerCommand,
     LearnerStatus,
+    ServiceStatus,
     EpisodeMetrics,
 )
 

@@ -17,8 +17,11 @@ from __future__ import annotations
 import collections
 import contextlib
 import logging
+import os
 import signal
 import threading
+import time
+from collections.abc import Callable
 from typing import TypeVar
 
 import zenoh
@@ -26,7 +29,7 @@ import zenoh
 from deploy.topology import Topology, default_topology
 from schemas import keys
 from schemas.codec import CodecError, decode, encode
-from schemas.messages import Message
+from schemas.messages import Message, ServiceStatus
 from services.lifeline import Watchdog, die_with_supervisor, refuse_twin
 from services.session import SessionConfig, open_session
 
@@ -71,6 +74,9 @@ class ServiceRuntime:
         self._token = None
         self._declared: list = []
         self._watchdog: Watchdog | None = None
+        self.started = time.monotonic()
+        self.last_error: tuple[float, str] | None = None  # (time.monotonic(), what)
+        self.figures: Callable[[], dict[str, int]] | None = None  # the service's own counters, for status
         self._handle_signals = handle_signals and threading.current_thread() is threading.main_thread()
 
     # ------------------------------------------------------------------------------- lifecycle
@@ -89,6 +95,7 @@ class ServiceRuntime:
         """Declare the liveliness token: the supervisor starts dependants once it sees it. A token already
         alive means a twin of this service: TwinError (exit status 1)."""
         refuse_twin(self._session, keys.alive(self.service, self.instance))
+        self.queryable(keys.service_status(self.service, self.instance), self._on_status)
         self._token = self._session.liveliness().declare_token(keys.alive(self.service, self.instance))
         self.log.info("ready (%s)", keys.alive(self.service, self.instance))
 
@@ -105,6 +112,26 @@ class ServiceRuntime:
             self.session = None
         if self.dropped:
             self.log.info("dropped messages: %s", dict(self.dropped))
+
+    def status(self) -> ServiceStatus:
+        """This service's account: drops by cause, the newest error and `figures()`."""
+        last = ""
+        if self.last_error is not None:
+            when, text = self.last_error
+            last = f"{time.monotonic() - when:.0f} s ago: {text}"[:4096]
+        return ServiceStatus(
+            service=self.service,
+            instance=self.instance,
+            pid=os.getpid(),
+            uptime_s=time.monotonic() - self.started,
+            dropped=dict(self.dropped),
+            last_error=last,
+            figures=self.figures() if self.figures is not None else {},
+        )
+
+    def _on_status(self, q: zenoh.Query) -> None:
+        with self.guard("status query", q):
+            reply_ok(q, keys.service_status(self.service, self.instance), self.status())
 
     def _lost(self, reason: str) -> None:
         self.log.error("%s: stopping", reason)
@@ -187,6 +214,7 @@ class ServiceRuntime:
             yield
         except Exception as exc:  # the point: whatever one message raises, serving goes on
             self.dropped[f"{where}: unexpected error"] += 1
+            self.last_error = (time.monotonic(), f"{where}: {type(exc).__name__}: {exc}")
             self.log.exception("unexpected error handling %s; dropped", where)
             if query is not None:
                 with contextlib.suppress(Exception):  # it may have been answered already
@@ -194,6 +222,7 @@ class ServiceRuntime:
 
     def count_drop(self, where: str, reason: object) -> None:
         self.dropped[where] += 1
+        self.last_error = (time.monotonic(), f"{where}: {reason}")
         self.log.warning("dropped a message on %s (%d so far): %s", where, self.dropped[where], reason)
 
 

@@ -121,6 +121,15 @@ SAMPLES: list[m.Message] = [
         policy_version=3,
         carried_over=("trajectory counts",),
     ),
+    m.ServiceStatus(
+        service="learner",
+        instance="0",
+        pid=42,
+        uptime_s=12.5,
+        dropped={"agent/trajectory": 3},
+        last_error="2 s ago: agent/trajectory: malformed",
+        figures={"consumed": 10},
+    ),
     m.EpisodeMetrics(
         episode=1,
         task_index=1,

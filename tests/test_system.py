@@ -285,3 +285,29 @@ def test_sarl_up_killed_leaves_no_orphans_and_a_new_one_starts_clean():
         for pid in pids:  # never leave them behind, even when the test fails
             if _running(pid):
                 os.killpg(pid, signal.SIGKILL)
+
+
+def test_sarl_status_lists_the_services_their_restarts_and_drops():
+    port = free_port()
+    sup = _supervisor(port, extra_args={"agent": ["--episodes", "50", "--wait"]})
+    try:
+        sup.start()
+        with client(port) as session:  # one drop the environment must report, by cause
+            session.put(keys.env_action("tb0"), b"\x93 not an action")
+        env = {**service_env(port), "SARL_ZENOH_CONNECT": endpoint(port)}
+        done = subprocess.run(
+            [sys.executable, "-m", "sarl.cli", "status", "--timeout", "2"], env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr
+        out = done.stdout
+        for name in ("environment/tb0", "world_control/0", "learner/0", "agent/tb0"):
+            assert f"{name}" in out and "alive" in out, out
+        assert "supervisor (pid" in out and "restarts 0" in out, out
+        assert "consumed" in out and "trajectories_sent" in out, out
+        assert "env/action 1" in out, out
+    finally:
+        sup.stop()
+    gone = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "status", "--connect", endpoint(port)], capture_output=True, text=True
+    )
+    assert gone.returncode == 1 and "no router answers" in gone.stderr, gone.stderr

@@ -101,6 +101,12 @@ class AgentService:
             on_lost=lambda episode, exc: rt.log.warning("episode %d abandoned, not sent: %s", episode, exc),
         )
 
+        rt.figures = lambda: {
+            "episodes": self.runner.episode,
+            "trajectories_sent": self.runner.seq,
+            "episodes_abandoned": self.runner.lost,
+        }
+
     def select_task(self, index: int) -> TaskSpec:
         return self.rt.query(keys.WORLD_TASK, TaskRequest(index=index, robot=self.robot), TaskSpec, 15.0)
 

@@ -65,6 +65,7 @@ class EnvironmentService:
         self._state_pub = rt.publisher(keys.env_state(robot), express=True)
         inbox.serve(keys.env_reset(robot), self._reset_job)
         inbox.serve(keys.env_task(robot), self._task_job)
+        rt.figures = lambda: {"episode": self.env.episode}
         if realtime:  # ring of one: only the newest command matters
             inbox.subscribe(keys.env_cmd_vel(robot), self._drive_job, ring=1)
         else:

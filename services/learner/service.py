@@ -53,6 +53,13 @@ class LearnerService:
         rt.subscribe(keys.AGENT_TRAJECTORY_ALL, self._on_trajectory)
         rt.queryable(keys.LEARNER_CONTROL, self._on_control)
         rt.queryable(keys.LEARNER_POLICY_ALL, self._on_policy_query)
+        rt.figures = lambda: {
+            "consumed": hub.consumed,
+            "duplicates": hub.duplicates,
+            "lost": hub.lost,
+            "stale": hub.stale,
+            "policy_version": hub.version,
+        }
 
     # ------------------------------------------------------------------ callbacks: decode, enqueue
 

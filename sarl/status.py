@@ -1,0 +1,84 @@
+"""`sarl status`: the live services (from their liveliness tokens), the supervisor's restarts, and each
+service's own account (`sarl/status/<service>/<instance>`: drops by cause, the newest error, its
+counters). One liveliness query and one status query, both bounded by `--timeout`."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+from schemas import keys
+from schemas.codec import CodecError, decode
+from schemas.messages import ServiceStatus
+from services.session import SessionConfig, open_session
+
+
+def gather(session, timeout: float) -> tuple[list[str], list[ServiceStatus]]:
+    """(live tokens as "service/instance", the statuses that answered) within `timeout` s."""
+    tokens = session.liveliness().get(keys.ALIVE_ALL, timeout=timeout)
+    statuses = session.get(keys.SERVICE_STATUS_ALL, timeout=timeout)
+    alive = sorted(str(r.ok.key_expr).removeprefix(f"{keys.ROOT}/alive/") for r in tokens if r.ok is not None)
+    out = []
+    for reply in statuses:
+        if reply.ok is not None:
+            try:
+                out.append(decode(ServiceStatus, reply.ok.payload.to_bytes()))
+            except CodecError:
+                continue  # a status we cannot read is as good as none; the token still lists the service
+    return alive, sorted(out, key=lambda s: (s.service, s.instance))
+
+
+def report(alive: list[str], statuses: list[ServiceStatus]) -> str:
+    by_name = {f"{s.service}/{s.instance}": s for s in statuses}
+    supervisor = by_name.pop("supervisor/0", None)
+    lines = []
+    if supervisor is not None:
+        lines.append(f"supervisor (pid {supervisor.pid}, up {supervisor.uptime_s:.0f} s)")
+        if supervisor.last_error:
+            lines.append(f"  failure: {supervisor.last_error}")
+    else:
+        lines.append("no supervisor answered (services started by hand, or on another host)")
+    restarts = supervisor.restarts if supervisor else {}
+    for name in sorted(set(alive) | set(by_name)):
+        s = by_name.get(name)
+        restart = restarts.get(name)
+        live = "alive" if name in alive else "NO TOKEN"
+        head = f"{name:24s} {live:8s}"
+        if restart is not None:
+            head += f" restarts {restart}"
+        if s is None:
+            lines.append(head + "  (no status reply)")
+            continue
+        lines.append(f"{head}  pid {s.pid}, up {s.uptime_s:.0f} s")
+        if s.figures:
+            lines.append("    " + ", ".join(f"{k} {v}" for k, v in s.figures.items()))
+        drops = sum(s.dropped.values())
+        lines.append(
+            f"    dropped {drops}" + (": " + ", ".join(f"{k} {v}" for k, v in s.dropped.items()) if drops else "")
+        )
+        if s.last_error:
+            lines.append(f"    last error {s.last_error}")
+    return "\n".join(lines)
+
+
+def main(connect: tuple[str, ...] | None, timeout: float = 0.8) -> int:
+    """Print the report; 1 with one clear line when no router answers."""
+    t0 = time.monotonic()
+    cfg = dataclasses.replace(SessionConfig.from_env(connect=connect), mode="client", connect_timeout_ms=1000)
+    try:
+        session = open_session(cfg)
+    except ConnectionError:
+        print(
+            f"sarl status: no router answers at {', '.join(cfg.connect)} (is `sarl up` running? "
+            "--connect names another router)",
+            file=sys.stderr,
+        )
+        return 1
+    try:
+        alive, statuses = gather(session, timeout)
+    finally:
+        session.close()
+    print(report(alive, statuses))
+    print(f"({len(alive)} live, {len(statuses)} answered, {time.monotonic() - t0:.2f} s)")
+    return 0
