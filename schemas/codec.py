@@ -115,7 +115,12 @@ def _validate(model_type: type[M], obj: Any, where: str = "") -> M:
 
 
 def decode(model_type: type[M], data: bytes | bytearray | memoryview) -> M:
-    """Parse msgpack bytes into `model_type`, validating strictly. Raises CodecError on any problem."""
+    """Parse msgpack bytes into `model_type`, validating strictly. Raises CodecError on any problem,
+    first of all a payload over `model_type.max_bytes` (not parsed at all)."""
+    if len(data) > model_type.max_bytes:
+        raise CodecError(
+            f"{model_type.__name__}: payload of {len(data)} bytes is over its limit of {model_type.max_bytes}"
+        )
     return _validate(model_type, _unpack(data, model_type.__name__))
 
 

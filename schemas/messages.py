@@ -10,7 +10,7 @@ world heading, both in degrees in [0, 360).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
@@ -46,6 +46,9 @@ class Message(BaseModel):
     """Common configuration of every wire model (frozen, no extra fields, finite floats)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, validate_default=True)
+    #: The largest payload `schemas.codec.decode` parses, bytes: far above what a valid message needs and
+    #: far below zenoh's 64 MiB, so a flood of huge payloads costs a length check, not a parse.
+    max_bytes: ClassVar[int] = 64 * 1024
 
     def __eq__(self, other: object) -> bool:  # ndarray-aware; pydantic's would raise on arrays
         return type(self) is type(other) and values_equal(self.__dict__, other.__dict__)  # type: ignore[union-attr]
@@ -189,6 +192,8 @@ class TaskSpec(Message):
     about 2 saturate traction for this robot, so (100, 50) and (5, 5) are physically the same task.
     """
 
+    max_bytes: ClassVar[int] = 1024 * 1024
+
     index: int | None = Field(None, ge=0, le=MAX_TASK_INDEX, description="catalog index (paper tasks 1-5), if any")
     name: str = Field("", max_length=64, description="human-readable name")
     mu1: float = Field(ge=0.0, le=1e6, description="Gazebo μ1, rolling direction, dimensionless")
@@ -226,7 +231,7 @@ class TaskRequest(Message):
 
 
 class Trajectory(Message):
-    """One episode of experience, as arrays. H = number of actions taken.
+    """One episode of experience, as arrays. H = number of actions taken (at most 100,000: 80 bytes a step).
 
     | field            | shape    | meaning                                                   |
     |------------------|----------|-----------------------------------------------------------|
@@ -236,6 +241,8 @@ class Trajectory(Message):
     | action_indices   | (H,)     | discrete action (0 F, 1 L, 2 R), -1 for continuous        |
     | rewards          | (H,)     | reward after each action                                  |
     """
+
+    max_bytes: ClassVar[int] = 16 * 1024 * 1024  # 100,000 steps at 80 bytes, and room
 
     robot: RobotId = "tb0"
     episode: int = Field(ge=0, le=MAX_COUNT, description="episode number on this robot")
@@ -283,6 +290,8 @@ class Trajectory(Message):
 class Demonstration(Message):
     """A user's teleoperated episode (the paper's user trajectories, §5.1.1). N = recorded steps."""
 
+    max_bytes: ClassVar[int] = 16 * 1024 * 1024
+
     robot: RobotId = "tb0"
     task_index: int | None = Field(None, ge=0, le=MAX_TASK_INDEX, description="task the demonstration was recorded on")
     states: array_field("float64", 2) = Field(description="(N, 2): (d m, ω deg) when each command was sent")
@@ -308,6 +317,8 @@ class PolicyParams(Message):
 
     PG policies: a ~ N(θ φ(s), diag σ²) with θ of shape (2, n_features); Q-learning: a greedy table.
     """
+
+    max_bytes: ClassVar[int] = 4 * 1024 * 1024  # a 3-D Q table (8 x 30 x 30, 3) is 173 KiB
 
     algorithm: Algorithm
     task_index: int = Field(ge=0, le=MAX_TASK_INDEX)

@@ -254,3 +254,15 @@ def test_json_schema_lists_every_message_with_units():
     props = schemas["Observation"]["properties"]
     assert "m" in props["d"]["description"] and "deg" in props["omega_deg"]["description"]
     assert schemas["Trajectory"]["properties"]["states"]["type"] == "array"
+
+
+def test_a_payload_over_its_message_limit_is_refused_unparsed():
+    """Per-message size limits: a Twist needs bytes, not megabytes; the longest episode still fits."""
+    oversized = msgpack.packb({"linear": {"x": 0.1}, "pad": "x" * m.Twist.max_bytes})
+    with pytest.raises(CodecError, match=r"Twist: payload of \d+ bytes is over its limit of 65536"):
+        decode(m.Twist, oversized)
+    longest = encode(_trajectory(100_000))  # the step limit's longest episode
+    assert len(longest) < m.Trajectory.max_bytes
+    assert decode(m.Trajectory, longest).rewards.shape == (100_000,)
+    with pytest.raises(CodecError, match="over its limit"):
+        decode(m.Trajectory, longest + b"\x00" * m.Trajectory.max_bytes)
