@@ -1,8 +1,9 @@
 """Load and check `deploy/topology.toml`: the services, their commands, dependencies and keys.
 
 A service's keys are names of `schemas.keys.KEY_SPACE` entries; `ServiceSpec.allowed(robot)` turns them
-into key expressions (the robot placeholder bound for a per-robot service, every other placeholder a
-``*``). `services.runtime.ServiceRuntime` refuses any entity outside them.
+into key expressions (the robot placeholder bound for a per-robot service, and in what it serves its own
+service name and instance; every other placeholder a ``*``). `services.runtime.ServiceRuntime` refuses
+any entity outside them.
 """
 
 from __future__ import annotations
@@ -36,10 +37,13 @@ class ServiceSpec:
     def allowed(self, robot: str | None = None) -> dict[str, tuple[str, ...]]:
         """kind -> key expressions this service may use (robot bound only for a per-robot service)."""
         bind = {"robot": robot} if self.per_robot and robot is not None else {}
+        # what a service serves about itself (its status) is bound to its own name and instance
+        own = {**bind, "service": self.name, "instance": robot if robot is not None else "0"}
         out = {}
         for kind, names in self.keys.items():
+            b = own if kind == "queryables" else bind
             out[kind] = tuple(
-                KEYS[n].selector(**{k: v for k, v in bind.items() if k in KEYS[n].placeholders}) for n in names
+                KEYS[n].selector(**{k: v for k, v in b.items() if k in KEYS[n].placeholders}) for n in names
             )
         return out
 

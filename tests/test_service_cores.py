@@ -185,7 +185,7 @@ def test_topology_names_real_keys_and_binds_robots():
     assert order.index("environment") < order.index("world_control") and order[-1] == "agent"
     env, learner = topo.spec("environment").allowed("tb7"), topo.spec("learner").allowed("0")
     assert env["publishes"] == ("sarl/tb7/env/state",)
-    assert set(env["queryables"]) == {"sarl/tb7/env/reset", "sarl/tb7/env/task"}
+    assert set(env["queryables"]) == {"sarl/tb7/env/reset", "sarl/tb7/env/task", "sarl/status/environment/tb7"}
     assert learner["subscribes"] == ("sarl/*/agent/trajectory",)  # not per robot: every robot's
     used = {n for s in [*topo.services.values(), *topo.clients.values()] for names in s.keys.values() for n in names}
     assert used == set(KEYS) - {"alive"}  # every key has a user; liveliness tokens are every service's
@@ -216,3 +216,24 @@ def test_demonstrations_drive_both_user_policies():
     assert source == "user" and q_policy.act(obs, rng).discrete == 1  # the demonstrated choice in that state
     pg_policy, _ = choose_policy(None, stage, 0, "pg-ella", user)
     assert np.array_equal(pg_policy.theta, theta_u)
+
+
+def test_hub_bounds_what_a_client_can_make_it_hold(monkeypatch):
+    from services.learner import hub as hub_module
+
+    monkeypatch.setattr(hub_module, "MAX_TASKS", 3)
+    monkeypatch.setattr(hub_module, "MAX_STREAMS", 2)
+    hub = LearnerHub("reinforce")
+    for task in (1, 2, 3):
+        hub.consume(_traj("tb0", task - 1, task=task))
+    with pytest.raises(hub_module.Refused, match="new task 4 beyond the bound of 3"):
+        hub.consume(_traj("tb0", 3, task=4))
+    hub.consume(_traj("tb0", 3, task=2))  # known tasks still learn
+    hub.consume(_traj("tb1", 0))
+    with pytest.raises(hub_module.Refused, match="new agent run tb2/ beyond the bound of 2"):
+        hub.consume(_traj("tb2", 0))
+    long = _traj("tb0", 4, h=hub_module.MAX_LEARNED_STEPS + 1)
+    with pytest.raises(hub_module.Refused, match="over the 10000 learned from"):
+        hub.consume(long)
+    hub.consume(_traj("tb0", 5))
+    assert hub.lost == 0 and hub.consumed == 6  # the refused long episode is not counted as lost

@@ -25,6 +25,18 @@ from services.files import atomic_write
 from services.learner import algorithms
 from services.learner.algorithms import Learner, carry_over
 
+#: Bounds on what one client can make the learner hold (docs/reliability.md): tasks with state, agent runs
+#: with a sequence count, and the length of an episode it learns from (the training step limit is 200; a
+#: real-time drive can reach 100,000 steps, which no learner here learns from).
+MAX_TASKS = 1024
+MAX_STREAMS = 4096
+MAX_LEARNED_STEPS = 10_000
+
+
+class Refused(ValueError):
+    """A trajectory the learner will not hold (over a bound); counted and dropped by the service."""
+
+
 #: hub.json's fields and their types; a checkpoint missing one fails to load, naming it.
 _HUB_FIELDS = {
     "active": str,
@@ -91,7 +103,14 @@ class LearnerHub:
     def consume(self, traj: Trajectory) -> list[PolicyParams]:
         """Feed one trajectory to the active algorithm; returns the policies to publish."""
         stream = f"{traj.robot}/{traj.run}"
+        if stream not in self.next_seq and len(self.next_seq) >= MAX_STREAMS:
+            raise Refused(f"a new agent run {stream} beyond the bound of {MAX_STREAMS} runs")
+        if traj.task_index not in self.tasks_seen and len(self.tasks_seen) >= MAX_TASKS:
+            raise Refused(f"a new task {traj.task_index} beyond the bound of {MAX_TASKS} tasks")
         expected = self.next_seq.get(stream, 0)
+        if len(traj.rewards) > MAX_LEARNED_STEPS and traj.seq >= expected:
+            self.next_seq[stream] = traj.seq + 1  # seen, so not counted lost; not learned from
+            raise Refused(f"an episode of {len(traj.rewards)} steps, over the {MAX_LEARNED_STEPS} learned from")
         if traj.seq < expected:
             self.duplicates += 1
             return []

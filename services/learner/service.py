@@ -17,7 +17,7 @@ import zenoh
 
 from schemas import keys
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, PolicyParams, Trajectory
-from services.learner.hub import LearnerHub
+from services.learner.hub import LearnerHub, Refused
 from services.learner.settings import learner_factories
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
@@ -114,6 +114,9 @@ class LearnerService:
     def _consume(self, traj: Trajectory) -> None:
         try:
             self._publish(self.hub.consume(traj))
+        except Refused as exc:
+            self.rt.count_drop("refused trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
+            return
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # a bad batch must not kill the run
             self.rt.count_drop("unlearnable trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
             return
