@@ -281,6 +281,6 @@ def markdown_table() -> str:
     """The key table of the README, generated from `KEY_SPACE` (`sarl schema --markdown`)."""
     rows = ["| key | kind | payload | meaning |", "|---|---|---|---|"]
     for s in KEY_SPACE:
-        payload = f"{s.request} → {s.reply}" if s.reply else (s.request or "—")
+        payload = f"{s.request or '(empty)'} → {s.reply}" if s.reply else (s.request or "—")
         rows.append(f"| `{s.display}` | {s.kind} | {payload} | {s.description} |")
     return "\n".join(rows)
