@@ -95,11 +95,24 @@ class ServiceRuntime:
         """Declare the liveliness token: the supervisor starts dependants once it sees it. A token already
         alive means a twin of this service: TwinError (exit status 1)."""
         refuse_twin(self._session, keys.alive(self.service, self.instance))
-        self.queryable(keys.service_status(self.service, self.instance), self._on_status)
+        status_key = keys.service_status(self.service, self.instance)
+        if any(a.includes(zenoh.KeyExpr(status_key)) for a in self.allowed.get("queryables", [])):
+            self.queryable(status_key, self._on_status)  # services answer `sarl status`; clients need not
         self._token = self._session.liveliness().declare_token(keys.alive(self.service, self.instance))
         self.log.info("ready (%s)", keys.alive(self.service, self.instance))
 
+    def flush(self, timeout: float = 2.0) -> None:
+        """Wait until what this session has put so far has left for the router: a query travels the same
+        link behind the puts, so its answer means they are out. Called before the session closes, so the
+        last message of a run (an agent's last trajectory) is not lost with the process."""
+        if self.session is None:
+            return
+        with contextlib.suppress(Exception):
+            for _ in self.session.liveliness().get(keys.alive(self.service, self.instance), timeout=timeout):
+                pass
+
     def __exit__(self, *exc) -> None:
+        self.flush()
         self.stop_event.set()
         if self._watchdog is not None:
             self._watchdog.close()

@@ -186,7 +186,7 @@ def test_agent_drops_each_unusable_policy_and_finishes_its_run(net):
         outputs = [stop(p) for p in (agent, world, env) if p is not None]
     agent_rc, agent_out = outputs[0]
     assert agent_rc == 0, agent_out
-    assert trajectories.wait(10, timeout=5), f"{len(trajectories.items)} of 10 trajectories"
+    assert trajectories.wait(10, timeout=5), f"{len(trajectories.items)} of 10 trajectories\n{agent_out}"
     assert all(t.policy_source == "user" for t in trajectories.items)
     assert "unusable" in agent_out and "learner/policy" in agent_out, agent_out
     assert "Traceback" not in agent_out, agent_out

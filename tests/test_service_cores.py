@@ -237,3 +237,11 @@ def test_hub_bounds_what_a_client_can_make_it_hold(monkeypatch):
         hub.consume(long)
     hub.consume(_traj("tb0", 5))
     assert hub.lost == 0 and hub.consumed == 6  # the refused long episode is not counted as lost
+
+
+def test_episode_draws_depend_on_curriculum_seed_robot_and_episode_only():
+    from services.agent.runner import episode_rng
+
+    draw = lambda *key: episode_rng(*key).integers(2**62, size=3).tolist()  # noqa: E731
+    assert draw(0, "tb0", 5) == draw(0, "tb0", 5)  # a resumed agent draws what the first run drew
+    assert len({str(draw(0, "tb0", 5)), str(draw(0, "tb0", 6)), str(draw(0, "tb1", 5)), str(draw(1, "tb0", 5))}) == 4

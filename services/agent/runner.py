@@ -11,6 +11,7 @@ experiments) give it a `LockstepEnv` and a learner directly, so both paths run t
 
 from __future__ import annotations
 
+import hashlib
 import os
 import threading
 import time
@@ -29,6 +30,14 @@ from services.agent.rollout import Env, EpisodeLost, EpisodeTag, rollout
 def new_run_id() -> str:
     """Names one agent run: sequence numbers restart at 0 when a restarted agent starts a new one."""
     return f"{os.getpid()}-{time.time_ns()}"
+
+
+def episode_rng(curriculum_seed: int, robot: str, episode: int) -> np.random.Generator:
+    """The generator of one training episode (its start and its policy noise), from (curriculum seed,
+    robot, episode) alone: an agent that resumes at episode k draws what an undisturbed run drew there,
+    and two robots of one curriculum draw differently."""
+    robot_key = int.from_bytes(hashlib.sha256(robot.encode()).digest()[:8], "little")
+    return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, episode]))
 
 
 class NoProgress(RuntimeError):
@@ -77,7 +86,6 @@ class AgentRunner:
     max_lost_in_a_row: int = 5
 
     def __post_init__(self) -> None:
-        self.rng = np.random.default_rng(self.curriculum.seed)  # episode starts and policy noise
         self.episode = 0
         self.seq = 0
         self.lost = 0  # episodes abandoned because the environment stopped answering
@@ -98,8 +106,9 @@ class AgentRunner:
                 algorithm=None if params is None else params.algorithm,
                 version=-1 if params is None else params.version,
             )
-            seed = int(self.rng.integers(2**62))
-            return rollout(self.env, policy, self.rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
+            rng = episode_rng(self.curriculum.seed, self.robot, self.episode)
+            seed = int(rng.integers(2**62))
+            return rollout(self.env, policy, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
 
         traj = self._attempt(one)
         self.emit(traj)
