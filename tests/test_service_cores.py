@@ -245,3 +245,15 @@ def test_episode_draws_depend_on_curriculum_seed_robot_and_episode_only():
     draw = lambda *key: episode_rng(*key).integers(2**62, size=3).tolist()  # noqa: E731
     assert draw(0, "tb0", 5) == draw(0, "tb0", 5)  # a resumed agent draws what the first run drew
     assert len({str(draw(0, "tb0", 5)), str(draw(0, "tb0", 6)), str(draw(0, "tb1", 5)), str(draw(1, "tb0", 5))}) == 4
+
+
+def test_policy_versions_never_go_back_across_a_restore(tmp_path):
+    hub = LearnerHub("reinforce")
+    for seq in range(20):
+        hub.consume(_traj("tb0", seq, source="user"))
+    hub.checkpoint(tmp_path)
+    published = [p.version for seq in range(20, 80) for p in hub.consume(_traj("tb0", seq, source="user"))]  # then a crash
+    assert len(published) == 60  # every cloned user episode changes θ
+    restored = LearnerHub.restore(tmp_path)
+    after = [p.version for seq in range(80, 100) for p in restored.consume(_traj("tb0", seq, source="user"))]
+    assert after and min(after) > max(published)

@@ -33,6 +33,12 @@ MAX_STREAMS = 4096
 MAX_LEARNED_STEPS = 10_000
 
 
+#: How far a restored learner's policy version jumps past its checkpoint's: it may have published since
+#: that checkpoint (one version per changed task, at most one per trajectory, 1,024 at a swap), and the
+#: agents keep only policies newer than the one they hold, so a restored learner must never reuse a number.
+RESTORE_VERSION_GAP = 2**24
+
+
 class Refused(ValueError):
     """A trajectory the learner will not hold (over a bound); counted and dropped by the service."""
 
@@ -181,6 +187,7 @@ class LearnerHub:
         if hub.active_name not in hub.instances:
             raise ValueError(f"{root}: checkpoint of the active algorithm {hub.active_name} is missing")
         hub.version, hub.consumed, hub.per_robot = meta["version"], meta["consumed"], meta["per_robot"]
+        hub.version += RESTORE_VERSION_GAP  # versions never go back (see RESTORE_VERSION_GAP)
         hub.next_seq, hub.duplicates, hub.lost = meta["next_seq"], meta["duplicates"], meta["lost"]
         hub.tasks_seen = set(meta["tasks_seen"])
         hub.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
