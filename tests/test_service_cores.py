@@ -252,7 +252,8 @@ def test_policy_versions_never_go_back_across_a_restore(tmp_path):
     for seq in range(20):
         hub.consume(_traj("tb0", seq, source="user"))
     hub.checkpoint(tmp_path)
-    published = [p.version for seq in range(20, 80) for p in hub.consume(_traj("tb0", seq, source="user"))]  # then a crash
+    # then 60 more publications, and a crash before the next checkpoint
+    published = [p.version for seq in range(20, 80) for p in hub.consume(_traj("tb0", seq, source="user"))]
     assert len(published) == 60  # every cloned user episode changes θ
     restored = LearnerHub.restore(tmp_path)
     after = [p.version for seq in range(80, 100) for p in restored.consume(_traj("tb0", seq, source="user"))]
