@@ -49,12 +49,24 @@ class Lines:
             return "".join(self.lines)
 
 
-def _start(port, tokens, robot: str, episodes: int):
+def _start(port, tokens, robot: str, episodes: int, extra: tuple[str, ...] = ()):
     env = spawn(["environment", "--robot", robot], port)
     world = spawn(["world_control"], port)
     assert tokens.wait(keys.alive("environment", robot)) and tokens.wait(keys.alive("world_control", "0"))
     agent = spawn(
-        ["agent", "--robot", robot, "--episodes", str(episodes), "--user-episodes", "0", "--step-timeout", "0.5"], port
+        [
+            "agent",
+            "--robot",
+            robot,
+            "--episodes",
+            str(episodes),
+            "--user-episodes",
+            "0",
+            "--step-timeout",
+            "0.5",
+            *extra,
+        ],
+        port,
     )
     return env, world, agent
 
@@ -101,3 +113,34 @@ def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(net):
             if p.poll() is None:
                 stop(p, signal.SIGKILL)
     assert "episodes in a row lost" in out.text
+
+
+def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once(net, tmp_path):
+    from schemas.messages import LearnerCommand, LearnerStatus
+    from services.runtime import query
+
+    port, session, tokens = net
+    trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
+    learner = spawn(["learner", "--algorithm", "reinforce"], port)
+    assert tokens.wait(keys.alive("learner", "0"))
+    env, world, agent = _start(port, tokens, "tb9", episodes=4, extra=("--state-dir", str(tmp_path)))
+    argv = ["--episodes", "4", "--user-episodes", "0", "--step-timeout", "0.5", "--state-dir", str(tmp_path)]
+    second = None
+    try:
+        assert trajectories.wait(6, timeout=60)
+        agent.kill()
+        agent.wait(timeout=10)
+        assert tokens.wait(keys.alive("agent", "tb9"), present=False, timeout=5)
+        second = spawn(["agent", "--robot", "tb9", *argv], port)
+        out = Lines(second)
+        assert second.wait(timeout=120) == 0, out.text
+        assert "resuming run" in out.text
+        status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+    finally:
+        for p in (second, agent, learner, world, env):
+            if p is not None and p.poll() is None:
+                stop(p, signal.SIGKILL)
+    assert len({t.run for t in trajectories.items}) == 1, "the resumed agent must continue the same run"
+    assert sorted({t.seq for t in trajectories.items}) == list(range(20)), "a planned episode missing"
+    # the learner applied each planned episode once: an episode re-run after the kill is a duplicate
+    assert status.consumed_per_robot["tb9"] == 20 and "lost 0" in status.message, status

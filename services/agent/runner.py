@@ -40,6 +40,16 @@ def episode_rng(curriculum_seed: int, robot: str, episode: int) -> np.random.Gen
     return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, episode]))
 
 
+@dataclass(frozen=True)
+class Progress:
+    """Where a run stands: enough to resume it after the agent's process dies (`AgentRunner.resume`)."""
+
+    run: str
+    episode: int
+    seq: int
+    units_done: int
+
+
 class NoProgress(RuntimeError):
     """Episode after episode was lost: the agent cannot make progress (its process should exit non-zero,
     so that a supervisor restarts it)."""
@@ -83,12 +93,14 @@ class AgentRunner:
     # the learner's policy for a task after every trajectory sent so far (a query), for evaluation
     fresh_policy_for: Callable[[int], PolicyParams | None] | None = None
     on_lost: Callable[[int, Exception], None] | None = None  # an abandoned episode (its number, why)
+    on_progress: Callable[[Progress], None] | None = None  # after every curriculum step (to persist it)
     max_lost_in_a_row: int = 5
 
     def __post_init__(self) -> None:
         self.episode = 0
         self.seq = 0
         self.lost = 0  # episodes abandoned because the environment stopped answering
+        self.units_done = 0  # curriculum steps completed (`_units`)
 
     def run_episode(self, task: int, stage: Stage, episode_on_task: int) -> Trajectory:
         """One episode of the curriculum on `task` (already selected); emits and returns its trajectory."""
@@ -168,22 +180,53 @@ class AgentRunner:
         _, source = choose_policy(self.policy_for(task), stage, 0, self.curriculum.default_algorithm, self.user)
         return source == "user"
 
+    def _units(self, task: int, stage: Stage) -> list[Callable[[], object]]:
+        """The steps of one task's part of the curriculum, in order: evaluations and training episodes. The
+        count depends on the stage alone, so a resumed run can skip the ones already done."""
+        units: list[Callable[[], object]] = []
+        if stage.evaluate:
+            gaussian = self.curriculum.default_algorithm != "q-learning"
+            units.append(
+                lambda: gaussian and not self._starts_from_user(task, stage) and self.evaluate(task, stage, "user")
+            )
+            units.append(lambda: self.evaluate(task, stage, "start"))
+        units += [lambda k=k: self.run_episode(task, stage, k) for k in range(stage.episodes_per_task)]
+        if stage.evaluate:
+            units.append(lambda: self.evaluate(task, stage, "end"))
+        return units
+
+    def progress(self) -> Progress:
+        return Progress(run=self.run_id, episode=self.episode, seq=self.seq, units_done=self.units_done)
+
+    def resume(self, progress: Progress) -> None:
+        """Continue a run where `progress` left it: the same run id and sequence numbers (so the learner's
+        exactly-once count goes on), the same episode numbers and draws, the curriculum's next step."""
+        self.run_id, self.episode, self.seq, self.units_done = (
+            progress.run,
+            progress.episode,
+            progress.seq,
+            progress.units_done,
+        )
+
     def run(self) -> int:
-        """The whole curriculum; returns the number of episodes done (evaluation ones included). Raises
-        rollout.Interrupted on stop. A stage with `evaluate` > 0 evaluates each task before and after its
-        episodes, and θ_u too when the task does not start from it (PG only)."""
+        """The whole curriculum (from `units_done` on, after a `resume`); returns the number of episodes done
+        (evaluation ones included). Raises rollout.Interrupted on stop. A stage with `evaluate` > 0
+        evaluates each task before and after its episodes, and θ_u too when the task does not start from it
+        (PG only). `on_progress` is told after every step."""
+        first = 0
         for stage in self.curriculum.stages:
             for task in stage.tasks:
+                units = self._units(task, stage)
+                todo = [(first + i, unit) for i, unit in enumerate(units) if first + i >= self.units_done]
+                first += len(units)
+                if not todo:
+                    continue
                 spec = self.select_task(task)
                 if self.on_task is not None:
                     self.on_task(task, spec)
-                if stage.evaluate:
-                    gaussian = self.curriculum.default_algorithm != "q-learning"
-                    if gaussian and not self._starts_from_user(task, stage):
-                        self.evaluate(task, stage, "user")
-                    self.evaluate(task, stage, "start")
-                for k in range(stage.episodes_per_task):
-                    self.run_episode(task, stage, k)
-                if stage.evaluate:
-                    self.evaluate(task, stage, "end")
+                for index, unit in todo:
+                    unit()
+                    self.units_done = index + 1
+                    if self.on_progress is not None:
+                        self.on_progress(self.progress())
         return self.episode

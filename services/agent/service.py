@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import hashlib
 import json
 from pathlib import Path
 
@@ -22,7 +23,8 @@ from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_curriculum
 from services.agent.link import RemoteEnv
 from services.agent.rollout import Interrupted, episode_metrics
-from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
+from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, Progress
+from services.files import atomic_write
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
 from services.runtime import QueryError, ServiceRuntime, setup_logging
@@ -136,6 +138,30 @@ class AgentService:
         return status
 
 
+class ProgressFile:
+    """The agent's progress on disk (`--state-dir`), written after every curriculum step, so a restarted
+    agent resumes where it stood (`AgentRunner.resume`). Tied to the curriculum by a fingerprint."""
+
+    def __init__(self, state_dir: Path, robot: str, curriculum: Curriculum):
+        self.path = Path(state_dir) / f"agent-{robot}.json"
+        self.fingerprint = hashlib.sha256(curriculum.model_dump_json().encode()).hexdigest()[:16]
+
+    def load(self) -> Progress | None:
+        """The saved progress, None if there is none; SystemExit naming the problem if it cannot be used."""
+        if not self.path.exists():
+            return None
+        try:
+            data = json.loads(self.path.read_text())
+            if data.get("curriculum") != self.fingerprint:
+                raise SystemExit(f"{self.path}: saved for another curriculum; remove it or use another --state-dir")
+            return Progress(**{f: data[f] for f in ("run", "episode", "seq", "units_done")})
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SystemExit(f"{self.path}: unreadable agent progress ({exc})") from exc
+
+    def save(self, progress: Progress) -> None:
+        atomic_write(self.path, json.dumps({**dataclasses.asdict(progress), "curriculum": self.fingerprint}).encode())
+
+
 def load_curriculum(path: Path | None, episodes: int | None, user_episodes: int | None) -> Curriculum:
     if path is not None:
         try:
@@ -183,7 +209,14 @@ def main(argv: list[str] | None = None) -> int:
         default=5.0,
         help="s to wait for a StepResult before the episode is abandoned (twice this for a reset)",
     )
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        help="keep the run's progress here and resume from it after a restart (same run id and sequence numbers)",
+    )
     args = parser.parse_args(argv)
+    if args.state_dir is not None:
+        args.state_dir.mkdir(parents=True, exist_ok=True)
     if not args.step_timeout > 0:
         parser.error(f"--step-timeout must be > 0, got {args.step_timeout}")
     setup_logging()
@@ -200,6 +233,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
         service = AgentService(rt, args.robot, curriculum, user, Inbox(rt, args.receive, wait), args.step_timeout)
+        if args.state_dir is not None:
+            saved = ProgressFile(args.state_dir, args.robot, curriculum)
+            progress = saved.load()
+            if progress is not None:
+                service.runner.resume(progress)
+                rt.log.info("resuming run %s at step %d (episode %d, seq %d)", progress.run,
+                            progress.units_done, progress.episode, progress.seq)  # fmt: skip
+            service.runner.on_progress = saved.save
         status = service.run()
         while status == 0 and args.wait and not rt.stopping:
             rt.stop_event.wait(0.2)
