@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
@@ -133,6 +134,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         agent += ["--demos", args.demos]
     if args.checkpoint_dir:
         learner += ["--checkpoint-dir", args.checkpoint_dir]
+    # a restarted agent resumes its run (docs/reliability.md); by default for this supervisor's lifetime
+    agent += ["--state-dir", args.state_dir or tempfile.mkdtemp(prefix="sarl-agents-")]
     extra = {"agent": agent, "learner": learner}
     sup = Supervisor(
         robots=tuple(args.robots.split(",")),
@@ -221,6 +224,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-learner", action="store_true", help="leave the learner to another host")
     p.add_argument("--listen", help="router endpoints, comma-separated (default tcp/127.0.0.1:7447)")
     p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
+    p.add_argument(
+        "--state-dir",
+        help="where the agents keep their progress, to resume after a restart (default: a new temporary "
+        "directory, so a new sarl up starts a new run)",
+    )
     p.add_argument("--curriculum", help="curriculum JSON for the agents (see services/agent/curriculum.py)")
     p.add_argument("--algorithm", default="pg-ella", choices=ALGORITHM_NAMES, help="the learner's starting algorithm")
     p.add_argument(

@@ -311,3 +311,29 @@ def test_sarl_status_lists_the_services_their_restarts_and_drops():
         [sys.executable, "-m", "sarl.cli", "status", "--connect", endpoint(port)], capture_output=True, text=True
     )
     assert gone.returncode == 1 and "no router answers" in gone.stderr, gone.stderr
+
+
+def test_an_agent_the_supervisor_restarts_resumes_its_run(tmp_path):
+    port = free_port()
+    log = io.StringIO()
+    agent_args = ["--episodes", "4", "--user-episodes", "0", "--state-dir", str(tmp_path)]
+    sup = _supervisor(port, out=log, extra_args={"agent": agent_args})
+    seen: list[Collector] = []
+    try:
+        sup.start(on_router=lambda router: seen.append(Collector(router, keys.AGENT_TRAJECTORY_ALL, Trajectory)))
+        trajectories = seen[0]
+        agent = next(c for c in sup.children if c.service == "agent")
+        assert trajectories.wait(5, timeout=60), log.getvalue()
+        os.kill(agent.proc.pid, signal.SIGKILL)
+        runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
+        runner.join(timeout=120)
+        assert not runner.is_alive(), log.getvalue()
+        assert trajectories.wait(20, timeout=10)
+        with client(port) as session:
+            status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+    finally:
+        sup.stop()
+    assert agent.restarts == 1 and "resuming run" in log.getvalue(), log.getvalue()
+    assert len({t.run for t in trajectories.items}) == 1
+    assert sorted({t.seq for t in trajectories.items}) == list(range(20))
+    assert status.consumed_per_robot["tb0"] == 20 and "lost 0" in status.message, status
