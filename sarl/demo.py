@@ -9,7 +9,7 @@ Curricula (PG-ELLA, REINFORCE as its base learner): tb0 learns task 3, the skidd
 paper's schedule: 10 episodes following π_u, then learned ones); tb1 runs tasks 1 and 2 from π_u, then tasks
 4 and 5, new to the learner and started from its shared basis. Every task is evaluated at its start and
 its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u on the same starts
-(docs/learning.md). Task 3 is the one π_u fails (about 30%); the others it already solves.
+(docs/learning.md). Task 3 is the one π_u fails (16% of the evaluation starts); the others it already solves.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ class DemoPlan:
     """How long the demo runs: training episodes per task and evaluation starts per evaluation."""
 
     from_user: int = 20  # tasks 1 and 2: 10 following π_u, then learned
-    skid: int = 250  # task 3: REINFORCE reached 100% within 180-240 trajectories over three seeds
+    skid: int = 250  # task 3: sarl bench learn takes REINFORCE past 90% by 100-200 trajectories in 3 seeds of 5
     others: int = 20  # tasks 4 and 5
     evaluate: int = 50
     user_episodes: int = 10
