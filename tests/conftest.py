@@ -25,5 +25,17 @@ def env(core):
 
 
 @pytest.fixture
+def services_net():
+    """(port, client session, Tokens) on a router of this test's own, for tests that run service processes."""
+    from tests.system import Tokens, client, free_port, router
+
+    port = free_port()
+    with router(port), client(port) as session:
+        tokens = Tokens(session)
+        yield port, session, tokens
+        tokens.close()
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(12345)

@@ -11,18 +11,9 @@ import pytest
 
 from schemas import keys
 from schemas.messages import Trajectory
-from tests.system import Collector, Tokens, client, free_port, router, spawn, stop
+from tests.system import Collector, spawn, stop
 
 pytestmark = pytest.mark.timeout(180)
-
-
-@pytest.fixture
-def net():
-    port = free_port()
-    with router(port), client(port) as session:
-        tokens = Tokens(session)
-        yield port, session, tokens
-        tokens.close()
 
 
 class Lines:
@@ -71,8 +62,8 @@ def _start(port, tokens, robot: str, episodes: int, extra: tuple[str, ...] = ())
     return env, world, agent
 
 
-def test_a_hung_environment_costs_the_agent_an_episode_not_the_run(net):
-    port, session, tokens = net
+def test_a_hung_environment_costs_the_agent_an_episode_not_the_run(services_net):
+    port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
     env, world, agent = _start(port, tokens, "tb9", episodes=4)
     out = Lines(agent)
@@ -97,8 +88,8 @@ def test_a_hung_environment_costs_the_agent_an_episode_not_the_run(net):
     assert abandoned and not set(abandoned) & set(episodes), "an abandoned episode was sent"
 
 
-def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(net):
-    port, session, tokens = net
+def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(services_net):
+    port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
     env, world, agent = _start(port, tokens, "tb9", episodes=50)
     out = Lines(agent)
@@ -115,11 +106,11 @@ def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(net):
     assert "episodes in a row lost" in out.text
 
 
-def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once(net, tmp_path):
+def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once(services_net, tmp_path):
     from schemas.messages import LearnerCommand, LearnerStatus
     from services.runtime import query
 
-    port, session, tokens = net
+    port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
     learner = spawn(["learner", "--algorithm", "reinforce"], port)
     assert tokens.wait(keys.alive("learner", "0"))

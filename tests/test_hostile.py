@@ -23,18 +23,9 @@ from schemas.messages import (
     Trajectory,
 )
 from services.runtime import QueryError, query
-from tests.system import Collector, Tokens, client, free_port, router, spawn, stop
+from tests.system import Collector, spawn, stop
 
 pytestmark = pytest.mark.timeout(180)
-
-
-@pytest.fixture
-def net():
-    port = free_port()
-    with router(port), client(port) as session:
-        tokens = Tokens(session)
-        yield port, session, tokens
-        tokens.close()
 
 
 def _ask(session, key: str, payload: bytes | None) -> tuple[str, object]:
@@ -77,8 +68,8 @@ def _env_cases(session, robot: str, mode: str) -> list[tuple[str, str, object]]:
 
 
 @pytest.mark.parametrize("mode", ["realtime", "lockstep"])
-def test_environment_refuses_each_hostile_message_and_keeps_serving(net, mode):
-    port, session, tokens = net
+def test_environment_refuses_each_hostile_message_and_keeps_serving(services_net, mode):
+    port, session, tokens = services_net
     robot = ROBOT
     env = spawn(["environment", "--robot", robot, "--mode", mode], port)
     try:
@@ -119,8 +110,8 @@ def _policy_query_cases(session) -> list[tuple[str, str, object]]:
     return [(what, *_ask(session, key, None)) for what, key in cases]
 
 
-def test_learner_refuses_each_hostile_query_and_trajectory_and_keeps_serving(net):
-    port, session, tokens = net
+def test_learner_refuses_each_hostile_query_and_trajectory_and_keeps_serving(services_net):
+    port, session, tokens = services_net
     learner = spawn(["learner", "--algorithm", "pg-ella"], port)
     try:
         assert tokens.wait(keys.alive("learner", "0"))
@@ -165,10 +156,10 @@ BAD_POLICIES = [
 ]
 
 
-def test_agent_drops_each_unusable_policy_and_finishes_its_run(net):
+def test_agent_drops_each_unusable_policy_and_finishes_its_run(services_net):
     """Every unusable PolicyParams, published as the newest policy of every task the run visits, is
     counted and dropped; the agent runs its whole curriculum on π_u and exits 0."""
-    port, session, tokens = net
+    port, session, tokens = services_net
     env = spawn(["environment", "--robot", "tb6"], port)
     world = spawn(["world_control"], port)
     agent = None

@@ -14,22 +14,13 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskRequest, TaskSpec, Twist, Vector3
 from services.demonstrations import load_demonstrations
 from services.runtime import QueryError, query
-from tests.system import Collector, Tokens, client, free_port, router, service_env, spawn, stop
+from tests.system import Collector, free_port, service_env, spawn, stop
 
 pytestmark = pytest.mark.timeout(120)
 
 
-@pytest.fixture
-def net():
-    port = free_port()
-    with router(port), client(port) as session:
-        tokens = Tokens(session)
-        yield port, session, tokens
-        tokens.close()
-
-
-def test_environment_lockstep_serves_and_survives_bad_input(net):
-    port, session, tokens = net
+def test_environment_lockstep_serves_and_survives_bad_input(services_net):
+    port, session, tokens = services_net
     env = spawn(["environment", "--robot", "tb3"], port)
     try:
         assert tokens.wait(keys.alive("environment", "tb3")), "environment never became ready"
@@ -58,8 +49,8 @@ def test_environment_lockstep_serves_and_survives_bad_input(net):
             stop(env, signal.SIGKILL)
 
 
-def test_sigint_exits_cleanly(net):
-    port, _session, tokens = net
+def test_sigint_exits_cleanly(services_net):
+    port, _session, tokens = services_net
     learner = spawn(["learner"], port)
     try:
         assert tokens.wait(keys.alive("learner", "0"))
@@ -69,8 +60,8 @@ def test_sigint_exits_cleanly(net):
     assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=5)
 
 
-def test_realtime_mode_latest_command_wins_and_stops_when_stale(net):
-    port, session, tokens = net
+def test_realtime_mode_latest_command_wins_and_stops_when_stale(services_net):
+    port, session, tokens = services_net
     env = spawn(["environment", "--robot", "tb4", "--mode", "realtime"], port)
     try:
         assert tokens.wait(keys.alive("environment", "tb4"))
@@ -96,8 +87,8 @@ def test_realtime_mode_latest_command_wins_and_stops_when_stale(net):
         assert rc == 0, out
 
 
-def test_world_control_applies_the_task_to_the_environment(net):
-    port, session, tokens = net
+def test_world_control_applies_the_task_to_the_environment(services_net):
+    port, session, tokens = services_net
     env = spawn(["environment", "--robot", "tb5"], port)
     world = spawn(["world_control"], port)
     try:
@@ -127,8 +118,8 @@ def test_teleop_refuses_a_non_terminal_without_a_script():
     assert out.returncode == 2 and "not a terminal" in out.stderr
 
 
-def test_scripted_teleop_drives_the_robot_and_records_demonstrations(net, tmp_path):
-    port, session, tokens = net
+def test_scripted_teleop_drives_the_robot_and_records_demonstrations(services_net, tmp_path):
+    port, session, tokens = services_net
     env = spawn(["environment", "--robot", "tb6", "--mode", "realtime"], port)
     try:
         assert tokens.wait(keys.alive("environment", "tb6"))
@@ -183,8 +174,8 @@ def test_teleop_gives_up_cleanly_without_a_router():
     assert out.returncode != 0 and "cannot open a zenoh client session" in out.stderr
 
 
-def test_reply_key_selector_for_unknown_policy_task(net):
-    port, session, tokens = net
+def test_reply_key_selector_for_unknown_policy_task(services_net):
+    port, session, tokens = services_net
     learner = spawn(["learner", "--algorithm", "reinforce"], port)
     try:
         assert tokens.wait(keys.alive("learner", "0"))
@@ -198,10 +189,10 @@ def test_reply_key_selector_for_unknown_policy_task(net):
         assert rc == 0, out
 
 
-def test_learner_drops_malformed_input_and_keeps_serving(net):
+def test_learner_drops_malformed_input_and_keeps_serving(services_net):
     from schemas.messages import LearnerCommand, LearnerStatus
 
-    port, session, tokens = net
+    port, session, tokens = services_net
     learner = spawn(["learner", "--algorithm", "q-learning"], port)
     try:
         assert tokens.wait(keys.alive("learner", "0"))
@@ -220,7 +211,7 @@ def test_learner_drops_malformed_input_and_keeps_serving(net):
     assert "agent/trajectory" in out and "dropped messages" in out
 
 
-def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(net):
+def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(services_net):
     """The terminal path: raw keys from a pty, the 0.5 s dead-man, Ctrl-C to quit, zero on the way out."""
     import fcntl
     import os
@@ -228,7 +219,7 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(net):
     import select
     import termios
 
-    port, session, tokens = net
+    port, session, tokens = services_net
     twists = Collector(session, keys.env_cmd_vel("tb8"), Twist)
     master, slave = pty.openpty()
 
@@ -272,12 +263,12 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(net):
         os.close(master)
 
 
-def test_learner_resumes_from_its_checkpoint_dir_and_stays_exactly_once(net, tmp_path):
+def test_learner_resumes_from_its_checkpoint_dir_and_stays_exactly_once(services_net, tmp_path):
     import numpy as np
 
     from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
 
-    port, session, tokens = net
+    port, session, tokens = services_net
 
     def traj(seq):
         rng = np.random.default_rng(seq)
@@ -331,8 +322,8 @@ def test_learner_resumes_from_its_checkpoint_dir_and_stays_exactly_once(net, tmp
     assert rc == 0 and "resumed from" in out, out
 
 
-def test_a_twin_refuses_to_start_beside_a_live_service(net):
-    port, session, tokens = net
+def test_a_twin_refuses_to_start_beside_a_live_service(services_net):
+    port, session, tokens = services_net
     env = spawn(["environment", "--robot", "tb8"], port)
     try:
         assert tokens.wait(keys.alive("environment", "tb8"))

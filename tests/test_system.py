@@ -176,49 +176,6 @@ def test_hung_service_is_detected_by_its_lease_and_restarted():
     assert "lost its liveliness token" in log.getvalue()
 
 
-def test_sarl_up_stops_everything_on_sigterm():
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sarl.cli", "up", "--listen", endpoint(port)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read():
-        for line in proc.stdout:
-            lines.append(line)
-            if "all services ready" in line:
-                ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    pids: list[int] = []
-    try:
-        assert ready.wait(60), "".join(lines)
-        pids = [int(ln.split("pid ")[1].rstrip(")\n")) for ln in lines if "(pid " in ln]
-        assert len(pids) == 4
-        proc.send_signal(signal.SIGTERM)
-        try:
-            assert proc.wait(timeout=30) == 0
-        except subprocess.TimeoutExpired:
-            raise AssertionError("sarl up did not stop:\n" + "".join(lines)) from None
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-        deadline = time.monotonic() + 5
-        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
-            time.sleep(0.05)  # polling pids that have no event to wait on, with a deadline
-        survivors = [p for p in pids if _alive(p)]
-        for pid in survivors:  # never leave them behind, even when the test fails
-            os.killpg(pid, signal.SIGKILL)
-    assert not survivors, "a service outlived the supervisor"
-    text = "".join(lines)
-    assert text.index("[agent        ] ") < text.rindex("[environment  ]")  # reverse order on the way down
-
-
 def _running(pid: int) -> bool:
     """True while `pid` runs (a zombie, exited but not yet reaped by its new parent, does not count)."""
     try:
@@ -247,6 +204,33 @@ def _sarl_up(port: int) -> tuple[subprocess.Popen, list[str], threading.Event]:
 
     threading.Thread(target=read, daemon=True).start()
     return proc, lines, ready
+
+
+def test_sarl_up_stops_everything_on_sigterm():
+    port = free_port()
+    proc, lines, ready = _sarl_up(port)
+    pids: list[int] = []
+    try:
+        assert ready.wait(60), "".join(lines)
+        pids = [int(ln.split("pid ")[1].rstrip(")\n")) for ln in lines if "(pid " in ln]
+        assert len(pids) == 4
+        proc.send_signal(signal.SIGTERM)
+        try:
+            assert proc.wait(timeout=30) == 0
+        except subprocess.TimeoutExpired:
+            raise AssertionError("sarl up did not stop:\n" + "".join(lines)) from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 5
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling pids that have no event to wait on, with a deadline
+        survivors = [p for p in pids if _alive(p)]
+        for pid in survivors:  # never leave them behind, even when the test fails
+            os.killpg(pid, signal.SIGKILL)
+    assert not survivors, "a service outlived the supervisor"
+    text = "".join(lines)
+    assert text.index("[agent        ] ") < text.rindex("[environment  ]")  # reverse order on the way down
 
 
 def test_sarl_up_killed_leaves_no_orphans_and_a_new_one_starts_clean():
