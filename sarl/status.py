@@ -53,10 +53,8 @@ def report(alive: list[str], statuses: list[ServiceStatus]) -> str:
         lines.append(f"{head}  pid {s.pid}, up {s.uptime_s:.0f} s")
         if s.figures:
             lines.append("    " + ", ".join(f"{k} {v}" for k, v in s.figures.items()))
-        drops = sum(s.dropped.values())
-        lines.append(
-            f"    dropped {drops}" + (": " + ", ".join(f"{k} {v}" for k, v in s.dropped.items()) if drops else "")
-        )
+        causes = ", ".join(f"{k} {v}" for k, v in s.dropped.items())
+        lines.append(f"    dropped {sum(s.dropped.values())}" + (f": {causes}" if causes else ""))
         if s.last_error:
             lines.append(f"    last error {s.last_error}")
     return "\n".join(lines)

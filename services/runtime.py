@@ -102,9 +102,11 @@ class ServiceRuntime:
         self.log.info("ready (%s)", keys.alive(self.service, self.instance))
 
     def flush(self, timeout: float = 2.0) -> None:
-        """Wait until what this session has put so far has left for the router: a query travels the same
-        link behind the puts, so its answer means they are out. Called before the session closes, so the
-        last message of a run (an agent's last trajectory) is not lost with the process."""
+        """Wait until what this session has put so far has most likely left for the router: a query sent
+        after the puts, at the same default priority, follows them on the link, so its answer means they
+        are out (a put at another priority may not be). Called before the session closes, so the last
+        message of a run (an agent's last trajectory) is not lost with the process; acknowledgements, not
+        this, are what make delivery certain (docs/reliability.md)."""
         if self.session is None:
             return
         with contextlib.suppress(Exception):

@@ -40,34 +40,35 @@ class Lines:
             return "".join(self.lines)
 
 
-def _start(port, tokens, robot: str, episodes: int, extra: tuple[str, ...] = ()):
-    env = spawn(["environment", "--robot", robot], port)
-    world = spawn(["world_control"], port)
+def _agent(port, robot: str, episodes: int, *extra: str):
+    """An agent on `robot`'s default curriculum, no π_u episodes, a 0.5 s step timeout."""
+    argv = ["--episodes", str(episodes), "--user-episodes", "0", "--step-timeout", "0.5", *extra]
+    return spawn(["agent", "--robot", robot, *argv], port)
+
+
+def _kill_all(*procs) -> None:
+    """Stop whatever still runs, so a failing test leaves no process behind."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            stop(p, signal.SIGKILL)
+
+
+def _env_and_world(port, tokens, robot: str, started: list):
+    """Start an environment and world_control, appended to `started` at once (for the test's cleanup)."""
+    started += [spawn(["environment", "--robot", robot], port), spawn(["world_control"], port)]
     assert tokens.wait(keys.alive("environment", robot)) and tokens.wait(keys.alive("world_control", "0"))
-    agent = spawn(
-        [
-            "agent",
-            "--robot",
-            robot,
-            "--episodes",
-            str(episodes),
-            "--user-episodes",
-            "0",
-            "--step-timeout",
-            "0.5",
-            *extra,
-        ],
-        port,
-    )
-    return env, world, agent
 
 
 def test_a_hung_environment_costs_the_agent_an_episode_not_the_run(services_net):
     port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
-    env, world, agent = _start(port, tokens, "tb9", episodes=4)
-    out = Lines(agent)
+    started: list = []
     try:
+        _env_and_world(port, tokens, "tb9", started)
+        env = started[0]
+        agent = _agent(port, "tb9", 4)
+        started.append(agent)
+        out = Lines(agent)
         assert trajectories.wait(3, timeout=60), out.text
         env.send_signal(signal.SIGSTOP)  # hung mid-run: no StepResult, no reset reply
         try:
@@ -76,9 +77,7 @@ def test_a_hung_environment_costs_the_agent_an_episode_not_the_run(services_net)
             env.send_signal(signal.SIGCONT)
         assert agent.wait(timeout=120) == 0, out.text
     finally:
-        for p in (agent, world, env):
-            if p.poll() is None:
-                stop(p, signal.SIGKILL)
+        _kill_all(*started)
     items = trajectories.items
     assert len(items) == 20, f"{len(items)} of 20 planned episodes sent:\n{out.text}"
     assert [t.seq for t in items] == list(range(20)), "a gap or a repeat in the sequence numbers"
@@ -91,18 +90,20 @@ def test_a_hung_environment_costs_the_agent_an_episode_not_the_run(services_net)
 def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(services_net):
     port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
-    env, world, agent = _start(port, tokens, "tb9", episodes=50)
-    out = Lines(agent)
+    started: list = []
     try:
+        _env_and_world(port, tokens, "tb9", started)
+        env = started[0]
+        agent = _agent(port, "tb9", 50)
+        started.append(agent)
+        out = Lines(agent)
         assert trajectories.wait(2, timeout=60), out.text
         env.kill()
         env.wait(timeout=10)
         assert agent.wait(timeout=60) == 3, out.text
         assert tokens.wait(keys.alive("agent", "tb9"), present=False, timeout=5)
     finally:
-        for p in (agent, world, env):
-            if p.poll() is None:
-                stop(p, signal.SIGKILL)
+        _kill_all(*started)
     assert "episodes in a row lost" in out.text
 
 
@@ -112,25 +113,26 @@ def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once
 
     port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
-    learner = spawn(["learner", "--algorithm", "reinforce"], port)
-    assert tokens.wait(keys.alive("learner", "0"))
-    env, world, agent = _start(port, tokens, "tb9", episodes=4, extra=("--state-dir", str(tmp_path)))
-    argv = ["--episodes", "4", "--user-episodes", "0", "--step-timeout", "0.5", "--state-dir", str(tmp_path)]
-    second = None
+    state = ("--state-dir", str(tmp_path))
+    started: list = []
     try:
+        started.append(spawn(["learner", "--algorithm", "reinforce"], port))
+        assert tokens.wait(keys.alive("learner", "0"))
+        _env_and_world(port, tokens, "tb9", started)
+        agent = _agent(port, "tb9", 4, *state)
+        started.append(agent)
         assert trajectories.wait(6, timeout=60)
         agent.kill()
         agent.wait(timeout=10)
         assert tokens.wait(keys.alive("agent", "tb9"), present=False, timeout=5)
-        second = spawn(["agent", "--robot", "tb9", *argv], port)
+        second = _agent(port, "tb9", 4, *state)
+        started.append(second)
         out = Lines(second)
         assert second.wait(timeout=120) == 0, out.text
         assert "resuming run" in out.text
         status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
     finally:
-        for p in (second, agent, learner, world, env):
-            if p is not None and p.poll() is None:
-                stop(p, signal.SIGKILL)
+        _kill_all(*started)
     assert len({t.run for t in trajectories.items}) == 1, "the resumed agent must continue the same run"
     assert sorted({t.seq for t in trajectories.items}) == list(range(20)), "a planned episode missing"
     # the learner applied each planned episode once: an episode re-run after the kill is a duplicate

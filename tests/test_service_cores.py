@@ -3,6 +3,8 @@ swap, checkpoint), the restart policy, the curriculum's policy choice, and the t
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -258,3 +260,25 @@ def test_policy_versions_never_go_back_across_a_restore(tmp_path):
     restored = LearnerHub.restore(tmp_path)
     after = [p.version for seq in range(80, 100) for p in restored.consume(_traj("tb0", seq, source="user"))]
     assert after and min(after) > max(published)
+
+
+def test_progress_file_round_trips_and_refuses_what_it_cannot_use(tmp_path):
+    from services.agent.curriculum import lifelong_paper_curriculum
+    from services.agent.progress import Progress, ProgressFile
+
+    curriculum = lifelong_paper_curriculum(4, 0)
+    saved = ProgressFile(tmp_path, "tb0", curriculum)
+    assert saved.load() is None  # a first run starts fresh
+    saved.save(Progress(run="r1", episode=7, seq=5, units_done=6))
+    assert saved.load() == Progress(run="r1", episode=7, seq=5, units_done=6)
+    with pytest.raises(SystemExit, match="saved for another curriculum"):
+        ProgressFile(tmp_path, "tb0", lifelong_paper_curriculum(5, 0)).load()
+    for text, problem in (("{not json", "unreadable"), ("[1, 2]", "unreadable"), ('{"run": "r"}', "unreadable")):
+        saved.path.write_text(text)
+        with pytest.raises(SystemExit, match=problem):
+            saved.load()
+    saved.path.write_text(
+        json.dumps({"run": "r", "episode": "7", "seq": 5, "units_done": 6, "curriculum": saved.fingerprint})
+    )
+    with pytest.raises(SystemExit, match=r"field\(s\) \['episode'\] of the wrong type"):
+        saved.load()

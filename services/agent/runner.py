@@ -24,6 +24,7 @@ from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
 from services.agent.evaluation import evaluation_seeds
+from services.agent.progress import Progress
 from services.agent.rollout import Env, EpisodeLost, EpisodeTag, rollout
 
 
@@ -38,16 +39,6 @@ def episode_rng(curriculum_seed: int, robot: str, episode: int) -> np.random.Gen
     and two robots of one curriculum draw differently."""
     robot_key = int.from_bytes(hashlib.sha256(robot.encode()).digest()[:8], "little")
     return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, episode]))
-
-
-@dataclass(frozen=True)
-class Progress:
-    """Where a run stands: enough to resume it after the agent's process dies (`AgentRunner.resume`)."""
-
-    run: str
-    episode: int
-    seq: int
-    units_done: int
 
 
 class NoProgress(RuntimeError):
@@ -176,19 +167,20 @@ class AgentRunner:
             out.append(traj)
         return out
 
-    def _starts_from_user(self, task: int, stage: Stage) -> bool:
+    def _evaluate_user(self, task: int, stage: Stage) -> None:
+        """θ_u's evaluation beside the task's, when the task does not start from θ_u anyway (PG only)."""
+        if self.curriculum.default_algorithm == "q-learning":
+            return
         _, source = choose_policy(self.policy_for(task), stage, 0, self.curriculum.default_algorithm, self.user)
-        return source == "user"
+        if source != "user":
+            self.evaluate(task, stage, "user")
 
     def _units(self, task: int, stage: Stage) -> list[Callable[[], object]]:
         """The steps of one task's part of the curriculum, in order: evaluations and training episodes. The
         count depends on the stage alone, so a resumed run can skip the ones already done."""
         units: list[Callable[[], object]] = []
         if stage.evaluate:
-            gaussian = self.curriculum.default_algorithm != "q-learning"
-            units.append(
-                lambda: gaussian and not self._starts_from_user(task, stage) and self.evaluate(task, stage, "user")
-            )
+            units.append(lambda: self._evaluate_user(task, stage))
             units.append(lambda: self.evaluate(task, stage, "start"))
         units += [lambda k=k: self.run_episode(task, stage, k) for k in range(stage.episodes_per_task)]
         if stage.evaluate:
@@ -201,12 +193,8 @@ class AgentRunner:
     def resume(self, progress: Progress) -> None:
         """Continue a run where `progress` left it: the same run id and sequence numbers (so the learner's
         exactly-once count goes on), the same episode numbers and draws, the curriculum's next step."""
-        self.run_id, self.episode, self.seq, self.units_done = (
-            progress.run,
-            progress.episode,
-            progress.seq,
-            progress.units_done,
-        )
+        self.run_id, self.episode, self.seq = progress.run, progress.episode, progress.seq
+        self.units_done = progress.units_done
 
     def run(self) -> int:
         """The whole curriculum (from `units_done` on, after a `resume`); returns the number of episodes done

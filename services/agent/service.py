@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import hashlib
 import json
 from pathlib import Path
 
@@ -22,9 +21,9 @@ from schemas.codec import encode
 from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_curriculum
 from services.agent.link import RemoteEnv
+from services.agent.progress import ProgressFile
 from services.agent.rollout import Interrupted, episode_metrics
-from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, Progress
-from services.files import atomic_write
+from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
 from services.runtime import QueryError, ServiceRuntime, setup_logging
@@ -124,42 +123,18 @@ class AgentService:
         """Run the whole curriculum; returns the exit status: 0 when done or stopped, 3 when episode after
         episode was lost (the supervisor then restarts the agent)."""
         self.rt.announce()
-        status = 0
+        status, outcome = 0, "done"
         try:
             self.runner.run()
         except Interrupted:
-            pass
+            outcome = "interrupted"
         except NoProgress as exc:
             self.rt.log.error("%s; exiting", exc)
-            status = 3
+            status, outcome = 3, "given up"
         r = self.runner
         self.rt.log.info("curriculum %s: %d episodes, %d trajectories sent, %d episodes abandoned",
-                         "done" if status == 0 else "stopped", r.episode, r.seq, r.lost)  # fmt: skip
+                         outcome, r.episode, r.seq, r.lost)  # fmt: skip
         return status
-
-
-class ProgressFile:
-    """The agent's progress on disk (`--state-dir`), written after every curriculum step, so a restarted
-    agent resumes where it stood (`AgentRunner.resume`). Tied to the curriculum by a fingerprint."""
-
-    def __init__(self, state_dir: Path, robot: str, curriculum: Curriculum):
-        self.path = Path(state_dir) / f"agent-{robot}.json"
-        self.fingerprint = hashlib.sha256(curriculum.model_dump_json().encode()).hexdigest()[:16]
-
-    def load(self) -> Progress | None:
-        """The saved progress, None if there is none; SystemExit naming the problem if it cannot be used."""
-        if not self.path.exists():
-            return None
-        try:
-            data = json.loads(self.path.read_text())
-            if data.get("curriculum") != self.fingerprint:
-                raise SystemExit(f"{self.path}: saved for another curriculum; remove it or use another --state-dir")
-            return Progress(**{f: data[f] for f in ("run", "episode", "seq", "units_done")})
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise SystemExit(f"{self.path}: unreadable agent progress ({exc})") from exc
-
-    def save(self, progress: Progress) -> None:
-        atomic_write(self.path, json.dumps({**dataclasses.asdict(progress), "curriculum": self.fingerprint}).encode())
 
 
 def load_curriculum(path: Path | None, episodes: int | None, user_episodes: int | None) -> Curriculum:

@@ -1,0 +1,56 @@
+"""Where an agent's run stands, and that record on disk (`sarl agent --state-dir`), so that a restarted
+agent resumes the same run (`AgentRunner.resume`): the same run id and sequence numbers, so the learner's
+exactly-once count goes on, and the same episode numbers, so the same draws (`runner.episode_rng`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from services.agent.curriculum import Curriculum
+from services.files import atomic_write
+
+
+@dataclass(frozen=True)
+class Progress:
+    """run: the run id; episode, seq: the next episode and sequence numbers; units_done: curriculum
+    steps completed (`AgentRunner._units`)."""
+
+    run: str
+    episode: int
+    seq: int
+    units_done: int
+
+
+class ProgressFile:
+    """`<state_dir>/agent-<robot>.json`, written atomically after every curriculum step and tied to the
+    curriculum by a fingerprint (a progress count means nothing under another curriculum)."""
+
+    def __init__(self, state_dir: Path, robot: str, curriculum: Curriculum):
+        self.path = Path(state_dir) / f"agent-{robot}.json"
+        self.fingerprint = hashlib.sha256(curriculum.model_dump_json().encode()).hexdigest()[:16]
+
+    def load(self) -> Progress | None:
+        """The saved progress, or None if there is none. SystemExit naming the file and the problem when it
+        cannot be used (another curriculum's, unreadable, a field missing or of the wrong type)."""
+        if not self.path.exists():
+            return None
+        try:
+            data = json.loads(self.path.read_text())
+            fields = {f.name: data[f.name] for f in dataclasses.fields(Progress)}
+            fingerprint = data["curriculum"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SystemExit(f"{self.path}: unreadable agent progress ({type(exc).__name__}: {exc})") from exc
+        if fingerprint != self.fingerprint:
+            raise SystemExit(f"{self.path}: saved for another curriculum; remove it or use another --state-dir")
+        wrong = [name for name, value in fields.items() if not isinstance(value, str if name == "run" else int)]
+        if wrong:
+            raise SystemExit(f"{self.path}: field(s) {wrong} of the wrong type")
+        return Progress(**fields)
+
+    def save(self, progress: Progress) -> None:
+        record = {**dataclasses.asdict(progress), "curriculum": self.fingerprint}
+        atomic_write(self.path, json.dumps(record).encode())
