@@ -1,5 +1,5 @@
 """The yardstick: evaluation starts apart from training's, baselines on the same starts, the tuned
-controller's grid, and the progress reward's shaping (real pybullet, DIRECT)."""
+controller's grid, the progress reward's shaping and the exit reward's charge (real pybullet, DIRECT)."""
 
 from __future__ import annotations
 
@@ -63,6 +63,27 @@ def test_progress_reward_adds_exactly_the_potential_difference():
     shaping = geometry.progress_potential(d1, w1) - geometry.progress_potential(d0, w0)
     assert shaping > 10.0  # it drove toward the target
     assert returns["progress"] - returns["paper"] == pytest.approx(shaping, abs=1e-6)
+
+
+def test_exit_reward_charges_an_exit_the_steps_it_cut_short():
+    """Same start, same actions out of the arena: under `exit` the last reward also carries -0.5 |v_l| for
+    each step left before the limit, so leaving sooner costs more; every other reward is the paper's."""
+    rewards = {}
+    for reward in ("paper", "exit"):
+        core = RescueEnvCore(EnvConfig(reward=reward), paper_task(1))
+        try:
+            o = core.reset(np.random.default_rng(0), start=(4.3, 0.0, 0.0), target=(2.5, 0.0), max_steps=50)
+            rewards[reward] = []
+            while not (o.terminated or o.truncated):
+                o = core.step(1.5, 0.0)
+                rewards[reward].append(o.reward)
+            assert o.truncation_reason == "left_arena"
+        finally:
+            core.close()
+    paper, exit_ = rewards["paper"], rewards["exit"]
+    assert len(paper) == len(exit_) < 20 and paper[:-1] == exit_[:-1]
+    assert exit_[-1] - paper[-1] == pytest.approx(geometry.exit_charge(1.5, 50 - len(exit_)))
+    assert geometry.exit_charge(1.5, 50 - len(exit_)) < -0.5 * 1.5 * 30  # sooner costs more
 
 
 def test_a_bad_reward_option_names_the_field():

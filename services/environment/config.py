@@ -3,11 +3,14 @@ the field."""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.messages import ACTION_LIMIT
+
+Reward = Literal["paper", "progress", "exit"]
+REWARD_OPTIONS: tuple[str, ...] = get_args(Reward)
 
 
 class DiscreteAction(BaseModel):
@@ -35,10 +38,11 @@ class EnvConfig(BaseModel):
     reward_reading: Literal["signed", "literal"] = Field(
         "signed", description="signed: |ω| tests on (-180,180] (docs/environment.md); literal: ω in [0,360), ω < x"
     )
-    reward: Literal["paper", "progress"] = Field(
+    reward: Reward = Field(
         "paper",
-        description="continuous-mode reward: paper (+100 / -0.5|v_l|), or progress (paper + Φ(s') - Φ(s), "
-        "Φ = -(10 d + 5 |ω|); docs/learning.md)",
+        description="continuous-mode reward: paper (+100 / -0.5|v_l|); progress (paper + Φ(s') - Φ(s), "
+        "Φ = -(10 d + 5 |ω|)); exit (paper, and leaving the arena costs -0.5|v_l| for every step left); "
+        "docs/learning.md",
     )
     distance_bins: int = Field(8, ge=2, le=1000, description="number of [d] bins; the last holds the rest")
     pg_success_distance: float = Field(0.55, gt=0.0, description="PG success needs d below this, m")

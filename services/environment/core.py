@@ -5,7 +5,7 @@ passed in) and rebuilds the world; each `step` (continuous: one control period o
 `step_discrete` (Forward/Left/Right held for `discrete_hold` control periods) returns a StepOutcome.
 
 - continuous mode: PG reward (+100 on success, else -0.5|v_l|; `reward="progress"` adds potential-based
-  shaping toward the target), limit `max_steps` control steps;
+  shaping toward the target, `reward="exit"` charges leaving the arena), limit `max_steps` control steps;
 - discrete mode: Q reward (+100 on success, else -1), limit `max_discrete_steps` decisions;
 - terminated when the mode's success test holds; truncated at the limit or on leaving the arena.
 """
@@ -226,6 +226,8 @@ class RescueEnvCore:
                 reward = geometry.q_reward(success)
             if not success and self._left_arena():
                 reason = "left_arena"
+                if self._mode == "continuous" and self.config.reward == "exit":
+                    reward += geometry.exit_charge(applied[0], self._max_steps - self._steps)
             elif not success and self._steps >= self._max_steps:
                 reason = "step_limit"
         return StepOutcome(

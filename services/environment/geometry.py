@@ -118,6 +118,13 @@ def pg_reward(success: bool, applied_linear: float) -> float:
     return PG_SUCCESS_REWARD if success else -PG_MOTION_COST * abs(applied_linear)
 
 
+def exit_charge(applied_linear: float, steps_left: int) -> float:
+    """The `exit` reward option's charge for leaving the arena: the motion cost of driving on at the
+    speed it left with until the step limit, so that failing by leaving never pays more than failing by
+    running out of time (under the paper's reward a faster exit costs less; docs/learning.md)."""
+    return -PG_MOTION_COST * abs(applied_linear) * max(steps_left, 0)
+
+
 #: Weights of the progress potential Φ(s) = -(K_D d + K_OMEGA |ω|), per m and per rad (docs/learning.md).
 PROGRESS_K_D = 10.0
 PROGRESS_K_OMEGA = 5.0

@@ -21,7 +21,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
-from services.environment.config import EnvConfig
+from services.environment.config import REWARD_OPTIONS, EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv, Refused
 from services.environment.realtime import CommandLatch, next_episode, next_tick, realtime_reset
@@ -174,6 +174,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
     parser.add_argument("--physics-hz", type=int, default=240)
     parser.add_argument("--control-hz", type=int, default=10)
+    parser.add_argument(
+        "--reward",
+        choices=REWARD_OPTIONS,
+        default="paper",
+        help="continuous-mode reward option (docs/learning.md, 'Reward options'); paper by default",
+    )
     parser.add_argument("--receive", choices=RECEIVE_MODES, default="channel", help="how messages are taken in")
     parser.add_argument("--pace", choices=PACES, default="hot", help="lockstep: how to wait (docs/transport.md)")
     parser.add_argument("--spin", type=float, help="lockstep: s to spin for the next action (overrides --pace)")
@@ -181,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging()
     try:
-        config = EnvConfig(physics_hz=args.physics_hz, control_hz=args.control_hz)
+        config = EnvConfig(physics_hz=args.physics_hz, control_hz=args.control_hz, reward=args.reward)
     except ValueError as exc:
         parser.error(str(exc))
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
