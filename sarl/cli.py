@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 
@@ -132,11 +133,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
         agent += ["--curriculum", args.curriculum]
     if args.demos:
         agent += ["--demos", args.demos]
-    if args.checkpoint_dir:
-        learner += ["--checkpoint-dir", args.checkpoint_dir]
-    # a restarted agent resumes its run (docs/reliability.md); by default for this supervisor's lifetime
-    agent += ["--state-dir", args.state_dir or tempfile.mkdtemp(prefix="sarl-agents-")]
-    extra = {"agent": agent, "learner": learner}
+    # a restarted agent resumes its run and a restarted learner its state, journal replayed
+    # (docs/reliability.md); by default for this supervisor's lifetime
+    state_dir = args.state_dir or tempfile.mkdtemp(prefix="sarl-state-")
+    agent += ["--state-dir", state_dir]
+    learner += ["--checkpoint-dir", args.checkpoint_dir or os.path.join(state_dir, "learner")]
+    extra = {"agent": agent, "learner": learner, "environment": ["--reward", args.reward]}
     sup = Supervisor(
         robots=tuple(args.robots.split(",")),
         listen=listen,
@@ -185,6 +187,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from schemas.messages import ALGORITHM_NAMES
+    from services.environment.config import REWARD_OPTIONS
 
     parser = argparse.ArgumentParser(
         prog="sarl", description="Search-and-rescue lifelong RL on a simulated TurtleBot 2"
@@ -226,8 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
     p.add_argument(
         "--state-dir",
-        help="where the agents keep their progress, to resume after a restart (default: a new temporary "
-        "directory, so a new sarl up starts a new run)",
+        help="where the agents keep their progress and outboxes, and the learner its checkpoint unless "
+        "--checkpoint-dir says otherwise, to resume after a restart (default: a new temporary directory, so "
+        "a new sarl up starts a new run)",
     )
     p.add_argument("--curriculum", help="curriculum JSON for the agents (see services/agent/curriculum.py)")
     p.add_argument("--algorithm", default="pg-ella", choices=ALGORITHM_NAMES, help="the learner's starting algorithm")
@@ -243,7 +247,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="how agents and environments wait in lockstep (default: hot for one pair per two cores)",
     )
     p.add_argument("--demos", help="demonstration file (sarl teleop --record) for the user policies")
-    p.add_argument("--checkpoint-dir", help="where the learner checkpoints (also on exit)")
+    p.add_argument(
+        "--reward",
+        default="paper",
+        choices=REWARD_OPTIONS,
+        help="the environments' continuous-mode reward option (docs/learning.md); paper by default",
+    )
+    p.add_argument("--checkpoint-dir", help="where the learner checkpoints and journals (default: STATE_DIR/learner)")
     p.set_defaults(func=_cmd_up)
 
     lp = sub.add_parser("learner-control", help="learner queries: sarl learner status|checkpoint|swap ALGORITHM")

@@ -175,6 +175,14 @@ KEY_SPACE: tuple[KeySpec, ...] = (
         "policy for one task (also a queryable: get `sarl/learner/policy/*/<task>` for the current one)",
     ),
     KeySpec(
+        "learner_ack",
+        f"{ROOT}/{{robot}}/learner/ack",
+        "pub/sub",
+        m.TrajectoryAck.__name__,
+        "",
+        "receipt for the trajectories applied; the agent resends any without one",
+    ),
+    KeySpec(
         "learner_control",
         f"{ROOT}/learner/control",
         "query",
@@ -239,6 +247,10 @@ def agent_trajectory(robot: str = DEFAULT_ROBOT) -> str:
 
 def agent_metrics(robot: str = DEFAULT_ROBOT) -> str:
     return KEYS["agent_metrics"].key(robot=robot)
+
+
+def learner_ack(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["learner_ack"].key(robot=robot)
 
 
 def learner_policy(algorithm: str, task_index: int) -> str:

@@ -360,6 +360,25 @@ class LearnerStatus(Message):
     message: str = ""
 
 
+#: The most sequence numbers one TrajectoryAck lists.
+MAX_ACKED = 1024
+
+
+class TrajectoryAck(Message):
+    """The learner's receipt for an agent run's trajectories (`sarl/<robot>/learner/ack`): every seq below
+    `applied_through` and each of `seqs` is taken, applied (durably, when the learner has a checkpoint
+    directory) or refused for good, so the agent may forget them. Sent for every trajectory taken,
+    duplicates included, so that a lost receipt is made good by the agent's resend (docs/reliability.md,
+    "Nothing lost")."""
+
+    robot: RobotId = "tb0"
+    run: str = Field(max_length=64, description="the agent run (Trajectory.run) the receipt is for")
+    applied_through: int = Field(ge=0, le=MAX_COUNT, description="every seq below this is applied")
+    seqs: tuple[Annotated[int, Field(ge=0, le=MAX_COUNT)], ...] = Field(
+        (), max_length=MAX_ACKED, description="taken seqs at or above applied_through"
+    )
+
+
 class ServiceStatus(Message):
     """A running service's own account (query `sarl/status/<service>/<instance>`; `sarl status`)."""
 
@@ -411,6 +430,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     PolicyParams,
     LearnerCommand,
     LearnerStatus,
+    TrajectoryAck,
     ServiceStatus,
     EpisodeMetrics,
 )

@@ -185,6 +185,15 @@ class ServiceRuntime:
         self._declared.append(sub)
         return sub
 
+    def watch_token(self, token_key: str, on_change: Callable[[bool], None]):
+        """`on_change(True)` when the liveliness token `token_key` appears (at once if it is already alive),
+        `on_change(False)` when it goes."""
+        sub = self._session.liveliness().declare_subscriber(
+            token_key, lambda sample: on_change(sample.kind == zenoh.SampleKind.PUT), history=True
+        )
+        self._declared.append(sub)
+        return sub
+
     def queryable(self, key: str, handler, **kwargs):
         q = self._session.declare_queryable(self.check("queryables", key), handler, **kwargs)
         self._declared.append(q)

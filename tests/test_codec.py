@@ -130,6 +130,7 @@ SAMPLES: list[m.Message] = [
         last_error="2 s ago: agent/trajectory: malformed",
         figures={"consumed": 10},
     ),
+    m.TrajectoryAck(robot="tb1", run="a1b2", applied_through=7, seqs=(9, 12)),
     m.EpisodeMetrics(
         episode=1,
         task_index=1,

@@ -137,3 +137,41 @@ def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once
     assert sorted({t.seq for t in trajectories.items}) == list(range(20)), "a planned episode missing"
     # the learner applied each planned episode once: an episode re-run after the kill is a duplicate
     assert status.consumed_per_robot["tb9"] == 20 and "lost 0" in status.message, status
+
+
+def test_a_killed_learner_loses_no_trajectory_and_applies_none_twice(services_net, tmp_path):
+    """kill -9 of the learner between two checkpoints, while the agent trains on: the restarted learner
+    replays its journal, the agent resends what had no receipt, and in the end every planned episode was
+    applied exactly once (30 consumed, none lost, none awaited)."""
+    from schemas.messages import LearnerCommand, LearnerStatus
+    from services.runtime import query
+
+    port, session, tokens = services_net
+    trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
+    learner_argv = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "ckpt")]
+    learner_argv += ["--checkpoint-every", "7"]
+    started: list = []
+    try:
+        started.append(spawn(learner_argv, port))
+        assert tokens.wait(keys.alive("learner", "0"))
+        _env_and_world(port, tokens, "tb9", started)
+        agent = _agent(port, "tb9", 6, "--state-dir", str(tmp_path / "agent"))
+        started.append(agent)
+        out = Lines(agent)
+        assert trajectories.wait(10, timeout=60), out.text
+        started[0].kill()
+        started[0].wait(timeout=10)
+        assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=5)
+        assert trajectories.wait(len(trajectories.items) + 3, timeout=60), out.text  # sent into the void
+        second = spawn(learner_argv, port)
+        started.append(second)
+        learner_out = Lines(second)
+        assert agent.wait(timeout=120) == 0, out.text
+        status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+    finally:
+        _kill_all(*started)
+    assert "resending" in out.text, out.text
+    assert "replayed" in learner_out.text or "resumed" in learner_out.text, learner_out.text
+    assert sorted({t.seq for t in trajectories.items}) == list(range(30))
+    assert status.consumed_per_robot["tb9"] == 30, status
+    assert "lost 0, awaiting resend 0" in status.message, status

@@ -21,6 +21,7 @@ from schemas.messages import (
     StepResult,
     TaskSpec,
     Trajectory,
+    TrajectoryAck,
 )
 from services.runtime import QueryError, query
 from tests.system import Collector, spawn, stop
@@ -172,6 +173,8 @@ def test_agent_drops_each_unusable_policy_and_finishes_its_run(services_net):
             for _what, fields in BAD_POLICIES:
                 params = PolicyParams(task_index=task, version=MAX_COUNT, **fields)
                 session.put(keys.learner_policy(fields["algorithm"], task), encode(params))
+        session.put(keys.learner_ack("tb6"), b"\x93not a receipt")  # malformed: counted, dropped
+        session.put(keys.learner_ack("tb6"), encode(TrajectoryAck(robot="tb0", run="x", applied_through=MAX_COUNT)))
         agent.wait(timeout=150)
     finally:
         outputs = [stop(p) for p in (agent, world, env) if p is not None]
@@ -180,4 +183,5 @@ def test_agent_drops_each_unusable_policy_and_finishes_its_run(services_net):
     assert trajectories.wait(10, timeout=5), f"{len(trajectories.items)} of 10 trajectories\n{agent_out}"
     assert all(t.policy_source == "user" for t in trajectories.items)
     assert "unusable" in agent_out and "learner/policy" in agent_out, agent_out
+    assert "dropped a message on learner/ack" in agent_out, agent_out
     assert "Traceback" not in agent_out, agent_out

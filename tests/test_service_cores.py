@@ -16,6 +16,7 @@ from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_po
 from services.demonstrations import user_policies
 from services.environment.lockstep import Refused, lockstep_refusal
 from services.environment.realtime import CommandLatch, next_tick
+from services.learner import hub as hub_module
 from services.learner.hub import LearnerHub
 from services.policies import phi
 from tests.test_policies import observation
@@ -85,12 +86,45 @@ def test_hub_consumes_exactly_once_per_robot():
     hub.consume(_traj("tb1", 0))
     s = hub.status()
     assert s.trajectories_consumed == 5 and s.consumed_per_robot == {"tb0": 4, "tb1": 1}
-    assert hub.duplicates == 2 and hub.lost == 2
+    assert hub.duplicates == 2 and hub.lost == 0 and hub.missing() == 2  # 3 and 4 may still be resent
+    assert "duplicates dropped 2, lost 0, awaiting resend 2" in s.message
+    ack = hub.receipt(_traj("tb0", 5))
+    assert (ack.robot, ack.run, ack.applied_through, ack.seqs) == ("tb0", "", 3, (5,))
+    for seq in (4, 3, 5, 4):  # the resends fill the gap, in any order, each once
+        hub.consume(_traj("tb0", seq))
+    assert hub.consumed == 7 and hub.duplicates == 4 and hub.missing() == 0
+    ack = hub.receipt(_traj("tb0", 3))
+    assert ack.applied_through == 6 and ack.seqs == ()
     restarted = _traj("tb0", 0).model_copy(update={"run": "second-run"})  # a restarted agent counts anew
     hub.consume(restarted)
     hub.consume(restarted)
-    assert hub.consumed == 6 and hub.duplicates == 3
-    assert "duplicates dropped 2, lost 2" in s.message
+    assert hub.consumed == 8 and hub.duplicates == 5
+
+
+def test_hub_gives_a_gap_up_as_lost_only_past_its_bound(monkeypatch, tmp_path):
+    monkeypatch.setattr(hub_module, "MAX_AHEAD", 3)
+    hub = LearnerHub("reinforce")
+    for seq in (0, 2, 3, 4):  # 1 missing, 3 applied above it: still awaited
+        hub.consume(_traj("tb0", seq))
+    assert hub.lost == 0 and hub.missing() == 1
+    hub.checkpoint(tmp_path)  # the seqs above the watermark survive a restore
+    restored = LearnerHub.restore(tmp_path)
+    restored.consume(_traj("tb0", 3))
+    assert restored.duplicates == 1 and restored.missing() == 1
+    restored.consume(_traj("tb0", 5))  # a fourth above the gap: 1 is given up
+    assert restored.lost == 1 and restored.missing() == 0 and restored.receipt(_traj("tb0", 5)).applied_through == 6
+    restored.consume(_traj("tb0", 1))
+    assert restored.duplicates == 2  # a gap given up is not learned from later
+
+
+def test_refused_trajectories_are_receipted_so_they_are_not_resent_forever(monkeypatch):
+    monkeypatch.setattr(hub_module, "MAX_STREAMS", 1)
+    hub = LearnerHub("reinforce")
+    hub.consume(_traj("tb0", 0))
+    with pytest.raises(hub_module.Refused):
+        hub.consume(_traj("tb1", 7))
+    ack = hub.receipt(_traj("tb1", 7), refused=True)
+    assert ack.robot == "tb1" and ack.applied_through == 0 and ack.seqs == (7,)
 
 
 def test_on_policy_learners_skip_episodes_of_an_older_policy(tmp_path):
@@ -221,8 +255,6 @@ def test_demonstrations_drive_both_user_policies():
 
 
 def test_hub_bounds_what_a_client_can_make_it_hold(monkeypatch):
-    from services.learner import hub as hub_module
-
     monkeypatch.setattr(hub_module, "MAX_TASKS", 3)
     monkeypatch.setattr(hub_module, "MAX_STREAMS", 2)
     hub = LearnerHub("reinforce")

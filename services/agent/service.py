@@ -12,15 +12,18 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import threading
+import time
 from pathlib import Path
 
 import zenoh
 
 from schemas import keys
 from schemas.codec import encode
-from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory
+from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory, TrajectoryAck
 from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_curriculum
 from services.agent.link import RemoteEnv
+from services.agent.outbox import Outbox
 from services.agent.progress import ProgressFile
 from services.agent.rollout import Interrupted, episode_metrics
 from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
@@ -81,8 +84,12 @@ class AgentService:
         user: UserPolicies,
         inbox: Inbox,
         step_timeout: float = 5.0,
+        outbox: Outbox | None = None,
     ):
         self.rt, self.robot = rt, robot
+        self.outbox = outbox if outbox is not None else Outbox()
+        self.learner_alive = False
+        self.drain_timeout = 10.0  # s the agent waits at its curriculum's end for the last receipts
         self.policies = PolicyCache(rt)
         self.env = RemoteEnv(rt, robot, inbox, step_timeout=step_timeout, reset_timeout=2 * step_timeout)
         self._traj_pub = rt.publisher(keys.agent_trajectory(robot), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -102,17 +109,53 @@ class AgentService:
             on_lost=lambda episode, exc: rt.log.warning("episode %d abandoned, not sent: %s", episode, exc),
         )
 
+        rt.subscribe(keys.learner_ack(robot), self._on_ack)
+        rt.watch_token(keys.alive("learner", "0"), self._on_learner)
+        threading.Thread(target=self._resend_loop, name="resend", daemon=True).start()
         rt.figures = lambda: {
             "episodes": self.runner.episode,
             "trajectories_sent": self.runner.seq,
             "episodes_abandoned": self.runner.lost,
+            "awaiting_receipt": len(self.outbox.pending),
+            "resent": self.outbox.resent,
         }
+
+    # ------------------------------------------------ the outbox: receipts and resends (outbox.py)
+
+    def _on_ack(self, sample) -> None:
+        ack = self.rt.decode_or_drop(TrajectoryAck, sample.payload.to_bytes(), "learner/ack")
+        if ack is None:
+            return
+        if ack.robot != self.robot:
+            return self.rt.count_drop("learner/ack", f"a receipt for robot {ack.robot} on {self.robot}'s key")
+        self.outbox.acknowledge(ack)
+
+    def _on_learner(self, alive: bool) -> None:
+        self.learner_alive = alive
+        if alive and self.outbox.pending:
+            self.rt.log.info("learner up: resending %d unacknowledged trajectories", len(self.outbox.pending))
+            self.outbox.resend_all()
+
+    def _resend_loop(self) -> None:
+        """Resend what is due while the learner is up (while it is away, its return resends everything)."""
+        while not self.rt.stop_event.wait(0.25):
+            if not self.learner_alive:
+                continue
+            with self.rt.guard("resend"):
+                for payload in self.outbox.due(time.monotonic()):
+                    self._traj_pub.put(payload)
 
     def select_task(self, index: int) -> TaskSpec:
         return self.rt.query(keys.WORLD_TASK, TaskRequest(index=index, robot=self.robot), TaskSpec, 15.0)
 
     def publish(self, traj: Trajectory) -> None:
-        self._traj_pub.put(encode(traj))
+        """Keep the trajectory in the outbox (on disk with --state-dir), then send it with its metrics."""
+        full = lambda n: self.rt.log.warning("%d trajectories unacknowledged: waiting for the learner", n)  # noqa: E731
+        if not self.outbox.wait_for_room(lambda: self.rt.stopping, full):
+            raise Interrupted("stopped while waiting for the learner's receipts")
+        payload = encode(traj)
+        self.outbox.add(traj.run, traj.seq, payload, time.monotonic())
+        self._traj_pub.put(payload)
         self._metrics_pub.put(encode(episode_metrics(traj)))
 
     def publish_evaluation(self, traj: Trajectory, phase: str) -> None:
@@ -134,6 +177,10 @@ class AgentService:
         r = self.runner
         self.rt.log.info("curriculum %s: %d episodes, %d trajectories sent, %d episodes abandoned",
                          outcome, r.episode, r.seq, r.lost)  # fmt: skip
+        drain = self.drain_timeout if self.learner_alive and not self.rt.stopping else 0.0
+        if self.outbox.pending and not self.outbox.wait_empty(drain):
+            self.rt.log.warning("%d trajectories still unacknowledged after %.0f s%s", len(self.outbox.pending),
+                                drain, "; kept on disk" if self.outbox.log else "")  # fmt: skip
         return status
 
 
@@ -206,8 +253,12 @@ def main(argv: list[str] | None = None) -> int:
         spin=profile.spin if args.spin is None else args.spin,
         lead=profile.lead if args.lead is None else args.lead,
     )
+    outbox = Outbox(args.state_dir / f"outbox-{args.robot}.log" if args.state_dir else None)
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
-        service = AgentService(rt, args.robot, curriculum, user, Inbox(rt, args.receive, wait), args.step_timeout)
+        inbox = Inbox(rt, args.receive, wait)
+        service = AgentService(rt, args.robot, curriculum, user, inbox, args.step_timeout, outbox)
+        if outbox.pending:
+            rt.log.info("%d trajectories from before the restart await the learner's receipt", len(outbox.pending))
         if args.state_dir is not None:
             saved = ProgressFile(args.state_dir, args.robot, curriculum)
             progress = saved.load()
@@ -219,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         status = service.run()
         while status == 0 and args.wait and not rt.stopping:
             rt.stop_event.wait(0.2)
+    outbox.close()
     return status
 
 

@@ -2,10 +2,13 @@
 swaps and checkpoints.
 
 Exactly-once consumption: each agent run numbers its trajectories 0, 1, 2, ... (`Trajectory.seq`, with
-`Trajectory.run` naming the run, so a restarted agent starts a new count). A trajectory whose seq was
-already consumed in its run is dropped and counted as a duplicate; a jump forward is accepted and the
-skipped numbers are counted as lost. Swaps happen between two trajectories (the
-service applies both from one queue), so none is lost or consumed twice across a swap.
+`Trajectory.run` naming the run). Per run the hub keeps a watermark (every seq below it applied) and the
+applied seqs above it; a trajectory whose seq is among them is dropped and counted as a duplicate, any
+other is applied, in whatever order it comes, so a resent trajectory fills its gap (the agent resends
+what `receipt` has not covered; docs/reliability.md, "Nothing lost"). Only when a run's applied seqs
+above its watermark pass MAX_AHEAD is the gap given up, and its seqs counted as lost. Swaps happen
+between two trajectories (the service applies both from one queue), so none is lost or consumed twice
+across a swap.
 Swapping back to an algorithm used before resumes its own state.
 
 On-policy learners (REINFORCE, eNAC, PG-ELLA: `on_policy = True`) are given only trajectories of the
@@ -20,7 +23,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from schemas.messages import LearnerStatus, PolicyParams, Trajectory
+from schemas.messages import MAX_ACKED, LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
 from services.files import atomic_write
 from services.learner import algorithms
 from services.learner.algorithms import Learner, carry_over
@@ -31,6 +34,9 @@ from services.learner.algorithms import Learner, carry_over
 MAX_TASKS = 1024
 MAX_STREAMS = 4096
 MAX_LEARNED_STEPS = 10_000
+#: Applied seqs one run may have above its watermark (trajectories that overtook a missing one) before
+#: the missing ones are given up as lost.
+MAX_AHEAD = 4096
 
 
 #: How far a restored learner's policy version jumps past its checkpoint's: it may have published since
@@ -65,7 +71,8 @@ class LearnerHub:
         self.version = 0
         self.consumed = 0
         self.per_robot: dict[str, int] = {}
-        self.next_seq: dict[str, int] = {}
+        self.next_seq: dict[str, int] = {}  # per run: the watermark, every seq below it applied
+        self.ahead: dict[str, set[int]] = {}  # per run: applied seqs above its watermark
         self.duplicates = 0
         self.lost = 0
         self.tasks_seen: set[int] = set()
@@ -113,15 +120,12 @@ class LearnerHub:
             raise Refused(f"a new agent run {stream} beyond the bound of {MAX_STREAMS} runs")
         if traj.task_index not in self.tasks_seen and len(self.tasks_seen) >= MAX_TASKS:
             raise Refused(f"a new task {traj.task_index} beyond the bound of {MAX_TASKS} tasks")
-        expected = self.next_seq.get(stream, 0)
-        if len(traj.rewards) > MAX_LEARNED_STEPS and traj.seq >= expected:
-            self.next_seq[stream] = traj.seq + 1  # seen, so not counted lost; not learned from
-            raise Refused(f"an episode of {len(traj.rewards)} steps, over the {MAX_LEARNED_STEPS} learned from")
-        if traj.seq < expected:
+        if self.applied(traj):
             self.duplicates += 1
             return []
-        self.lost += traj.seq - expected
-        self.next_seq[stream] = traj.seq + 1
+        self._mark_applied(stream, traj.seq)
+        if len(traj.rewards) > MAX_LEARNED_STEPS:  # taken (so not resent, not lost) but not learned from
+            raise Refused(f"an episode of {len(traj.rewards)} steps, over the {MAX_LEARNED_STEPS} learned from")
         self.consumed += 1
         self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
         self.tasks_seen.add(traj.task_index)
@@ -129,6 +133,38 @@ class LearnerHub:
             self.stale += 1
             return []
         return self._publishable(self.active.consume(traj))
+
+    def applied(self, traj: Trajectory) -> bool:
+        """True if this run's trajectory of this seq was taken already."""
+        stream = f"{traj.robot}/{traj.run}"
+        return traj.seq < self.next_seq.get(stream, 0) or traj.seq in self.ahead.get(stream, ())
+
+    def _mark_applied(self, stream: str, seq: int) -> None:
+        mark, ahead = self.next_seq.get(stream, 0), self.ahead.setdefault(stream, set())
+        ahead.add(seq)
+        if len(ahead) > MAX_AHEAD:  # give the oldest gap up: its seqs will never be learned from
+            lowest = min(ahead)
+            self.lost += lowest - mark
+            mark = lowest
+        while mark in ahead:
+            ahead.discard(mark)
+            mark += 1
+        self.next_seq[stream] = mark
+        if not ahead:
+            del self.ahead[stream]
+
+    def missing(self) -> int:
+        """Seqs below some applied one that have not come yet (a resend should bring them)."""
+        return sum(max(a) + 1 - self.next_seq[s] - len(a) for s, a in self.ahead.items())
+
+    def receipt(self, traj: Trajectory, refused: bool = False) -> TrajectoryAck:
+        """What the agent run of `traj` may forget: every seq below the watermark, those applied above it,
+        and `traj`'s own if it was refused for good (a resend would be refused again)."""
+        stream = f"{traj.robot}/{traj.run}"
+        seqs = {traj.seq} if refused else set()
+        seqs |= set(sorted(self.ahead.get(stream, ()))[: MAX_ACKED - len(seqs)])
+        mark = self.next_seq.get(stream, 0)
+        return TrajectoryAck(robot=traj.robot, run=traj.run, applied_through=mark, seqs=tuple(sorted(seqs)))
 
     # -------------------------------------------------------------------------------- commands
 
@@ -159,6 +195,7 @@ class LearnerHub:
             "consumed": self.consumed,
             "per_robot": self.per_robot,
             "next_seq": self.next_seq,
+            "ahead": {stream: sorted(seqs) for stream, seqs in self.ahead.items()},
             "duplicates": self.duplicates,
             "lost": self.lost,
             "tasks_seen": sorted(self.tasks_seen),
@@ -190,12 +227,16 @@ class LearnerHub:
         hub.version += RESTORE_VERSION_GAP  # versions never go back (see RESTORE_VERSION_GAP)
         hub.next_seq, hub.duplicates, hub.lost = meta["next_seq"], meta["duplicates"], meta["lost"]
         hub.tasks_seen = set(meta["tasks_seen"])
+        hub.ahead = {stream: set(seqs) for stream, seqs in meta.get("ahead", {}).items() if seqs}
         hub.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
         hub.stale = int(meta.get("stale", 0))
         return hub
 
     def status(self, message: str = "", checkpoint_path: str | None = None) -> LearnerStatus:
-        extra = f"duplicates dropped {self.duplicates}, lost {self.lost}, stale {self.stale}"
+        extra = (
+            f"duplicates dropped {self.duplicates}, lost {self.lost}, awaiting resend {self.missing()}, "
+            f"stale {self.stale}"
+        )
         return LearnerStatus(
             ok=True,
             active=self.active_name,

@@ -12,12 +12,12 @@ import queue
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from schemas import keys
-from schemas.messages import ALGORITHM_NAMES, LearnerCommand, PolicyParams, Trajectory
+from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, PolicyParams, Trajectory
 from services.learner.hub import LearnerHub, Refused
+from services.learner.journal import LEARNING_ERRORS, Journal
 from services.learner.settings import learner_factories
 from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
 from services.session import SessionConfig
@@ -45,9 +45,14 @@ class Command:
 
 class LearnerService:
     def __init__(
-        self, rt: ServiceRuntime, hub: LearnerHub, checkpoint_dir: Path | None = None, checkpoint_every: int = 100
+        self,
+        rt: ServiceRuntime,
+        hub: LearnerHub,
+        checkpoint_dir: Path | None = None,
+        checkpoint_every: int = 100,
+        journal: Journal | None = None,
     ):
-        self.rt, self.hub, self.checkpoint_dir = rt, hub, checkpoint_dir
+        self.rt, self.hub, self.checkpoint_dir, self.journal = rt, hub, checkpoint_dir, journal
         self.checkpoint_every = checkpoint_every
         self.jobs: queue.Queue[Learn | AnswerPolicy | Command] = queue.Queue()
         rt.subscribe(keys.AGENT_TRAJECTORY_ALL, self._on_trajectory)
@@ -57,6 +62,7 @@ class LearnerService:
             "consumed": hub.consumed,
             "duplicates": hub.duplicates,
             "lost": hub.lost,
+            "awaiting_resend": hub.missing(),
             "stale": hub.stale,
             "policy_version": hub.version,
         }
@@ -112,16 +118,31 @@ class LearnerService:
             self.rt.put(key, params, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _consume(self, traj: Trajectory) -> None:
+        """Take one trajectory, journal it if new, then acknowledge it (docs/reliability.md, "Nothing lost")."""
+        new, refused = not self.hub.applied(traj), False
         try:
             self._publish(self.hub.consume(traj))
         except Refused as exc:
             self.rt.count_drop("refused trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
-            return
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # a bad batch must not kill the run
+            refused = True
+        except LEARNING_ERRORS as exc:  # a bad batch must not kill the run
             self.rt.count_drop("unlearnable trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
-            return
-        if self.checkpoint_dir is not None and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
-            self.hub.checkpoint(self.checkpoint_dir)  # bounds what a crash can lose
+        if new and self.journal is not None:
+            self.journal.record(traj)  # on disk before the receipt, so an acknowledged one survives a crash
+        self.rt.put(keys.learner_ack(traj.robot), self.hub.receipt(traj, refused))
+        if new and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
+            self.checkpoint()  # keeps the journal, and a restart's replay, short
+
+    def checkpoint(self, path: Path | None = None) -> LearnerStatus | None:
+        """Checkpoint to `path` (default: the checkpoint directory; None if there is neither). A checkpoint
+        into the checkpoint directory holds everything journaled, so the journal starts again empty."""
+        path = path or self.checkpoint_dir
+        if path is None:
+            return None
+        status = self.hub.checkpoint(path)
+        if self.journal is not None and self.checkpoint_dir is not None and _same(path, self.checkpoint_dir):
+            self.journal.checkpointed()
+        return status
 
     def _command(self, cmd: LearnerCommand, q) -> None:
         try:
@@ -131,20 +152,52 @@ class LearnerService:
                 case "swap":
                     assert cmd.algorithm is not None  # the schema requires it for a swap
                     status, params = self.hub.swap(cmd.algorithm)
+                    self.checkpoint()  # a journal never spans a swap (journal.py)
                     self._publish(params)
                     self.rt.log.info("%s (carried over: %s)", status.message, "; ".join(status.carried_over))
                 case "checkpoint":
-                    path = Path(cmd.path) if cmd.path else self.checkpoint_dir
-                    if path is None:
+                    written = self.checkpoint(Path(cmd.path) if cmd.path else None)
+                    if written is None:
                         return reply_error(q, "checkpoint needs a path (none given and no --checkpoint-dir)")
-                    status = self.hub.checkpoint(path)
+                    status = written
             reply_ok(q, keys.LEARNER_CONTROL, status)
         except (ValueError, OSError) as exc:
             reply_error(q, f"{cmd.command} failed: {exc}")
 
     def final_checkpoint(self) -> None:
-        if self.checkpoint_dir is not None:
-            self.hub.checkpoint(self.checkpoint_dir)
+        self.checkpoint()
+
+
+def _same(a: Path, b: Path) -> bool:
+    return Path(a).resolve() == Path(b).resolve()
+
+
+def open_learner(args: argparse.Namespace, factories: dict) -> tuple[LearnerHub, Journal | None, str]:
+    """The hub to start from (a checkpoint, or new) with the checkpoint directory's journal replayed into
+    it, the journal, and a line saying what was resumed. SystemExit on a journal that cannot be used."""
+    resume = args.restore or (
+        args.checkpoint_dir if args.checkpoint_dir and (args.checkpoint_dir / "hub.json").exists() else None
+    )
+    hub = LearnerHub.restore(resume, factories) if resume else LearnerHub(args.algorithm, factories)
+    said = f"resumed from {resume}" if resume else ""
+    if args.checkpoint_dir is None:
+        return hub, None, said
+    journal = Journal(args.checkpoint_dir)
+    if journal.log.torn:
+        said += f"; cut a torn last record of {journal.log.torn} bytes off the journal"
+    if journal.pending and args.restore and not _same(args.restore, args.checkpoint_dir):
+        raise SystemExit(
+            f"{journal.log.path} holds {journal.pending} trajectories taken after the checkpoint in "
+            f"{args.checkpoint_dir}, not after {args.restore}: restore from {args.checkpoint_dir}, or move the "
+            "journal away"
+        )
+    try:
+        replayed = journal.replay(hub)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
+    if replayed:
+        said += f"; replayed {replayed} journaled trajectories"
+    return hub, journal, said.lstrip("; ")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint-dir",
         type=Path,
         help="checkpoint directory: resumed from if it holds one, written every --checkpoint-every "
-        "trajectories and on exit",
+        "trajectories and on exit; every trajectory taken in between is journaled there (journal.py)",
     )
     parser.add_argument("--checkpoint-every", type=int, default=100, help="trajectories between checkpoints")
     parser.add_argument("--restore", type=Path, help="start from a checkpoint directory")
@@ -175,15 +228,12 @@ def main(argv: list[str] | None = None) -> int:
         factories = learner_factories(args.config, tuple(args.set))
     except ValueError as exc:
         parser.error(str(exc))
-    resume = args.restore or (
-        args.checkpoint_dir if args.checkpoint_dir and (args.checkpoint_dir / "hub.json").exists() else None
-    )
-    hub = LearnerHub.restore(resume, factories) if resume else LearnerHub(args.algorithm, factories)
+    hub, journal, resumed = open_learner(args, factories)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, "0", session) as rt:
-        if resume:
-            rt.log.info("resumed from %s: %s", resume, hub.status().message)
-        service = LearnerService(rt, hub, args.checkpoint_dir, args.checkpoint_every)
+        if resumed:
+            rt.log.info("%s: %s", resumed, hub.status().message)
+        service = LearnerService(rt, hub, args.checkpoint_dir, args.checkpoint_every, journal)
         try:
             service.run()
         finally:
