@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TextIO
 
@@ -116,6 +117,7 @@ class Supervisor:
         self.failure: str | None = None
         self.signalled: int | None = None
         self.router = None
+        self._spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="spawner")
         self._born = time.monotonic()
         self._env = {
             **os.environ,
@@ -201,7 +203,10 @@ class Supervisor:
     # ----------------------------------------------------------------------------------- children
 
     def _spawn(self, child: Child) -> None:
-        child.proc = subprocess.Popen(
+        # Always from the one spawner thread: Linux sends a child its parent-death signal when the *thread*
+        # that forked it ends (services/lifeline.py), and `run` may be on a thread that ends before we do.
+        child.proc = self._spawner.submit(
+            subprocess.Popen,
             child.argv,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -209,7 +214,7 @@ class Supervisor:
             stdin=subprocess.DEVNULL,
             env=self._env,
             start_new_session=True,
-        )
+        ).result()
         child.started_at, child.restart_at, child.token_missing_since = time.monotonic(), None, None
         threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True).start()
         self.say("supervisor", f"started {child.name} (pid {child.proc.pid})")
@@ -347,6 +352,7 @@ class Supervisor:
         self.stop_event.set()
         for child in reversed(self.children):
             self._kill(child)
+        self._spawner.shutdown(wait=False)
         if self.router is not None:
             self.router.close()
             self.router = None

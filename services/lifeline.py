@@ -3,7 +3,8 @@ live copy of itself.
 
 - First line: `sarl up` puts its pid in SARL_SUPERVISOR_PID; the service asks Linux (prctl
   PR_SET_PDEATHSIG) to send it SIGTERM when that parent dies, even by SIGKILL, and exits at once if the
-  parent is already gone (it may die between the fork and the prctl).
+  parent is already gone (it may die between the fork and the prctl). Linux sends it when the *thread*
+  that forked the service ends, so the supervisor forks from one thread that lives as long as it does.
 - Second line, `Watchdog`: a thread that stops the service when its parent is no longer the supervisor
   or its session has had no router for `grace` seconds (the router runs inside `sarl up`).
 - Twins: before a service declares its liveliness token it asks whether the token is already alive

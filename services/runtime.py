@@ -254,6 +254,16 @@ class QueryError(RuntimeError):
     """A query got no reply, timed out, or was answered with an error."""
 
 
+#: The words of a QueryError for a query nobody answered; a service that forwards it keeps them.
+NO_ANSWER = "no service answered"
+
+
+def transient(exc: QueryError) -> bool:
+    """True if asking again later may succeed: nobody answered (here or, forwarded, further on), or the
+    server was busy; False for a refusal (an unknown task, a malformed request)."""
+    return NO_ANSWER in str(exc) or str(exc).endswith("busy")
+
+
 def query(session: zenoh.Session, key: str, request: Message | None, reply_type: type[M], timeout: float = 5.0) -> M:
     """Send `request` to the queryable on `key`, return the first reply decoded as `reply_type`.
 
@@ -269,7 +279,7 @@ def query(session: zenoh.Session, key: str, request: Message | None, reply_type:
                 raise QueryError(f"{key}: malformed reply: {exc}") from exc
         text = reply.err.payload.to_bytes().decode(errors="replace")
         raise QueryError(f"{key}: {text}")
-    raise QueryError(f"{key}: no service answered (is it running?)")
+    raise QueryError(f"{key}: {NO_ANSWER} (is it running?)")
 
 
 def reply_error(q: zenoh.Query, message: str) -> None:

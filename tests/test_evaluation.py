@@ -131,3 +131,49 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
     first_states = [tuple(np.round(s0, 9)) for *_, s0 in evaluated]
     assert first_states[4:6] == first_states[6:8] == first_states[8:10]  # every phase, the same two starts
     assert not set(first_states) & {tuple(np.round(t.states[0], 9)) for t in consumed}  # training never has them
+
+
+class LosesOneEpisode:
+    """The lockstep environment, except that the `lose_at`-th reset is followed by a lost episode and a
+    restart on task 1 (what a killed environment does)."""
+
+    def __init__(self, env: LockstepEnv, lose_at: int):
+        self.env, self.lose_at, self.resets, self.losing = env, lose_at, 0, False
+
+    def reset(self, request):
+        self.resets += 1
+        self.losing = self.resets == self.lose_at
+        return self.env.reset(request)
+
+    def step(self, action):
+        if self.losing:
+            from services.agent.rollout import EpisodeLost
+
+            self.env.set_task(paper_task(1))
+            raise EpisodeLost("no StepResult")
+        return self.env.step(action)
+
+
+def test_an_episode_run_again_after_a_loss_draws_and_does_what_the_undisturbed_run_did(env):
+    """Training draws come from the run's training-episode index, not the wire episode number, and the
+    task is applied again after a loss: a run whose environment loses one episode and restarts on its
+    default task sends trajectory for trajectory what an undisturbed run sends."""
+    from services.agent.curriculum import Curriculum, Stage
+    from services.agent.runner import AgentRunner
+
+    def run(environment) -> list:
+        sent = []
+        curriculum = Curriculum(seed=3, stages=(Stage(tasks=(3,), episodes_per_task=4, policy="user"),))
+        runner = AgentRunner(
+            environment, curriculum, lambda t: None, lambda i: env.set_task(paper_task(i)), sent.append
+        )
+        runner.run()
+        return sent, runner
+
+    undisturbed, _ = run(env)
+    disturbed, runner = run(LosesOneEpisode(env, lose_at=3))
+    assert runner.lost == 1 and [t.episode for t in disturbed] == [0, 1, 3, 4]
+    for a, b in zip(undisturbed, disturbed, strict=True):
+        assert a.seq == b.seq and a.task_index == b.task_index == 3
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.actions, b.actions)

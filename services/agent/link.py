@@ -10,7 +10,7 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
 from services.agent.rollout import EpisodeLost
 from services.inbox import Inbox
-from services.runtime import QueryError, ServiceRuntime
+from services.runtime import QueryError, ServiceRuntime, transient
 
 
 class StepTimeout(EpisodeLost):
@@ -34,10 +34,17 @@ class RemoteEnv:
         return self.rt.decode_or_drop(StepResult, sample.payload.to_bytes(), "env/state")
 
     def reset(self, request: ResetRequest) -> StepResult:
-        try:
-            return self.rt.query(keys.env_reset(self.robot), request, StepResult, self.reset_timeout)
-        except QueryError as exc:
-            raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
+        """Start the episode; while nobody answers (an environment restarting, its link coming back) ask
+        again until `reset_timeout` s have passed. Raises ResetFailed."""
+        deadline = time.monotonic() + self.reset_timeout
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                return self.rt.query(keys.env_reset(self.robot), request, StepResult, max(left, 0.1))
+            except QueryError as exc:
+                if not transient(exc) or left <= 0.1 or self.rt.stopping:
+                    raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
+            self.rt.stop_event.wait(0.1)
 
     def step(self, action: Action) -> StepResult:
         """Publish `action` and return the StepResult of the step it asks for; older results (a reset's

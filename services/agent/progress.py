@@ -1,6 +1,6 @@
 """Where an agent's run stands, and that record on disk (`sarl agent --state-dir`), so that a restarted
 agent resumes the same run (`AgentRunner.resume`): the same run id and sequence numbers, so the learner's
-exactly-once count goes on, and the same episode numbers, so the same draws (`runner.episode_rng`)."""
+exactly-once count goes on, and so the same draws (`runner.episode_rng`)."""
 
 from __future__ import annotations
 

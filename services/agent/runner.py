@@ -33,12 +33,14 @@ def new_run_id() -> str:
     return f"{os.getpid()}-{time.time_ns()}"
 
 
-def episode_rng(curriculum_seed: int, robot: str, episode: int) -> np.random.Generator:
-    """The generator of one training episode (its start and its policy noise), from (curriculum seed,
-    robot, episode) alone: an agent that resumes at episode k draws what an undisturbed run drew there,
-    and two robots of one curriculum draw differently."""
+def episode_rng(curriculum_seed: int, robot: str, index: int) -> np.random.Generator:
+    """The generator of a run's training episode number `index` (0, 1, 2, ...: its trajectory's seq), for
+    its start and its policy noise, from (curriculum seed, robot, index) alone: an agent that resumes at
+    training episode k, or runs it again after the environment lost it, draws what an undisturbed run drew
+    there (evaluations and abandoned attempts do not shift it), and two robots of one curriculum draw
+    differently."""
     robot_key = int.from_bytes(hashlib.sha256(robot.encode()).digest()[:8], "little")
-    return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, episode]))
+    return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, index]))
 
 
 class NoProgress(RuntimeError):
@@ -109,19 +111,20 @@ class AgentRunner:
                 algorithm=None if params is None else params.algorithm,
                 version=-1 if params is None else params.version,
             )
-            rng = episode_rng(self.curriculum.seed, self.robot, self.episode)
+            rng = episode_rng(self.curriculum.seed, self.robot, self.seq)
             seed = int(rng.integers(2**62))
             return rollout(self.env, policy, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
 
-        traj = self._attempt(one)
+        traj = self._attempt(one, task)
         self.emit(traj)
         self.seq += 1
         self.episode += 1
         return traj
 
-    def _attempt(self, run_one: Callable[[], Trajectory]) -> Trajectory:
+    def _attempt(self, run_one: Callable[[], Trajectory], task: int) -> Trajectory:
         """`run_one()` until an episode completes. A lost episode (`EpisodeLost`) is abandoned: counted,
-        never emitted, and its number is not reused (a late StepResult of it is then stale). After
+        never emitted, and its number is not reused (a late StepResult of it is then stale). Before the
+        next attempt `task` is applied again: a restarted environment comes up on its default task. After
         `max_lost_in_a_row` in a row the environment is taken for gone: NoProgress."""
         for _ in range(self.max_lost_in_a_row):
             try:
@@ -131,7 +134,15 @@ class AgentRunner:
                 if self.on_lost is not None:
                     self.on_lost(self.episode, exc)
                 self.episode += 1
+                self._reapply(task)
         raise NoProgress(f"{self.max_lost_in_a_row} episodes in a row lost; the environment is not answering")
+
+    def _reapply(self, task: int) -> None:
+        try:
+            self.select_task(task)
+        except Exception as exc:  # any failure here is the next attempt's to report
+            if self.on_lost is not None:
+                self.on_lost(self.episode, EpisodeLost(f"task {task} not applied again: {exc}"))
 
     def evaluate(self, task: int, stage: Stage, phase: str) -> list[Trajectory]:
         """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
@@ -160,7 +171,7 @@ class AgentRunner:
                 )
                 return rollout(self.env, deterministic, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
 
-            traj = self._attempt(one)
+            traj = self._attempt(one, task)
             self.episode += 1
             if self.evaluated is not None:
                 self.evaluated(traj, phase)

@@ -29,7 +29,7 @@ from services.agent.rollout import Interrupted, episode_metrics
 from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
-from services.runtime import QueryError, ServiceRuntime, setup_logging
+from services.runtime import QueryError, ServiceRuntime, setup_logging, transient
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
 SERVICE = "agent"
@@ -85,11 +85,13 @@ class AgentService:
         inbox: Inbox,
         step_timeout: float = 5.0,
         outbox: Outbox | None = None,
+        sync: bool = False,
     ):
         self.rt, self.robot = rt, robot
         self.outbox = outbox if outbox is not None else Outbox()
         self.learner_alive = False
         self.drain_timeout = 10.0  # s the agent waits at its curriculum's end for the last receipts
+        self.select_patience = max(5.0, 4 * step_timeout)  # s to keep asking world_control to apply a task
         self.policies = PolicyCache(rt)
         self.env = RemoteEnv(rt, robot, inbox, step_timeout=step_timeout, reset_timeout=2 * step_timeout)
         self._traj_pub = rt.publisher(keys.agent_trajectory(robot), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -97,7 +99,7 @@ class AgentService:
         self.runner = AgentRunner(
             self.env,
             curriculum,
-            policy_for=self.policies.get,
+            policy_for=self.synced_policy if sync else self.policies.get,
             select_task=self.select_task,
             emit=self.publish,
             robot=robot,
@@ -105,7 +107,7 @@ class AgentService:
             stop=lambda: rt.stopping,
             on_task=lambda i, spec: rt.log.info("task %d: %s", i, spec.name),
             evaluated=self.publish_evaluation,
-            fresh_policy_for=self.policies.fresh,
+            fresh_policy_for=self.synced_policy if sync else self.policies.fresh,
             on_lost=lambda episode, exc: rt.log.warning("episode %d abandoned, not sent: %s", episode, exc),
         )
 
@@ -146,7 +148,37 @@ class AgentService:
                     self._traj_pub.put(payload)
 
     def select_task(self, index: int) -> TaskSpec:
-        return self.rt.query(keys.WORLD_TASK, TaskRequest(index=index, robot=self.robot), TaskSpec, 15.0)
+        """Apply task `index` through world_control, asking again for `select_patience` s while it or the
+        environment does not answer (a restart takes a second or two); a refusal (an unknown task) is
+        raised at once."""
+        deadline = time.monotonic() + self.select_patience
+        while True:
+            try:
+                return self.rt.query(keys.WORLD_TASK, TaskRequest(index=index, robot=self.robot), TaskSpec, 15.0)
+            except QueryError as exc:
+                if not transient(exc) or time.monotonic() > deadline or self.rt.stopping:
+                    raise
+                self.rt.log.warning("task %d: world_control does not answer; asking again", index)
+                self.rt.stop_event.wait(0.5)
+
+    def synced_policy(self, task: int) -> PolicyParams | None:
+        """The synchronous mode (`--sync`): wait until the learner has receipted every trajectory sent, then
+        ask it for the task's policy, again until it answers. So each episode acts with the policy that
+        follows every update before it, whatever the timing, and a run is reproducible (docs/reliability.md)."""
+        while not self.outbox.wait_empty(0.5):
+            if self.rt.stopping:
+                raise Interrupted("stopped while waiting for the learner's receipts")
+        while True:
+            try:
+                params = self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 5.0)
+            except QueryError as exc:
+                if self.rt.stopping:
+                    raise Interrupted("stopped while waiting for the learner's policy") from exc
+                self.rt.log.warning("task %d: no policy from the learner (%s); asking again", task, exc)
+                self.rt.stop_event.wait(0.5)
+                continue
+            self.policies.offer(params)
+            return params
 
     def publish(self, traj: Trajectory) -> None:
         """Keep the trajectory in the outbox (on disk with --state-dir), then send it with its metrics."""
@@ -232,6 +264,12 @@ def main(argv: list[str] | None = None) -> int:
         help="s to wait for a StepResult before the episode is abandoned (twice this for a reset)",
     )
     parser.add_argument(
+        "--sync",
+        action="store_true",
+        help="synchronous mode: before each episode, wait for the learner's receipts and its newest policy "
+        "(reproducible runs; needs a learner). Default: asynchronous, act on the newest policy held",
+    )
+    parser.add_argument(
         "--state-dir",
         type=Path,
         help="keep the run's progress here and resume from it after a restart (same run id and sequence numbers)",
@@ -256,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     outbox = Outbox(args.state_dir / f"outbox-{args.robot}.log" if args.state_dir else None)
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
         inbox = Inbox(rt, args.receive, wait)
-        service = AgentService(rt, args.robot, curriculum, user, inbox, args.step_timeout, outbox)
+        service = AgentService(rt, args.robot, curriculum, user, inbox, args.step_timeout, outbox, args.sync)
         if outbox.pending:
             rt.log.info("%d trajectories from before the restart await the learner's receipt", len(outbox.pending))
         if args.state_dir is not None:
