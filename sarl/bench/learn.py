@@ -3,8 +3,9 @@ evaluation starts per task, beside π_u, a random policy and (where a claim need
 (docs/learning.md). Sections (`--sections`, all by default):
 
 - ``pg``: REINFORCE and eNAC from θ_u on task 3 (10, 0.1) and task 1 (100, 50), `--seeds` seeds, 300
-  trajectories, evaluated every 100. Targets: task 3 >= 90% (median over seeds); task 1 a shorter mean
-  path and a higher mean return than π_u on the same starts.
+  trajectories, evaluated every 100 (`PG_RUNS`: also task 3 under the `exit` reward and task 1 with the
+  start-state baseline). Targets: task 3 >= 90% (median over seeds); task 1 a shorter mean path and a
+  higher mean return than π_u on the same starts.
 - ``stretch``: REINFORCE from θ = 0 on task 1 under the `progress` reward (the paper's reward stays the
   default and the evaluation reward). Target: 80%.
 - ``headroom``: 30 sampled tasks of the `skid` family: θ_u, the tuned controller per task, and the mean of
@@ -88,10 +89,17 @@ def summarize_runs(results: list) -> dict:
     }
 
 
-#: (task, base-learner settings beyond the defaults, label suffix) of the pg section's runs. Task 1 also runs
-#: with the start-state baseline: there every start succeeds and the start explains most of the returns'
-#: spread (docs/learning.md, "Baselines"); on task 3 it is off, as it costs success there.
-PG_RUNS = ((3, {}, ""), (1, {}, ""), (1, {"start_baseline": True}, "+start-baseline"))
+#: (task, base-learner settings beyond the defaults, training reward, label suffix) of the pg section's runs.
+#: Task 1 also runs with the start-state baseline: there every start succeeds and the start explains most of
+#: the returns' spread (docs/learning.md, "Baselines"); on task 3 it is off, as it costs success there.
+#: Task 3 also trains under the `exit` reward option, which charges an arena exit the steps it cut short
+#: (docs/learning.md, "Reward options"); evaluation is always under the paper's reward.
+PG_RUNS = (
+    (3, {}, "paper", ""),
+    (3, {}, "exit", "+exit-reward"),
+    (1, {}, "paper", ""),
+    (1, {"start_baseline": True}, "paper", "+start-baseline"),
+)
 
 
 def pg_section(seeds: int, workers: int | None) -> dict:
@@ -103,9 +111,10 @@ def pg_section(seeds: int, workers: int | None) -> dict:
             PG_BUDGET,
             PG_EVAL_EVERY,
             pg={"initial": "user", **extra},
+            reward=reward,
             label=f"{algo}{suffix}/{task}",
         )
-        for task, extra, suffix in PG_RUNS
+        for task, extra, reward, suffix in PG_RUNS
         for algo in ("reinforce", "enac")
         for seed in range(seeds)
     ]
