@@ -40,7 +40,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from sarl.demo import DemoPlan, run_demo
 
     listen = tuple(args.listen.split(",")) if args.listen else None
-    plan = DemoPlan(evaluate=args.evaluate, **({"skid": args.skid_episodes} if args.skid_episodes else {}))
+    plan = DemoPlan(
+        evaluate=args.evaluate,
+        seed=args.seed or 0,
+        **({"skid": args.skid_episodes} if args.skid_episodes else {}),
+    )
     out = run_demo(Path(args.runs), plan, listen)
     return 0 if json.loads((out / "summary.json").read_text())["every_task_ends_at_90"] else 1
 
@@ -54,7 +58,7 @@ def _cmd_demo_scripted(args: argparse.Namespace) -> int:
     table = Table(title="One scripted episode per paper task (proportional controller, same start)")
     for col in ("task", "(μ1, μ2)", "steps", "driven m", "final d m", "final ω °", "reached", "return"):
         table.add_column(col, justify="right")
-    for r in run_scripted(args.seed):
+    for r in run_scripted(7 if args.seed is None else args.seed):
         table.add_row(
             str(r.task_index),
             f"({r.mu[0]:g}, {r.mu[1]:g})",
@@ -205,7 +209,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", default="runs", help="results directory")
     p.add_argument("--listen", help="router endpoints (default tcp/127.0.0.1:7447)")
     p.add_argument("--scripted", action="store_true", help="instead: one scripted episode per paper task")
-    p.add_argument("--seed", type=int, default=7, help="--scripted: seed of the start/target draw")
+    p.add_argument(
+        "--seed", type=int, help="the curricula's seed (default 0); with --scripted, of the start/target draw (7)"
+    )
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("tasks", help="print the task catalog with each task's measured motion signature")

@@ -10,6 +10,10 @@ paper's schedule: 10 episodes following π_u, then learned ones); tb1 runs tasks
 4 and 5, new to the learner and started from its shared basis. Every task is evaluated at its start and
 its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u on the same starts
 (docs/learning.md). Task 3 is the one π_u fails (16% of the evaluation starts); the others it already solves.
+
+The environments train under the `exit` reward option (docs/learning.md, "Reward options"): the paper's
+reward, with an arena exit charged the steps it cut short, since under the paper's own a faster failure
+pays on task 3. Success is the same test either way; the summary's returns are under this reward.
 """
 
 from __future__ import annotations
@@ -60,6 +64,8 @@ class DemoPlan:
     others: int = 20  # tasks 4 and 5
     evaluate: int = 50
     user_episodes: int = 10
+    reward: str = "exit"  # the environments' reward option (module docstring)
+    seed: int = 0  # tb0's curriculum seed; tb1's is seed + 1
 
 
 def demo_curricula(plan: DemoPlan = DemoPlan(), seed: int = 0) -> dict[str, Curriculum]:
@@ -117,7 +123,7 @@ def plot_learning_curve(path: Path, metrics: list[EpisodeMetrics], window: int =
             marker = {"user": "x", "start": "o", "end": "*"}[phase]
             bottom.scatter([x], [np.mean([m.success for m in group])], marker=marker, s=70, color=colours[task % 10])
             bottom.annotate(f"{task} {phase}", (x, np.mean([m.success for m in group])), fontsize=7)
-        top.set_title(f"{robot}: training episodes (return, paper PG reward)")
+        top.set_title(f"{robot}: training episodes (return)")
         bottom.set_title("evaluation success, held-out starts (x θ_u, o start, * end)")
         bottom.set_ylim(-0.05, 1.08)
         bottom.set_xlabel("episode")
@@ -166,9 +172,9 @@ def summary_figures(metrics: list[EpisodeMetrics]) -> dict[str, dict]:
     return out
 
 
-def summarize(figures: dict[str, dict]) -> str:
+def summarize(figures: dict[str, dict], reward: str = "paper") -> str:
     lines = [
-        "evaluation: deterministic policy, 50 held-out starts per task; success / mean return (paper reward)",
+        f"evaluation: deterministic policy, 50 held-out starts per task; success / mean return ({reward} reward)",
         "task  robot  starts from     episodes   θ_u             start           end",
     ]
     for task, f in figures.items():
@@ -239,7 +245,7 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     console = Console()
     out = runs_dir / datetime.now().strftime("%Y%m%d-%H%M%S")
     (out / "curricula").mkdir(parents=True, exist_ok=True)
-    curricula = demo_curricula(plan)
+    curricula = demo_curricula(plan, plan.seed)
     extra = {
         "learner": [
             "--algorithm",
@@ -248,7 +254,8 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
             str(out / "checkpoint"),
             "--set",
             "pg-ella.base=reinforce",
-        ]
+        ],
+        "environment": ["--reward", plan.reward],
     }
     for robot, curriculum in curricula.items():
         path = out / "curricula" / f"{robot}.json"
@@ -284,10 +291,11 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
         f"learner consumed {status.trajectories_consumed} trajectories ({status.message}); PG-ELLA saw tasks "
         f"{list(status.tasks_seen)}"
     )
-    text = summarize(figures)
+    text = summarize(figures, plan.reward)
     (out / "summary.txt").write_text(text + "\n" + footer + "\n")
     summary = {
         "tasks": figures,
+        "reward": plan.reward,
         "every_task_ends_at_90": bool(figures) and all(f["end"]["success"] >= 0.9 for f in figures.values()),
         "seconds": seconds,
         "episodes": len(metrics),
