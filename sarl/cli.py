@@ -108,11 +108,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         figures = module.run(args.steps or 2000, args.rounds or 5)
     elif args.what == "transport":
         figures = module.run(args.steps or 100, args.rounds or 40)
+    elif args.what == "flood":
+        kinds = tuple(args.sections.split(",")) if args.sections else module.KINDS
+        figures = module.run(kinds, per_s=args.rate, steps=args.steps or 1000, rounds=args.rounds or 6)
+    elif args.what == "fuzz":
+        figures = module.run(count=args.count or 40_000)
     elif args.what == "learn":
         sections = tuple(args.sections.split(",")) if args.sections else module.SECTIONS
         figures = module.run(sections, seeds=args.seeds, workers=args.workers)
     else:
-        figures = module.run(count=args.count)
+        figures = module.run(count=args.count or 2000)
     print(json.dumps(figures, indent=2, default=str) if args.json else module.report(figures))
     return 0
 
@@ -137,6 +142,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
         agent += ["--curriculum", args.curriculum]
     if args.demos:
         agent += ["--demos", args.demos]
+    if args.sync:
+        agent += ["--sync"]
     # a restarted agent resumes its run and a restarted learner its state, journal replayed
     # (docs/reliability.md); by default for this supervisor's lifetime
     state_dir = args.state_dir or tempfile.mkdtemp(prefix="sarl-state-")
@@ -254,6 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--demos", help="demonstration file (sarl teleop --record) for the user policies")
     p.add_argument(
+        "--sync",
+        action="store_true",
+        help="agents in synchronous mode: each episode waits for the policy after every update before it "
+        "(reproducible; docs/reliability.md)",
+    )
+    p.add_argument(
         "--reward",
         default="paper",
         choices=REWARD_OPTIONS,
@@ -275,12 +288,19 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_learner_control)
 
     p = sub.add_parser("bench", help="benchmarks (not tests)")
-    p.add_argument("what", choices=["env", "learn", "learner", "transport"], help="which benchmark")
+    p.add_argument("what", choices=["env", "flood", "fuzz", "learn", "learner", "transport"], help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--steps", type=int, help="control steps per measurement (env 2000, transport 100 per block)")
     p.add_argument("--rounds", type=int, help="interleaved rounds (env 5, transport 40)")
-    p.add_argument("--count", type=int, default=2000, help="learner: trajectories replayed per algorithm")
-    p.add_argument("--sections", help="learn: comma-separated, of pg, stretch, headroom, q, pg-ella (default all)")
+    p.add_argument(
+        "--count", type=int, help="learner: trajectories replayed per algorithm (2,000); fuzz: payloads (40,000)"
+    )
+    p.add_argument(
+        "--sections",
+        help="learn: comma-separated, of pg, stretch, headroom, q, pg-ella; flood: of stale, twist, oversized "
+        "(default all)",
+    )
+    p.add_argument("--rate", type=float, default=5000.0, help="flood: messages per second (oversized: 20)")
     p.add_argument("--seeds", type=int, default=5, help="learn: seeds per learning figure")
     p.add_argument("--workers", type=int, help="learn: worker processes (default: one per core)")
     p.set_defaults(func=_cmd_bench)

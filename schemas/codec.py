@@ -114,13 +114,17 @@ def _validate(model_type: type[M], obj: Any, where: str = "") -> M:
         raise CodecError(f"invalid {model_type.__name__}{where}: {exc}") from None
 
 
-def decode(model_type: type[M], data: bytes | bytearray | memoryview) -> M:
+def decode(model_type: type[M], data: bytes | bytearray | memoryview | Any) -> M:
     """Parse msgpack bytes into `model_type`, validating strictly. Raises CodecError on any problem,
-    first of all a payload over `model_type.max_bytes` (not parsed at all)."""
+    first of all a payload over `model_type.max_bytes` (not parsed at all). `data` may also be a zenoh
+    payload (anything with `len` and `to_bytes()`): it is copied out only once it is within the limit, so
+    a flood of oversized payloads costs no copies."""
     if len(data) > model_type.max_bytes:
         raise CodecError(
             f"{model_type.__name__}: payload of {len(data)} bytes is over its limit of {model_type.max_bytes}"
         )
+    if not isinstance(data, bytes | bytearray | memoryview):
+        data = data.to_bytes()
     return _validate(model_type, _unpack(data, model_type.__name__))
 
 

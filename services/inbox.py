@@ -24,6 +24,7 @@ counted by the runtime's decode helpers). A full queue drops the message and cou
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import os
 import queue
@@ -82,6 +83,27 @@ def choose_pace(pairs: int, cores: int | None = None) -> str:
     return "hot" if 2 * pairs <= cores else "economical"
 
 
+class CountedRing:
+    """The newest `size` samples of a subscription, filled on zenoh's receive thread (the callback only
+    appends) and taken with `try_recv` like a zenoh channel; `counter[0]` counts the samples pushed out
+    before anyone took them, which zenoh's own RingChannel drops without a trace."""
+
+    def __init__(self, size: int):
+        self._items: collections.deque = collections.deque(maxlen=size)
+        self.counter = [0]
+
+    def put(self, sample) -> None:
+        if len(self._items) == self._items.maxlen:
+            self.counter[0] += 1
+        self._items.append(sample)
+
+    def try_recv(self):
+        try:
+            return self._items.popleft()
+        except IndexError:
+            return None
+
+
 class Inbox:
     def __init__(
         self, rt: ServiceRuntime, receive: Receive = "channel", wait: Wait | None = None, capacity: int = 1024
@@ -99,13 +121,19 @@ class Inbox:
 
     def subscribe(self, key: str, wrap: Callable[[zenoh.Sample], Any], ring: int | None = None, fifo: int = 256):
         """Take samples of `key`; in channel mode `ring=N` keeps only the newest N (streams where only the
-        latest counts) and `fifo` bounds the channel."""
+        latest counts; each one pushed out unseen is counted as superseded) and `fifo` bounds the channel
+        (a full one holds zenoh's receive back rather than drop)."""
         if self.receive == "direct":
             return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put((wrap, s), None), indirect=False))
         if self.receive == "callback":
             return self.rt.subscribe(key, lambda s: self._put(wrap(s), None))
-        handler = zenoh.handlers.RingChannel(ring) if ring else zenoh.handlers.FifoChannel(fifo)
-        entity = self.rt.subscribe(key, handler)
+        if ring:
+            source = CountedRing(ring)
+            self.rt.subscribe(key, zenoh.handlers.Callback(source.put, indirect=False))
+            self.rt.counters[f"{key}: superseded unseen"] = source.counter
+            self._sources.append((source, wrap))
+            return source
+        entity = self.rt.subscribe(key, zenoh.handlers.FifoChannel(fifo))
         self._sources.append((entity, wrap))
         return entity
 

@@ -70,6 +70,7 @@ class ServiceRuntime:
         self.log = logging.getLogger(f"sarl.{service}")
         self.stop_event = threading.Event()
         self.dropped: collections.Counter[str] = collections.Counter()
+        self.counters: dict[str, list[int]] = {}  # drops counted elsewhere (a one-item list each), by cause
         self.session: zenoh.Session | None = None
         self._token = None
         self._declared: list = []
@@ -125,8 +126,12 @@ class ServiceRuntime:
         if self.session is not None:
             self.session.close()
             self.session = None
-        if self.dropped:
-            self.log.info("dropped messages: %s", dict(self.dropped))
+        if self.all_drops():
+            self.log.info("dropped messages: %s", self.all_drops())
+
+    def all_drops(self) -> dict[str, int]:
+        """Drops by cause: those counted as they happened and those of `counters` (kept by receive paths)."""
+        return {**self.dropped, **{where: c[0] for where, c in self.counters.items() if c[0]}}
 
     def status(self) -> ServiceStatus:
         """This service's account: drops by cause, the newest error and `figures()`."""
@@ -139,7 +144,7 @@ class ServiceRuntime:
             instance=self.instance,
             pid=os.getpid(),
             uptime_s=time.monotonic() - self.started,
-            dropped=dict(self.dropped),
+            dropped=self.all_drops(),
             last_error=last,
             figures=self.figures() if self.figures is not None else {},
         )
@@ -223,7 +228,7 @@ class ServiceRuntime:
     def decode_query(self, q: zenoh.Query, model: type[M], where: str) -> M | None:
         """Decode a query's payload; a malformed one is counted and answered with the reason, and None returned."""
         try:
-            return decode(model, q.payload.to_bytes() if q.payload is not None else b"")
+            return decode(model, q.payload if q.payload is not None else b"")
         except CodecError as exc:
             self.count_drop(where, exc)
             reply_error(q, f"malformed {model.__name__}: {exc}")

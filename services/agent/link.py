@@ -31,7 +31,7 @@ class RemoteEnv:
         inbox.subscribe(keys.env_state(robot), self._result)
 
     def _result(self, sample) -> StepResult | None:
-        return self.rt.decode_or_drop(StepResult, sample.payload.to_bytes(), "env/state")
+        return self.rt.decode_or_drop(StepResult, sample.payload, "env/state")
 
     def reset(self, request: ResetRequest) -> StepResult:
         """Start the episode; while nobody answers (an environment restarting, its link coming back) ask

@@ -44,7 +44,7 @@ class PolicyCache:
         rt.subscribe(keys.LEARNER_POLICY_ALL, self._on_policy)
 
     def _on_policy(self, sample) -> None:
-        params = self.rt.decode_or_drop(PolicyParams, sample.payload.to_bytes(), "learner/policy")
+        params = self.rt.decode_or_drop(PolicyParams, sample.payload, "learner/policy")
         if params is not None:
             self.offer(params)
 
@@ -125,7 +125,7 @@ class AgentService:
     # ------------------------------------------------ the outbox: receipts and resends (outbox.py)
 
     def _on_ack(self, sample) -> None:
-        ack = self.rt.decode_or_drop(TrajectoryAck, sample.payload.to_bytes(), "learner/ack")
+        ack = self.rt.decode_or_drop(TrajectoryAck, sample.payload, "learner/ack")
         if ack is None:
             return
         if ack.robot != self.robot:

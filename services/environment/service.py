@@ -65,11 +65,12 @@ class EnvironmentService:
         self._state_pub = rt.publisher(keys.env_state(robot), express=True)
         inbox.serve(keys.env_reset(robot), self._reset_job)
         inbox.serve(keys.env_task(robot), self._task_job)
-        rt.figures = lambda: {"episode": self.env.episode}
+        self.taken = {"actions": 0, "commands": 0}  # Actions stepped or refused, Twists latched
+        rt.figures = lambda: {"episode": self.env.episode, **{f"{k}_taken": v for k, v in self.taken.items()}}
         if realtime:  # ring of one: only the newest command matters
             inbox.subscribe(keys.env_cmd_vel(robot), self._drive_job, ring=1)
         else:
-            inbox.subscribe(keys.env_action(robot), self._step_job, ring=16)
+            inbox.subscribe(keys.env_action(robot), self._step_job, fifo=4096)
 
     def _reset_job(self, q) -> Reset | None:
         req = self.rt.decode_query(q, ResetRequest, "env/reset")
@@ -80,11 +81,11 @@ class EnvironmentService:
         return None if task is None else ApplyTask(task, q)
 
     def _step_job(self, sample) -> Step | None:
-        action = self.rt.decode_or_drop(Action, sample.payload.to_bytes(), "env/action")
+        action = self.rt.decode_or_drop(Action, sample.payload, "env/action")
         return None if action is None else Step(action)
 
     def _drive_job(self, sample) -> Drive | None:
-        twist = self.rt.decode_or_drop(Twist, sample.payload.to_bytes(), "env/cmd_vel")
+        twist = self.rt.decode_or_drop(Twist, sample.payload, "env/cmd_vel")
         return None if twist is None else Drive(twist, time.monotonic())
 
     def publish(self, result: StepResult) -> StepResult:
@@ -120,6 +121,7 @@ class EnvironmentService:
     def _lockstep_job(self, job) -> None:
         match job:
             case Step(action):
+                self.taken["actions"] += 1
                 try:
                     self.publish(self.env.step(action))
                 except Refused as exc:
@@ -147,6 +149,7 @@ class EnvironmentService:
     def _realtime_job(self, job, latch: CommandLatch) -> None:
         match job:
             case Drive(twist, received):
+                self.taken["commands"] += 1
                 latch.update(twist, received)
             case Reset(request, q) if request.mode != "continuous":
                 reply_error(q, "reset refused: real-time mode drives continuous episodes only")

@@ -54,6 +54,7 @@ class LearnerService:
     ):
         self.rt, self.hub, self.checkpoint_dir, self.journal = rt, hub, checkpoint_dir, journal
         self.checkpoint_every = checkpoint_every
+        self.receipts = 0  # TrajectoryAcks sent
         self.jobs: queue.Queue[Learn | AnswerPolicy | Command] = queue.Queue()
         rt.subscribe(keys.AGENT_TRAJECTORY_ALL, self._on_trajectory)
         rt.queryable(keys.LEARNER_CONTROL, self._on_control)
@@ -63,6 +64,7 @@ class LearnerService:
             "duplicates": hub.duplicates,
             "lost": hub.lost,
             "awaiting_resend": hub.missing(),
+            "receipts_sent": self.receipts,
             "stale": hub.stale,
             "policy_version": hub.version,
         }
@@ -70,7 +72,7 @@ class LearnerService:
     # ------------------------------------------------------------------ callbacks: decode, enqueue
 
     def _on_trajectory(self, sample) -> None:
-        traj = self.rt.decode_or_drop(Trajectory, sample.payload.to_bytes(), "agent/trajectory")
+        traj = self.rt.decode_or_drop(Trajectory, sample.payload, "agent/trajectory")
         if traj is not None:
             self.jobs.put(Learn(traj))
 
@@ -130,6 +132,7 @@ class LearnerService:
         if new and self.journal is not None:
             self.journal.record(traj)  # on disk before the receipt, so an acknowledged one survives a crash
         self.rt.put(keys.learner_ack(traj.robot), self.hub.receipt(traj, refused))
+        self.receipts += 1
         if new and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
             self.checkpoint()  # keeps the journal, and a restart's replay, short
 

@@ -78,7 +78,7 @@ class Teleop:
         rt.subscribe(keys.env_state(robot), self._on_state)
 
     def _on_state(self, sample) -> None:
-        result = self.rt.decode_or_drop(StepResult, sample.payload.to_bytes(), "env/state")
+        result = self.rt.decode_or_drop(StepResult, sample.payload, "env/state")
         if result is not None:
             with self._lock:
                 self.latest = result
