@@ -273,6 +273,20 @@ def test_hub_bounds_what_a_client_can_make_it_hold(monkeypatch):
     assert hub.lost == 0 and hub.consumed == 6  # the refused long episode is not counted as lost
 
 
+@pytest.mark.parametrize("algorithm", ["reinforce", "pg-ella"])
+def test_hub_bounds_the_steps_waiting_in_unfinished_batches(monkeypatch, algorithm):
+    monkeypatch.setattr(hub_module, "MAX_BUFFERED_STEPS", 12)
+    hub = LearnerHub(algorithm)
+    hub.consume(_traj("tb0", 0, task=1))  # 5 steps wait in task 1's batch
+    hub.consume(_traj("tb0", 1, task=2))  # 10, over two tasks
+    assert hub.active.buffered_steps() == 10
+    with pytest.raises(hub_module.Refused, match="10 steps already wait in unfinished batches"):
+        hub.consume(_traj("tb0", 2, task=3))
+    assert hub.applied(_traj("tb0", 2)) and hub.active.buffered_steps() == 10  # taken, so never resent
+    hub.consume(_traj("tb0", 3, task=1, source="user"))  # cloning holds statistics, not steps
+    assert hub.consumed == 3
+
+
 def test_episode_draws_depend_on_curriculum_seed_robot_and_episode_only():
     from services.agent.runner import episode_rng
 

@@ -237,6 +237,10 @@ class GaussianPGLearner:
     def known_tasks(self) -> list[int]:
         return sorted(self.tasks.policies)
 
+    def buffered_steps(self) -> int:
+        """Steps held in batches not yet full, over every task (the hub bounds it)."""
+        return sum(len(rewards) for batch in self.tasks.batches.values() for _, _, rewards in batch)
+
     def adopt(self, params: PolicyParams) -> bool:
         """Start a task from another PG learner's policy (θ, σ)."""
         return self.tasks.adopt(params)

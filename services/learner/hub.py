@@ -34,6 +34,9 @@ from services.learner.algorithms import Learner, carry_over
 MAX_TASKS = 1024
 MAX_STREAMS = 4096
 MAX_LEARNED_STEPS = 10_000
+#: Steps a learner may hold in batches not yet full, summed over tasks: each task's batch is bounded, but
+#: 1,024 tasks times a batch of 10,000-step episodes is not (200,000 is ten steady robots' worth).
+MAX_BUFFERED_STEPS = 500_000
 #: Applied seqs one run may have above its watermark (trajectories that overtook a missing one) before
 #: the missing ones are given up as lost.
 MAX_AHEAD = 4096
@@ -126,6 +129,9 @@ class LearnerHub:
         self._mark_applied(stream, traj.seq)
         if len(traj.rewards) > MAX_LEARNED_STEPS:  # taken (so not resent, not lost) but not learned from
             raise Refused(f"an episode of {len(traj.rewards)} steps, over the {MAX_LEARNED_STEPS} learned from")
+        held = getattr(self.active, "buffered_steps", lambda: 0)()  # user episodes are cloned, not held
+        if traj.policy_source != "user" and held + len(traj.rewards) > MAX_BUFFERED_STEPS:
+            raise Refused(f"{held} steps already wait in unfinished batches, the bound is {MAX_BUFFERED_STEPS}")
         self.consumed += 1
         self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
         self.tasks_seen.add(traj.task_index)

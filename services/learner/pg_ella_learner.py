@@ -161,6 +161,10 @@ class PGELLALearner:
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.acting_policy(task))
 
+    def buffered_steps(self) -> int:
+        """Steps held in sessions not yet stepped on, over every task (the hub bounds it)."""
+        return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)
+
     def known_tasks(self) -> list[int]:
         return sorted(set(self.alpha) | set(self.model.tasks))
 
