@@ -10,7 +10,10 @@ default) of one kind:
 The lockstep loop is the agent's own rollout of π_u through the environment service over the peer link
 (`sarl bench transport`'s default variant); the real-time loop is the environment's 10 Hz clock, its rate
 the StepResults per second a subscriber sees. Blocks with the flood on and off alternate, and a figure is
-the median over rounds of (flooded rate) / (quiet rate). Beside it: the messages the flooder put, and those
+the median over rounds of (flooded rate) / (quiet rate). On this 2-core machine the flooder and the router
+compete with the loop for the CPU, so the lockstep figure also has a control block: the same flood to a
+key the environment does not take; flooded / control is the environment's own share. Beside it: the
+messages the flooder put, and those
 the environment accounted for in its `ServiceStatus` (refused stale Actions and oversized payloads; Twists
 latched, or pushed out of the newest-only ring unseen), so that a message lost uncounted shows.
 Target (issue 9): no loop slower by more than 10%, every drop counted.
@@ -27,6 +30,7 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 
 from sarl.bench.stats import interleaved, median, rate
 from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _free_port, _remote_env, _steps
@@ -37,6 +41,7 @@ from services.runtime import query
 from services.session import SessionConfig, open_session
 
 KINDS = ("stale", "twist", "oversized")
+VOID_KEY = "sarl/bench/void"
 OVERSIZED_BYTES = 1 << 20
 
 
@@ -51,33 +56,37 @@ def _payload(kind: str, loop: str) -> tuple[str, bytes]:
 
 
 def _flooder(endpoint: str, key: str, payload: bytes, per_s: float, active, stop, sent) -> None:
-    """A client process: while `active` is set, put `payload` on `key` `per_s` times a second."""
+    """A client process: while `active` is set, put `payload` on `key` `per_s` times a second, in bursts
+    every 10 ms (a sleep per message would cost the flooder, on this machine's two cores, more CPU than
+    the flood costs the environment)."""
     session = open_session(SessionConfig(connect=(endpoint,)))
     pub = session.declare_publisher(key)
-    period = 1.0 / per_s
+    tick = 0.01
     try:
         while not stop.is_set():
             if not active.wait(0.05):
                 continue
-            due = time.perf_counter()
+            start, done = time.perf_counter(), 0
             while active.is_set():
-                pub.put(payload)
+                due = int((time.perf_counter() - start) * per_s) + 1  # messages owed so far
+                for _ in range(due - done):
+                    pub.put(payload)
                 with sent.get_lock():
-                    sent.value += 1
-                due += period
-                pause = due - time.perf_counter()
-                if pause > 0:
-                    time.sleep(pause)
+                    sent.value += due - done
+                done = due
+                time.sleep(tick)
     finally:
         session.close()
 
 
 @contextlib.contextmanager
-def _flood(endpoint: str, kind: str, loop: str, per_s: float):
-    """A flooder process for `kind` against `loop`; yields (active event, sent counter)."""
+def _flood(endpoint: str, kind: str, loop: str, per_s: float, key: str | None = None):
+    """A flooder process for `kind` against `loop` (or, with `key`, the same payloads to that key);
+    yields (active event, sent counter)."""
     ctx = mp.get_context("spawn")
     active, stop, sent = ctx.Event(), ctx.Event(), ctx.Value("q", 0)
-    key, payload = _payload(kind, loop)
+    target, payload = _payload(kind, loop)
+    key = key or target
     proc = ctx.Process(target=_flooder, args=(endpoint, key, payload, per_s, active, stop, sent), daemon=True)
     proc.start()
     try:
@@ -118,21 +127,32 @@ def lockstep(kind: str, per_s: float, steps: int, rounds: int) -> dict:
         endpoint = env.rt.session_config.connect[0]
         count = [0]
         _steps(env, 100, np.random.default_rng(99), count)  # warm-up
-        with _flood(endpoint, kind, "lockstep", per_s) as (active, sent):
+        # the control: the same flood to a key only a channel in this process takes (no Python runs per
+        # message), so the flooder's and the router's own CPU fall on the loop as in a flooded block
+        sink = env.rt.session.declare_subscriber(VOID_KEY, zenoh.handlers.RingChannel(1))
+        with (
+            _flood(endpoint, kind, "lockstep", per_s) as (active, sent),
+            _flood(endpoint, kind, "lockstep", per_s, key=VOID_KEY) as (void, _),
+        ):
             before = _accounted(env.rt.session, kind)
-            rng_q, rng_f = np.random.default_rng(0), np.random.default_rng(0)  # the same episodes both sides
+            rng_q, rng_v, rng_f = (np.random.default_rng(0) for _ in range(3))  # the same episodes in each
             runs = interleaved(
                 rounds,
                 {
                     "quiet": lambda: _steps(env, steps, rng_q, count),
+                    "void": lambda: _flooded(void, lambda: _steps(env, steps, rng_v, count)),
                     "flooded": lambda: _flooded(active, lambda: _steps(env, steps, rng_f, count)),
                 },
             )
             time.sleep(0.5)  # let the last flood messages in flight arrive before counting
             counted = _accounted(env.rt.session, kind) - before
             put = sent.value
+        sink.undeclare()
     ratios = [f / q for f, q in zip(runs["flooded"], runs["quiet"], strict=True)]
-    return _figures("lockstep steps/s", runs, ratios, put, counted)
+    out = _figures("lockstep steps/s", runs, ratios, put, counted)
+    out["void"] = median(runs["void"])
+    out["ratio_to_void"] = median([f / v for f, v in zip(runs["flooded"], runs["void"], strict=True)])
+    return out
 
 
 def realtime(kind: str, per_s: float, window: float, rounds: int) -> dict:
@@ -216,4 +236,9 @@ def report(f: dict) -> str:
             f"(worst round {r['ratio_min']:.3f}); sent {r['sent']}, accounted for {r['accounted']}, "
             f"unaccounted {r['unaccounted']}"
         )
+        if "void" in r:
+            lines.append(
+                f"  {'':20s} the same flood to a key the environment does not take: {r['void']:.1f} steps/s; "
+                f"flooded / that = {r['ratio_to_void']:.3f} (the environment's own share of the cost)"
+            )
     return "\n".join(lines)
