@@ -82,6 +82,10 @@ class SupervisorError(RuntimeError):
     pass
 
 
+class Interrupted(SupervisorError):
+    """A stop (SIGINT, SIGTERM) came before every service was up."""
+
+
 class Supervisor:
     def __init__(
         self,
@@ -248,6 +252,8 @@ class Supervisor:
                 self.say("supervisor", f"waiting for remote {', '.join(sorted(awaited))}")
                 tokens = {keys.alive(name, "0") for name in awaited}
                 if not self.wait_alive(tokens, self.remote_timeout):
+                    if self.stop_event.is_set():
+                        raise Interrupted(f"stopped while waiting for remote {', '.join(sorted(awaited))}")
                     raise SupervisorError(
                         f"remote service not seen within {self.remote_timeout:.0f} s: {', '.join(sorted(tokens))}"
                     )
@@ -255,6 +261,8 @@ class Supervisor:
             for child in wave:
                 self._spawn(child)
             if not self.wait_alive({self.token(c) for c in wave}, self.ready_timeout):
+                if self.stop_event.is_set():
+                    raise Interrupted("stopped while the services were starting")
                 missing = sorted(self.token(c) for c in wave if self.token(c) not in self.alive)
                 raise SupervisorError(f"not ready within {self.ready_timeout:.0f} s: {', '.join(missing)}")
             for child in wave:

@@ -46,7 +46,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         **({"skid": args.skid_episodes} if args.skid_episodes else {}),
     )
     out = run_demo(Path(args.runs), plan, listen)
-    return 0 if json.loads((out / "summary.json").read_text())["every_task_ends_at_90"] else 1
+    summary = json.loads((out / "summary.json").read_text())
+    if summary["interrupted"]:
+        return 130
+    return 0 if summary["every_task_ends_at_90"] else 1
 
 
 def _cmd_demo_scripted(args: argparse.Namespace) -> int:
@@ -122,6 +125,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+CONTROL_ACTIONS = ("status", "checkpoint", "swap")
+CONTROL_HELP = {
+    "status": "what the running learner holds and has consumed",
+    "checkpoint": "write the learner's state now (--path DIR, else its --checkpoint-dir)",
+    "swap": "make ALGORITHM the active learner, between two trajectories",
+}
+
 SERVICES = {
     "environment": "services.environment.service",
     "world_control": "services.world_control.service",
@@ -132,7 +142,7 @@ SERVICES = {
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    from deploy.supervisor import Supervisor, SupervisorError
+    from deploy.supervisor import Interrupted, Supervisor, SupervisorError
 
     listen = tuple(args.listen.split(",")) if args.listen else None
     agent, learner = ["--wait"], ["--algorithm", args.algorithm]
@@ -162,10 +172,31 @@ def _cmd_up(args: argparse.Namespace) -> int:
     try:
         sup.start()
     except SupervisorError as exc:
-        sup.say("supervisor", f"ERROR: {exc}")
+        sup.say("supervisor", f"{'' if isinstance(exc, Interrupted) else 'ERROR: '}{exc}")
         sup.stop()
-        return 1
+        return 130 if isinstance(exc, Interrupted) else 1
     return sup.run()
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    """A router on `--listen` until SIGINT or SIGTERM (exit 0)."""
+    import signal
+    import threading
+
+    from services.session import SessionConfig, open_session
+
+    listen = tuple(e.strip() for e in args.listen.split(",") if e.strip())
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(SessionConfig(mode="router", connect=(), listen=listen))
+    print(f"sarl router: listening on {', '.join(listen)}; Ctrl-C stops it", flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    return 0
 
 
 def _cmd_learner_control(args: argparse.Namespace) -> int:
@@ -203,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sarl", description="Search-and-rescue lifelong RL on a simulated TurtleBot 2"
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("schema", help="print the JSON Schema of every wire message and the key space")
     p.add_argument("name", nargs="?", help="only this message")
@@ -228,7 +259,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_tasks)
 
     for name in SERVICES:  # listed for --help; `main` hands their arguments to the service itself
-        sub.add_parser(name, help=f"run the {name} service (sarl {name} --help)", add_help=False)
+        extra = "; sarl learner status|checkpoint|swap ALGORITHM control a running one" if name == "learner" else ""
+        sub.add_parser(name, help=f"run the {name} service (sarl {name} --help){extra}", add_help=False)
+
+    p = sub.add_parser("router", help="a bare zenoh router, for setups without the supervisor")
+    p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoints, comma-separated")
+    p.set_defaults(func=_cmd_router)
 
     p = sub.add_parser("status", help="the live services, their restarts, drops by cause and counters")
     p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
@@ -275,10 +311,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-dir", help="where the learner checkpoints and journals (default: STATE_DIR/learner)")
     p.set_defaults(func=_cmd_up)
 
-    lp = sub.add_parser("learner-control", help="learner queries: sarl learner status|checkpoint|swap ALGORITHM")
+    # `sarl learner status|checkpoint|swap` (main() routes them here); not listed under its own name
+    lp = sub.add_parser("learner-control", prog="sarl learner")
     lsub = lp.add_subparsers(dest="action", required=True)
-    for action in ("status", "checkpoint", "swap"):
-        q = lsub.add_parser(action)
+    for action in CONTROL_ACTIONS:
+        q = lsub.add_parser(action, prog=f"sarl learner {action}", help=CONTROL_HELP[action])
         if action == "swap":
             q.add_argument("algorithm", choices=ALGORITHM_NAMES)
         if action == "checkpoint":
@@ -308,13 +345,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from services.runtime import run_command
+
     argv = list(sys.argv[1:] if argv is None else argv)
-    if len(argv) >= 2 and argv[0] == "learner" and argv[1] in ("status", "checkpoint", "swap"):
+    if len(argv) >= 2 and argv[0] == "learner" and argv[1] in CONTROL_ACTIONS:
         argv = ["learner-control", *argv[1:]]  # `sarl learner swap pg-ella` is a control query
     elif argv and argv[0] in SERVICES:  # a service parses its own arguments
-        return int(__import__(SERVICES[argv[0]], fromlist=["main"]).main(argv[1:]) or 0)
+        service_main = __import__(SERVICES[argv[0]], fromlist=["main"]).main
+        return run_command(lambda: service_main(argv[1:]), f"sarl {argv[0]}")
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    return run_command(lambda: args.func(args), "sarl")
 
 
 if __name__ == "__main__":

@@ -266,6 +266,8 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
     t0 = time.monotonic()
     watcher = MetricsWatcher()
+    status: LearnerStatus | None = None
+    interrupted = False
     try:
         cold = sup.start(on_router=watcher.attach)
         console.print(f"[bold]sarl demo[/]: router and 6 services up in {cold:.2f} s; results in {out}")
@@ -273,30 +275,41 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
-            _follow(runner, watcher, total, console)
-            if sup.failure:
+            try:
+                _follow(runner, watcher, total, console)
+            except KeyboardInterrupt:  # Ctrl-C: keep what was done (the learner's checkpoint included)
+                interrupted = True
+            if sup.failure and not interrupted:
                 raise SupervisorError(sup.failure)
             command = LearnerCommand(command="checkpoint", path=str(out / "checkpoint"))
             status = rt.query(keys.LEARNER_CONTROL, command, LearnerStatus, 30.0)
     finally:
         sup.stop()
         (out / "supervisor.log").write_text(log.getvalue())
-    metrics = watcher.items
+    _write_results(out, watcher.items, status, time.monotonic() - t0, plan.reward, interrupted, console)
+    return out
+
+
+def _write_results(out: Path, metrics, status, seconds: float, reward: str, interrupted: bool, console) -> None:
+    """metrics.csv, learning_curve.png, summary.txt and summary.json, for a whole run or the part done."""
     write_csv(out / "metrics.csv", metrics)
     plot_learning_curve(out / "learning_curve.png", metrics)
     figures = summary_figures(metrics)
-    seconds = time.monotonic() - t0
     footer = (
-        f"{len(metrics)} episodes ({sum(1 for m in metrics if m.evaluation)} of them evaluation) in {seconds:.0f} s; "
+        f"{'interrupted after ' if interrupted else ''}{len(metrics)} episodes "
+        f"({sum(1 for m in metrics if m.evaluation)} of them evaluation) in {seconds:.0f} s; "
         f"learner consumed {status.trajectories_consumed} trajectories ({status.message}); PG-ELLA saw tasks "
         f"{list(status.tasks_seen)}"
     )
-    text = summarize(figures, plan.reward)
+    text = summarize(figures, reward)
     (out / "summary.txt").write_text(text + "\n" + footer + "\n")
     summary = {
         "tasks": figures,
-        "reward": plan.reward,
-        "every_task_ends_at_90": bool(figures) and all(f["end"]["success"] >= 0.9 for f in figures.values()),
+        "reward": reward,
+        "interrupted": interrupted,
+        "every_task_ends_at_90": not interrupted
+        and bool(figures)
+        and all(f["end"]["success"] >= 0.9 for f in figures.values()),
         "seconds": seconds,
         "episodes": len(metrics),
         "trajectories_consumed": status.trajectories_consumed,
@@ -306,4 +319,3 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     console.print(text)
     console.print(footer)
     console.print(f"results: {out}/ (metrics.csv, learning_curve.png, checkpoint/, summary.txt, summary.json)")
-    return out

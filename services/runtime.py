@@ -19,6 +19,7 @@ import contextlib
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -31,9 +32,22 @@ from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
 from services.lifeline import Watchdog, die_with_supervisor, refuse_twin
-from services.session import SessionConfig, open_session
+from services.session import SessionConfig, hint, open_session
 
 M = TypeVar("M", bound=Message)
+
+
+def run_command(main: Callable[[], int | None], name: str = "sarl") -> int:
+    """Run a command's `main` the way a user sees it: no router or a port taken is one line on stderr and
+    exit 1, and Ctrl-C that reached here is exit 130, not a traceback."""
+    try:
+        return int(main() or 0)
+    except ConnectionError as exc:
+        print(f"{name}: {hint(exc)}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr)
+        return 130
 
 
 def setup_logging(level: int = logging.INFO) -> None:

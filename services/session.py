@@ -39,13 +39,25 @@ Link = Literal["router", "peer"]
 LINKS: tuple[str, ...] = ("router", "peer")
 
 
+#: How a failed connect starts its message (and what to do about it follows the endpoints, `hint`).
+NO_ROUTER = "no zenoh router answers"
+
+
+def hint(exc: ConnectionError) -> str:
+    """The one line a command prints for a session it could not open."""
+    text = str(exc)
+    if text.startswith(NO_ROUTER):
+        text += " (start one with `sarl up` or `sarl router`, or point --connect / SARL_ZENOH_CONNECT at yours)"
+    return text
+
+
 @dataclass(frozen=True)
 class SessionConfig:
     mode: str = "client"
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     listen: tuple[str, ...] = ()
     lease_ms: int = DEFAULT_LEASE_MS
-    connect_timeout_ms: int = 10_000  # -1 waits for the router forever
+    connect_timeout_ms: int = 1_000  # how long to wait for a router at open; -1 waits forever
     user: str | None = None
     password: str | None = None
     config_file: str | None = None
@@ -75,6 +87,12 @@ class SessionConfig:
             kwargs["user"], kwargs["password"] = env["SARL_ZENOH_USER"], env.get("SARL_ZENOH_PASSWORD", "")
         if env.get("SARL_ZENOH_CONFIG"):
             kwargs["config_file"] = env["SARL_ZENOH_CONFIG"]
+        if env.get("SARL_ZENOH_CONNECT_TIMEOUT_MS"):
+            try:
+                kwargs["connect_timeout_ms"] = int(env["SARL_ZENOH_CONNECT_TIMEOUT_MS"])
+            except ValueError:
+                value = env["SARL_ZENOH_CONNECT_TIMEOUT_MS"]
+                raise ValueError(f"SARL_ZENOH_CONNECT_TIMEOUT_MS must be a whole number of ms, got {value!r}") from None
         if env.get("SARL_ZENOH_SHM"):
             kwargs["shm_all"] = env["SARL_ZENOH_SHM"] == "1"
         kwargs.update({k: v for k, v in overrides.items() if v is not None})
@@ -117,14 +135,19 @@ def open_session(cfg: SessionConfig | None = None) -> zenoh.Session:
     try:
         session = zenoh.open(zenoh_config(cfg))
     except zenoh.ZError as exc:
-        raise ConnectionError(f"cannot open a zenoh {cfg.mode} session to {list(cfg.connect)}: {exc}") from exc
+        if cfg.listen and (cfg.mode == "router" or "listen" in str(exc).lower() or "bind" in str(exc).lower()):
+            where = ", ".join(cfg.listen)
+            raise ConnectionError(
+                f"cannot listen on {where} (in use by another process?): choose another with --listen"
+            ) from exc
+        raise ConnectionError(f"{NO_ROUTER} at {', '.join(cfg.connect)}") from exc
     if cfg.mode == "peer" and cfg.connect:
         wait = float("inf") if cfg.connect_timeout_ms < 0 else cfg.connect_timeout_ms / 1000.0
         deadline = time.monotonic() + wait
         while not list(session.info.routers_zid()):
             if time.monotonic() > deadline:
                 session.close()
-                raise ConnectionError(f"cannot open a zenoh peer session: no router at {list(cfg.connect)}")
+                raise ConnectionError(f"{NO_ROUTER} at {', '.join(cfg.connect)}")
             time.sleep(0.01)  # polling zenoh's own link table, with a deadline
     return session
 

@@ -171,7 +171,7 @@ def test_teleop_gives_up_cleanly_without_a_router():
         stdin=subprocess.DEVNULL,
         env={**service_env(port), "SARL_ZENOH_CONNECT": ""},
     )
-    assert out.returncode != 0 and "cannot open a zenoh client session" in out.stderr
+    assert out.returncode == 1 and "no zenoh router answers" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_reply_key_selector_for_unknown_policy_task(services_net):

@@ -29,7 +29,7 @@ from services.agent.rollout import Interrupted, episode_metrics
 from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
-from services.runtime import QueryError, ServiceRuntime, setup_logging, transient
+from services.runtime import QueryError, ServiceRuntime, run_command, setup_logging, transient
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
 SERVICE = "agent"
@@ -313,4 +313,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_command(main, "sarl agent"))

@@ -26,7 +26,7 @@ from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv, Refused
 from services.environment.realtime import CommandLatch, next_episode, next_tick, realtime_reset
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
-from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
+from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 from services.world_control.tasks import paper_task
 
@@ -215,4 +215,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_command(main, "sarl environment"))

@@ -19,7 +19,7 @@ from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, Pol
 from services.learner.hub import LearnerHub, Refused
 from services.learner.journal import LEARNING_ERRORS, Journal
 from services.learner.settings import learner_factories
-from services.runtime import ServiceRuntime, reply_error, reply_ok, setup_logging
+from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
 from services.session import SessionConfig
 
 SERVICE = "learner"
@@ -204,7 +204,12 @@ def open_learner(args: argparse.Namespace, factories: dict) -> tuple[LearnerHub,
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sarl learner", description="fit the active algorithm, publish policies")
+    parser = argparse.ArgumentParser(
+        prog="sarl learner",
+        description="fit the active algorithm, publish policies",
+        epilog="A running learner is controlled with `sarl learner status`, `sarl learner checkpoint [--path DIR]` "
+        "and `sarl learner swap ALGORITHM` (each takes --connect and --timeout).",
+    )
     parser.add_argument("--algorithm", choices=ALGORITHM_NAMES, default="pg-ella")
     parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
     parser.add_argument(
@@ -245,4 +250,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_command(main, "sarl learner"))

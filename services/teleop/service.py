@@ -24,7 +24,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import StepResult, Twist
-from services.runtime import ServiceRuntime, setup_logging
+from services.runtime import ServiceRuntime, run_command, setup_logging
 from services.session import SessionConfig
 from services.teleop.keys import TeleopState, apply_key
 from services.teleop.recorder import DemonstrationRecorder
@@ -164,4 +164,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_command(main, "sarl teleop"))

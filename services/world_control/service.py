@@ -13,7 +13,7 @@ import queue
 
 from schemas import keys
 from schemas.messages import TaskRequest, TaskSpec
-from services.runtime import QueryError, ServiceRuntime, reply_error, reply_ok, setup_logging
+from services.runtime import QueryError, ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
 from services.session import SessionConfig
 from services.world_control.tasks import FAMILIES, TaskCatalog
 
@@ -76,4 +76,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_command(main, "sarl world_control"))
