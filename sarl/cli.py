@@ -159,11 +159,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
     state_dir = args.state_dir or tempfile.mkdtemp(prefix="sarl-state-")
     agent += ["--state-dir", state_dir]
     learner += ["--checkpoint-dir", args.checkpoint_dir or os.path.join(state_dir, "learner")]
-    extra = {"agent": agent, "learner": learner, "environment": ["--reward", args.reward]}
+    environment = ["--reward", args.reward] + (["--mode", "realtime"] if args.teleop else [])
+    extra = {"agent": agent, "learner": learner, "environment": environment}
+    skip = (("learner",) if args.no_learner else ()) + (("agent",) if args.teleop else ())
     sup = Supervisor(
         robots=tuple(args.robots.split(",")),
         listen=listen,
-        skip=("learner",) if args.no_learner else (),
+        skip=skip,
         extra_args=extra,
         link=args.link,
         pace=args.pace,
@@ -274,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("up", help="the supervisor: router plus every service, until stopped")
     p.add_argument("--robots", default="tb0", help="comma-separated robot ids (one environment+agent each)")
     p.add_argument("--no-learner", action="store_true", help="leave the learner to another host")
+    p.add_argument(
+        "--teleop",
+        action="store_true",
+        help="the recording profile: environments in real time, no agents; drive with `sarl teleop [--record F]`",
+    )
     p.add_argument("--listen", help="router endpoints, comma-separated (default tcp/127.0.0.1:7447)")
     p.add_argument("--episodes", type=int, help="episodes per task of the agent's default curriculum")
     p.add_argument(

@@ -39,7 +39,9 @@ PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
 #: Which evaluation an episode belongs to: "" a training episode; "user" θ_u alone, "start" the policy a
 #: task starts from, "end" the policy it ends with, each run deterministically on the evaluation starts.
 EvaluationPhase = Literal["", "user", "start", "end"]
-TruncationReason = Literal["", "step_limit", "left_arena"]
+#: preempted: a higher-priority velocity source (teleop) took the robot over (services/environment/mux.py)
+TruncationReason = Literal["", "step_limit", "left_arena", "preempted"]
+Controller = Literal["agent", "teleop"]
 
 
 class Message(BaseModel):
@@ -141,7 +143,7 @@ class StepResult(Message):
     observation: Observation
     reward: float = Field(description="reward of the last step under the episode's mode (0 after reset)")
     terminated: bool = Field(description="target reached (an MDP terminal state)")
-    truncated: bool = Field(description="episode cut short: step limit or left the arena")
+    truncated: bool = Field(description="episode cut short: step limit, left the arena, or preempted")
     success: bool = Field(description="success test of the episode's mode holds in this state")
     truncation_reason: TruncationReason = Field("", description="why truncated, empty if not")
     applied_linear: float = Field(0.0, description="v_l actually applied after clipping, m/s")
@@ -151,6 +153,7 @@ class StepResult(Message):
     task_index: int | None = Field(
         None, ge=0, le=MAX_TASK_INDEX, description="index of the task in force, if it has one"
     )
+    controlled_by: Controller = Field("agent", description="whose commands drive the robot: agent or teleop")
 
 
 # ------------------------------------------------------------------------------------------ tasks

@@ -16,9 +16,9 @@ import pytest
 from deploy.supervisor import RestartPolicy, Supervisor
 from schemas import keys
 from schemas.codec import encode
-from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, Trajectory
+from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, StepResult, Trajectory
 from services.runtime import query
-from tests.system import Collector, client, endpoint, free_port, service_env
+from tests.system import Collector, client, endpoint, free_port, service_env, stop
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -321,3 +321,103 @@ def test_an_agent_the_supervisor_restarts_resumes_its_run(tmp_path):
     assert len({t.run for t in trajectories.items}) == 1
     assert sorted({t.seq for t in trajectories.items}) == list(range(20))
     assert status.consumed_per_robot["tb0"] == 20 and "lost 0" in status.message, status
+
+
+def test_teleop_takes_the_robot_from_the_training_agent_and_hands_it_back():
+    """Under the supervisor, mid-run, `sarl teleop` drives: the environment gives teleop the robot at once
+    (its StepResults say so), the agent abandons the episode in progress and waits, and once teleop is
+    silent it trains on; every planned trajectory is sent once and none is a preempted one."""
+    port = free_port()
+    log = io.StringIO()
+    sup = _supervisor(port, out=log, extra_args={"agent": ["--episodes", "4", "--user-episodes", "0"]})
+    seen: list = []
+    try:
+        sup.start(
+            on_router=lambda router: seen.extend(
+                [
+                    Collector(router, keys.AGENT_TRAJECTORY_ALL, Trajectory),
+                    Collector(router, keys.env_state("tb0"), StepResult),
+                ]
+            )
+        )
+        trajectories, states = seen
+        runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
+        assert trajectories.wait(3, timeout=60), log.getvalue()
+        teleop = subprocess.run(
+            [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 15],
+            env=service_env(port),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            stdin=subprocess.DEVNULL,
+        )
+        assert teleop.returncode == 0, teleop.stdout + teleop.stderr
+        runner.join(timeout=150)
+        assert not runner.is_alive() and sup.failure is None, log.getvalue()
+    finally:
+        sup.stop()
+    text = log.getvalue()
+    assert "teleop took the robot over" in text and "the robot is the agent's again" in text, text
+    assert "preempted" in text and "abandoned, not sent" in text, text
+    driven = [s for s in states.items if s.controlled_by == "teleop"]
+    assert len(driven) >= 5 and max(s.applied_linear for s in driven) > 0.1
+    assert sorted({t.seq for t in trajectories.items}) == list(range(20))
+    assert not [t for t in trajectories.items if t.truncation_reason == "preempted"]
+    assert "exited with 3" not in text, text
+
+
+def test_the_recording_profile_records_what_teleop_drives_and_sarl_up_trains_from_it(tmp_path):
+    """`sarl up --teleop` (environment in real time, no agent), `sarl teleop --record` from this host and,
+    where namespaces work, from another one; then `sarl up --demos` trains from the recording."""
+    from tests.test_faults import Lines
+    from tests.test_remote_learner import Host
+
+    port = free_port()
+    record = tmp_path / "demos.msgpack"
+    with Host() as host:
+        listen = ",".join({endpoint(port), endpoint(port, host.robot_ip)})
+        up = subprocess.Popen(
+            [sys.executable, "-m", "sarl.cli", "up", "--teleop", "--no-learner", "--listen", listen],
+            env=service_env(port),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        lines = Lines(up)
+        try:
+            assert lines.wait("all services ready", timeout=60), lines.text
+            assert "started agent" not in lines.text
+            for where, name in (("here", "near"), ("there", "far")):
+                argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "iiiiijjjiiik", "--record"]
+                argv += [str(tmp_path / f"{name}.msgpack"), "--connect", endpoint(port, host.robot_ip)]
+                teleop = subprocess.run(
+                    host.command(argv) if where == "there" else argv,
+                    env=service_env(port),
+                    capture_output=True,
+                    text=True,
+                    timeout=60,
+                    stdin=subprocess.DEVNULL,
+                )
+                assert teleop.returncode == 0, (where, teleop.stdout + teleop.stderr)
+        finally:
+            rc, out = stop(up, signal.SIGINT, timeout=30)
+        assert rc == 0, out
+    from services.demonstrations import load_demonstrations
+
+    near, far = load_demonstrations(tmp_path / "near.msgpack"), load_demonstrations(tmp_path / "far.msgpack")
+    assert len(near) == 1 and 0 in near[0].action_indices and len(far) == 1 and 1 in far[0].action_indices
+    (tmp_path / "near.msgpack").rename(record)
+    log = io.StringIO()
+    agent = ["--episodes", "2", "--user-episodes", "1", "--demos", str(record)]
+    sup = _supervisor(port, out=log, extra_args={"agent": agent})
+    try:
+        sup.start()
+        runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
+        runner.join(timeout=120)
+        assert not runner.is_alive() and sup.failure is None, log.getvalue()
+        with client(port) as session:
+            status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+    finally:
+        sup.stop()
+    assert status.trajectories_consumed == 10, status

@@ -218,7 +218,7 @@ def _figures(what: str, runs: dict, ratios: list[float], put: int, counted: int)
 def run(kinds: tuple[str, ...] = KINDS, per_s: float = 5000.0, steps: int = 1000, rounds: int = 6) -> dict:
     out: dict[str, dict] = {}
     for kind in kinds:
-        if kind != "twist":  # a lockstep environment does not subscribe to cmd_vel: no Twist reaches it
+        if kind != "twist":  # in lockstep a Twist is teleop taking the robot over, by design (takeover.py)
             out[f"lockstep/{kind}"] = lockstep(kind, per_s if kind != "oversized" else 20.0, steps, rounds)
         if kind != "stale":  # a real-time environment does not subscribe to actions
             out[f"realtime/{kind}"] = realtime(kind, per_s if kind != "oversized" else 20.0, 2.0, rounds)

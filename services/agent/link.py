@@ -9,6 +9,7 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
 from services.agent.rollout import EpisodeLost
+from services.environment.mux import TELEOP_HOLDS
 from services.inbox import Inbox
 from services.runtime import QueryError, ServiceRuntime, transient
 
@@ -35,14 +36,19 @@ class RemoteEnv:
 
     def reset(self, request: ResetRequest) -> StepResult:
         """Start the episode; while nobody answers (an environment restarting, its link coming back) ask
-        again until `reset_timeout` s have passed. Raises ResetFailed."""
-        deadline = time.monotonic() + self.reset_timeout
+        again until `reset_timeout` s have passed, and while teleop holds the robot, until it lets go.
+        Raises ResetFailed."""
+        deadline, waiting = time.monotonic() + self.reset_timeout, False
         while True:
             left = deadline - time.monotonic()
             try:
                 return self.rt.query(keys.env_reset(self.robot), request, StepResult, max(left, 0.1))
             except QueryError as exc:
-                if not transient(exc) or left <= 0.1 or self.rt.stopping:
+                if TELEOP_HOLDS in str(exc) and not self.rt.stopping:
+                    if not waiting:
+                        self.rt.log.info("teleop holds the robot: waiting until it lets go")
+                    waiting, deadline = True, time.monotonic() + self.reset_timeout
+                elif not transient(exc) or left <= 0.1 or self.rt.stopping:
                     raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
             self.rt.stop_event.wait(0.1)
 

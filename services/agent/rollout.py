@@ -31,6 +31,11 @@ class EpisodeLost(RuntimeError):
     episode cannot be completed and is abandoned, never sent as a trajectory."""
 
 
+class Preempted(EpisodeLost):
+    """A higher-priority velocity source (teleop) took the robot over mid-episode (environment/mux.py):
+    the episode is abandoned, and the next waits until control comes back."""
+
+
 class Interrupted(RuntimeError):
     """The rollout was asked to stop before its episode ended."""
 
@@ -94,6 +99,8 @@ def rollout(
                 discrete=command.discrete,
             )
         )
+        if result.truncation_reason == "preempted":
+            raise Preempted(f"episode {tag.episode} preempted at step {result.step} by {result.controlled_by}")
         continuous = command.discrete is None
         actions.append(
             (command.linear, command.angular) if continuous else (result.applied_linear, result.applied_angular)

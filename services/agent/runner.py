@@ -25,7 +25,7 @@ from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
 from services.agent.evaluation import evaluation_seeds
 from services.agent.progress import Progress
-from services.agent.rollout import Env, EpisodeLost, EpisodeTag, rollout
+from services.agent.rollout import Env, EpisodeLost, EpisodeTag, Preempted, rollout
 
 
 def new_run_id() -> str:
@@ -125,8 +125,10 @@ class AgentRunner:
         """`run_one()` until an episode completes. A lost episode (`EpisodeLost`) is abandoned: counted,
         never emitted, and its number is not reused (a late StepResult of it is then stale). Before the
         next attempt `task` is applied again: a restarted environment comes up on its default task. After
-        `max_lost_in_a_row` in a row the environment is taken for gone: NoProgress."""
-        for _ in range(self.max_lost_in_a_row):
+        `max_lost_in_a_row` in a row the environment is taken for gone: NoProgress. A preempted episode
+        (teleop took the robot) is abandoned the same way but does not count toward that."""
+        failures = 0
+        while failures < self.max_lost_in_a_row:
             try:
                 return run_one()
             except EpisodeLost as exc:
@@ -134,6 +136,9 @@ class AgentRunner:
                 if self.on_lost is not None:
                     self.on_lost(self.episode, exc)
                 self.episode += 1
+                if isinstance(exc, Preempted):  # the environment answers: not a sign that it is gone
+                    continue
+                failures += 1
                 self._reapply(task)
         raise NoProgress(f"{self.max_lost_in_a_row} episodes in a row lost; the environment is not answering")
 

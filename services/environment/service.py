@@ -3,7 +3,9 @@
 Its keys are `environment` in deploy/topology.toml. Two modes, two loops:
 
 - ``lockstep`` (training): steps once per Action whose (episode, step) is the current one, as fast as
-  physics allows (`lockstep.LockstepEnv`); stale or replayed actions are dropped and counted;
+  physics allows (`lockstep.LockstepEnv`); stale or replayed actions are dropped and counted. A teleop
+  cmd_vel takes the robot over from the agent, as ROS's twist_mux does, until teleop falls silent
+  (`mux.py`, `takeover.py`);
 - ``realtime`` (teleop): a fixed control clock applies the latest cmd_vel (zero after 0.5 s without one)
   and starts a new episode when one ends (`realtime.py`).
 
@@ -25,6 +27,7 @@ from services.environment.config import REWARD_OPTIONS, EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv, Refused
 from services.environment.realtime import CommandLatch, next_episode, next_tick, realtime_reset
+from services.environment.takeover import SharedRobot
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
 from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
@@ -66,10 +69,14 @@ class EnvironmentService:
         inbox.serve(keys.env_reset(robot), self._reset_job)
         inbox.serve(keys.env_task(robot), self._task_job)
         self.taken = {"actions": 0, "commands": 0}  # Actions stepped or refused, Twists latched
-        rt.figures = lambda: {"episode": self.env.episode, **{f"{k}_taken": v for k, v in self.taken.items()}}
-        if realtime:  # ring of one: only the newest command matters
-            inbox.subscribe(keys.env_cmd_vel(robot), self._drive_job, ring=1)
-        else:
+        rt.figures = lambda: {
+            "episode": self.env.episode,
+            "teleop_takeovers": self.shared.takeovers,
+            **{f"{k}_taken": v for k, v in self.taken.items()},
+        }
+        self.shared = SharedRobot(self.env)  # lockstep: teleop may take the robot over (takeover.py)
+        inbox.subscribe(keys.env_cmd_vel(robot), self._drive_job, ring=1)  # only the newest command matters
+        if not realtime:
             inbox.subscribe(keys.env_action(robot), self._step_job, fifo=4096)
 
     def _reset_job(self, q) -> Reset | None:
@@ -111,25 +118,48 @@ class EnvironmentService:
 
     # ------------------------------------------------------------------------------- the loops
 
-    def run_lockstep(self) -> None:
+    def run_lockstep(self, period: float) -> None:
+        """Step on the agent's actions; while teleop holds the robot, on a `period` clock instead."""
         self.rt.announce()
+        tick = time.monotonic()
         while not self.rt.stopping:
-            job = self.inbox.next(timeout=0.1)
+            job = self.inbox.next(timeout=max(0.0, tick - time.monotonic()) if self.shared.teleop_holds else 0.1)
             with self.rt.guard(type(job).__name__, getattr(job, "query", None)):
                 self._lockstep_job(job)
+            now = time.monotonic()
+            if self.shared.teleop_holds and now >= tick:
+                tick = next_tick(now, tick, period)
+                with self.rt.guard("teleop tick"):
+                    self._publish_all(self.shared.tick(now))
+                    if not self.shared.teleop_holds:
+                        self.rt.log.info("teleop silent: the robot is the agent's again")
+            elif not self.shared.teleop_holds:
+                tick = now
 
     def _lockstep_job(self, job) -> None:
         match job:
             case Step(action):
                 self.taken["actions"] += 1
                 try:
-                    self.publish(self.env.step(action))
+                    self._publish_all(self.shared.action(action))
                 except Refused as exc:
                     self.rt.dropped[exc.reason] += 1
+            case Drive(twist, received):
+                self.taken["commands"] += 1
+                results = self.shared.command(twist, received)
+                if results:
+                    self.rt.log.info("teleop took the robot over")
+                self._publish_all(results)
+            case Reset(_, q) if self.shared.reset_refusal():
+                reply_error(q, f"reset refused: {self.shared.reset_refusal()}")
             case Reset() as job:
                 self.reset(job)
             case ApplyTask() as job:
                 self.apply_task(job)
+
+    def _publish_all(self, results: list[StepResult]) -> None:
+        for result in results:
+            self.publish(result)
 
     def run_realtime(self, period: float) -> None:
         self.rt.announce()
@@ -167,7 +197,7 @@ class EnvironmentService:
             return
         linear, angular = latch.command(now)
         action = Action(robot=self.robot, episode=self.env.episode, step=last.step, linear=linear, angular=angular)
-        self.publish(self.env.step(action))
+        self.publish(self.env.step(action).model_copy(update={"controlled_by": "teleop"}))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -208,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
             if realtime:
                 service.run_realtime(1.0 / config.control_hz)
             else:
-                service.run_lockstep()
+                service.run_lockstep(1.0 / config.control_hz)
     finally:
         core.close()
     return 0
