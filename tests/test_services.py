@@ -212,7 +212,9 @@ def test_learner_drops_malformed_input_and_keeps_serving(services_net):
 
 
 def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(services_net):
-    """The terminal path: raw keys from a pty, the 0.5 s dead-man, Ctrl-C to quit, zero on the way out."""
+    """The terminal path in a real pty: it waits for the environment before it says it is ready, then the
+    banner with the robot id, a status line that follows the keys and the robot, the 0.5 s dead-man, a
+    line when the environment goes and comes back, Ctrl-C to quit, zero on the way out."""
     import fcntl
     import os
     import pty
@@ -222,6 +224,15 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(services_net):
     port, session, tokens = services_net
     twists = Collector(session, keys.env_cmd_vel("tb8"), Twist)
     master, slave = pty.openpty()
+    screen = [b""]
+
+    def read_until(text: bytes, timeout: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while text not in screen[0] and time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.2)
+            if ready:
+                screen[0] += os.read(master, 65536)
+        return text in screen[0]
 
     def controlling_terminal():  # in the child, before exec: its own session, the pty as its terminal
         os.setsid()
@@ -237,29 +248,35 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(services_net):
         preexec_fn=controlling_terminal,
     )
     os.close(slave)
+    env = None
     try:
         assert tokens.wait(keys.alive("teleop", "tb8"))
-        seen, deadline = b"", time.monotonic() + 20
-        while b"Ctrl-C: quit" not in seen and time.monotonic() < deadline:  # the banner: keys are live
-            ready, _, _ = select.select([master], [], [], 0.5)
-            if ready:
-                seen += os.read(master, 4096)
-        assert b"Ctrl-C: quit" in seen, seen
+        assert read_until(b"waiting for the environment of tb8"), screen[0]
+        assert b"ready" not in screen[0]  # no environment, so not ready
+        env = spawn(["environment", "--robot", "tb8", "--mode", "realtime"], port)
+        assert read_until(b"ready: Twists go to sarl/tb8/env/cmd_vel"), screen[0]
+        assert b"sarl teleop: driving tb8" in screen[0] and b"Ctrl-C: quit" in screen[0]
+        os.write(master, b"q")
         os.write(master, b"i")
-        assert twists.wait(3)
-        deadline = time.monotonic() + 10
-        while not any(t.linear.x == 0.5 for t in twists.items) and time.monotonic() < deadline:
-            twists.wait(len(twists.items) + 1, timeout=1)
-        assert any(t.linear.x == 0.5 for t in twists.items), "the key did not drive"
+        assert read_until(b"sending +0.55 m/s"), screen[0][-2000:]  # q scaled 0.5 by 1.1, i drives forward
+        assert read_until(b"teleop drives | task 1 ep"), screen[0][-2000:]
+        assert b"scale 0.55 m/s 1.10 rad/s" in screen[0] and b"\x1b[K" in screen[0]  # redrawn in place
+        assert any(t.linear.x == pytest.approx(0.55) for t in twists.items), "the key did not drive"
         n = len(twists.items)
         assert twists.wait(n + 10, timeout=5)  # 1 s later, with no key pressed since
         assert twists.items[-1] == Twist()  # the dead-man stopped the robot
+        stop(env)
+        assert read_until(b"environment of tb8 gone"), screen[0][-2000:]
+        env = spawn(["environment", "--robot", "tb8", "--mode", "realtime"], port)
+        assert read_until(b"environment of tb8 back"), screen[0][-2000:]
         os.write(master, b"\x03")  # Ctrl-C: SIGINT from the terminal, as for a person at the keyboard
         assert proc.wait(timeout=15) == 0
         assert twists.items[-1] == Twist()
     finally:
         if proc.poll() is None:
             stop(proc, signal.SIGKILL)
+        if env is not None and env.poll() is None:
+            stop(env)
         os.close(master)
 
 

@@ -89,3 +89,22 @@ def test_recorder_pairs_states_with_twists_and_splits_episodes():
     assert demos[0].action_indices.tolist() == [1, 0]
     assert np.allclose(demos[0].states, [[2.0, 30.0], [1.8, 5.0]])
     assert demos[1].action_indices.tolist() == [2]
+
+
+def test_the_status_line_shows_scales_what_is_sent_who_drives_and_the_robot():
+    from services.teleop.screen import banner, status_line
+
+    state = apply_key(apply_key(TeleopState(), "q"), "u")
+    assert status_line(state, None).endswith("no state from the environment yet")
+    obs = Observation(
+        d=1.234, omega_deg=-12.0, beta_deg=0.0, zeta_deg=0.0, d_bin=2, omega_bin=29, beta_bin=0, zeta_bin=0,
+        pose=Pose2D(x=1.0, y=-0.5, yaw=0.5), target=Point2D(x=2.0, y=0.0),
+    )  # fmt: skip
+    result = StepResult(
+        episode=12, step=40, observation=obs, reward=-0.2, terminated=False, truncated=False, success=False,
+        task_index=3, controlled_by="teleop",
+    )  # fmt: skip
+    line = status_line(state, result)
+    assert line.startswith("scale 0.55 m/s 1.10 rad/s | sending +0.55 m/s +1.10 rad/s | teleop drives")
+    assert "task 3 ep 12 step 40" in line and "d 1.23 m ω -12°" in line and "pose (+1.00, -0.50, +29°)" in line
+    assert "driving tb4" in banner("tb4") and "<robot>" not in banner("tb4") and "`" not in banner("tb4")

@@ -63,7 +63,7 @@ class EnvironmentService:
     """The declarations and the decoding shared by both loops."""
 
     def __init__(self, rt: ServiceRuntime, robot: str, core: RescueEnvCore, inbox: Inbox, realtime: bool):
-        self.rt, self.robot, self.inbox = rt, robot, inbox
+        self.rt, self.robot, self.inbox, self.realtime = rt, robot, inbox, realtime
         self.env = LockstepEnv(core, robot)
         self._state_pub = rt.publisher(keys.env_state(robot), express=True)
         inbox.serve(keys.env_reset(robot), self._reset_job)
@@ -96,6 +96,8 @@ class EnvironmentService:
         return None if twist is None else Drive(twist, time.monotonic())
 
     def publish(self, result: StepResult) -> StepResult:
+        if self.realtime:  # in real time only teleop drives
+            result = result.model_copy(update={"controlled_by": "teleop"})
         self._state_pub.put(encode(result))
         return result
 
@@ -197,7 +199,7 @@ class EnvironmentService:
             return
         linear, angular = latch.command(now)
         action = Action(robot=self.robot, episode=self.env.episode, step=last.step, linear=linear, angular=angular)
-        self.publish(self.env.step(action).model_copy(update={"controlled_by": "teleop"}))
+        self.publish(self.env.step(action))
 
 
 def main(argv: list[str] | None = None) -> int:
