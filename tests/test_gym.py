@@ -72,3 +72,21 @@ def test_bad_action_shape_and_nan():
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([np.nan, 0.0]))
     env.close()
+
+
+def test_normalized_spaces_pass_check_env_without_any_warning_and_map_onto_the_robot():
+    env = gym.make(environment.CONTINUOUS_ID, normalize=True, config={"reward": "progress"})
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # nothing filtered: no warning at all
+            check_env(env.unwrapped)
+        raw = env.unwrapped
+        obs, info = env.reset(seed=3)
+        assert env.observation_space.contains(obs) and env.action_space.high[0] == 1.0
+        assert obs[0] == pytest.approx(2 * info["d"] / raw.d_max - 1, abs=1e-6)
+        assert obs[1] == pytest.approx(info["omega_deg"] / 180, abs=1e-6)
+        _, reward, *_ = env.step(np.array([1.0, -1.0], np.float32))
+        assert raw.core.last.applied == pytest.approx((1.5, -1.5))  # full scale is the robot's clip
+        assert reward != pytest.approx(-0.75)  # the progress term is there (the paper's alone: -0.5 * 1.5)
+    finally:
+        env.close()

@@ -8,8 +8,15 @@ located, on ground whose friction is given by a task (Gazebo (μ1, μ2); paper t
 - Observation: ``Box([0, -180], [d_max, 180], float32)``: (d in m, ω in degrees, CCW positive, from the
   heading to the target). d_max is the arena diagonal.
 - Action: ``Box(-1.5, 1.5, (2,), float32)``: (v_l m/s, v_ω rad/s); out-of-range values are clipped as in
-  the paper, NaN raises. The raw range is kept (not normalized) for fidelity to the paper's θ.
-- Reward: +100 when d < 0.55 m and |ω| < 0.2 rad, else -0.5 |v_l|.
+  the paper, NaN raises. The raw range is the default, for fidelity to the paper's θ.
+- ``normalize=True``: both spaces become ``Box(-1, 1, (2,), float32)``: the observation is
+  (2 d / d_max − 1, ω / 180°), the action is scaled by 1.5 onto (v_l, v_ω). What off-the-shelf deep RL
+  (Stable-Baselines3 and the like) expects; `check_env` then has nothing to warn about.
+- Reward (``config={"reward": ...}``, `EnvConfig.reward`): ``"paper"`` (default): +100 when d < 0.55 m and
+  |ω| < 0.2 rad, else -0.5 |v_l|. ``"progress"``: the paper's plus Φ(s') − Φ(s) with
+  Φ(s) = −(10 d + 5 |ω|) (d in m, ω in rad), potential-based shaping that keeps the optimal policies and
+  gives a learner from scratch a gradient before its first success. ``"exit"``: the paper's, with leaving
+  the arena charged the steps it cut short (docs/learning.md, "Reward options").
 - Start: target uniform in the arena (0.5 m margin), robot 1.5-3 m from it with uniform bearing and
   heading, drawn from the env's own seeded generator.
 - Episode end: terminated on success; truncated after 200 steps or on leaving the arena.
@@ -91,19 +98,33 @@ class _RescueBase(gym.Env):
 
 
 class TurtleBotRescueEnv(_RescueBase):
-    """TurtleBotRescue-v0: continuous (d, ω) -> (v_l, v_ω), the paper's PG reward (module docstring)."""
+    """TurtleBotRescue-v0: continuous (d, ω) -> (v_l, v_ω), the paper's PG reward (module docstring);
+    `normalize=True` scales both to [-1, 1]."""
 
-    def __init__(self, task: Any = 1, config: EnvConfig | dict | None = None, render_mode: str | None = None):
+    def __init__(
+        self,
+        task: Any = 1,
+        config: EnvConfig | dict | None = None,
+        render_mode: str | None = None,
+        normalize: bool = False,
+    ):
         super().__init__(task, config, render_mode)
-        d_max = 2.0 * math.sqrt(2.0) * self._arena
-        self.observation_space = spaces.Box(
-            np.array([0.0, -180.0], np.float32), np.array([d_max, 180.0], np.float32), dtype=np.float32
-        )
-        self.action_space = spaces.Box(-ACTION_LIMIT, ACTION_LIMIT, shape=(2,), dtype=np.float32)
+        self.normalize = bool(normalize)
+        self.d_max = 2.0 * math.sqrt(2.0) * self._arena
+        if self.normalize:
+            self.observation_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        else:
+            self.observation_space = spaces.Box(
+                np.array([0.0, -180.0], np.float32), np.array([self.d_max, 180.0], np.float32), dtype=np.float32
+            )
+            self.action_space = spaces.Box(-ACTION_LIMIT, ACTION_LIMIT, shape=(2,), dtype=np.float32)
 
-    @staticmethod
-    def _obs(o: StepOutcome) -> np.ndarray:
-        return np.array((o.geometry.d, o.geometry.omega_deg), dtype=np.float32)
+    def _obs(self, o: StepOutcome) -> np.ndarray:
+        d, omega = o.geometry.d, o.geometry.omega_deg
+        if self.normalize:  # d over [0, d_max] and ω over [-180, 180] onto [-1, 1]
+            return np.clip(np.array((2.0 * d / self.d_max - 1.0, omega / 180.0), dtype=np.float32), -1.0, 1.0)
+        return np.array((d, omega), dtype=np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         o = self._reset_core(seed, options, "continuous")
@@ -115,6 +136,8 @@ class TurtleBotRescueEnv(_RescueBase):
             raise ValueError(f"action must have 2 components (v_l, v_omega), got shape {np.shape(action)}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()}")
+        if self.normalize:  # [-1, 1] onto the robot's ±1.5 m/s and rad/s
+            a = np.clip(a, -1.0, 1.0) * ACTION_LIMIT
         o = self.core.step(a[0], a[1])
         return self._obs(o), o.reward, o.terminated, o.truncated, self._info(o, self.core.task)
 
