@@ -114,11 +114,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "flood":
         kinds = tuple(args.sections.split(",")) if args.sections else module.KINDS
         figures = module.run(kinds, per_s=args.rate, steps=args.steps or 1000, rounds=args.rounds or 6)
+    elif args.what == "ppo":
+        figures = module.run(count=args.count or 200_000, seeds=args.seeds or 1)
     elif args.what == "fuzz":
         figures = module.run(count=args.count or 40_000)
     elif args.what == "learn":
         sections = tuple(args.sections.split(",")) if args.sections else module.SECTIONS
-        figures = module.run(sections, seeds=args.seeds, workers=args.workers)
+        figures = module.run(sections, seeds=args.seeds or 5, workers=args.workers)
     else:
         figures = module.run(count=args.count or 2000)
     print(json.dumps(figures, indent=2, default=str) if args.json else module.report(figures))
@@ -337,7 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="control steps per measurement (env 2000, transport 100 per block)")
     p.add_argument("--rounds", type=int, help="interleaved rounds (env 5, transport 40)")
     p.add_argument(
-        "--count", type=int, help="learner: trajectories replayed per algorithm (2,000); fuzz: payloads (40,000)"
+        "--count",
+        type=int,
+        help="learner: trajectories replayed per algorithm (2,000); fuzz: payloads (40,000); ppo: env steps (200,000)",
     )
     p.add_argument(
         "--sections",
@@ -345,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(default all)",
     )
     p.add_argument("--rate", type=float, default=5000.0, help="flood: messages per second (oversized: 20)")
-    p.add_argument("--seeds", type=int, default=5, help="learn: seeds per learning figure")
+    p.add_argument("--seeds", type=int, help="learn: seeds per learning figure (5); ppo: seeds (1)")
     p.add_argument("--workers", type=int, help="learn: worker processes (default: one per core)")
     p.set_defaults(func=_cmd_bench)
     return parser
