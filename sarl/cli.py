@@ -334,7 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_learner_control)
 
     p = sub.add_parser("bench", help="benchmarks (not tests)")
-    p.add_argument("what", choices=["env", "flood", "fuzz", "learn", "learner", "transport"], help="which benchmark")
+    benches = ["env", "flood", "fuzz", "learn", "learner", "ppo", "transport"]
+    p.add_argument("what", choices=benches, help="which benchmark")
     p.add_argument("--json", action="store_true", help="print one JSON object with every figure")
     p.add_argument("--steps", type=int, help="control steps per measurement (env 2000, transport 100 per block)")
     p.add_argument("--rounds", type=int, help="interleaved rounds (env 5, transport 40)")
