@@ -148,7 +148,7 @@ def test_peer_link_connects_the_pair_directly_in_a_private_directory(net, tmp_pa
 
 def test_a_peer_session_without_a_router_fails_fast():
     cfg = SessionConfig(mode="peer", connect=(endpoint(free_port()),), connect_timeout_ms=300)
-    with pytest.raises(ConnectionError, match="no router"):
+    with pytest.raises(ConnectionError, match=f"no zenoh router answers at {cfg.connect[0]}"):
         open_session(cfg)
 
 
