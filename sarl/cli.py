@@ -147,6 +147,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
     from deploy.supervisor import Interrupted, Supervisor, SupervisorError
 
     listen = tuple(args.listen.split(",")) if args.listen else None
+    if args.curriculum or args.demos:  # a bad file fails here, in one line, not in every restarted agent
+        from services.agent.service import load_curriculum, load_user
+
+        load_curriculum(args.curriculum, None, None)
+        load_user(args.demos)
     agent, learner = ["--wait"], ["--algorithm", args.algorithm]
     if args.episodes:
         agent += ["--episodes", str(args.episodes)]

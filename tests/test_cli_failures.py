@@ -103,3 +103,20 @@ def test_ctrl_c_in_sarl_demo_exits_130_and_writes_what_was_done(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     assert summary["interrupted"] and not summary["every_task_ends_at_90"] and summary["episodes"] >= 20
     assert len((run / "metrics.csv").read_text().splitlines()) == summary["episodes"] + 1  # header + one per episode
+
+
+def test_a_bad_file_or_an_unknown_algorithm_is_one_line_naming_it(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"stages": 3}')
+    cases = [
+        (["agent", "--curriculum", str(bad)], 1, "bad curriculum", "stages"),
+        (["up", "--curriculum", str(tmp_path / "missing.json")], 1, "bad curriculum", "missing.json"),
+        (["up", "--demos", str(bad)], 1, "bad demonstrations", "bad.json"),
+        (["learner", "--config", str(bad)], 2, "cannot read the learner config", "bad.json"),
+        (["learner", "--algorithm", "nope"], 2, "invalid choice: 'nope'", "reinforce"),
+    ]
+    for argv, rc, what, named in cases:
+        out, seconds = _sarl(*argv)
+        lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
+        assert out.returncode == rc and what in lines[-1] and named in lines[-1], (argv, out.stderr)
+        assert "Traceback" not in out.stderr and seconds < 10, (argv, out.stderr)

@@ -16,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+import pydantic
 import zenoh
 
 from schemas import keys
@@ -220,6 +221,9 @@ def load_curriculum(path: Path | None, episodes: int | None, user_episodes: int 
     if path is not None:
         try:
             return Curriculum.model_validate(json.loads(Path(path).read_text()))
+        except pydantic.ValidationError as exc:  # one line, each wrong field named
+            wrong = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(top)'}: {e['msg']}" for e in exc.errors())
+            raise SystemExit(f"bad curriculum {path}: {wrong}") from None
         except (OSError, ValueError) as exc:
             raise SystemExit(f"bad curriculum {path}: {exc}") from exc
     return lifelong_paper_curriculum(episodes or 30, 10 if user_episodes is None else user_episodes)
