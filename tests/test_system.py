@@ -324,12 +324,24 @@ def test_an_agent_the_supervisor_restarts_resumes_its_run(tmp_path):
 
 
 def test_teleop_takes_the_robot_from_the_training_agent_and_hands_it_back():
-    """Under the supervisor, mid-run, `sarl teleop` drives: the environment gives teleop the robot at once
-    (its StepResults say so), the agent abandons the episode in progress and waits, and once teleop is
-    silent it trains on; every planned trajectory is sent once and none is a preempted one."""
+    """Under the supervisor, mid-run, `sarl teleop` from another network namespace (where namespaces
+    work) drives: the environment gives teleop the robot at once (its StepResults say so), the agent
+    abandons the episode in progress and waits, and once teleop is silent it trains on; every planned
+    trajectory is sent once and none is a preempted one."""
+    from tests.test_remote_learner import Host
+
+    with Host() as host:
+        _teleop_takes_over(host)
+
+
+def _teleop_takes_over(host) -> None:
     port = free_port()
     log = io.StringIO()
-    sup = _supervisor(port, out=log, extra_args={"agent": ["--episodes", "4", "--user-episodes", "0"]})
+    sup = Supervisor(
+        listen=tuple({endpoint(port), endpoint(port, host.robot_ip)}),
+        out=log,
+        extra_args={"agent": ["--episodes", "4", "--user-episodes", "0"]},
+    )
     seen: list = []
     try:
         sup.start(
@@ -343,8 +355,9 @@ def test_teleop_takes_the_robot_from_the_training_agent_and_hands_it_back():
         trajectories, states = seen
         runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
         assert trajectories.wait(3, timeout=60), log.getvalue()
+        argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 15]
         teleop = subprocess.run(
-            [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 15],
+            host.command([*argv, "--connect", endpoint(port, host.robot_ip)]),
             env=service_env(port),
             capture_output=True,
             text=True,
