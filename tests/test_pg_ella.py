@@ -71,6 +71,20 @@ def test_adding_then_removing_a_task_restores_A_and_b():
     assert model.T == T and np.allclose(model.A, A, atol=1e-9) and np.allclose(model.b, b, atol=1e-9)
 
 
+def test_removing_the_last_task_leaves_the_model_as_new():
+    rng = np.random.default_rng(5)
+    model = PGELLA(6, 2)
+    model.observe(1, rng.normal(size=6), _spd(rng, 6))
+    assert np.abs(model.L).max() > 0
+    model.remove(1)
+    assert model.T == 0 and not model.L.any() and not model.A.any() and not model.b.any()
+    alpha = rng.normal(size=6)
+    model.observe(2, alpha, _spd(rng, 6))  # and learns again from nothing, as a new model would
+    fresh = PGELLA(6, 2)
+    fresh.observe(2, alpha, model.tasks[2].hessian)
+    np.testing.assert_allclose(model.L, fresh.L)
+
+
 def test_revisit_replaces_and_T_counts_distinct_tasks():
     rng = np.random.default_rng(4)
     model, tasks = _model_with_tasks(rng)

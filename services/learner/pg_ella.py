@@ -192,13 +192,16 @@ class PGELLA:
         return s
 
     def remove(self, task: int) -> None:
-        """Take a task's contribution out of A and b (T drops by one) and re-solve L."""
+        """Take a task's contribution out of A and b (T drops by one) and re-solve L. Removing the last
+        task leaves the model as new (L, A, b zero), not with the L of a task it no longer has."""
         old = self.tasks.pop(task)
+        if not self.tasks:
+            self._L, self.A, self.b = np.zeros((self.d, self.k)), np.zeros_like(self.A), np.zeros_like(self.b)
+            return
         dA, db = contribution(old.s, old.alpha, old.hessian)
         self.A -= dA
         self.b -= db
-        if self.T:
-            self._solve_L()
+        self._solve_L()
 
     def _solve_L(self) -> None:
         """vec L = (A/T + λI)⁻¹ b/T (eq. 6)."""
