@@ -70,10 +70,11 @@ def test_ctrl_c_while_sarl_up_waits_for_a_remote_learner_says_so():
         lines = Lines(up)
         assert lines.wait("waiting for remote learner", timeout=60), lines.text
     finally:
-        rc, _ = stop(up, signal.SIGINT, timeout=30)
-    assert rc == 130, lines.text
-    assert "stopped while waiting for remote learner" in lines.text and "not seen within" not in lines.text
-    assert "Traceback" not in lines.text, lines.text
+        rc, rest = stop(up, signal.SIGINT, timeout=30)
+    text = lines.text + rest  # what the reader thread had not taken yet when the process ended
+    assert rc == 130, text
+    assert "stopped while waiting for remote learner" in text and "not seen within" not in text, text
+    assert "Traceback" not in text, text
 
 
 def test_the_learner_control_commands_have_one_spelling():
@@ -96,9 +97,10 @@ def test_ctrl_c_in_sarl_demo_exits_130_and_writes_what_was_done(tmp_path):
             metrics = Collector(session, keys.AGENT_METRICS_ALL, EpisodeMetrics)
             assert metrics.wait(20, timeout=90), lines.text
     finally:
-        rc, _ = stop(demo, signal.SIGINT, timeout=60)
-    assert rc == 130, lines.text
-    assert "Traceback" not in lines.text and "interrupted after" in lines.text, lines.text
+        rc, rest = stop(demo, signal.SIGINT, timeout=60)
+    text = lines.text + rest  # what the reader thread had not taken yet when the process ended
+    assert rc == 130, text
+    assert "Traceback" not in text and "interrupted after" in text, text
     (run,) = list(Path(tmp_path).iterdir())
     summary = json.loads((run / "summary.json").read_text())
     assert summary["interrupted"] and not summary["every_task_ends_at_90"] and summary["episodes"] >= 20

@@ -20,7 +20,7 @@ class Lines:
     """Reads a process's output; `wait(text)` blocks until a line containing it has been seen."""
 
     def __init__(self, proc):
-        self.lines: list[str] = []
+        self.proc, self.lines, self.ended = proc, [], False
         self.cond = threading.Condition()
         threading.Thread(target=self._read, args=(proc,), daemon=True).start()
 
@@ -29,6 +29,9 @@ class Lines:
             with self.cond:
                 self.lines.append(line)
                 self.cond.notify_all()
+        with self.cond:
+            self.ended = True
+            self.cond.notify_all()
 
     def wait(self, text: str, timeout: float) -> bool:
         with self.cond:
@@ -36,7 +39,10 @@ class Lines:
 
     @property
     def text(self) -> str:
+        """Everything read so far; once the process has exited, everything it wrote (up to 5 s to drain)."""
         with self.cond:
+            if self.proc.poll() is not None:
+                self.cond.wait_for(lambda: self.ended, 5.0)
             return "".join(self.lines)
 
 
