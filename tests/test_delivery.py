@@ -13,7 +13,7 @@ from schemas.codec import encode
 from schemas.messages import TrajectoryAck
 from services.agent.outbox import Outbox
 from services.learner.hub import LearnerHub
-from services.learner.journal import JOURNAL_NAME, Journal
+from services.learner.journal import JOURNAL_NAME, Journal, take
 from services.records import RecordLog
 from tests.test_service_cores import _traj
 
@@ -37,13 +37,9 @@ def test_a_torn_last_record_is_cut_off_and_the_rest_kept(tmp_path):
 
 
 def _learn(hub: LearnerHub, trajectories, journal: Journal | None, checkpoint_dir, every: int) -> None:
-    """What the learner service does per trajectory: consume, journal if new, checkpoint every `every`."""
+    """The learner service's loop without the network: `take` each, checkpoint every `every` new ones."""
     for t in trajectories:
-        new = not hub.applied(t)
-        hub.consume(t)
-        if new and journal is not None:
-            journal.record(t)
-        if new and hub.consumed % every == 0:
+        if take(hub, t, journal).new and hub.consumed % every == 0:
             hub.checkpoint(checkpoint_dir)
             journal.checkpointed()
 
@@ -111,3 +107,17 @@ def test_outbox_compacts_its_log_and_holds_the_agent_back_when_full(tmp_path):
     assert box.wait_for_room(lambda: True)  # room: returns at once even when stopping
     box.close()
     assert sorted(Outbox(tmp_path / "out.log").pending) == [("r", 199)]
+
+
+def test_take_journals_and_receipts_a_refused_trajectory_and_a_duplicate(tmp_path, monkeypatch):
+    from services.learner import hub as hub_module
+
+    monkeypatch.setattr(hub_module, "MAX_LEARNED_STEPS", 3)
+    hub, journal = LearnerHub("reinforce"), Journal(tmp_path)
+    long = take(hub, _traj("tb0", 0, h=5), journal)
+    assert long.new and long.drop == "refused trajectory" and "over the 3 learned from" in long.reason
+    assert long.receipt.applied_through == 1  # taken, so the agent forgets it
+    again = take(hub, _traj("tb0", 0, h=5), journal)
+    assert not again.new and again.drop == "" and hub.duplicates == 1
+    journal.close()
+    assert len(RecordLog(tmp_path / JOURNAL_NAME).records) == 1  # journaled once, as taken once

@@ -178,8 +178,8 @@ class AgentService:
                 self.rt.log.warning("task %d: no policy from the learner (%s); asking again", task, exc)
                 self.rt.stop_event.wait(0.5)
                 continue
-            self.policies.offer(params)
-            return params
+            self.policies.offer(params)  # an unusable one is counted and dropped: act on the one held
+            return self.policies.latest.get(task)
 
     def publish(self, traj: Trajectory) -> None:
         """Keep the trajectory in the outbox (on disk with --state-dir), then send it with its metrics."""

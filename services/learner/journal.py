@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from schemas.codec import CodecError, decode, encode
-from schemas.messages import Trajectory
+from schemas.messages import PolicyParams, Trajectory, TrajectoryAck
 from services.learner.hub import LearnerHub, Refused
 from services.records import RecordLog
 
@@ -57,3 +58,32 @@ class Journal:
 
     def close(self) -> None:
         self.log.close()
+
+
+@dataclass
+class Taken:
+    """What taking one trajectory did: whether it was new, the policies to publish, the receipt to send,
+    and why it was not learned from (`drop` names the counter, `reason` says why), if it was not."""
+
+    new: bool
+    receipt: TrajectoryAck
+    policies: list[PolicyParams] = field(default_factory=list)
+    drop: str = ""
+    reason: str = ""
+
+
+def take(hub: LearnerHub, traj: Trajectory, journal: Journal | None) -> Taken:
+    """The learner's exactly-once step (docs/reliability.md, "Nothing lost"): consume, journal it if new
+    (on disk before the receipt, so an acknowledged trajectory survives a crash), and make its receipt.
+    A refused or unlearnable trajectory is taken all the same, and its receipt says so."""
+    new, policies, drop, reason = not hub.applied(traj), [], "", ""
+    try:
+        policies = hub.consume(traj)
+    except Refused as exc:
+        drop, reason = "refused trajectory", str(exc)
+    except LEARNING_ERRORS as exc:  # a bad batch must not kill the run
+        drop, reason = "unlearnable trajectory", str(exc)
+    if new and journal is not None:
+        journal.record(traj)
+    receipt = hub.receipt(traj, refused=drop == "refused trajectory")
+    return Taken(new, receipt, policies, drop, reason)

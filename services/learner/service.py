@@ -16,8 +16,8 @@ import zenoh
 
 from schemas import keys
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, PolicyParams, Trajectory
-from services.learner.hub import LearnerHub, Refused
-from services.learner.journal import LEARNING_ERRORS, Journal
+from services.learner.hub import LearnerHub
+from services.learner.journal import Journal, take
 from services.learner.settings import learner_factories
 from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
 from services.session import SessionConfig
@@ -120,20 +120,14 @@ class LearnerService:
             self.rt.put(key, params, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _consume(self, traj: Trajectory) -> None:
-        """Take one trajectory, journal it if new, then acknowledge it (docs/reliability.md, "Nothing lost")."""
-        new, refused = not self.hub.applied(traj), False
-        try:
-            self._publish(self.hub.consume(traj))
-        except Refused as exc:
-            self.rt.count_drop("refused trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
-            refused = True
-        except LEARNING_ERRORS as exc:  # a bad batch must not kill the run
-            self.rt.count_drop("unlearnable trajectory", f"{traj.robot}/{traj.run} seq {traj.seq}: {exc}")
-        if new and self.journal is not None:
-            self.journal.record(traj)  # on disk before the receipt, so an acknowledged one survives a crash
-        self.rt.put(keys.learner_ack(traj.robot), self.hub.receipt(traj, refused))
+        """Take one trajectory (`journal.take`), publish what changed, send its receipt."""
+        taken = take(self.hub, traj, self.journal)
+        if taken.drop:
+            self.rt.count_drop(taken.drop, f"{traj.robot}/{traj.run} seq {traj.seq}: {taken.reason}")
+        self._publish(taken.policies)
+        self.rt.put(keys.learner_ack(traj.robot), taken.receipt)
         self.receipts += 1
-        if new and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
+        if taken.new and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
             self.checkpoint()  # keeps the journal, and a restart's replay, short
 
     def checkpoint(self, path: Path | None = None) -> LearnerStatus | None:
