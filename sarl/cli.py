@@ -338,6 +338,10 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--timeout", type=float, default=10.0)
         q.set_defaults(func=_cmd_learner_control)
 
+    from sarl.experiments.cli import add_parsers
+
+    add_parsers(sub)
+
     p = sub.add_parser("bench", help="benchmarks (not tests)")
     benches = ["env", "flood", "fuzz", "learn", "learner", "ppo", "transport"]
     p.add_argument("what", choices=benches, help="which benchmark")

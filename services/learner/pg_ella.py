@@ -16,7 +16,8 @@ that this file avoids are in docs/pgella.md.
 
 observe(t, α, Γ):
   1. if t was seen: A -= (s sᵀ)⊗Γ_old, b -= s⊗(Γ_old α_old)  (replace, never duplicate); else T += 1
-  2. reinitialize all-zero columns of L: the first one to α (the "first-k-tasks" start)
+  2. reinitialize all-zero columns of L: the first one to α (the "first-k-tasks" start), or to the part
+     of α the other columns miss (seeding="residual")
   3. s⁽ᵗ⁾ = argmin_s ||α - L s||²_Γ + μ||s||₁                                     (eq. 5, a Lasso)
   4. A += (s sᵀ)⊗Γ,  b += s⊗(Γα)
   5. vec L = (A/T + λ I)⁻¹ b/T   (vec stacks columns: Fortran order)               (eq. 6)
@@ -84,7 +85,7 @@ def kkt_violation(Q: np.ndarray, q: np.ndarray, mu: float, s: np.ndarray) -> flo
 
 
 def gaussian_hessian(
-    features: list[np.ndarray], returns: np.ndarray, sigma: np.ndarray, eig_floor: float = 1e-3
+    features: list[np.ndarray], returns: np.ndarray, sigma: np.ndarray, eig_floor: float = 1e-3, normalize: bool = True
 ) -> np.ndarray:
     """Γ for the Gaussian linear policy, block-diagonal over action dimensions (docs/pgella.md, "The Hessian").
 
@@ -92,8 +93,9 @@ def gaussian_hessian(
     w_i = (R_i - min R + ε) / mean(R - min R + ε): the exact Hessian carries R(τ), which is not PSD for
     the paper's mixed-sign reward; this shift keeps the reward's ordering, is PSD, and averages to 1 so Γ
     has the scale of the Fisher matrix. Per-step averages (1/H_i) keep the scale independent of episode
-    length. The result is symmetrized, eigenvalues are floored at `eig_floor`·λ_max, and it is
-    normalized to trace(Γ)/d = 1 so μ and λ mean the same on every task.
+    length. The result is symmetrized, eigenvalues are floored at `eig_floor`·λ_max, and (with
+    `normalize`) scaled to trace(Γ)/d = 1 so μ and λ mean the same on every task; without it, a task
+    whose return depends sharply on θ (small σ, far states) weighs more in L's fit.
 
     features: per trajectory (H_i, n) φ of the visited states; returns: (N,); sigma: (n_actions,).
     """
@@ -112,12 +114,22 @@ def gaussian_hessian(
     vals = np.maximum(vals, eig_floor * vals.max())
     gamma = (vecs * vals) @ vecs.T
     gamma = (gamma + gamma.T) / 2.0
-    return gamma / (np.trace(gamma) / d)
+    return gamma / (np.trace(gamma) / d) if normalize else gamma
+
+
+def effective_rank(L: np.ndarray, tol: float = 1e-2) -> int:
+    """Columns' worth of directions L spans: singular values above `tol` times the largest."""
+    values = np.linalg.svd(L, compute_uv=False)
+    return int(np.sum(values > tol * values.max())) if values.max(initial=0.0) > 0 else 0
 
 
 def contribution(s: np.ndarray, alpha: np.ndarray, hessian: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One task's terms of the running sums: ((s sᵀ)⊗Γ, s⊗(Γα))."""
     return np.kron(np.outer(s, s), hessian), np.kron(s, hessian @ alpha)
+
+
+#: How an empty column of L is seeded (`PGELLA._reinit_dead_columns`).
+SEEDINGS = ("alpha", "residual")
 
 
 @dataclass
@@ -130,12 +142,23 @@ class TaskModel:
 class PGELLA:
     """The PG-ELLA model: basis L, running sums A and b, per-task (α, Γ, s). See the module docstring."""
 
-    def __init__(self, d: int, k: int, mu: float = 1e-3, lam: float = 1e-5):
+    def __init__(
+        self,
+        d: int,
+        k: int,
+        mu: float = 1e-3,
+        lam: float = 1e-5,
+        seeding: str = "alpha",
+        mask: np.ndarray | None = None,
+    ):
         if not (d >= 1 and k >= 1):
             raise ValueError(f"need d >= 1 and k >= 1, got d={d}, k={k}")
         if mu < 0 or lam <= 0:
             raise ValueError(f"need mu >= 0 and lam > 0, got mu={mu}, lam={lam}")
-        self.d, self.k, self.mu, self.lam = d, k, mu, lam
+        if seeding not in SEEDINGS:
+            raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {seeding!r}")
+        self.d, self.k, self.mu, self.lam, self.seeding = d, k, mu, lam, seeding
+        self.mask = np.ones(d) if mask is None else np.asarray(mask, dtype=np.float64).reshape(d)
         self._L = np.zeros((d, k))
         self.A = np.zeros((d * k, d * k))
         self.b = np.zeros(d * k)
@@ -209,9 +232,31 @@ class PGELLA:
         self._L = mat(np.linalg.solve(system, self.b / self.T), self.d, self.k)
 
     def _reinit_dead_columns(self, alpha: np.ndarray) -> None:
+        """Seed the first all-zero column (step 2): with α ("alpha"), or ("residual") with the part of α
+        the live columns do not span, so that tasks 2..k open new directions instead of near-copies of
+        the first α (which leave L of effective rank 1)."""
         dead = np.flatnonzero(np.sum(self._L**2, axis=0) < 1e-10)  # by norm, not by sum
-        if len(dead) and np.linalg.norm(alpha) > 0:
+        scale = np.linalg.norm(alpha)
+        if not len(dead) or scale == 0:
+            return
+        live = self._L[:, np.setdiff1d(np.arange(self.k), dead)]
+        if self.seeding == "alpha" or live.shape[1] == 0:
             self._L[:, dead[0]] = alpha
+            return
+        self._L[:, dead[0]] = scale * self._new_direction(alpha, live)
+
+    def _new_direction(self, alpha: np.ndarray, live: np.ndarray) -> np.ndarray:
+        """A unit vector outside span(live), within the allowed coordinates (`mask`): α's residual if it
+        has one of more than 1% of |α|, else the allowed axis the span covers least."""
+        basis, _ = np.linalg.qr(live)
+        residual = alpha - basis @ (basis.T @ alpha)
+        if np.linalg.norm(residual) > 1e-2 * np.linalg.norm(alpha):
+            return residual / np.linalg.norm(residual)
+        axes = np.eye(self.d)[self.mask > 0]
+        leftover = axes - (axes @ basis) @ basis.T
+        best = leftover[np.argmax(np.linalg.norm(leftover, axis=1))]
+        norm = np.linalg.norm(best)
+        return best / norm if norm > 1e-9 else np.zeros(self.d)
 
     def theta(self, task: int) -> np.ndarray:
         """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ (d,) for an observed task."""

@@ -24,9 +24,17 @@ from schemas.messages import PolicyParams, Trajectory
 from services.learner import enac, reinforce
 from services.learner import persistence as ps
 from services.learner.gaussian_tasks import Batch, PGConfig, adoptable_theta, consume_continuous
-from services.learner.pg_ella import PGELLA, TaskModel, gaussian_hessian
+from services.learner.pg_ella import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
 from services.learner.reinforce import discounted_return
-from services.policies import N_ACTIONS, N_FEATURES, CloningStats, GaussianLinearPolicy, gaussian_params, phi
+from services.policies import (
+    MIRROR_MASK,
+    N_ACTIONS,
+    N_FEATURES,
+    CloningStats,
+    GaussianLinearPolicy,
+    gaussian_params,
+    phi,
+)
 
 D = N_ACTIONS * N_FEATURES
 
@@ -44,30 +52,53 @@ def to_theta(alpha: np.ndarray) -> np.ndarray:
 BASE_LEARNERS = {"reinforce": reinforce.update, "enac": enac.update}
 
 
+#: How a new task's exploratory session becomes its start (`PGELLALearner._warm_start_code`).
+WARM_STARTS = ("step", "spread")
+
+
 @dataclass(frozen=True)
 class PGELLAConfig:
     """k: basis columns; mu: L1 weight on s; lam: ridge on L; base: the base learner; pg: its settings
-    (its batch_size is the session size)."""
+    (its batch_size is the session size).
+
+    warm_start: ``step`` encodes the mean policy plus one base-learner step (the code moves as far as
+    that step); ``spread`` keeps the direction the encoded step takes in code space but makes it one
+    standard deviation of the observed tasks' codes long (docs/pgella.md, "Warm starts").
+    normalize_hessian: scale every Γ to trace/d = 1. seeding: `pg_ella.SEEDINGS`.
+    observe_tasks: after this many distinct tasks L is frozen; later new tasks are only encoded.
+    """
 
     k: int = 3
     mu: float = 1e-3
     lam: float = 1e-5
     base: str = "reinforce"
     pg: PGConfig = field(default_factory=PGConfig)
+    warm_start: str = "step"
+    normalize_hessian: bool = True
+    seeding: str = "alpha"
+    observe_tasks: int | None = None
 
     def __post_init__(self) -> None:
         if self.base not in BASE_LEARNERS:
             raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {', '.join(WARM_STARTS)}, got {self.warm_start!r}")
+        if self.seeding not in SEEDINGS:
+            raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {self.seeding!r}")
+        if self.observe_tasks is not None and self.observe_tasks < 1:
+            raise ValueError(f"observe_tasks must be >= 1 or None, got {self.observe_tasks}")
 
     @classmethod
     def from_dict(cls, values: dict) -> PGELLAConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
-        known = {"k", "mu", "lam", "base"}
+        known = {"k", "mu", "lam", "base", "warm_start", "normalize_hessian", "seeding", "observe_tasks"}
         if set(values) - known:
-            raise ValueError(f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: k, mu, lam, base, pg")
+            raise ValueError(
+                f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
+            )
         return cls(pg=pg, **values)
 
 
@@ -78,7 +109,8 @@ class PGELLALearner:
     def __init__(self, config: PGELLAConfig | None = None):
         self.config = config or PGELLAConfig()
         c = self.config
-        self.model = PGELLA(D, c.k, c.mu, c.lam)
+        self.model = PGELLA(D, c.k, c.mu, c.lam, c.seeding, MIRROR_MASK.reshape(-1) if c.pg.mirror else None)
+        self.encoded: dict[int, np.ndarray] = {}  # codes of tasks met after L froze (observe_tasks)
         self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
         self.sigma: dict[int, np.ndarray] = {}
         self.sessions: dict[int, Batch] = {}
@@ -104,8 +136,14 @@ class PGELLALearner:
         return GaussianLinearPolicy(to_theta(alpha), sigma.copy())
 
     def theta(self, task: int) -> np.ndarray:
-        """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n)."""
+        """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n) (for a task met after L froze, s is its latest encoding)."""
+        if task in self.encoded:
+            return to_theta(self.model.L @ self.encoded[task])
         return to_theta(self.model.theta(task))
+
+    def modelled_tasks(self) -> list[int]:
+        """Tasks with a code s⁽ᵗ⁾: observed into L, or encoded against a frozen L."""
+        return sorted(set(self.model.tasks) | set(self.encoded))
 
     # -------------------------------------------------------------------------------- sessions
 
@@ -132,20 +170,36 @@ class PGELLALearner:
         stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg.at_update(k))
         features = [phi(s[: len(r)]) for s, _, r in batch]
         mean_rewards = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
-        return to_vec(stepped.theta), gaussian_hessian(features, mean_rewards, stepped.sigma), stepped.sigma
+        hessian = gaussian_hessian(features, mean_rewards, stepped.sigma, normalize=self.config.normalize_hessian)
+        return to_vec(stepped.theta), hessian, stepped.sigma
 
     def _session(self, task: int, batch: list) -> None:
         k = self.updates.get(task, 0)
         alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch, k)
         self.updates[task] = k + 1
         if task not in self.warm_started and task not in self.model.tasks and self.model.T > 0:
-            s = self.model.encode(alpha, hessian)  # exploratory batch: encode only, L untouched
-            self.alpha[task] = self.model.L @ s
+            self.alpha[task] = self.model.L @ self._warm_start_code(alpha, hessian)  # L untouched
             self.warm_started.add(task)
             return
-        self.model.observe(task, alpha, hessian)
         self.alpha[task] = alpha
         self.warm_started.add(task)
+        frozen = self.config.observe_tasks is not None and self.config.observe_tasks <= self.model.T
+        if frozen and task not in self.model.tasks:
+            self.encoded[task] = self.model.encode(alpha, hessian, self.encoded.get(task))
+            return
+        self.model.observe(task, alpha, hessian)
+
+    def _warm_start_code(self, alpha: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+        """s of a new task from its exploratory session's (α, Γ) (eq. 5; `PGELLAConfig.warm_start`)."""
+        s = self.model.encode(alpha, hessian)
+        codes = np.array([m.s for m in self.model.tasks.values()])
+        if self.config.warm_start == "step" or len(codes) < 2:
+            return s
+        s_bar = codes.mean(axis=0)
+        spread = np.cov(codes.T).reshape(self.model.k, self.model.k) + 1e-9 * np.eye(self.model.k)
+        move = s - s_bar
+        length = float(np.sqrt(move @ np.linalg.solve(spread, move)))  # Mahalanobis length of the step
+        return s_bar + move / length if length > 1e-12 else s
 
     def warm_start(self, batch: list) -> np.ndarray:
         """θ₀ = L s (2, n) from one exploratory batch run with `mean_policy()`; L is not touched."""
@@ -190,6 +244,7 @@ class PGELLALearner:
             **ps.pack_task_arrays("model_s", {t: v.s for t, v in m.tasks.items()}),
             **ps.pack_task_arrays("alpha", self.alpha),
             **ps.pack_task_arrays("sigma", self.sigma),
+            **ps.pack_task_arrays("encoded", self.encoded),
             **ps.pack_episode_lists("session", self.sessions),
             **ps.pack_cloning(self.user_data),
         }
@@ -212,6 +267,7 @@ class PGELLALearner:
         hessians, codes = ps.unpack_task_arrays("model_hessian", arrays), ps.unpack_task_arrays("model_s", arrays)
         m.tasks = {t: TaskModel(alphas[t], hessians[t], codes[t]) for t in meta["model_order"]}
         learner.alpha, learner.sigma = ps.unpack_task_arrays("alpha", arrays), ps.unpack_task_arrays("sigma", arrays)
+        learner.encoded = ps.unpack_task_arrays("encoded", arrays)
         learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
         learner.user_data = ps.unpack_cloning(arrays)
         learner.warm_started = set(meta["warm_started"])

@@ -1,0 +1,103 @@
+"""`sarl experiment` and `sarl replay`: argument parsing and the user-facing errors (one line, exit 2)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+
+def add_parsers(sub) -> None:
+    from sarl.experiments import NAMES
+
+    names = ", ".join(NAMES)
+    p = sub.add_parser("experiment", help=f"run one of the paper's experiments or the lifelong study ({names}, all)")
+    p.add_argument("name", help=f"one of {names}, or all")
+    p.add_argument("--seeds", type=int, help="independent repetitions (default: the experiment's; 2 with --quick)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--quick", action="store_true", help="the small profile (under 2 minutes each; CI runs it)")
+    p.add_argument("--out", help="results directory (default experiments/<name>-<time>; must not exist)")
+    p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out")
+    p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("replay", help="draw a recorded episode top-down (PNG) and render it (GIF)")
+    p.add_argument("run_dir", help="a run directory with trajectories (sarl demo's runs/<time>, or an agent's)")
+    p.add_argument("--episode", type=int, required=True, help="the episode number to draw")
+    p.add_argument("--out", help="output directory (default: <run_dir>/replay)")
+    p.add_argument("--frames", type=int, default=40, help="GIF frames at most (default 40)")
+    p.add_argument("--no-gif", action="store_true", help="only the top-down PNG")
+    p.set_defaults(func=cmd_replay)
+
+
+def _fail(message: str) -> int:
+    print(f"sarl: {message}", file=sys.stderr)
+    return 2
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from sarl.experiments import registry
+    from sarl.experiments.runner import ExperimentError, Profile, run
+
+    known = registry()
+    if args.name != "all" and args.name not in known:
+        return _fail(f"unknown experiment {args.name!r}; choose from {', '.join(known)}, or all")
+    if args.seeds is not None and args.seeds < 1:
+        return _fail(f"--seeds must be >= 1, got {args.seeds}")
+    if args.resume and not args.out:
+        return _fail("--resume needs --out, the directory of the run to finish")
+    names = list(known) if args.name == "all" else [args.name]
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(args.out) if args.out else Path("experiments") / f"{args.name}-{stamp}"
+    t0 = time.perf_counter()
+    for name in names:
+        experiment = known[name]
+        seeds = args.seeds or (2 if args.quick else experiment.default_seeds)
+        out = base / name if args.name == "all" else base
+        try:
+            figures = _with_progress(
+                name,
+                lambda p, e=experiment, o=out, s=seeds: run(e, Profile(s, args.quick), o, args.workers, args.resume, p),
+            )
+        except ExperimentError as exc:
+            return _fail(str(exc))
+        except KeyboardInterrupt:
+            again = f"sarl experiment {args.name} --out {base} --resume" + (" --quick" if args.quick else "")
+            again += f" --seeds {args.seeds}" if args.seeds else ""
+            print(
+                f"sarl: {name} interrupted; every finished episode is in {out}/episodes.csv and every finished "
+                f"job in {out}/jobs/. Resume with: {again}",
+                file=sys.stderr,
+            )
+            return 130
+        print(f"{name}: {out}/report.md ({figures['seconds_this_run']:.0f} s)")
+    if len(names) > 1:
+        print(f"all experiments: {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def _with_progress(name: str, body):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn(f"{name}"), BarColumn(), MofNCompleteColumn(), TextColumn("jobs"), TimeElapsedColumn())
+    with Progress(*columns, transient=False) as progress:
+        bar = progress.add_task(name, total=None)
+
+        def update(done: int, total: int) -> None:
+            progress.update(bar, completed=done, total=total)
+
+        return body(update)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from sarl.replay import ReplayError, replay
+
+    try:
+        written = replay(
+            Path(args.run_dir), args.episode, Path(args.out) if args.out else None, args.frames, gif=not args.no_gif
+        )
+    except ReplayError as exc:
+        return _fail(str(exc))
+    for path in written:
+        print(path)
+    return 0

@@ -1,0 +1,137 @@
+"""`sarl experiment NAME`: run an experiment's jobs in worker processes and write its results directory.
+
+An experiment (`Experiment`) is a list of independent jobs (frozen dataclasses with a `log` field), the
+function that runs one (in a worker), and the analysis of all their results. The directory it writes:
+
+- ``experiment.json``: name, seeds, profile (so `--resume` knows what it resumes);
+- ``episodes/NNNN.csv`` while running, one per job, flushed per episode; ``episodes.csv``: all of them;
+- ``jobs/NNNN.json``: a finished job's result (the unit `--resume` skips);
+- ``results.json``: every reported figure and its interval; ``report.md``; ``*.png``.
+
+Interrupted (Ctrl-C), it keeps every finished episode and job, writes ``episodes.csv`` and says how to
+resume. docs/experiments.md has the layout and every experiment's protocol.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from sarl.experiments.records import merge
+
+
+class ExperimentError(Exception):
+    """A bad request (name, seeds, directory): the CLI prints it as one line and exits 2."""
+
+
+@dataclass(frozen=True)
+class Profile:
+    """seeds: independent repetitions; quick: the small CI profile (under 2 minutes)."""
+
+    seeds: int
+    quick: bool = False
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    summary: str
+    default_seeds: int
+    jobs: Callable[[Profile], list]
+    run_job: Callable[[Any], dict]
+    analyze: Callable[[list[dict], Profile], dict]
+    report: Callable[[dict], str]
+    plots: Callable[[dict, list[dict], Path], list[str]]
+
+
+def _ignore_sigint() -> None:  # workers leave Ctrl-C to the parent, which stops them
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) -> None:
+    meta = {"experiment": experiment.name, "seeds": profile.seeds, "quick": profile.quick}
+    marker = out / "experiment.json"
+    if resume:
+        if not marker.exists():
+            raise ExperimentError(f"{out} holds no experiment to resume (no experiment.json)")
+        found = json.loads(marker.read_text())
+        if found != meta:
+            raise ExperimentError(f"{out} holds {found}, not {meta}: resume with the same name, --seeds and --quick")
+        return
+    if out.exists():
+        raise ExperimentError(f"results directory {out} already exists: choose another --out, or add --resume")
+    (out / "jobs").mkdir(parents=True)
+    (out / "episodes").mkdir()
+    marker.write_text(json.dumps(meta))
+
+
+def run(
+    experiment: Experiment,
+    profile: Profile,
+    out: Path,
+    workers: int = 2,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Run (or resume) `experiment` into `out`; returns the analysis (also in results.json).
+    KeyboardInterrupt propagates after the finished work is saved (`Interrupted` names how to resume)."""
+    if profile.seeds < 1:
+        raise ExperimentError(f"--seeds must be >= 1, got {profile.seeds}")
+    if workers < 1:
+        raise ExperimentError(f"--workers must be >= 1, got {workers}")
+    _prepare(experiment, profile, out, resume)
+    jobs = [replace(job, log=str(out / "episodes" / f"{i:04d}.csv")) for i, job in enumerate(experiment.jobs(profile))]
+    done = {i: out / "jobs" / f"{i:04d}.json" for i in range(len(jobs))}
+    todo = [i for i in range(len(jobs)) if not done[i].exists()]
+    t0 = time.perf_counter()
+    if progress:
+        progress(len(jobs) - len(todo), len(jobs))
+    try:
+        _execute(experiment, jobs, todo, done, workers, lambda n: progress and progress(len(jobs) - n, len(jobs)))
+    finally:
+        merge([out / "episodes" / f"{i:04d}.csv" for i in range(len(jobs))], out / "episodes.csv")
+    results = [json.loads(done[i].read_text()) for i in range(len(jobs))]
+    figures = experiment.analyze(results, profile)
+    figures["experiment"] = experiment.name
+    figures["profile"] = {"seeds": profile.seeds, "quick": profile.quick, "workers": workers}
+    figures["seconds_this_run"] = time.perf_counter() - t0
+    figures["plots"] = experiment.plots(figures, results, out)
+    (out / "results.json").write_text(json.dumps(figures, indent=1, default=float))
+    (out / "report.md").write_text(experiment.report(figures))
+    return figures
+
+
+def _save(path: Path, result: dict) -> None:
+    tmp = path.with_suffix(".part")
+    tmp.write_text(json.dumps(result, default=float))
+    os.replace(tmp, path)
+
+
+def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, workers: int, left) -> None:
+    """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run."""
+    if workers == 1 or len(todo) <= 1:
+        for n, i in enumerate(todo):
+            _save(done[i], experiment.run_job(jobs[i]))
+            left(len(todo) - n - 1)
+        return
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_ignore_sigint)
+    try:
+        pending = {pool.submit(experiment.run_job, jobs[i]): i for i in todo}
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                _save(done[pending.pop(future)], future.result())
+            left(len(pending))
+    except BaseException:
+        for process in list(getattr(pool, "_processes", {}).values()):  # stop running jobs now
+            process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
