@@ -260,7 +260,7 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     for robot, curriculum in curricula.items():
         path = out / "curricula" / f"{robot}.json"
         path.write_text(curriculum.model_dump_json(indent=2))
-        extra[f"agent/{robot}"] = ["--curriculum", str(path)]
+        extra[f"agent/{robot}"] = ["--curriculum", str(path), "--record", str(out / "trajectories")]
     log = io.StringIO()
     sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())

@@ -152,3 +152,41 @@ def test_bad_inputs_are_refused():
         model.L = np.zeros((2, 2))
     with pytest.raises(KeyError):
         model.theta(5)
+
+
+# ------------------------------------------------ the weak points' alternatives (docs/pgella.md)
+
+
+def test_residual_seeding_opens_a_new_direction_where_alpha_seeding_nearly_copies_the_first_task():
+    """Tasks whose α differ by 10-15%: seeding the empty column with α leaves two nearly parallel columns
+    (cosine 0.999, a basis of effective rank 1 for any coarse tolerance); seeding with the part of α the
+    live column misses leaves them orthogonal. Both reproduce every task."""
+    from services.learner.pg_ella import effective_rank
+
+    mask = np.array([1.0, 0.0, 0.0, 1.0])
+    alphas = [np.array([0.5, 0, 0, 2.0]), np.array([0.45, 0, 0, 2.3]), np.array([0.4, 0, 0, 2.1])]
+    cosines = {}
+    for seeding in ("alpha", "residual"):
+        model = PGELLA(4, 2, 1e-4, 1e-6, seeding=seeding, mask=mask)
+        for t, alpha in enumerate(alphas):
+            model.observe(t, alpha, np.eye(4))
+        L = model.L
+        cosines[seeding] = abs(L[:, 0] @ L[:, 1]) / np.linalg.norm(L[:, 0]) / np.linalg.norm(L[:, 1])
+        assert all(np.allclose(model.theta(t), a, atol=1e-3) for t, a in enumerate(alphas))
+        assert np.all(L[[1, 2]] == 0.0)  # within the allowed (mirror-symmetric) weights
+    assert cosines["alpha"] > 0.99 and cosines["residual"] < 0.01
+    assert effective_rank(np.column_stack((alphas[0], alphas[0] * 1.001)), tol=1e-2) == 1
+    with pytest.raises(ValueError, match="seeding"):
+        PGELLA(4, 2, seeding="random")
+
+
+def test_unnormalized_hessian_keeps_the_scale_the_normalized_one_removes():
+    rng = np.random.default_rng(0)
+    features = [rng.normal(size=(20, 2)) for _ in range(5)]
+    returns = rng.normal(size=5)
+    normalized = gaussian_hessian(features, returns, np.array([0.3, 0.5]))
+    raw_small = gaussian_hessian(features, returns, np.array([0.3, 0.5]), normalize=False)
+    raw_sharp = gaussian_hessian(features, returns, np.array([0.03, 0.05]), normalize=False)
+    assert np.trace(normalized) / 4 == pytest.approx(1.0)
+    assert np.trace(raw_sharp) == pytest.approx(100 * np.trace(raw_small))  # σ/10 -> Γ x 100
+    assert np.allclose(raw_small / (np.trace(raw_small) / 4), normalized)

@@ -25,6 +25,7 @@ def add_parsers(sub) -> None:
     p.add_argument("run_dir", help="a run directory with trajectories (sarl demo's runs/<time>, or an agent's)")
     p.add_argument("--episode", type=int, required=True, help="the episode number to draw")
     p.add_argument("--out", help="output directory (default: <run_dir>/replay)")
+    p.add_argument("--robot", help="the robot whose episode it is (needed when several robots recorded it)")
     p.add_argument("--frames", type=int, default=40, help="GIF frames at most (default 40)")
     p.add_argument("--no-gif", action="store_true", help="only the top-down PNG")
     p.set_defaults(func=cmd_replay)
@@ -94,7 +95,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     try:
         written = replay(
-            Path(args.run_dir), args.episode, Path(args.out) if args.out else None, args.frames, gif=not args.no_gif
+            Path(args.run_dir),
+            args.episode,
+            Path(args.out) if args.out else None,
+            args.frames,
+            gif=not args.no_gif,
+            robot=args.robot,
         )
     except ReplayError as exc:
         return _fail(str(exc))

@@ -26,8 +26,8 @@ from services.agent.curriculum import Curriculum, Stage, UserPolicies
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.agent.runner import AgentRunner
-from services.learner.gaussian_tasks import PG_SIGMA, PGConfig
 from services.learner import algorithms
+from services.learner.gaussian_tasks import PG_SIGMA, PGConfig
 from services.learner.grid_search import PAPER_GRID
 from services.policies import THETA_USER, GaussianLinearPolicy, from_params
 from services.world_control.tasks import TaskCatalog, paper_task

@@ -26,8 +26,9 @@ from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_c
 from services.agent.link import RemoteEnv
 from services.agent.outbox import Outbox
 from services.agent.progress import ProgressFile
+from services.agent.recording import EpisodeRecorder
 from services.agent.rollout import Interrupted, episode_metrics
-from services.agent.runner import AgentRunner, LatestPolicies, NoProgress
+from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, episode_rng
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
 from services.runtime import QueryError, ServiceRuntime, run_command, setup_logging, transient
@@ -87,8 +88,10 @@ class AgentService:
         step_timeout: float = 5.0,
         outbox: Outbox | None = None,
         sync: bool = False,
+        recorder: EpisodeRecorder | None = None,
     ):
-        self.rt, self.robot = rt, robot
+        self.rt, self.robot, self.recorder = rt, robot, recorder
+        self.task_spec: TaskSpec | None = None  # the task in force, for the recording
         self.outbox = outbox if outbox is not None else Outbox()
         self.learner_alive = False
         self.drain_timeout = 10.0  # s the agent waits at its curriculum's end for the last receipts
@@ -106,7 +109,7 @@ class AgentService:
             robot=robot,
             user=user,
             stop=lambda: rt.stopping,
-            on_task=lambda i, spec: rt.log.info("task %d: %s", i, spec.name),
+            on_task=self._on_task,
             evaluated=self.publish_evaluation,
             fresh_policy_for=self.synced_policy if sync else self.policies.fresh,
             on_lost=lambda episode, exc: rt.log.warning("episode %d abandoned, not sent: %s", episode, exc),
@@ -122,6 +125,10 @@ class AgentService:
             "awaiting_receipt": len(self.outbox.pending),
             "resent": self.outbox.resent,
         }
+
+    def _on_task(self, index: int, spec: TaskSpec) -> None:
+        self.task_spec = spec
+        self.rt.log.info("task %d: %s", index, spec.name)
 
     # ------------------------------------------------ the outbox: receipts and resends (outbox.py)
 
@@ -190,6 +197,9 @@ class AgentService:
         self.outbox.add(traj.run, traj.seq, payload, time.monotonic())
         self._traj_pub.put(payload)
         self._metrics_pub.put(encode(episode_metrics(traj)))
+        if self.recorder is not None and self.task_spec is not None:
+            start_seed = int(episode_rng(self.runner.curriculum.seed, self.robot, traj.seq).integers(2**62))
+            self.recorder.add(traj, self.task_spec, start_seed)  # the draw `AgentRunner.run_episode` made
 
     def publish_evaluation(self, traj: Trajectory, phase: str) -> None:
         """An evaluation episode: its metrics only; the learner never sees evaluation starts."""
@@ -278,6 +288,12 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         help="keep the run's progress here and resume from it after a restart (same run id and sequence numbers)",
     )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        help="also write every trajectory sent, with its task and start seed, to DIR/trajectories-<robot>.log "
+        "(for sarl replay)",
+    )
     args = parser.parse_args(argv)
     if args.state_dir is not None:
         args.state_dir.mkdir(parents=True, exist_ok=True)
@@ -298,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     outbox = Outbox(args.state_dir / f"outbox-{args.robot}.log" if args.state_dir else None)
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
         inbox = Inbox(rt, args.receive, wait)
-        service = AgentService(rt, args.robot, curriculum, user, inbox, args.step_timeout, outbox, args.sync)
+        recorder = EpisodeRecorder(args.record, args.robot) if args.record else None
+        service = AgentService(rt, args.robot, curriculum, user, inbox, args.step_timeout, outbox, args.sync, recorder)
         if outbox.pending:
             rt.log.info("%d trajectories from before the restart await the learner's receipt", len(outbox.pending))
         if args.state_dir is not None:
@@ -313,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
         while status == 0 and args.wait and not rt.stopping:
             rt.stop_event.wait(0.2)
     outbox.close()
+    if recorder is not None:
+        recorder.close()
     return status
 
 
