@@ -16,8 +16,6 @@ import numpy as np
 
 from schemas.messages import TaskSpec, Trajectory
 from services.agent.recording import read_records
-from services.environment.config import EnvConfig
-from services.environment.core import RescueEnvCore
 
 
 class ReplayError(Exception):
@@ -67,6 +65,9 @@ def find_episode(run_dir: Path, episode: int, robot: str | None = None) -> tuple
 
 def rerun(traj: Trajectory, task: TaskSpec, start_seed: int, frames: int = 0, size: int = 240) -> Replayed:
     """Run the recorded actions again from the recorded start; `frames` > 0 renders that many scenes."""
+    from services.environment.config import EnvConfig
+    from services.environment.core import RescueEnvCore  # pybullet: only once there is an episode to run
+
     core = RescueEnvCore(EnvConfig())
     try:
         core.set_task(task)
@@ -89,7 +90,7 @@ def rerun(traj: Trajectory, task: TaskSpec, start_seed: int, frames: int = 0, si
         core.close()
 
 
-def _render(core: RescueEnvCore, size: int):
+def _render(core, size: int):
     """One scene from above and behind the robot, by pybullet's TinyRenderer (no display needed)."""
     import pybullet as pb
     from PIL import Image

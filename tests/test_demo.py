@@ -36,3 +36,65 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
         assert figures["start"]["starts"] == figures["end"]["starts"] == figures["pi_u"]["starts"] == 2
     assert summary["every_task_ends_at_90"] == all(f["end"]["success"] >= 0.9 for f in summary["tasks"].values())
     assert "lost 0" in (out / "summary.txt").read_text()
+
+
+def test_demo_records_what_its_agents_sent_and_sarl_replay_runs_an_episode_again(tmp_path):
+    """The agents' recordings hold every trajectory the learner took; `sarl replay` finds an episode,
+    runs it again from its recorded start exactly (the replayed states are the recorded ones) and writes
+    the top-down PNG and the GIF; a missing episode is a one-line error."""
+    import subprocess
+    import sys
+
+    from PIL import Image
+
+    from sarl.replay import find_episode, rerun
+    from services.agent.recording import read_records, record_path
+
+    plan = DemoPlan(from_user=1, skid=1, others=1, evaluate=1, user_episodes=1)
+    out = run_demo(tmp_path, plan, listen=(endpoint(free_port()),))
+    records = {robot: list(read_records(record_path(out / "trajectories", robot))) for robot in ("tb0", "tb1")}
+    assert sum(len(r) for r in records.values()) == 5
+    for robot, items in records.items():
+        assert all(t.robot == robot and spec.index == t.task_index for t, spec, _ in items)
+    traj, spec, seed = records["tb0"][-1]
+    again = rerun(traj, spec, seed)
+    assert again.max_state_error == (0.0, 0.0)
+    assert find_episode(out, traj.episode, "tb0")[0].seq == traj.seq
+
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sarl.cli",
+            "replay",
+            str(out),
+            "--episode",
+            str(traj.episode),
+            "--robot",
+            "tb0",
+            "--frames",
+            "8",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    png, gif = out / "replay" / f"episode-{traj.episode}.png", out / "replay" / f"episode-{traj.episode}.gif"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert Image.open(gif).n_frames == 8
+    missing = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "replay", str(out), "--episode", "9999"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert missing.returncode == 2 and len(missing.stderr.strip().splitlines()) == 1
+    assert "no recorded episode 9999" in missing.stderr
+    nothing = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "replay", str(tmp_path / "empty"), "--episode", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert nothing.returncode == 2 and "Traceback" not in nothing.stderr

@@ -9,14 +9,14 @@ NAMES = ("q-user-policy", "q-state-size", "pg-learning-rates", "pg-vs-user", "tr
 
 def registry() -> dict:
     """name -> `runner.Experiment`, in the order `sarl experiment all` runs them."""
-    from sarl.experiments import lifelong, pg_tables, q_figures
+    from sarl.experiments import headroom, lifelong, pg_tables, q_figures
 
     experiments = (
         q_figures.USER_POLICY,
         q_figures.STATE_SIZE,
         pg_tables.LEARNING_RATES,
         pg_tables.VS_USER,
-        pg_tables.HEADROOM,
+        headroom.HEADROOM,
         lifelong.EXPERIMENT,
     )
     found = {e.name: e for e in experiments}

@@ -37,28 +37,39 @@ def _fail(message: str) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    from sarl.experiments import NAMES
+
+    # every check that needs no simulator comes before the experiments (and pybullet) are imported
+    if args.name != "all" and args.name not in NAMES:
+        return _fail(f"unknown experiment {args.name!r}; choose from {', '.join(NAMES)}, or all")
+    if args.seeds is not None and args.seeds < 1:
+        return _fail(f"--seeds must be >= 1, got {args.seeds}")
+    if args.workers < 1:
+        return _fail(f"--workers must be >= 1, got {args.workers}")
+    if args.resume and not args.out:
+        return _fail("--resume needs --out, the directory of the run to finish")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(args.out) if args.out else Path("experiments") / f"{args.name}-{stamp}"
+    if base.exists() and not args.resume:
+        return _fail(f"results directory {base} already exists: choose another --out, or add --resume")
+    if args.resume and not base.is_dir():
+        return _fail(f"{base} holds no experiment to resume")
+
     from sarl.experiments import registry
     from sarl.experiments.runner import ExperimentError, Profile, run
 
     known = registry()
-    if args.name != "all" and args.name not in known:
-        return _fail(f"unknown experiment {args.name!r}; choose from {', '.join(known)}, or all")
-    if args.seeds is not None and args.seeds < 1:
-        return _fail(f"--seeds must be >= 1, got {args.seeds}")
-    if args.resume and not args.out:
-        return _fail("--resume needs --out, the directory of the run to finish")
-    names = list(known) if args.name == "all" else [args.name]
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = Path(args.out) if args.out else Path("experiments") / f"{args.name}-{stamp}"
+    names = list(NAMES) if args.name == "all" else [args.name]
     t0 = time.perf_counter()
     for name in names:
         experiment = known[name]
         seeds = args.seeds or (2 if args.quick else experiment.default_seeds)
         out = base / name if args.name == "all" else base
+        resume = args.resume and (out / "experiment.json").exists() if args.name == "all" else args.resume
         try:
             figures = _with_progress(
                 name,
-                lambda p, e=experiment, o=out, s=seeds: run(e, Profile(s, args.quick), o, args.workers, args.resume, p),
+                lambda p, e=experiment, o=out, s=seeds, r=resume: run(e, Profile(s, args.quick), o, args.workers, r, p),
             )
         except ExperimentError as exc:
             return _fail(str(exc))
