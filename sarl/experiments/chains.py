@@ -29,19 +29,21 @@ from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.learner import algorithms
 from services.learner.enac import ENAC
-from services.learner.gaussian_tasks import PG_SIGMA, PGConfig
+from services.learner.gaussian_tasks import PGConfig
 from services.learner.pg_ella import effective_rank
 from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner
-from services.policies import THETA_USER, GaussianLinearPolicy, from_params, gaussian_params
+from services.policies import GaussianLinearPolicy, from_params
 
 METHODS = ("scratch", "previous", "mean", "pg-ella")
 BASES = ("reinforce", "enac")
 
 
-def base_config(base: str) -> PGConfig:
-    """The base learner's default settings, starting a task without a transferred θ at θ_u."""
+def base_config(base: str, transfer: str = "none") -> PGConfig:
+    """The base learner's default settings, starting a task without a transferred θ at θ_u, with the
+    learner's own naive transfer (`PGConfig.transfer`: what `sarl learner --set reinforce.transfer=...`
+    sets in the services)."""
     defaults = ENAC.default_config if base == "enac" else PGConfig()
-    return PGConfig.from_dict({"initial": "user"}, defaults)
+    return PGConfig.from_dict({"initial": "user", "transfer": transfer}, defaults)
 
 
 @dataclass(frozen=True)
@@ -80,18 +82,8 @@ def make_chain_learner(job: ChainJob):
             k=job.k, base=job.base, pg=base_config(job.base), observe_tasks=job.observe_tasks, **job.pg_ella
         )
         return PGELLALearner(config)
-    return algorithms.make(job.base, config=base_config(job.base))
-
-
-def _start_theta(job: ChainJob, finished: list[np.ndarray]) -> np.ndarray | None:
-    """The θ a new task starts from (None: the learner's own start: θ_u, or PG-ELLA's warm start)."""
-    if not finished:
-        return THETA_USER.copy() if job.method == "pg-ella" else None
-    if job.method == "previous":
-        return finished[-1]
-    if job.method == "mean":
-        return np.mean(finished, axis=0)
-    return None
+    transfer = job.method if job.method in ("previous", "mean") else "none"
+    return algorithms.make(job.base, config=base_config(job.base, transfer))
 
 
 def _published(learner, task: int):
@@ -110,16 +102,11 @@ def run_chain(job: ChainJob) -> dict:
     train_env = make_env(job.tasks[0], EnvConfig(reward=job.reward))  # type: ignore[arg-type]
     eval_env = make_env(job.tasks[0])  # evaluation is always under the paper's reward
     rng = np.random.default_rng(np.random.SeedSequence([job.seed, 77]))
-    finished: list[np.ndarray] = []
     records, episode = [], 0
     try:
         for position, task in enumerate(job.tasks):
             train_env.set_task(task)
             eval_env.set_task(task)
-            start = _start_theta(job, finished)
-            if start is not None:
-                sigma = np.array(PG_SIGMA)
-                learner.adopt(gaussian_params(job.base, task.index, 0, GaussianLinearPolicy(start, sigma)))
             curve, at = [], []
             for n in range(job.budget + 1):
                 if n % job.eval_every == 0:
@@ -137,7 +124,6 @@ def run_chain(job: ChainJob) -> dict:
                     log.training(job, position, task.index, n, trajectory)
                 episode += 1
             theta = np.array(_published(learner, task.index).theta)
-            finished.append(theta)
             record = {
                 "position": position,
                 "task": task.index,

@@ -34,6 +34,7 @@ Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (states (H+1, 2), act
 #: robot's inertia, so a small σ leaves the likelihood-ratio gradient weak (docs/learning.md, "Exploration").
 PG_SIGMA = (0.3, 0.5)
 INITIAL_POLICIES = ("zero", "user")
+TRANSFERS = ("none", "previous", "mean")
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,9 @@ class PGConfig:
     learn_sigma: adapt σ (REINFORCE at the fixed rate alpha_sigma on log σ; eNAC inside its natural step).
     max_step: per-row norm cap of one θ step under ``fixed``. ridge: eNAC's regression ridge.
     initial: a new task's θ, ``zero`` or ``user`` (θ_u).
+    transfer: naive transfer (docs/experiments.md, "Lifelong"): a new task starts from the θ of the task
+    met last (``previous``) or the mean θ of every task so far (``mean``), as they stand when the new task
+    is first asked for; ``none``, and the first task, start from `initial`. σ always starts at sigma_init.
     mirror: updates move only the mirror-symmetric weights (`services.policies.MIRROR_MASK`); the others
     keep what the task started with (0 for θ_u and θ = 0).
     start_baseline: subtract a baseline fitted on each trajectory's start state (`reinforce.advantages`;
@@ -67,6 +71,7 @@ class PGConfig:
     max_step: float = 0.25
     ridge: float = 1e-6
     initial: Literal["zero", "user"] = "zero"
+    transfer: Literal["none", "previous", "mean"] = "none"
     mirror: bool = True
     start_baseline: bool = False
 
@@ -80,6 +85,8 @@ class PGConfig:
             raise ValueError(f"need 0 < sigma_min <= sigma_init <= sigma_max, got sigma_init={self.sigma_init}")
         if max(self.sigma_init) > self.sigma_max:
             raise ValueError(f"need sigma_init <= sigma_max, got {self.sigma_init} > {self.sigma_max}")
+        if self.transfer not in TRANSFERS:
+            raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {self.transfer!r}")
         if self.initial not in INITIAL_POLICIES:
             raise ValueError(f"initial must be one of {', '.join(INITIAL_POLICIES)}, got {self.initial!r}")
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
@@ -142,6 +149,11 @@ class GaussianTasks:
         self.updates: dict[int, int] = {}
 
     def initial_theta(self) -> np.ndarray:
+        """A new task's θ: `initial`, or with `transfer` the previous task's θ or the mean θ so far."""
+        if self.policies and self.config.transfer == "previous":
+            return next(reversed(self.policies.values())).theta.copy()
+        if self.policies and self.config.transfer == "mean":
+            return np.mean([p.theta for p in self.policies.values()], axis=0)
         return THETA_USER.copy() if self.config.initial == "user" else np.zeros((N_ACTIONS, N_FEATURES))
 
     def policy(self, task: int) -> GaussianLinearPolicy:
@@ -187,14 +199,19 @@ class GaussianTasks:
             **ps.pack_episode_lists("batch", self.batches),
             **ps.pack_cloning(self.user_data),
         }
-        meta = {"config": self.config.as_dict(), "updates": {str(t): n for t, n in self.updates.items()}}
+        meta = {
+            "config": self.config.as_dict(),
+            "updates": {str(t): n for t, n in self.updates.items()},
+            "order": list(self.policies),  # the order tasks were met in: `transfer` reads it
+        }
         return meta, arrays
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> GaussianTasks:
         store = cls(PGConfig.from_dict(meta["config"]))
         thetas, sigmas = ps.unpack_task_arrays("theta", arrays), ps.unpack_task_arrays("sigma", arrays)
-        store.policies = {t: GaussianLinearPolicy(thetas[t], sigmas[t]) for t in thetas}
+        order = meta.get("order", sorted(thetas))
+        store.policies = {t: GaussianLinearPolicy(thetas[t], sigmas[t]) for t in order}
         store.batches = ps.unpack_episode_lists("batch", arrays, 3)
         store.user_data = ps.unpack_cloning(arrays)
         store.updates = {int(t): n for t, n in meta["updates"].items()}

@@ -30,6 +30,7 @@ from services.policies import (
     MIRROR_MASK,
     N_ACTIONS,
     N_FEATURES,
+    THETA_USER,
     CloningStats,
     GaussianLinearPolicy,
     gaussian_params,
@@ -130,6 +131,8 @@ class PGELLALearner:
     def acting_policy(self, task: int) -> GaussianLinearPolicy:
         """The policy the agent should run on `task` now."""
         alpha = self.alpha.get(task)
+        if alpha is None and self.model.T == 0 and self.config.pg.initial == "user":
+            alpha = to_vec(THETA_USER)  # no basis yet: the first task starts from θ_u, as the others' learners do
         if alpha is None:
             alpha = self.mean_policy()
         sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
