@@ -191,3 +191,25 @@ def test_the_progress_bar_and_the_results_path_are_printed(tmp_path):
     done = _sarl("experiment", "transfer-headroom", "--quick", "--out", str(tmp_path / "h"), env=env)
     assert done.returncode == 0, done.stderr
     assert "2/2" in done.stdout and f"{tmp_path / 'h'}/report.md" in done.stdout
+
+
+def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_where_it_must(tmp_path):
+    """`--over-services`: one supervised system per chain. Every method starts its first task at θ_u and
+    is evaluated on the same held-out starts, so those evaluations equal the in-process run's exactly;
+    every task of every chain has its whole curve."""
+    over, local = tmp_path / "over", tmp_path / "local"
+    done = _sarl("experiment", "lifelong", "--quick", "--over-services", "--seeds", "1", "--out", str(over))
+    assert done.returncode == 0, done.stderr[-3000:]
+    done = _sarl("experiment", "lifelong", "--quick", "--seeds", "1", "--out", str(local))
+    assert done.returncode == 0, done.stderr[-3000:]
+    a = [json.loads(p.read_text()) for p in sorted((over / "jobs").glob("*.json"))]
+    b = {r["job"]["name"]: r for r in (json.loads(p.read_text()) for p in (local / "jobs").glob("*.json"))}
+    assert len(a) == 8 and json.loads((over / "results.json").read_text())["profile"]["over_services"]
+    for chain in a:
+        twin = b[chain["job"]["name"]]
+        assert [t["task"] for t in chain["tasks"]] == [t["task"] for t in twin["tasks"]]
+        assert all(len(t["curve"]) == 3 for t in chain["tasks"])
+        first, first_twin = chain["tasks"][0]["curve"][0], twin["tasks"][0]["curve"][0]
+        assert first["success_rate"] == first_twin["success_rate"] and first["mean_steps"] == first_twin["mean_steps"]
+    bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
+    assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr

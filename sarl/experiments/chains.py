@@ -63,6 +63,7 @@ class ChainJob:
     observe_tasks: int | None = None
     pg_ella: dict = field(default_factory=dict)
     variant: str = ""
+    over_services: bool = False
     log: str | None = None
 
     def __post_init__(self) -> None:
@@ -96,6 +97,10 @@ def run_chain(job: ChainJob) -> dict:
     A task's record: position, task, name, curve (evaluations at `at`), theta (final published θ), and for
     PG-ELLA model (its Evaluation of θ = L s when the task ended) and model_theta.
     """
+    if job.over_services:
+        from sarl.experiments.over_services import run_chain_over_services
+
+        return run_chain_over_services(job)
     learner = make_chain_learner(job)
     seeds = evaluation_seeds(job.n_eval)
     log = EpisodeLog(job.log) if job.log else None

@@ -19,6 +19,11 @@ def add_parsers(sub) -> None:
     p.add_argument("--quick", action="store_true", help="the small profile (under 2 minutes each; CI runs it)")
     p.add_argument("--out", help="results directory (default experiments/<name>-<time>; must not exist)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted run in --out")
+    p.add_argument(
+        "--over-services",
+        action="store_true",
+        help="lifelong: run every chain through sarl up (router, services, one agent) instead of in process",
+    )
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("replay", help="draw a recorded episode top-down (PNG) and render it (GIF)")
@@ -46,6 +51,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         return _fail(f"--seeds must be >= 1, got {args.seeds}")
     if args.workers < 1:
         return _fail(f"--workers must be >= 1, got {args.workers}")
+    if args.over_services and args.name != "lifelong":
+        return _fail("--over-services applies to the lifelong experiment only")
     if args.resume and not args.out:
         return _fail("--resume needs --out, the directory of the run to finish")
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -69,7 +76,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         try:
             figures = _with_progress(
                 name,
-                lambda p, e=experiment, o=out, s=seeds, r=resume: run(e, Profile(s, args.quick), o, args.workers, r, p),
+                lambda p, e=experiment, o=out, s=seeds, r=resume: run(
+                    e, Profile(s, args.quick, args.over_services), o, args.workers, r, p
+                ),
             )
         except ExperimentError as exc:
             return _fail(str(exc))

@@ -75,13 +75,20 @@ def task_orders(profile: Profile) -> list[tuple]:
 def jobs(profile: Profile) -> list[ChainJob]:
     s = _settings(profile)
     orders = task_orders(profile)
-    common = {"budget": s["budget"], "eval_every": s["eval_every"], "n_eval": s["n_eval"]}
+    common = {
+        "budget": s["budget"],
+        "eval_every": s["eval_every"],
+        "n_eval": s["n_eval"],
+        "over_services": profile.over_services,
+    }
     out = [
         ChainJob(method, base, seed, orders[seed], **common)
         for base in BASES
         for method in METHODS
         for seed in range(profile.seeds)
     ]
+    if profile.over_services:  # the main comparison only: the ablations stay in process
+        return out
     for label, change in ABLATIONS[: s["ablations"]]:
         for seed in range(s["ablation_seeds"]):
             tasks = orders[seed][: s["ablation_tasks"]]
@@ -236,6 +243,11 @@ def report(f: dict) -> str:
         "paper's reward; training under `exit`). Means over seeds of per-seed task averages, 95% t-intervals over "
         "seeds. The paper ran no such study (its PG-ELLA runs failed).",
         "",
+        "Run through the services (`--over-services`: one `sarl up --sync` per chain; evaluation returns under "
+        "the training reward)."
+        if f["profile"].get("over_services")
+        else "Run in process (the services' rollout and consume).",
+        "",
         "## Success rate (%)",
         "",
         "| method | start | jumpstart | AUC | final |",
@@ -245,7 +257,7 @@ def report(f: dict) -> str:
         lines.append(f"| {label} | " + " | ".join(stats.fmt(m["success_rate"][x], 100) for x in FIGURES) + " |")
     lines += [
         "",
-        "## Return (paper reward)",
+        "## Return (the evaluation's reward: the paper's in process, the training reward over the services)",
         "",
         "| method | start | jumpstart | AUC | final |",
         "|---|---|---|---|---|",

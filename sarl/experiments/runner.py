@@ -33,10 +33,12 @@ class ExperimentError(Exception):
 
 @dataclass(frozen=True)
 class Profile:
-    """seeds: independent repetitions; quick: the small CI profile (under 2 minutes)."""
+    """seeds: independent repetitions; quick: the small CI profile (under 2 minutes); over_services: run
+    through the real services where the experiment can (lifelong)."""
 
     seeds: int
     quick: bool = False
+    over_services: bool = False
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,8 @@ def _ignore_sigint() -> None:  # workers leave Ctrl-C to the parent, which stops
 
 def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) -> None:
     meta = {"experiment": experiment.name, "seeds": profile.seeds, "quick": profile.quick}
+    if profile.over_services:
+        meta["over_services"] = True
     marker = out / "experiment.json"
     if resume:
         if not marker.exists():
@@ -100,7 +104,12 @@ def run(
     results = [json.loads(done[i].read_text()) for i in range(len(jobs))]
     figures = experiment.analyze(results, profile)
     figures["experiment"] = experiment.name
-    figures["profile"] = {"seeds": profile.seeds, "quick": profile.quick, "workers": workers}
+    figures["profile"] = {
+        "seeds": profile.seeds,
+        "quick": profile.quick,
+        "over_services": profile.over_services,
+        "workers": workers,
+    }
     figures["seconds_this_run"] = time.perf_counter() - t0
     figures["plots"] = experiment.plots(figures, results, out)
     (out / "results.json").write_text(json.dumps(figures, indent=1, default=float))

@@ -1,0 +1,141 @@
+"""`sarl experiment lifelong --over-services`: each chain through the real system (docs/experiments.md,
+"Over the services").
+
+One chain is one `sarl up` (the supervisor: a zenoh router, environment, world_control, learner, and one
+agent for robot tb0) on a free loopback port, in synchronous mode. The learner runs the chain's method as
+its own options (`--set reinforce.transfer=previous`, PG-ELLA with `pg.initial=user`, ...), the
+environment trains under the chain's reward, and the agent's curriculum gives each task two stages of
+`eval_every` trajectories, each evaluated at its start and end on the same held-out starts as in process.
+The record of a task is built from the agent's published EpisodeMetrics, so it has the in-process record's
+shape (`chains.run_chain`) and `lifelong.analyze` reads either.
+
+Differences from the in-process chain, by construction: the agent draws each training episode from
+(curriculum seed, robot, episode index) rather than one generator per chain, so the runs are statistically,
+not bitwise, the same; evaluation returns are under the environment's (training) reward, success is the
+same test; the agent also evaluates θ_u at each stage (ignored here).
+"""
+
+from __future__ import annotations
+
+import io
+import socket
+import tempfile
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from sarl.experiments.chains import ChainJob
+from services.agent.curriculum import Curriculum, Stage
+from services.learner.enac import ENAC
+
+ROBOT = "tb0"
+
+
+def learner_args(job: ChainJob) -> list[str]:
+    """The learner's command line for the chain's method and base learner."""
+    if job.method == "pg-ella":
+        sets = [f"pg-ella.base={job.base}", "pg-ella.pg.initial=user", f"pg-ella.k={job.k}"]
+        if job.base == "enac":
+            sets.append(f"pg-ella.pg.batch_size={ENAC.default_config.batch_size}")
+        if job.observe_tasks is not None:
+            sets.append(f"pg-ella.observe_tasks={job.observe_tasks}")
+        sets += [f"pg-ella.{k}={_toml(v)}" for k, v in job.pg_ella.items()]
+        algorithm = "pg-ella"
+    else:
+        transfer = job.method if job.method in ("previous", "mean") else "none"
+        sets, algorithm = [f"{job.base}.initial=user", f"{job.base}.transfer={transfer}"], job.base
+    return ["--algorithm", algorithm, *[arg for s in sets for arg in ("--set", s)]]
+
+
+def _toml(value) -> str:
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def chain_curriculum(job: ChainJob) -> Curriculum:
+    stages = tuple(
+        Stage(tasks=(task.index,), episodes_per_task=job.eval_every, policy="learned", evaluate=job.n_eval)
+        for task in job.tasks
+        for _ in range(job.budget // job.eval_every)
+    )
+    algorithm = "pg-ella" if job.method == "pg-ella" else job.base
+    return Curriculum(stages=stages, default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_chain_over_services(job: ChainJob) -> dict:
+    """The chain through `sarl up`; returns the record `chains.run_chain` returns (without PG-ELLA's
+    model re-evaluations, which need the learner's internals)."""
+    from deploy.supervisor import Supervisor
+    from sarl.demo import MetricsWatcher
+
+    watcher, log = MetricsWatcher(), io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="sarl-chain-") as tmp:
+        path = Path(tmp) / "curriculum.json"
+        path.write_text(chain_curriculum(job).model_dump_json())
+        extra = {
+            "learner": [*learner_args(job), "--checkpoint-dir", str(Path(tmp) / "learner")],
+            "environment": ["--reward", job.reward],
+            f"agent/{ROBOT}": ["--curriculum", str(path), "--sync"],
+        }
+        sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{_free_port()}",), out=log, extra_args=extra)
+        try:
+            sup.start(on_router=watcher.attach)
+            runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+            runner.start()
+            runner.join()
+            if sup.failure:
+                raise RuntimeError(f"{job.name}: {sup.failure}\n{log.getvalue()[-2000:]}")
+        finally:
+            sup.stop()
+    return {"job": _job_dict(job), "tasks": records_from_metrics(job, watcher.items), "reverse": []}
+
+
+def records_from_metrics(job: ChainJob, metrics: list) -> list[dict]:
+    """Per task, the evaluation curve at 0, eval_every, ..., budget trajectories from the agent's metrics:
+    each stage's `start` evaluation, and the last stage's `end`."""
+    evaluations: dict[int, list[list]] = {}
+    for m in metrics:
+        if m.evaluation in ("start", "end") and m.robot == ROBOT:
+            stages = evaluations.setdefault(m.task_index, [])
+            if m.evaluation == "start" and (not stages or len(stages[-1]) >= 2 * job.n_eval):
+                stages.append([])
+            stages[-1].append(m)
+    records = []
+    for position, task in enumerate(job.tasks):
+        stages = evaluations.get(task.index, [])
+        if len(stages) != job.budget // job.eval_every:
+            raise RuntimeError(f"{job.name}: task {task.index} has {len(stages)} evaluated stages")
+        points = [stage[: job.n_eval] for stage in stages] + [stages[-1][job.n_eval :]]
+        curve = [_evaluation(p) for p in points]
+        records.append(
+            {
+                "position": position,
+                "task": task.index,
+                "name": task.name,
+                "at": list(range(0, job.budget + 1, job.eval_every)),
+                "curve": curve,
+            }
+        )
+    return records
+
+
+def _evaluation(episodes: list) -> dict:
+    return {
+        "success_rate": float(np.mean([m.success for m in episodes])),
+        "mean_return": float(np.mean([m.total_reward for m in episodes])),
+        "mean_steps": float(np.mean([m.steps for m in episodes])),
+        "episodes": len(episodes),
+        "mean_distance": float(np.mean([m.distance_driven for m in episodes])),
+    }
+
+
+def _job_dict(job: ChainJob) -> dict:
+    from sarl.experiments.chains import _job_dict as in_process
+
+    return in_process(job)
