@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from schemas.messages import TaskSpec
+from services.agent.curriculum import Curriculum, Stage, UserPolicies
 from services.agent.evaluation import (
     EVALUATION_STARTS,
     Evaluation,
@@ -24,13 +25,51 @@ from services.agent.evaluation import (
     tuned_controller,
 )
 from services.agent.rollout import EpisodeTag, rollout
+from services.agent.runner import AgentRunner
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.learner import algorithms
 from services.learner.gaussian_tasks import PGConfig
 from services.learner.pg_ella_learner import PGELLAConfig
-from services.policies import THETA_USER, GaussianLinearPolicy, from_params
+from services.learner.q_learning import QConfig, QLearning
+from services.policies import THETA_USER, Command, DemonstrationPolicy, GaussianLinearPolicy, from_params
+from services.world_control.tasks import paper_task
+
+
+class ScriptedUser:
+    """A user at the keyboard (discrete): Forward when roughly facing the target, else turn toward it."""
+
+    mode = "discrete"
+
+    def act(self, observation, rng):
+        b = observation.omega_bin
+        return Command(discrete=0 if b in (0, 1, 29) else (1 if b < 15 else 2))
+
+    def deterministic(self):
+        return self
+
+
+def q_training(env: LockstepEnv, task: int, kind: str, q_user: float, seed: int, episodes: int):
+    """Q-learning as the agent runs it: the p/q exploration (p = 0.2, q = `q_user`) of a curriculum stage of
+    `episodes` on `task`, π_u learned from 10 demonstrations of `ScriptedUser`. Returns (learner, the
+    AgentRunner, the stage, the demonstration policy); `runner.run_episode(task, stage, k)` runs episode k."""
+    demo, demo_rng = DemonstrationPolicy(kind), np.random.default_rng(1000 + seed)
+    for i in range(10):
+        t = rollout(env, ScriptedUser(), demo_rng, EpisodeTag(episode=i, task=task), int(demo_rng.integers(2**62)))
+        demo.add(t.discrete_states[:-1], t.action_indices)
+    learner = QLearning(QConfig(kind=kind, p_random=0.2, q_user=q_user))
+    stage = Stage(tasks=(task,), episodes_per_task=episodes, policy="mix")
+    curriculum = Curriculum(stages=(stage,), default_algorithm="q-learning", seed=seed)
+    runner = AgentRunner(
+        env,
+        curriculum,
+        lambda t: learner.policy_params(t, 0),
+        lambda i: env.set_task(paper_task(i)),
+        learner.consume,
+        user=UserPolicies(demonstrations=demo),
+    )
+    return learner, runner, stage, demo
 
 
 def make_env(task: TaskSpec, config: EnvConfig | None = None) -> LockstepEnv:

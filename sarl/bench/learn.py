@@ -27,31 +27,14 @@ from dataclasses import asdict
 import numpy as np
 
 from sarl.bench.stats import median
-from sarl.learning import HeadroomJob, LearnJob, headroom, make_env, run_jobs
-from services.agent.curriculum import Curriculum, Stage, UserPolicies
+from sarl.learning import HeadroomJob, LearnJob, headroom, make_env, q_training, run_jobs
 from services.agent.evaluation import baselines, evaluate, evaluation_seeds
-from services.agent.rollout import EpisodeTag, rollout
-from services.agent.runner import AgentRunner
 from services.learner.pg_ella import PGELLA
-from services.learner.q_learning import QConfig, QLearning
-from services.policies import Command, DemonstrationPolicy, GaussianLinearPolicy, RandomPolicy, from_params
+from services.policies import GaussianLinearPolicy, RandomPolicy, from_params
 from services.world_control.tasks import TaskCatalog, paper_task
 
 SECTIONS = ("pg", "stretch", "headroom", "q", "pg-ella")
 PG_BUDGET, PG_EVAL_EVERY = 300, 100
-
-
-class ScriptedUser:
-    """A user at the keyboard (discrete): Forward when roughly facing the target, else turn toward it."""
-
-    mode = "discrete"
-
-    def act(self, observation, rng):
-        b = observation.omega_bin
-        return Command(discrete=0 if b in (0, 1, 29) else (1 if b < 15 else 2))
-
-    def deterministic(self):
-        return self
 
 
 # ------------------------------------------------------------------------------------------- pg
@@ -190,21 +173,7 @@ def _q_job(job: tuple[float, int, tuple[int, ...]]) -> dict:
     q_user, seed, checkpoints = job
     env = make_env(paper_task(1))
     try:
-        demo, demo_rng = DemonstrationPolicy(), np.random.default_rng(1000 + seed)
-        for i in range(10):
-            t = rollout(env, ScriptedUser(), demo_rng, EpisodeTag(episode=i, task=1), int(demo_rng.integers(2**62)))
-            demo.add(t.discrete_states[:-1], t.action_indices)
-        learner = QLearning(QConfig(p_random=0.2, q_user=q_user))
-        stage = Stage(tasks=(1,), episodes_per_task=max(checkpoints), policy="mix")
-        curriculum = Curriculum(stages=(stage,), default_algorithm="q-learning", seed=seed)
-        runner = AgentRunner(
-            env,
-            curriculum,
-            lambda t: learner.policy_params(t, 0),
-            lambda i: env.set_task(paper_task(i)),
-            learner.consume,
-            user=UserPolicies(demonstrations=demo),
-        )
+        learner, runner, stage, demo = q_training(env, 1, "2d", q_user, seed, max(checkpoints))
         seeds, out, done = evaluation_seeds(50), {}, 0
         for n in checkpoints:
             while done < n:

@@ -19,17 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.bench.learn import ScriptedUser
 from sarl.experiments import stats
 from sarl.experiments.records import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
-from sarl.learning import make_env
-from services.agent.curriculum import Curriculum, Stage, UserPolicies
+from sarl.learning import make_env, q_training
 from services.agent.evaluation import evaluate, evaluation_seeds
-from services.agent.rollout import EpisodeTag, rollout
-from services.agent.runner import AgentRunner
-from services.learner.q_learning import QConfig, QLearning
-from services.policies import DemonstrationPolicy, RandomPolicy, from_params
+from services.policies import RandomPolicy, from_params
 from services.world_control.tasks import paper_task
 
 CONVERGED = 0.9
@@ -53,23 +48,7 @@ def run_q(job: QJob) -> dict:
     env = make_env(paper_task(job.task))
     log = EpisodeLog(job.log) if job.log else None
     try:
-        demo, demo_rng = DemonstrationPolicy(job.kind), np.random.default_rng(1000 + job.seed)
-        for i in range(10):
-            t = rollout(
-                env, ScriptedUser(), demo_rng, EpisodeTag(episode=i, task=job.task), int(demo_rng.integers(2**62))
-            )
-            demo.add(t.discrete_states[:-1], t.action_indices)
-        learner = QLearning(QConfig(kind=job.kind, p_random=0.2, q_user=job.q_user))
-        stage = Stage(tasks=(job.task,), episodes_per_task=job.episodes, policy="mix")
-        curriculum = Curriculum(stages=(stage,), default_algorithm="q-learning", seed=job.seed)
-        runner = AgentRunner(
-            env,
-            curriculum,
-            lambda t: learner.policy_params(t, 0),
-            lambda i: env.set_task(paper_task(i)),
-            learner.consume,
-            user=UserPolicies(demonstrations=demo),
-        )
+        learner, runner, stage, demo = q_training(env, job.task, job.kind, job.q_user, job.seed, job.episodes)
         seeds = evaluation_seeds(job.n_eval)
         train, evals = [], []
         for n in range(job.episodes + 1):
