@@ -91,6 +91,8 @@ def _check_figures(name: str, f: dict, rows: list[dict]) -> None:
         for config in f["configs"].values():
             assert 0.0 <= config["final_greedy_success"]["mean"] <= 1.0
             assert len(config["reward_moving_average"]) == f["settings"]["episodes"]
+            assert config["greedy_at"] == list(range(0, f["settings"]["episodes"] + 1, f["settings"]["eval_every"]))
+            assert set(config["convergence_by_seed"]) <= set(config["greedy_at"]) | {None}
         train = [r for r in rows if r["kind"] == "train"]
         assert len(train) == 2 * 2 * f["settings"]["episodes"]  # two configs, two seeds
     elif name == "pg-learning-rates":

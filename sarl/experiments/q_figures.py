@@ -54,7 +54,7 @@ def run_q(job: QJob) -> dict:
         for n in range(job.episodes + 1):
             if n % job.eval_every == 0:
                 e = evaluate(env, from_params(learner.policy_params(job.task, 0)).deterministic(), job.task, seeds)
-                evals.append({"episodes": n, **asdict(e)})
+                evals.append({**asdict(e), "at": n})  # `episodes` is the evaluation starts
                 if log:
                     log.row(
                         job.label,
@@ -102,7 +102,7 @@ def convergence(evals: list[dict]) -> int | None:
     for e in reversed(evals):
         if e["success_rate"] < CONVERGED:
             break
-        found = e["episodes"]
+        found = e["at"]
     return found
 
 
@@ -131,7 +131,7 @@ def analyze(results: list[dict], profile: Profile) -> dict:
         runs = [r for r in results if r["job"]["label"] == label]
         rewards = np.array([[x[0] for x in r["train"]] for r in runs])
         steps = np.array([[x[1] for x in r["train"]] for r in runs])
-        at = [e["episodes"] for e in runs[0]["evals"]]
+        at = [e["at"] for e in runs[0]["evals"]]
         curve = [stats.interval([r["evals"][i]["success_rate"] for r in runs]) for i in range(len(at))]
         conv = [convergence(r["evals"]) for r in runs]
         settled = [c for c in conv if c is not None]
