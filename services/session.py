@@ -25,6 +25,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import socket
 import stat
 import time
 from dataclasses import dataclass, field
@@ -179,3 +180,10 @@ def with_peer_link(cfg: SessionConfig, socket: Path, serve: bool) -> SessionConf
         listen=cfg.listen + ((endpoint,) if serve else ()),
         extra={**cfg.extra, "scouting/gossip/enabled": "false"},
     )
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on `host` now (bound and released: another process may take it before we do)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -14,12 +13,7 @@ import time
 import zenoh
 
 from services.session import SessionConfig, open_session
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from services.session import free_port as free_port  # the tests' free port is the product's
 
 
 def endpoint(port: int, host: str = "127.0.0.1") -> str:

@@ -33,12 +33,12 @@ import numpy as np
 import zenoh
 
 from sarl.bench.stats import interleaved, median, rate
-from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _free_port, _remote_env, _steps
+from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _remote_env, _steps
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ServiceStatus, Twist, Vector3
 from services.runtime import query
-from services.session import SessionConfig, open_session
+from services.session import SessionConfig, free_port, open_session
 
 KINDS = ("stale", "twist", "oversized")
 VOID_KEY = "sarl/bench/void"
@@ -157,7 +157,7 @@ def lockstep(kind: str, per_s: float, steps: int, rounds: int) -> dict:
 
 def realtime(kind: str, per_s: float, window: float, rounds: int) -> dict:
     """The real-time clock's ticks/s with and without a `kind` flood."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(endpoint,)))
     argv = [sys.executable, "-m", "services.environment", "--robot", ROBOT, "--mode", "realtime"]
     proc = subprocess.Popen(

@@ -21,7 +21,6 @@ import numpy as np
 import zenoh
 
 from deploy.supervisor import Supervisor
-from sarl.bench.transport import _free_port
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import (
@@ -36,6 +35,7 @@ from schemas.messages import (
     Vector3,
 )
 from services.runtime import QueryError, query
+from services.session import free_port
 
 ROBOT = "fz0"
 SERVICES = ("environment", "world_control", "learner")
@@ -97,7 +97,7 @@ def _rss_mib(pid: int) -> float:
 
 
 def run(count: int = 40_000, first: int = 1_000, seed: int = 0, in_flight: int = 200) -> dict:
-    port, log = _free_port(), io.StringIO()
+    port, log = free_port(), io.StringIO()
     sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{port}",), skip=("agent",), out=log)
     rng = np.random.default_rng(seed)
     targets = list(_samples().items())

@@ -15,7 +15,6 @@ A robot at 10 Hz with 200-step episodes sends one trajectory every 20 s, so one 
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -33,18 +32,12 @@ from services.environment.lockstep import LockstepEnv
 from services.learner.hub import LearnerHub
 from services.policies import GaussianLinearPolicy, GreedyQPolicy, PQMixPolicy
 from services.runtime import ServiceRuntime
-from services.session import SessionConfig, open_session
+from services.session import SessionConfig, free_port, open_session
 from services.world_control.tasks import paper_task
 
 EPISODE_STEPS = 200
 CONTROL_HZ = 10.0
 TASKS = 5
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def record(n: int, mode: str, seed: int = 0) -> list[Trajectory]:
@@ -97,7 +90,7 @@ def in_process(algorithm: str, payloads: list[bytes]) -> dict[str, float]:
 
 def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) -> float:
     """Trajectories/s a learner service process consumes when `payloads` are published at it."""
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.learner", "--algorithm", algorithm],

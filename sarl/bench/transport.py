@@ -33,7 +33,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -54,7 +53,7 @@ from services.environment.lockstep import LockstepEnv
 from services.inbox import PACES, Inbox, Wait
 from services.policies import SIGMA_DEFAULT, THETA_USER, GaussianLinearPolicy
 from services.runtime import ServiceRuntime
-from services.session import SessionConfig, open_session, peer_socket, with_peer_link
+from services.session import SessionConfig, free_port, open_session, peer_socket, with_peer_link
 from services.world_control.tasks import paper_task
 
 
@@ -82,12 +81,6 @@ DEFAULT_VARIANT = "peer"
 ROBOT = "bench"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _steps(env: Env, steps: int, rng: np.random.Generator, counter: list[int]) -> float:
     """Rollouts of π_u until at least `steps` control steps are done; returns steps/s. Two calls with
     equal generators run the very same episodes (the environment is deterministic)."""
@@ -103,7 +96,7 @@ def _steps(env: Env, steps: int, rng: np.random.Generator, counter: list[int]) -
 @contextlib.contextmanager
 def _remote_env(variant: Variant):
     """A router, the environment service in its own process, and a RemoteEnv to it from this one."""
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
     env_vars = {**os.environ, "SARL_ZENOH_CONNECT": ep, "SARL_ZENOH_SHM": "1" if variant.shm else "0"}
     argv = [sys.executable, "-m", "services.environment", "--robot", ROBOT, "--receive", variant.receive]
@@ -188,7 +181,7 @@ def echo_round_trips(n: int = 300) -> dict[str, float]:
     """Bare zenoh round trips through a router to another process: back-to-back and after 1 ms of idle."""
     from sarl.bench.echo import round_trips
 
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
     out = {}
     try:
@@ -216,7 +209,7 @@ def _user_curriculum(episodes: int) -> Curriculum:
 def trajectories_per_s(robots: tuple[str, ...], window: float, pace: str | None = None, warmup: float = 3.0) -> float:
     """Trajectories/s the learner counts from `robots` pairs under the supervisor (its default pace
     unless `pace` is given)."""
-    port = _free_port()
+    port = free_port()
     curriculum = Path(os.environ.get("TMPDIR", "/tmp")) / f"sarl-bench-{os.getpid()}-{port}.json"
     curriculum.write_text(_user_curriculum(10**6).model_dump_json())
     sup = Supervisor(
@@ -248,7 +241,7 @@ def cold_starts(n: int) -> list[float]:
     out = []
     for _ in range(n):
         sup = Supervisor(
-            listen=(f"tcp/127.0.0.1:{_free_port()}",),
+            listen=(f"tcp/127.0.0.1:{free_port()}",),
             out=io.StringIO(),
             extra_args={"agent": ["--episodes", "1", "--wait"]},
         )

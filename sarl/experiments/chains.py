@@ -119,14 +119,14 @@ def run_chain(job: ChainJob) -> dict:
                     curve.append(e)
                     at.append(n)
                     if log:
-                        log.evaluation(job, position, task.index, n, e)
+                        log.evaluation(job.name, job.method, job.seed, task.index, n, e, position)
                 if n == job.budget:
                     break
                 tag = EpisodeTag(episode=episode, seq=episode, task=task.index, source="learned", version=episode)
                 trajectory = rollout(train_env, _published(learner, task.index), rng, tag, int(rng.integers(2**62)))
                 learner.consume(trajectory)
                 if log:
-                    log.training(job, position, task.index, n, trajectory)
+                    log.training(job.name, job.method, job.seed, task.index, n, trajectory, position)
                 episode += 1
             theta = np.array(_published(learner, task.index).theta)
             record = {
@@ -142,7 +142,7 @@ def run_chain(job: ChainJob) -> dict:
                 record["model_theta"] = model_theta.tolist()
                 record["model"] = asdict(evaluate(eval_env, GaussianLinearPolicy(model_theta), task.index, seeds))
             records.append(record)
-        out = {"job": _job_dict(job), "tasks": records, "reverse": []}
+        out = {"job": job_dict(job), "tasks": records, "reverse": []}
         if job.method == "pg-ella":
             out["reverse"] = _reevaluate(learner, job, eval_env, seeds)
             L = learner.model.L
@@ -172,7 +172,8 @@ def _reevaluate(learner: PGELLALearner, job: ChainJob, env, seeds: list[int]) ->
     return out
 
 
-def _job_dict(job: ChainJob) -> dict:
+def job_dict(job: ChainJob) -> dict:
+    """The job as JSON (its tasks by index), with its name."""
     d = asdict(job)
     d["tasks"] = [t.index for t in job.tasks]
     d["name"] = job.name

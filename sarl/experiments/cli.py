@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 
@@ -72,19 +73,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         experiment = known[name]
         seeds = args.seeds or (2 if args.quick else experiment.default_seeds)
         out = base / name if args.name == "all" else base
-        resume = args.resume and (out / "experiment.json").exists() if args.name == "all" else args.resume
+        # `all --resume` resumes what had started and starts the rest
+        resume = args.resume and (args.name != "all" or (out / "experiment.json").exists())
+        profile = Profile(seeds, args.quick, args.over_services)
         try:
-            figures = _with_progress(
-                name,
-                lambda p, e=experiment, o=out, s=seeds, r=resume: run(
-                    e, Profile(s, args.quick, args.over_services), o, args.workers, r, p
-                ),
-            )
+            figures = _with_progress(name, partial(run, experiment, profile, out, args.workers, resume))
         except ExperimentError as exc:
             return _fail(str(exc))
         except KeyboardInterrupt:
             again = f"sarl experiment {args.name} --out {base} --resume" + (" --quick" if args.quick else "")
             again += f" --seeds {args.seeds}" if args.seeds else ""
+            again += " --over-services" if args.over_services else ""
             print(
                 f"sarl: {name} interrupted; every finished episode is in {out}/episodes.csv and every finished "
                 f"job in {out}/jobs/. Resume with: {again}",

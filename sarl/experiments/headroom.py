@@ -35,20 +35,7 @@ def run_headroom(job: HeadroomTask) -> dict:
     if job.log:
         log = EpisodeLog(job.log)
         for name in ("pi_u", "tuned"):
-            e = row[name]
-            log.row(
-                name,
-                name,
-                0,
-                0,
-                job.task_index,
-                "eval",
-                0,
-                e["episodes"],
-                e["success_rate"],
-                e["mean_return"],
-                e["mean_steps"],
-            )
+            log.evaluation(name, name, 0, job.task_index, 0, row[name])
         log.close()
     return row
 

@@ -157,9 +157,9 @@ def _reverse(chains: list[dict]) -> dict:
 
 
 def analyze(results: list[dict], profile: Profile) -> dict:
-    groups = _group(results)
     s = _settings(profile)
-    main = {label: chains for label, chains in groups.items() if " " not in label.split("/", 1)[1]}
+    main_runs = [r for r in results if not r["job"]["variant"]]
+    main, variants = _group(main_runs), _group([r for r in results if r["job"]["variant"]])
     summary = {
         label: {q: {f: stats.interval(_seed_means(chains, q, f)) for f in FIGURES} for q in QUANTITIES}
         for label, chains in main.items()
@@ -185,7 +185,7 @@ def analyze(results: list[dict], profile: Profile) -> dict:
     reference = main["pg-ella/reinforce"]
     ablations = {}
     for label, _ in ABLATIONS[: s["ablations"]]:
-        variant = groups.get(f"pg-ella/reinforce {label}")
+        variant = variants.get(f"pg-ella/reinforce {label}")
         if variant:
             ablations[label] = {
                 q: {
@@ -207,13 +207,7 @@ def analyze(results: list[dict], profile: Profile) -> dict:
         "per_task_jumpstart_vs_mean": per_task_vs_mean,
         "task_means": task_means,
         "reverse_transfer": {
-            base: _reverse(
-                [
-                    r
-                    for r in results
-                    if r["job"]["method"] == "pg-ella" and r["job"]["base"] == base and not r["job"]["variant"]
-                ]
-            )
+            base: _reverse([r for r in main_runs if r["job"]["method"] == "pg-ella" and r["job"]["base"] == base])
             for base in BASES
         },
         "ablations": ablations,

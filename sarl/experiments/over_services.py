@@ -18,16 +18,15 @@ same test; the agent also evaluates θ_u at each stage (ignored here).
 from __future__ import annotations
 
 import io
-import socket
 import tempfile
-import threading
 from pathlib import Path
 
 import numpy as np
 
-from sarl.experiments.chains import ChainJob
+from sarl.experiments.chains import ChainJob, job_dict
 from services.agent.curriculum import Curriculum, Stage
 from services.learner.enac import ENAC
+from services.session import free_port
 
 ROBOT = "tb0"
 
@@ -62,12 +61,6 @@ def chain_curriculum(job: ChainJob) -> Curriculum:
     return Curriculum(stages=stages, default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def run_chain_over_services(job: ChainJob) -> dict:
     """The chain through `sarl up`; returns the record `chains.run_chain` returns (without PG-ELLA's
     model re-evaluations, which need the learner's internals)."""
@@ -83,17 +76,15 @@ def run_chain_over_services(job: ChainJob) -> dict:
             "environment": ["--reward", job.reward],
             f"agent/{ROBOT}": ["--curriculum", str(path), "--sync"],
         }
-        sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{_free_port()}",), out=log, extra_args=extra)
+        sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{free_port()}",), out=log, extra_args=extra)
         try:
             sup.start(on_router=watcher.attach)
-            runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
-            runner.start()
-            runner.join()
+            sup.run(until=lambda: sup.finished("agent"))
             if sup.failure:
                 raise RuntimeError(f"{job.name}: {sup.failure}\n{log.getvalue()[-2000:]}")
         finally:
             sup.stop()
-    return {"job": _job_dict(job), "tasks": records_from_metrics(job, watcher.items), "reverse": []}
+    return {"job": job_dict(job), "tasks": records_from_metrics(job, watcher.items), "reverse": []}
 
 
 def records_from_metrics(job: ChainJob, metrics: list) -> list[dict]:
@@ -133,9 +124,3 @@ def _evaluation(episodes: list) -> dict:
         "episodes": len(episodes),
         "mean_distance": float(np.mean([m.distance_driven for m in episodes])),
     }
-
-
-def _job_dict(job: ChainJob) -> dict:
-    from sarl.experiments.chains import _job_dict as in_process
-
-    return in_process(job)

@@ -48,38 +48,33 @@ class RateJob:
     log: str | None = None
 
 
+def pair_name(alpha: tuple[float, float] | None) -> str:
+    return "pi_u" if alpha is None else f"{alpha[0]:g},{alpha[1]:g}"
+
+
 def run_rate(job: RateJob) -> dict:
     env = make_env(paper_task(job.task))
     log = EpisodeLog(job.log) if job.log else None
-    name = "pi_u" if job.alpha is None else f"{job.alpha[0]:g},{job.alpha[1]:g}"
-    try:
-        config = PGConfig(step_rule="fixed", alpha=job.alpha or (1e-5, 1e-5), initial="user", batch_size=job.batch_size)
+    name = pair_name(job.alpha)
+    learner = None
+    if job.alpha is not None:
+        config = PGConfig(step_rule="fixed", alpha=job.alpha, initial="user", batch_size=job.batch_size)
         learner = algorithms.make("reinforce", config=config)
+    try:
         rng = np.random.default_rng(np.random.SeedSequence([job.seed, job.task]))
         returns = []
-        for n in range(job.episodes):
-            policy = GaussianLinearPolicy(THETA_USER, np.array(PG_SIGMA))
-            if job.alpha is not None:
+        for n in range(job.episodes):  # π_u and every pair meet the same draws until the first update
+            if learner is None:
+                policy = GaussianLinearPolicy(THETA_USER, np.array(PG_SIGMA))
+            else:
                 policy = from_params(learner.policy_params(job.task, n))
             tag = EpisodeTag(episode=n, seq=n, task=job.task, source="learned")
             t = rollout(env, policy, rng, tag, int(rng.integers(2**62)))
-            if job.alpha is not None:
+            if learner is not None:
                 learner.consume(t)
             returns.append(float(t.rewards.sum()))
             if log:
-                log.row(
-                    name,
-                    "reinforce",
-                    job.seed,
-                    0,
-                    job.task,
-                    "train",
-                    n,
-                    1,
-                    float(t.success),
-                    returns[-1],
-                    float(t.horizon),
-                )
+                log.training(name, "reinforce", job.seed, job.task, n, t)
         return {"task": job.task, "alpha": job.alpha, "seed": job.seed, "average_reward": float(np.mean(returns))}
     finally:
         env.core.close()
@@ -106,8 +101,7 @@ def rate_analyze(results: list[dict], profile: Profile) -> dict:
         scores: dict[str, list[float]] = {}
         for r in results:
             if r["task"] == task:
-                key = "pi_u" if r["alpha"] is None else f"{r['alpha'][0]:g},{r['alpha'][1]:g}"
-                scores.setdefault(key, []).append(r["average_reward"])
+                scores.setdefault(pair_name(r["alpha"]), []).append(r["average_reward"])
         grid = {k: float(np.mean(v)) for k, v in scores.items() if k != "pi_u"}
         best = max(grid, key=lambda k: grid[k])
         tasks[str(task)] = {
@@ -201,19 +195,7 @@ def run_user(job: UserJob) -> dict:
             t = runner.run_episode(job.task, stage, n)
             episodes.append((t.policy_source, float(t.rewards.sum()), int(t.horizon), bool(t.success)))
             if log:
-                log.row(
-                    t.policy_source,
-                    "reinforce",
-                    job.seed,
-                    0,
-                    job.task,
-                    "train",
-                    n,
-                    1,
-                    float(t.success),
-                    episodes[-1][1],
-                    float(t.horizon),
-                )
+                log.training(t.policy_source, "reinforce", job.seed, job.task, n, t)
         seeds = evaluation_seeds(job.n_eval)
         final = from_params(learner.policy_params(job.task, 0))
         return {

@@ -56,37 +56,13 @@ def run_q(job: QJob) -> dict:
                 e = evaluate(env, from_params(learner.policy_params(job.task, 0)).deterministic(), job.task, seeds)
                 evals.append({**asdict(e), "at": n})  # `episodes` is the evaluation starts
                 if log:
-                    log.row(
-                        job.label,
-                        job.label,
-                        job.seed,
-                        0,
-                        job.task,
-                        "eval",
-                        n,
-                        e.episodes,
-                        e.success_rate,
-                        e.mean_return,
-                        e.mean_steps,
-                    )
+                    log.evaluation(job.label, job.label, job.seed, job.task, n, e)
             if n == job.episodes:
                 break
             t = runner.run_episode(job.task, stage, n)
             train.append((float(t.rewards.sum()), int(t.horizon), bool(t.success)))
             if log:
-                log.row(
-                    job.label,
-                    job.label,
-                    job.seed,
-                    0,
-                    job.task,
-                    "train",
-                    n,
-                    1,
-                    float(t.success),
-                    float(t.rewards.sum()),
-                    float(t.horizon),
-                )
+                log.training(job.label, job.label, job.seed, job.task, n, t)
         pi_u = evaluate(env, demo, job.task, seeds)
         random = evaluate(env, RandomPolicy(mode="discrete"), job.task, seeds)
         return {"job": asdict(job), "train": train, "evals": evals, "pi_u": asdict(pi_u), "random": asdict(random)}

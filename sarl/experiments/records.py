@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+from dataclasses import asdict
 from pathlib import Path
 
 #: Columns of every experiment's episodes.csv.
@@ -35,67 +36,32 @@ class EpisodeLog:
         self._writer.writerow(EPISODE_COLUMNS)
         self._file.flush()
 
-    def row(
-        self,
-        run: str,
-        method: str,
-        seed: int,
-        position: int,
-        task: int,
-        kind: str,
-        trajectories: int,
-        episodes: int,
-        success: float,
-        ret: float,
-        steps: float,
-    ) -> None:
-        self._writer.writerow(
-            (
-                run,
-                method,
-                seed,
-                position,
-                task,
-                kind,
-                trajectories,
-                episodes,
-                f"{success:.4g}",
-                f"{ret:.6g}",
-                f"{steps:.6g}",
-            )
-        )
-        self._file.flush()
+    def training(self, run: str, method: str, seed: int, task: int, n: int, trajectory, position: int = 0) -> None:
+        """One training episode (a Trajectory), the `n`-th on its task."""
+        self._row(run, method, seed, position, task, "train", n, 1, float(trajectory.success),
+                  float(trajectory.rewards.sum()), float(trajectory.horizon))  # fmt: skip
 
-    def training(self, job, position: int, task: int, n: int, trajectory) -> None:
-        """One training episode of a chain (`chains.ChainJob`) after `n` trajectories on the task."""
-        self.row(
-            job.name,
-            job.method,
-            job.seed,
-            position,
-            task,
-            "train",
-            n,
-            1,
-            float(trajectory.success),
-            float(trajectory.rewards.sum()),
-            float(trajectory.horizon),
-        )
-
-    def evaluation(self, job, position: int, task: int, n: int, e) -> None:
-        self.row(
-            job.name,
-            job.method,
-            job.seed,
+    def evaluation(self, run: str, method: str, seed: int, task: int, n: int, e, position: int = 0) -> None:
+        """One deterministic evaluation after `n` trajectories on the task (an `Evaluation` or its dict)."""
+        e = e if isinstance(e, dict) else asdict(e)
+        self._row(
+            run,
+            method,
+            seed,
             position,
             task,
             "eval",
             n,
-            e.episodes,
-            e.success_rate,
-            e.mean_return,
-            e.mean_steps,
+            e["episodes"],
+            e["success_rate"],
+            e["mean_return"],
+            e["mean_steps"],
         )
+
+    def _row(self, *values) -> None:
+        *head, success, ret, steps = values
+        self._writer.writerow((*head, f"{success:.4g}", f"{ret:.6g}", f"{steps:.6g}"))
+        self._file.flush()
 
     def close(self) -> None:
         self._file.close()

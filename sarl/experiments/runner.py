@@ -67,7 +67,9 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
             raise ExperimentError(f"{out} holds no experiment to resume (no experiment.json)")
         found = json.loads(marker.read_text())
         if found != meta:
-            raise ExperimentError(f"{out} holds {found}, not {meta}: resume with the same name, --seeds and --quick")
+            raise ExperimentError(
+                f"{out} holds {found}, not {meta}: resume with the same name, --seeds, --quick and --over-services"
+            )
         return
     if out.exists():
         raise ExperimentError(f"results directory {out} already exists: choose another --out, or add --resume")
@@ -85,7 +87,7 @@ def run(
     progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Run (or resume) `experiment` into `out`; returns the analysis (also in results.json).
-    KeyboardInterrupt propagates after the finished work is saved (`Interrupted` names how to resume)."""
+    KeyboardInterrupt propagates once the finished jobs and episodes are saved (the CLI says how to resume)."""
     if profile.seeds < 1:
         raise ExperimentError(f"--seeds must be >= 1, got {profile.seeds}")
     if workers < 1:

@@ -43,6 +43,13 @@ def episode_rng(curriculum_seed: int, robot: str, index: int) -> np.random.Gener
     return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, index]))
 
 
+def episode_start(curriculum_seed: int, robot: str, index: int) -> tuple[np.random.Generator, int]:
+    """(the episode's generator, the seed its start is drawn from): the seed is the generator's first draw,
+    the rest goes to the policy's noise. A recording keeps the seed to run the episode again."""
+    rng = episode_rng(curriculum_seed, robot, index)
+    return rng, int(rng.integers(2**62))
+
+
 class NoProgress(RuntimeError):
     """Episode after episode was lost: the agent cannot make progress (its process should exit non-zero,
     so that a supervisor restarts it)."""
@@ -111,8 +118,7 @@ class AgentRunner:
                 algorithm=None if params is None else params.algorithm,
                 version=-1 if params is None else params.version,
             )
-            rng = episode_rng(self.curriculum.seed, self.robot, self.seq)
-            seed = int(rng.integers(2**62))
+            rng, seed = episode_start(self.curriculum.seed, self.robot, self.seq)
             return rollout(self.env, policy, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
 
         traj = self._attempt(one, task)

@@ -28,7 +28,7 @@ from services.agent.outbox import Outbox
 from services.agent.progress import ProgressFile
 from services.agent.recording import EpisodeRecorder
 from services.agent.rollout import Interrupted, episode_metrics
-from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, episode_rng
+from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, episode_start
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
 from services.runtime import QueryError, ServiceRuntime, run_command, setup_logging, transient
@@ -198,8 +198,8 @@ class AgentService:
         self._traj_pub.put(payload)
         self._metrics_pub.put(encode(episode_metrics(traj)))
         if self.recorder is not None and self.task_spec is not None:
-            start_seed = int(episode_rng(self.runner.curriculum.seed, self.robot, traj.seq).integers(2**62))
-            self.recorder.add(traj, self.task_spec, start_seed)  # the draw `AgentRunner.run_episode` made
+            _, start_seed = episode_start(self.runner.curriculum.seed, self.robot, traj.seq)
+            self.recorder.add(traj, self.task_spec, start_seed)
 
     def publish_evaluation(self, traj: Trajectory, phase: str) -> None:
         """An evaluation episode: its metrics only; the learner never sees evaluation starts."""
