@@ -11,11 +11,12 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from sarl.experiments import NAMES, registry, stats
+from sarl.experiments import NAMES, registry, runner, stats
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]
@@ -215,3 +216,42 @@ def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_
         assert first["success_rate"] == first_twin["success_rate"] and first["mean_steps"] == first_twin["mean_steps"]
     bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
     assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr
+
+
+# ------------------------------------------------------------------------------------ resume identity
+
+
+@dataclass(frozen=True)
+class _Job:
+    value: int
+    log: str | None = None
+
+
+def _square(job: _Job) -> dict:
+    Path(job.log).write_text(f"{job.value}\n")
+    return {"square": job.value**2, "pid": os.getpid()}
+
+
+def _toy(values: tuple[int, ...]) -> runner.Experiment:
+    return runner.Experiment(
+        name="toy",
+        summary="squares",
+        default_seeds=1,
+        jobs=lambda profile: [_Job(v) for v in values],
+        run_job=_square,
+        analyze=lambda results, profile: {"squares": [r["square"] for r in results]},
+        report=lambda f: "toy\n",
+        plots=lambda f, results, out: [],
+    )
+
+
+def test_resume_reruns_a_job_whose_definition_changed_and_keeps_the_others(tmp_path):
+    """A job file written for another job (the experiment changed since the run began) is stale: resume
+    runs that job again instead of reporting the old job's result under the new job's name."""
+    out = tmp_path / "toy"
+    assert runner.run(_toy((1, 2, 3)), runner.Profile(seeds=1), out, workers=1)["squares"] == [1, 4, 9]
+    kept = (out / "jobs" / "0000.json").read_text()
+    figures = runner.run(_toy((1, 5, 3)), runner.Profile(seeds=1), out, workers=1, resume=True)
+    assert figures["squares"] == [1, 25, 9]
+    assert (out / "jobs" / "0000.json").read_text() == kept  # unchanged jobs are not run again
+    assert (out / "episodes" / "0001.csv").read_text() == "5\n"

@@ -25,6 +25,11 @@ def add_parsers(sub) -> None:
         action="store_true",
         help="lifelong: run every chain through sarl up (router, services, one agent) instead of in process",
     )
+    p.add_argument(
+        "--tasks",
+        type=int,
+        help="lifelong: only the first N tasks of each seed's order (a shorter study; the default is all 35)",
+    )
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("replay", help="draw a recorded episode top-down (PNG) and render it (GIF)")
@@ -54,6 +59,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         return _fail(f"--workers must be >= 1, got {args.workers}")
     if args.over_services and args.name != "lifelong":
         return _fail("--over-services applies to the lifelong experiment only")
+    if args.tasks is not None and args.name != "lifelong":
+        return _fail("--tasks applies to the lifelong experiment only")
+    if args.tasks is not None and args.tasks < 1:
+        return _fail(f"--tasks must be >= 1, got {args.tasks}")
     if args.resume and not args.out:
         return _fail("--resume needs --out, the directory of the run to finish")
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -75,7 +84,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         out = base / name if args.name == "all" else base
         # `all --resume` resumes what had started and starts the rest
         resume = args.resume and (args.name != "all" or (out / "experiment.json").exists())
-        profile = Profile(seeds, args.quick, args.over_services)
+        profile = Profile(seeds, args.quick, args.over_services, args.tasks)
         try:
             figures = _with_progress(name, partial(run, experiment, profile, out, args.workers, resume))
         except ExperimentError as exc:
@@ -84,6 +93,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             again = f"sarl experiment {args.name} --out {base} --resume" + (" --quick" if args.quick else "")
             again += f" --seeds {args.seeds}" if args.seeds else ""
             again += " --over-services" if args.over_services else ""
+            again += f" --tasks {args.tasks}" if args.tasks else ""
             print(
                 f"sarl: {name} interrupted; every finished episode is in {out}/episodes.csv and every finished "
                 f"job in {out}/jobs/. Resume with: {again}",

@@ -38,6 +38,13 @@ FIGURES = ("start", "jumpstart", "auc", "final")
 
 
 def _settings(profile: Profile) -> dict:
+    s = _profile_settings(profile)
+    if profile.tasks is not None:
+        s["ablation_tasks"] = min(s["ablation_tasks"], profile.tasks)
+    return s
+
+
+def _profile_settings(profile: Profile) -> dict:
     if profile.quick:
         return {
             "sampled": 1,
@@ -67,9 +74,11 @@ def task_orders(profile: Profile) -> list[tuple]:
         tasks = [catalog.get(1), catalog.get(3), catalog.get(6)]
     else:
         tasks = [catalog.get(i) for i in range(1, 6 + s["sampled"])]
-    return [
+    # the order of all the tasks, cut after it is drawn: `--tasks N` chains are the first N tasks of the full ones
+    orders = [
         tuple(tasks[i] for i in np.random.default_rng(seed).permutation(len(tasks))) for seed in range(profile.seeds)
     ]
+    return [order[: profile.tasks] for order in orders]
 
 
 def jobs(profile: Profile) -> list[ChainJob]:

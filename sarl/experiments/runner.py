@@ -5,7 +5,8 @@ function that runs one (in a worker), and the analysis of all their results. The
 
 - ``experiment.json``: name, seeds, profile (so `--resume` knows what it resumes);
 - ``episodes/NNNN.csv`` while running, one per job, flushed per episode; ``episodes.csv``: all of them;
-- ``jobs/NNNN.json``: a finished job's result (the unit `--resume` skips);
+- ``jobs/NNNN.json``: a finished job's result with the job's identity (the unit `--resume` skips; a
+  file written for another job, after the experiment's definition changed, is run again);
 - ``results.json``: every reported figure and its interval; ``report.md``; ``*.png``.
 
 Interrupted (Ctrl-C), it keeps every finished episode and job, writes ``episodes.csv`` and says how to
@@ -14,6 +15,7 @@ resume. docs/experiments.md has the layout and every experiment's protocol.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -34,11 +36,13 @@ class ExperimentError(Exception):
 @dataclass(frozen=True)
 class Profile:
     """seeds: independent repetitions; quick: the small CI profile (under 2 minutes); over_services: run
-    through the real services where the experiment can (lifelong)."""
+    through the real services where the experiment can (lifelong); tasks: only the first N tasks of each
+    task sequence (lifelong), None for all."""
 
     seeds: int
     quick: bool = False
     over_services: bool = False
+    tasks: int | None = None
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,8 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
     meta = {"experiment": experiment.name, "seeds": profile.seeds, "quick": profile.quick}
     if profile.over_services:
         meta["over_services"] = True
+    if profile.tasks is not None:
+        meta["tasks"] = profile.tasks
     marker = out / "experiment.json"
     if resume:
         if not marker.exists():
@@ -68,7 +74,7 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
         found = json.loads(marker.read_text())
         if found != meta:
             raise ExperimentError(
-                f"{out} holds {found}, not {meta}: resume with the same name, --seeds, --quick and --over-services"
+                f"{out} holds {found}, not {meta}: resume with the same name and options"
             )
         return
     if out.exists():
@@ -95,7 +101,7 @@ def run(
     _prepare(experiment, profile, out, resume)
     jobs = [replace(job, log=str(out / "episodes" / f"{i:04d}.csv")) for i, job in enumerate(experiment.jobs(profile))]
     done = {i: out / "jobs" / f"{i:04d}.json" for i in range(len(jobs))}
-    todo = [i for i in range(len(jobs)) if not done[i].exists()]
+    todo = [i for i in range(len(jobs)) if not _finished(done[i], jobs[i])]
     t0 = time.perf_counter()
     if progress:
         progress(len(jobs) - len(todo), len(jobs))
@@ -110,6 +116,7 @@ def run(
         "seeds": profile.seeds,
         "quick": profile.quick,
         "over_services": profile.over_services,
+        "tasks": profile.tasks,
         "workers": workers,
     }
     figures["seconds_this_run"] = time.perf_counter() - t0
@@ -119,9 +126,26 @@ def run(
     return figures
 
 
-def _save(path: Path, result: dict) -> None:
+def job_id(job: Any) -> str:
+    """A job's identity: a digest of everything that defines it except where it logs."""
+    return hashlib.sha256(repr(replace(job, log=None)).encode()).hexdigest()[:16]
+
+
+def _finished(path: Path, job: Any) -> bool:
+    """True if `path` holds this job's result. A result of another job (the experiment's jobs changed
+    since the run began) is stale: it is run again, and its episodes with it."""
+    if not path.exists():
+        return False
+    if json.loads(path.read_text()).get("job_id") == job_id(job):
+        return True
+    path.unlink()
+    Path(job.log).unlink(missing_ok=True)
+    return False
+
+
+def _save(path: Path, job: Any, result: dict) -> None:
     tmp = path.with_suffix(".part")
-    tmp.write_text(json.dumps(result, default=float))
+    tmp.write_text(json.dumps({**result, "job_id": job_id(job)}, default=float))
     os.replace(tmp, path)
 
 
@@ -129,7 +153,7 @@ def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, wo
     """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run."""
     if workers == 1 or len(todo) <= 1:
         for n, i in enumerate(todo):
-            _save(done[i], experiment.run_job(jobs[i]))
+            _save(done[i], jobs[i], experiment.run_job(jobs[i]))
             left(len(todo) - n - 1)
         return
     pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_ignore_sigint)
@@ -138,7 +162,8 @@ def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, wo
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
-                _save(done[pending.pop(future)], future.result())
+                i = pending.pop(future)
+                _save(done[i], jobs[i], future.result())
             left(len(pending))
     except BaseException:
         for process in list(getattr(pool, "_processes", {}).values()):  # stop running jobs now
