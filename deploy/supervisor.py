@@ -9,6 +9,10 @@
   running, at most 5 restarts in 60 s, then the supervisor gives up loudly and stops everything.
 - Each co-located agent and environment are told to talk over a direct peer link (`link="peer"`) at a
   pace fit for the host: `hot` while there are two cores per pair, else `economical` (docs/transport.md).
+- The secure profile (`secure=`, `sarl up --secure`; deploy/secure.py): the router listens on TLS only,
+  authenticates every session and enforces the topology's access control; each child gets its own
+  identity's credentials, and agents talk to their environments through the router (the peer link
+  carries no authentication).
 - Every child's output is prefixed with its name. Stop (Ctrl-C, SIGTERM, or `stop()`): reverse order,
   SIGTERM to each child's process group, SIGKILL after the grace period; no process is left behind.
 """
@@ -28,6 +32,7 @@ from typing import TextIO
 
 import zenoh
 
+from deploy.secure import SecureProfile
 from deploy.topology import Topology, load_topology
 from schemas import keys
 from schemas.messages import ServiceStatus
@@ -104,10 +109,15 @@ class Supervisor:
         policy_factory: Callable[[], RestartPolicy] = RestartPolicy,
         link: str = "peer",
         pace: str | None = None,
+        secure: SecureProfile | None = None,
     ):
         self.topology = topology or load_topology()
         self.robots, self.skip = robots, set(skip)
-        self.listen = listen or self.topology.router_listen
+        self.secure = secure
+        self.listen = listen or (secure.listen if secure else self.topology.router_listen)
+        if secure is not None:
+            SecureProfile(secure.secrets, tuple(self.listen))  # tls/ endpoints only, or fail here
+            link = "router"
         self.extra_args = extra_args or {}
         self.pace = pace or choose_pace(len(robots))  # hot for one pair per two cores, else economical
         self.ready_timeout, self.grace = ready_timeout, grace
@@ -172,11 +182,13 @@ class Supervisor:
             self._alive_changed.notify_all()
 
     def start_router(self) -> None:
-        cfg = SessionConfig(mode="router", connect=(), listen=tuple(self.listen))
+        extra = self.secure.router_settings(self.topology) if self.secure else {}
+        cfg = SessionConfig(mode="router", connect=(), listen=tuple(self.listen), extra=extra)
         self.router = open_session(cfg)
         self.router.liveliness().declare_subscriber(keys.ALIVE_ALL, self._on_liveliness, history=True)
         self.router.declare_queryable(keys.service_status("supervisor", "0"), self._on_status)
-        self.say("supervisor", f"router listening on {', '.join(self.listen)}")
+        profile = " (secure profile: TLS, credentials, access control)" if self.secure else ""
+        self.say("supervisor", f"router listening on {', '.join(self.listen)}{profile}")
 
     def _on_status(self, q) -> None:
         """`sarl status`: the supervisor's own line, with each child's restarts."""
@@ -216,7 +228,7 @@ class Supervisor:
             stderr=subprocess.STDOUT,
             text=True,
             stdin=subprocess.DEVNULL,
-            env=self._env,
+            env={**self._env, **(self.secure.service_env(child.service) if self.secure else {})},
             start_new_session=True,
         ).result()
         child.started_at, child.restart_at, child.token_missing_since = time.monotonic(), None, None

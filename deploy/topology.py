@@ -30,6 +30,7 @@ class ServiceSpec:
     remote_ok: bool = False
     finishes: bool = False
     peer_link: bool = False  # takes `--link peer` when the supervisor runs a co-located pair
+    watches: tuple[str, ...] = ()  # services whose liveliness tokens it follows ("*": all of them)
 
     def argv(self, robot: str) -> list[str]:
         return [part.replace("{python}", sys.executable).replace("{robot}", robot) for part in self.command]
@@ -45,6 +46,7 @@ class ServiceSpec:
             out[kind] = tuple(
                 KEYS[n].selector(**{k: v for k, v in b.items() if k in KEYS[n].placeholders}) for n in names
             )
+        out["watches"] = tuple(KEYS["alive"].selector(service=w) for w in self.watches)
         return out
 
 
@@ -93,6 +95,9 @@ def _spec(path: Path, section: str, name: str, raw: dict, client: bool) -> Servi
         if unknown:
             raise ValueError(f"{path}: {section}.{name}.{kind} names unknown keys {unknown} (see schemas/keys.py)")
         keys[kind] = tuple(names)
+    watches = raw.get("watches", [])
+    if not isinstance(watches, list) or not all(isinstance(w, str) for w in watches):
+        raise ValueError(f"{path}: {section}.{name}.watches must be a list of service names")
     command = raw.get("command", [])
     if not client and (not isinstance(command, list) or not command):
         raise ValueError(f"{path}: {section}.{name}.command must be a non-empty list")
@@ -105,6 +110,7 @@ def _spec(path: Path, section: str, name: str, raw: dict, client: bool) -> Servi
         remote_ok=bool(raw.get("remote_ok", False)),
         finishes=bool(raw.get("finishes", False)),
         peer_link=bool(raw.get("peer_link", False)),
+        watches=tuple(watches),
     )
 
 
@@ -120,6 +126,11 @@ def load_topology(path: Path = TOPOLOGY_PATH) -> Topology:
         for dep in s.depends_on:
             if dep not in services:
                 raise ValueError(f"{path}: services.{s.name}.depends_on names unknown service {dep!r}")
+    for section, specs in (("services", services), ("clients", clients)):
+        for s in specs.values():
+            unknown = [w for w in s.watches if w != "*" and w not in services]
+            if unknown:
+                raise ValueError(f"{path}: {section}.{s.name}.watches names unknown services {unknown}")
     listen = tuple(raw.get("router", {}).get("listen", ()))
     if not listen:
         raise ValueError(f"{path}: router.listen is empty")

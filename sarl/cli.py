@@ -130,7 +130,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 CONTROL_ACTIONS = ("status", "checkpoint", "swap")
 CONTROL_HELP = {
     "status": "what the running learner holds and has consumed",
-    "checkpoint": "write the learner's state now (--path DIR, else its --checkpoint-dir)",
+    "checkpoint": "write the learner's state now (--name N: into <checkpoint-dir>/named/N; else the directory itself)",
     "swap": "make ALGORITHM the active learner, between two trajectories",
 }
 
@@ -143,10 +143,66 @@ SERVICES = {
 }
 
 
+def _open_listen_warning(listen: tuple[str, ...]) -> str | None:
+    """The warning for a plain router reachable beyond this host, or None."""
+    from ipaddress import ip_address
+
+    exposed = []
+    for endpoint in listen:
+        host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+        try:
+            local = host == "localhost" or ip_address(host).is_loopback
+        except ValueError:  # a host name: it may resolve to anything
+            local = False
+        if not local:
+            exposed.append(endpoint)
+    if not exposed:
+        return None
+    return (
+        f"WARNING: listening on {', '.join(exposed)} without --secure: anyone who reaches it on that network gets "
+        "full control (drive and reset the robots, set their policies, swap the learner). A real deployment uses "
+        "`sarl certs` and `sarl up --secure` (README, 'Security')."
+    )
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from deploy.certs import CertsError, make_material
+    from deploy.secure import default_secrets_dir, identities
+    from deploy.topology import load_topology
+
+    out = Path(args.dir).expanduser() if args.dir else default_secrets_dir()
+    try:
+        written = make_material(out, identities(load_topology()), args.host or (), args.days)
+    except CertsError as exc:
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
+    print(f"secrets in {out} (keep them there; copy ca.pem and one credentials/<identity> to each other host):")
+    for path in written:
+        print(f"  {path}")
+    return 0
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
+    from deploy.secure import SecureError, load_profile
     from deploy.supervisor import Interrupted, Supervisor, SupervisorError
 
     listen = tuple(args.listen.split(",")) if args.listen else None
+    secure = None
+    if args.secure:
+        try:
+            secure = load_profile(args.secrets, listen)
+        except SecureError as exc:
+            print(f"sarl: {exc}", file=sys.stderr)
+            return 2
+    elif args.secrets:
+        print("sarl: --secrets needs --secure", file=sys.stderr)
+        return 2
+    else:
+        warning = _open_listen_warning(listen or ())
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
     if args.curriculum or args.demos:  # a bad file fails here, in one line, not in every restarted agent
         from services.agent.service import load_curriculum, load_user
 
@@ -176,6 +232,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         extra_args=extra,
         link=args.link,
         pace=args.pace,
+        secure=secure,
     )
     sup.install_signal_handlers()
     try:
@@ -217,7 +274,7 @@ def _cmd_learner_control(args: argparse.Namespace) -> int:
     cmd = LearnerCommand(
         command=args.action,
         algorithm=getattr(args, "algorithm", None),
-        path=str(args.path) if getattr(args, "path", None) else None,
+        path=getattr(args, "name", None),
     )
     cfg = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime("operator", "0", cfg, handle_signals=False) as rt:
@@ -323,7 +380,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="the environments' continuous-mode reward option (docs/learning.md); paper by default",
     )
     p.add_argument("--checkpoint-dir", help="where the learner checkpoints and journals (default: STATE_DIR/learner)")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="the secure profile: TLS, a user and password per service, access control from the topology "
+        "(deploy/secure/profile.toml; make the secrets first with `sarl certs`)",
+    )
+    p.add_argument(
+        "--secrets", help="the secrets directory `sarl certs` wrote (default: the profile's, ~/.sarl/secure)"
+    )
     p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("certs", help="make the secure profile's throw-away CA, router certificate and passwords")
+    p.add_argument("dir", nargs="?", help="a new directory for them (default ~/.sarl/secure)")
+    p.add_argument(
+        "--host",
+        action="append",
+        help="a name or address the router is reached by from other hosts (repeat; localhost is always in)",
+    )
+    p.add_argument("--days", type=int, default=90, help="validity of the certificates (default 90)")
+    p.set_defaults(func=_cmd_certs)
 
     # `sarl learner status|checkpoint|swap` (main() routes them here); not listed under its own name
     lp = sub.add_parser("learner-control", prog="sarl learner")
@@ -333,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
         if action == "swap":
             q.add_argument("algorithm", choices=ALGORITHM_NAMES)
         if action == "checkpoint":
-            q.add_argument("--path", help="checkpoint directory")
+            q.add_argument("--name", help="a name for this checkpoint (letters, digits, . _ -), not a path")
         q.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
         q.add_argument("--timeout", type=float, default=10.0)
         q.set_defaults(func=_cmd_learner_control)

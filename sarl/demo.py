@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import shutil
 import threading
 import time
 from dataclasses import dataclass
@@ -281,8 +282,9 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
                 interrupted = True
             if sup.failure and not interrupted:
                 raise SupervisorError(sup.failure)
-            command = LearnerCommand(command="checkpoint", path=str(out / "checkpoint"))
+            command = LearnerCommand(command="checkpoint", path="demo")  # a name: the learner places it
             status = rt.query(keys.LEARNER_CONTROL, command, LearnerStatus, 30.0)
+            shutil.copytree(status.checkpoint_path, out / "checkpoint")  # the learner runs on this host
     finally:
         sup.stop()
         (out / "supervisor.log").write_text(log.getvalue())

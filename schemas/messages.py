@@ -340,7 +340,12 @@ class LearnerCommand(Message):
 
     command: Literal["status", "checkpoint", "swap"]
     algorithm: Algorithm | None = Field(None, description="target of a swap")
-    path: str | None = Field(None, max_length=4096, description="checkpoint file for 'checkpoint'")
+    path: str | None = Field(
+        None,
+        max_length=64,
+        description="'checkpoint': the name of a checkpoint inside the learner's checkpoint directory "
+        "(<checkpoint-dir>/named/<name>; no path); none: the checkpoint directory itself",
+    )
 
     @model_validator(mode="after")
     def _swap_needs_target(self) -> LearnerCommand:

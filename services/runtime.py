@@ -208,7 +208,9 @@ class ServiceRuntime:
         """`on_change(True)` when the liveliness token `token_key` appears (at once if it is already alive),
         `on_change(False)` when it goes."""
         sub = self._session.liveliness().declare_subscriber(
-            token_key, lambda sample: on_change(sample.kind == zenoh.SampleKind.PUT), history=True
+            self.check("watches", token_key),
+            lambda sample: on_change(sample.kind == zenoh.SampleKind.PUT),
+            history=True,
         )
         self._declared.append(sub)
         return sub

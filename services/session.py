@@ -11,12 +11,17 @@ within 1.5 s. Settings come from arguments or the environment:
 | SARL_ZENOH_MODE       | client, peer or router                          | client                  |
 | SARL_ZENOH_LISTEN     | comma-separated endpoints to listen on          | (none)                  |
 | SARL_ZENOH_USER/PASSWORD | usrpwd credentials                           | (none)                  |
+| SARL_ZENOH_CREDENTIALS | a file holding `user:password` (mode 0600)     | (none)                  |
+| SARL_ZENOH_TLS_CA     | the CA that signed the router's TLS certificate | (none)                  |
 | SARL_ZENOH_CONFIG     | a zenoh JSON5 file, applied first               | (none)                  |
 | SARL_ZENOH_SHM        | 1: send every message through shared memory     | (zenoh's: above 3 KiB)  |
 
 A co-located agent and environment can also talk over a direct *peer link* (`with_peer_link`): both
 become peers of the router, the environment listens on a Unix socket in a directory only its user can
 enter, and the agent connects to it; their lockstep traffic then skips the router (docs/transport.md).
+
+The secure profile (`sarl up --secure`, docs/security.md) gives every service a `tls/` endpoint, the CA
+to check the router by, and a credentials file: `deploy/secure.py` builds the router's side.
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ class SessionConfig:
     connect_timeout_ms: int = 1_000  # how long to wait for a router at open; -1 waits forever
     user: str | None = None
     password: str | None = None
+    tls_ca: str | None = None  # root CA for tls/ endpoints
     config_file: str | None = None
     shm_all: bool = False  # shared memory for every message, not only those above zenoh's 3 KiB threshold
     extra: dict[str, str] = field(default_factory=dict)  # raw json5 inserts, key -> value text
@@ -86,6 +92,10 @@ class SessionConfig:
             kwargs["mode"] = env["SARL_ZENOH_MODE"]
         if env.get("SARL_ZENOH_USER"):
             kwargs["user"], kwargs["password"] = env["SARL_ZENOH_USER"], env.get("SARL_ZENOH_PASSWORD", "")
+        if env.get("SARL_ZENOH_CREDENTIALS"):
+            kwargs["user"], kwargs["password"] = read_credentials(env["SARL_ZENOH_CREDENTIALS"])
+        if env.get("SARL_ZENOH_TLS_CA"):
+            kwargs["tls_ca"] = env["SARL_ZENOH_TLS_CA"]
         if env.get("SARL_ZENOH_CONFIG"):
             kwargs["config_file"] = env["SARL_ZENOH_CONFIG"]
         if env.get("SARL_ZENOH_CONNECT_TIMEOUT_MS"):
@@ -98,6 +108,18 @@ class SessionConfig:
             kwargs["shm_all"] = env["SARL_ZENOH_SHM"] == "1"
         kwargs.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**kwargs)
+
+
+def read_credentials(path: str | os.PathLike) -> tuple[str, str]:
+    """(user, password) from a file holding one line `user:password`; ValueError naming the file."""
+    try:
+        text = Path(path).read_text().strip()
+    except OSError as exc:
+        raise ValueError(f"SARL_ZENOH_CREDENTIALS: cannot read {path}: {exc.strerror}") from None
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password or "\n" in text:
+        raise ValueError(f"SARL_ZENOH_CREDENTIALS: {path} must hold one line user:password")
+    return user, password
 
 
 def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
@@ -119,6 +141,8 @@ def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
         if cfg.user is not None:
             c.insert_json5("transport/auth/usrpwd/user", json.dumps(cfg.user))
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(cfg.password or ""))
+        if cfg.tls_ca is not None:
+            c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(cfg.tls_ca))
         for key, value in cfg.extra.items():
             c.insert_json5(key, value)
     except zenoh.ZError as exc:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
+import warnings
 
 import zenoh
 
@@ -126,3 +128,51 @@ class Collector:
 
     def close(self) -> None:
         self.sub.undeclare()
+
+
+def sh(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(args, capture_output=True, text=True, timeout=30)
+
+
+class Host:
+    """A second host: a network namespace with a veth link to this one (or a loopback fallback)."""
+
+    def __init__(self):
+        tag = f"{os.getpid() % 10000}"
+        self.ns, self.veth_a, self.veth_b = f"sarl-lrn-{tag}", f"sla{tag}", f"slb{tag}"
+        octet = os.getpid() % 200 + 20
+        self.robot_ip, self.learner_ip = f"10.213.{octet}.1", f"10.213.{octet}.2"
+        self.netns = False
+
+    def __enter__(self) -> Host:
+        if shutil.which("ip") and os.geteuid() == 0:
+            steps = [
+                ("ip", "netns", "add", self.ns),
+                ("ip", "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b),
+                ("ip", "link", "set", self.veth_b, "netns", self.ns),
+                ("ip", "addr", "add", f"{self.robot_ip}/30", "dev", self.veth_a),
+                ("ip", "link", "set", self.veth_a, "up"),
+                ("ip", "-n", self.ns, "addr", "add", f"{self.learner_ip}/30", "dev", self.veth_b),
+                ("ip", "-n", self.ns, "link", "set", self.veth_b, "up"),
+                ("ip", "-n", self.ns, "link", "set", "lo", "up"),
+            ]
+            for step in steps:
+                if sh(*step).returncode != 0:
+                    self.__exit__()
+                    break
+            else:
+                self.netns = True
+        if not self.netns:
+            warnings.warn(
+                "network namespaces unavailable: the learner runs on a second loopback address, 127.0.0.2", stacklevel=2
+            )
+            print("netns unavailable: falling back to a second loopback address (127.0.0.2)")
+            self.robot_ip = "127.0.0.2"
+        return self
+
+    def command(self, argv: list[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.ns, *argv] if self.netns else argv
+
+    def __exit__(self, *exc) -> None:
+        sh("ip", "link", "del", self.veth_a)
+        sh("ip", "netns", "del", self.ns)

@@ -9,13 +9,10 @@ second loopback address (127.0.0.2) and says so.
 from __future__ import annotations
 
 import io
-import os
-import shutil
 import subprocess
 import sys
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,58 +22,10 @@ from deploy.supervisor import Supervisor
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
 from services.runtime import query
-from tests.system import Collector, client, endpoint, free_port, service_env, stop
+from tests.system import Collector, Host, client, endpoint, free_port, service_env, sh, stop
 
 pytestmark = pytest.mark.timeout(240)
 REMOTE_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "remote-learner.json5"
-
-
-def _sh(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(args, capture_output=True, text=True, timeout=30)
-
-
-class Host:
-    """A second host: a network namespace with a veth link to this one (or a loopback fallback)."""
-
-    def __init__(self):
-        tag = f"{os.getpid() % 10000}"
-        self.ns, self.veth_a, self.veth_b = f"sarl-lrn-{tag}", f"sla{tag}", f"slb{tag}"
-        octet = os.getpid() % 200 + 20
-        self.robot_ip, self.learner_ip = f"10.213.{octet}.1", f"10.213.{octet}.2"
-        self.netns = False
-
-    def __enter__(self) -> Host:
-        if shutil.which("ip") and os.geteuid() == 0:
-            steps = [
-                ("ip", "netns", "add", self.ns),
-                ("ip", "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b),
-                ("ip", "link", "set", self.veth_b, "netns", self.ns),
-                ("ip", "addr", "add", f"{self.robot_ip}/30", "dev", self.veth_a),
-                ("ip", "link", "set", self.veth_a, "up"),
-                ("ip", "-n", self.ns, "addr", "add", f"{self.learner_ip}/30", "dev", self.veth_b),
-                ("ip", "-n", self.ns, "link", "set", self.veth_b, "up"),
-                ("ip", "-n", self.ns, "link", "set", "lo", "up"),
-            ]
-            for step in steps:
-                if _sh(*step).returncode != 0:
-                    self.__exit__()
-                    break
-            else:
-                self.netns = True
-        if not self.netns:
-            warnings.warn(
-                "network namespaces unavailable: the learner runs on a second loopback address, 127.0.0.2", stacklevel=2
-            )
-            print("netns unavailable: falling back to a second loopback address (127.0.0.2)")
-            self.robot_ip = "127.0.0.2"
-        return self
-
-    def command(self, argv: list[str]) -> list[str]:
-        return ["ip", "netns", "exec", self.ns, *argv] if self.netns else argv
-
-    def __exit__(self, *exc) -> None:
-        _sh("ip", "link", "del", self.veth_a)
-        _sh("ip", "netns", "del", self.ns)
 
 
 def test_training_run_through_a_learner_on_another_host():
@@ -166,6 +115,7 @@ def test_a_5_s_outage_of_the_link_to_the_remote_learner_changes_nothing(tmp_path
         learner_env = {**service_env(port), "SARL_ZENOH_CONFIG": str(REMOTE_CONFIG)}
         learner_env.pop("SARL_ZENOH_CONNECT")
         argv = ["learner", "--algorithm", "reinforce", "--set", "reinforce.batch_size=2"]
+        argv += ["--checkpoint-dir", str(tmp_path / "learner")]  # named checkpoints go inside it
         learner = subprocess.Popen(
             host.command([sys.executable, "-m", "sarl.cli", *argv, "--connect", endpoint(port, host.robot_ip)]),
             env=learner_env,
@@ -188,17 +138,18 @@ def test_a_5_s_outage_of_the_link_to_the_remote_learner_changes_nothing(tmp_path
                 assert trajectories.wait(8, timeout=120), log.getvalue()
                 mid_episode.clear()  # cut in the middle of an episode, so its trajectory goes out into the gap
                 assert mid_episode.wait(30), log.getvalue()
-                assert _sh("ip", "link", "set", host.veth_a, "down").returncode == 0
+                assert sh("ip", "link", "set", host.veth_a, "down").returncode == 0
                 cut = time.monotonic()
                 try:
                     assert tokens.wait(keys.alive("learner", "0"), present=False, timeout=10)
                     outage.wait(max(0.0, 5.0 - (time.monotonic() - cut)))  # the fault itself lasts 5 s
                 finally:
-                    assert _sh("ip", "link", "set", host.veth_a, "up").returncode == 0
+                    assert sh("ip", "link", "set", host.veth_a, "up").returncode == 0
                 runner.join(timeout=180)
                 assert sup.finished("agent"), log.getvalue()[-3000:]
-                final = str(tmp_path / "final")
-                query(session, keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint", path=final), LearnerStatus)
+                final = query(
+                    session, keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint", path="final"), LearnerStatus
+                ).checkpoint_path
                 status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
                 tokens.close()
                 states.undeclare()
@@ -209,7 +160,7 @@ def test_a_5_s_outage_of_the_link_to_the_remote_learner_changes_nothing(tmp_path
     assert status.consumed_per_robot == {"tb0": PLANNED}, status
     assert "lost 0, awaiting resend 0, stale 0" in status.message, status
     assert "resending" in log.getvalue(), log.getvalue()  # what went out during the outage came again
-    with np.load(tmp_path / "final" / "reinforce.npz") as state:
+    with np.load(Path(final) / "reinforce.npz") as state:
         assert set(state.files) == set(reference)
         for name in reference:
             np.testing.assert_array_equal(state[name], reference[name], err_msg=name)

@@ -8,6 +8,7 @@ import io
 import os
 import signal
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -75,13 +76,13 @@ def _run(tmp_path, disturb: bool) -> tuple[LearnerStatus, dict[str, np.ndarray],
         assert not runner.is_alive(), log.getvalue()
         assert sup.failure is None, f"{sup.failure}\n{log.getvalue()}"
         with client(port) as session:
-            final = str(tmp_path / "final")
-            query(session, keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint", path=final), LearnerStatus, 30)
+            command = LearnerCommand(command="checkpoint", path="final")
+            final = query(session, keys.LEARNER_CONTROL, command, LearnerStatus, 30).checkpoint_path
             status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
     finally:
         sup.stop()
     assert killed == ([s for _, s in KILLS] if disturb else [])
-    with np.load(tmp_path / "final" / "reinforce.npz") as state:
+    with np.load(Path(final) / "reinforce.npz") as state:
         return status, {name: state[name] for name in state.files}, log.getvalue()
 
 

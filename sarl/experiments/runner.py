@@ -73,9 +73,7 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
             raise ExperimentError(f"{out} holds no experiment to resume (no experiment.json)")
         found = json.loads(marker.read_text())
         if found != meta:
-            raise ExperimentError(
-                f"{out} holds {found}, not {meta}: resume with the same name and options"
-            )
+            raise ExperimentError(f"{out} holds {found}, not {meta}: resume with the same name and options")
         return
     if out.exists():
         raise ExperimentError(f"results directory {out} already exists: choose another --out, or add --resume")

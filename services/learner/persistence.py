@@ -12,6 +12,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import stat
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -85,6 +87,42 @@ def load(path: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, 
     if header.get("sha256") != _digest(arrays):
         raise CheckpointError(f"{path}: checksum mismatch, the arrays are corrupt")
     return header["meta"], arrays
+
+
+# --------------------------------------------------------------- named checkpoints (learner_control)
+
+#: Where `sarl learner checkpoint --name N` writes, inside the learner's checkpoint directory.
+NAMED_DIR = "named"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+
+
+def named_checkpoint(checkpoint_dir: str | os.PathLike | None, name: str) -> Path:
+    """The directory of checkpoint `name`: ``<checkpoint_dir>/named/<name>``, made if new.
+
+    A query may only name a checkpoint, never place it: `name` is one path component of letters, digits,
+    '.', '_', '-' (not starting with '.'), so no absolute path and no '..'; neither ``named`` nor the
+    checkpoint itself may be a symlink (none is followed), and no parent directory is created outside the
+    checkpoint directory, which the operator chose (docs/security.md). Raises CheckpointError naming why.
+    """
+    if checkpoint_dir is None:
+        raise CheckpointError("this learner has no --checkpoint-dir to write named checkpoints into")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise CheckpointError(
+            f"checkpoint name {name!r} must be 1-64 letters, digits, '.', '_' or '-', not starting with '.' "
+            "(a name inside the learner's checkpoint directory, not a path)"
+        )
+    path = Path(checkpoint_dir)
+    for part in (NAMED_DIR, name):
+        path = path / part
+        try:
+            os.mkdir(path, 0o700)
+        except FileExistsError:
+            info = os.lstat(path)
+            if not stat.S_ISDIR(info.st_mode):  # a symlink (to anywhere) or a file: never written through
+                raise CheckpointError(f"{path} exists and is not a directory (a symlink is not followed)") from None
+        except OSError as exc:
+            raise CheckpointError(f"cannot make {path}: {exc.strerror}") from None
+    return path
 
 
 # --------------------------------------------------------------- helpers for per-task containers

@@ -18,6 +18,7 @@ from schemas import keys
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, PolicyParams, Trajectory
 from services.learner.hub import LearnerHub
 from services.learner.journal import Journal, take
+from services.learner.persistence import named_checkpoint
 from services.learner.settings import learner_factories
 from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
 from services.session import SessionConfig
@@ -153,9 +154,10 @@ class LearnerService:
                     self._publish(params)
                     self.rt.log.info("%s (carried over: %s)", status.message, "; ".join(status.carried_over))
                 case "checkpoint":
-                    written = self.checkpoint(Path(cmd.path) if cmd.path else None)
+                    target = named_checkpoint(self.checkpoint_dir, cmd.path) if cmd.path else None
+                    written = self.checkpoint(target)
                     if written is None:
-                        return reply_error(q, "checkpoint needs a path (none given and no --checkpoint-dir)")
+                        return reply_error(q, "checkpoint needs a --checkpoint-dir (this learner has none)")
                     status = written
             reply_ok(q, keys.LEARNER_CONTROL, status)
         except (ValueError, OSError) as exc:
@@ -201,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="sarl learner",
         description="fit the active algorithm, publish policies",
-        epilog="A running learner is controlled with `sarl learner status`, `sarl learner checkpoint [--path DIR]` "
+        epilog="A running learner is controlled with `sarl learner status`, `sarl learner checkpoint [--name N]` "
         "and `sarl learner swap ALGORITHM` (each takes --connect and --timeout).",
     )
     parser.add_argument("--algorithm", choices=ALGORITHM_NAMES, default="pg-ella")

@@ -1,0 +1,373 @@
+"""The secure profile (docs/security.md): TLS, one identity per service, the topology's access control;
+and the checks that hold whatever the profile (checkpoint names, the open-listen warning).
+
+Real zenoh sessions over TLS on 127.0.0.1: a router built exactly as `sarl up --secure` builds it, and
+clients authenticated as the topology's identities. Each refusal is checked beside the same message from
+the identity that may send it, so a test cannot pass because nothing gets through at all.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from deploy.certs import CertsError, make_material
+from deploy.secure import SecureError, SecureProfile, access_control, identities
+from deploy.supervisor import Supervisor
+from deploy.topology import load_topology
+from schemas import keys
+from schemas.messages import LearnerCommand, LearnerStatus
+from services.learner.persistence import CheckpointError, named_checkpoint
+from services.runtime import query
+from services.session import SessionConfig, open_session, read_credentials
+from tests.system import Host, free_port, service_env, stop
+
+pytestmark = pytest.mark.timeout(240)
+ROOT = Path(__file__).resolve().parents[1]
+TOPOLOGY = load_topology()
+
+
+def tls(port: int, host: str = "127.0.0.1") -> str:
+    return f"tls/{host}:{port}"
+
+
+@pytest.fixture(scope="module")
+def secrets(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("secure") / "secrets"
+    make_material(out, identities(TOPOLOGY), hosts=("10.213.0.1",))
+    return out
+
+
+def _as(secrets: Path, identity: str | None, port: int, password: str | None = None, endpoint: str | None = None):
+    """A client session of `identity` (None: no credentials); raises ConnectionError if refused."""
+    user = None
+    if identity is not None:
+        user, real = read_credentials(secrets / "credentials" / identity)
+        password = password or real
+    cfg = SessionConfig(connect=(endpoint or tls(port),), user=user, password=password, tls_ca=str(secrets / "ca.pem"))
+    return open_session(cfg)
+
+
+@pytest.fixture()
+def secure_router(secrets):
+    """The router of `sarl up --secure` on a free port; yields (port, tokens it sees)."""
+    port = free_port()
+    profile = SecureProfile(secrets, (tls(port),))
+    cfg = SessionConfig(mode="router", connect=(), listen=profile.listen, extra=profile.router_settings(TOPOLOGY))
+    session = open_session(cfg)
+    tokens: set[str] = set()
+    seen = threading.Condition()
+
+    def on_token(sample) -> None:
+        with seen:
+            (tokens.add if sample.kind == zenoh.SampleKind.PUT else tokens.discard)(str(sample.key_expr))
+            seen.notify_all()
+
+    session.liveliness().declare_subscriber(keys.ALIVE_ALL, on_token, history=True)
+    try:
+        yield port, tokens, seen
+    finally:
+        session.close()
+
+
+# ---------------------------------------------------------------------------------- connecting
+
+
+def test_no_credentials_a_wrong_password_and_plain_tcp_cannot_connect(secrets, secure_router):
+    port, _, _ = secure_router
+    with _as(secrets, "teleop", port):  # the control: the right password over TLS gets in
+        pass
+    refused = {
+        "no credentials": lambda: _as(secrets, None, port),
+        "wrong password": lambda: _as(secrets, "teleop", port, password="not-the-password"),
+        "another identity's password": lambda: _as(
+            secrets, "learner", port, password=read_credentials(secrets / "credentials" / "teleop")[1]
+        ),
+        "plain tcp to the TLS port": lambda: _as(secrets, "teleop", port, endpoint=f"tcp/127.0.0.1:{port}"),
+    }
+    for what, attempt in refused.items():
+        with pytest.raises(ConnectionError):
+            attempt().close()
+            pytest.fail(f"{what}: connected")
+
+
+def test_a_client_without_the_deployments_ca_does_not_trust_the_router(secrets, secure_router, tmp_path):
+    port, _, _ = secure_router
+    other = tmp_path / "other"
+    make_material(other, ["teleop"])
+    user, password = read_credentials(secrets / "credentials" / "teleop")
+    cfg = SessionConfig(connect=(tls(port),), user=user, password=password, tls_ca=str(other / "ca.pem"))
+    with pytest.raises(ConnectionError):
+        open_session(cfg).close()
+
+
+# ------------------------------------------------------------------------------- access control
+
+
+def _receive(session, key: str) -> tuple[list[bytes], threading.Event]:
+    got: list[bytes] = []
+    event = threading.Event()
+
+    def on_sample(sample) -> None:
+        got.append(sample.payload.to_bytes())
+        event.set()
+
+    session.declare_subscriber(key, on_sample)
+    return got, event
+
+
+@pytest.mark.parametrize(
+    ("key", "subscriber", "publisher"),
+    [
+        (keys.agent_trajectory("tb0"), "learner", "agent"),
+        (keys.env_action("tb0"), "environment", "agent"),
+        (keys.learner_policy("reinforce", 1), "agent", "learner"),
+    ],
+)
+def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(secrets, secure_router, key, subscriber, publisher):
+    port, _, _ = secure_router
+    with (
+        _as(secrets, subscriber, port) as sink,
+        _as(secrets, "teleop", port) as teleop,
+        _as(secrets, publisher, port) as rightful,
+    ):
+        got, arrived = _receive(sink, key)
+        deadline = time.monotonic() + 10
+        while b"genuine" not in got and time.monotonic() < deadline:  # until the subscription is in place
+            rightful.put(key, b"genuine")
+            arrived.wait(0.2)
+        assert b"genuine" in got, f"{publisher} could not publish {key}"
+        teleop.put(key, b"forged")
+        rightful.put(key, b"after")
+        deadline = time.monotonic() + 10
+        while b"after" not in got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the forged put, had it been let through, would be here by now
+        assert b"forged" not in got
+
+
+def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):
+    port, _, _ = secure_router
+    with _as(secrets, "environment", port) as env, _as(secrets, "teleop", port) as teleop:
+        got, arrived = _receive(env, keys.env_cmd_vel("tb0"))
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            teleop.put(keys.env_cmd_vel("tb0"), b"twist")
+            arrived.wait(0.2)
+        assert got and got[0] == b"twist"
+
+
+def _replies(session, key: str, payload: bytes = b"") -> list:
+    return [r for r in session.get(key, payload=payload, timeout=1.5) if r.ok is not None]
+
+
+def test_only_the_operator_sends_learner_commands(secrets, secure_router):
+    port, _, _ = secure_router
+    asked: list[bytes] = []
+    with _as(secrets, "learner", port) as learner:
+
+        def serve(q) -> None:
+            asked.append(q.payload.to_bytes() if q.payload is not None else b"")
+            q.reply(keys.LEARNER_CONTROL, b"ok")
+
+        learner.declare_queryable(keys.LEARNER_CONTROL, serve)
+        for identity in ("teleop", "agent", "environment", "world_control"):
+            with _as(secrets, identity, port) as s:
+                assert _replies(s, keys.LEARNER_CONTROL, identity.encode()) == [], identity
+        with _as(secrets, "operator", port) as operator:
+            deadline = time.monotonic() + 10
+            while not _replies(operator, keys.LEARNER_CONTROL, b"operator") and time.monotonic() < deadline:
+                pass
+    assert b"operator" in asked
+    assert not set(asked) - {b"operator"}, asked  # no other identity's command reached the learner
+
+
+def test_a_forged_liveliness_token_from_another_identity_is_refused(secrets, secure_router):
+    port, tokens, seen = secure_router
+    forged, genuine = keys.alive("learner", "0"), keys.alive("teleop", "tb0")
+    with _as(secrets, "teleop", port) as teleop:
+        held = [teleop.liveliness().declare_token(forged), teleop.liveliness().declare_token(genuine)]
+        with seen:
+            assert seen.wait_for(lambda: genuine in tokens, timeout=10), tokens
+            assert not seen.wait_for(lambda: forged in tokens, timeout=0.5), tokens
+        del held
+    with _as(secrets, "learner", port) as learner:
+        held = learner.liveliness().declare_token(forged)  # the learner's own token: the control
+        with seen:
+            assert seen.wait_for(lambda: forged in tokens, timeout=10), tokens
+
+
+def test_the_admin_space_is_closed_to_every_identity(secrets, secure_router):
+    port, _, _ = secure_router
+    for identity in ("teleop", "operator"):
+        with _as(secrets, identity, port) as s:
+            # a session answers about its own transports itself; nothing else may answer
+            others = [r for r in _replies(s, "@/**") if str(r.replier_id.zid) != str(s.zid())]
+            assert others == [], identity
+
+
+def test_the_access_control_grants_each_identity_only_its_part_of_the_topology():
+    acl = access_control(TOPOLOGY)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+
+    def who(message: str, flow: str, key: str) -> set[str]:
+        expr = zenoh.KeyExpr(key)
+        return {
+            r["id"].split(".")[0]
+            for r in acl["rules"]
+            if message in r["messages"]
+            and flow in r["flows"]
+            and any(zenoh.KeyExpr(k).intersects(expr) for k in r["key_exprs"])
+        }
+
+    assert who("put", "ingress", keys.agent_trajectory("tb0")) == {"agent"}
+    assert who("put", "ingress", keys.learner_policy("pg-ella", 3)) == {"learner"}
+    assert who("put", "ingress", keys.env_cmd_vel("tb0")) == {"teleop"}
+    assert who("query", "ingress", keys.LEARNER_CONTROL) == {"operator"}
+    assert who("liveliness_token", "ingress", keys.alive("learner", "0")) == {"learner"}
+    teleop = {tuple(r["messages"]) for r in acl["rules"] if r["id"].startswith("teleop.") and "ingress" in r["flows"]}
+    assert ("put", "delete") in teleop and not any("query" in m or "declare_queryable" in m for m in teleop)
+
+
+# ------------------------------------------------------------------------------------ secrets
+
+
+def test_certs_writes_secrets_private_and_refuses_an_existing_directory(tmp_path):
+    out = tmp_path / "s"
+    written = make_material(out, ["agent", "teleop"], hosts=("robot.local", "10.0.0.7"))
+    assert stat.S_IMODE(out.stat().st_mode) == 0o700
+    for name in ("router.key", "users.txt", "credentials/agent", "credentials/teleop"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o600, name
+    assert read_credentials(out / "credentials" / "agent")[0] == "agent"
+    users = (out / "users.txt").read_text().splitlines()
+    assert len(users) == 2 and len({u.split(":")[1] for u in users}) == 2  # a password per identity
+    assert out / "ca.pem" in written and not list(out.glob("ca.key*"))  # the CA's key is never kept
+    from cryptography import x509
+
+    cert = x509.load_pem_x509_certificate((out / "router.pem").read_bytes())
+    names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "robot.local" in names.get_values_for_type(x509.DNSName)
+    assert {str(a) for a in names.get_values_for_type(x509.IPAddress)} >= {"10.0.0.7", "127.0.0.1"}
+    with pytest.raises(CertsError, match="already exists"):
+        make_material(out, ["agent"])
+    with pytest.raises(CertsError, match="neither an IP address nor a DNS name"):
+        make_material(tmp_path / "t", ["agent"], hosts=("tcp/1.2.3.4:7447",))
+
+
+def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(secrets, tmp_path):
+    with pytest.raises(SecureError, match=r"ca\.pem is missing"):
+        SecureProfile(tmp_path, ("tls/127.0.0.1:7448",))
+    with pytest.raises(SecureError, match=r"tls/ endpoints only, got tcp/0\.0\.0\.0:7447"):
+        SecureProfile(secrets, ("tls/127.0.0.1:7448", "tcp/0.0.0.0:7447"))
+    run = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "up", "--secure", "--secrets", str(tmp_path / "none")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert "is missing: make the secrets with `sarl certs" in run.stderr
+
+
+def test_listening_beyond_loopback_without_secure_warns():
+    from sarl.cli import _open_listen_warning
+
+    assert _open_listen_warning(("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447")) is None
+    warning = _open_listen_warning(("tcp/127.0.0.1:7447", "tcp/0.0.0.0:7447"))
+    assert warning and "tcp/0.0.0.0:7447 without --secure" in warning and "full control" in warning
+    assert "10.0.0.5" in _open_listen_warning(("tcp/10.0.0.5:7447",))
+
+
+# ----------------------------------------------------------------------------- checkpoint names
+
+
+def test_checkpoint_names_stay_inside_the_checkpoint_directory(tmp_path):
+    root, outside = tmp_path / "ckpt", tmp_path / "outside"
+    root.mkdir()
+    outside.mkdir()
+    made = named_checkpoint(root, "before-swap_1.2")
+    assert made == root / "named" / "before-swap_1.2" and made.is_dir()
+    for bad in ("/tmp/x", "../x", "a/b", "..", ".hidden", "", "x" * 65, "a\nb"):
+        with pytest.raises(CheckpointError, match="must be 1-64 letters"):
+            named_checkpoint(root, bad)
+    (root / "named" / "evil").symlink_to(outside)
+    with pytest.raises(CheckpointError, match="not a directory"):
+        named_checkpoint(root, "evil")
+    with pytest.raises(CheckpointError, match="no --checkpoint-dir"):
+        named_checkpoint(None, "x")
+    elsewhere = tmp_path / "ckpt2"
+    elsewhere.mkdir()
+    (elsewhere / "named").symlink_to(outside)
+    with pytest.raises(CheckpointError, match="not a directory"):
+        named_checkpoint(elsewhere, "x")
+    assert list(outside.iterdir()) == []
+
+
+# -------------------------------------------------------------------------- the whole system
+
+
+def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_namespace(tmp_path):
+    """`sarl up --secure --no-learner` here, the learner in its own network namespace over TLS with its own
+    identity; the run completes, and the operator (and only it) checkpoints the learner by name."""
+    port, log = free_port(), io.StringIO()
+    with Host() as host:
+        secrets = tmp_path / "secrets"
+        make_material(secrets, identities(TOPOLOGY), hosts=(host.robot_ip,))
+        profile = SecureProfile(secrets, (tls(port), tls(port, host.robot_ip)))
+        sup = Supervisor(
+            skip=("learner",),
+            out=log,
+            extra_args={"agent": ["--episodes", "3", "--user-episodes", "1"]},
+            remote_timeout=60,
+            secure=profile,
+        )
+        starter = threading.Thread(target=sup.start, daemon=True)
+        starter.start()
+        env = {k: v for k, v in service_env(port).items() if not k.startswith("SARL_ZENOH")}
+        env.update(profile.service_env("learner"))
+        argv = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "learner")]
+        learner = subprocess.Popen(
+            host.command([sys.executable, "-m", "sarl.cli", *argv, "--connect", tls(port, host.robot_ip)]),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            starter.join(timeout=90)
+            assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
+            assert "secure profile" in log.getvalue()
+            runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+            runner.start()
+            runner.join(timeout=150)
+            assert sup.finished("agent"), log.getvalue()[-3000:]
+            with _as(secrets, "operator", port) as operator:
+                status = None
+                for _ in range(50):
+                    status = query(operator, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+                    if status.trajectories_consumed >= 15:
+                        break
+                    time.sleep(0.1)
+                command = LearnerCommand(command="checkpoint", path="secure-run")
+                written = query(operator, keys.LEARNER_CONTROL, command, LearnerStatus, 30).checkpoint_path
+        finally:
+            sup.stop()
+            rc, out = stop(learner)
+    assert status is not None and status.trajectories_consumed == 15 and "lost 0" in status.message, status
+    assert written == str(tmp_path / "learner" / "named" / "secure-run")
+    assert (Path(written) / "reinforce.npz").is_file()
+    assert rc == 0, out
+    assert "--link" not in " ".join(" ".join(c.argv) for c in sup.children)  # no unauthenticated peer link
+    if host.netns:
+        assert host.robot_ip.startswith("10.213.") and os.geteuid() == 0
