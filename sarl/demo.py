@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import shutil
 import threading
 import time
 from dataclasses import dataclass
@@ -282,9 +281,8 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
                 interrupted = True
             if sup.failure and not interrupted:
                 raise SupervisorError(sup.failure)
-            command = LearnerCommand(command="checkpoint", path="demo")  # a name: the learner places it
-            status = rt.query(keys.LEARNER_CONTROL, command, LearnerStatus, 30.0)
-            shutil.copytree(status.checkpoint_path, out / "checkpoint")  # the learner runs on this host
+            # into the learner's --checkpoint-dir, out/checkpoint (a query names no path)
+            status = rt.query(keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus, 30.0)
     finally:
         sup.stop()
         (out / "supervisor.log").write_text(log.getvalue())
