@@ -57,26 +57,57 @@ def _as(secrets: Path, identity: str | None, port: int, password: str | None = N
     return open_session(cfg)
 
 
+class Network:
+    """A router built as `sarl up` builds it (`secure`: as `sarl up --secure` does) on a free port, the
+    tokens it sees, and `connect(identity)`: a client session as that identity (the open profile has no
+    identities: every client is anyone)."""
+
+    def __init__(self, secrets: Path, secure: bool):
+        self.secrets, self.secure, self.port = secrets, secure, free_port()
+        if secure:
+            profile = SecureProfile(secrets, (tls(self.port),))
+            cfg = SessionConfig(
+                mode="router", connect=(), listen=profile.listen, extra=profile.router_settings(TOPOLOGY)
+            )
+        else:
+            cfg = SessionConfig(mode="router", connect=(), listen=(f"tcp/127.0.0.1:{self.port}",))
+        self.session = open_session(cfg)
+        self.tokens: set[str] = set()
+        self.seen = threading.Condition()
+        self.session.liveliness().declare_subscriber(keys.ALIVE_ALL, self._on_token, history=True)
+
+    def _on_token(self, sample) -> None:
+        with self.seen:
+            (self.tokens.add if sample.kind == zenoh.SampleKind.PUT else self.tokens.discard)(str(sample.key_expr))
+            self.seen.notify_all()
+
+    def connect(self, identity: str):
+        if self.secure:
+            return _as(self.secrets, identity, self.port)
+        return open_session(SessionConfig(connect=(f"tcp/127.0.0.1:{self.port}",)))
+
+    def close(self) -> None:
+        self.session.close()
+
+
 @pytest.fixture()
 def secure_router(secrets):
-    """The router of `sarl up --secure` on a free port; yields (port, tokens it sees)."""
-    port = free_port()
-    profile = SecureProfile(secrets, (tls(port),))
-    cfg = SessionConfig(mode="router", connect=(), listen=profile.listen, extra=profile.router_settings(TOPOLOGY))
-    session = open_session(cfg)
-    tokens: set[str] = set()
-    seen = threading.Condition()
-
-    def on_token(sample) -> None:
-        with seen:
-            (tokens.add if sample.kind == zenoh.SampleKind.PUT else tokens.discard)(str(sample.key_expr))
-            seen.notify_all()
-
-    session.liveliness().declare_subscriber(keys.ALIVE_ALL, on_token, history=True)
+    """The router of `sarl up --secure` on a free port; yields (port, tokens it sees, their condition)."""
+    net = Network(secrets, secure=True)
     try:
-        yield port, tokens, seen
+        yield net.port, net.tokens, net.seen
     finally:
-        session.close()
+        net.close()
+
+
+@pytest.fixture(params=["open", "secure"])
+def network(request, secrets):
+    """Each attack under both profiles: it gets through the open one and not the secure one."""
+    net = Network(secrets, secure=request.param == "secure")
+    try:
+        yield net
+    finally:
+        net.close()
 
 
 # ---------------------------------------------------------------------------------- connecting
@@ -128,17 +159,17 @@ def _receive(session, key: str) -> tuple[list[bytes], threading.Event]:
 @pytest.mark.parametrize(
     ("key", "subscriber", "publisher"),
     [
-        (keys.agent_trajectory("tb0"), "learner", "agent"),
+        (keys.agent_trajectory("tb0"), "learner", "agent"),  # a forged trajectory, or a seq of 2**62
         (keys.env_action("tb0"), "environment", "agent"),
-        (keys.learner_policy("reinforce", 1), "agent", "learner"),
+        (keys.learner_policy("reinforce", 1), "agent", "learner"),  # the policy a robot follows
+        (keys.learner_ack("tb0"), "agent", "learner"),
     ],
 )
-def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(secrets, secure_router, key, subscriber, publisher):
-    port, _, _ = secure_router
+def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(network, key, subscriber, publisher):
     with (
-        _as(secrets, subscriber, port) as sink,
-        _as(secrets, "teleop", port) as teleop,
-        _as(secrets, publisher, port) as rightful,
+        network.connect(subscriber) as sink,
+        network.connect("teleop") as teleop,
+        network.connect(publisher) as rightful,
     ):
         got, arrived = _receive(sink, key)
         deadline = time.monotonic() + 10
@@ -152,7 +183,7 @@ def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(secrets, sec
         while b"after" not in got and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)  # the forged put, had it been let through, would be here by now
-        assert b"forged" not in got
+        assert (b"forged" in got) == (not network.secure)
 
 
 def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):
@@ -170,40 +201,52 @@ def _replies(session, key: str, payload: bytes = b"") -> list:
     return [r for r in session.get(key, payload=payload, timeout=1.5) if r.ok is not None]
 
 
-def test_only_the_operator_sends_learner_commands(secrets, secure_router):
-    port, _, _ = secure_router
+@pytest.mark.parametrize(
+    ("key", "server", "rightful"),
+    [
+        (keys.LEARNER_CONTROL, "learner", "operator"),  # swap, checkpoint
+        (keys.env_reset("tb0"), "environment", "agent"),  # reset the robot
+        (keys.WORLD_TASK, "world_control", "agent"),  # change the task
+    ],
+)
+def test_only_the_identity_the_topology_names_sends_a_query(network, key, server, rightful):
     asked: list[bytes] = []
-    with _as(secrets, "learner", port) as learner:
+    others = [
+        "teleop",
+        *(i for i in ("agent", "environment", "world_control", "operator") if i not in (server, rightful)),
+    ]
+    with network.connect(server) as serving:
 
         def serve(q) -> None:
             asked.append(q.payload.to_bytes() if q.payload is not None else b"")
-            q.reply(keys.LEARNER_CONTROL, b"ok")
+            q.reply(key, b"ok")
 
-        learner.declare_queryable(keys.LEARNER_CONTROL, serve)
-        for identity in ("teleop", "agent", "environment", "world_control"):
-            with _as(secrets, identity, port) as s:
-                assert _replies(s, keys.LEARNER_CONTROL, identity.encode()) == [], identity
-        with _as(secrets, "operator", port) as operator:
+        serving.declare_queryable(key, serve)
+        with network.connect(rightful) as s:
             deadline = time.monotonic() + 10
-            while not _replies(operator, keys.LEARNER_CONTROL, b"operator") and time.monotonic() < deadline:
+            while not _replies(s, key, rightful.encode()) and time.monotonic() < deadline:
                 pass
-    assert b"operator" in asked
-    assert not set(asked) - {b"operator"}, asked  # no other identity's command reached the learner
+        for identity in others:
+            with network.connect(identity) as s:
+                assert (_replies(s, key, identity.encode()) != []) == (not network.secure), identity
+    assert rightful.encode() in asked
+    assert (set(asked) == {rightful.encode()}) == network.secure, asked  # secure: nobody else reached it
 
 
-def test_a_forged_liveliness_token_from_another_identity_is_refused(secrets, secure_router):
-    port, tokens, seen = secure_router
+def test_a_forged_liveliness_token_from_another_identity_is_refused(network):
     forged, genuine = keys.alive("learner", "0"), keys.alive("teleop", "tb0")
-    with _as(secrets, "teleop", port) as teleop:
+    with network.connect("teleop") as teleop:
         held = [teleop.liveliness().declare_token(forged), teleop.liveliness().declare_token(genuine)]
-        with seen:
-            assert seen.wait_for(lambda: genuine in tokens, timeout=10), tokens
-            assert not seen.wait_for(lambda: forged in tokens, timeout=0.5), tokens
+        with network.seen:
+            assert network.seen.wait_for(lambda: genuine in network.tokens, timeout=10), network.tokens
+            passed = network.seen.wait_for(lambda: forged in network.tokens, timeout=0.5 if network.secure else 10)
+        assert passed == (not network.secure), network.tokens
         del held
-    with _as(secrets, "learner", port) as learner:
+    with network.connect("learner") as learner:
         held = learner.liveliness().declare_token(forged)  # the learner's own token: the control
-        with seen:
-            assert seen.wait_for(lambda: forged in tokens, timeout=10), tokens
+        with network.seen:
+            assert network.seen.wait_for(lambda: forged in network.tokens, timeout=10), network.tokens
+        del held
 
 
 def test_the_admin_space_is_closed_to_every_identity(secrets, secure_router):
