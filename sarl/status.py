@@ -1,6 +1,6 @@
 """`sarl status`: the live services (from their liveliness tokens), the supervisor's restarts, and each
 service's own account (`sarl/status/<service>/<instance>`: drops by cause, the newest error, its
-counters). One liveliness query and one status query, both bounded by `--timeout`."""
+counters). One liveliness query, then one status query per live service, all bounded by `--timeout`."""
 
 from __future__ import annotations
 
@@ -15,17 +15,27 @@ from services.session import SessionConfig, open_session
 
 
 def gather(session, timeout: float) -> tuple[list[str], list[ServiceStatus]]:
-    """(live tokens as "service/instance", the statuses that answered) within `timeout` s."""
+    """(live tokens as "service/instance", the statuses that answered) within `timeout` s.
+
+    Each live service (and the supervisor, which has no token) is asked at its own status key, all at
+    once: under the secure profile's access control a query reaches only the service whose key it names.
+    """
     tokens = session.liveliness().get(keys.ALIVE_ALL, timeout=timeout)
-    statuses = session.get(keys.SERVICE_STATUS_ALL, timeout=timeout)
     alive = sorted(str(r.ok.key_expr).removeprefix(f"{keys.ROOT}/alive/") for r in tokens if r.ok is not None)
+    asks = []
+    for name in [*alive, "supervisor/0"]:
+        try:
+            asks.append(session.get(keys.service_status(*name.split("/", 1)), timeout=timeout))
+        except (TypeError, ValueError):  # a token whose name is not a service's: listed, not asked
+            continue
     out = []
-    for reply in statuses:
-        if reply.ok is not None:
-            try:
-                out.append(decode(ServiceStatus, reply.ok.payload.to_bytes()))
-            except CodecError:
-                continue  # a status we cannot read is as good as none; the token still lists the service
+    for replies in asks:
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    out.append(decode(ServiceStatus, reply.ok.payload.to_bytes()))
+                except CodecError:
+                    continue  # a status we cannot read is as good as none; the token still lists the service
     return alive, sorted(out, key=lambda s: (s.service, s.instance))
 
 

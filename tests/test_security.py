@@ -24,6 +24,7 @@ from deploy.certs import CertsError, make_material
 from deploy.secure import SecureError, SecureProfile, access_control, identities
 from deploy.supervisor import Supervisor
 from deploy.topology import load_topology
+from sarl.status import gather
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
 from services.learner.persistence import CheckpointError, named_checkpoint
@@ -404,12 +405,26 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
                     time.sleep(0.1)
                 command = LearnerCommand(command="checkpoint", path="secure-run")
                 written = query(operator, keys.LEARNER_CONTROL, command, LearnerStatus, 30).checkpoint_path
+                # the operator laptop's teleop drives the robot, and `sarl status` sees every service
+                teleop_env = {**env, **profile.service_env("teleop")}
+                teleop = subprocess.run(
+                    [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 10, "--connect", tls(port)],
+                    env=teleop_env,
+                    capture_output=True,
+                    text=True,
+                    timeout=60,
+                )
+                assert teleop.returncode == 0, teleop.stdout + teleop.stderr
+                alive, statuses = gather(operator, 2.0)
+            answered = {f"{st.service}/{st.instance}": st for st in statuses}
         finally:
             sup.stop()
             rc, out = stop(learner)
     assert status is not None and status.trajectories_consumed == 15 and "lost 0" in status.message, status
     assert written == str(tmp_path / "learner" / "named" / "secure-run")
     assert (Path(written) / "reinforce.npz").is_file()
+    assert {"environment/tb0", "world_control/0", "learner/0"} <= set(alive) & set(answered), (alive, answered)
+    assert answered["environment/tb0"].figures["commands_taken"] > 0, answered["environment/tb0"]
     assert rc == 0, out
     assert "--link" not in " ".join(" ".join(c.argv) for c in sup.children)  # no unauthenticated peer link
     if host.netns:
