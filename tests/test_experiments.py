@@ -214,6 +214,12 @@ def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_
         assert all(len(t["curve"]) == 3 for t in chain["tasks"])
         first, first_twin = chain["tasks"][0]["curve"][0], twin["tasks"][0]["curve"][0]
         assert first["success_rate"] == first_twin["success_rate"] and first["mean_steps"] == first_twin["mean_steps"]
+    with (over / "episodes.csv").open() as f:  # the raw episodes, as the in-process run writes them
+        rows = list(csv.DictReader(f))
+    with (local / "episodes.csv").open() as f:
+        local_rows = [r for r in csv.DictReader(f) if " " not in r["run"]]  # the main chains: no ablations
+    kinds = lambda rs: sorted((r["run"], r["task"], r["kind"], r["trajectories"]) for r in rs)  # noqa: E731
+    assert rows and kinds(rows) == kinds(local_rows)
     bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
     assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr
 

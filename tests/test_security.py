@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import msgpack
 import pytest
 import zenoh
 
@@ -429,3 +430,45 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
     assert "--link" not in " ".join(" ".join(c.argv) for c in sup.children)  # no unauthenticated peer link
     if host.netns:
         assert host.robot_ip.startswith("10.213.") and os.geteuid() == 0
+
+
+def test_the_learner_refuses_checkpoint_paths_and_planted_symlinks_over_the_wire(services_net, tmp_path):
+    """The attacks of the open profile on the file system, sent as learner commands to a real learner
+    (running as root here): each is refused with a reply that names the rule, and nothing is written
+    outside its checkpoint directory."""
+    from services.runtime import QueryError
+    from tests.system import spawn
+
+    port, session, tokens = services_net
+    checkpoints, outside = tmp_path / "ck", tmp_path / "outside"
+    outside.mkdir()
+    learner = spawn(["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(checkpoints)], port)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+
+        def checkpoint(name: str) -> LearnerStatus:
+            return query(session, keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint", path=name), LearnerStatus)
+
+        def refusal(path: str) -> str:  # sent as raw msgpack: the client-side schema would stop a long one
+            payload = msgpack.packb({"command": "checkpoint", "path": path})
+            replies = list(session.get(keys.LEARNER_CONTROL, payload=payload, timeout=10))
+            assert len(replies) == 1 and replies[0].err is not None, path
+            return replies[0].err.payload.to_bytes().decode(errors="replace")
+
+        for path in (str(outside / "x"), str(tmp_path / "a/evil/../x")):
+            assert "path" in refusal(path)
+        for path in ("../outside/x", f"a/../../{outside.name}", "/etc"):
+            assert "not a path" in refusal(path), refusal(path)
+            with pytest.raises(QueryError, match="not a path"):
+                checkpoint(path)
+        (checkpoints / "named").mkdir(parents=True, exist_ok=True)
+        (checkpoints / "named" / "planted").symlink_to(outside)
+        with pytest.raises(QueryError, match="a symlink is not followed"):
+            checkpoint("planted")
+        good = checkpoint("before-swap")
+        assert good.checkpoint_path == str(checkpoints / "named" / "before-swap")
+    finally:
+        rc, out = stop(learner)
+    assert rc == 0, out
+    assert list(outside.iterdir()) == [] and not (tmp_path / "a").exists()
+    assert (checkpoints / "named" / "before-swap" / "reinforce.npz").is_file()

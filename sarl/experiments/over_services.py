@@ -84,7 +84,27 @@ def run_chain_over_services(job: ChainJob) -> dict:
                 raise RuntimeError(f"{job.name}: {sup.failure}\n{log.getvalue()[-2000:]}")
         finally:
             sup.stop()
-    return {"job": job_dict(job), "tasks": records_from_metrics(job, watcher.items), "reverse": []}
+    records = records_from_metrics(job, watcher.items)
+    if job.log:
+        _log_episodes(job, watcher.items, records)
+    return {"job": job_dict(job), "tasks": records, "reverse": []}
+
+
+def _log_episodes(job: ChainJob, metrics: list, records: list[dict]) -> None:
+    """The chain's episodes.csv rows, as the in-process chain writes them: each training episode the
+    agent published, then each task's evaluations."""
+    from sarl.experiments.records import EpisodeLog
+
+    log = EpisodeLog(job.log)  # type: ignore[arg-type]
+    try:
+        for record in records:
+            trained = [m for m in metrics if m.task_index == record["task"] and not m.evaluation and m.robot == ROBOT]
+            for n, m in enumerate(trained):
+                log.training(job.name, job.method, job.seed, record["task"], n, m, record["position"])
+            for n, e in zip(record["at"], record["curve"], strict=True):
+                log.evaluation(job.name, job.method, job.seed, record["task"], n, e, record["position"])
+    finally:
+        log.close()
 
 
 def records_from_metrics(job: ChainJob, metrics: list) -> list[dict]:

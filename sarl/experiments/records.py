@@ -37,9 +37,13 @@ class EpisodeLog:
         self._file.flush()
 
     def training(self, run: str, method: str, seed: int, task: int, n: int, trajectory, position: int = 0) -> None:
-        """One training episode (a Trajectory), the `n`-th on its task."""
-        self._row(run, method, seed, position, task, "train", n, 1, float(trajectory.success),
-                  float(trajectory.rewards.sum()), float(trajectory.horizon))  # fmt: skip
+        """One training episode (a Trajectory, or the EpisodeMetrics an agent published), the `n`-th on
+        its task."""
+        if hasattr(trajectory, "rewards"):
+            outcome = (float(trajectory.success), float(trajectory.rewards.sum()), float(trajectory.horizon))
+        else:
+            outcome = (float(trajectory.success), float(trajectory.total_reward), float(trajectory.steps))
+        self._row(run, method, seed, position, task, "train", n, 1, *outcome)
 
     def evaluation(self, run: str, method: str, seed: int, task: int, n: int, e, position: int = 0) -> None:
         """One deterministic evaluation after `n` trajectories on the task (an `Evaluation` or its dict)."""
