@@ -76,12 +76,8 @@ def main(connect: tuple[str, ...] | None, timeout: float = 0.8) -> int:
     cfg = dataclasses.replace(SessionConfig.from_env(connect=connect), mode="client", connect_timeout_ms=1000)
     try:
         session = open_session(cfg)
-    except ConnectionError:
-        print(
-            f"sarl status: no router answers at {', '.join(cfg.connect)} (is `sarl up` running? "
-            "--connect names another router)",
-            file=sys.stderr,
-        )
+    except ConnectionError as exc:
+        print(f"sarl status: {exc} (is `sarl up` running? --connect names another router)", file=sys.stderr)
         return 1
     try:
         alive, statuses = gather(session, timeout)

@@ -165,7 +165,11 @@ def open_session(cfg: SessionConfig | None = None) -> zenoh.Session:
             raise ConnectionError(
                 f"cannot listen on {where} (in use by another process?): choose another with --listen"
             ) from exc
-        raise ConnectionError(f"{NO_ROUTER} at {', '.join(cfg.connect)}") from exc
+        refused = ""
+        if cfg.user is not None or any(e.startswith("tls/") for e in cfg.connect):
+            # zenoh reports a refused password or certificate as the same timeout as no router at all
+            refused = " (or it refused this session's credentials or TLS certificate: see docs/security.md)"
+        raise ConnectionError(f"{NO_ROUTER} at {', '.join(cfg.connect)}{refused}") from exc
     if cfg.mode == "peer" and cfg.connect:
         wait = float("inf") if cfg.connect_timeout_ms < 0 else cfg.connect_timeout_ms / 1000.0
         deadline = time.monotonic() + wait

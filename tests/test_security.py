@@ -128,7 +128,7 @@ def test_no_credentials_a_wrong_password_and_plain_tcp_cannot_connect(secrets, s
         "plain tcp to the TLS port": lambda: _as(secrets, "teleop", port, endpoint=f"tcp/127.0.0.1:{port}"),
     }
     for what, attempt in refused.items():
-        with pytest.raises(ConnectionError):
+        with pytest.raises(ConnectionError, match="refused this session's credentials or TLS certificate"):
             attempt().close()
             pytest.fail(f"{what}: connected")
 

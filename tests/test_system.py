@@ -294,7 +294,7 @@ def test_sarl_status_lists_the_services_their_restarts_and_drops():
     gone = subprocess.run(
         [sys.executable, "-m", "sarl.cli", "status", "--connect", endpoint(port)], capture_output=True, text=True
     )
-    assert gone.returncode == 1 and "no router answers" in gone.stderr, gone.stderr
+    assert gone.returncode == 1 and "no zenoh router answers" in gone.stderr, gone.stderr
 
 
 def test_an_agent_the_supervisor_restarts_resumes_its_run(tmp_path):
