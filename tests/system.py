@@ -173,6 +173,17 @@ class Host:
     def command(self, argv: list[str]) -> list[str]:
         return ["ip", "netns", "exec", self.ns, *argv] if self.netns else argv
 
+    def sarl(self, argv: list[str], env: dict[str, str]) -> subprocess.Popen:
+        """`sarl ARGV` on this host (its own process group, output piped; `stop` it)."""
+        return subprocess.Popen(
+            self.command([sys.executable, "-m", "sarl.cli", *argv]),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+
     def __exit__(self, *exc) -> None:
         sh("ip", "link", "del", self.veth_a)
         sh("ip", "netns", "del", self.ns)

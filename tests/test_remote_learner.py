@@ -9,8 +9,6 @@ second loopback address (127.0.0.2) and says so.
 from __future__ import annotations
 
 import io
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -43,24 +41,8 @@ def test_training_run_through_a_learner_on_another_host():
         starter.start()  # blocks in "waiting for remote learner" until the remote learner's token appears
         learner_env = {**service_env(port), "SARL_ZENOH_CONFIG": str(REMOTE_CONFIG)}
         learner_env.pop("SARL_ZENOH_CONNECT")
-        learner = subprocess.Popen(
-            host.command(
-                [
-                    sys.executable,
-                    "-m",
-                    "sarl.cli",
-                    "learner",
-                    "--algorithm",
-                    "reinforce",
-                    "--connect",
-                    endpoint(port, host.robot_ip),
-                ]
-            ),
-            env=learner_env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            start_new_session=True,
+        learner = host.sarl(
+            ["learner", "--algorithm", "reinforce", "--connect", endpoint(port, host.robot_ip)], learner_env
         )
         try:
             starter.join(timeout=90)
@@ -116,14 +98,7 @@ def test_a_5_s_outage_of_the_link_to_the_remote_learner_changes_nothing(tmp_path
         learner_env.pop("SARL_ZENOH_CONNECT")
         argv = ["learner", "--algorithm", "reinforce", "--set", "reinforce.batch_size=2"]
         argv += ["--checkpoint-dir", str(tmp_path / "learner")]  # named checkpoints go inside it
-        learner = subprocess.Popen(
-            host.command([sys.executable, "-m", "sarl.cli", *argv, "--connect", endpoint(port, host.robot_ip)]),
-            env=learner_env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            start_new_session=True,
-        )
+        learner = host.sarl([*argv, "--connect", endpoint(port, host.robot_ip)], learner_env)
         outage = threading.Event()
         try:
             starter.join(timeout=90)

@@ -381,14 +381,7 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
         env = {k: v for k, v in service_env(port).items() if not k.startswith("SARL_ZENOH")}
         env.update(profile.service_env("learner"))
         argv = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "learner")]
-        learner = subprocess.Popen(
-            host.command([sys.executable, "-m", "sarl.cli", *argv, "--connect", tls(port, host.robot_ip)]),
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            start_new_session=True,
-        )
+        learner = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env)
         try:
             starter.join(timeout=90)
             assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
