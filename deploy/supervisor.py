@@ -152,6 +152,9 @@ class Supervisor:
                     argv += ["--pace", self.pace]
                 label = f"{name}/{robot}" if spec.per_robot and len(robots) > 1 else name
                 self.children.append(Child(label, name, robot, argv, spec.finishes, policy_factory()))
+        if secure is not None:
+            for child in self.children:
+                secure.credentials(child.service)  # a service without its secret fails here, named
 
     def connect_endpoint(self) -> str:
         """The endpoint a local client uses to reach this router."""

@@ -225,15 +225,19 @@ def _cmd_up(args: argparse.Namespace) -> int:
     environment = ["--reward", args.reward] + (["--mode", "realtime"] if args.teleop else [])
     extra = {"agent": agent, "learner": learner, "environment": environment}
     skip = (("learner",) if args.no_learner else ()) + (("agent",) if args.teleop else ())
-    sup = Supervisor(
-        robots=tuple(args.robots.split(",")),
-        listen=listen,
-        skip=skip,
-        extra_args=extra,
-        link=args.link,
-        pace=args.pace,
-        secure=secure,
-    )
+    try:
+        sup = Supervisor(
+            robots=tuple(args.robots.split(",")),
+            listen=listen,
+            skip=skip,
+            extra_args=extra,
+            link=args.link,
+            pace=args.pace,
+            secure=secure,
+        )
+    except SecureError as exc:  # a secret missing for one of the services
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
     sup.install_signal_handlers()
     try:
         sup.start()

@@ -313,6 +313,10 @@ def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(se
         SecureProfile(tmp_path, ("tls/127.0.0.1:7448",))
     with pytest.raises(SecureError, match=r"tls/ endpoints only, got tcp/0\.0\.0\.0:7447"):
         SecureProfile(secrets, ("tls/127.0.0.1:7448", "tcp/0.0.0.0:7447"))
+    partial = tmp_path / "partial"
+    make_material(partial, ["environment", "world_control", "learner"])  # no agent
+    with pytest.raises(SecureError, match="'agent' has no credentials"):
+        Supervisor(secure=SecureProfile(partial, ("tls/127.0.0.1:7448",)), out=io.StringIO())
     run = subprocess.run(
         [sys.executable, "-m", "sarl.cli", "up", "--secure", "--secrets", str(tmp_path / "none")],
         cwd=ROOT,
