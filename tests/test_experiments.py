@@ -220,6 +220,15 @@ def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_
         local_rows = [r for r in csv.DictReader(f) if " " not in r["run"]]  # the main chains: no ablations
     kinds = lambda rs: sorted((r["run"], r["task"], r["kind"], r["trajectories"]) for r in rs)  # noqa: E731
     assert rows and kinds(rows) == kinds(local_rows)
+    from sarl.experiments.compare import CompareError, agreement, compare
+
+    table = agreement(json.loads((local / "results.json").read_text()), json.loads((over / "results.json").read_text()))
+    starts = [r for r in table if r["what"] == "scratch/reinforce" and r["figure"] == "start"]
+    assert len(starts) == 1 and starts[0]["a"]["mean"] == starts[0]["b"]["mean"]  # θ_u on the same starts
+    assert {r["what"] for r in table} >= {"pg-ella/enac", "pg-ella/enac - mean/enac"}
+    assert "interval pairs overlap" in compare(local, over)
+    with pytest.raises(CompareError, match="no readable results"):
+        compare(local, tmp_path)
     bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
     assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr
 

@@ -32,6 +32,11 @@ def add_parsers(sub) -> None:
     )
     p.set_defaults(func=cmd_experiment)
 
+    p = sub.add_parser("compare", help="two lifelong runs side by side: do their success intervals overlap?")
+    p.add_argument("run_a", help="a lifelong results directory (e.g. the in-process run)")
+    p.add_argument("run_b", help="another of the same study (e.g. its --over-services run)")
+    p.set_defaults(func=cmd_compare)
+
     p = sub.add_parser("replay", help="draw a recorded episode top-down (PNG) and render it (GIF)")
     p.add_argument("run_dir", help="a run directory with trajectories (sarl demo's runs/<time>, or an agent's)")
     p.add_argument("--episode", type=int, required=True, help="the episode number to draw")
@@ -117,6 +122,16 @@ def _with_progress(name: str, body):
             progress.update(bar, completed=done, total=total)
 
         return body(update)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from sarl.experiments.compare import CompareError, compare
+
+    try:
+        print(compare(Path(args.run_a), Path(args.run_b)), end="")
+    except CompareError as exc:
+        return _fail(str(exc))
+    return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
