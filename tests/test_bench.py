@@ -37,10 +37,10 @@ def test_bench_learner_replays_trajectories_at_a_learner_service():
 
 
 def test_bench_transport_compares_a_variant_with_the_in_process_loop():
-    variants = [v for v in transport.VARIANTS if v.name in ("callback", transport.DEFAULT_VARIANT)]
+    variants = [v for v in transport.VARIANTS if v.name in ("callback", transport.DEFAULT_VARIANT, "secure")]
     figures = transport.lockstep_ratios(steps=30, rounds=2, variants=variants)
     json.dumps(figures)
-    assert set(figures) == {"callback", transport.DEFAULT_VARIANT}
+    assert set(figures) == {"callback", transport.DEFAULT_VARIANT, "secure"}
     for v in figures.values():
         assert 0 < v["ratio_min"] <= v["ratio"] <= v["ratio_max"]
         assert v["zenoh_steps_per_s"] > 0 and v["in_process_steps_per_s"] > 0

@@ -16,6 +16,10 @@
    | peer (default)   | channel  | 2 ms              | polls, spins from 70% of a usual wait  | peer link   |
    | peer+shm         | channel  | 2 ms              | polls, spins from 70% of a usual wait  | peer, SHM   |
    | peer economical  | channel  | 0.5 ms            | naps through 60% of a usual wait       | peer link   |
+   | secure           | channel  | 2 ms              | polls, spins from 70% of a usual wait  | router, TLS |
+
+   `secure` is `channel+spin` under the secure profile (`sarl up --secure`: TLS, credentials, the access
+   control; its links always go through the router), so the two side by side give what security costs.
 
    `peer` is the `hot` pace and `peer economical` the `economical` one (services/inbox.py `PACES`).
 
@@ -31,10 +35,12 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,6 +71,7 @@ class Variant:
     agent: Wait  # how the agent waits for a StepResult
     link: str
     shm: bool = False
+    secure: bool = False
 
 
 HOT, ECONOMICAL = PACES["hot"], PACES["economical"]
@@ -76,6 +83,7 @@ VARIANTS = (
     Variant("peer", "channel", HOT["environment"].spin, HOT["agent"], "peer"),
     Variant("peer+shm", "channel", HOT["environment"].spin, HOT["agent"], "peer", shm=True),
     Variant("peer economical", "channel", ECONOMICAL["environment"].spin, ECONOMICAL["agent"], "peer"),
+    Variant("secure", "channel", HOT["environment"].spin, HOT["agent"], "router", secure=True),
 )
 DEFAULT_VARIANT = "peer"
 ROBOT = "bench"
@@ -93,22 +101,49 @@ def _steps(env: Env, steps: int, rng: np.random.Generator, counter: list[int]) -
     return rate(done, time.perf_counter() - t0)
 
 
+def _secure(secrets: Path, endpoint: str):
+    """(router settings, the environment's variables, the agent's credentials) of the secure profile,
+    with throw-away secrets in `secrets`."""
+    from deploy.certs import make_material
+    from deploy.secure import SecureProfile, identities
+    from deploy.topology import default_topology
+    from services.session import read_credentials
+
+    make_material(secrets, identities(default_topology()))
+    profile = SecureProfile(secrets, (endpoint,))
+    user, password = read_credentials(profile.credentials("agent"))
+    agent = {"user": user, "password": password, "tls_ca": str(profile.ca)}
+    return profile.router_settings(default_topology()), profile.service_env("environment"), agent
+
+
 @contextlib.contextmanager
 def _remote_env(variant: Variant):
     """A router, the environment service in its own process, and a RemoteEnv to it from this one."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
-    env_vars = {**os.environ, "SARL_ZENOH_CONNECT": ep, "SARL_ZENOH_SHM": "1" if variant.shm else "0"}
+    ep = f"{'tls' if variant.secure else 'tcp'}/127.0.0.1:{free_port()}"
+    router_settings, env_secrets, agent_secrets = {}, {}, {}
+    with contextlib.ExitStack() as stack:
+        if variant.secure:
+            secrets = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sarl-bench-"))) / "secrets"
+            router_settings, env_secrets, agent_secrets = _secure(secrets, ep)
+        with _remote_env_at(variant, ep, router_settings, env_secrets, agent_secrets) as env:
+            yield env
+
+
+@contextlib.contextmanager
+def _remote_env_at(variant: Variant, ep: str, router_settings: dict, env_secrets: dict, agent_secrets: dict):
+    router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,), extra=router_settings))
+    env_vars = {**os.environ, "SARL_ZENOH_CONNECT": ep, "SARL_ZENOH_SHM": "1" if variant.shm else "0", **env_secrets}
     argv = [sys.executable, "-m", "services.environment", "--robot", ROBOT, "--receive", variant.receive]
     argv += ["--spin", str(variant.spin), "--link", variant.link]
     proc = subprocess.Popen(argv, env=env_vars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    session = SessionConfig(connect=(ep,), shm_all=variant.shm)
+    session = dataclasses.replace(SessionConfig(connect=(ep,), shm_all=variant.shm), **agent_secrets)
     if variant.link == "peer":
         session = with_peer_link(session, peer_socket(ROBOT, ep), serve=False)
     try:
         with ServiceRuntime("agent", ROBOT, session, handle_signals=False) as rt:
             deadline = time.monotonic() + 30
-            while not list(rt.session.liveliness().get(keys.alive("environment", ROBOT), timeout=1)):  # type: ignore[union-attr]
+            # asked on the router's own session: the agent's identity may not watch the environment's token
+            while not list(router.liveliness().get(keys.alive("environment", ROBOT), timeout=1)):
                 if time.monotonic() > deadline or proc.poll() is not None:
                     raise RuntimeError(f"environment service ({variant.name}) did not start")
             yield RemoteEnv(rt, ROBOT, Inbox(rt, variant.receive, variant.agent))
