@@ -46,6 +46,8 @@ class SecureProfile:
                 raise SecureError(
                     f"{self.secrets / name} is missing: make the secrets with `sarl certs {self.secrets}`"
                 )
+        for name in (ROUTER_KEY, USERS_FILE):
+            _private(self.secrets / name)
         plain = [e for e in self.listen if not e.startswith("tls/")]
         if plain or not self.listen:
             raise SecureError(f"the secure profile listens on tls/ endpoints only, got {', '.join(plain) or 'none'}")
@@ -58,7 +60,7 @@ class SecureProfile:
         path = self.secrets / CREDENTIALS_DIR / identity
         if not path.is_file():
             raise SecureError(f"{path} is missing: {identity!r} has no credentials in {self.secrets}")
-        return path
+        return _private(path)
 
     def service_env(self, identity: str) -> dict[str, str]:
         """What a service started by the supervisor needs to reach the router as `identity`."""
@@ -75,11 +77,19 @@ class SecureProfile:
         }
 
 
+def _private(path: Path) -> Path:
+    """`path`, if only its owner may read it; SecureError otherwise (as ssh refuses a readable key)."""
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        raise SecureError(f"{path} is readable by others (mode {mode:o}): `chmod 600 {path}`")
+    return path
+
+
 def load_profile(secrets: str | Path | None = None, listen: tuple[str, ...] | None = None) -> SecureProfile:
     """The profile of `deploy/secure/profile.toml`, with the secrets directory and listen endpoints given
     on the command line taking precedence."""
     raw = tomllib.loads(PROFILE_PATH.read_text())
-    directory = Path(secrets or raw["secrets"]["dir"]).expanduser()
+    directory = Path(secrets or raw["secrets"]["dir"]).expanduser().resolve()
     return SecureProfile(directory, tuple(listen or raw["router"]["listen"]))
 
 

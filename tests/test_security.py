@@ -313,6 +313,11 @@ def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(se
         SecureProfile(tmp_path, ("tls/127.0.0.1:7448",))
     with pytest.raises(SecureError, match=r"tls/ endpoints only, got tcp/0\.0\.0\.0:7447"):
         SecureProfile(secrets, ("tls/127.0.0.1:7448", "tcp/0.0.0.0:7447"))
+    loose = tmp_path / "loose"
+    make_material(loose, ["agent"])
+    (loose / "users.txt").chmod(0o644)
+    with pytest.raises(SecureError, match=r"users\.txt is readable by others \(mode 644\)"):
+        SecureProfile(loose, ("tls/127.0.0.1:7448",))
     partial = tmp_path / "partial"
     make_material(partial, ["environment", "world_control", "learner"])  # no agent
     with pytest.raises(SecureError, match="'agent' has no credentials"):
