@@ -75,10 +75,10 @@ def _certificate(subject: str, issuer: x509.Name, public_key, signing_key, days:
 def make_material(out: Path, identities: Iterable[str], hosts: Iterable[str] = (), days: int = 90) -> list[Path]:
     """Write the CA, the router's certificate and key, and one password per identity into `out` (new).
     Returns the files written. Raises CertsError naming the problem."""
-    if out.exists() or out.is_symlink():
-        raise CertsError(f"{out} already exists: choose a new directory (the secrets are made once, never merged)")
     if days < 1:
         raise CertsError(f"--days must be >= 1, got {days}")
+    if out.exists() or out.is_symlink():
+        raise CertsError(f"{out} already exists: choose a new directory (the secrets are made once, never merged)")
     names = list(dict.fromkeys([*LOCAL_NAMES, *hosts]))
     sans = [_san(h) for h in names]
     out.mkdir(mode=0o700, parents=True)

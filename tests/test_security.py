@@ -308,6 +308,23 @@ def test_certs_writes_secrets_private_and_refuses_an_existing_directory(tmp_path
         make_material(tmp_path / "t", ["agent"], hosts=("tcp/1.2.3.4:7447",))
 
 
+def test_sarl_certs_makes_the_secrets_once_and_says_where(tmp_path):
+    out = tmp_path / "made"
+
+    def certs(*extra: str) -> subprocess.CompletedProcess:
+        argv = [sys.executable, "-m", "sarl.cli", "certs", str(out), *extra]
+        return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+    made = certs("--host", "robot.local")
+    assert made.returncode == 0, made.stderr
+    assert str(out / "credentials" / "teleop") in made.stdout
+    assert sorted(p.name for p in (out / "credentials").iterdir()) == sorted(identities(TOPOLOGY))
+    again = certs()
+    assert again.returncode == 2 and "already exists" in again.stderr and "Traceback" not in again.stderr
+    bad = certs("--days", "0")
+    assert bad.returncode == 2 and "--days must be >= 1" in bad.stderr
+
+
 def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(secrets, tmp_path):
     with pytest.raises(SecureError, match=r"ca\.pem is missing"):
         SecureProfile(tmp_path, ("tls/127.0.0.1:7448",))
