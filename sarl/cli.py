@@ -40,6 +40,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from sarl.demo import DemoPlan, run_demo
 
     listen = tuple(args.listen.split(",")) if args.listen else None
+    warning = _open_listen_warning(listen or ())
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
     plan = DemoPlan(
         evaluate=args.evaluate,
         seed=args.seed or 0,
