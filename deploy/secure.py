@@ -12,6 +12,8 @@ access control that lets each identity do only what `deploy/topology.toml` gives
   "in" and "out" are as the router sees them (zenoh's ingress and egress flows).
 - The admin space (`@/...`) is off and no rule opens it.
 
+`open_listen_warning` is the open profile's side: what `sarl up` says when it listens beyond loopback.
+
 Pure functions of the topology and the secrets directory, so a unit test reaches them without a network.
 """
 
@@ -20,6 +22,7 @@ from __future__ import annotations
 import json
 import tomllib
 from dataclasses import dataclass
+from ipaddress import ip_address
 from pathlib import Path
 
 from deploy.certs import CA_FILE, CREDENTIALS_DIR, ROUTER_CERT, ROUTER_KEY, USERS_FILE
@@ -154,3 +157,23 @@ def access_control(topology: Topology) -> dict:
         subjects.append({"id": identity, "usernames": [identity]})
         policies.append({"id": identity, "rules": ids, "subjects": [identity]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def open_listen_warning(listen: tuple[str, ...]) -> str | None:
+    """The warning for a plain router reachable beyond this host, or None."""
+    exposed = []
+    for endpoint in listen:
+        host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+        try:
+            local = host == "localhost" or ip_address(host).is_loopback
+        except ValueError:  # a host name: it may resolve to anything
+            local = False
+        if not local:
+            exposed.append(endpoint)
+    if not exposed:
+        return None
+    return (
+        f"WARNING: listening on {', '.join(exposed)} without --secure: anyone who reaches it on that network gets "
+        "full control (drive and reset the robots, set their policies, swap the learner). A real deployment uses "
+        "`sarl certs` and `sarl up --secure` (README, 'Security')."
+    )

@@ -27,7 +27,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TextIO
 
 import zenoh
@@ -113,11 +113,11 @@ class Supervisor:
     ):
         self.topology = topology or load_topology()
         self.robots, self.skip = robots, set(skip)
-        self.secure = secure
-        self.listen = listen or (secure.listen if secure else self.topology.router_listen)
-        if secure is not None:
-            SecureProfile(secure.secrets, tuple(self.listen))  # tls/ endpoints only, or fail here
+        if secure is not None:  # the router's endpoints are the profile's: tls/ only, checked again here
+            secure = replace(secure, listen=tuple(listen or secure.listen))
             link = "router"
+        self.secure = secure
+        self.listen = secure.listen if secure else (listen or self.topology.router_listen)
         self.extra_args = extra_args or {}
         self.pace = pace or choose_pace(len(robots))  # hot for one pair per two cores, else economical
         self.ready_timeout, self.grace = ready_timeout, grace

@@ -37,10 +37,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         return _cmd_demo_scripted(args)
     from pathlib import Path
 
+    from deploy.secure import open_listen_warning
     from sarl.demo import DemoPlan, run_demo
 
     listen = tuple(args.listen.split(",")) if args.listen else None
-    warning = _open_listen_warning(listen or ())
+    warning = open_listen_warning(listen or ())
     if warning:
         print(warning, file=sys.stderr, flush=True)
     plan = DemoPlan(
@@ -146,28 +147,6 @@ SERVICES = {
 }
 
 
-def _open_listen_warning(listen: tuple[str, ...]) -> str | None:
-    """The warning for a plain router reachable beyond this host, or None."""
-    from ipaddress import ip_address
-
-    exposed = []
-    for endpoint in listen:
-        host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
-        try:
-            local = host == "localhost" or ip_address(host).is_loopback
-        except ValueError:  # a host name: it may resolve to anything
-            local = False
-        if not local:
-            exposed.append(endpoint)
-    if not exposed:
-        return None
-    return (
-        f"WARNING: listening on {', '.join(exposed)} without --secure: anyone who reaches it on that network gets "
-        "full control (drive and reset the robots, set their policies, swap the learner). A real deployment uses "
-        "`sarl certs` and `sarl up --secure` (README, 'Security')."
-    )
-
-
 def _cmd_certs(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -188,7 +167,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    from deploy.secure import SecureError, load_profile
+    from deploy.secure import SecureError, load_profile, open_listen_warning
     from deploy.supervisor import Interrupted, Supervisor, SupervisorError
 
     listen = tuple(args.listen.split(",")) if args.listen else None
@@ -203,7 +182,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         print("sarl: --secrets needs --secure", file=sys.stderr)
         return 2
     else:
-        warning = _open_listen_warning(listen or ())
+        warning = open_listen_warning(listen or ())
         if warning:
             print(warning, file=sys.stderr, flush=True)
     if args.curriculum or args.demos:  # a bad file fails here, in one line, not in every restarted agent

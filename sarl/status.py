@@ -26,7 +26,7 @@ def gather(session, timeout: float) -> tuple[list[str], list[ServiceStatus]]:
     for name in [*alive, "supervisor/0"]:
         try:
             asks.append(session.get(keys.service_status(*name.split("/", 1)), timeout=timeout))
-        except (TypeError, ValueError):  # a token whose name is not a service's: listed, not asked
+        except ValueError:  # a token whose name is not a service's: listed, not asked
             continue
     out = []
     for replies in asks:

@@ -81,6 +81,21 @@ def wait_until(cond: threading.Condition, predicate, timeout: float) -> bool:
     return True
 
 
+def learner_status(session: zenoh.Session, consumed: int, timeout: float = 10.0):
+    """The learner's LearnerStatus once it has consumed `consumed` trajectories, or the last one seen when
+    `timeout` s pass first (polling the learner's own count: it publishes no event for it)."""
+    from schemas import keys
+    from schemas.messages import LearnerCommand, LearnerStatus
+    from services.runtime import query
+
+    deadline = time.monotonic() + timeout
+    while True:
+        status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+        if status.trajectories_consumed >= consumed or time.monotonic() > deadline:
+            return status
+        time.sleep(0.1)
+
+
 class Tokens:
     """Watches sarl/alive/** on a session; `wait(key)` blocks until the token is there."""
 

@@ -20,7 +20,7 @@ from deploy.supervisor import Supervisor
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
 from services.runtime import query
-from tests.system import Collector, Host, client, endpoint, free_port, service_env, sh, stop
+from tests.system import Collector, Host, client, endpoint, free_port, learner_status, service_env, sh, stop
 
 pytestmark = pytest.mark.timeout(240)
 REMOTE_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "remote-learner.json5"
@@ -53,12 +53,7 @@ def test_training_run_through_a_learner_on_another_host():
                 runner.start()
                 runner.join(timeout=120)
                 assert sup.finished("agent"), log.getvalue()[-2000:]
-                status = None
-                for _ in range(50):
-                    status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
-                    if status.trajectories_consumed >= 15:
-                        break
-                    time.sleep(0.1)
+                status = learner_status(session, 15)
         finally:
             sup.stop()
             rc, out = stop(learner)

@@ -22,7 +22,7 @@ import pytest
 import zenoh
 
 from deploy.certs import CertsError, make_material
-from deploy.secure import SecureError, SecureProfile, access_control, identities
+from deploy.secure import SecureError, SecureProfile, access_control, identities, open_listen_warning
 from deploy.supervisor import Supervisor
 from deploy.topology import load_topology
 from sarl.status import gather
@@ -31,7 +31,7 @@ from schemas.messages import LearnerCommand, LearnerStatus
 from services.learner.persistence import CheckpointError, named_checkpoint
 from services.runtime import query
 from services.session import SessionConfig, open_session, read_credentials
-from tests.system import Host, free_port, service_env, stop
+from tests.system import Host, free_port, learner_status, service_env, stop, wait_until
 
 pytestmark = pytest.mark.timeout(240)
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,16 +146,32 @@ def test_a_client_without_the_deployments_ca_does_not_trust_the_router(secrets, 
 # ------------------------------------------------------------------------------- access control
 
 
-def _receive(session, key: str) -> tuple[list[bytes], threading.Event]:
-    got: list[bytes] = []
-    event = threading.Event()
+class _Received:
+    """The payloads a session receives on `key`, in arrival order."""
 
-    def on_sample(sample) -> None:
-        got.append(sample.payload.to_bytes())
-        event.set()
+    def __init__(self, session, key: str):
+        self.got: list[bytes] = []
+        self.cond = threading.Condition()
+        self.sub = session.declare_subscriber(key, self._on)
 
-    session.declare_subscriber(key, on_sample)
-    return got, event
+    def _on(self, sample) -> None:
+        with self.cond:
+            self.got.append(sample.payload.to_bytes())
+            self.cond.notify_all()
+
+    def wait(self, payload: bytes, timeout: float) -> bool:
+        """True once `payload` has arrived, False if `timeout` s pass first."""
+        with self.cond:
+            return wait_until(self.cond, lambda: payload in self.got, timeout)
+
+    def until(self, payload: bytes, send, timeout: float = 10.0) -> bool:
+        """Send (`send()`) until `payload` arrives: the subscription may not be in place at first."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            send()
+            if self.wait(payload, 0.2):
+                return True
+        return False
 
 
 @pytest.mark.parametrize(
@@ -173,30 +189,20 @@ def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(network, key
         network.connect("teleop") as teleop,
         network.connect(publisher) as rightful,
     ):
-        got, arrived = _receive(sink, key)
-        deadline = time.monotonic() + 10
-        while b"genuine" not in got and time.monotonic() < deadline:  # until the subscription is in place
-            rightful.put(key, b"genuine")
-            arrived.wait(0.2)
-        assert b"genuine" in got, f"{publisher} could not publish {key}"
+        received = _Received(sink, key)
+        assert received.until(b"genuine", lambda: rightful.put(key, b"genuine")), f"{publisher} cannot publish {key}"
         teleop.put(key, b"forged")
         rightful.put(key, b"after")
-        deadline = time.monotonic() + 10
-        while b"after" not in got and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(0.5)  # the forged put, had it been let through, would be here by now
-        assert (b"forged" in got) == (not network.secure)
+        assert received.wait(b"after", 10)
+        # open: the forged put arrives (waited for as long as it takes); secure: it has not after 0.5 s more
+        assert received.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
 
 
 def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):
     port, _, _ = secure_router
     with _as(secrets, "environment", port) as env, _as(secrets, "teleop", port) as teleop:
-        got, arrived = _receive(env, keys.env_cmd_vel("tb0"))
-        deadline = time.monotonic() + 10
-        while not got and time.monotonic() < deadline:
-            teleop.put(keys.env_cmd_vel("tb0"), b"twist")
-            arrived.wait(0.2)
-        assert got and got[0] == b"twist"
+        received = _Received(env, keys.env_cmd_vel("tb0"))
+        assert received.until(b"twist", lambda: teleop.put(keys.env_cmd_vel("tb0"), b"twist"))
 
 
 def _replies(session, key: str, payload: bytes = b"") -> list:
@@ -351,12 +357,10 @@ def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(se
 
 
 def test_listening_beyond_loopback_without_secure_warns():
-    from sarl.cli import _open_listen_warning
-
-    assert _open_listen_warning(("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447")) is None
-    warning = _open_listen_warning(("tcp/127.0.0.1:7447", "tcp/0.0.0.0:7447"))
+    assert open_listen_warning(("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447")) is None
+    warning = open_listen_warning(("tcp/127.0.0.1:7447", "tcp/0.0.0.0:7447"))
     assert warning and "tcp/0.0.0.0:7447 without --secure" in warning and "full control" in warning
-    assert "10.0.0.5" in _open_listen_warning(("tcp/10.0.0.5:7447",))
+    assert "10.0.0.5" in open_listen_warning(("tcp/10.0.0.5:7447",))
 
 
 # ----------------------------------------------------------------------------- checkpoint names
@@ -417,12 +421,7 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
             runner.join(timeout=150)
             assert sup.finished("agent"), log.getvalue()[-3000:]
             with _as(secrets, "operator", port) as operator:
-                status = None
-                for _ in range(50):
-                    status = query(operator, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
-                    if status.trajectories_consumed >= 15:
-                        break
-                    time.sleep(0.1)
+                status = learner_status(operator, 15)
                 command = LearnerCommand(command="checkpoint", path="secure-run")
                 written = query(operator, keys.LEARNER_CONTROL, command, LearnerStatus, 30).checkpoint_path
                 # the operator laptop's teleop drives the robot, and `sarl status` sees every service

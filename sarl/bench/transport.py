@@ -101,45 +101,36 @@ def _steps(env: Env, steps: int, rng: np.random.Generator, counter: list[int]) -
     return rate(done, time.perf_counter() - t0)
 
 
-def _secure(secrets: Path, endpoint: str):
-    """(router settings, the environment's variables, the agent's credentials) of the secure profile,
-    with throw-away secrets in `secrets`."""
-    from deploy.certs import make_material
-    from deploy.secure import SecureProfile, identities
-    from deploy.topology import default_topology
-    from services.session import read_credentials
-
-    make_material(secrets, identities(default_topology()))
-    profile = SecureProfile(secrets, (endpoint,))
-    user, password = read_credentials(profile.credentials("agent"))
-    agent = {"user": user, "password": password, "tls_ca": str(profile.ca)}
-    return profile.router_settings(default_topology()), profile.service_env("environment"), agent
-
-
 @contextlib.contextmanager
 def _remote_env(variant: Variant):
-    """A router, the environment service in its own process, and a RemoteEnv to it from this one."""
+    """A router, the environment service in its own process, and a RemoteEnv to it from this one (the
+    `secure` variant: the secure profile's router and identities, with throw-away secrets)."""
     ep = f"{'tls' if variant.secure else 'tcp'}/127.0.0.1:{free_port()}"
-    router_settings, env_secrets, agent_secrets = {}, {}, {}
-    with contextlib.ExitStack() as stack:
+    env_vars = {**os.environ, "SARL_ZENOH_CONNECT": ep, "SARL_ZENOH_SHM": "1" if variant.shm else "0"}
+    session, router_settings = SessionConfig(connect=(ep,), shm_all=variant.shm), {}
+    with contextlib.ExitStack() as stack:  # unwinds: the environment, the router, the secrets
         if variant.secure:
+            from deploy.certs import make_material
+            from deploy.secure import SecureProfile, identities
+            from deploy.topology import default_topology
+            from services.session import read_credentials
+
             secrets = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sarl-bench-"))) / "secrets"
-            router_settings, env_secrets, agent_secrets = _secure(secrets, ep)
-        with _remote_env_at(variant, ep, router_settings, env_secrets, agent_secrets) as env:
-            yield env
-
-
-@contextlib.contextmanager
-def _remote_env_at(variant: Variant, ep: str, router_settings: dict, env_secrets: dict, agent_secrets: dict):
-    router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,), extra=router_settings))
-    env_vars = {**os.environ, "SARL_ZENOH_CONNECT": ep, "SARL_ZENOH_SHM": "1" if variant.shm else "0", **env_secrets}
-    argv = [sys.executable, "-m", "services.environment", "--robot", ROBOT, "--receive", variant.receive]
-    argv += ["--spin", str(variant.spin), "--link", variant.link]
-    proc = subprocess.Popen(argv, env=env_vars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    session = dataclasses.replace(SessionConfig(connect=(ep,), shm_all=variant.shm), **agent_secrets)
-    if variant.link == "peer":
-        session = with_peer_link(session, peer_socket(ROBOT, ep), serve=False)
-    try:
+            make_material(secrets, identities(default_topology()))
+            profile = SecureProfile(secrets, (ep,))
+            router_settings = profile.router_settings(default_topology())
+            env_vars.update(profile.service_env("environment"))
+            user, password = read_credentials(profile.credentials("agent"))
+            session = dataclasses.replace(session, user=user, password=password, tls_ca=str(profile.ca))
+        router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,), extra=router_settings))
+        stack.callback(router.close)
+        argv = [sys.executable, "-m", "services.environment", "--robot", ROBOT, "--receive", variant.receive]
+        argv += ["--spin", str(variant.spin), "--link", variant.link]
+        proc = subprocess.Popen(argv, env=env_vars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stack.callback(proc.wait, timeout=20)
+        stack.callback(proc.terminate)
+        if variant.link == "peer":
+            session = with_peer_link(session, peer_socket(ROBOT, ep), serve=False)
         with ServiceRuntime("agent", ROBOT, session, handle_signals=False) as rt:
             deadline = time.monotonic() + 30
             # asked on the router's own session: the agent's identity may not watch the environment's token
@@ -147,10 +138,6 @@ def _remote_env_at(variant: Variant, ep: str, router_settings: dict, env_secrets
                 if time.monotonic() > deadline or proc.poll() is not None:
                     raise RuntimeError(f"environment service ({variant.name}) did not start")
             yield RemoteEnv(rt, ROBOT, Inbox(rt, variant.receive, variant.agent))
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
-        router.close()
 
 
 class _Timed:
