@@ -38,7 +38,8 @@ from schemas import keys
 from schemas.messages import ServiceStatus
 from services.inbox import choose_pace
 from services.lifeline import SUPERVISOR_PID_ENV
-from services.runtime import reply_ok, set_from_signal_handler
+from services.queries import reply_ok
+from services.runtime import set_from_signal_handler
 from services.session import SessionConfig, open_session
 
 

@@ -5,7 +5,8 @@ environment reports, and stops it.
     python examples/drive.py [tcp/HOST:7447] [ROBOT] [TASK]
 
 Messages are msgpack maps keyed by field name; fields with defaults may be left out (a Twist of only
-{"linear": {"x": 0.3}} is valid). An error reply's payload is plain UTF-8 text, not msgpack.
+{"linear": {"x": 0.3}} is valid). An error reply's payload is a msgpack map too, {"code": ..., "text": ...}:
+decide on the code (busy and unavailable: ask again; the others: this request will not succeed).
 """
 
 import json
@@ -37,13 +38,14 @@ def on_state(sample):
 with zenoh.open(config) as session:
     sub = session.declare_subscriber(f"sarl/{robot}/env/state", on_state)
 
-    # 1. switch the task: a query to world_control, answered by the TaskSpec it applied (or an error text)
+    # 1. switch the task: a query to world_control, answered by the TaskSpec it applied (or an error)
     for reply in session.get("sarl/world/task", payload=msgpack.packb({"index": task, "robot": robot}), timeout=10):
         if reply.ok is not None:
             spec = msgpack.unpackb(reply.ok.payload.to_bytes())
             print(f"task {spec['index']} applied: {spec['name']} (mu1 {spec['mu1']}, mu2 {spec['mu2']})")
         else:
-            print("error:", reply.err.payload.to_bytes().decode())
+            error = msgpack.unpackb(reply.err.payload.to_bytes())
+            print(f"error ({error['code']}): {error['text']}")
             sys.exit(1)
 
     # 2. drive: Twists at 10 Hz (the environment stops the robot 0.5 s after the last one)

@@ -254,7 +254,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
 def _cmd_learner_control(args: argparse.Namespace) -> int:
     from schemas import keys
     from schemas.messages import LearnerCommand, LearnerStatus
-    from services.runtime import QueryError, ServiceRuntime
+    from services.queries import QueryError
+    from services.runtime import ServiceRuntime
     from services.session import SessionConfig
 
     cmd = LearnerCommand(

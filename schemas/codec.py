@@ -128,6 +128,15 @@ def decode(model_type: type[M], data: bytes | bytearray | memoryview | Any) -> M
     return _validate(model_type, _unpack(data, model_type.__name__))
 
 
+def decode_map(data: bytes, label: str = "payload") -> dict:
+    """The raw msgpack map in `data`, unvalidated (arrays restored): for reading one field of a message
+    that may not validate, such as an error reply's unknown code. Raises CodecError if it is not a map."""
+    obj = _unpack(data, label)
+    if not isinstance(obj, dict):
+        raise CodecError(f"{label}: expected a msgpack map, got {type(obj).__name__}")
+    return obj
+
+
 def _tuples_for_strict(obj: Any) -> Any:
     """msgpack arrays arrive as lists; strict pydantic wants tuples for tuple-typed fields."""
     if isinstance(obj, dict):

@@ -42,6 +42,13 @@ EvaluationPhase = Literal["", "user", "start", "end"]
 #: preempted: a higher-priority velocity source (teleop) took the robot over (services/environment/mux.py)
 TruncationReason = Literal["", "step_limit", "left_arena", "preempted"]
 Controller = Literal["agent", "teleop"]
+#: Why a query was not answered with its reply (`ErrorReply.code`), a closed set a client can act on:
+#: busy and unavailable are worth asking again (the server's inbox is full; nobody answered in time, or a
+#: service the server forwards to did not); teleop_holds means wait until teleop lets go of the robot; the
+#: others are final for this request (invalid: malformed or out of bounds; not_found: no such task or
+#: policy; refused: valid, but not in this state; internal: the server failed on it).
+ErrorCode = Literal["busy", "unavailable", "teleop_holds", "invalid", "not_found", "refused", "internal"]
+ERROR_CODES: tuple[str, ...] = get_args(ErrorCode)
 
 
 class Message(BaseModel):
@@ -400,6 +407,14 @@ class ServiceStatus(Message):
     restarts: dict[str, int] = Field(default_factory=dict, description="supervisor only: restarts per child")
 
 
+class ErrorReply(Message):
+    """Every queryable's answer when it does not answer with its reply: a zenoh error reply whose payload is
+    this map, `{"code": ..., "text": ...}` (docs/wire.md). Clients decide on `code`; `text` is for people."""
+
+    code: ErrorCode = Field(description="what kind of failure (ErrorCode): the only part a client acts on")
+    text: str = Field("", max_length=4096, description="what went wrong, for a person to read")
+
+
 class EpisodeMetrics(Message):
     """Per-episode summary published by the agent."""
 
@@ -440,6 +455,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     LearnerStatus,
     TrajectoryAck,
     ServiceStatus,
+    ErrorReply,
     EpisodeMetrics,
 )
 

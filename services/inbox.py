@@ -35,7 +35,8 @@ from typing import Any, Literal
 
 import zenoh
 
-from services.runtime import ServiceRuntime, reply_error
+from services.queries import reply_error
+from services.runtime import ServiceRuntime
 
 Receive = Literal["channel", "direct", "callback"]
 RECEIVE_MODES: tuple[str, ...] = ("channel", "direct", "callback")
@@ -155,7 +156,7 @@ class Inbox:
         except queue.Full:
             self.rt.count_drop("queue full", f"a message dropped: the inbox holds {self._queue.maxsize}")
             if q is not None:
-                reply_error(q, "busy: the service's inbox is full")
+                reply_error(q, "busy", f"the service's inbox is full ({self._queue.maxsize} jobs)")
 
     # -------------------------------------------------------------------------------- taking
 

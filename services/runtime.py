@@ -32,6 +32,7 @@ from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
 from services.lifeline import Watchdog, die_with_supervisor, refuse_twin
+from services.queries import query, reply_error, reply_ok
 from services.session import SessionConfig, hint, open_session
 
 M = TypeVar("M", bound=Message)
@@ -247,7 +248,7 @@ class ServiceRuntime:
             return decode(model, q.payload if q.payload is not None else b"")
         except CodecError as exc:
             self.count_drop(where, exc)
-            reply_error(q, f"malformed {model.__name__}: {exc}")
+            reply_error(q, "invalid", f"malformed {model.__name__}: {exc}")
             return None
 
     @contextlib.contextmanager
@@ -263,64 +264,9 @@ class ServiceRuntime:
             self.log.exception("unexpected error handling %s; dropped", where)
             if query is not None:
                 with contextlib.suppress(Exception):  # it may have been answered already
-                    reply_error(query, f"{where} failed: {type(exc).__name__}: {exc}")
+                    reply_error(query, "internal", f"{where} failed: {type(exc).__name__}: {exc}")
 
     def count_drop(self, where: str, reason: object) -> None:
         self.dropped[where] += 1
         self.last_error = (time.monotonic(), f"{where}: {reason}")
         self.log.warning("dropped a message on %s (%d so far): %s", where, self.dropped[where], reason)
-
-
-class QueryError(RuntimeError):
-    """A query got no reply, timed out, or was answered with an error."""
-
-
-#: The words of a QueryError for a query nobody answered; a service that forwards it keeps them.
-NO_ANSWER = "no service answered"
-
-
-def transient(exc: QueryError) -> bool:
-    """True if asking again later may succeed: nobody answered (here or, forwarded, further on), or the
-    server was busy; False for a refusal (an unknown task, a malformed request)."""
-    return NO_ANSWER in str(exc) or str(exc).endswith("busy")
-
-
-def query(session: zenoh.Session, key: str, request: Message | None, reply_type: type[M], timeout: float = 5.0) -> M:
-    """Send `request` to the queryable on `key`, return the first reply decoded as `reply_type`.
-
-    Raises QueryError: nobody serves the key, the timeout passed, or the server replied with an error
-    (its text is in the message).
-    """
-    replies = session.get(key, payload=None if request is None else encode(request), timeout=timeout)
-    for reply in replies:
-        if reply.ok is not None:
-            try:
-                return decode(reply_type, reply.ok.payload.to_bytes())
-            except CodecError as exc:
-                raise QueryError(f"{key}: malformed reply: {exc}") from exc
-        text = reply.err.payload.to_bytes().decode(errors="replace")
-        raise QueryError(f"{key}: {text}")
-    raise QueryError(f"{key}: {NO_ANSWER} (is it running?)")
-
-
-def reply_error(q: zenoh.Query, message: str) -> None:
-    """Answer a query with an error text, then finish it."""
-    try:
-        q.reply_err(message.encode())
-    finally:
-        q.drop()
-
-
-def reply_key(q: zenoh.Query, key: str) -> str:
-    """The key to answer `q` on: the query's own key when it names one key (a reply must intersect the
-    query), else `key`, the one the answer is about."""
-    own = str(q.key_expr)
-    return own if not any(c in own for c in "*$") else key
-
-
-def reply_ok(q: zenoh.Query, key: str, message: Message) -> None:
-    """Answer a query with a message on `reply_key(q, key)`, then finish it."""
-    try:
-        q.reply(reply_key(q, key), encode(message))
-    finally:
-        q.drop()

@@ -18,6 +18,19 @@ from services.session import SessionConfig, open_session
 from services.session import free_port as free_port  # the tests' free port is the product's
 
 
+def error_reply(reply) -> dict:
+    """A zenoh error reply's ErrorReply, read as any client would: a msgpack map {code, text}."""
+    import msgpack
+
+    return msgpack.unpackb(reply.err.payload.to_bytes())
+
+
+def error_text(reply) -> str:
+    """'code: text' of a zenoh error reply's ErrorReply."""
+    err = error_reply(reply)
+    return f"{err['code']}: {err['text']}"
+
+
 def endpoint(port: int, host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{port}"
 
@@ -86,7 +99,7 @@ def learner_status(session: zenoh.Session, consumed: int, timeout: float = 10.0)
     `timeout` s pass first (polling the learner's own count: it publishes no event for it)."""
     from schemas import keys
     from schemas.messages import LearnerCommand, LearnerStatus
-    from services.runtime import query
+    from services.queries import query
 
     deadline = time.monotonic() + timeout
     while True:

@@ -131,6 +131,7 @@ SAMPLES: list[m.Message] = [
         figures={"consumed": 10},
     ),
     m.TrajectoryAck(robot="tb1", run="a1b2", applied_through=7, seqs=(9, 12)),
+    m.ErrorReply(code="busy", text="the service's inbox is full (1024 jobs)"),
     m.EpisodeMetrics(
         episode=1,
         task_index=1,

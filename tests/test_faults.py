@@ -115,7 +115,7 @@ def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(services_net
 
 def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once(services_net, tmp_path):
     from schemas.messages import LearnerCommand, LearnerStatus
-    from services.runtime import query
+    from services.queries import query
 
     port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
@@ -150,7 +150,7 @@ def test_a_killed_learner_loses_no_trajectory_and_applies_none_twice(services_ne
     replays its journal, the agent resends what had no receipt, and in the end every planned episode was
     applied exactly once (30 consumed, none lost, none awaited)."""
     from schemas.messages import LearnerCommand, LearnerStatus
-    from services.runtime import query
+    from services.queries import query
 
     port, session, tokens = services_net
     trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)

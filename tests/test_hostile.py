@@ -23,8 +23,8 @@ from schemas.messages import (
     Trajectory,
     TrajectoryAck,
 )
-from services.runtime import QueryError, query
-from tests.system import Collector, spawn, stop
+from services.queries import QueryError, query
+from tests.system import Collector, error_text, spawn, stop
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -34,7 +34,7 @@ def _ask(session, key: str, payload: bytes | None) -> tuple[str, object]:
     for reply in session.get(key, payload=payload, timeout=5):
         if reply.ok is not None:
             return "ok", str(reply.ok.key_expr)
-        return "err", reply.err.payload.to_bytes().decode(errors="replace")
+        return "err", error_text(reply)
     return "none", None
 
 

@@ -19,7 +19,7 @@ import pytest
 from deploy.supervisor import Supervisor
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
-from services.runtime import query
+from services.queries import query
 from tests.system import Collector, Host, client, endpoint, free_port, learner_status, service_env, sh, stop
 
 pytestmark = pytest.mark.timeout(240)

@@ -17,7 +17,7 @@ from deploy.supervisor import Supervisor
 from schemas import keys
 from schemas.codec import decode
 from schemas.messages import LearnerCommand, LearnerStatus, StepResult, Trajectory
-from services.runtime import query
+from services.queries import query
 from tests.system import Collector, client, endpoint, free_port
 
 pytestmark = pytest.mark.timeout(420)

@@ -18,9 +18,10 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
 from services.files import atomic_write
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
-from services.runtime import ServiceRuntime, UndeclaredKey, reply_ok
+from services.queries import reply_ok
+from services.runtime import ServiceRuntime, UndeclaredKey
 from services.session import SessionConfig, open_session, peer_socket, with_peer_link
-from tests.system import client, endpoint, free_port, router
+from tests.system import client, endpoint, error_text, free_port, router
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -92,7 +93,7 @@ def test_the_inbox_takes_jobs_from_several_sources_and_drops_malformed_ones(net,
         assert inbox.next(timeout=0.5) is None  # a malformed query becomes no job ...
         answers = list(bad)
         assert len(answers) == 1 and answers[0].err is not None  # ... but an error reply with the reason
-        assert "malformed ResetRequest" in answers[0].err.payload.to_bytes().decode()
+        assert error_text(answers[0]).startswith("invalid: malformed ResetRequest")
         assert rt.dropped["env/reset"] == 1
         rt.stop()
         assert inbox.next(timeout=30) is None  # a stopping service is not kept waiting

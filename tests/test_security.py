@@ -29,9 +29,9 @@ from sarl.status import gather
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
 from services.learner.persistence import CheckpointError, named_checkpoint
-from services.runtime import query
+from services.queries import query
 from services.session import SessionConfig, open_session, read_credentials
-from tests.system import Host, free_port, learner_status, service_env, stop, wait_until
+from tests.system import Host, error_text, free_port, learner_status, service_env, stop, wait_until
 
 pytestmark = pytest.mark.timeout(240)
 ROOT = Path(__file__).resolve().parents[1]
@@ -454,7 +454,7 @@ def test_the_learner_refuses_checkpoint_paths_and_planted_symlinks_over_the_wire
     """The attacks of the open profile on the file system, sent as learner commands to a real learner
     (running as root here): each is refused with a reply that names the rule, and nothing is written
     outside its checkpoint directory."""
-    from services.runtime import QueryError
+    from services.queries import QueryError
     from tests.system import spawn
 
     port, session, tokens = services_net
@@ -471,7 +471,7 @@ def test_the_learner_refuses_checkpoint_paths_and_planted_symlinks_over_the_wire
             payload = msgpack.packb({"command": "checkpoint", "path": path})
             replies = list(session.get(keys.LEARNER_CONTROL, payload=payload, timeout=10))
             assert len(replies) == 1 and replies[0].err is not None, path
-            return replies[0].err.payload.to_bytes().decode(errors="replace")
+            return error_text(replies[0])
 
         for path in (str(outside / "x"), str(tmp_path / "a/evil/../x")):
             assert "path" in refusal(path)

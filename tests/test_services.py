@@ -13,8 +13,8 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskRequest, TaskSpec, Twist, Vector3
 from services.demonstrations import load_demonstrations
-from services.runtime import QueryError, query
-from tests.system import Collector, free_port, service_env, spawn, stop
+from services.queries import QueryError, query
+from tests.system import Collector, error_text, free_port, service_env, spawn, stop
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -31,10 +31,9 @@ def test_environment_lockstep_serves_and_survives_bad_input(services_net):
         # garbage everywhere: dropped and counted, errors returned for queries, the service keeps serving
         session.put(keys.env_action("tb3"), b"\x93\xff garbage")
         session.put(keys.env_action("tb3"), encode(Action(robot="tb3", episode=99, step=0, linear=1.0)))  # stale
-        with pytest.raises(QueryError, match="malformed ResetRequest"):
-            replies = session.get(keys.env_reset("tb3"), payload=b"not msgpack", timeout=5)
-            for r in replies:
-                raise QueryError(r.err.payload.to_bytes().decode() if r.err else "unexpected ok")
+        replies = list(session.get(keys.env_reset("tb3"), payload=b"not msgpack", timeout=5))
+        assert len(replies) == 1 and replies[0].err is not None
+        assert error_text(replies[0]).startswith("invalid: malformed ResetRequest"), error_text(replies[0])
         session.put(keys.env_action("tb3"), encode(Action(robot="tb3", episode=4, step=0, linear=0.5, angular=0.2)))
         assert states.wait(2)  # the reset's and the real step's
         step = states.items[-1]
@@ -200,9 +199,10 @@ def test_learner_drops_malformed_input_and_keeps_serving(services_net):
         session.put(keys.agent_trajectory("tb0"), encode(TaskRequest(index=1)))  # valid msgpack, wrong message
         with pytest.raises(QueryError, match="malformed LearnerCommand"):
             query(session, keys.LEARNER_CONTROL, TaskRequest(index=1), LearnerStatus)
-        with pytest.raises(QueryError, match=r"unknown algorithm|swap"):
-            replies = list(session.get(keys.LEARNER_CONTROL, payload=b"\x81\xa7command\xa4swap", timeout=5))
-            raise QueryError(replies[0].err.payload.to_bytes().decode() if replies[0].err else "ok?")
+        replies = list(session.get(keys.LEARNER_CONTROL, payload=b"\x81\xa7command\xa4swap", timeout=5))
+        assert len(replies) == 1 and replies[0].err is not None
+        assert error_text(replies[0]).startswith("invalid: malformed LearnerCommand: "), error_text(replies[0])
+        assert "swap needs 'algorithm'" in error_text(replies[0])
         status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
         assert status.active == "q-learning" and status.trajectories_consumed == 0
     finally:

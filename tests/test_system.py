@@ -17,7 +17,7 @@ from deploy.supervisor import RestartPolicy, Supervisor
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, StepResult, Trajectory
-from services.runtime import query
+from services.queries import query
 from tests.system import Collector, client, endpoint, free_port, service_env, stop
 
 pytestmark = pytest.mark.timeout(240)

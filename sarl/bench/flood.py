@@ -37,7 +37,7 @@ from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _remote_env, 
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ServiceStatus, Twist, Vector3
-from services.runtime import query
+from services.queries import query
 from services.session import SessionConfig, free_port, open_session
 
 KINDS = ("stale", "twist", "oversized")

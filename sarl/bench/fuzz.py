@@ -34,7 +34,7 @@ from schemas.messages import (
     Twist,
     Vector3,
 )
-from services.runtime import QueryError, query
+from services.queries import QueryError, query
 from services.session import free_port
 
 ROBOT = "fz0"

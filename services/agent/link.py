@@ -9,9 +9,9 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
 from services.agent.rollout import EpisodeLost
-from services.environment.mux import TELEOP_HOLDS
 from services.inbox import Inbox
-from services.runtime import QueryError, ServiceRuntime, transient
+from services.queries import QueryError
+from services.runtime import ServiceRuntime
 
 
 class StepTimeout(EpisodeLost):
@@ -44,11 +44,11 @@ class RemoteEnv:
             try:
                 return self.rt.query(keys.env_reset(self.robot), request, StepResult, max(left, 0.1))
             except QueryError as exc:
-                if TELEOP_HOLDS in str(exc) and not self.rt.stopping:
+                if exc.code == "teleop_holds" and not self.rt.stopping:
                     if not waiting:
                         self.rt.log.info("teleop holds the robot: waiting until it lets go")
                     waiting, deadline = True, time.monotonic() + self.reset_timeout
-                elif not transient(exc) or left <= 0.1 or self.rt.stopping:
+                elif not exc.transient or left <= 0.1 or self.rt.stopping:
                     raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
             self.rt.stop_event.wait(0.1)
 

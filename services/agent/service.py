@@ -31,7 +31,8 @@ from services.agent.rollout import Interrupted, episode_metrics
 from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, episode_start
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
-from services.runtime import QueryError, ServiceRuntime, run_command, setup_logging, transient
+from services.queries import QueryError
+from services.runtime import ServiceRuntime, run_command, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
 SERVICE = "agent"
@@ -164,7 +165,7 @@ class AgentService:
             try:
                 return self.rt.query(keys.WORLD_TASK, TaskRequest(index=index, robot=self.robot), TaskSpec, 15.0)
             except QueryError as exc:
-                if not transient(exc) or time.monotonic() > deadline or self.rt.stopping:
+                if not exc.transient or time.monotonic() > deadline or self.rt.stopping:
                     raise
                 self.rt.log.warning("task %d: world_control does not answer; asking again", index)
                 self.rt.stop_event.wait(0.5)

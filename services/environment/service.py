@@ -29,7 +29,8 @@ from services.environment.lockstep import LockstepEnv, Refused
 from services.environment.realtime import CommandLatch, next_episode, next_tick, realtime_reset
 from services.environment.takeover import SharedRobot
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
-from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
+from services.queries import reply_error, reply_ok
+from services.runtime import ServiceRuntime, run_command, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 from services.world_control.tasks import paper_task
 
@@ -104,8 +105,10 @@ class EnvironmentService:
     def reset(self, job: Reset) -> None:
         try:
             reply_ok(job.query, keys.env_reset(self.robot), self.publish(self.env.reset(job.request)))
-        except (ValueError, RuntimeError) as exc:
-            reply_error(job.query, f"reset failed: {exc}")
+        except ValueError as exc:  # a start or target the arena cannot hold, a step limit out of bounds
+            reply_error(job.query, "invalid", f"reset failed: {exc}")
+        except RuntimeError as exc:  # the simulation failed on it
+            reply_error(job.query, "internal", f"reset failed: {exc}")
 
     def apply_task(self, job: ApplyTask, then_reset: ResetRequest | None = None) -> None:
         """Apply a task; in real time (`then_reset`) the episode restarts on it at once."""
@@ -113,8 +116,10 @@ class EnvironmentService:
             applied = self.env.set_task(job.task)
             if then_reset is not None:
                 self.publish(self.env.reset(then_reset))
-        except (ValueError, RuntimeError) as exc:
-            return reply_error(job.query, f"task refused: {exc}")
+        except ValueError as exc:
+            return reply_error(job.query, "invalid", f"task refused: {exc}")
+        except RuntimeError as exc:
+            return reply_error(job.query, "internal", f"task refused: {exc}")
         reply_ok(job.query, keys.env_task(self.robot), applied)
         self.rt.log.info("task applied: %s", applied.name)
 
@@ -153,7 +158,7 @@ class EnvironmentService:
                     self.rt.log.info("teleop took the robot over")
                 self._publish_all(results)
             case Reset(_, q) if self.shared.reset_refusal():
-                reply_error(q, f"reset refused: {self.shared.reset_refusal()}")
+                reply_error(q, "teleop_holds", f"reset refused: {self.shared.reset_refusal()}")
             case Reset() as job:
                 self.reset(job)
             case ApplyTask() as job:
@@ -184,7 +189,7 @@ class EnvironmentService:
                 self.taken["commands"] += 1
                 latch.update(twist, received)
             case Reset(request, q) if request.mode != "continuous":
-                reply_error(q, "reset refused: real-time mode drives continuous episodes only")
+                reply_error(q, "refused", "reset refused: real-time mode drives continuous episodes only")
             case Reset() as job:
                 self.reset(job)
             case ApplyTask() as job:

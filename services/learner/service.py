@@ -20,7 +20,8 @@ from services.learner.hub import LearnerHub
 from services.learner.journal import Journal, take
 from services.learner.persistence import named_checkpoint
 from services.learner.settings import learner_factories
-from services.runtime import ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
+from services.queries import reply_error, reply_ok
+from services.runtime import ServiceRuntime, run_command, setup_logging
 from services.session import SessionConfig
 
 SERVICE = "learner"
@@ -87,7 +88,7 @@ class LearnerService:
             algorithm, task = keys.parse_policy_key(str(q.key_expr))
         except ValueError as exc:
             self.rt.count_drop("learner/policy query", exc)
-            return reply_error(q, str(exc))
+            return reply_error(q, "invalid", str(exc))
         self.jobs.put(AnswerPolicy(algorithm, task, q))
 
     # ------------------------------------------------------------------------- work (main thread)
@@ -108,7 +109,7 @@ class LearnerService:
                 self._consume(trajectory)
             case AnswerPolicy(algorithm, task, q):
                 if algorithm not in (None, self.hub.active_name):
-                    reply_error(q, f"{algorithm} is not the active learner ({self.hub.active_name} is)")
+                    reply_error(q, "not_found", f"{algorithm} is not the active learner ({self.hub.active_name} is)")
                 else:
                     params = self.hub.policy(task)
                     reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
@@ -154,14 +155,15 @@ class LearnerService:
                     self._publish(params)
                     self.rt.log.info("%s (carried over: %s)", status.message, "; ".join(status.carried_over))
                 case "checkpoint":
+                    if self.checkpoint_dir is None:
+                        return reply_error(q, "refused", "checkpoint needs a --checkpoint-dir (this learner has none)")
                     target = named_checkpoint(self.checkpoint_dir, cmd.path) if cmd.path else None
-                    written = self.checkpoint(target)
-                    if written is None:
-                        return reply_error(q, "checkpoint needs a --checkpoint-dir (this learner has none)")
-                    status = written
+                    status = self.checkpoint(target)
             reply_ok(q, keys.LEARNER_CONTROL, status)
-        except (ValueError, OSError) as exc:
-            reply_error(q, f"{cmd.command} failed: {exc}")
+        except ValueError as exc:  # a checkpoint name that is a path, a planted symlink, a bad swap
+            reply_error(q, "invalid", f"{cmd.command} failed: {exc}")
+        except OSError as exc:  # the disk refused the checkpoint
+            reply_error(q, "internal", f"{cmd.command} failed: {exc}")
 
     def final_checkpoint(self) -> None:
         self.checkpoint()

@@ -13,7 +13,8 @@ import queue
 
 from schemas import keys
 from schemas.messages import TaskRequest, TaskSpec
-from services.runtime import QueryError, ServiceRuntime, reply_error, reply_ok, run_command, setup_logging
+from services.queries import QueryError, forward_code, reply_error, reply_ok
+from services.runtime import ServiceRuntime, run_command, setup_logging
 from services.session import SessionConfig
 from services.world_control.tasks import FAMILIES, TaskCatalog
 
@@ -34,7 +35,7 @@ class WorldControlService:
         try:
             self.jobs.put_nowait((req, q))
         except queue.Full:
-            reply_error(q, "world_control busy")
+            reply_error(q, "busy", f"world_control holds {self.jobs.maxsize} requests already")
 
     def handle(self, req: TaskRequest) -> TaskSpec:
         """Look task i up and, if asked, apply it to the robot's environment. Raises ValueError/QueryError."""
@@ -55,8 +56,10 @@ class WorldControlService:
             with self.rt.guard("TaskRequest", q):
                 try:
                     reply_ok(q, keys.WORLD_TASK, self.handle(req))
-                except (ValueError, QueryError) as exc:
-                    reply_error(q, str(exc))
+                except ValueError as exc:  # no such task in the catalog
+                    reply_error(q, "not_found", str(exc))
+                except QueryError as exc:  # the environment's answer, passed on with its code
+                    reply_error(q, forward_code(exc), str(exc))
 
 
 def main(argv: list[str] | None = None) -> int:
