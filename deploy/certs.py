@@ -9,7 +9,7 @@ DIR (created with mode 0700; it must not exist) receives:
 - ``users.txt``: the router's user/password dictionary, one `user:password` line per identity;
 - ``credentials/<identity>``: that identity's own `user:password`, for `SARL_ZENOH_CREDENTIALS`.
 
-Identities are the topology's services and clients (`deploy/topology.toml`): each gets its own random
+Identities are the topology's services and clients (`schemas/topology.toml`): each gets its own random
 password. Every file holding a secret is mode 0600.
 """
 

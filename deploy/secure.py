@@ -1,5 +1,5 @@
 """The secure profile (`sarl up --secure`, docs/security.md): TLS, one identity per service, and an
-access control that lets each identity do only what `deploy/topology.toml` gives it.
+access control that lets each identity do only what `schemas/topology.toml` gives it.
 
 - The router listens on `tls/` endpoints only, with the certificate `sarl certs` made, and checks every
   session's user and password against `users.txt` (zenoh's usrpwd authentication).
@@ -26,8 +26,8 @@ from ipaddress import ip_address
 from pathlib import Path
 
 from deploy.certs import CA_FILE, CREDENTIALS_DIR, ROUTER_CERT, ROUTER_KEY, USERS_FILE
-from deploy.topology import ServiceSpec, Topology
 from schemas.keys import KEYS
+from schemas.topology import ServiceSpec, Topology
 
 PROFILE_PATH = Path(__file__).with_name("secure") / "profile.toml"
 

@@ -33,11 +33,11 @@ from typing import TextIO
 import zenoh
 
 from deploy.secure import SecureProfile
-from deploy.topology import Topology, load_topology
 from schemas import keys
 from schemas.messages import ServiceStatus
+from schemas.topology import Topology, load_topology
 from services.inbox import choose_pace
-from services.lifeline import SUPERVISOR_PID_ENV
+from services.process_guard import SUPERVISOR_PID_ENV
 from services.queries import reply_ok
 from services.runtime import set_from_signal_handler
 from services.session import SessionConfig, open_session
@@ -88,7 +88,7 @@ class SupervisorError(RuntimeError):
     pass
 
 
-class Interrupted(SupervisorError):
+class StartInterrupted(SupervisorError):
     """A stop (SIGINT, SIGTERM) came before every service was up."""
 
 
@@ -138,7 +138,7 @@ class Supervisor:
             **os.environ,
             "PYTHONUNBUFFERED": "1",
             "SARL_ZENOH_CONNECT": self.connect_endpoint(),
-            SUPERVISOR_PID_ENV: str(os.getpid()),  # services die with us (services/lifeline.py)
+            SUPERVISOR_PID_ENV: str(os.getpid()),  # services die with us (services/process_guard.py)
             **(env or {}),
         }
         for name in self.topology.start_order():
@@ -224,7 +224,7 @@ class Supervisor:
 
     def _spawn(self, child: Child) -> None:
         # Always from the one spawner thread: Linux sends a child its parent-death signal when the *thread*
-        # that forked it ends (services/lifeline.py), and `run` may be on a thread that ends before we do.
+        # that forked it ends (services/process_guard.py), and `run` may be on a thread that ends before we do.
         child.proc = self._spawner.submit(
             subprocess.Popen,
             child.argv,
@@ -269,7 +269,7 @@ class Supervisor:
                 tokens = {keys.alive(name, "0") for name in awaited}
                 if not self.wait_alive(tokens, self.remote_timeout):
                     if self.stop_event.is_set():
-                        raise Interrupted(f"stopped while waiting for remote {', '.join(sorted(awaited))}")
+                        raise StartInterrupted(f"stopped while waiting for remote {', '.join(sorted(awaited))}")
                     raise SupervisorError(
                         f"remote service not seen within {self.remote_timeout:.0f} s: {', '.join(sorted(tokens))}"
                     )
@@ -278,7 +278,7 @@ class Supervisor:
                 self._spawn(child)
             if not self.wait_alive({self.token(c) for c in wave}, self.ready_timeout):
                 if self.stop_event.is_set():
-                    raise Interrupted("stopped while the services were starting")
+                    raise StartInterrupted("stopped while the services were starting")
                 missing = sorted(self.token(c) for c in wave if self.token(c) not in self.alive)
                 raise SupervisorError(f"not ready within {self.ready_timeout:.0f} s: {', '.join(missing)}")
             for child in wave:

@@ -152,7 +152,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
     from deploy.certs import CertsError, make_material
     from deploy.secure import default_secrets_dir, identities
-    from deploy.topology import load_topology
+    from schemas.topology import load_topology
 
     out = Path(args.dir).expanduser() if args.dir else default_secrets_dir()
     try:
@@ -168,7 +168,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
 def _cmd_up(args: argparse.Namespace) -> int:
     from deploy.secure import SecureError, load_profile, open_listen_warning
-    from deploy.supervisor import Interrupted, Supervisor, SupervisorError
+    from deploy.supervisor import StartInterrupted, Supervisor, SupervisorError
 
     listen = tuple(args.listen.split(",")) if args.listen else None
     secure = None
@@ -224,9 +224,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
     try:
         sup.start()
     except SupervisorError as exc:
-        sup.say("supervisor", f"{'' if isinstance(exc, Interrupted) else 'ERROR: '}{exc}")
+        sup.say("supervisor", f"{'' if isinstance(exc, StartInterrupted) else 'ERROR: '}{exc}")
         sup.stop()
-        return 130 if isinstance(exc, Interrupted) else 1
+        return 130 if isinstance(exc, StartInterrupted) else 1
     return sup.run()
 
 

@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from deploy.supervisor import Supervisor, SupervisorError
+from sarl.metrics_watcher import MetricsWatcher
 from schemas import keys
-from schemas.codec import CodecError, decode
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum, Stage
 from services.runtime import ServiceRuntime
@@ -187,36 +187,6 @@ def summarize(figures: dict[str, dict], reward: str = "paper") -> str:
             f"{cell(f['pi_u']):<14}  {cell(f['start']):<14}  {cell(f['end'])}"
         )
     return "\n".join(lines)
-
-
-class MetricsWatcher:
-    """Collects EpisodeMetrics from every robot, subscribed on the supervisor's router session before any
-    agent starts (so no episode is missed); `changed` is set on each arrival."""
-
-    def __init__(self) -> None:
-        self.items: list[EpisodeMetrics] = []
-        self.malformed = 0
-        self.changed = threading.Event()
-        self.sub = None
-
-    def attach(self, session) -> None:
-        self.sub = session.declare_subscriber(keys.AGENT_METRICS_ALL, self._on)
-
-    def _on(self, sample) -> None:
-        try:
-            metrics = decode(EpisodeMetrics, sample.payload.to_bytes())
-        except CodecError:
-            self.malformed += 1
-            return
-        self.items.append(metrics)
-        self.changed.set()
-
-    def info(self) -> str:
-        last = self.items[-1] if self.items else None
-        if last is None:
-            return ""
-        what = f"evaluating ({last.evaluation})" if last.evaluation else "training"
-        return f"{last.robot} task {last.task_index}: {what}"
 
 
 def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, console) -> None:

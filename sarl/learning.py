@@ -3,13 +3,11 @@
 reaches the learner through the `consume` the learner service calls. Evaluation is the deterministic
 policy on the fixed evaluation starts (`services.agent.evaluation`), always under the paper's reward.
 
-Runs are independent jobs (`LearnJob`), so `run_jobs` spreads them over worker processes.
+Runs are independent jobs (`LearnJob`), so `sarl.workers.run_jobs` spreads them over worker processes.
 """
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -30,8 +28,8 @@ from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.learner import algorithms
-from services.learner.gaussian_tasks import PGConfig
-from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig
 from services.learner.q_learning import QConfig, QLearning
 from services.policies import THETA_USER, Command, DemonstrationPolicy, GaussianLinearPolicy, from_params
 from services.world_control.tasks import paper_task
@@ -165,26 +163,6 @@ def learn(job: LearnJob) -> LearnResult:
         train_env.core.close()
         if eval_env is not train_env:
             eval_env.core.close()
-
-
-def run_jobs(jobs: list, fn=learn, workers: int | None = None, on_done=None) -> list:
-    """`fn(job)` for every job, in worker processes (one per core by default); results in job order."""
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
-    if workers <= 1:
-        results = []
-        for job in jobs:
-            results.append(fn(job))
-            if on_done:
-                on_done(results[-1])
-        return results
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(fn, job) for job in jobs]
-        results = []
-        for f in futures:
-            results.append(f.result())
-            if on_done:
-                on_done(results[-1])
-        return results
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """`sarl replay RUN_DIR --episode N`: a recorded episode drawn top-down (PNG) and rendered (GIF).
 
-The recording (`services.agent.recording`) holds the trajectory, its task and the seed its start was drawn
+The recording (`services.agent.trajectory_recorder`) holds the trajectory, its task and the seed its start was drawn
 from. The replay draws the same start on the same task in a fresh simulator and applies the recorded
 actions one by one (pybullet in DIRECT mode is deterministic), which gives the robot's poses for the
 drawing and the scenes for the frames (pybullet's TinyRenderer, headless). It checks itself: the replayed
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.messages import TaskSpec, Trajectory
-from services.agent.recording import read_records
+from services.agent.trajectory_recorder import read_records
 
 
 class ReplayError(Exception):

@@ -1,7 +1,7 @@
 """Key expressions of the wire contract: one `KeySpec` per key, declared beside the models they carry.
 
 `KEY_SPACE` is the single definition. The key builders below (`env_state(robot)`, ...), the README's key
-table (`sarl schema --markdown`), `deploy/topology.toml` (which names these specs) and the services'
+table (`sarl schema --markdown`), `schemas/topology.toml` (which names these specs) and the services'
 declared entities (checked against the topology by `services.runtime`) all derive from it.
 
 Everything lives under ``sarl/``. A placeholder chunk is validated when a key is built: robot ids are

@@ -1,4 +1,4 @@
-"""Crash-safe file writes, shared by checkpoints, the learner hub's bookkeeping and demonstration files."""
+"""Crash-safe file writes, shared by checkpoints, the learner core's bookkeeping and demonstration files."""
 
 from __future__ import annotations
 

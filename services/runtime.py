@@ -4,7 +4,7 @@ rules, decode-or-drop.
 Usage, in a service's `main`:
 
     with ServiceRuntime("environment", robot, session_config) as rt:
-        ... declare entities (each checked against deploy/topology.toml) ...
+        ... declare entities (each checked against schemas/topology.toml) ...
         while not rt.stopping: take work from an Inbox (services/inbox.py) or a queue
 
 SIGINT and SIGTERM set the stop event; leaving the block undeclares everything and closes the session
@@ -27,11 +27,11 @@ from typing import TypeVar
 
 import zenoh
 
-from deploy.topology import Topology, default_topology
 from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
-from services.lifeline import Watchdog, die_with_supervisor, refuse_twin
+from schemas.topology import Topology, default_topology
+from services.process_guard import Watchdog, die_with_supervisor, refuse_twin
 from services.queries import query, reply_error, reply_ok
 from services.session import SessionConfig, hint, open_session
 
@@ -66,7 +66,7 @@ def set_from_signal_handler(event: threading.Event) -> None:
 
 
 class UndeclaredKey(PermissionError):
-    """A service tried to use a key that deploy/topology.toml does not give it."""
+    """A service tried to use a key that schemas/topology.toml does not give it."""
 
 
 class ServiceRuntime:
@@ -195,7 +195,7 @@ class ServiceRuntime:
         expr = zenoh.KeyExpr(key)
         if not any(a.includes(expr) for a in self.allowed[kind]):
             raise UndeclaredKey(
-                f"{self.service} {kind} {key}, which deploy/topology.toml does not give it "
+                f"{self.service} {kind} {key}, which schemas/topology.toml does not give it "
                 f"({kind}: {', '.join(str(a) for a in self.allowed[kind]) or 'none'})"
             )
         return key

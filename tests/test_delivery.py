@@ -12,9 +12,9 @@ import pytest
 from schemas.codec import encode
 from schemas.messages import TrajectoryAck
 from services.agent.outbox import Outbox
-from services.learner.hub import LearnerHub
-from services.learner.journal import JOURNAL_NAME, Journal, take
-from services.records import RecordLog
+from services.learner.core import LearnerCore
+from services.learner.journal import JOURNAL_NAME, Journal
+from services.record_log import RecordLog
 from tests.test_service_cores import _traj
 
 
@@ -36,11 +36,11 @@ def test_a_torn_last_record_is_cut_off_and_the_rest_kept(tmp_path):
     assert RecordLog(tmp_path / "y.log").records == [b"one", b""]
 
 
-def _learn(hub: LearnerHub, trajectories, journal: Journal | None, checkpoint_dir, every: int) -> None:
+def _learn(core: LearnerCore, trajectories, journal: Journal | None, checkpoint_dir, every: int) -> None:
     """The learner service's loop without the network: `take` each, checkpoint every `every` new ones."""
     for t in trajectories:
-        if take(hub, t, journal).new and hub.consumed % every == 0:
-            hub.checkpoint(checkpoint_dir)
+        if core.take(t, journal).new and core.consumed % every == 0:
+            core.checkpoint(checkpoint_dir)
             journal.checkpointed()
 
 
@@ -50,17 +50,17 @@ def test_checkpoint_plus_journal_is_the_state_the_learner_had(tmp_path, algorith
     the same θ, counts and receipts as one that never stopped; the agent's resends of what it took are
     duplicates, and training goes on to the same result."""
     trajectories = [_traj("tb0", s, task=1 + s % 2) for s in range(40)]
-    uninterrupted = LearnerHub(algorithm)
+    uninterrupted = LearnerCore(algorithm)
     _learn(uninterrupted, trajectories, None, tmp_path / "unused", 10**9)
 
-    hub, journal = LearnerHub(algorithm), Journal(tmp_path)
-    _learn(hub, trajectories[:27], journal, tmp_path, 10)
+    core, journal = LearnerCore(algorithm), Journal(tmp_path)
+    _learn(core, trajectories[:27], journal, tmp_path, 10)
     assert len(RecordLog(tmp_path / JOURNAL_NAME).records) == 7
     journal.close()  # kill -9 here: the process state is gone, the files stay
 
-    restored = LearnerHub.restore(tmp_path)
+    restored = LearnerCore.restore(tmp_path)
     journal = Journal(tmp_path)
-    assert journal.replay(restored) == 7
+    assert journal.replay(restored.take) == 7
     assert restored.consumed == 27 and restored.receipt(trajectories[0]).applied_through == 27
     _learn(restored, trajectories[20:], journal, tmp_path, 10)  # resends from 20 on, then new ones
     assert restored.consumed == 40 and restored.duplicates == 7
@@ -110,14 +110,14 @@ def test_outbox_compacts_its_log_and_holds_the_agent_back_when_full(tmp_path):
 
 
 def test_take_journals_and_receipts_a_refused_trajectory_and_a_duplicate(tmp_path, monkeypatch):
-    from services.learner import hub as hub_module
+    from services.learner import core as core_module
 
-    monkeypatch.setattr(hub_module, "MAX_LEARNED_STEPS", 3)
-    hub, journal = LearnerHub("reinforce"), Journal(tmp_path)
-    long = take(hub, _traj("tb0", 0, h=5), journal)
+    monkeypatch.setattr(core_module, "MAX_LEARNED_STEPS", 3)
+    core, journal = LearnerCore("reinforce"), Journal(tmp_path)
+    long = core.take(_traj("tb0", 0, h=5), journal)
     assert long.new and long.drop == "refused trajectory" and "over the 3 learned from" in long.reason
     assert long.receipt.applied_through == 1  # taken, so the agent forgets it
-    again = take(hub, _traj("tb0", 0, h=5), journal)
-    assert not again.new and again.drop == "" and hub.duplicates == 1
+    again = core.take(_traj("tb0", 0, h=5), journal)
+    assert not again.new and again.drop == "" and core.duplicates == 1
     journal.close()
     assert len(RecordLog(tmp_path / JOURNAL_NAME).records) == 1  # journaled once, as taken once

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from sarl.demo import DemoPlan, run_demo
-from services.learner.hub import LearnerHub
+from services.learner.core import LearnerCore
 from tests.system import endpoint, free_port
 
 pytestmark = pytest.mark.timeout(240)
@@ -26,9 +26,9 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
     # tasks 1, 2, 3 start from π_u (start is θ_u's figure); tasks 4, 5 from the basis, with θ_u beside
     assert len(rows) == len(training) + 3 * 2 * 2 + 2 * 3 * 2
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    hub = LearnerHub.restore(out / "checkpoint")
-    assert hub.active_name == "pg-ella" and hub.consumed == 10
-    assert hub.instances["pg-ella"].config.base == "reinforce"
+    core = LearnerCore.restore(out / "checkpoint")
+    assert core.active_name == "pg-ella" and core.consumed == 10
+    assert core.instances["pg-ella"].config.base == "reinforce"
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["tasks"]) == ["1", "2", "3", "4", "5"]
     assert summary["tasks"]["3"]["starts_from"] == "π_u" and summary["tasks"]["4"]["starts_from"] == "PG-ELLA basis"
@@ -48,7 +48,7 @@ def test_demo_records_what_its_agents_sent_and_sarl_replay_runs_an_episode_again
     from PIL import Image
 
     from sarl.replay import find_episode, rerun
-    from services.agent.recording import read_records, record_path
+    from services.agent.trajectory_recorder import read_records, record_path
 
     plan = DemoPlan(from_user=1, skid=1, others=1, evaluate=1, user_episodes=1)
     out = run_demo(tmp_path, plan, listen=(endpoint(free_port()),))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from services.learner import enac, reinforce
-from services.learner.gaussian_tasks import PGConfig
+from services.learner.gaussian_pg import PGConfig
 from services.learner.reinforce import score
 from services.learner.step_size import StepRule, fisher_form, step_scale
 from services.policies import GaussianLinearPolicy, phi

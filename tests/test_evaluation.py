@@ -98,7 +98,7 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
     from services.agent.curriculum import Curriculum, Stage
     from services.agent.runner import AgentRunner
     from services.learner.enac import ENAC
-    from services.learner.gaussian_tasks import PGConfig
+    from services.learner.gaussian_pg import PGConfig
 
     learner = ENAC(PGConfig(batch_size=2))
     learner.tasks.policy(3).theta = controller_theta(0.1, 4.0)  # task 3 starts from a learned policy

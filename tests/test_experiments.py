@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from sarl.experiments import NAMES, registry, runner, stats
+from sarl.experiments import NAMES, runner, stats
+from sarl.experiments.registry import registry
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,8 +8,8 @@ import pytest
 
 from schemas.messages import Trajectory
 from services.learner import algorithms, persistence
-from services.learner.gaussian_tasks import PGConfig
-from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig
 
 
 def _trajectory(rng, task, mode="continuous", source="learned", h=12, seq=0):

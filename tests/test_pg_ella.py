@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.learner.pg_ella import PGELLA, contribution, gaussian_hessian, kkt_violation, lasso, mat, vec
+from services.learner.pg_ella_basis import PGELLA, contribution, gaussian_hessian, kkt_violation, lasso, mat, vec
 
 
 def _spd(rng, d):
@@ -161,7 +161,7 @@ def test_residual_seeding_opens_a_new_direction_where_alpha_seeding_nearly_copie
     """Tasks whose α differ by 10-15%: seeding the empty column with α leaves two nearly parallel columns
     (cosine 0.999, a basis of effective rank 1 for any coarse tolerance); seeding with the part of α the
     live column misses leaves them orthogonal. Both reproduce every task."""
-    from services.learner.pg_ella import effective_rank
+    from services.learner.pg_ella_basis import effective_rank
 
     mask = np.array([1.0, 0.0, 0.0, 1.0])
     alphas = [np.array([0.5, 0, 0, 2.0]), np.array([0.45, 0, 0, 2.3]), np.array([0.4, 0, 0, 2.1])]

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.learner.gaussian_tasks import PGConfig
-from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner, to_vec
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner, to_vec
 
 
 def _episodes(rng, theta: np.ndarray, n: int, good: np.ndarray):

@@ -8,7 +8,7 @@ from services.agent.curriculum import Curriculum, Stage
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.agent.runner import AgentRunner
-from services.learner.pg_ella_learner import PGELLALearner
+from services.learner.pg_ella import PGELLALearner
 from services.policies import GaussianLinearPolicy
 from services.world_control.tasks import paper_task
 

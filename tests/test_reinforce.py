@@ -7,7 +7,7 @@ import pytest
 
 from services.agent.curriculum import Curriculum, Stage
 from services.agent.runner import AgentRunner
-from services.learner.gaussian_tasks import PGConfig
+from services.learner.gaussian_pg import PGConfig
 from services.learner.grid_search import PAPER_GRID, grid_search
 from services.learner.reinforce import Reinforce, gradient_from_features
 from services.policies import THETA_USER

@@ -204,7 +204,7 @@ def test_atomic_write_replaces_whole_files_and_never_writes_through_a_planted_li
 def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():
     import threading
 
-    from services.lifeline import Watchdog
+    from services.process_guard import Watchdog
 
     port = free_port()
     router_session = open_session(SessionConfig(mode="router", connect=(), listen=(endpoint(port),)))

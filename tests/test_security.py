@@ -24,10 +24,10 @@ import zenoh
 from deploy.certs import CertsError, make_material
 from deploy.secure import SecureError, SecureProfile, access_control, identities, open_listen_warning
 from deploy.supervisor import Supervisor
-from deploy.topology import load_topology
 from sarl.status import gather
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
+from schemas.topology import load_topology
 from services.learner.persistence import CheckpointError, named_checkpoint
 from services.queries import query
 from services.session import SessionConfig, open_session, read_credentials

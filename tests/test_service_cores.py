@@ -1,4 +1,4 @@
-"""Pure cores of the services: the real-time rules, the lockstep rules, the learner hub (exactly-once,
+"""Pure cores of the services: the real-time rules, the lockstep rules, the learner core (exactly-once,
 swap, checkpoint), the restart policy, the curriculum's policy choice, and the topology."""
 
 from __future__ import annotations
@@ -9,15 +9,16 @@ import numpy as np
 import pytest
 
 from deploy.supervisor import RestartPolicy
-from deploy.topology import load_topology
 from schemas.keys import KEYS
 from schemas.messages import Action, Demonstration, ResetRequest, Trajectory, Twist, Vector3
+from schemas.topology import load_topology
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy, lifelong_paper_curriculum
 from services.demonstrations import user_policies
-from services.environment.lockstep import Refused, lockstep_refusal
+from services.environment.lockstep import ActionRefused, lockstep_refusal
 from services.environment.realtime import CommandLatch, next_tick
-from services.learner import hub as hub_module
-from services.learner.hub import LearnerHub
+from services.learner import core as core_module
+from services.learner import exactly_once
+from services.learner.core import LearnerCore
 from services.policies import phi
 from tests.test_policies import observation
 
@@ -50,11 +51,11 @@ def test_lockstep_env_answers_messages_and_refuses_stale_actions(env):
     step = env.step(Action(episode=4, step=0, linear=0.5, angular=0.2))
     assert step.step == 1 and step.applied_linear == 0.5
     for stale in (Action(episode=4, step=0), Action(episode=3, step=1)):
-        with pytest.raises(Refused) as refused:
+        with pytest.raises(ActionRefused) as refused:
             env.step(stale)
         assert refused.value.reason == "stale action"
     env.reset(ResetRequest(episode=5, seed=1, mode="discrete"))
-    with pytest.raises(Refused, match=r"needs Action\.discrete") as refused:
+    with pytest.raises(ActionRefused, match=r"needs Action\.discrete") as refused:
         env.step(Action(episode=5, step=0, linear=1.0))
     assert refused.value.reason == "bad action"
     assert env.step(Action(episode=5, step=0, discrete=0)).step == 1
@@ -79,36 +80,36 @@ def _traj(robot, seq, task=1, h=5, source="learned"):
     )
 
 
-def test_hub_consumes_exactly_once_per_robot():
-    hub = LearnerHub("reinforce")
+def test_learner_core_consumes_exactly_once_per_robot():
+    core = LearnerCore("reinforce")
     for seq in (0, 1, 1, 0, 2, 5):  # replays of 0 and 1, a gap 3-4
-        hub.consume(_traj("tb0", seq))
-    hub.consume(_traj("tb1", 0))
-    s = hub.status()
+        core.consume(_traj("tb0", seq))
+    core.consume(_traj("tb1", 0))
+    s = core.status()
     assert s.trajectories_consumed == 5 and s.consumed_per_robot == {"tb0": 4, "tb1": 1}
-    assert hub.duplicates == 2 and hub.lost == 0 and hub.missing() == 2  # 3 and 4 may still be resent
+    assert core.duplicates == 2 and core.lost == 0 and core.missing() == 2  # 3 and 4 may still be resent
     assert "duplicates dropped 2, lost 0, awaiting resend 2" in s.message
-    ack = hub.receipt(_traj("tb0", 5))
+    ack = core.receipt(_traj("tb0", 5))
     assert (ack.robot, ack.run, ack.applied_through, ack.seqs) == ("tb0", "", 3, (5,))
     for seq in (4, 3, 5, 4):  # the resends fill the gap, in any order, each once
-        hub.consume(_traj("tb0", seq))
-    assert hub.consumed == 7 and hub.duplicates == 4 and hub.missing() == 0
-    ack = hub.receipt(_traj("tb0", 3))
+        core.consume(_traj("tb0", seq))
+    assert core.consumed == 7 and core.duplicates == 4 and core.missing() == 0
+    ack = core.receipt(_traj("tb0", 3))
     assert ack.applied_through == 6 and ack.seqs == ()
     restarted = _traj("tb0", 0).model_copy(update={"run": "second-run"})  # a restarted agent counts anew
-    hub.consume(restarted)
-    hub.consume(restarted)
-    assert hub.consumed == 8 and hub.duplicates == 5
+    core.consume(restarted)
+    core.consume(restarted)
+    assert core.consumed == 8 and core.duplicates == 5
 
 
-def test_hub_gives_a_gap_up_as_lost_only_past_its_bound(monkeypatch, tmp_path):
-    monkeypatch.setattr(hub_module, "MAX_AHEAD", 3)
-    hub = LearnerHub("reinforce")
+def test_learner_core_gives_a_gap_up_as_lost_only_past_its_bound(monkeypatch, tmp_path):
+    monkeypatch.setattr(exactly_once, "MAX_AHEAD", 3)
+    core = LearnerCore("reinforce")
     for seq in (0, 2, 3, 4):  # 1 missing, 3 applied above it: still awaited
-        hub.consume(_traj("tb0", seq))
-    assert hub.lost == 0 and hub.missing() == 1
-    hub.checkpoint(tmp_path)  # the seqs above the watermark survive a restore
-    restored = LearnerHub.restore(tmp_path)
+        core.consume(_traj("tb0", seq))
+    assert core.lost == 0 and core.missing() == 1
+    core.checkpoint(tmp_path)  # the seqs above the watermark survive a restore
+    restored = LearnerCore.restore(tmp_path)
     restored.consume(_traj("tb0", 3))
     assert restored.duplicates == 1 and restored.missing() == 1
     restored.consume(_traj("tb0", 5))  # a fourth above the gap: 1 is given up
@@ -118,60 +119,60 @@ def test_hub_gives_a_gap_up_as_lost_only_past_its_bound(monkeypatch, tmp_path):
 
 
 def test_refused_trajectories_are_receipted_so_they_are_not_resent_forever(monkeypatch):
-    monkeypatch.setattr(hub_module, "MAX_STREAMS", 1)
-    hub = LearnerHub("reinforce")
-    hub.consume(_traj("tb0", 0))
-    with pytest.raises(hub_module.Refused):
-        hub.consume(_traj("tb1", 7))
-    ack = hub.receipt(_traj("tb1", 7), refused=True)
+    monkeypatch.setattr(core_module, "MAX_STREAMS", 1)
+    core = LearnerCore("reinforce")
+    core.consume(_traj("tb0", 0))
+    with pytest.raises(core_module.TrajectoryRefused):
+        core.consume(_traj("tb1", 7))
+    ack = core.receipt(_traj("tb1", 7), refused=True)
     assert ack.robot == "tb1" and ack.applied_through == 0 and ack.seqs == (7,)
 
 
 def test_on_policy_learners_skip_episodes_of_an_older_policy(tmp_path):
     """A PG batch boundary publishes version v; an episode the agent started before receiving v (its
     policy_version < v) is counted stale and not learned from, and the count survives a checkpoint."""
-    hub = LearnerHub("reinforce")
-    batch = hub.active.config.batch_size
+    core = LearnerCore("reinforce")
+    batch = core.active.config.batch_size
     published = []
     for seq in range(batch):
-        published += hub.consume(_traj("tb0", seq).model_copy(update={"policy_version": 0}))
-    assert [p.version for p in published] == [1] and hub.published == {1: 1}
-    learner = hub.active
+        published += core.consume(_traj("tb0", seq).model_copy(update={"policy_version": 0}))
+    assert [p.version for p in published] == [1] and core.published == {1: 1}
+    learner = core.active
     late = _traj("tb0", batch).model_copy(update={"policy_version": 0})  # acted with the old θ
     fresh = _traj("tb0", batch + 1).model_copy(update={"policy_version": 1})
-    assert hub.consume(late) == [] and hub.stale == 1 and len(learner.tasks.batches.get(1, [])) == 0
-    hub.consume(fresh)
-    assert len(learner.tasks.batches[1]) == 1 and hub.consumed == batch + 2  # stale ones still count as received
+    assert core.consume(late) == [] and core.stale == 1 and len(learner.tasks.batches.get(1, [])) == 0
+    core.consume(fresh)
+    assert len(learner.tasks.batches[1]) == 1 and core.consumed == batch + 2  # stale ones still count as received
     user = _traj("tb0", batch + 2, source="user").model_copy(update={"policy_version": 0})
-    hub.consume(user)  # user episodes are cloned whatever the version
-    assert hub.stale == 1 and "stale 1" in hub.status().message
-    hub.checkpoint(tmp_path)
-    assert LearnerHub.restore(tmp_path).stale == 1 and LearnerHub.restore(tmp_path).published == {1: 2}
-    q = LearnerHub("q-learning")  # off-policy: takes every episode
+    core.consume(user)  # user episodes are cloned whatever the version
+    assert core.stale == 1 and "stale 1" in core.status().message
+    core.checkpoint(tmp_path)
+    assert LearnerCore.restore(tmp_path).stale == 1 and LearnerCore.restore(tmp_path).published == {1: 2}
+    q = LearnerCore("q-learning")  # off-policy: takes every episode
     q.published = {1: 5}
-    assert not q.is_stale(late.model_copy(update={"mode": "discrete"})) and hub.is_stale(late)
+    assert not q.is_stale(late.model_copy(update={"mode": "discrete"})) and core.is_stale(late)
 
 
-def test_hub_swap_carries_policies_over_and_resumes_old_state(tmp_path):
-    hub = LearnerHub("reinforce")
-    hub.consume(_traj("tb0", 0, task=3, source="user"))  # clones θ for task 3
-    theta = hub.policy(3).theta.copy()
-    status, published = hub.swap("pg-ella")
+def test_learner_core_swap_carries_policies_over_and_resumes_old_state(tmp_path):
+    core = LearnerCore("reinforce")
+    core.consume(_traj("tb0", 0, task=3, source="user"))  # clones θ for task 3
+    theta = core.policy(3).theta.copy()
+    status, published = core.swap("pg-ella")
     assert status.active == "pg-ella" and any("tasks [3]" in c for c in status.carried_over)
     assert [p.algorithm for p in published] == ["pg-ella"] and published[0].task_index == 3
     assert np.allclose(published[0].theta, theta)  # PG-ELLA starts task 3 from REINFORCE's policy
     assert published[0].version > 0
-    status, _ = hub.swap("q-learning")
+    status, _ = core.swap("q-learning")
     assert status.active == "q-learning"
-    status, _ = hub.swap("reinforce")
+    status, _ = core.swap("reinforce")
     assert any("own state" in c for c in status.carried_over)
-    assert np.allclose(hub.policy(3).theta, theta)
+    assert np.allclose(core.policy(3).theta, theta)
     with pytest.raises(ValueError, match="unknown algorithm"):
-        hub.swap("dqn")
-    hub.checkpoint(tmp_path / "ck")
-    restored = LearnerHub.restore(tmp_path / "ck")
-    assert restored.status().trajectories_consumed == hub.consumed and restored.active_name == "reinforce"
-    assert np.array_equal(restored.policy(3).theta, hub.policy(3).theta)
+        core.swap("dqn")
+    core.checkpoint(tmp_path / "ck")
+    restored = LearnerCore.restore(tmp_path / "ck")
+    assert restored.status().trajectories_consumed == core.consumed and restored.active_name == "reinforce"
+    assert np.array_equal(restored.policy(3).theta, core.policy(3).theta)
 
 
 def test_restart_policy_backs_off_resets_and_gives_up():
@@ -188,12 +189,12 @@ def test_restart_policy_backs_off_resets_and_gives_up():
 def test_the_agent_keeps_the_newest_policy_per_task():
     from services.agent.runner import LatestPolicies
 
-    hub, latest = LearnerHub("reinforce"), LatestPolicies()
-    v3, v5 = hub.active.policy_params(1, 3), hub.active.policy_params(1, 5)
+    core, latest = LearnerCore("reinforce"), LatestPolicies()
+    v3, v5 = core.active.policy_params(1, 3), core.active.policy_params(1, 5)
     assert latest.get(1) is None and latest.offer(v3) and latest.offer(v5)
     assert not latest.offer(v3)  # a late, older publication does not replace a newer one
-    assert latest.get(1).version == 5 and latest.offer(hub.active.policy_params(1, 5))  # an equal one does
-    assert latest.offer(hub.active.policy_params(2, 0)) and latest.get(2).version == 0  # per task
+    assert latest.get(1).version == 5 and latest.offer(core.active.policy_params(1, 5))  # an equal one does
+    assert latest.offer(core.active.policy_params(2, 0)) and latest.get(2).version == 0  # per task
 
 
 def test_curriculum_chooses_the_policy_for_each_episode():
@@ -205,11 +206,11 @@ def test_curriculum_chooses_the_policy_for_each_episode():
         Curriculum(stages=())
     stage, user = c.stages[0], UserPolicies()
     assert choose_policy(None, stage, 0, "pg-ella", user)[1] == "user"  # nothing learned yet: π_u
-    params = LearnerHub("pg-ella").policy(1)
+    params = LearnerCore("pg-ella").policy(1)
     assert choose_policy(params, stage, 1, "pg-ella", user)[1] == "user"  # the first 2 follow π_u
     policy, source = choose_policy(params, stage, 3, "pg-ella", user)
     assert source == "learned" and policy.mode == "continuous"
-    q_policy, q_source = choose_policy(LearnerHub("q-learning").policy(1), stage, 3, "pg-ella", user)
+    q_policy, q_source = choose_policy(LearnerCore("q-learning").policy(1), stage, 3, "pg-ella", user)
     assert q_policy.mode == "discrete" and q_source == "mix"
     with pytest.raises(ValueError, match="demonstrations"):
         choose_policy(None, Stage(tasks=(1,), episodes_per_task=1, policy="user"), 0, "q-learning", user)
@@ -248,43 +249,43 @@ def test_demonstrations_drive_both_user_policies():
     assert np.allclose(theta_u, theta, atol=1e-6)  # θ_u cloned from the recording
     user = UserPolicies(theta_u, demonstrations)
     stage = Stage(tasks=(1,), episodes_per_task=3, policy="user")
-    q_policy, source = choose_policy(LearnerHub("q-learning").policy(1), stage, 0, "q-learning", user)
+    q_policy, source = choose_policy(LearnerCore("q-learning").policy(1), stage, 0, "q-learning", user)
     assert source == "user" and q_policy.act(obs, rng).discrete == 1  # the demonstrated choice in that state
     pg_policy, _ = choose_policy(None, stage, 0, "pg-ella", user)
     assert np.array_equal(pg_policy.theta, theta_u)
 
 
-def test_hub_bounds_what_a_client_can_make_it_hold(monkeypatch):
-    monkeypatch.setattr(hub_module, "MAX_TASKS", 3)
-    monkeypatch.setattr(hub_module, "MAX_STREAMS", 2)
-    hub = LearnerHub("reinforce")
+def test_learner_core_bounds_what_a_client_can_make_it_hold(monkeypatch):
+    monkeypatch.setattr(core_module, "MAX_TASKS", 3)
+    monkeypatch.setattr(core_module, "MAX_STREAMS", 2)
+    core = LearnerCore("reinforce")
     for task in (1, 2, 3):
-        hub.consume(_traj("tb0", task - 1, task=task))
-    with pytest.raises(hub_module.Refused, match="new task 4 beyond the bound of 3"):
-        hub.consume(_traj("tb0", 3, task=4))
-    hub.consume(_traj("tb0", 3, task=2))  # known tasks still learn
-    hub.consume(_traj("tb1", 0))
-    with pytest.raises(hub_module.Refused, match="new agent run tb2/ beyond the bound of 2"):
-        hub.consume(_traj("tb2", 0))
-    long = _traj("tb0", 4, h=hub_module.MAX_LEARNED_STEPS + 1)
-    with pytest.raises(hub_module.Refused, match="over the 10000 learned from"):
-        hub.consume(long)
-    hub.consume(_traj("tb0", 5))
-    assert hub.lost == 0 and hub.consumed == 6  # the refused long episode is not counted as lost
+        core.consume(_traj("tb0", task - 1, task=task))
+    with pytest.raises(core_module.TrajectoryRefused, match="new task 4 beyond the bound of 3"):
+        core.consume(_traj("tb0", 3, task=4))
+    core.consume(_traj("tb0", 3, task=2))  # known tasks still learn
+    core.consume(_traj("tb1", 0))
+    with pytest.raises(core_module.TrajectoryRefused, match="new agent run tb2/ beyond the bound of 2"):
+        core.consume(_traj("tb2", 0))
+    long = _traj("tb0", 4, h=core_module.MAX_LEARNED_STEPS + 1)
+    with pytest.raises(core_module.TrajectoryRefused, match="over the 10000 learned from"):
+        core.consume(long)
+    core.consume(_traj("tb0", 5))
+    assert core.lost == 0 and core.consumed == 6  # the refused long episode is not counted as lost
 
 
 @pytest.mark.parametrize("algorithm", ["reinforce", "pg-ella"])
-def test_hub_bounds_the_steps_waiting_in_unfinished_batches(monkeypatch, algorithm):
-    monkeypatch.setattr(hub_module, "MAX_BUFFERED_STEPS", 12)
-    hub = LearnerHub(algorithm)
-    hub.consume(_traj("tb0", 0, task=1))  # 5 steps wait in task 1's batch
-    hub.consume(_traj("tb0", 1, task=2))  # 10, over two tasks
-    assert hub.active.buffered_steps() == 10
-    with pytest.raises(hub_module.Refused, match="10 steps already wait in unfinished batches"):
-        hub.consume(_traj("tb0", 2, task=3))
-    assert hub.applied(_traj("tb0", 2)) and hub.active.buffered_steps() == 10  # taken, so never resent
-    hub.consume(_traj("tb0", 3, task=1, source="user"))  # cloning holds statistics, not steps
-    assert hub.consumed == 3
+def test_learner_core_bounds_the_steps_waiting_in_unfinished_batches(monkeypatch, algorithm):
+    monkeypatch.setattr(core_module, "MAX_BUFFERED_STEPS", 12)
+    core = LearnerCore(algorithm)
+    core.consume(_traj("tb0", 0, task=1))  # 5 steps wait in task 1's batch
+    core.consume(_traj("tb0", 1, task=2))  # 10, over two tasks
+    assert core.active.buffered_steps() == 10
+    with pytest.raises(core_module.TrajectoryRefused, match="10 steps already wait in unfinished batches"):
+        core.consume(_traj("tb0", 2, task=3))
+    assert core.applied(_traj("tb0", 2)) and core.active.buffered_steps() == 10  # taken, so never resent
+    core.consume(_traj("tb0", 3, task=1, source="user"))  # cloning holds statistics, not steps
+    assert core.consumed == 3
 
 
 def test_episode_draws_depend_on_curriculum_seed_robot_and_episode_only():
@@ -296,14 +297,14 @@ def test_episode_draws_depend_on_curriculum_seed_robot_and_episode_only():
 
 
 def test_policy_versions_never_go_back_across_a_restore(tmp_path):
-    hub = LearnerHub("reinforce")
+    core = LearnerCore("reinforce")
     for seq in range(20):
-        hub.consume(_traj("tb0", seq, source="user"))
-    hub.checkpoint(tmp_path)
+        core.consume(_traj("tb0", seq, source="user"))
+    core.checkpoint(tmp_path)
     # then 60 more publications, and a crash before the next checkpoint
-    published = [p.version for seq in range(20, 80) for p in hub.consume(_traj("tb0", seq, source="user"))]
+    published = [p.version for seq in range(20, 80) for p in core.consume(_traj("tb0", seq, source="user"))]
     assert len(published) == 60  # every cloned user episode changes θ
-    restored = LearnerHub.restore(tmp_path)
+    restored = LearnerCore.restore(tmp_path)
     after = [p.version for seq in range(80, 100) for p in restored.consume(_traj("tb0", seq, source="user"))]
     assert after and min(after) > max(published)
 

@@ -7,9 +7,9 @@ import pytest
 
 from schemas.messages import PolicyParams
 from services.learner import algorithms
-from services.learner.gaussian_tasks import refusal
-from services.learner.hub import LearnerHub
-from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.core import LearnerCore
+from services.learner.gaussian_pg import refusal
+from services.learner.pg_ella import PGELLAConfig
 from services.learner.settings import learner_factories
 
 
@@ -20,10 +20,10 @@ def test_file_and_overrides_reach_the_learners(tmp_path):
     assert factories["enac"]["config"].epsilon == 0.3 and factories["enac"]["config"].batch_size == 12
     assert factories["pg-ella"]["config"].base == "reinforce" and factories["pg-ella"]["config"].pg.epsilon == 0.05
     assert factories["reinforce"]["config"].step_rule == "fixed"
-    hub = LearnerHub("reinforce", factories)
-    assert hub.active.config.step_rule == "fixed"
-    hub.swap("enac")  # a swap builds the new algorithm from the same settings
-    assert hub.active.name == "enac" and hub.active.config.batch_size == 12
+    core = LearnerCore("reinforce", factories)
+    assert core.active.config.step_rule == "fixed"
+    core.swap("enac")  # a swap builds the new algorithm from the same settings
+    assert core.active.name == "enac" and core.active.config.batch_size == 12
 
 
 @pytest.mark.parametrize(

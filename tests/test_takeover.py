@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from schemas.messages import Action, ResetRequest, Twist, Vector3
-from services.environment.lockstep import Refused
+from services.environment.lockstep import ActionRefused
 from services.environment.mux import TELEOP_HOLDS, Source, VelocityMux
 from services.environment.takeover import SharedRobot
 
@@ -44,7 +44,7 @@ def test_teleop_cuts_the_agents_episode_drives_from_where_the_robot_stands_and_h
     assert shared.reset_refusal() == TELEOP_HOLDS
     # the agent's in-flight action of the cut episode is told again; any other is refused
     assert shared.action(Action(robot="tb0", episode=7, step=1, linear=0.2, angular=0.0)) == [cut]
-    with pytest.raises(Refused, match="teleop holds"):
+    with pytest.raises(ActionRefused, match="teleop holds"):
         shared.action(Action(robot="tb0", episode=8, step=0, linear=0.2, angular=0.0))
     moved = [shared.tick(10.0 + 0.1 * k)[0] for k in range(1, 5)]  # 0.1-0.4 s: the command holds
     assert all(r.controlled_by == "teleop" and r.applied_linear == pytest.approx(0.3) for r in moved)

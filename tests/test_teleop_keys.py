@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from schemas.messages import Observation, Point2D, Pose2D, StepResult, Twist, Vector3
+from services.teleop.demonstration_recorder import DemonstrationRecorder
 from services.teleop.keys import TeleopState, apply_key, nearest_discrete_action
-from services.teleop.recorder import DemonstrationRecorder
 
 
 @pytest.mark.parametrize(

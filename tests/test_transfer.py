@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from services.learner import algorithms
-from services.learner.gaussian_tasks import PG_SIGMA, PGConfig
-from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner
+from services.learner.gaussian_pg import PG_SIGMA, PGConfig
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.policies import THETA_USER, GaussianLinearPolicy, gaussian_params
 
 

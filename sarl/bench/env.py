@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pybullet as pb
 
-from sarl.bench.stats import interleaved, median, rate
+from sarl.bench.timing import interleaved, median, rate
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.robot import wheel_speeds

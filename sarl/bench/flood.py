@@ -32,7 +32,7 @@ import time
 import numpy as np
 import zenoh
 
-from sarl.bench.stats import interleaved, median, rate
+from sarl.bench.timing import interleaved, median, rate
 from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _remote_env, _steps
 from schemas import keys
 from schemas.codec import encode

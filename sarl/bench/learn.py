@@ -26,10 +26,11 @@ from dataclasses import asdict
 
 import numpy as np
 
-from sarl.bench.stats import median
-from sarl.learning import HeadroomJob, LearnJob, headroom, make_env, q_training, run_jobs
+from sarl.bench.timing import median
+from sarl.learning import HeadroomJob, LearnJob, headroom, learn, make_env, q_training
+from sarl.workers import run_jobs
 from services.agent.evaluation import baselines, evaluate, evaluation_seeds
-from services.learner.pg_ella import PGELLA
+from services.learner.pg_ella_basis import PGELLA
 from services.policies import GaussianLinearPolicy, RandomPolicy, from_params
 from services.world_control.tasks import TaskCatalog, paper_task
 
@@ -101,14 +102,14 @@ def pg_section(seeds: int, workers: int | None) -> dict:
         for algo in ("reinforce", "enac")
         for seed in range(seeds)
     ]
-    results = run_jobs(jobs, workers=workers)
+    results = run_jobs(jobs, learn, workers)
     grouped: dict[str, list] = {}
     for r in results:
         grouped.setdefault(r.job.label, []).append(r)
     return {
         "runs": {label: summarize_runs(rs) for label, rs in grouped.items()},
         "baselines": dict(
-            zip(("3", "1"), run_jobs([(3, True), (1, False)], fn=_baseline_job, workers=workers), strict=True)
+            zip(("3", "1"), run_jobs([(3, True), (1, False)], _baseline_job, workers), strict=True)
         ),
     }
 
@@ -127,7 +128,7 @@ def stretch_section(seeds: int, workers: int | None, budget: int = 600) -> dict:
         )
         for seed in range(seeds)
     ]
-    return {"reward": "progress", "initial": "zero", **summarize_runs(run_jobs(jobs, workers=workers))}
+    return {"reward": "progress", "initial": "zero", **summarize_runs(run_jobs(jobs, learn, workers))}
 
 
 # ------------------------------------------------------------------------------------- headroom
@@ -145,9 +146,10 @@ def _mean_theta_job(job: tuple) -> dict:
 def headroom_section(workers: int | None, count: int = 30, seed: int = 0) -> dict:
     catalog = TaskCatalog(seed=seed, family="skid")
     tasks = [catalog.get(i) for i in range(6, 6 + count)]
-    rows = run_jobs([HeadroomJob(t) for t in tasks], fn=headroom, workers=workers)
+    rows = run_jobs([HeadroomJob(t) for t in tasks], headroom, workers)
     mean_theta = np.mean([r["tuned_theta"] for r in rows], axis=0)
-    for row, figures in zip(rows, run_jobs([(t, mean_theta.tolist()) for t in tasks], fn=_mean_theta_job), strict=True):
+    mean_theta_figures = run_jobs([(t, mean_theta.tolist()) for t in tasks], _mean_theta_job, workers)
+    for row, figures in zip(rows, mean_theta_figures, strict=True):
         row["mean_tuned_theta"] = figures
     hard = [r["pi_u"]["success_rate"] < 0.7 for r in rows]
     solved = [r["tuned"]["success_rate"] >= 0.9 for r in rows]
@@ -188,7 +190,7 @@ def _q_job(job: tuple[float, int, tuple[int, ...]]) -> dict:
 
 
 def q_section(workers: int | None, checkpoints=(100, 300, 600)) -> dict:
-    with_user, without = run_jobs([(0.65, 0, checkpoints), (0.0, 0, checkpoints)], fn=_q_job, workers=workers)
+    with_user, without = run_jobs([(0.65, 0, checkpoints), (0.0, 0, checkpoints)], _q_job, workers)
     return {"with_user": with_user, "without_user": without, "checkpoints": list(checkpoints)}
 
 

@@ -6,7 +6,7 @@ replayed at a real learner service over zenoh as fast as it takes them: each car
 number and one of five tasks in turn. The figure is trajectories consumed per second, from the first
 publication until the learner's own status counts them all; it includes decoding, learning and
 publishing every changed policy. Beside it, in this process, the same trajectories through the learner's
-core alone (`LearnerHub.consume`, no network) and through decoding alone, which says where the time goes.
+core alone (`LearnerCore.consume`, no network) and through decoding alone, which says where the time goes.
 
 A robot at 10 Hz with 200-step episodes sends one trajectory every 20 s, so one learner serves
 (trajectories/s) x 20 robots.
@@ -29,7 +29,7 @@ from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
-from services.learner.hub import LearnerHub
+from services.learner.core import LearnerCore
 from services.policies import GaussianLinearPolicy, GreedyQPolicy, PQMixPolicy
 from services.runtime import ServiceRuntime
 from services.session import SessionConfig, free_port, open_session
@@ -63,7 +63,7 @@ def record(n: int, mode: str, seed: int = 0) -> list[Trajectory]:
 def _stream(recorded: list[Trajectory], count: int) -> list[bytes]:
     """`count` encoded trajectories: the recordings in turn, seq 0, 1, 2, ..., tasks 1-5 in turn, each
     marked as run with a policy newer than any the learner publishes in the run, so that the on-policy
-    learners learn from every one instead of skipping it as stale (hub.py)."""
+    learners learn from every one instead of skipping it as stale (core.py)."""
     newest = {"policy_version": 2 * count + TASKS}
     return [
         encode(
@@ -76,16 +76,16 @@ def _stream(recorded: list[Trajectory], count: int) -> list[bytes]:
 
 
 def in_process(algorithm: str, payloads: list[bytes]) -> dict[str, float]:
-    """Seconds per trajectory spent decoding, and decoding plus the hub's consume, in this process."""
+    """Seconds per trajectory spent decoding, and decoding plus the core's consume, in this process."""
     t0 = time.perf_counter()
     trajectories = [decode(Trajectory, p) for p in payloads]
     t1 = time.perf_counter()
-    hub = LearnerHub(algorithm)
+    core = LearnerCore(algorithm)
     for t in trajectories:
-        hub.consume(t)
+        core.consume(t)
     t2 = time.perf_counter()
     n = len(payloads)
-    return {"decode_s": (t1 - t0) / n, "consume_s": (t2 - t1) / n, "stale": hub.stale}
+    return {"decode_s": (t1 - t0) / n, "consume_s": (t2 - t1) / n, "stale": core.stale}
 
 
 def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) -> float:

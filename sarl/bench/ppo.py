@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import services.environment as environment
-from sarl.bench.stats import median
+from sarl.bench.timing import median
 from services.agent.evaluation import EVALUATION_STARTS, evaluation_seeds
 
 EVAL_EVERY = 50_000

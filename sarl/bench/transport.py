@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.supervisor import Supervisor
-from sarl.bench.stats import interleaved, median, rate
+from sarl.bench.timing import interleaved, median, rate
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum, Stage
@@ -112,7 +112,7 @@ def _remote_env(variant: Variant):
         if variant.secure:
             from deploy.certs import make_material
             from deploy.secure import SecureProfile, identities
-            from deploy.topology import default_topology
+            from schemas.topology import default_topology
             from services.session import read_credentials
 
             secrets = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sarl-bench-"))) / "secrets"

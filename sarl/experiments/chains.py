@@ -12,7 +12,8 @@ Methods differ only in where a new task starts (docs/experiments.md, "Lifelong")
   against L); θ_u on the first task, where there is no basis yet.
 
 Every method then takes the same base-learner steps (REINFORCE or eNAC) with the same settings; σ starts
-afresh on every task, so only θ transfers. Chains are independent jobs for `sarl.learning.run_jobs`.
+afresh on every task, so only θ transfers. Chains are independent jobs of the lifelong experiment
+(`lifelong.run_lifelong_chain`, which sends an `over_services` one through `over_services.py` instead).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from sarl.experiments.records import EpisodeLog
+from sarl.experiments.episode_log import EpisodeLog
 from sarl.learning import make_env
 from schemas.messages import TaskSpec
 from services.agent.evaluation import Evaluation, evaluate, evaluation_seeds
@@ -29,9 +30,9 @@ from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.learner import algorithms
 from services.learner.enac import ENAC
-from services.learner.gaussian_tasks import PGConfig
-from services.learner.pg_ella import effective_rank
-from services.learner.pg_ella_learner import PGELLAConfig, PGELLALearner
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
+from services.learner.pg_ella_basis import effective_rank
 from services.policies import GaussianLinearPolicy, from_params
 
 METHODS = ("scratch", "previous", "mean", "pg-ella")
@@ -97,10 +98,6 @@ def run_chain(job: ChainJob) -> dict:
     A task's record: position, task, name, curve (evaluations at `at`), theta (final published θ), and for
     PG-ELLA model (its Evaluation of θ = L s when the task ended) and model_theta.
     """
-    if job.over_services:
-        from sarl.experiments.over_services import run_chain_over_services
-
-        return run_chain_over_services(job)
     learner = make_chain_learner(job)
     seeds = evaluation_seeds(job.n_eval)
     log = EpisodeLog(job.log) if job.log else None

@@ -77,7 +77,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.resume and not base.is_dir():
         return _fail(f"{base} holds no experiment to resume")
 
-    from sarl.experiments import registry
+    from sarl.experiments.registry import registry
     from sarl.experiments.runner import ExperimentError, Profile, run
 
     known = registry()

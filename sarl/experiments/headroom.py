@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.records import EpisodeLog
+from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
-from sarl.learning import HeadroomJob, headroom, make_env, run_jobs
+from sarl.learning import HeadroomJob, headroom, make_env
+from sarl.workers import run_jobs
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.policies import GaussianLinearPolicy
 from services.world_control.tasks import TaskCatalog
@@ -65,7 +66,7 @@ def headroom_jobs(profile: Profile) -> list[HeadroomTask]:
 def headroom_analyze(results: list[dict], profile: Profile) -> dict:
     s = _headroom_settings(profile)
     mean_theta = np.mean([r["tuned_theta"] for r in results], axis=0)
-    evals = run_jobs([(r["task"], mean_theta.tolist(), s["n_eval"]) for r in results], fn=_mean_theta_eval, workers=2)
+    evals = run_jobs([(r["task"], mean_theta.tolist(), s["n_eval"]) for r in results], _mean_theta_eval, workers=2)
     for r, e in zip(results, evals, strict=True):
         r["mean_tuned_theta"] = e
     hard = [r["pi_u"]["success_rate"] < 0.7 for r in results]

@@ -18,6 +18,7 @@ import numpy as np
 
 from sarl.experiments import stats
 from sarl.experiments.chains import BASES, METHODS, ChainJob, run_chain
+from sarl.experiments.over_services import run_chain_over_services
 from sarl.experiments.runner import Experiment, Profile
 from services.world_control.tasks import TaskCatalog
 
@@ -367,12 +368,17 @@ def plots(f: dict, results: list[dict], out: Path) -> list[str]:
     return ["jumpstart_by_position.png", "pg_ella_differences.png"]
 
 
+def run_lifelong_chain(job: ChainJob) -> dict:
+    """One chain in process (`chains.run_chain`), or through `sarl up` when the job says `over_services`."""
+    return run_chain_over_services(job) if job.over_services else run_chain(job)
+
+
 EXPERIMENT = Experiment(
     name="lifelong",
     summary="PG-ELLA against scratch and naive transfer over 35 tasks, with reverse transfer and ablations",
     default_seeds=5,
     jobs=jobs,
-    run_job=run_chain,
+    run_job=run_lifelong_chain,
     analyze=analyze,
     report=report,
     plots=plots,

@@ -65,7 +65,7 @@ def run_chain_over_services(job: ChainJob) -> dict:
     """The chain through `sarl up`; returns the record `chains.run_chain` returns (without PG-ELLA's
     model re-evaluations, which need the learner's internals)."""
     from deploy.supervisor import Supervisor
-    from sarl.demo import MetricsWatcher
+    from sarl.metrics_watcher import MetricsWatcher
 
     watcher, log = MetricsWatcher(), io.StringIO()
     with tempfile.TemporaryDirectory(prefix="sarl-chain-") as tmp:
@@ -93,7 +93,7 @@ def run_chain_over_services(job: ChainJob) -> dict:
 def _log_episodes(job: ChainJob, metrics: list, records: list[dict]) -> None:
     """The chain's episodes.csv rows, as the in-process chain writes them: each training episode the
     agent published, then each task's evaluations."""
-    from sarl.experiments.records import EpisodeLog
+    from sarl.experiments.episode_log import EpisodeLog
 
     log = EpisodeLog(job.log)  # type: ignore[arg-type]
     try:

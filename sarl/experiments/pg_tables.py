@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.records import EpisodeLog
+from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
 from sarl.learning import make_env
 from services.agent.curriculum import Curriculum, Stage, UserPolicies
@@ -25,7 +25,7 @@ from services.agent.evaluation import evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.agent.runner import AgentRunner
 from services.learner import algorithms
-from services.learner.gaussian_tasks import PG_SIGMA, PGConfig
+from services.learner.gaussian_pg import PG_SIGMA, PGConfig
 from services.learner.grid_search import PAPER_GRID
 from services.policies import THETA_USER, GaussianLinearPolicy, from_params
 from services.world_control.tasks import paper_task

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.records import EpisodeLog
+from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
 from sarl.learning import make_env, q_training
 from services.agent.evaluation import evaluate, evaluation_seeds

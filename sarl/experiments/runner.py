@@ -18,15 +18,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import signal
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from sarl.experiments.records import merge
+from sarl.experiments.episode_log import merge
+from sarl.workers import run_each
 
 
 class ExperimentError(Exception):
@@ -55,10 +54,6 @@ class Experiment:
     analyze: Callable[[list[dict], Profile], dict]
     report: Callable[[dict], str]
     plots: Callable[[dict, list[dict], Path], list[str]]
-
-
-def _ignore_sigint() -> None:  # workers leave Ctrl-C to the parent, which stops them
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) -> None:
@@ -149,23 +144,6 @@ def _save(path: Path, job: Any, result: dict) -> None:
 
 def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, workers: int, left) -> None:
     """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run."""
-    if workers == 1 or len(todo) <= 1:
-        for n, i in enumerate(todo):
-            _save(done[i], jobs[i], experiment.run_job(jobs[i]))
-            left(len(todo) - n - 1)
-        return
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_ignore_sigint)
-    try:
-        pending = {pool.submit(experiment.run_job, jobs[i]): i for i in todo}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                i = pending.pop(future)
-                _save(done[i], jobs[i], future.result())
-            left(len(pending))
-    except BaseException:
-        for process in list(getattr(pool, "_processes", {}).values()):  # stop running jobs now
-            process.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+    for n, (k, result) in enumerate(run_each([jobs[i] for i in todo], experiment.run_job, workers), start=1):
+        _save(done[todo[k]], jobs[todo[k]], result)
+        left(len(todo) - n)

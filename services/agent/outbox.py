@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import msgpack
 
 from schemas.messages import TrajectoryAck
-from services.records import RecordLog
+from services.record_log import RecordLog
 
 #: The most trajectories an agent keeps unacknowledged before it waits for the learner (about 10 minutes of
 #: training at one trajectory every 0.5 s; at 10-20 kB each, well under 100 MB).

@@ -36,7 +36,7 @@ class Preempted(EpisodeLost):
     the episode is abandoned, and the next waits until control comes back."""
 
 
-class Interrupted(RuntimeError):
+class StopRequested(RuntimeError):
     """The rollout was asked to stop before its episode ended."""
 
 
@@ -69,7 +69,7 @@ def rollout(
 
     The episode runs in the policy's mode. Actions are recorded as the policy chose them (a Gaussian
     policy's sample, before the environment clips it); a discrete action's (v_l, v_ω) is the command the
-    environment applied. Raises Interrupted when `stop()` turns true, and whatever `env` raises.
+    environment applied. Raises StopRequested when `stop()` turns true, and whatever `env` raises.
     """
     request = ResetRequest(
         robot=tag.robot,
@@ -87,7 +87,7 @@ def rollout(
     rewards: list[float] = []
     while not (result.terminated or result.truncated):
         if stop is not None and stop():
-            raise Interrupted(f"episode {tag.episode} stopped at step {result.step}")
+            raise StopRequested(f"episode {tag.episode} stopped at step {result.step}")
         command = policy.act(result.observation, rng)
         result = env.step(
             Action(

@@ -220,7 +220,7 @@ class AgentRunner:
 
     def run(self) -> int:
         """The whole curriculum (from `units_done` on, after a `resume`); returns the number of episodes done
-        (evaluation ones included). Raises rollout.Interrupted on stop. A stage with `evaluate` > 0
+        (evaluation ones included). Raises rollout.StopRequested on stop. A stage with `evaluate` > 0
         evaluates each task before and after its episodes, and θ_u too when the task does not start from it
         (PG only). `on_progress` is told after every step."""
         first = 0

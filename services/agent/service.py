@@ -1,6 +1,6 @@
 """The agent service: runs the curriculum, acts, ships trajectories, applies the learner's policies.
 
-Its keys are `agent` in deploy/topology.toml. The episode loop is `runner.AgentRunner` (the same one the
+Its keys are `agent` in schemas/topology.toml. The episode loop is `runner.AgentRunner` (the same one the
 in-process runs use) over `link.RemoteEnv`; this shell keeps the newest PolicyParams per task from the
 learner's publications (asking its queryable once for a task it has none for) and publishes every
 Trajectory (per-run seq 0, 1, 2, ...) with its EpisodeMetrics.
@@ -26,9 +26,9 @@ from services.agent.curriculum import Curriculum, UserPolicies, lifelong_paper_c
 from services.agent.link import RemoteEnv
 from services.agent.outbox import Outbox
 from services.agent.progress import ProgressFile
-from services.agent.recording import EpisodeRecorder
-from services.agent.rollout import Interrupted, episode_metrics
+from services.agent.rollout import StopRequested, episode_metrics
 from services.agent.runner import AgentRunner, LatestPolicies, NoProgress, episode_start
+from services.agent.trajectory_recorder import TrajectoryRecorder
 from services.inbox import PACES, RECEIVE_MODES, Inbox
 from services.policies import from_params
 from services.queries import QueryError
@@ -89,7 +89,7 @@ class AgentService:
         step_timeout: float = 5.0,
         outbox: Outbox | None = None,
         sync: bool = False,
-        recorder: EpisodeRecorder | None = None,
+        recorder: TrajectoryRecorder | None = None,
     ):
         self.rt, self.robot, self.recorder = rt, robot, recorder
         self.task_spec: TaskSpec | None = None  # the task in force, for the recording
@@ -176,13 +176,13 @@ class AgentService:
         follows every update before it, whatever the timing, and a run is reproducible (docs/reliability.md)."""
         while not self.outbox.wait_empty(0.5):
             if self.rt.stopping:
-                raise Interrupted("stopped while waiting for the learner's receipts")
+                raise StopRequested("stopped while waiting for the learner's receipts")
         while True:
             try:
                 params = self.rt.query(keys.learner_policy_query(task), None, PolicyParams, 5.0)
             except QueryError as exc:
                 if self.rt.stopping:
-                    raise Interrupted("stopped while waiting for the learner's policy") from exc
+                    raise StopRequested("stopped while waiting for the learner's policy") from exc
                 self.rt.log.warning("task %d: no policy from the learner (%s); asking again", task, exc)
                 self.rt.stop_event.wait(0.5)
                 continue
@@ -193,7 +193,7 @@ class AgentService:
         """Keep the trajectory in the outbox (on disk with --state-dir), then send it with its metrics."""
         full = lambda n: self.rt.log.warning("%d trajectories unacknowledged: waiting for the learner", n)  # noqa: E731
         if not self.outbox.wait_for_room(lambda: self.rt.stopping, full):
-            raise Interrupted("stopped while waiting for the learner's receipts")
+            raise StopRequested("stopped while waiting for the learner's receipts")
         payload = encode(traj)
         self.outbox.add(traj.run, traj.seq, payload, time.monotonic())
         self._traj_pub.put(payload)
@@ -213,7 +213,7 @@ class AgentService:
         status, outcome = 0, "done"
         try:
             self.runner.run()
-        except Interrupted:
+        except StopRequested:
             outcome = "interrupted"
         except NoProgress as exc:
             self.rt.log.error("%s; exiting", exc)
@@ -315,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     outbox = Outbox(args.state_dir / f"outbox-{args.robot}.log" if args.state_dir else None)
     with ServiceRuntime(SERVICE, args.robot, session) as rt:
         inbox = Inbox(rt, args.receive, wait)
-        recorder = EpisodeRecorder(args.record, args.robot) if args.record else None
+        recorder = TrajectoryRecorder(args.record, args.robot) if args.record else None
         service = AgentService(rt, args.robot, curriculum, user, inbox, args.step_timeout, outbox, args.sync, recorder)
         if outbox.pending:
             rt.log.info("%d trajectories from before the restart await the learner's receipt", len(outbox.pending))

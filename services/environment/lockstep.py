@@ -6,7 +6,7 @@ the `step` of `services.agent.rollout.rollout`, so the agent, the benchmarks and
 episodes through the same code over zenoh and without it.
 
 An Action is applied only if it is the next one of the current episode; anything else is refused with a
-`Refused` whose reason names a drop counter ("stale action", "action after episode end", "bad action").
+`ActionRefused` whose reason names a drop counter ("stale action", "action after episode end", "bad action").
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from schemas.messages import Action, ResetRequest, StepResult, TaskSpec
 from services.environment.core import RescueEnvCore
 
 
-class Refused(ValueError):
+class ActionRefused(ValueError):
     """An Action that must not be applied. `reason` is the name of the counter it is dropped under."""
 
     def __init__(self, reason: str, detail: str = ""):
@@ -59,7 +59,7 @@ class LockstepEnv:
         return outcome.as_message(self.robot, self.episode, self.core.task.index)
 
     def step(self, action: Action) -> StepResult:
-        """Apply the next action of the current episode, or raise Refused."""
+        """Apply the next action of the current episode, or raise ActionRefused."""
         last = self.core.last
         refusal = lockstep_refusal(
             action.episode,
@@ -69,10 +69,10 @@ class LockstepEnv:
             last is not None and (last.terminated or last.truncated),
         )
         if refusal is not None:
-            raise Refused(refusal)
+            raise ActionRefused(refusal)
         if self.core.mode == "discrete":
             if action.discrete is None:
-                raise Refused("bad action", "a discrete episode needs Action.discrete")
+                raise ActionRefused("bad action", "a discrete episode needs Action.discrete")
             outcome = self.core.step_discrete(action.discrete)
         else:
             outcome = self.core.step(action.linear, action.angular)

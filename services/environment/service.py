@@ -1,6 +1,6 @@
 """The environment service: owns pybullet; resets, steps and applies tasks on request.
 
-Its keys are `environment` in deploy/topology.toml. Two modes, two loops:
+Its keys are `environment` in schemas/topology.toml. Two modes, two loops:
 
 - ``lockstep`` (training): steps once per Action whose (episode, step) is the current one, as fast as
   physics allows (`lockstep.LockstepEnv`); stale or replayed actions are dropped and counted. A teleop
@@ -25,7 +25,7 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
 from services.environment.config import REWARD_OPTIONS, EnvConfig
 from services.environment.core import RescueEnvCore
-from services.environment.lockstep import LockstepEnv, Refused
+from services.environment.lockstep import ActionRefused, LockstepEnv
 from services.environment.realtime import CommandLatch, next_episode, next_tick, realtime_reset
 from services.environment.takeover import SharedRobot
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
@@ -149,7 +149,7 @@ class EnvironmentService:
                 self.taken["actions"] += 1
                 try:
                     self._publish_all(self.shared.action(action))
-                except Refused as exc:
+                except ActionRefused as exc:
                     self.rt.dropped[exc.reason] += 1
             case Drive(twist, received):
                 self.taken["commands"] += 1

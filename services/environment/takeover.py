@@ -15,7 +15,7 @@ rule, and each method returns the StepResults the service publishes.
 from __future__ import annotations
 
 from schemas.messages import Action, Point2D, Pose2D, ResetRequest, StepResult, Twist
-from services.environment.lockstep import LockstepEnv, Refused
+from services.environment.lockstep import ActionRefused, LockstepEnv
 from services.environment.mux import TELEOP_HOLDS, VelocityMux
 from services.environment.realtime import REALTIME_MAX_STEPS, CommandLatch, next_episode, realtime_reset
 
@@ -79,13 +79,13 @@ class SharedRobot:
         return self.env.reset(realtime_reset(self.robot, episode))
 
     def action(self, action: Action) -> list[StepResult]:
-        """An agent's Action: stepped when the agent drives; raises Refused otherwise."""
+        """An agent's Action: stepped when the agent drives; raises ActionRefused otherwise."""
         if not self.teleop_holds:
             return [self.env.step(action)]
         cut = self._preempted
         if cut is not None and action.episode == cut.episode:
             return [cut]  # it had not seen the preemption yet: tell it again
-        raise Refused("action while teleop holds the robot")
+        raise ActionRefused("action while teleop holds the robot")
 
     def reset_refusal(self) -> str | None:
         """Why an agent's reset must wait (None when the agent drives)."""

@@ -22,8 +22,8 @@ import numpy as np
 from schemas.messages import ALGORITHM_NAMES, PolicyParams, Trajectory
 from services.learner import persistence as ps
 from services.learner.enac import ENAC
-from services.learner.gaussian_tasks import refusal
-from services.learner.pg_ella_learner import PGELLALearner
+from services.learner.gaussian_pg import refusal
+from services.learner.pg_ella import PGELLALearner
 from services.learner.q_learning import QLearning
 from services.learner.reinforce import Reinforce
 

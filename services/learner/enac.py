@@ -29,7 +29,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from services.learner.gaussian_tasks import Batch, GaussianPGLearner, PGConfig
+from services.learner.gaussian_pg import Batch, GaussianPGLearner, PGConfig
 from services.learner.reinforce import discounted_return, score, start_features
 from services.learner.step_size import step_scale
 from services.policies import MIRROR_MASK, N_ACTIONS, GaussianLinearPolicy, phi

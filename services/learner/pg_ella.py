@@ -1,272 +1,278 @@
-"""PG-ELLA (Bou Ammar, Eaton, Ruvolo, Taylor, ICML 2014): lifelong policy gradients with a shared basis.
+"""PG-ELLA's Algorithm 1 as a session loop over incoming trajectories (docs/pgella.md).
 
-Each task t has policy parameters θ⁽ᵗ⁾ = L s⁽ᵗ⁾, with L (d×k) shared by all tasks and s⁽ᵗ⁾ (k) sparse.
-The equations, the choices made where the paper is silent and the bugs of public implementations
-that this file avoids are in docs/pgella.md.
+Per task t, trajectories arrive in sessions of `pg.batch_size`, and the base learner (`base`: REINFORCE or
+eNAC) turns each into a step:
 
-| symbol | shape   | meaning                                                                      |
-|--------|---------|------------------------------------------------------------------------------|
-| α⁽ᵗ⁾   | (d,)    | single-task policy-gradient solution of task t (vec θ, action-major)         |
-| Γ⁽ᵗ⁾   | (d, d)  | Hessian of the Gaussian-policy surrogate at α⁽ᵗ⁾, PSD (`gaussian_hessian`)   |
-| s⁽ᵗ⁾   | (k,)    | sparse code of task t                                                        |
-| L      | (d, k)  | shared basis                                                                 |
-| A, b   | (dk,dk),(dk,) | running sums Σ_t (s sᵀ)⊗Γ and Σ_t s⊗(Γα), over distinct tasks          |
-| T      | int     | number of distinct tasks observed                                            |
-| μ, λ   | scalars | L1 weight on s, ridge weight on L                                            |
+- user episodes (the paper's π_u schedule) are cloned into α⁽ᵗ⁾ (least squares on φ), as for REINFORCE;
+- a new task's first session with a learned policy is its *exploratory batch*: it ran the basis's mean
+  policy L s̄ (s̄ the mean code of the observed tasks); its base-learner step gives α and Γ, and
+  s = encode(α, Γ), without updating L. The task is warm started at θ₀ = L s and α⁽ᵗ⁾ = θ₀;
+- every later session: α⁽ᵗ⁾ ← α⁽ᵗ⁾ + one base-learner step on the session ("one run over the
+  trajectories"), Γ⁽ᵗ⁾ at the session's states, then observe(t, α, Γ), which re-fits s⁽ᵗ⁾ and L.
 
-observe(t, α, Γ):
-  1. if t was seen: A -= (s sᵀ)⊗Γ_old, b -= s⊗(Γ_old α_old)  (replace, never duplicate); else T += 1
-  2. reinitialize all-zero columns of L: the first one to α (the "first-k-tasks" start), or to the part
-     of α the other columns miss (seeding="residual")
-  3. s⁽ᵗ⁾ = argmin_s ||α - L s||²_Γ + μ||s||₁                                     (eq. 5, a Lasso)
-  4. A += (s sᵀ)⊗Γ,  b += s⊗(Γα)
-  5. vec L = (A/T + λ I)⁻¹ b/T   (vec stacks columns: Fortran order)               (eq. 6)
-encode(α, Γ) solves step 3 against the current L and changes nothing.
-
-The cost of observe is O(d³k³) for the solve, independent of T.
+Acting: the agent explores with α⁽ᵗ⁾ (the paper's choice); `theta(t)` = L s⁽ᵗ⁾ is the model's policy.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
+from schemas.messages import PolicyParams, Trajectory
+from services.learner import enac, reinforce
+from services.learner import persistence as ps
+from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
+from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
+from services.learner.reinforce import discounted_return
+from services.policies import (
+    MIRROR_MASK,
+    N_ACTIONS,
+    N_FEATURES,
+    THETA_USER,
+    CloningStats,
+    GaussianLinearPolicy,
+    gaussian_params,
+    phi,
+)
 
-def vec(M: np.ndarray) -> np.ndarray:
-    """Column-stacking vec (Fortran order)."""
-    return M.reshape(-1, order="F")
+D = N_ACTIONS * N_FEATURES
 
 
-def mat(v: np.ndarray, d: int, k: int) -> np.ndarray:
-    """Inverse of vec."""
-    return v.reshape(d, k, order="F")
+def to_vec(theta: np.ndarray) -> np.ndarray:
+    """θ (2, n) -> α (d,), action-major (all of v_l's weights first)."""
+    return np.asarray(theta, dtype=np.float64).reshape(-1)
 
 
-def soft_threshold(x: float, t: float) -> float:
-    return float(np.sign(x) * max(abs(x) - t, 0.0))
+def to_theta(alpha: np.ndarray) -> np.ndarray:
+    return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, N_FEATURES)
 
 
-def lasso(
-    Q: np.ndarray, q: np.ndarray, mu: float, s0: np.ndarray | None = None, tol: float = 1e-12, max_sweeps: int = 10_000
-) -> np.ndarray:
-    """argmin_s sᵀQs - 2qᵀs + μ||s||₁ by cyclic coordinate descent (exact 1-D minimizers).
+#: PG-ELLA's base learners: the single-task step that gives α⁽ᵗ⁾ from a session.
+BASE_LEARNERS = {"reinforce": reinforce.update, "enac": enac.update}
 
-    Equivalent to ||α - L s||²_Γ + μ||s||₁ with Q = LᵀΓL, q = LᵀΓα. Coordinates with Q_jj ≈ 0 (unused
-    columns) are held at 0. Stops when a sweep moves no coordinate by more than `tol`.
+
+#: How a new task's exploratory session becomes its start (`PGELLALearner._warm_start_code`).
+WARM_STARTS = ("step", "spread")
+
+
+@dataclass(frozen=True)
+class PGELLAConfig:
+    """k: basis columns; mu: L1 weight on s; lam: ridge on L; base: the base learner; pg: its settings
+    (its batch_size is the session size).
+
+    warm_start: ``step`` encodes the mean policy plus one base-learner step (the code moves as far as
+    that step); ``spread`` keeps the direction the encoded step takes in code space but makes it one
+    standard deviation of the observed tasks' codes long (docs/pgella.md, "Warm starts").
+    normalize_hessian: scale every Γ to trace/d = 1. seeding: `pg_ella.SEEDINGS`.
+    observe_tasks: after this many distinct tasks L is frozen; later new tasks are only encoded.
     """
-    k = len(q)
-    s = np.zeros(k) if s0 is None else np.array(s0, dtype=np.float64)
-    diag = np.diag(Q)
-    scale = max(float(diag.max(initial=0.0)), 1e-300)
-    for _ in range(max_sweeps):
-        largest = 0.0
-        for j in range(k):
-            if diag[j] <= 1e-12 * scale:
-                new = 0.0
-            else:
-                rho = q[j] - (Q[j] @ s - Q[j, j] * s[j])
-                new = soft_threshold(rho, mu / 2.0) / Q[j, j]  # 1-D minimizer of Q_jj s² - 2 ρ s + μ|s|
-            largest = max(largest, abs(new - s[j]))
-            s[j] = new
-        if largest <= tol * (1.0 + np.abs(s).max(initial=0.0)):
-            break
-    return s
 
+    k: int = 3
+    mu: float = 1e-3
+    lam: float = 1e-5
+    base: str = "reinforce"
+    pg: PGConfig = field(default_factory=PGConfig)
+    warm_start: str = "step"
+    normalize_hessian: bool = True
+    seeding: str = "alpha"
+    observe_tasks: int | None = None
 
-def kkt_violation(Q: np.ndarray, q: np.ndarray, mu: float, s: np.ndarray) -> float:
-    """Largest violation of the Lasso optimality conditions: for s_j ≠ 0, 2(q - Q s)_j = μ sign s_j;
-    for s_j = 0, |2(q - Q s)_j| <= μ. Zero at the optimum."""
-    g = 2.0 * (q - Q @ s)
-    active = s != 0
-    viol_active = np.abs(g[active] - mu * np.sign(s[active]))
-    viol_zero = np.maximum(np.abs(g[~active]) - mu, 0.0)
-    return float(max(viol_active.max(initial=0.0), viol_zero.max(initial=0.0)))
+    def __post_init__(self) -> None:
+        if self.base not in BASE_LEARNERS:
+            raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
+        if self.k < 1 or self.mu < 0 or self.lam <= 0:
+            raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {', '.join(WARM_STARTS)}, got {self.warm_start!r}")
+        if self.seeding not in SEEDINGS:
+            raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {self.seeding!r}")
+        if self.observe_tasks is not None and self.observe_tasks < 1:
+            raise ValueError(f"observe_tasks must be >= 1 or None, got {self.observe_tasks}")
 
-
-def gaussian_hessian(
-    features: list[np.ndarray], returns: np.ndarray, sigma: np.ndarray, eig_floor: float = 1e-3, normalize: bool = True
-) -> np.ndarray:
-    """Γ for the Gaussian linear policy, block-diagonal over action dimensions (docs/pgella.md, "The Hessian").
-
-    Γ = blockdiag_j σ_j⁻² (1/n) Σ_i w_i (1/H_i) Σ_h φ_h φ_hᵀ, with the positive weighting
-    w_i = (R_i - min R + ε) / mean(R - min R + ε): the exact Hessian carries R(τ), which is not PSD for
-    the paper's mixed-sign reward; this shift keeps the reward's ordering, is PSD, and averages to 1 so Γ
-    has the scale of the Fisher matrix. Per-step averages (1/H_i) keep the scale independent of episode
-    length. The result is symmetrized, eigenvalues are floored at `eig_floor`·λ_max, and (with
-    `normalize`) scaled to trace(Γ)/d = 1 so μ and λ mean the same on every task; without it, a task
-    whose return depends sharply on θ (small σ, far states) weighs more in L's fit.
-
-    features: per trajectory (H_i, n) φ of the visited states; returns: (N,); sigma: (n_actions,).
-    """
-    R = np.asarray(returns, dtype=np.float64)
-    w = R - R.min() + 1e-3 * (np.abs(R).max() + 1.0)
-    w = w / w.mean()
-    n_phi = features[0].shape[1]
-    moment = sum(wi * (f.T @ f) / max(len(f), 1) for wi, f in zip(w, features, strict=True)) / len(features)
-    blocks = [moment / s**2 for s in sigma]
-    d = n_phi * len(sigma)
-    gamma = np.zeros((d, d))
-    for j, block in enumerate(blocks):
-        gamma[j * n_phi : (j + 1) * n_phi, j * n_phi : (j + 1) * n_phi] = block
-    gamma = (gamma + gamma.T) / 2.0
-    vals, vecs = np.linalg.eigh(gamma)
-    vals = np.maximum(vals, eig_floor * vals.max())
-    gamma = (vecs * vals) @ vecs.T
-    gamma = (gamma + gamma.T) / 2.0
-    return gamma / (np.trace(gamma) / d) if normalize else gamma
-
-
-def effective_rank(L: np.ndarray, tol: float = 1e-2) -> int:
-    """Columns' worth of directions L spans: singular values above `tol` times the largest."""
-    values = np.linalg.svd(L, compute_uv=False)
-    return int(np.sum(values > tol * values.max())) if values.max(initial=0.0) > 0 else 0
-
-
-def contribution(s: np.ndarray, alpha: np.ndarray, hessian: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One task's terms of the running sums: ((s sᵀ)⊗Γ, s⊗(Γα))."""
-    return np.kron(np.outer(s, s), hessian), np.kron(s, hessian @ alpha)
-
-
-#: How an empty column of L is seeded (`PGELLA._reinit_dead_columns`).
-SEEDINGS = ("alpha", "residual")
-
-
-@dataclass
-class TaskModel:
-    alpha: np.ndarray
-    hessian: np.ndarray
-    s: np.ndarray
-
-
-class PGELLA:
-    """The PG-ELLA model: basis L, running sums A and b, per-task (α, Γ, s). See the module docstring."""
-
-    def __init__(
-        self,
-        d: int,
-        k: int,
-        mu: float = 1e-3,
-        lam: float = 1e-5,
-        seeding: str = "alpha",
-        mask: np.ndarray | None = None,
-    ):
-        if not (d >= 1 and k >= 1):
-            raise ValueError(f"need d >= 1 and k >= 1, got d={d}, k={k}")
-        if mu < 0 or lam <= 0:
-            raise ValueError(f"need mu >= 0 and lam > 0, got mu={mu}, lam={lam}")
-        if seeding not in SEEDINGS:
-            raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {seeding!r}")
-        self.d, self.k, self.mu, self.lam, self.seeding = d, k, mu, lam, seeding
-        self.mask = np.ones(d) if mask is None else np.asarray(mask, dtype=np.float64).reshape(d)
-        self._L = np.zeros((d, k))
-        self.A = np.zeros((d * k, d * k))
-        self.b = np.zeros(d * k)
-        self.tasks: dict[int, TaskModel] = {}
-
-    @property
-    def T(self) -> int:
-        """Distinct tasks observed."""
-        return len(self.tasks)
-
-    @property
-    def L(self) -> np.ndarray:
-        return self._L
-
-    @L.setter
-    def L(self, value: np.ndarray) -> None:
-        value = np.array(value, dtype=np.float64)
-        if value.shape != (self.d, self.k):
-            raise ValueError(f"L must have shape {(self.d, self.k)}, got {value.shape}")
-        self._L = value
-
-    def _check(self, alpha: np.ndarray, hessian: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        alpha, hessian = np.asarray(alpha, np.float64).reshape(-1), np.asarray(hessian, np.float64)
-        if alpha.shape != (self.d,) or hessian.shape != (self.d, self.d):
+    @classmethod
+    def from_dict(cls, values: dict) -> PGELLAConfig:
+        values = dict(values)
+        pg = PGConfig.from_dict(values.pop("pg", {}))
+        known = {"k", "mu", "lam", "base", "warm_start", "normalize_hessian", "seeding", "observe_tasks"}
+        if set(values) - known:
             raise ValueError(
-                f"alpha must be ({self.d},) and hessian ({self.d}, {self.d}); got {alpha.shape} and {hessian.shape}"
+                f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
             )
-        if not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(hessian))):
-            raise ValueError("alpha and hessian must be finite")
-        return alpha, hessian
+        return cls(pg=pg, **values)
 
-    def encode(self, alpha: np.ndarray, hessian: np.ndarray, s0: np.ndarray | None = None) -> np.ndarray:
-        """s = argmin ||α - L s||²_Γ + μ||s||₁ against the current L; L, A, b are left untouched."""
-        alpha, hessian = self._check(alpha, hessian)
-        GL = hessian @ self._L
-        return lasso(self._L.T @ GL, GL.T @ alpha, self.mu, s0)
 
-    def observe(self, task: int, alpha: np.ndarray, hessian: np.ndarray) -> np.ndarray:
-        """Fold task t's (α, Γ) into the model (steps 1-5 of the module docstring); returns s⁽ᵗ⁾."""
-        alpha, hessian = self._check(alpha, hessian)
-        old = self.tasks.get(task)
-        if old is not None:  # step 1: a revisit replaces its old contribution
-            dA, db = contribution(old.s, old.alpha, old.hessian)
-            self.A -= dA
-            self.b -= db
-        self.tasks[task] = TaskModel(alpha, hessian, np.zeros(self.k))  # T counts this task from now on
-        self._reinit_dead_columns(alpha)  # step 2
-        s = self.encode(alpha, hessian, None if old is None else old.s)  # step 3 (eq. 5)
-        dA, db = contribution(s, alpha, hessian)  # step 4
-        self.A += dA
-        self.b += db
-        self.tasks[task] = TaskModel(alpha, hessian, s)
-        self._solve_L()  # step 5 (eq. 6)
-        return s
+class PGELLALearner:
+    name: ClassVar[str] = "pg-ella"
+    on_policy: ClassVar[bool] = True  # its base learners' steps are on-policy (core.py)
 
-    def remove(self, task: int) -> None:
-        """Take a task's contribution out of A and b (T drops by one) and re-solve L. Removing the last
-        task leaves the model as new (L, A, b zero), not with the L of a task it no longer has."""
-        old = self.tasks.pop(task)
-        if not self.tasks:
-            self._L, self.A, self.b = np.zeros((self.d, self.k)), np.zeros_like(self.A), np.zeros_like(self.b)
-            return
-        dA, db = contribution(old.s, old.alpha, old.hessian)
-        self.A -= dA
-        self.b -= db
-        self._solve_L()
+    def __init__(self, config: PGELLAConfig | None = None):
+        self.config = config or PGELLAConfig()
+        c = self.config
+        self.model = PGELLA(D, c.k, c.mu, c.lam, c.seeding, MIRROR_MASK.reshape(-1) if c.pg.mirror else None)
+        self.encoded: dict[int, np.ndarray] = {}  # codes of tasks met after L froze (observe_tasks)
+        self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
+        self.sigma: dict[int, np.ndarray] = {}
+        self.sessions: dict[int, Batch] = {}
+        self.user_data: dict[int, CloningStats] = {}
+        self.warm_started: set[int] = set()
+        self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
 
-    def _solve_L(self) -> None:
-        """vec L = (A/T + λI)⁻¹ b/T (eq. 6)."""
-        system = self.A / self.T + self.lam * np.eye(self.d * self.k)
-        self._L = mat(np.linalg.solve(system, self.b / self.T), self.d, self.k)
+    # --------------------------------------------------------------------------------- policies
 
-    def _reinit_dead_columns(self, alpha: np.ndarray) -> None:
-        """Seed the first all-zero column (step 2): with α ("alpha"), or ("residual") with the part of α
-        the live columns do not span, so that tasks 2..k open new directions instead of near-copies of
-        the first α (which leave L of effective rank 1)."""
-        dead = np.flatnonzero(np.sum(self._L**2, axis=0) < 1e-10)  # by norm, not by sum
-        scale = np.linalg.norm(alpha)
-        if not len(dead) or scale == 0:
-            return
-        live = self._L[:, np.setdiff1d(np.arange(self.k), dead)]
-        if self.seeding == "alpha" or live.shape[1] == 0:
-            self._L[:, dead[0]] = alpha
-            return
-        self._L[:, dead[0]] = scale * self._new_direction(alpha, live)
+    def mean_policy(self) -> np.ndarray:
+        """L s̄: the basis's average policy, the exploratory policy of a new task (zeros if T = 0)."""
+        if self.model.T == 0:
+            return np.zeros(D)
+        s_bar = np.mean([m.s for m in self.model.tasks.values()], axis=0)
+        return self.model.L @ s_bar
 
-    def _new_direction(self, alpha: np.ndarray, live: np.ndarray) -> np.ndarray:
-        """A unit vector outside span(live), within the allowed coordinates (`mask`): α's residual if it
-        has one of more than 1% of |α|, else the allowed axis the span covers least."""
-        basis, _ = np.linalg.qr(live)
-        residual = alpha - basis @ (basis.T @ alpha)
-        if np.linalg.norm(residual) > 1e-2 * np.linalg.norm(alpha):
-            return residual / np.linalg.norm(residual)
-        axes = np.eye(self.d)[self.mask > 0]
-        leftover = axes - (axes @ basis) @ basis.T
-        best = leftover[np.argmax(np.linalg.norm(leftover, axis=1))]
-        norm = np.linalg.norm(best)
-        return best / norm if norm > 1e-9 else np.zeros(self.d)
+    def acting_policy(self, task: int) -> GaussianLinearPolicy:
+        """The policy the agent should run on `task` now."""
+        alpha = self.alpha.get(task)
+        if alpha is None and self.model.T == 0 and self.config.pg.initial == "user":
+            alpha = to_vec(THETA_USER)  # no basis yet: the first task starts from θ_u, as the others' learners do
+        if alpha is None:
+            alpha = self.mean_policy()
+        sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
+        return GaussianLinearPolicy(to_theta(alpha), sigma.copy())
 
     def theta(self, task: int) -> np.ndarray:
-        """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ (d,) for an observed task."""
-        if task not in self.tasks:
-            raise KeyError(f"task {task} has not been observed")
-        return self._L @ self.tasks[task].s
+        """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n) (for a task met after L froze, s is its latest encoding)."""
+        if task in self.encoded:
+            return to_theta(self.model.L @ self.encoded[task])
+        return to_theta(self.model.theta(task))
 
-    def gradient_of_L(self) -> np.ndarray:
-        """∇_L of (1/T) Σ_t ||α - L s||²_Γ + λ||L||²_F at the current L (zero after observe)."""
-        g = 2.0 * self.lam * self._L
-        for m in self.tasks.values():
-            g -= 2.0 / self.T * np.outer(m.hessian @ (m.alpha - self._L @ m.s), m.s)
-        return g
+    def modelled_tasks(self) -> list[int]:
+        """Tasks with a code s⁽ᵗ⁾: observed into L, or encoded against a frozen L."""
+        return sorted(set(self.model.tasks) | set(self.encoded))
+
+    # -------------------------------------------------------------------------------- sessions
+
+    def observe(
+        self, task: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
+    ) -> bool:
+        """Take one episode; returns True when the acting policy of `task` changed."""
+        if from_user:
+            stats = self.user_data.setdefault(task, CloningStats())
+            stats.add(states[: len(rewards)], actions)
+            self.alpha[task] = to_vec(stats.theta())
+            self.warm_started.add(task)  # the user policy is its start
+            return True
+        session = self.sessions.setdefault(task, [])
+        session.append((states, actions, rewards))
+        if len(session) < self.config.pg.batch_size:
+            return False
+        self.sessions[task] = []
+        self._session(task, session)
+        return True
+
+    def _step(self, policy: GaussianLinearPolicy, batch: list, k: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One base-learner step (the task's k-th) from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
+        stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg.at_update(k))
+        features = [phi(s[: len(r)]) for s, _, r in batch]
+        mean_rewards = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
+        hessian = gaussian_hessian(features, mean_rewards, stepped.sigma, normalize=self.config.normalize_hessian)
+        return to_vec(stepped.theta), hessian, stepped.sigma
+
+    def _session(self, task: int, batch: list) -> None:
+        k = self.updates.get(task, 0)
+        alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch, k)
+        self.updates[task] = k + 1
+        if task not in self.warm_started and task not in self.model.tasks and self.model.T > 0:
+            self.alpha[task] = self.model.L @ self._warm_start_code(alpha, hessian)  # L untouched
+            self.warm_started.add(task)
+            return
+        self.alpha[task] = alpha
+        self.warm_started.add(task)
+        frozen = self.config.observe_tasks is not None and self.config.observe_tasks <= self.model.T
+        if frozen and task not in self.model.tasks:
+            self.encoded[task] = self.model.encode(alpha, hessian, self.encoded.get(task))
+            return
+        self.model.observe(task, alpha, hessian)
+
+    def _warm_start_code(self, alpha: np.ndarray, hessian: np.ndarray) -> np.ndarray:
+        """s of a new task from its exploratory session's (α, Γ) (eq. 5; `PGELLAConfig.warm_start`)."""
+        s = self.model.encode(alpha, hessian)
+        codes = np.array([m.s for m in self.model.tasks.values()])
+        if self.config.warm_start == "step" or len(codes) < 2:
+            return s
+        s_bar = codes.mean(axis=0)
+        spread = np.cov(codes.T).reshape(self.model.k, self.model.k) + 1e-9 * np.eye(self.model.k)
+        move = s - s_bar
+        length = float(np.sqrt(move @ np.linalg.solve(spread, move)))  # Mahalanobis length of the step
+        return s_bar + move / length if length > 1e-12 else s
+
+    def warm_start(self, batch: list) -> np.ndarray:
+        """θ₀ = L s (2, n) from one exploratory batch run with `mean_policy()`; L is not touched."""
+        policy = GaussianLinearPolicy(to_theta(self.mean_policy()), np.array(self.config.pg.sigma_init))
+        alpha, hessian, _ = self._step(policy, batch)
+        return to_theta(self.model.L @ self.model.encode(alpha, hessian))
+
+    # ------------------------------------------------------------------ the learner interface
+
+    def consume(self, trajectory: Trajectory) -> list[int]:
+        return consume_continuous(self.observe, trajectory)
+
+    def policy_params(self, task: int, version: int) -> PolicyParams:
+        return gaussian_params(self.name, task, version, self.acting_policy(task))
+
+    def buffered_steps(self) -> int:
+        """Steps held in sessions not yet stepped on, over every task (the core bounds it)."""
+        return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)
+
+    def known_tasks(self) -> list[int]:
+        return sorted(set(self.alpha) | set(self.model.tasks))
+
+    def adopt(self, params: PolicyParams) -> bool:
+        """Start a task's exploration policy α⁽ᵗ⁾ from another PG learner's policy; the task's next
+        session folds it into L."""
+        found = adoptable_theta(params)
+        if found is None:
+            return False
+        theta, sigma = found
+        self.alpha[params.task_index], self.sigma[params.task_index] = to_vec(theta), sigma
+        self.warm_started.add(params.task_index)
+        return True
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        m = self.model
+        arrays = {
+            "L": m.L,
+            "A": m.A,
+            "b": m.b,
+            **ps.pack_task_arrays("model_alpha", {t: v.alpha for t, v in m.tasks.items()}),
+            **ps.pack_task_arrays("model_hessian", {t: v.hessian for t, v in m.tasks.items()}),
+            **ps.pack_task_arrays("model_s", {t: v.s for t, v in m.tasks.items()}),
+            **ps.pack_task_arrays("alpha", self.alpha),
+            **ps.pack_task_arrays("sigma", self.sigma),
+            **ps.pack_task_arrays("encoded", self.encoded),
+            **ps.pack_episode_lists("session", self.sessions),
+            **ps.pack_cloning(self.user_data),
+        }
+        meta = {
+            "config": asdict(self.config),
+            "warm_started": sorted(self.warm_started),
+            "model_order": list(m.tasks),
+            "updates": {str(t): n for t, n in self.updates.items()},
+        }
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> PGELLALearner:
+        learner = cls(PGELLAConfig.from_dict(meta["config"]))
+        m = learner.model
+        if arrays["L"].shape != (m.d, m.k):
+            raise ValueError(f"L has shape {arrays['L'].shape}, expected {(m.d, m.k)}")
+        m.L, m.A, m.b = arrays["L"].copy(), arrays["A"].copy(), arrays["b"].copy()
+        alphas = ps.unpack_task_arrays("model_alpha", arrays)
+        hessians, codes = ps.unpack_task_arrays("model_hessian", arrays), ps.unpack_task_arrays("model_s", arrays)
+        m.tasks = {t: TaskModel(alphas[t], hessians[t], codes[t]) for t in meta["model_order"]}
+        learner.alpha, learner.sigma = ps.unpack_task_arrays("alpha", arrays), ps.unpack_task_arrays("sigma", arrays)
+        learner.encoded = ps.unpack_task_arrays("encoded", arrays)
+        learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
+        learner.user_data = ps.unpack_cloning(arrays)
+        learner.warm_started = set(meta["warm_started"])
+        learner.updates = {int(t): n for t, n in meta["updates"].items()}
+        return learner

@@ -41,7 +41,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from services.learner.gaussian_tasks import Batch, GaussianPGLearner, PGConfig
+from services.learner.gaussian_pg import Batch, GaussianPGLearner, PGConfig
 from services.learner.step_size import step_scale
 from services.policies import MIRROR_MASK, GaussianLinearPolicy, phi
 

@@ -1,8 +1,8 @@
 """The learner service: consumes trajectories, fits the active algorithm, publishes policies.
 
-Its keys are `learner` in deploy/topology.toml. Trajectories, policy queries and control commands go
+Its keys are `learner` in schemas/topology.toml. Trajectories, policy queries and control commands go
 through one queue, worked by the main thread, so a swap falls between two trajectories: none is lost or
-applied twice. The rules (exactly-once, swap, checkpoint) are in `hub.py`; this shell decodes and encodes.
+applied twice. The rules (exactly-once, swap, checkpoint) are in `core.py`; this shell decodes and encodes.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import zenoh
 
 from schemas import keys
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, PolicyParams, Trajectory
-from services.learner.hub import LearnerHub
-from services.learner.journal import Journal, take
+from services.learner.core import LearnerCore
+from services.learner.journal import Journal
 from services.learner.persistence import named_checkpoint
 from services.learner.settings import learner_factories
 from services.queries import reply_error, reply_ok
@@ -40,7 +40,7 @@ class AnswerPolicy:
 
 
 @dataclass(frozen=True)
-class Command:
+class Control:
     command: LearnerCommand
     query: zenoh.Query
 
@@ -49,26 +49,26 @@ class LearnerService:
     def __init__(
         self,
         rt: ServiceRuntime,
-        hub: LearnerHub,
+        core: LearnerCore,
         checkpoint_dir: Path | None = None,
         checkpoint_every: int = 100,
         journal: Journal | None = None,
     ):
-        self.rt, self.hub, self.checkpoint_dir, self.journal = rt, hub, checkpoint_dir, journal
+        self.rt, self.core, self.checkpoint_dir, self.journal = rt, core, checkpoint_dir, journal
         self.checkpoint_every = checkpoint_every
         self.receipts = 0  # TrajectoryAcks sent
-        self.jobs: queue.Queue[Learn | AnswerPolicy | Command] = queue.Queue()
+        self.jobs: queue.Queue[Learn | AnswerPolicy | Control] = queue.Queue()
         rt.subscribe(keys.AGENT_TRAJECTORY_ALL, self._on_trajectory)
         rt.queryable(keys.LEARNER_CONTROL, self._on_control)
         rt.queryable(keys.LEARNER_POLICY_ALL, self._on_policy_query)
         rt.figures = lambda: {
-            "consumed": hub.consumed,
-            "duplicates": hub.duplicates,
-            "lost": hub.lost,
-            "awaiting_resend": hub.missing(),
+            "consumed": core.consumed,
+            "duplicates": core.duplicates,
+            "lost": core.lost,
+            "awaiting_resend": core.missing(),
             "receipts_sent": self.receipts,
-            "stale": hub.stale,
-            "policy_version": hub.version,
+            "stale": core.stale,
+            "policy_version": core.version,
         }
 
     # ------------------------------------------------------------------ callbacks: decode, enqueue
@@ -81,7 +81,7 @@ class LearnerService:
     def _on_control(self, q) -> None:
         cmd = self.rt.decode_query(q, LearnerCommand, "learner/control")
         if cmd is not None:
-            self.jobs.put(Command(cmd, q))
+            self.jobs.put(Control(cmd, q))
 
     def _on_policy_query(self, q) -> None:
         try:
@@ -103,17 +103,17 @@ class LearnerService:
             with self.rt.guard(type(job).__name__, getattr(job, "query", None)):
                 self._work(job)
 
-    def _work(self, job: Learn | AnswerPolicy | Command) -> None:
+    def _work(self, job: Learn | AnswerPolicy | Control) -> None:
         match job:
             case Learn(trajectory):
                 self._consume(trajectory)
             case AnswerPolicy(algorithm, task, q):
-                if algorithm not in (None, self.hub.active_name):
-                    reply_error(q, "not_found", f"{algorithm} is not the active learner ({self.hub.active_name} is)")
+                if algorithm not in (None, self.core.active_name):
+                    reply_error(q, "not_found", f"{algorithm} is not the active learner ({self.core.active_name} is)")
                 else:
-                    params = self.hub.policy(task)
+                    params = self.core.policy(task)
                     reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
-            case Command(command, q):
+            case Control(command, q):
                 self._command(command, q)
 
     def _publish(self, params_list: list[PolicyParams]) -> None:
@@ -122,14 +122,14 @@ class LearnerService:
             self.rt.put(key, params, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _consume(self, traj: Trajectory) -> None:
-        """Take one trajectory (`journal.take`), publish what changed, send its receipt."""
-        taken = take(self.hub, traj, self.journal)
+        """Take one trajectory (`LearnerCore.take`), publish what changed, send its receipt."""
+        taken = self.core.take(traj, self.journal)
         if taken.drop:
             self.rt.count_drop(taken.drop, f"{traj.robot}/{traj.run} seq {traj.seq}: {taken.reason}")
         self._publish(taken.policies)
         self.rt.put(keys.learner_ack(traj.robot), taken.receipt)
         self.receipts += 1
-        if taken.new and self.checkpoint_every and self.hub.consumed % self.checkpoint_every == 0:
+        if taken.new and self.checkpoint_every and self.core.consumed % self.checkpoint_every == 0:
             self.checkpoint()  # keeps the journal, and a restart's replay, short
 
     def checkpoint(self, path: Path | None = None) -> LearnerStatus | None:
@@ -138,7 +138,7 @@ class LearnerService:
         path = path or self.checkpoint_dir
         if path is None:
             return None
-        status = self.hub.checkpoint(path)
+        status = self.core.checkpoint(path)
         if self.journal is not None and self.checkpoint_dir is not None and _same(path, self.checkpoint_dir):
             self.journal.checkpointed()
         return status
@@ -147,10 +147,10 @@ class LearnerService:
         try:
             match cmd.command:
                 case "status":
-                    status = self.hub.status()
+                    status = self.core.status()
                 case "swap":
                     assert cmd.algorithm is not None  # the schema requires it for a swap
-                    status, params = self.hub.swap(cmd.algorithm)
+                    status, params = self.core.swap(cmd.algorithm)
                     self.checkpoint()  # a journal never spans a swap (journal.py)
                     self._publish(params)
                     self.rt.log.info("%s (carried over: %s)", status.message, "; ".join(status.carried_over))
@@ -173,16 +173,16 @@ def _same(a: Path, b: Path) -> bool:
     return Path(a).resolve() == Path(b).resolve()
 
 
-def open_learner(args: argparse.Namespace, factories: dict) -> tuple[LearnerHub, Journal | None, str]:
-    """The hub to start from (a checkpoint, or new) with the checkpoint directory's journal replayed into
+def open_learner(args: argparse.Namespace, factories: dict) -> tuple[LearnerCore, Journal | None, str]:
+    """The core to start from (a checkpoint, or new) with the checkpoint directory's journal replayed into
     it, the journal, and a line saying what was resumed. SystemExit on a journal that cannot be used."""
     resume = args.restore or (
         args.checkpoint_dir if args.checkpoint_dir and (args.checkpoint_dir / "hub.json").exists() else None
     )
-    hub = LearnerHub.restore(resume, factories) if resume else LearnerHub(args.algorithm, factories)
+    core = LearnerCore.restore(resume, factories) if resume else LearnerCore(args.algorithm, factories)
     said = f"resumed from {resume}" if resume else ""
     if args.checkpoint_dir is None:
-        return hub, None, said
+        return core, None, said
     journal = Journal(args.checkpoint_dir)
     if journal.log.torn:
         said += f"; cut a torn last record of {journal.log.torn} bytes off the journal"
@@ -193,12 +193,12 @@ def open_learner(args: argparse.Namespace, factories: dict) -> tuple[LearnerHub,
             "journal away"
         )
     try:
-        replayed = journal.replay(hub)
+        replayed = journal.replay(core.take)
     except ValueError as exc:
         raise SystemExit(str(exc)) from exc
     if replayed:
         said += f"; replayed {replayed} journaled trajectories"
-    return hub, journal, said.lstrip("; ")
+    return core, journal, said.lstrip("; ")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,12 +234,12 @@ def main(argv: list[str] | None = None) -> int:
         factories = learner_factories(args.config, tuple(args.set))
     except ValueError as exc:
         parser.error(str(exc))
-    hub, journal, resumed = open_learner(args, factories)
+    core, journal, resumed = open_learner(args, factories)
     session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
     with ServiceRuntime(SERVICE, "0", session) as rt:
         if resumed:
-            rt.log.info("%s: %s", resumed, hub.status().message)
-        service = LearnerService(rt, hub, args.checkpoint_dir, args.checkpoint_every, journal)
+            rt.log.info("%s: %s", resumed, core.status().message)
+        service = LearnerService(rt, core, args.checkpoint_dir, args.checkpoint_every, journal)
         try:
             service.run()
         finally:

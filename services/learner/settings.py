@@ -2,7 +2,7 @@
 
 A file has one table per algorithm, each optional (every key is a field of that learner's config):
 
-    [reinforce]            # services.learner.gaussian_tasks.PGConfig
+    [reinforce]            # services.learner.gaussian_pg.PGConfig
     step_rule = "kl"
     epsilon = 0.1
     [enac]                 # PGConfig too
@@ -25,12 +25,13 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from schemas.messages import ALGORITHM_NAMES
 from services.learner.enac import ENAC
-from services.learner.gaussian_tasks import PGConfig
-from services.learner.pg_ella_learner import PGELLAConfig
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig
 from services.learner.q_learning import QConfig
 
-ALGORITHMS = ("q-learning", "reinforce", "pg-ella", "enac")
+ALGORITHMS = ALGORITHM_NAMES  # the wire's names (schemas/messages.py), the one list of learners
 
 
 def _q_config(values: dict) -> QConfig:
@@ -71,7 +72,7 @@ def apply_override(tables: dict, assignment: str) -> None:
 
 
 def learner_factories(config_file: Path | None = None, overrides: tuple[str, ...] = ()) -> dict[str, dict]:
-    """{algorithm: {"config": its config}} for `LearnerHub(factories=...)`. ValueError names what is wrong."""
+    """{algorithm: {"config": its config}} for `LearnerCore(factories=...)`. ValueError names what is wrong."""
     tables: dict[str, Any] = {}
     if config_file is not None:
         try:

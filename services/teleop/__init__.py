@@ -1,1 +1,1 @@
-"""teleop: keyboard client; key mapping in keys.py, recording in recorder.py."""
+"""teleop: keyboard client; key mapping in keys.py, recording in demonstration_recorder.py."""

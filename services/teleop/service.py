@@ -31,8 +31,8 @@ from schemas.codec import encode
 from schemas.messages import StepResult, Twist
 from services.runtime import ServiceRuntime, run_command, setup_logging
 from services.session import SessionConfig
+from services.teleop.demonstration_recorder import DemonstrationRecorder
 from services.teleop.keys import TeleopState, apply_key
-from services.teleop.recorder import DemonstrationRecorder
 from services.teleop.screen import banner, status_line
 
 SERVICE = "teleop"

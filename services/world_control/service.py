@@ -1,6 +1,6 @@
 """The world_control service: serves the task catalog and applies tasks to environments.
 
-Its keys are `world_control` in deploy/topology.toml. A TaskRequest(index i, robot r) is answered with the
+Its keys are `world_control` in schemas/topology.toml. A TaskRequest(index i, robot r) is answered with the
 TaskSpec of task i after its dynamics were applied to environment r through that environment's task
 query (the paper's taskIndex flow). Unknown indices and unreachable environments are answered with an
 error reply naming the problem.

@@ -24,7 +24,7 @@ import zenoh
 
 SUPERVISOR_PID_ENV = "SARL_SUPERVISOR_PID"
 _PR_SET_PDEATHSIG = 1
-log = logging.getLogger("sarl.lifeline")
+log = logging.getLogger("sarl.process_guard")
 
 
 class TwinError(SystemExit):
@@ -60,7 +60,7 @@ class Watchdog:
     def __init__(self, session: zenoh.Session, parent: int, on_lost, grace: float = 3.0, period: float = 0.25):
         self.session, self.parent, self.on_lost, self.grace, self.period = session, parent, on_lost, grace, period
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="lifeline", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="process-guard", daemon=True)
 
     def start(self) -> Watchdog:
         self._thread.start()

@@ -223,7 +223,7 @@ class GaussianPGLearner:
     it with their `name` and `update` (one level, no more)."""
 
     name: ClassVar[str]
-    on_policy: ClassVar[bool] = True  # learns only from episodes of its newest policy (hub.py)
+    on_policy: ClassVar[bool] = True  # learns only from episodes of its newest policy (core.py)
     default_config: ClassVar[PGConfig] = PGConfig()
 
     def __init__(self, config: PGConfig | None = None):
@@ -255,7 +255,7 @@ class GaussianPGLearner:
         return sorted(self.tasks.policies)
 
     def buffered_steps(self) -> int:
-        """Steps held in batches not yet full, over every task (the hub bounds it)."""
+        """Steps held in batches not yet full, over every task (the core bounds it)."""
         return sum(len(rewards) for batch in self.tasks.batches.values() for _, _, rewards in batch)
 
     def adopt(self, params: PolicyParams) -> bool:

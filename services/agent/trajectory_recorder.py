@@ -1,5 +1,5 @@
 """The agent's episode recording (`sarl agent --record DIR`, on in `sarl demo`): every training trajectory
-it sends, with what running it again needs, in `DIR/trajectories-<robot>.log` (a `services.records`
+it sends, with what running it again needs, in `DIR/trajectories-<robot>.log` (a `services.record_log`
 log, one msgpack map per record). `sarl replay` reads it (docs/experiments.md, "Replay").
 
 A record: {"v": 1, "task": TaskSpec as a map, "start_seed": the seed the episode's start was drawn from,
@@ -16,7 +16,7 @@ import msgpack
 
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import TaskSpec, Trajectory
-from services.records import RecordLog
+from services.record_log import RecordLog
 
 RECORD_VERSION = 1
 
@@ -25,7 +25,7 @@ def record_path(directory: str | os.PathLike, robot: str) -> Path:
     return Path(directory) / f"trajectories-{robot}.log"
 
 
-class EpisodeRecorder:
+class TrajectoryRecorder:
     """Appends records to `record_path(directory, robot)` (not fsynced per record: a recording, not a
     journal; a torn tail is cut off when it is read)."""
 

@@ -1,15 +1,12 @@
-"""The learner service's core, without a network: which algorithm is active, trajectory bookkeeping,
-swaps and checkpoints.
+"""The learner service's core, without a network: which algorithm is active, taking a trajectory exactly
+once (`take`), swaps and checkpoints.
 
-Exactly-once consumption: each agent run numbers its trajectories 0, 1, 2, ... (`Trajectory.seq`, with
-`Trajectory.run` naming the run). Per run the hub keeps a watermark (every seq below it applied) and the
-applied seqs above it; a trajectory whose seq is among them is dropped and counted as a duplicate, any
-other is applied, in whatever order it comes, so a resent trajectory fills its gap (the agent resends
-what `receipt` has not covered; docs/reliability.md, "Nothing lost"). Only when a run's applied seqs
-above its watermark pass MAX_AHEAD is the gap given up, and its seqs counted as lost. Swaps happen
-between two trajectories (the service applies both from one queue), so none is lost or consumed twice
-across a swap.
-Swapping back to an algorithm used before resumes its own state.
+Taking a trajectory (`take`, docs/reliability.md, "Nothing lost"): the ledger (`exactly_once.py`) says
+whether its (run, seq) was applied; a new one is fed to the active algorithm, journaled (on disk before
+its receipt goes out, when the learner has a checkpoint directory), and answered with a receipt. A
+duplicate is counted and answered with a receipt too. Swaps happen between two trajectories (the service
+applies both from one queue), so none is lost or consumed twice across a swap. Swapping back to an
+algorithm used before resumes its own state.
 
 On-policy learners (REINFORCE, eNAC, PG-ELLA: `on_policy = True`) are given only trajectories of the
 task's newest published policy: a learned episode whose `policy_version` is older than the task's last
@@ -21,12 +18,17 @@ stale and not learned from; off-policy Q-learning takes it.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from schemas.messages import MAX_ACKED, LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
+import numpy as np
+
+from schemas.messages import LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
 from services.files import atomic_write
 from services.learner import algorithms
 from services.learner.algorithms import Learner, carry_over
+from services.learner.exactly_once import SeqLedger, stream_of
+from services.learner.journal import Journal
 
 #: Bounds on what one client can make the learner hold (docs/reliability.md): tasks with state, agent runs
 #: with a sequence count, and the length of an episode it learns from (the training step limit is 200; a
@@ -37,10 +39,6 @@ MAX_LEARNED_STEPS = 10_000
 #: Steps a learner may hold in batches not yet full, summed over tasks: each task's batch is bounded, but
 #: 1,024 tasks times a batch of 10,000-step episodes is not (200,000 is ten steady robots' worth).
 MAX_BUFFERED_STEPS = 500_000
-#: Applied seqs one run may have above its watermark (trajectories that overtook a missing one) before
-#: the missing ones are given up as lost.
-MAX_AHEAD = 4096
-
 
 #: How far a restored learner's policy version jumps past its checkpoint's: it may have published since
 #: that checkpoint (one version per changed task, at most one per trajectory, 1,024 at a swap), and the
@@ -48,11 +46,28 @@ MAX_AHEAD = 4096
 RESTORE_VERSION_GAP = 2**24
 
 
-class Refused(ValueError):
+class TrajectoryRefused(ValueError):
     """A trajectory the learner will not hold (over a bound); counted and dropped by the service."""
 
 
-#: hub.json's fields and their types; a checkpoint missing one fails to load, naming it.
+#: What a trajectory's consumption may raise and the learner survives (the service counts it a drop).
+LEARNING_ERRORS = (TrajectoryRefused, ValueError, ArithmeticError, np.linalg.LinAlgError)
+
+
+@dataclass
+class Taken:
+    """What taking one trajectory did: whether it was new, the policies to publish, the receipt to send,
+    and why it was not learned from (`drop` names the counter, `reason` says why), if it was not."""
+
+    new: bool
+    receipt: TrajectoryAck
+    policies: list[PolicyParams] = field(default_factory=list)
+    drop: str = ""
+    reason: str = ""
+
+
+#: hub.json's fields and their types (the file keeps the name it has had since the first checkpoints); a
+#: checkpoint missing one fails to load, naming it.
 _HUB_FIELDS = {
     "active": str,
     "version": int,
@@ -65,7 +80,7 @@ _HUB_FIELDS = {
 }
 
 
-class LearnerHub:
+class LearnerCore:
     def __init__(self, active: str = "pg-ella", factories: dict | None = None):
         self.factories = factories or {}
         self.instances: dict[str, Learner] = {}
@@ -74,10 +89,8 @@ class LearnerHub:
         self.version = 0
         self.consumed = 0
         self.per_robot: dict[str, int] = {}
-        self.next_seq: dict[str, int] = {}  # per run: the watermark, every seq below it applied
-        self.ahead: dict[str, set[int]] = {}  # per run: applied seqs above its watermark
+        self.ledger = SeqLedger()
         self.duplicates = 0
-        self.lost = 0
         self.tasks_seen: set[int] = set()
         self.carried: tuple[str, ...] = ()
         self.published: dict[int, int] = {}  # task -> version of its last publication
@@ -116,22 +129,41 @@ class LearnerHub:
 
     # --------------------------------------------------------------------------- trajectories
 
+    def take(self, traj: Trajectory, journal: Journal | None = None) -> Taken:
+        """The learner's exactly-once step: consume, journal it if new (on disk before the receipt, so an
+        acknowledged trajectory survives a crash), and make its receipt. A refused or unlearnable
+        trajectory is taken all the same, and its receipt says so."""
+        new, policies, drop, reason = not self.applied(traj), [], "", ""
+        try:
+            policies = self.consume(traj)
+        except TrajectoryRefused as exc:
+            drop, reason = "refused trajectory", str(exc)
+        except LEARNING_ERRORS as exc:  # a bad batch must not kill the run
+            drop, reason = "unlearnable trajectory", str(exc)
+        if new and journal is not None:
+            journal.record(traj)
+        receipt = self.ledger.receipt(traj, refused=drop == "refused trajectory")
+        return Taken(new, receipt, policies, drop, reason)
+
     def consume(self, traj: Trajectory) -> list[PolicyParams]:
-        """Feed one trajectory to the active algorithm; returns the policies to publish."""
-        stream = f"{traj.robot}/{traj.run}"
-        if stream not in self.next_seq and len(self.next_seq) >= MAX_STREAMS:
-            raise Refused(f"a new agent run {stream} beyond the bound of {MAX_STREAMS} runs")
+        """Feed one trajectory to the active algorithm unless it was applied already; returns the policies
+        to publish. Raises TrajectoryRefused over a bound (the trajectory is then taken, never learned)."""
+        stream = stream_of(traj)
+        if not self.ledger.knows(stream) and self.ledger.streams >= MAX_STREAMS:
+            raise TrajectoryRefused(f"a new agent run {stream} beyond the bound of {MAX_STREAMS} runs")
         if traj.task_index not in self.tasks_seen and len(self.tasks_seen) >= MAX_TASKS:
-            raise Refused(f"a new task {traj.task_index} beyond the bound of {MAX_TASKS} tasks")
+            raise TrajectoryRefused(f"a new task {traj.task_index} beyond the bound of {MAX_TASKS} tasks")
         if self.applied(traj):
             self.duplicates += 1
             return []
-        self._mark_applied(stream, traj.seq)
-        if len(traj.rewards) > MAX_LEARNED_STEPS:  # taken (so not resent, not lost) but not learned from
-            raise Refused(f"an episode of {len(traj.rewards)} steps, over the {MAX_LEARNED_STEPS} learned from")
+        self.ledger.mark(traj)
+        steps = len(traj.rewards)
+        if steps > MAX_LEARNED_STEPS:  # taken (so not resent, not lost) but not learned from
+            raise TrajectoryRefused(f"an episode of {steps} steps, over the {MAX_LEARNED_STEPS} learned from")
         held = getattr(self.active, "buffered_steps", lambda: 0)()  # user episodes are cloned, not held
-        if traj.policy_source != "user" and held + len(traj.rewards) > MAX_BUFFERED_STEPS:
-            raise Refused(f"{held} steps already wait in unfinished batches, the bound is {MAX_BUFFERED_STEPS}")
+        if traj.policy_source != "user" and held + steps > MAX_BUFFERED_STEPS:
+            bound = MAX_BUFFERED_STEPS
+            raise TrajectoryRefused(f"{held} steps already wait in unfinished batches, the bound is {bound}")
         self.consumed += 1
         self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
         self.tasks_seen.add(traj.task_index)
@@ -142,35 +174,18 @@ class LearnerHub:
 
     def applied(self, traj: Trajectory) -> bool:
         """True if this run's trajectory of this seq was taken already."""
-        stream = f"{traj.robot}/{traj.run}"
-        return traj.seq < self.next_seq.get(stream, 0) or traj.seq in self.ahead.get(stream, ())
-
-    def _mark_applied(self, stream: str, seq: int) -> None:
-        mark, ahead = self.next_seq.get(stream, 0), self.ahead.setdefault(stream, set())
-        ahead.add(seq)
-        if len(ahead) > MAX_AHEAD:  # give the oldest gap up: its seqs will never be learned from
-            lowest = min(ahead)
-            self.lost += lowest - mark
-            mark = lowest
-        while mark in ahead:
-            ahead.discard(mark)
-            mark += 1
-        self.next_seq[stream] = mark
-        if not ahead:
-            del self.ahead[stream]
+        return self.ledger.applied(traj)
 
     def missing(self) -> int:
         """Seqs below some applied one that have not come yet (a resend should bring them)."""
-        return sum(max(a) + 1 - self.next_seq[s] - len(a) for s, a in self.ahead.items())
+        return self.ledger.missing()
 
     def receipt(self, traj: Trajectory, refused: bool = False) -> TrajectoryAck:
-        """What the agent run of `traj` may forget: every seq below the watermark, those applied above it,
-        and `traj`'s own if it was refused for good (a resend would be refused again)."""
-        stream = f"{traj.robot}/{traj.run}"
-        seqs = {traj.seq} if refused else set()
-        seqs |= set(sorted(self.ahead.get(stream, ()))[: MAX_ACKED - len(seqs)])
-        mark = self.next_seq.get(stream, 0)
-        return TrajectoryAck(robot=traj.robot, run=traj.run, applied_through=mark, seqs=tuple(sorted(seqs)))
+        return self.ledger.receipt(traj, refused)
+
+    @property
+    def lost(self) -> int:
+        return self.ledger.lost
 
     # -------------------------------------------------------------------------------- commands
 
@@ -200,10 +215,8 @@ class LearnerHub:
             "version": self.version,
             "consumed": self.consumed,
             "per_robot": self.per_robot,
-            "next_seq": self.next_seq,
-            "ahead": {stream: sorted(seqs) for stream, seqs in self.ahead.items()},
+            **self.ledger.state(),
             "duplicates": self.duplicates,
-            "lost": self.lost,
             "tasks_seen": sorted(self.tasks_seen),
             "published": {str(t): v for t, v in self.published.items()},
             "stale": self.stale,
@@ -212,8 +225,8 @@ class LearnerHub:
         return self.status(f"checkpoint written to {root}", str(root))
 
     @classmethod
-    def restore(cls, path: str | Path, factories: dict | None = None) -> LearnerHub:
-        """The hub a checkpoint directory holds; algorithms it lacks are made from `factories` on a swap."""
+    def restore(cls, path: str | Path, factories: dict | None = None) -> LearnerCore:
+        """The core a checkpoint directory holds; algorithms it lacks are made from `factories` on a swap."""
         root = Path(path)
         try:
             meta = json.loads((root / "hub.json").read_text())
@@ -224,19 +237,18 @@ class LearnerHub:
         for name, kind in _HUB_FIELDS.items():
             if not isinstance(meta.get(name), kind):
                 raise ValueError(f"{root}/hub.json: field {name!r} is missing or not a {kind.__name__}")
-        hub = cls(meta["active"], factories)
-        hub.instances = {p.stem: algorithms.load(p) for p in sorted(root.glob("*.npz"))}
-        hub.active_name = meta["active"]
-        if hub.active_name not in hub.instances:
-            raise ValueError(f"{root}: checkpoint of the active algorithm {hub.active_name} is missing")
-        hub.version, hub.consumed, hub.per_robot = meta["version"], meta["consumed"], meta["per_robot"]
-        hub.version += RESTORE_VERSION_GAP  # versions never go back (see RESTORE_VERSION_GAP)
-        hub.next_seq, hub.duplicates, hub.lost = meta["next_seq"], meta["duplicates"], meta["lost"]
-        hub.tasks_seen = set(meta["tasks_seen"])
-        hub.ahead = {stream: set(seqs) for stream, seqs in meta.get("ahead", {}).items() if seqs}
-        hub.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
-        hub.stale = int(meta.get("stale", 0))
-        return hub
+        core = cls(meta["active"], factories)
+        core.instances = {p.stem: algorithms.load(p) for p in sorted(root.glob("*.npz"))}
+        core.active_name = meta["active"]
+        if core.active_name not in core.instances:
+            raise ValueError(f"{root}: checkpoint of the active algorithm {core.active_name} is missing")
+        core.version, core.consumed, core.per_robot = meta["version"], meta["consumed"], meta["per_robot"]
+        core.version += RESTORE_VERSION_GAP  # versions never go back (see RESTORE_VERSION_GAP)
+        core.ledger, core.duplicates = SeqLedger.from_state(meta), meta["duplicates"]
+        core.tasks_seen = set(meta["tasks_seen"])
+        core.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
+        core.stale = int(meta.get("stale", 0))
+        return core
 
     def status(self, message: str = "", checkpoint_path: str | None = None) -> LearnerStatus:
         extra = (

@@ -1,0 +1,134 @@
+"""The layers point one way (README, "Layout"): every import of every module of sarl, read from the source
+(inside functions too), against the rule, and no import cycle anywhere."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Bottom to top: a module imports its own layer or a lower one, never a higher one.
+LAYERS = ("schemas", "services", "deploy", "sarl")
+
+
+def _modules() -> dict[str, Path]:
+    found = {}
+    for layer in LAYERS:
+        for path in (ROOT / layer).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            found[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return found
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    test = node.test
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def _imported(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
+    """The modules of sarl that module `name` imports, with the packages their import runs first."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+
+    def add(target: str) -> None:
+        """The module named, and the packages its import runs first (a and a.b for a.b.c) unless they are
+        the importer's own, which are running already. A module that names its own package (`from a
+        import b` inside a) depends on it: with an `a/__init__.py` that imports it, that is a cycle."""
+        if target in modules and target != name:
+            out.add(target)
+        parts = target.split(".")
+        for i in range(1, len(parts)):
+            prefix = ".".join(parts[:i])
+            if prefix in modules and prefix != name and not name.startswith(prefix + "."):
+                out.add(prefix)
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and _is_type_checking(child):
+                continue
+            if isinstance(child, ast.Import):
+                for alias in child.names:
+                    add(alias.name)
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    base = ".".join([*package.split(".")[: len(package.split(".")) - child.level + 1], base]).strip(".")
+                add(base)
+                for alias in child.names:
+                    if f"{base}.{alias.name}" in modules:
+                        add(f"{base}.{alias.name}")
+            visit(child)
+
+    visit(ast.parse(path.read_text(), str(path)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {name: _imported(name, path, modules) for name, path in modules.items()}
+
+
+def test_the_walk_sees_the_imports_it_must(graph):
+    assert "services.runtime" in graph["services.agent.service"]
+    assert "schemas.topology" in graph["services.runtime"]
+    assert "deploy.supervisor" in graph["sarl.demo"]
+    assert len(graph) > 100
+
+
+def test_no_module_imports_a_higher_layer(graph):
+    upward = [
+        f"{name} imports {dep}"
+        for name, deps in graph.items()
+        for dep in deps
+        if LAYERS.index(dep.split(".")[0]) > LAYERS.index(name.split(".")[0])
+    ]
+    assert not upward, "imports against the layers (schemas < services < deploy < sarl):\n" + "\n".join(upward)
+
+
+def test_the_shared_services_modules_import_no_service(graph):
+    """`services/*.py` (runtime, session, inbox, policies, ...) sit below the five services' packages."""
+    packages = {
+        n for n in graph if n.count(".") == 1 and n.startswith("services.") and (ROOT / "services" / n[9:]).is_dir()
+    }
+    shared = [n for n in graph if n.count(".") == 1 and n.startswith("services.") and n not in packages]
+    wrong = [
+        f"{n} imports {d}" for n in shared for d in graph[n] if any(d == p or d.startswith(p + ".") for p in packages)
+    ]
+    assert shared and not wrong, "\n".join(wrong)
+
+
+def test_only_the_command_line_imports_the_command_line(graph):
+    wrong = [
+        f"{n} imports {d}"
+        for n, deps in graph.items()
+        for d in deps
+        if d.startswith("sarl.cli") and not n.startswith("sarl.cli")
+    ]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_there_is_no_import_cycle(graph):
+    state: dict[str, int] = {}  # 1 on the path, 2 done
+    path: list[str] = []
+    cycles: list[str] = []
+
+    def visit(node: str) -> None:
+        state[node] = 1
+        path.append(node)
+        for dep in sorted(graph.get(node, ())):
+            if state.get(dep) == 1:
+                cycles.append(" -> ".join([*path[path.index(dep) :], dep]))
+            elif dep not in state:
+                visit(dep)
+        path.pop()
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node)
+    assert not cycles, "import cycles:\n" + "\n".join(cycles)
