@@ -25,9 +25,9 @@ from dataclasses import dataclass
 from ipaddress import ip_address
 from pathlib import Path
 
-from deploy.certs import CA_FILE, CREDENTIALS_DIR, ROUTER_CERT, ROUTER_KEY, USERS_FILE
+from deploy.certs import CA_FILE, CREDENTIALS_DIR, ROUTER_CERT, ROUTER_KEY, USERS_FILE, make_material
 from schemas.keys import KEYS
-from schemas.topology import ServiceSpec, Topology
+from schemas.topology import ServiceSpec, Topology, load_topology
 
 PROFILE_PATH = Path(__file__).with_name("secure") / "profile.toml"
 
@@ -98,6 +98,13 @@ def load_profile(secrets: str | Path | None = None, listen: tuple[str, ...] | No
 
 def default_secrets_dir() -> Path:
     return Path(tomllib.loads(PROFILE_PATH.read_text())["secrets"]["dir"]).expanduser()
+
+
+def make_secrets(out: Path | None, hosts: tuple[str, ...] = (), days: int = 90) -> tuple[Path, list[Path]]:
+    """`sarl certs`: the secrets for every identity of the topology in `out` (default: the profile's
+    directory); (the directory, the files written). CertsError naming what is wrong."""
+    directory = Path(out).expanduser() if out else default_secrets_dir()
+    return directory, make_material(directory, identities(load_topology()), hosts, days)
 
 
 def identities(topology: Topology) -> list[str]:

@@ -23,7 +23,7 @@ from services.agent.evaluation import (
     tuned_controller,
 )
 from services.agent.rollout import EpisodeTag, rollout
-from services.agent.runner import AgentRunner
+from services.agent.runner import AgentRunner, InProcessLearner
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
@@ -59,14 +59,8 @@ def q_training(env: LockstepEnv, task: int, kind: str, q_user: float, seed: int,
     learner = QLearning(QConfig(kind=kind, p_random=0.2, q_user=q_user))
     stage = Stage(tasks=(task,), episodes_per_task=episodes, policy="mix")
     curriculum = Curriculum(stages=(stage,), default_algorithm="q-learning", seed=seed)
-    runner = AgentRunner(
-        env,
-        curriculum,
-        lambda t: learner.policy_params(t, 0),
-        lambda i: env.set_task(paper_task(i)),
-        learner.consume,
-        user=UserPolicies(demonstrations=demo),
-    )
+    select = lambda i: env.set_task(paper_task(i))  # noqa: E731
+    runner = AgentRunner(env, curriculum, InProcessLearner(learner), select, user=UserPolicies(demonstrations=demo))
     return learner, runner, stage, demo
 
 

@@ -9,13 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from services.agent.rollout import EpisodeTag, rollout
-from services.environment.core import RescueEnvCore
-from services.environment.lockstep import LockstepEnv
-from services.policies import ProportionalController
-from services.world_control.tasks import PAPER_FRICTIONS, paper_task
+#: The seed of the start and target draw, the same for every task.
+SEED = 7
 
 
 @dataclass(frozen=True)
@@ -30,7 +25,15 @@ class ScriptedResult:
     total_reward: float
 
 
-def run_scripted(seed: int = 7) -> list[ScriptedResult]:
+def run_scripted(seed: int = SEED) -> list[ScriptedResult]:
+    import numpy as np  # the simulator is loaded only when the demo runs, not when the command line is built
+
+    from services.agent.rollout import EpisodeTag, rollout
+    from services.environment.core import RescueEnvCore
+    from services.environment.lockstep import LockstepEnv
+    from services.policies import ProportionalController
+    from services.world_control.tasks import PAPER_FRICTIONS, paper_task
+
     env = LockstepEnv(RescueEnvCore(), "tb0")
     controller = ProportionalController(k_d=0.8, k_omega=2.0)
     results = []

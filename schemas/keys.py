@@ -296,3 +296,14 @@ def markdown_table() -> str:
         payload = f"{s.request or '(empty)'} → {s.reply}" if s.reply else (s.request or "—")
         rows.append(f"| `{s.display}` | {s.kind} | {payload} | {s.description} |")
     return "\n".join(rows)
+
+
+def contract() -> dict:
+    """The wire contract as one JSON document (`sarl schema`): every message's JSON Schema and every key."""
+    return {
+        "messages": m.json_schemas(),
+        "keys": [
+            {"key": k.display, "kind": k.kind, "request": k.request, "reply": k.reply, "description": k.description}
+            for k in KEY_SPACE
+        ],
+    }

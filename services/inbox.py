@@ -19,7 +19,9 @@ Three ways to receive (`Receive`), selectable per service because they trade lat
   the queue: one thread hand-off more per message.
 
 A source's `wrap` turns a Sample or Query into a job, or None when the message was malformed (it is then
-counted by the runtime's decode helpers). A full queue drops the message and counts it.
+counted by the runtime's decode helpers). A full queue drops the message and counts it. The usual jobs are
+`Heard` (a published message, decoded) and `Asked` (a query's decoded request, with the query to answer),
+which `subscribe_messages` and `serve_messages` make.
 """
 
 from __future__ import annotations
@@ -40,6 +42,28 @@ from services.runtime import ServiceRuntime
 
 Receive = Literal["channel", "direct", "callback"]
 RECEIVE_MODES: tuple[str, ...] = ("channel", "direct", "callback")
+
+
+@dataclass(frozen=True)
+class Heard:
+    """A published message, decoded, and when it was taken from zenoh (time.monotonic(), s)."""
+
+    message: Any
+    received: float
+
+
+@dataclass(frozen=True)
+class Asked:
+    """A query's decoded request and the query to answer (`services.queries.reply_ok` / `reply_error`)."""
+
+    request: Any
+    query: zenoh.Query
+
+
+def job_name(job: Any) -> str:
+    """What a job is about, for the drop counters: its message's type name (`ResetRequest`, ...)."""
+    inner = job.message if isinstance(job, Heard) else job.request if isinstance(job, Asked) else job
+    return type(inner).__name__
 
 
 @dataclass(frozen=True)
@@ -147,6 +171,26 @@ class Inbox:
         entity = self.rt.queryable(key, zenoh.handlers.FifoChannel(fifo))
         self._sources.append((entity, wrap))
         return entity
+
+    def subscribe_messages(self, key: str, model: type, where: str, ring: int | None = None, fifo: int = 256):
+        """`subscribe` with each sample decoded as `model` into a `Heard` (a malformed one counted under
+        `where` and dropped)."""
+
+        def heard(sample) -> Heard | None:
+            message = self.rt.decode_or_drop(model, sample.payload, where)
+            return None if message is None else Heard(message, time.monotonic())
+
+        return self.subscribe(key, heard, ring=ring, fifo=fifo)
+
+    def serve_messages(self, key: str, model: type, where: str, fifo: int = 64):
+        """`serve` with each query's payload decoded as `model` into an `Asked` (a malformed one counted
+        under `where` and answered with an `invalid` error)."""
+
+        def asked(q: zenoh.Query) -> Asked | None:
+            request = self.rt.decode_query(q, model, where)
+            return None if request is None else Asked(request, q)
+
+        return self.serve(key, asked, fifo=fifo)
 
     def _put(self, item: Any, q: zenoh.Query | None) -> None:
         if item is None:

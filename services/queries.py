@@ -14,11 +14,14 @@ A refusal is a zenoh error reply whose payload is an `ErrorReply` map `{"code": 
 | an error reply that is no ErrorReply at all     | `""`, the payload in the text |
 | a reply that does not decode as the reply type  | `invalid`                  |
 
-`QueryError.transient` says whether asking again may succeed (`busy`, `unavailable`).
+`QueryError.transient` says whether asking again may succeed (`busy`, `unavailable`); `ask_again` is the
+one loop that does (the agent's task selection and reset).
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import TypeVar
 
 import zenoh
@@ -108,3 +111,33 @@ def forward_code(exc: QueryError) -> ErrorCode:
     """The code a service answers with when a query it made on a client's behalf failed: the same code,
     or `internal` when the one it got is not in the set."""
     return exc.code if exc.code in ERROR_CODES else "internal"  # type: ignore[return-value]
+
+
+def ask_again(
+    call: Callable[[float], M],
+    patience: float,
+    stopping: Callable[[], bool],
+    pause: Callable[[float], object],
+    *,
+    interval: float = 0.5,
+    least: float = 0.1,
+    waiting: Callable[[QueryError], bool] | None = None,
+    on_retry: Callable[[QueryError], object] | None = None,
+) -> M:
+    """`call(s_left)` until it answers, for up to `patience` s; `s_left` (never under `least`) is what a
+    query may wait. A transient QueryError is asked again after `interval` s (`pause`) while time is left;
+    one that `waiting(exc)` accepts (the agent's reset while teleop holds the robot) starts the patience
+    again; any other, or one on a stop, is raised. `on_retry(exc)` is told before each pause."""
+    deadline = time.monotonic() + patience
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            return call(max(left, least))
+        except QueryError as exc:
+            if waiting is not None and waiting(exc) and not stopping():
+                deadline = time.monotonic() + patience
+            elif not exc.transient or deadline - time.monotonic() <= least or stopping():
+                raise
+            if on_retry is not None:
+                on_retry(exc)
+        pause(interval)

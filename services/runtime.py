@@ -31,6 +31,7 @@ from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
 from schemas.topology import Topology, default_topology
+from services.options import ConfigError
 from services.process_guard import Watchdog, die_with_supervisor, refuse_twin
 from services.queries import query, reply_error, reply_ok
 from services.session import SessionConfig, hint, open_session
@@ -39,10 +40,13 @@ M = TypeVar("M", bound=Message)
 
 
 def run_command(main: Callable[[], int | None], name: str = "sarl") -> int:
-    """Run a command's `main` the way a user sees it: no router or a port taken is one line on stderr and
-    exit 1, and Ctrl-C that reached here is exit 130, not a traceback."""
+    """Run a command's `main` the way a user sees it: a bad file (ConfigError), no router or a port taken
+    is one line on stderr and exit 1, and Ctrl-C that reached here is exit 130, not a traceback."""
     try:
         return int(main() or 0)
+    except ConfigError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 1
     except ConnectionError as exc:
         print(f"{name}: {hint(exc)}", file=sys.stderr)
         return 1

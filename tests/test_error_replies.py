@@ -4,6 +4,7 @@ that acts on it, and a full inbox that the agent asks again until it is answered
 from __future__ import annotations
 
 import threading
+import time
 
 import msgpack
 import pytest
@@ -35,6 +36,19 @@ pytestmark = pytest.mark.timeout(120)
 
 def _runtime(service: str, instance: str, port: int) -> ServiceRuntime:
     return ServiceRuntime(service, instance, SessionConfig(connect=(endpoint(port),)), handle_signals=False)
+
+
+def _once_served(session, key: str, request, reply_type, timeout: float = 10.0):
+    """The QueryError (or reply) of the first query that reaches the queryable just declared on `key`: a
+    declaration takes a moment to reach the router, and until then nobody answers (`unavailable`)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return query(session, key, request, reply_type)
+        except QueryError as exc:
+            if exc.code != "unavailable" or time.monotonic() > deadline:
+                return exc
+        time.sleep(0.05)
 
 
 def _code(session, key: str, payload: bytes | None) -> str:
@@ -129,9 +143,9 @@ def test_an_unexpected_failure_is_answered_internal_and_the_service_keeps_servin
 
         rt.queryable(keys.LEARNER_CONTROL, handler)
         status = LearnerCommand(command="status")
-        with pytest.raises(QueryError) as caught:
-            query(session, keys.LEARNER_CONTROL, status, LearnerStatus)
-        assert caught.value.code == "internal" and "ZeroDivisionError: a bug" in caught.value.text
+        failed = _once_served(session, keys.LEARNER_CONTROL, status, LearnerStatus)
+        assert isinstance(failed, QueryError) and failed.code == "internal", failed
+        assert "ZeroDivisionError: a bug" in failed.text
         assert rt.dropped["learner/control: unexpected error"] == 1
         assert (
             query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus).active == "reinforce"
@@ -147,7 +161,6 @@ def test_a_reply_with_an_unknown_code_is_a_clear_query_error(services_net):
             q.drop()
 
         rt.queryable(keys.LEARNER_CONTROL, handler)
-        with pytest.raises(QueryError) as caught:
-            query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
-        assert caught.value.code == "overheated" and not caught.value.transient
-        assert "unknown error code 'overheated'" in str(caught.value)
+        failed = _once_served(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+        assert isinstance(failed, QueryError) and failed.code == "overheated" and not failed.transient, failed
+        assert "unknown error code 'overheated'" in str(failed)

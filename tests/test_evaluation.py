@@ -96,7 +96,7 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
     task's episodes (and θ_u when the task does not start from it); only training episodes reach the
     learner, and the end evaluation runs the learner's policy, not π_u."""
     from services.agent.curriculum import Curriculum, Stage
-    from services.agent.runner import AgentRunner
+    from services.agent.runner import AgentRunner, InProcessLearner, RunHooks
     from services.learner.enac import ENAC
     from services.learner.gaussian_pg import PGConfig
 
@@ -109,15 +109,15 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
         ),
         default_algorithm="enac",
     )
-    consumed, evaluated = [], []
+    evaluated, link = [], InProcessLearner(learner, keep=True)
     runner = AgentRunner(
         env,
         curriculum,
-        lambda t: learner.policy_params(t, 0),
+        link,
         lambda i: env.set_task(paper_task(i)),
-        lambda t: (consumed.append(t), learner.consume(t)),
-        evaluated=lambda t, phase: evaluated.append((t.task_index, phase, t.policy_source, t.states[0])),
+        hooks=RunHooks(on_evaluation=lambda t, phase: evaluated.append((t.task_index, phase, t.policy_source, t.states[0]))),  # noqa: E501
     )
+    consumed = link.sent
     assert runner.run() == 5 + 2 * 2 + 3 * 2
     assert [t.task_index for t in consumed] == [1, 1, 1, 3, 3] and [t.seq for t in consumed] == list(range(5))
     phases = [(task, phase, source) for task, phase, source, _ in evaluated]
@@ -159,16 +159,14 @@ def test_an_episode_run_again_after_a_loss_draws_and_does_what_the_undisturbed_r
     task is applied again after a loss: a run whose environment loses one episode and restarts on its
     default task sends trajectory for trajectory what an undisturbed run sends."""
     from services.agent.curriculum import Curriculum, Stage
-    from services.agent.runner import AgentRunner
+    from services.agent.runner import AgentRunner, InProcessLearner
 
     def run(environment) -> list:
-        sent = []
         curriculum = Curriculum(seed=3, stages=(Stage(tasks=(3,), episodes_per_task=4, policy="user"),))
-        runner = AgentRunner(
-            environment, curriculum, lambda t: None, lambda i: env.set_task(paper_task(i)), sent.append
-        )
+        link = InProcessLearner(keep=True)
+        runner = AgentRunner(environment, curriculum, link, lambda i: env.set_task(paper_task(i)))
         runner.run()
-        return sent, runner
+        return link.sent, runner
 
     undisturbed, _ = run(env)
     disturbed, runner = run(LosesOneEpisode(env, lose_at=3))

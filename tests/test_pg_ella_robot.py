@@ -7,7 +7,7 @@ import numpy as np
 from services.agent.curriculum import Curriculum, Stage
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
-from services.agent.runner import AgentRunner
+from services.agent.runner import AgentRunner, InProcessLearner
 from services.learner.pg_ella import PGELLALearner
 from services.policies import GaussianLinearPolicy
 from services.world_control.tasks import paper_task
@@ -19,9 +19,7 @@ def test_warm_start_on_an_unseen_task_beats_theta_zero(env):
         stages=(Stage(tasks=(1, 3, 4), episodes_per_task=50, policy="mix", user_episodes=10),),
         default_algorithm="pg-ella",
     )
-    runner = AgentRunner(
-        env, curriculum, lambda t: learner.policy_params(t, 0), lambda i: env.set_task(paper_task(i)), learner.consume
-    )
+    runner = AgentRunner(env, curriculum, InProcessLearner(learner), lambda i: env.set_task(paper_task(i)))
     runner.run()
     assert learner.model.T == 3
     L_before = learner.model.L.copy()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from services.agent.curriculum import Curriculum, Stage
-from services.agent.runner import AgentRunner
+from services.agent.runner import AgentRunner, InProcessLearner
 from services.learner.q_learning import QConfig, QLearning
 from services.policies import DemonstrationPolicy, GreedyQPolicy, PQMixPolicy, from_params, q_row
 from services.world_control.tasks import paper_task
@@ -88,14 +88,10 @@ def test_success_rate_rises_on_the_robot(env):
     )
     trajectories = []
 
-    def emit(t):
-        trajectories.append(t)
-        learner.consume(t)
-
-    runner = AgentRunner(
-        env, curriculum, lambda task: learner.policy_params(task, 0), lambda i: env.set_task(paper_task(i)), emit
-    )
+    link = InProcessLearner(learner, keep=True)
+    runner = AgentRunner(env, curriculum, link, lambda i: env.set_task(paper_task(i)))
     assert runner.run() == 160
+    trajectories = link.sent
     successes = [t.success for t in trajectories]
     assert {t.mode for t in trajectories} == {"discrete"} and learner.episodes == 160
     assert np.mean(successes[-50:]) > np.mean(successes[:50]) + 0.25

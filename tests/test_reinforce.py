@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from services.agent.curriculum import Curriculum, Stage
-from services.agent.runner import AgentRunner
+from services.agent.runner import AgentRunner, InProcessLearner
 from services.learner.gaussian_pg import PGConfig
 from services.learner.grid_search import PAPER_GRID, grid_search
 from services.learner.reinforce import Reinforce, gradient_from_features
@@ -68,14 +68,13 @@ def test_the_paper_schedule_clones_pi_u_then_steps_theta_through_the_agent_loop(
     )
     trajectories, thetas = [], []
 
-    def emit(t):
-        trajectories.append(t)
-        learner.consume(t)
-        thetas.append(learner.policy(3).theta.copy())
+    class RecordingLearner(InProcessLearner):  # θ after every trajectory it takes
+        def send(self, t):
+            trajectories.append(t)
+            learner.consume(t)
+            thetas.append(learner.policy(3).theta.copy())
 
-    runner = AgentRunner(
-        env, curriculum, lambda t: learner.policy_params(t, 0), lambda i: env.set_task(paper_task(i)), emit
-    )
+    runner = AgentRunner(env, curriculum, RecordingLearner(learner), lambda i: env.set_task(paper_task(i)))
     assert runner.run() == 80
     sources = [t.policy_source for t in trajectories]
     assert sources == ["user"] * 20 + ["learned"] * 60

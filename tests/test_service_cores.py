@@ -187,7 +187,7 @@ def test_restart_policy_backs_off_resets_and_gives_up():
 
 
 def test_the_agent_keeps_the_newest_policy_per_task():
-    from services.agent.runner import LatestPolicies
+    from services.agent.policy_cache import LatestPolicies
 
     core, latest = LearnerCore("reinforce"), LatestPolicies()
     v3, v5 = core.active.policy_params(1, 3), core.active.policy_params(1, 5)

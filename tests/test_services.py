@@ -219,12 +219,18 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(services_net):
     import os
     import pty
     import select
+    import struct
     import termios
 
     port, session, tokens = services_net
     twists = Collector(session, keys.env_cmd_vel("tb8"), Twist)
     master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))  # tmux's default width
     screen = [b""]
+
+    def redraws(since: int) -> list[str]:
+        """The status lines drawn since byte `since`, as the terminal would show each."""
+        return [part.split("\r")[0] for part in screen[0][since:].decode(errors="replace").split("\r\x1b[K")[1:]]
 
     def read_until(text: bytes, timeout: float = 20.0) -> bool:
         deadline = time.monotonic() + timeout
@@ -259,8 +265,13 @@ def test_interactive_teleop_in_a_terminal_keys_deadman_and_quit(services_net):
         os.write(master, b"q")
         os.write(master, b"i")
         assert read_until(b"sending +0.55 m/s"), screen[0][-2000:]  # q scaled 0.5 by 1.1, i drives forward
+        assert read_until(b"teleop drives | d "), screen[0][-2000:]
+        lines = [line for line in redraws(0) if line.startswith(("sending", "scale"))]
+        assert len(lines) >= 2 and max(len(line) for line in lines) < 80, max(lines, key=len)  # never wraps
+        fcntl.ioctl(master, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 160, 0, 0))  # the terminal widens
+        wide = len(screen[0])
         assert read_until(b"teleop drives | task 1 ep"), screen[0][-2000:]
-        assert b"scale 0.55 m/s 1.10 rad/s" in screen[0] and b"\x1b[K" in screen[0]  # redrawn in place
+        assert any(line.startswith("scale 0.55 m/s 1.10 rad/s") for line in redraws(wide)), redraws(wide)[-3:]
         assert any(t.linear.x == pytest.approx(0.55) for t in twists.items), "the key did not drive"
         n = len(twists.items)
         assert twists.wait(n + 10, timeout=5)  # 1 s later, with no key pressed since

@@ -108,3 +108,9 @@ def test_the_status_line_shows_scales_what_is_sent_who_drives_and_the_robot():
     assert line.startswith("scale 0.55 m/s 1.10 rad/s | sending +0.55 m/s +1.10 rad/s | teleop drives")
     assert "task 3 ep 12 step 40" in line and "d 1.23 m ω -12°" in line and "pose (+1.00, -0.50, +29°)" in line
     assert "driving tb4" in banner("tb4") and "<robot>" not in banner("tb4") and "`" not in banner("tb4")
+    for width in (100, 80, 60, 40, 20):  # a narrower terminal drops the least needed parts, never wraps
+        narrow = status_line(state, result, width)
+        assert len(narrow) <= width and narrow.startswith(("sending +0.55 m/s", "scale")), (width, narrow)
+    assert status_line(state, result, 80) == "sending +0.55 m/s +1.10 rad/s | teleop drives | d 1.23 m ω -12°"
+    assert "task 3" in status_line(state, result, 100) and "pose" not in status_line(state, result, 100)
+    assert status_line(state, result, 20) == "sending +0.55 m/s +1"  # the one part left, cut

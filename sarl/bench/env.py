@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pybullet as pb
 
+from sarl.bench.options import EnvOptions
 from sarl.bench.timing import interleaved, median, rate
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
@@ -119,7 +120,7 @@ def two_processes(steps: int) -> list[float]:
             p.wait(timeout=120)
 
 
-def run(steps: int = 2000, rounds: int = 5) -> dict[str, float]:
+def run(steps: int = EnvOptions.steps, rounds: int = EnvOptions.rounds) -> dict[str, float]:
     core = _core()
     results = interleaved(
         rounds,

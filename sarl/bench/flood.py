@@ -32,6 +32,7 @@ import time
 import numpy as np
 import zenoh
 
+from sarl.bench.options import FloodOptions
 from sarl.bench.timing import interleaved, median, rate
 from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _remote_env, _steps
 from schemas import keys
@@ -40,7 +41,7 @@ from schemas.messages import Action, ServiceStatus, Twist, Vector3
 from services.queries import query
 from services.session import SessionConfig, free_port, open_session
 
-KINDS = ("stale", "twist", "oversized")
+KINDS = tuple(FloodOptions.sections.split(","))
 VOID_KEY = "sarl/bench/void"
 OVERSIZED_BYTES = 1 << 20
 
@@ -215,7 +216,12 @@ def _figures(what: str, runs: dict, ratios: list[float], put: int, counted: int)
     }
 
 
-def run(kinds: tuple[str, ...] = KINDS, per_s: float = 5000.0, steps: int = 1000, rounds: int = 6) -> dict:
+def run(
+    kinds: tuple[str, ...] = KINDS,
+    per_s: float = FloodOptions.rate,
+    steps: int = FloodOptions.steps,
+    rounds: int = FloodOptions.rounds,
+) -> dict:
     out: dict[str, dict] = {}
     for kind in kinds:
         if kind != "twist":  # in lockstep a Twist is teleop taking the robot over, by design (takeover.py)

@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 
 from deploy.supervisor import Supervisor
+from sarl.bench.options import FuzzOptions
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import (
@@ -96,7 +97,7 @@ def _rss_mib(pid: int) -> float:
     raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
-def run(count: int = 40_000, first: int = 1_000, seed: int = 0, in_flight: int = 200) -> dict:
+def run(count: int = FuzzOptions.count, first: int = 1_000, seed: int = 0, in_flight: int = 200) -> dict:
     port, log = free_port(), io.StringIO()
     sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{port}",), skip=("agent",), out=log)
     rng = np.random.default_rng(seed)

@@ -26,6 +26,7 @@ from dataclasses import asdict
 
 import numpy as np
 
+from sarl.bench.options import LearnOptions
 from sarl.bench.timing import median
 from sarl.learning import HeadroomJob, LearnJob, headroom, learn, make_env, q_training
 from sarl.workers import run_jobs
@@ -34,7 +35,7 @@ from services.learner.pg_ella_basis import PGELLA
 from services.policies import GaussianLinearPolicy, RandomPolicy, from_params
 from services.world_control.tasks import TaskCatalog, paper_task
 
-SECTIONS = ("pg", "stretch", "headroom", "q", "pg-ella")
+SECTIONS = tuple(LearnOptions.sections.split(","))
 PG_BUDGET, PG_EVAL_EVERY = 300, 100
 
 
@@ -108,9 +109,7 @@ def pg_section(seeds: int, workers: int | None) -> dict:
         grouped.setdefault(r.job.label, []).append(r)
     return {
         "runs": {label: summarize_runs(rs) for label, rs in grouped.items()},
-        "baselines": dict(
-            zip(("3", "1"), run_jobs([(3, True), (1, False)], _baseline_job, workers), strict=True)
-        ),
+        "baselines": dict(zip(("3", "1"), run_jobs([(3, True), (1, False)], _baseline_job, workers), strict=True)),
     }
 
 
@@ -227,7 +226,7 @@ def pg_ella_timing(d: int = 6, k: int = 3, checkpoints=(10, 100, 1000), repeats:
     }
 
 
-def run(sections: tuple[str, ...] = SECTIONS, seeds: int = 5, workers: int | None = None) -> dict:
+def run(sections: tuple[str, ...] = SECTIONS, seeds: int = LearnOptions.seeds, workers: int | None = None) -> dict:
     """Every figure of the chosen sections, as a JSON-ready dict."""
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:

@@ -22,6 +22,7 @@ import time
 import numpy as np
 import zenoh
 
+from sarl.bench.options import LearnerOptions
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, Trajectory
@@ -133,7 +134,7 @@ def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) ->
         router.close()
 
 
-def run(count: int = 2000, recorded: int = 40) -> dict:
+def run(count: int = LearnerOptions.count, recorded: int = 40) -> dict:
     """Every figure of the benchmark, as a JSON-ready dict."""
     recordings = {"continuous": record(recorded, "continuous"), "discrete": record(recorded, "discrete", seed=1)}
     out: dict = {"trajectories": count, "episode_steps": EPISODE_STEPS, "tasks": TASKS, "algorithms": {}}

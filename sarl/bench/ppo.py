@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import services.environment as environment
+from sarl.bench.options import PPOOptions
 from sarl.bench.timing import median
 from services.agent.evaluation import EVALUATION_STARTS, evaluation_seeds
 
@@ -71,7 +72,7 @@ def train(seed: int, steps: int) -> dict:
     return {"seed": seed, "curve": curve, "steps_to_90": reached, "seconds": time.monotonic() - t0}
 
 
-def run(count: int = 200_000, seeds: int = 1) -> dict:
+def run(count: int = PPOOptions.count, seeds: int = PPOOptions.seeds) -> dict:
     runs = [train(seed, count) for seed in range(seeds)]
     return {
         "options": OPTIONS,

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.supervisor import Supervisor
+from sarl.bench.options import TransportOptions
 from sarl.bench.timing import interleaved, median, rate
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
@@ -274,7 +275,12 @@ def cold_starts(n: int) -> list[float]:
     return out
 
 
-def run(steps: int = 100, rounds: int = 40, window: float = 8.0, pair_rounds: int = 5) -> dict:
+def run(
+    steps: int = TransportOptions.steps,
+    rounds: int = TransportOptions.rounds,
+    window: float = 8.0,
+    pair_rounds: int = 5,
+) -> dict:
     """Every figure of the benchmark, as a JSON-ready dict."""
     loops = lockstep_ratios(steps, rounds)
     pairs = interleaved(

@@ -23,7 +23,7 @@ from sarl.learning import make_env
 from services.agent.curriculum import Curriculum, Stage, UserPolicies
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
-from services.agent.runner import AgentRunner
+from services.agent.runner import AgentRunner, InProcessLearner
 from services.learner import algorithms
 from services.learner.gaussian_pg import PG_SIGMA, PGConfig
 from services.learner.grid_search import PAPER_GRID
@@ -187,9 +187,7 @@ def run_user(job: UserJob) -> dict:
         total = job.user_episodes + job.learned_episodes
         stage = Stage(tasks=(job.task,), episodes_per_task=total, policy="mix", user_episodes=job.user_episodes)
         curriculum = Curriculum(stages=(stage,), default_algorithm="reinforce", seed=job.seed)
-        runner = AgentRunner(
-            env, curriculum, lambda t: learner.policy_params(t, 0), lambda i: None, learner.consume, user=UserPolicies()
-        )
+        runner = AgentRunner(env, curriculum, InProcessLearner(learner), lambda i: None, user=UserPolicies())
         episodes = []
         for n in range(total):
             t = runner.run_episode(job.task, stage, n)

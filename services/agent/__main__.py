@@ -1,5 +1,6 @@
-"""`python -m services.agent` runs the agent service."""
+"""`python -m services.agent` runs the agent service (services/agent/main.py)."""
 
-from services.agent.service import main
+from services.agent.main import main
+from services.runtime import run_command
 
-raise SystemExit(main())
+raise SystemExit(run_command(main, "sarl agent"))

@@ -14,13 +14,17 @@ policies continuous ones; with no policy yet, `default_algorithm` decides.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas.messages import Algorithm, PolicyParams
+from services.demonstrations import load_demonstrations, user_policies
+from services.options import ConfigError
 from services.policies import (
     SIGMA_DEFAULT,
     THETA_USER,
@@ -62,8 +66,15 @@ class Curriculum(BaseModel):
         return sum(3 * len(s.tasks) * s.evaluate for s in self.stages)
 
 
+#: The default curriculum's episodes per task, and how many of them follow π_u first.
+DEFAULT_EPISODES, DEFAULT_USER_EPISODES = 30, 10
+
+
 def lifelong_paper_curriculum(
-    episodes_per_task: int = 30, user_episodes: int = 10, rounds: int = 1, seed: int = 0
+    episodes_per_task: int = DEFAULT_EPISODES,
+    user_episodes: int = DEFAULT_USER_EPISODES,
+    rounds: int = 1,
+    seed: int = 0,
 ) -> Curriculum:
     """The five paper tasks in order, `rounds` times; π_u first on each task (PG-ELLA's default start)."""
     stage = Stage(tasks=(1, 2, 3, 4, 5), episodes_per_task=episodes_per_task, policy="mix", user_episodes=user_episodes)
@@ -84,6 +95,34 @@ class UserPolicies:
         if self.demonstrations is None or self.demonstrations.empty:
             raise ValueError("the user policy for Q-learning needs demonstrations (--demos)")
         return self.demonstrations
+
+
+def load_curriculum(
+    path: Path | None, episodes: int = DEFAULT_EPISODES, user_episodes: int = DEFAULT_USER_EPISODES
+) -> Curriculum:
+    """The curriculum in a JSON file, or the default one (the five paper tasks). ConfigError in one line,
+    each wrong field named."""
+    if path is None:
+        return lifelong_paper_curriculum(episodes, user_episodes)
+    try:
+        return Curriculum.model_validate(json.loads(Path(path).read_text()))
+    except ValidationError as exc:
+        wrong = "; ".join(f"{'.'.join(map(str, e['loc'])) or '(top)'}: {e['msg']}" for e in exc.errors())
+        raise ConfigError(f"bad curriculum {path}: {wrong}") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"bad curriculum {path}: {exc}") from None
+
+
+def load_user_policies(path: Path | None) -> UserPolicies:
+    """θ_u and π_u from a demonstration file (`sarl teleop --record`), or the hand-found θ_u. ConfigError
+    naming the file."""
+    if path is None:
+        return UserPolicies()
+    try:
+        demonstrations, theta = user_policies(load_demonstrations(path))
+    except ValueError as exc:
+        raise ConfigError(f"bad demonstrations: {exc}") from None
+    return UserPolicies(demonstrations=demonstrations) if theta is None else UserPolicies(theta, demonstrations)
 
 
 def choose_policy(

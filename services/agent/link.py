@@ -10,7 +10,7 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
 from services.agent.rollout import EpisodeLost
 from services.inbox import Inbox
-from services.queries import QueryError
+from services.queries import QueryError, ask_again
 from services.runtime import ServiceRuntime
 
 
@@ -38,19 +38,20 @@ class RemoteEnv:
         """Start the episode; while nobody answers (an environment restarting, its link coming back) ask
         again until `reset_timeout` s have passed, and while teleop holds the robot, until it lets go.
         Raises ResetFailed."""
-        deadline, waiting = time.monotonic() + self.reset_timeout, False
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                return self.rt.query(keys.env_reset(self.robot), request, StepResult, max(left, 0.1))
-            except QueryError as exc:
-                if exc.code == "teleop_holds" and not self.rt.stopping:
-                    if not waiting:
-                        self.rt.log.info("teleop holds the robot: waiting until it lets go")
-                    waiting, deadline = True, time.monotonic() + self.reset_timeout
-                elif not exc.transient or left <= 0.1 or self.rt.stopping:
-                    raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
-            self.rt.stop_event.wait(0.1)
+        told = []
+
+        def teleop_holds(exc: QueryError) -> bool:
+            if exc.code == "teleop_holds" and not told:
+                self.rt.log.info("teleop holds the robot: waiting until it lets go")
+                told.append(exc)
+            return exc.code == "teleop_holds"
+
+        ask = lambda left: self.rt.query(keys.env_reset(self.robot), request, StepResult, left)  # noqa: E731
+        try:
+            return ask_again(ask, self.reset_timeout, lambda: self.rt.stopping, self.rt.stop_event.wait,
+                             interval=0.1, waiting=teleop_holds)  # fmt: skip
+        except QueryError as exc:
+            raise ResetFailed(f"reset of episode {request.episode} failed: {exc}") from exc
 
     def step(self, action: Action) -> StepResult:
         """Publish `action` and return the StepResult of the step it asks for; older results (a reset's

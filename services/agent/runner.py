@@ -1,11 +1,11 @@
 """The agent's work without a network: a curriculum of episodes, each one `rollout`, each trajectory
-handed on. The agent service gives it zenoh-backed callables; in-process runs (tests, benchmarks,
-experiments) give it a `LockstepEnv` and a learner directly, so both paths run the same code:
+handed on. The agent service gives it a learner link over zenoh (policy cache, outbox); in-process runs
+(tests, benchmarks, experiments) give it a `LockstepEnv` and a learner directly, so both paths run the
+same code:
 
     env = LockstepEnv(RescueEnvCore(), "tb0")
-    learner = Reinforce()
-    agent = AgentRunner(env, curriculum, policy_for=lambda t: learner.policy_params(t, 0),
-                        select_task=lambda i: env.set_task(catalog.get(i)), emit=learner.consume)
+    learner = InProcessLearner(Reinforce())
+    agent = AgentRunner(env, curriculum, learner, select_task=lambda i: env.set_task(catalog.get(i)))
     agent.run()
 """
 
@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import hashlib
 import os
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -55,45 +55,64 @@ class NoProgress(RuntimeError):
     so that a supervisor restarts it)."""
 
 
-class LatestPolicies:
-    """The newest PolicyParams per task: a publication replaces the held one unless its version is older
-    (a late or replayed message). Thread-safe: the learner's publications arrive on a callback thread."""
+class LearnerLink(Protocol):
+    """Where the runner's policies come from and where its trajectories go: the learner service over zenoh
+    (`service.AgentService`) or a learner in this process (`InProcessLearner`)."""
 
-    def __init__(self) -> None:
-        self._policies: dict[int, PolicyParams] = {}
-        self._lock = threading.Lock()
+    def policy(self, task: int) -> PolicyParams | None:
+        """The learner's policy for a training episode on `task` (None: none yet)."""
 
-    def offer(self, params: PolicyParams) -> bool:
-        """Keep `params` if it is not older than what is held for its task; True if kept."""
-        with self._lock:
-            old = self._policies.get(params.task_index)
-            if old is not None and params.version < old.version:
-                return False
-            self._policies[params.task_index] = params
-            return True
+    def evaluation_policy(self, task: int) -> PolicyParams | None:
+        """The policy to evaluate: the learner's after every trajectory sent so far."""
 
-    def get(self, task: int) -> PolicyParams | None:
-        with self._lock:
-            return self._policies.get(task)
+    def send(self, traj: Trajectory) -> object:
+        """Hand a finished training episode on."""
+
+
+@dataclass
+class InProcessLearner:
+    """A learner of this process as the runner's `LearnerLink` (`learner` None: no policy, as before the
+    learner's first publication). `sent` keeps every trajectory handed on when `keep` is set."""
+
+    learner: Any = None  # consume(trajectory), policy_params(task, version)
+    keep: bool = False
+    sent: list[Trajectory] = field(default_factory=list)
+
+    def policy(self, task: int) -> PolicyParams | None:
+        return None if self.learner is None else self.learner.policy_params(task, 0)
+
+    def evaluation_policy(self, task: int) -> PolicyParams | None:
+        return self.policy(task)
+
+    def send(self, traj: Trajectory) -> None:
+        if self.keep:
+            self.sent.append(traj)
+        if self.learner is not None:
+            self.learner.consume(traj)
+
+
+@dataclass
+class RunHooks:
+    """What a run tells its owner, each optional: a task applied (its index, its TaskSpec), an evaluation
+    episode (and its phase), an abandoned episode (its number, why), a curriculum step done (to persist)."""
+
+    on_task: Callable[[int, TaskSpec], object] | None = None
+    on_evaluation: Callable[[Trajectory, str], object] | None = None
+    on_lost: Callable[[int, Exception], object] | None = None
+    on_progress: Callable[[Progress], object] | None = None
 
 
 @dataclass
 class AgentRunner:
     env: Env
     curriculum: Curriculum
-    policy_for: Callable[[int], PolicyParams | None]  # the learner's latest policy for a task
-    select_task: Callable[[int], TaskSpec]  # apply task i to the environment
-    emit: Callable[[Trajectory], object]  # hand a finished episode on (publish, or learner.consume)
+    learner: LearnerLink
+    select_task: Callable[[int], TaskSpec]  # apply task i to the environment; returns what was applied
     robot: str = DEFAULT_ROBOT
     user: UserPolicies = field(default_factory=UserPolicies)
     stop: Callable[[], bool] | None = None
     run_id: str = field(default_factory=new_run_id)
-    on_task: Callable[[int, TaskSpec], None] | None = None
-    evaluated: Callable[[Trajectory, str], object] | None = None  # an evaluation episode and its phase
-    # the learner's policy for a task after every trajectory sent so far (a query), for evaluation
-    fresh_policy_for: Callable[[int], PolicyParams | None] | None = None
-    on_lost: Callable[[int, Exception], None] | None = None  # an abandoned episode (its number, why)
-    on_progress: Callable[[Progress], None] | None = None  # after every curriculum step (to persist it)
+    hooks: RunHooks = field(default_factory=RunHooks)
     max_lost_in_a_row: int = 5
 
     def __post_init__(self) -> None:
@@ -104,7 +123,7 @@ class AgentRunner:
 
     def run_episode(self, task: int, stage: Stage, episode_on_task: int) -> Trajectory:
         """One episode of the curriculum on `task` (already selected); emits and returns its trajectory."""
-        params = self.policy_for(task)
+        params = self.learner.policy(task)
         policy, source = choose_policy(params, stage, episode_on_task, self.curriculum.default_algorithm, self.user)
 
         def one() -> Trajectory:  # the tag is read per attempt: a lost one moves the episode number on
@@ -122,7 +141,7 @@ class AgentRunner:
             return rollout(self.env, policy, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
 
         traj = self._attempt(one, task)
-        self.emit(traj)
+        self.learner.send(traj)
         self.seq += 1
         self.episode += 1
         return traj
@@ -139,8 +158,8 @@ class AgentRunner:
                 return run_one()
             except EpisodeLost as exc:
                 self.lost += 1
-                if self.on_lost is not None:
-                    self.on_lost(self.episode, exc)
+                if self.hooks.on_lost is not None:
+                    self.hooks.on_lost(self.episode, exc)
                 self.episode += 1
                 if isinstance(exc, Preempted):  # the environment answers: not a sign that it is gone
                     continue
@@ -152,14 +171,14 @@ class AgentRunner:
         try:
             self.select_task(task)
         except Exception as exc:  # any failure here is the next attempt's to report
-            if self.on_lost is not None:
-                self.on_lost(self.episode, EpisodeLost(f"task {task} not applied again: {exc}"))
+            if self.hooks.on_lost is not None:
+                self.hooks.on_lost(self.episode, EpisodeLost(f"task {task} not applied again: {exc}"))
 
     def evaluate(self, task: int, stage: Stage, phase: str) -> list[Trajectory]:
         """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
         task starts from (`start`), ends with (`end`) or of π_u (`user`), once from each of the first
-        `stage.evaluate` evaluation starts. Handed to `evaluated`, never to the learner."""
-        params = (self.fresh_policy_for or self.policy_for)(task)
+        `stage.evaluate` evaluation starts. Handed to `hooks.on_evaluation`, never to the learner."""
+        params = self.learner.evaluation_policy(task)
         if phase == "user":
             policy, source = self.user.gaussian(), "user"
         else:
@@ -184,8 +203,8 @@ class AgentRunner:
 
             traj = self._attempt(one, task)
             self.episode += 1
-            if self.evaluated is not None:
-                self.evaluated(traj, phase)
+            if self.hooks.on_evaluation is not None:
+                self.hooks.on_evaluation(traj, phase)
             out.append(traj)
         return out
 
@@ -193,7 +212,7 @@ class AgentRunner:
         """θ_u's evaluation beside the task's, when the task does not start from θ_u anyway (PG only)."""
         if self.curriculum.default_algorithm == "q-learning":
             return
-        _, source = choose_policy(self.policy_for(task), stage, 0, self.curriculum.default_algorithm, self.user)
+        _, source = choose_policy(self.learner.policy(task), stage, 0, self.curriculum.default_algorithm, self.user)
         if source != "user":
             self.evaluate(task, stage, "user")
 
@@ -222,7 +241,7 @@ class AgentRunner:
         """The whole curriculum (from `units_done` on, after a `resume`); returns the number of episodes done
         (evaluation ones included). Raises rollout.StopRequested on stop. A stage with `evaluate` > 0
         evaluates each task before and after its episodes, and θ_u too when the task does not start from it
-        (PG only). `on_progress` is told after every step."""
+        (PG only). `hooks.on_progress` is told after every step."""
         first = 0
         for stage in self.curriculum.stages:
             for task in stage.tasks:
@@ -232,11 +251,11 @@ class AgentRunner:
                 if not todo:
                     continue
                 spec = self.select_task(task)
-                if self.on_task is not None:
-                    self.on_task(task, spec)
+                if self.hooks.on_task is not None:
+                    self.hooks.on_task(task, spec)
                 for index, unit in todo:
                     unit()
                     self.units_done = index + 1
-                    if self.on_progress is not None:
-                        self.on_progress(self.progress())
+                    if self.hooks.on_progress is not None:
+                        self.hooks.on_progress(self.progress())
         return self.episode

@@ -1,5 +1,6 @@
-"""`python -m services.environment` runs the environment service."""
+"""`python -m services.environment` runs the environment service (services/environment/main.py)."""
 
-from services.environment.service import main
+from services.environment.main import main
+from services.runtime import run_command
 
-raise SystemExit(main())
+raise SystemExit(run_command(main, "sarl environment"))

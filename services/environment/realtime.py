@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from schemas.messages import MAX_COUNT, ResetRequest, Twist
+from schemas.messages import MAX_COUNT, Action, ResetRequest, StepResult, TaskSpec, Twist
 
 #: Real-time episodes are long drives: they end on reaching the target or leaving the arena, not on a count.
 REALTIME_MAX_STEPS = 100_000
@@ -52,3 +52,38 @@ def next_tick(now: float, scheduled: float, period: float) -> float:
     """The tick after `scheduled` on a fixed grid; after a stall (a slow reset) the missed ticks are
     skipped rather than run in a burst."""
     return scheduled + period if now - scheduled < period else now + period
+
+
+class RealtimeRobot:
+    """The environment in real time (`sarl environment --mode realtime`, the teleop profile): only teleop
+    drives; each method returns the StepResults the service publishes, all marked as teleop's."""
+
+    def __init__(self, env, latch: CommandLatch | None = None):  # env: lockstep.LockstepEnv
+        self.env, self.latch = env, latch or CommandLatch()
+
+    def start(self) -> list[StepResult]:
+        """The first episode, at once."""
+        return [self._teleop(self.env.reset(realtime_reset(self.env.robot, 0)))]
+
+    def command(self, twist: Twist, now: float) -> None:
+        self.latch.update(twist, now)
+
+    def task(self, task: TaskSpec) -> tuple[TaskSpec, list[StepResult]]:
+        """Apply a task and restart the episode on it at once; ValueError for a task the core refuses."""
+        applied = self.env.set_task(task)
+        return applied, [self._teleop(self.env.reset(realtime_reset(self.env.robot, next_episode(self.env.episode))))]
+
+    def tick(self, now: float) -> list[StepResult]:
+        """One control period: the next episode once one has ended, else a step with the newest command."""
+        last = self.env.core.last
+        if last is None:
+            return []
+        if last.terminated or last.truncated:
+            return [self._teleop(self.env.reset(realtime_reset(self.env.robot, next_episode(self.env.episode))))]
+        linear, angular = self.latch.command(now)
+        action = Action(robot=self.env.robot, episode=self.env.episode, step=last.step, linear=linear, angular=angular)
+        return [self._teleop(self.env.step(action))]
+
+    @staticmethod
+    def _teleop(result: StepResult) -> StepResult:
+        return result.model_copy(update={"controlled_by": "teleop"})

@@ -1,5 +1,6 @@
-"""`python -m services.learner` runs the learner service."""
+"""`python -m services.learner` runs the learner service (services/learner/main.py)."""
 
-from services.learner.service import main
+from services.learner.main import main
+from services.runtime import run_command
 
-raise SystemExit(main())
+raise SystemExit(run_command(main, "sarl learner"))

@@ -1,5 +1,6 @@
-"""`python -m services.teleop` runs the teleop service."""
+"""`python -m services.teleop` runs the keyboard client (services/teleop/main.py)."""
 
-from services.teleop.service import main
+from services.runtime import run_command
+from services.teleop.main import main
 
-raise SystemExit(main())
+raise SystemExit(run_command(main, "sarl teleop"))

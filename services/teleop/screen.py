@@ -19,21 +19,25 @@ def banner(robot: str) -> str:
 
 
 def status_line(state: TeleopState, latest: StepResult | None, width: int = 160) -> str:
-    """One line: scales, what is being sent, and the robot as the environment last reported it."""
+    """One line of at most `width` characters: what is being sent, who drives, the robot's (d, ω), the
+    task, the speed scales and the pose, as the environment last reported them. When they do not all fit,
+    the least needed go first (pose, scales, task), so the line never wraps and redraws in place."""
     twist = state.twist()
-    parts = [
-        f"scale {state.speed:.2f} m/s {state.turn:.2f} rad/s",
-        f"sending {twist.linear.x:+.2f} m/s {twist.angular.z:+.2f} rad/s",
+    parts = [  # (drop order: higher goes first, text), in display order
+        (4, f"scale {state.speed:.2f} m/s {state.turn:.2f} rad/s"),
+        (0, f"sending {twist.linear.x:+.2f} m/s {twist.angular.z:+.2f} rad/s"),
     ]
     if latest is None:
-        parts.append("no state from the environment yet")
+        parts.append((1, "no state from the environment yet"))
     else:
         o = latest.observation
         task = "-" if latest.task_index is None else str(latest.task_index)
         parts += [
-            f"{latest.controlled_by} drives",
-            f"task {task} ep {latest.episode} step {latest.step}",
-            f"d {o.d:.2f} m ω {o.omega_deg:+.0f}°",
-            f"pose ({o.pose.x:+.2f}, {o.pose.y:+.2f}, {math.degrees(o.pose.yaw):+.0f}°)",
+            (1, f"{latest.controlled_by} drives"),
+            (3, f"task {task} ep {latest.episode} step {latest.step}"),
+            (2, f"d {o.d:.2f} m ω {o.omega_deg:+.0f}°"),
+            (5, f"pose ({o.pose.x:+.2f}, {o.pose.y:+.2f}, {math.degrees(o.pose.yaw):+.0f}°)"),
         ]
-    return " | ".join(parts)[:width]
+    while len(parts) > 1 and len(" | ".join(text for _, text in parts)) > width:
+        parts.remove(max(parts, key=lambda part: part[0]))
+    return " | ".join(text for _, text in parts)[: max(width, 0)]

@@ -1,5 +1,6 @@
-"""`python -m services.world_control` runs the world_control service."""
+"""`python -m services.world_control` runs the world_control service (services/world_control/main.py)."""
 
-from services.world_control.service import main
+from services.runtime import run_command
+from services.world_control.main import main
 
-raise SystemExit(main())
+raise SystemExit(run_command(main, "sarl world_control"))

@@ -8,15 +8,13 @@ error reply naming the problem.
 
 from __future__ import annotations
 
-import argparse
 import queue
 
 from schemas import keys
 from schemas.messages import TaskRequest, TaskSpec
 from services.queries import QueryError, forward_code, reply_error, reply_ok
-from services.runtime import ServiceRuntime, run_command, setup_logging
-from services.session import SessionConfig
-from services.world_control.tasks import FAMILIES, TaskCatalog
+from services.runtime import ServiceRuntime
+from services.world_control.tasks import TaskCatalog
 
 SERVICE = "world_control"
 
@@ -60,23 +58,3 @@ class WorldControlService:
                     reply_error(q, "not_found", str(exc))
                 except QueryError as exc:  # the environment's answer, passed on with its code
                     reply_error(q, forward_code(exc), str(exc))
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sarl world_control", description="serve and apply the task catalog")
-    parser.add_argument("--connect", help="zenoh endpoint(s), comma-separated")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampled task family")
-    parser.add_argument("--family", default="skid", choices=tuple(FAMILIES), help="sampled task family (tasks.py)")
-    parser.add_argument("--terrain", default="none", help="terrain layout: none, sand_carpet")
-    parser.add_argument("--obstacles", default="none", help="obstacle layout: none, walls, maze")
-    args = parser.parse_args(argv)
-    setup_logging()
-    catalog = TaskCatalog(seed=args.seed, terrain=args.terrain, obstacles=args.obstacles, family=args.family)
-    session = SessionConfig.from_env(connect=tuple(args.connect.split(",")) if args.connect else None)
-    with ServiceRuntime(SERVICE, "0", session) as rt:
-        WorldControlService(rt, catalog).run()
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(run_command(main, "sarl world_control"))

@@ -133,6 +133,11 @@ def terrain_patch(kind: str, x_min: float, y_min: float, x_max: float, y_max: fl
     return TerrainPatch(kind=kind, x_min=x_min, y_min=y_min, x_max=x_max, y_max=y_max, mu1=mu1, mu2=mu2)
 
 
+#: The named terrain and obstacle layouts (`patch_layout`, `obstacle_layout`).
+TERRAINS = ("none", "sand_carpet")
+LAYOUTS = ("none", "walls", "maze")
+
+
 def patch_layout(name: str, arena_half_extent: float = 5.0) -> tuple[TerrainPatch, ...]:
     """Named patch layouts: "none"; "sand_carpet" (a sand band and a carpet square)."""
     h = arena_half_extent
@@ -143,7 +148,7 @@ def patch_layout(name: str, arena_half_extent: float = 5.0) -> tuple[TerrainPatc
             terrain_patch("sand", -0.6 * h, -h, -0.1 * h, h),
             terrain_patch("carpet", 0.2 * h, -0.5 * h, 0.7 * h, 0.5 * h),
         )
-    raise ValueError(f"unknown terrain layout {name!r} (none, sand_carpet)")
+    raise ValueError(f"unknown terrain layout {name!r} ({', '.join(TERRAINS)})")
 
 
 def friction_at(task: TaskSpec, x: float, y: float) -> tuple[float, float]:
@@ -195,7 +200,7 @@ def obstacle_layout(name: str, arena_half_extent: float = 5.0) -> tuple[Obstacle
             wall(0.0, -g, 0.0, -0.5 * g),
             wall(0.3 * g, 0.5 * g, 0.3 * g, g),
         )
-    raise ValueError(f"unknown obstacle layout {name!r} (none, walls, maze)")
+    raise ValueError(f"unknown obstacle layout {name!r} ({', '.join(LAYOUTS)})")
 
 
 def distance_to_obstacle(x: float, y: float, obstacle: Obstacle) -> float:

@@ -1,0 +1,136 @@
+"""`sarl up`: the whole system on this host under the supervisor, from one set of options.
+
+The services' own options are built here as their option dataclasses (services/*/main.py) and handed to
+the supervisor as the flags that differ from those services' defaults (`services.options.to_argv`), so a
+default lives in one place. A curriculum or demonstration file is read once here first: a bad one fails
+in one line before anything starts, not in every restarted agent.
+
+State: a restarted agent resumes its run and a restarted learner its state, journal replayed
+(docs/reliability.md); by default for this supervisor's lifetime (a new temporary directory), with
+`--state-dir` across runs of `sarl up`.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from deploy.secure import SecureError, SecureProfile, load_profile, open_listen_warning
+from deploy.supervisor import StartInterrupted, Supervisor, SupervisorError
+from schemas.messages import ALGORITHM_NAMES
+from services.agent.curriculum import load_curriculum, load_user_policies
+from services.agent.main import AgentOptions
+from services.environment.config import REWARD_OPTIONS
+from services.environment.main import EnvironmentOptions
+from services.learner.main import LearnerOptions
+from services.options import endpoints, option, to_argv
+
+
+@dataclass(frozen=True)
+class UpOptions:
+    robots: str = option("tb0", "comma-separated robot ids (one environment and one agent each)")
+    no_learner: bool = option(False, "leave the learner to another host")
+    teleop: bool = option(
+        False, "the recording profile: environments in real time, no agents; drive with `sarl teleop [--record F]`"
+    )
+    listen: str | None = option(None, "router endpoints, comma-separated (default tcp/127.0.0.1:7447)")
+    episodes: int | None = option(None, "episodes per task of the agents' default curriculum (default: the agent's)")
+    state_dir: Path | None = option(
+        None,
+        "where the agents keep their progress and outboxes, and the learner its checkpoint unless "
+        "--checkpoint-dir says otherwise, to resume after a restart (default: a new temporary directory, so a "
+        "new sarl up starts a new run)",
+    )
+    curriculum: Path | None = option(None, "curriculum JSON for the agents (see services/agent/curriculum.py)")
+    algorithm: str = option(LearnerOptions.algorithm, "the learner's starting algorithm", choices=ALGORITHM_NAMES)
+    link: str = option(
+        "peer",
+        "agent-environment traffic: a direct peer link per robot, or through the router",
+        choices=("peer", "router"),
+    )
+    pace: str | None = option(
+        None,
+        "how agents and environments wait in lockstep (default: hot for one pair per two cores)",
+        choices=("hot", "economical"),
+    )
+    demos: Path | None = option(None, "demonstration file (sarl teleop --record) for the user policies")
+    sync: bool = option(
+        False,
+        "agents in synchronous mode: each episode waits for the policy after every update before it "
+        "(reproducible; docs/reliability.md)",
+    )
+    reward: str = option(
+        EnvironmentOptions.reward, "the environments' continuous-mode reward (docs/learning.md)", choices=REWARD_OPTIONS
+    )
+    checkpoint_dir: Path | None = option(
+        None, "where the learner checkpoints and journals (default: STATE_DIR/learner)"
+    )
+    secure: bool = option(
+        False,
+        "the secure profile: TLS, a user and password per service, access control from the topology "
+        "(deploy/secure/profile.toml; make the secrets first with `sarl certs`)",
+    )
+    secrets: Path | None = option(None, "the secrets directory `sarl certs` wrote (default: ~/.sarl/secure)")
+
+    def __post_init__(self) -> None:
+        if self.secrets is not None and not self.secure:
+            raise ValueError("--secrets needs --secure")
+
+
+def service_arguments(opts: UpOptions, state_dir: Path) -> dict[str, list[str]]:
+    """The flags each service gets beyond the topology's command, by service name."""
+    agent = AgentOptions(
+        wait=True,
+        curriculum=opts.curriculum,
+        demos=opts.demos,
+        sync=opts.sync,
+        state_dir=state_dir,
+        **({"episodes": opts.episodes} if opts.episodes is not None else {}),
+    )
+    learner = LearnerOptions(algorithm=opts.algorithm, checkpoint_dir=opts.checkpoint_dir or state_dir / "learner")
+    environment = EnvironmentOptions(reward=opts.reward, mode="realtime" if opts.teleop else "lockstep")
+    return {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment)}
+
+
+def supervisor(opts: UpOptions) -> Supervisor:
+    """The supervisor `opts` asks for; SecureError or ConfigError (from the files) naming what is wrong."""
+    listen = endpoints(opts.listen)
+    secure: SecureProfile | None = load_profile(opts.secrets, listen) if opts.secure else None
+    if secure is None:
+        warning = open_listen_warning(listen or ())
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
+    load_curriculum(opts.curriculum)  # a bad file fails here, in one line, not in every restarted agent
+    load_user_policies(opts.demos)
+    state_dir = opts.state_dir or Path(tempfile.mkdtemp(prefix="sarl-state-"))
+    skip = (("learner",) if opts.no_learner else ()) + (("agent",) if opts.teleop else ())
+    return Supervisor(
+        robots=tuple(r.strip() for r in opts.robots.split(",") if r.strip()),
+        listen=listen,
+        skip=skip,
+        extra_args=service_arguments(opts, state_dir),
+        link=opts.link,
+        pace=opts.pace,
+        secure=secure,
+    )
+
+
+def up(opts: UpOptions) -> int:
+    """Run the system until stopped; the exit status (2 a bad secure profile, 1 a failed start, 130 a stop
+    during the start)."""
+    try:
+        sup = supervisor(opts)
+    except SecureError as exc:
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
+    sup.install_signal_handlers()
+    try:
+        sup.start()
+    except SupervisorError as exc:
+        interrupted = isinstance(exc, StartInterrupted)
+        sup.say("supervisor", f"{'' if interrupted else 'ERROR: '}{exc}")
+        sup.stop()
+        return 130 if interrupted else 1
+    return sup.run()

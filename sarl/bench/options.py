@@ -1,0 +1,87 @@
+"""Every benchmark's options (`sarl bench NAME --help`), light to import: the command line lists them
+without loading a simulator. Each benchmark's `run(...)` takes these fields as keyword arguments, with
+these defaults (`arguments()`)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from services.options import option
+
+
+@dataclass(frozen=True)
+class EnvOptions:
+    steps: int = option(2000, "control steps per measurement")
+    rounds: int = option(5, "interleaved rounds")
+
+    def arguments(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TransportOptions:
+    steps: int = option(100, "control steps per block")
+    rounds: int = option(40, "interleaved blocks per variant")
+
+    def arguments(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class FloodOptions:
+    sections: str = option("stale,twist,oversized", "comma-separated flood kinds")
+    rate: float = option(5000.0, "messages per second (oversized: 20)")
+    steps: int = option(1000, "lockstep steps per block")
+    rounds: int = option(6, "rounds of flooded and quiet blocks")
+
+    def arguments(self) -> dict:
+        kinds = tuple(k.strip() for k in self.sections.split(",") if k.strip())
+        return {"kinds": kinds, "per_s": self.rate, "steps": self.steps, "rounds": self.rounds}
+
+
+@dataclass(frozen=True)
+class FuzzOptions:
+    count: int = option(40_000, "hostile payloads")
+
+    def arguments(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class LearnOptions:
+    sections: str = option("pg,stretch,headroom,q,pg-ella", "comma-separated sections")
+    seeds: int = option(5, "seeds per learning figure")
+    workers: int | None = option(None, "worker processes (default: one per core)")
+
+    def arguments(self) -> dict:
+        sections = tuple(s.strip() for s in self.sections.split(",") if s.strip())
+        return {"sections": sections, "seeds": self.seeds, "workers": self.workers}
+
+
+@dataclass(frozen=True)
+class LearnerOptions:
+    count: int = option(2000, "trajectories replayed per algorithm")
+
+    def arguments(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class PPOOptions:
+    count: int = option(200_000, "environment steps per seed")
+    seeds: int = option(1, "seeds")
+
+    def arguments(self) -> dict:
+        return asdict(self)
+
+
+#: The options of each benchmark, by name.
+OPTIONS = {
+    "env": EnvOptions,
+    "flood": FloodOptions,
+    "fuzz": FuzzOptions,
+    "learn": LearnOptions,
+    "learner": LearnerOptions,
+    "ppo": PPOOptions,
+    "transport": TransportOptions,
+}

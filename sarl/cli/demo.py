@@ -1,0 +1,58 @@
+"""`sarl demo`: the main job (the whole system on a short lifelong run), or one scripted episode per task."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def add_parsers(sub) -> None:
+    from sarl.demo import DemoPlan
+    from sarl.scripted import SEED
+
+    plan = DemoPlan()
+    p = sub.add_parser("demo", help="the main job: a lifelong PG-ELLA run of the whole system, results in runs/")
+    p.add_argument(
+        "--skid-episodes", type=int, default=plan.skid, help=f"training episodes on task 3 (default: {plan.skid})"
+    )
+    p.add_argument(
+        "--evaluate",
+        type=int,
+        default=plan.evaluate,
+        help=f"evaluation starts per task, at its start and end (default: {plan.evaluate})",
+    )
+    p.add_argument("--runs", default="runs", help="results directory (default: runs)")
+    p.add_argument("--listen", help="router endpoints (default tcp/127.0.0.1:7447)")
+    p.add_argument("--scripted", action="store_true", help="instead: one scripted episode per paper task")
+    p.add_argument(
+        "--seed",
+        type=int,
+        help=f"the curricula's seed (default {plan.seed}); with --scripted, of the start/target draw ({SEED})",
+    )
+    p.set_defaults(func=demo)
+
+
+def demo(args, parser) -> int:
+    if args.scripted:
+        from sarl.scripted import SEED
+        from sarl.tables import print_scripted
+
+        print_scripted(SEED if args.seed is None else args.seed)
+        return 0
+    from deploy.secure import open_listen_warning
+    from sarl.demo import DemoPlan, run_demo
+    from services.options import endpoints
+
+    listen = endpoints(args.listen)
+    warning = open_listen_warning(listen or ())
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
+    plan = DemoPlan(
+        evaluate=args.evaluate, skid=args.skid_episodes, **({"seed": args.seed} if args.seed is not None else {})
+    )
+    out = run_demo(Path(args.runs), plan, listen)
+    summary = json.loads((out / "summary.json").read_text())
+    if summary["interrupted"]:
+        return 130
+    return 0 if summary["every_task_ends_at_90"] else 1

@@ -1,0 +1,71 @@
+"""`sarl experiment`, `sarl compare` and `sarl replay`: a bad request is one line and exit status 2."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from services.options import add_options, from_namespace
+
+
+def add_parsers(sub) -> None:
+    from sarl.experiments import NAMES
+    from sarl.experiments.launch import ExperimentOptions
+
+    p = sub.add_parser(
+        "experiment", help=f"run one of the paper's experiments or the lifelong study ({', '.join(NAMES)}, all)"
+    )
+    add_options(p, ExperimentOptions)
+    p.set_defaults(func=experiment)
+
+    p = sub.add_parser("compare", help="two lifelong runs side by side: do their success intervals overlap?")
+    p.add_argument("run_a", help="a lifelong results directory (e.g. the in-process run)")
+    p.add_argument("run_b", help="another of the same study (e.g. its --over-services run)")
+    p.set_defaults(func=compare)
+
+    p = sub.add_parser("replay", help="draw a recorded episode top-down (PNG) and render it (GIF)")
+    p.add_argument("run_dir", help="a run directory with trajectories (sarl demo's runs/<time>, or an agent's)")
+    p.add_argument("--episode", type=int, required=True, help="the episode number to draw")
+    p.add_argument("--out", help="output directory (default: <run_dir>/replay)")
+    p.add_argument("--robot", help="the robot whose episode it is (needed when several robots recorded it)")
+    p.add_argument("--frames", type=int, default=40, help="GIF frames at most (default: %(default)s)")
+    p.add_argument("--no-gif", action="store_true", help="only the top-down PNG")
+    p.set_defaults(func=replay)
+
+
+def _fail(message: str) -> int:
+    print(f"sarl: {message}", file=sys.stderr)
+    return 2
+
+
+def experiment(args, parser) -> int:
+    from sarl.experiments.launch import ExperimentOptions, launch
+
+    try:
+        options = from_namespace(ExperimentOptions, args)
+    except ValueError as exc:
+        return _fail(str(exc))
+    return launch(options)
+
+
+def compare(args, parser) -> int:
+    from sarl.experiments.compare import CompareError, compare
+
+    try:
+        print(compare(Path(args.run_a), Path(args.run_b)), end="")
+    except CompareError as exc:
+        return _fail(str(exc))
+    return 0
+
+
+def replay(args, parser) -> int:
+    from sarl.replay import ReplayError, replay
+
+    try:
+        written = replay(Path(args.run_dir), args.episode, Path(args.out) if args.out else None, args.frames,
+                         gif=not args.no_gif, robot=args.robot)  # fmt: skip
+    except ReplayError as exc:
+        return _fail(str(exc))
+    for path in written:
+        print(path)
+    return 0

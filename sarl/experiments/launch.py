@@ -1,0 +1,104 @@
+"""`sarl experiment NAME|all`: one experiment, or all of them in order, each run (or resumed) into its
+results directory with a progress bar, and the way to resume it printed on Ctrl-C (docs/experiments.md)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+from sarl.experiments import NAMES
+from services.options import option
+
+QUICK_SEEDS = 2
+
+
+@dataclass(frozen=True)
+class ExperimentOptions:
+    """Checked without a simulator: a bad request is one line (exit status 2) before anything is imported."""
+
+    name: str = option(None, f"one of {', '.join(NAMES)}, or all", positional=True)
+    seeds: int | None = option(None, f"independent repetitions (default: the experiment's; {QUICK_SEEDS} with --quick)")
+    workers: int = option(2, "worker processes")
+    quick: bool = option(False, "the small profile (under 2 minutes each; CI runs it)")
+    out: Path | None = option(None, "results directory (default experiments/<name>-<time>; must not exist)")
+    resume: bool = option(False, "finish an interrupted run in --out")
+    over_services: bool = option(
+        False, "lifelong: run every chain through sarl up (router, services, one agent) instead of in process"
+    )
+    tasks: int | None = option(None, "lifelong: only the first N tasks of each seed's order (default: all 35)")
+
+    def __post_init__(self) -> None:
+        if self.name != "all" and self.name not in NAMES:
+            raise ValueError(f"unknown experiment {self.name!r}; choose from {', '.join(NAMES)}, or all")
+        if self.seeds is not None and self.seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.over_services and self.name != "lifelong":
+            raise ValueError("--over-services applies to the lifelong experiment only")
+        if self.tasks is not None and self.name != "lifelong":
+            raise ValueError("--tasks applies to the lifelong experiment only")
+        if self.tasks is not None and self.tasks < 1:
+            raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
+        if self.resume and not self.out:
+            raise ValueError("--resume needs --out, the directory of the run to finish")
+        if self.out is not None and self.out.exists() and not self.resume:
+            raise ValueError(f"results directory {self.out} already exists: choose another --out, or add --resume")
+        if self.resume and self.out is not None and not self.out.is_dir():
+            raise ValueError(f"{self.out} holds no experiment to resume")
+
+    def resume_command(self, base: Path) -> str:
+        again = f"sarl experiment {self.name} --out {base} --resume" + (" --quick" if self.quick else "")
+        again += f" --seeds {self.seeds}" if self.seeds else ""
+        again += " --over-services" if self.over_services else ""
+        return again + (f" --tasks {self.tasks}" if self.tasks else "")
+
+
+def _fail(message: str) -> int:
+    print(f"sarl: {message}", file=sys.stderr)
+    return 2
+
+
+def launch(opts: ExperimentOptions) -> int:
+    """Run the experiment(s); the exit status (0, 2 for a refused request, 130 on Ctrl-C)."""
+    from sarl.experiments.registry import registry
+    from sarl.experiments.runner import ExperimentError, Profile, run
+
+    base = opts.out or Path("experiments") / f"{opts.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    known, names = registry(), list(NAMES) if opts.name == "all" else [opts.name]
+    t0 = time.perf_counter()
+    for name in names:
+        experiment = known[name]
+        seeds = opts.seeds or (QUICK_SEEDS if opts.quick else experiment.default_seeds)
+        out = base / name if opts.name == "all" else base
+        # `all --resume` resumes what had started and starts the rest
+        resume = opts.resume and (opts.name != "all" or (out / "experiment.json").exists())
+        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks)
+        try:
+            figures = _with_progress(name, partial(run, experiment, profile, out, opts.workers, resume))
+        except ExperimentError as exc:
+            return _fail(str(exc))
+        except KeyboardInterrupt:
+            print(f"sarl: {name} interrupted; every finished episode is in {out}/episodes.csv and every finished "
+                  f"job in {out}/jobs/. Resume with: {opts.resume_command(base)}", file=sys.stderr)  # fmt: skip
+            return 130
+        print(f"{name}: {out}/report.md ({figures['seconds_this_run']:.0f} s)")
+    if len(names) > 1:
+        print(f"all experiments: {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def _with_progress(name: str, body):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn(f"{name}"), BarColumn(), MofNCompleteColumn(), TextColumn("jobs"), TimeElapsedColumn())
+    with Progress(*columns, transient=False) as progress:
+        bar = progress.add_task(name, total=None)
+
+        def update(done: int, total: int) -> None:
+            progress.update(bar, completed=done, total=total)
+
+        return body(update)

@@ -1,0 +1,37 @@
+"""`sarl world_control` / `python -m services.world_control`: its options and start-up."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from services.options import endpoints, option, parse_options
+from services.runtime import ServiceRuntime, setup_logging
+from services.session import SessionConfig
+from services.world_control.service import SERVICE, WorldControlService
+from services.world_control.tasks import FAMILIES, LAYOUTS, TERRAINS, TaskCatalog
+
+
+@dataclass(frozen=True)
+class WorldControlOptions:
+    connect: str | None = option(None, "zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+    seed: int = option(0, "seed of the sampled task family")
+    family: str = option("skid", "sampled task family (tasks.py)", choices=tuple(FAMILIES))
+    terrain: str = option("none", "terrain layout", choices=TERRAINS)
+    obstacles: str = option("none", "obstacle layout", choices=LAYOUTS)
+
+    def catalog(self) -> TaskCatalog:
+        return TaskCatalog(seed=self.seed, terrain=self.terrain, obstacles=self.obstacles, family=self.family)
+
+    def __post_init__(self) -> None:
+        self.catalog()  # a bad seed fails here, named
+
+
+def run(opts: WorldControlOptions) -> int:
+    setup_logging()
+    with ServiceRuntime(SERVICE, "0", SessionConfig.from_env(connect=endpoints(opts.connect))) as rt:
+        WorldControlService(rt, opts.catalog()).run()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(parse_options(WorldControlOptions, argv, "sarl world_control", "serve and apply the task catalog"))
