@@ -1,6 +1,16 @@
-"""Shared fixtures. Real pybullet (DIRECT); no mocks."""
+"""Shared fixtures, and each test's layer as its marker (README, "Tests"). Real pybullet (DIRECT), real
+zenoh on 127.0.0.1; no mocks.
+
+- `unit` (tests/unit/): no processes, no network; the whole layer runs in under a minute;
+- `learning` (tests/learning/): learning runs in this process that must show learning (tens of seconds);
+- `system` (tests/system/): real service processes, real zenoh sessions, the command line.
+
+`pytest -m unit` runs one layer; `make test` runs all three.
+"""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +19,17 @@ from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.world_control.tasks import paper_task
+
+LAYERS = ("unit", "learning", "system")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        layer = Path(str(item.fspath)).parent.name
+        if layer not in LAYERS:
+            raise pytest.UsageError(f"{item.nodeid}: every test lives in one of tests/{{{','.join(LAYERS)}}}/")
+        item.add_marker(getattr(pytest.mark, layer))
+
 
 
 @pytest.fixture
@@ -27,7 +48,7 @@ def env(core):
 @pytest.fixture
 def services_net():
     """(port, client session, Tokens) on a router of this test's own, for tests that run service processes."""
-    from tests.system import Tokens, client, free_port, router
+    from tests.helpers import Tokens, client, free_port, router
 
     port = free_port()
     with router(port), client(port) as session:

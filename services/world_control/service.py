@@ -57,4 +57,4 @@ class WorldControlService:
                 except ValueError as exc:  # no such task in the catalog
                     reply_error(q, "not_found", str(exc))
                 except QueryError as exc:  # the environment's answer, passed on with its code
-                    reply_error(q, forward_code(exc), str(exc))
+                    reply_error(q, forward_code(exc), f"{exc.key}: {exc.text}")

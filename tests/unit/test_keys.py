@@ -55,8 +55,12 @@ def test_bad_policy_key_arguments():
 def test_parse_policy_key_takes_ascii_digits_in_range_only():
     assert keys.parse_policy_key(keys.learner_policy("pg-ella", 12)) == ("pg-ella", 12)
     assert keys.parse_policy_key("sarl/learner/policy/*/3") == (None, 3)
-    for bad in ("sarl/learner/policy/x/1", "sarl/learner/policy/reinforce/notanumber", "sarl/learner/policy/3"):
-        with pytest.raises(ValueError):
+    for bad, why in (
+        ("sarl/learner/policy/x/1", "unknown algorithm 'x'"),
+        ("sarl/learner/policy/reinforce/notanumber", "task index 'notanumber' is not an ASCII decimal integer"),
+        ("sarl/learner/policy/3", "expected sarl/learner/policy/<algorithm>/<task>"),
+    ):
+        with pytest.raises(ValueError, match=why):
             keys.parse_policy_key(bad)
     for task in ("١", "²", "18446744073709551616", "-1", "+1", " 1"):
         with pytest.raises(ValueError, match="task index"):
@@ -64,5 +68,5 @@ def test_parse_policy_key_takes_ascii_digits_in_range_only():
 
 
 def test_readme_key_table_is_generated_from_the_key_space():
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     assert keys.markdown_table() in readme, "README key table is stale: paste `sarl schema --markdown`"

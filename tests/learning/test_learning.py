@@ -22,6 +22,17 @@ def test_a_job_trains_through_consume_and_evaluates_on_schedule():
     assert learn(job).theta == result.theta  # seeded: the same run twice
 
 
+def test_a_job_learns_the_skidding_task_from_pi_u():
+    """REINFORCE from θ_u on task 3, (10, 0.1), where π_u skids out: 60 trajectories take seed 0 from π_u's
+    10% to all of 10 held-out evaluation starts (one seed of a seeded run: how often over seeds is
+    `sarl bench learn`'s figure; seeds 1 and 2 of this budget stay near π_u)."""
+    job = LearnJob("reinforce", paper_task(3), seed=0, budget=60, eval_every=30, n_eval=10, pg={"initial": "user"})
+    result = learn(job)
+    start, end = result.evaluations[0], result.evaluations[-1]
+    assert start.success_rate <= 0.2 and end.success_rate >= 0.9, (start, end)
+    assert end.mean_return > start.mean_return + 50
+
+
 def test_only_pg_learners_run_as_jobs():
     with pytest.raises(ValueError, match="PG learner"):
         make_learner("q-learning", {})

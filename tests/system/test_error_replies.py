@@ -29,7 +29,7 @@ from services.queries import QueryError, query, reply_ok
 from services.runtime import ServiceRuntime
 from services.session import SessionConfig
 from services.world_control.tasks import paper_task
-from tests.system import Collector, endpoint, error_reply, spawn, stop
+from tests.helpers import Collector, endpoint, error_reply, spawn, stop_all
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -100,15 +100,16 @@ def test_each_service_refuses_with_the_code_of_the_failure(services_net):
         assert _code(session, keys.WORLD_TASK, encode(TaskRequest(index=1001, robot="tb9"))) == "not_found"
         assert _code(session, keys.learner_policy("enac", 1), None) == "not_found"  # q-learning is active
         # world_control passes on the code of the environment it asked: nobody serves robot "nobody"
-        with pytest.raises(QueryError) as caught:
+        forwarded = "sarl/world/task: unavailable: sarl/nobody/env/task: no service answered"
+        with pytest.raises(QueryError, match=forwarded) as caught:
             query(session, keys.WORLD_TASK, TaskRequest(index=1, robot="nobody"), TaskSpec)
         assert caught.value.code == "unavailable" and caught.value.transient
-        with pytest.raises(QueryError) as caught:
+        with pytest.raises(QueryError, match="checkpoint needs a --checkpoint-dir") as caught:
             query(session, keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus)
-        assert caught.value.code == "refused" and "--checkpoint-dir" in caught.value.text
-        with pytest.raises(QueryError) as caught:
+        assert caught.value.code == "refused"
+        with pytest.raises(QueryError, match="malformed reply: invalid StepResult") as caught:
             query(session, keys.learner_policy_query(1), None, StepResult)  # a PolicyParams is no StepResult
-        assert caught.value.code == "invalid" and "malformed reply" in caught.value.text
+        assert caught.value.code == "invalid"
         states = Collector(session, keys.env_state("tb9"), StepResult)
         session.put(keys.env_cmd_vel("tb9"), b"\x80")  # an empty Twist map: teleop takes the robot
         assert states.wait(1), "teleop's drive never started"
@@ -116,12 +117,12 @@ def test_each_service_refuses_with_the_code_of_the_failure(services_net):
         session.put(keys.env_cmd_vel("tb9"), b"\x80")  # teleop holds it 0.5 s past its newest Twist
         reset = encode(ResetRequest(robot="tb9", episode=3, seed=1))
         assert _code(session, keys.env_reset("tb9"), reset) == "teleop_holds"
-        with pytest.raises(QueryError) as caught:
+        with pytest.raises(QueryError, match="no service answered") as caught:
             query(session, "sarl/nobody/env/reset", ResetRequest(episode=0, seed=0), StepResult)
-        assert caught.value.code == "unavailable" and "no service answered" in caught.value.text
+        assert caught.value.code == "unavailable"
         assert query(session, keys.learner_policy_query(1), None, PolicyParams).task_index == 1  # still serving
     finally:
-        outputs = [stop(p) for p in procs]
+        outputs = stop_all(procs)
     assert all(rc == 0 for rc, _ in outputs), outputs
 
 

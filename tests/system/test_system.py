@@ -18,7 +18,7 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, StepResult, Trajectory
 from services.queries import query
-from tests.system import Collector, client, endpoint, free_port, service_env, stop
+from tests.helpers import Collector, client, endpoint, free_port, service_env, stop
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -45,22 +45,23 @@ def test_training_run_end_to_end_and_clean_stop():
     port = free_port()
     log = io.StringIO()
     sup = _supervisor(port, out=log, robots=("tb0", "tb1"), extra_args={"agent": ["--episodes", "2"]})
-    pids = []
-    try:
-        cold = sup.start()
+    pids, seen = [], []
+    try:  # the collectors subscribe on the router before any agent starts: they miss nothing
+        watch = lambda router: seen.extend([Collector(router, keys.AGENT_METRICS_ALL, EpisodeMetrics),  # noqa: E731
+                                            Collector(router, keys.AGENT_TRAJECTORY_ALL, Trajectory)])  # fmt: skip
+        cold = sup.start(on_router=watch)
         assert cold < 30
+        metrics, trajectories = seen
         text = log.getvalue()
         # dependency order, each wave gated on tokens: world_control after environment, agent last
         assert text.index("started world_control") > text.index("started environment/tb0")
         assert text.index("started agent/tb0") > text.index("started world_control")
         pids = [c.proc.pid for c in sup.children]
         with client(port) as session:
-            metrics = Collector(session, keys.AGENT_METRICS_ALL, EpisodeMetrics)
-            trajectories = Collector(session, keys.AGENT_TRAJECTORY_ALL, Trajectory)
             runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
             runner.join(timeout=180)
             assert sup.finished("agent"), log.getvalue()[-3000:]
-            # both robots ran the five paper tasks twice each; the collectors may have joined late
+            # both robots ran the five paper tasks twice each
             status = None
             for _ in range(50):
                 status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
@@ -72,10 +73,10 @@ def test_training_run_end_to_end_and_clean_stop():
     assert status is not None and status.trajectories_consumed == 20, status
     assert status.consumed_per_robot == {"tb0": 10, "tb1": 10} and "lost 0" in status.message
     assert set(status.tasks_seen) == {1, 2, 3, 4, 5}
-    assert {m.robot for m in metrics.items} <= {"tb0", "tb1"}
-    for robot in ("tb0", "tb1"):  # the collectors joined after start-up, but nothing arrives twice
-        seqs = [t.seq for t in trajectories.items if t.robot == robot]
-        assert seqs == sorted(set(seqs)) and (not seqs or seqs[-1] == 9)
+    for robot in ("tb0", "tb1"):  # every episode's metrics and trajectory, each once, in order
+        assert len([m for m in metrics.items if m.robot == robot and not m.evaluation]) == 10, robot
+        assert [t.seq for t in trajectories.items if t.robot == robot] == list(range(10)), robot
+    assert {m.robot for m in metrics.items} == {"tb0", "tb1"}
     assert all(not _alive(pid) for pid in pids)
     out = log.getvalue()
     for name in ("environment/tb0", "learner", "agent/tb1", "world_control"):
@@ -328,7 +329,7 @@ def test_teleop_takes_the_robot_from_the_training_agent_and_hands_it_back():
     work) drives: the environment gives teleop the robot at once (its StepResults say so), the agent
     abandons the episode in progress and waits, and once teleop is silent it trains on; every planned
     trajectory is sent once and none is a preempted one."""
-    from tests.test_remote_learner import Host
+    from tests.helpers import Host
 
     with Host() as host:
         _teleop_takes_over(host)
@@ -353,6 +354,7 @@ def _teleop_takes_over(host) -> None:
             )
         )
         trajectories, states = seen
+        host.assert_apart(port)  # teleop below drives from another network stack
         runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
         assert trajectories.wait(3, timeout=60), log.getvalue()
         argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 15]
@@ -382,8 +384,7 @@ def _teleop_takes_over(host) -> None:
 def test_the_recording_profile_records_what_teleop_drives_and_sarl_up_trains_from_it(tmp_path):
     """`sarl up --teleop` (environment in real time, no agent), `sarl teleop --record` from this host and,
     where namespaces work, from another one; then `sarl up --demos` trains from the recording."""
-    from tests.test_faults import Lines
-    from tests.test_remote_learner import Host
+    from tests.helpers import Host, Lines
 
     port = free_port()
     record = tmp_path / "demos.msgpack"
@@ -401,6 +402,7 @@ def test_the_recording_profile_records_what_teleop_drives_and_sarl_up_trains_fro
         try:
             assert lines.wait("all services ready", timeout=60), lines.text
             assert "started agent" not in lines.text
+            host.assert_apart(port)  # "there" below is another network stack
             for where, name in (("here", "near"), ("there", "far")):
                 argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "iiiiijjjiiik", "--record"]
                 argv += [str(tmp_path / f"{name}.msgpack"), "--connect", endpoint(port, host.robot_ip)]

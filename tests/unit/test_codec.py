@@ -178,7 +178,7 @@ def test_wire_map_is_language_neutral():
 
 def test_models_are_frozen_and_forbid_extra_fields():
     p = m.Pose2D(x=1, y=2)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="frozen"):
         p.x = 3.0  # type: ignore[misc]
     with pytest.raises(ValueError, match="extra"):
         m.Pose2D(x=1, y=2, z=3)  # type: ignore[call-arg]
@@ -209,9 +209,8 @@ def _bad_payloads() -> dict[str, bytes]:
 
 @pytest.mark.parametrize("name", list(_bad_payloads()))
 def test_bad_payload_raises_codec_error(name):
-    with pytest.raises(CodecError) as info:
+    with pytest.raises(CodecError, match="TaskSpec"):
         decode(m.TaskSpec, _bad_payloads()[name])
-    assert "TaskSpec" in str(info.value)
 
 
 def test_random_bytes_fuzz_only_ever_raise_codec_error():
@@ -245,7 +244,7 @@ def test_array_errors_are_codec_errors():
 
 
 def test_encode_refuses_non_messages():
-    with pytest.raises(CodecError):
+    with pytest.raises(CodecError, match="encode expects a schemas message, got dict"):
         encode({"x": 1})  # type: ignore[arg-type]
 
 

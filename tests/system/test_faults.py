@@ -5,45 +5,14 @@ the agent that episode, never the run; an environment that is gone for good make
 from __future__ import annotations
 
 import signal
-import threading
 
 import pytest
 
 from schemas import keys
 from schemas.messages import Trajectory
-from tests.system import Collector, spawn, stop
+from tests.helpers import Collector, Lines, spawn, stop_all
 
 pytestmark = pytest.mark.timeout(180)
-
-
-class Lines:
-    """Reads a process's output; `wait(text)` blocks until a line containing it has been seen."""
-
-    def __init__(self, proc):
-        self.proc, self.lines, self.ended = proc, [], False
-        self.cond = threading.Condition()
-        threading.Thread(target=self._read, args=(proc,), daemon=True).start()
-
-    def _read(self, proc) -> None:
-        for line in proc.stdout:
-            with self.cond:
-                self.lines.append(line)
-                self.cond.notify_all()
-        with self.cond:
-            self.ended = True
-            self.cond.notify_all()
-
-    def wait(self, text: str, timeout: float) -> bool:
-        with self.cond:
-            return self.cond.wait_for(lambda: any(text in ln for ln in self.lines), timeout)
-
-    @property
-    def text(self) -> str:
-        """Everything read so far; once the process has exited, everything it wrote (up to 5 s to drain)."""
-        with self.cond:
-            if self.proc.poll() is not None:
-                self.cond.wait_for(lambda: self.ended, 5.0)
-            return "".join(self.lines)
 
 
 def _agent(port, robot: str, episodes: int, *extra: str):
@@ -54,9 +23,7 @@ def _agent(port, robot: str, episodes: int, *extra: str):
 
 def _kill_all(*procs) -> None:
     """Stop whatever still runs, so a failing test leaves no process behind."""
-    for p in procs:
-        if p is not None and p.poll() is None:
-            stop(p, signal.SIGKILL)
+    stop_all([p for p in procs if p is not None and p.poll() is None], signal.SIGKILL)
 
 
 def _env_and_world(port, tokens, robot: str, started: list):

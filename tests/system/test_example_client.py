@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from schemas import keys
-from tests.system import endpoint, spawn, stop
+from tests.helpers import endpoint, spawn, stop_all
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "drive.py"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "drive.py"
 pytestmark = pytest.mark.timeout(120)
 
 
@@ -38,8 +38,7 @@ def test_the_example_switches_the_task_drives_and_reads_the_state(services_net):
             cwd="/",  # nothing of the repository on the path but what is installed
         )
     finally:
-        for p in started:
-            stop(p)
+        stop_all(started)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "task 2 applied: paper-2" in out.stdout, out.stdout
     driven = float(re.search(r"driven ([0-9.]+) m, driven by teleop, task 2", out.stdout).group(1))

@@ -15,8 +15,7 @@ import pytest
 
 from schemas import keys
 from schemas.messages import EpisodeMetrics
-from tests.system import Collector, client, endpoint, free_port, service_env, spawn, stop
-from tests.test_faults import Lines
+from tests.helpers import Collector, Lines, client, endpoint, free_port, service_env, spawn, stop
 
 pytestmark = pytest.mark.timeout(180)
 

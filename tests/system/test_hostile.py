@@ -24,7 +24,7 @@ from schemas.messages import (
     TrajectoryAck,
 )
 from services.queries import QueryError, query
-from tests.system import Collector, error_text, spawn, stop
+from tests.helpers import Collector, error_text, spawn, stop, stop_all
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -177,7 +177,7 @@ def test_agent_drops_each_unusable_policy_and_finishes_its_run(services_net):
         session.put(keys.learner_ack("tb6"), encode(TrajectoryAck(robot="tb0", run="x", applied_through=MAX_COUNT)))
         agent.wait(timeout=150)
     finally:
-        outputs = [stop(p) for p in (agent, world, env) if p is not None]
+        outputs = stop_all((agent, world, env))
     agent_rc, agent_out = outputs[0]
     assert agent_rc == 0, agent_out
     assert trajectories.wait(10, timeout=5), f"{len(trajectories.items)} of 10 trajectories\n{agent_out}"

@@ -1,4 +1,5 @@
-"""Helpers for tests that run real services: free ports, an in-test router, service processes."""
+"""The tests' one helper module: free ports, an in-test router and client, service processes and their
+output, collectors of what a key carries, a second host in a network namespace, and sample messages."""
 
 from __future__ import annotations
 
@@ -10,12 +11,16 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
+from pathlib import Path
 
 import zenoh
 
 from services.session import SessionConfig, open_session
 from services.session import free_port as free_port  # the tests' free port is the product's
+
+#: The repository, and the zenoh configuration a learner on another host runs with.
+ROOT = Path(__file__).resolve().parents[1]
+REMOTE_LEARNER_CONFIG = ROOT / "deploy" / "remote-learner.json5"
 
 
 def error_reply(reply) -> dict:
@@ -81,6 +86,22 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.
         out, _ = proc.communicate()
         raise AssertionError(f"process did not exit within {timeout} s after signal {sig}:\n{out}") from None
     return proc.returncode, out
+
+
+def stop_all(procs, sig: int = signal.SIGTERM, timeout: float = 15.0) -> list[tuple[int, str]]:
+    """`stop` every process (None skipped), each even when an earlier one failed to stop; then raises the
+    first failure. A failing test leaves no process behind."""
+    outputs, failure = [], None
+    for proc in procs:
+        if proc is None:
+            continue
+        try:
+            outputs.append(stop(proc, sig, timeout))
+        except AssertionError as exc:
+            failure = failure or exc
+    if failure is not None:
+        raise failure
+    return outputs
 
 
 def wait_until(cond: threading.Condition, predicate, timeout: float) -> bool:
@@ -163,7 +184,10 @@ def sh(*args: str) -> subprocess.CompletedProcess:
 
 
 class Host:
-    """A second host: a network namespace with a veth link to this one (or a loopback fallback)."""
+    """A second host: a network namespace joined to this one by a veth pair (robot_ip here, learner_ip
+    there). Building one needs root and iproute2: without them the test is skipped, saying why; as root
+    (CI) a namespace that cannot be built fails the test. Nothing falls back to a second loopback address,
+    which would not cross a host."""
 
     def __init__(self):
         tag = f"{os.getpid() % 10000}"
@@ -173,30 +197,38 @@ class Host:
         self.netns = False
 
     def __enter__(self) -> Host:
-        if shutil.which("ip") and os.geteuid() == 0:
-            steps = [
-                ("ip", "netns", "add", self.ns),
-                ("ip", "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b),
-                ("ip", "link", "set", self.veth_b, "netns", self.ns),
-                ("ip", "addr", "add", f"{self.robot_ip}/30", "dev", self.veth_a),
-                ("ip", "link", "set", self.veth_a, "up"),
-                ("ip", "-n", self.ns, "addr", "add", f"{self.learner_ip}/30", "dev", self.veth_b),
-                ("ip", "-n", self.ns, "link", "set", self.veth_b, "up"),
-                ("ip", "-n", self.ns, "link", "set", "lo", "up"),
-            ]
-            for step in steps:
-                if sh(*step).returncode != 0:
-                    self.__exit__()
-                    break
-            else:
-                self.netns = True
-        if not self.netns:
-            warnings.warn(
-                "network namespaces unavailable: the learner runs on a second loopback address, 127.0.0.2", stacklevel=2
-            )
-            print("netns unavailable: falling back to a second loopback address (127.0.0.2)")
-            self.robot_ip = "127.0.0.2"
+        import pytest
+
+        if os.geteuid() != 0 or not shutil.which("ip"):
+            pytest.skip("a second host needs network namespaces: root and iproute2 (`ip`)")
+        steps = [
+            ("ip", "netns", "add", self.ns),
+            ("ip", "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b),
+            ("ip", "link", "set", self.veth_b, "netns", self.ns),
+            ("ip", "addr", "add", f"{self.robot_ip}/30", "dev", self.veth_a),
+            ("ip", "link", "set", self.veth_a, "up"),
+            ("ip", "-n", self.ns, "addr", "add", f"{self.learner_ip}/30", "dev", self.veth_b),
+            ("ip", "-n", self.ns, "link", "set", self.veth_b, "up"),
+            ("ip", "-n", self.ns, "link", "set", "lo", "up"),
+        ]
+        for step in steps:
+            done = sh(*step)
+            if done.returncode != 0:
+                self.__exit__()
+                raise AssertionError(f"cannot build the second host: {' '.join(step)}: {done.stderr.strip()}")
+        self.netns = True
         return self
+
+    def reaches(self, ip: str, port: int) -> bool:
+        """True if a TCP connection from this host to ip:port succeeds."""
+        probe = f"import socket; socket.create_connection(({ip!r}, {port}), timeout=2).close()"
+        return sh(*self.command([sys.executable, "-c", probe])).returncode == 0
+
+    def assert_apart(self, port: int) -> None:
+        """This host is another network stack: the router on `port` is reached at robot_ip, and its
+        127.0.0.1 is not ours (what a loopback fallback could not show)."""
+        assert self.reaches(self.robot_ip, port), f"the other host does not reach {self.robot_ip}:{port}"
+        assert not self.reaches("127.0.0.1", port), "the other host shares this host's loopback"
 
     def command(self, argv: list[str]) -> list[str]:
         return ["ip", "netns", "exec", self.ns, *argv] if self.netns else argv
@@ -215,3 +247,80 @@ class Host:
     def __exit__(self, *exc) -> None:
         sh("ip", "link", "del", self.veth_a)
         sh("ip", "netns", "del", self.ns)
+
+
+class Lines:
+    """Reads a process's output; `wait(text)` blocks until a line containing it has been seen."""
+
+    def __init__(self, proc):
+        self.proc, self.lines, self.ended = proc, [], False
+        self.cond = threading.Condition()
+        threading.Thread(target=self._read, args=(proc,), daemon=True).start()
+
+    def _read(self, proc) -> None:
+        for line in proc.stdout:
+            with self.cond:
+                self.lines.append(line)
+                self.cond.notify_all()
+        with self.cond:
+            self.ended = True
+            self.cond.notify_all()
+
+    def wait(self, text: str, timeout: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: any(text in ln for ln in self.lines), timeout)
+
+    @property
+    def text(self) -> str:
+        """Everything read so far; once the process has exited, everything it wrote (up to 5 s to drain)."""
+        with self.cond:
+            if self.proc.poll() is not None:
+                self.cond.wait_for(lambda: self.ended, 5.0)
+            return "".join(self.lines)
+
+
+def trajectory(robot: str, seq: int, task: int = 1, h: int = 5, source: str = "learned"):
+    """A Trajectory of `h` random steps (drawn from `seq`), as an agent run's seq-th would be."""
+    import numpy as np
+
+    from schemas.messages import Trajectory
+
+    rng = np.random.default_rng(seq)
+    return Trajectory(
+        robot=robot,
+        episode=seq,
+        seq=seq,
+        task_index=task,
+        policy_source=source,
+        states=np.column_stack([rng.uniform(0.5, 3, h + 1), rng.uniform(-60, 60, h + 1)]),
+        discrete_states=np.zeros((h + 1, 4), dtype=np.int64),
+        actions=rng.normal(size=(h, 2)),
+        action_indices=np.full(h, -1),
+        rewards=rng.normal(size=h),
+        terminated=False,
+        truncated=True,
+        success=False,
+    )
+
+
+def observation(d: float = 2.0, omega_deg: float = 30.0):
+    """An observation of a target at distance d and bearing ω from a robot at the origin heading +x."""
+    import math
+
+    from schemas.messages import Observation, Point2D, Pose2D
+    from services.environment.geometry import relative_geometry
+
+    g = relative_geometry(0.0, 0.0, 0.0, d * math.cos(math.radians(omega_deg)), d * math.sin(math.radians(omega_deg)))
+    d_bin, omega_bin, beta_bin, zeta_bin = g.bins(8)
+    return Observation(
+        d=g.d,
+        omega_deg=g.omega_deg,
+        beta_deg=g.beta_deg,
+        zeta_deg=g.zeta_deg,
+        d_bin=d_bin,
+        omega_bin=omega_bin,
+        beta_bin=beta_bin,
+        zeta_bin=zeta_bin,
+        pose=Pose2D(x=0.0, y=0.0),
+        target=Point2D(x=d, y=0.0),
+    )

@@ -6,11 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.agent.curriculum import Curriculum, Stage
-from services.agent.runner import AgentRunner, InProcessLearner
 from services.learner.q_learning import QConfig, QLearning
 from services.policies import DemonstrationPolicy, GreedyQPolicy, PQMixPolicy, from_params, q_row
-from services.world_control.tasks import paper_task
 
 
 def _chain_episode(learner: QLearning, rng, n=5, max_steps=30):
@@ -64,7 +61,7 @@ def test_user_policy_uses_frequencies_and_nearest_state():
 
 
 def test_exploration_mix_and_decay(rng):
-    from tests.test_policies import observation
+    from tests.helpers import observation
 
     demo = DemonstrationPolicy()
     demo.add(np.zeros((1, 4), dtype=int), np.array([2]))
@@ -80,18 +77,3 @@ def test_exploration_mix_and_decay(rng):
         QConfig(p_random=0.7, q_user=0.5)
 
 
-def test_success_rate_rises_on_the_robot(env):
-    """p = 0.2, q = 0 (no user policy): the agent's own loop, the learner fed through `consume`."""
-    learner = QLearning(QConfig(p_random=0.2, q_user=0.0))
-    curriculum = Curriculum(
-        stages=(Stage(tasks=(1,), episodes_per_task=160, policy="mix"),), default_algorithm="q-learning"
-    )
-    trajectories = []
-
-    link = InProcessLearner(learner, keep=True)
-    runner = AgentRunner(env, curriculum, link, lambda i: env.set_task(paper_task(i)))
-    assert runner.run() == 160
-    trajectories = link.sent
-    successes = [t.success for t in trajectories]
-    assert {t.mode for t in trajectories} == {"discrete"} and learner.episodes == 160
-    assert np.mean(successes[-50:]) > np.mean(successes[:50]) + 0.25

@@ -14,7 +14,7 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskRequest, TaskSpec, Twist, Vector3
 from services.demonstrations import load_demonstrations
 from services.queries import QueryError, query
-from tests.system import Collector, error_text, free_port, service_env, spawn, stop
+from tests.helpers import Collector, error_text, free_port, service_env, spawn, stop, stop_all
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -101,9 +101,8 @@ def test_world_control_applies_the_task_to_the_environment(services_net):
         with pytest.raises(QueryError, match="no service answered"):
             query(session, keys.WORLD_TASK, TaskRequest(index=2, robot="nobody"), TaskSpec, timeout=10)
     finally:
-        for p in (world, env):
-            rc, out = stop(p)
-            assert rc == 0, out
+        outputs = stop_all((world, env))
+    assert all(rc == 0 for rc, _ in outputs), outputs
 
 
 def test_teleop_refuses_a_non_terminal_without_a_script():
@@ -356,7 +355,10 @@ def test_a_twin_refuses_to_start_beside_a_live_service(services_net):
     try:
         assert tokens.wait(keys.alive("environment", "tb8"))
         twin = spawn(["environment", "--robot", "tb8"], port)
-        twin_out, _ = twin.communicate(timeout=60)
+        try:
+            twin_out, _ = twin.communicate(timeout=60)
+        finally:
+            stop_all([twin])  # a twin that did not refuse is stopped with the test
         assert twin.returncode == 1 and "already alive" in twin_out, twin_out
         first = query(session, keys.env_reset("tb8"), ResetRequest(robot="tb8", episode=1, seed=1), StepResult)
         assert first.step == 0 and env.poll() is None  # the original still serves

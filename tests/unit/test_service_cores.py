@@ -10,7 +10,7 @@ import pytest
 
 from deploy.supervisor import RestartPolicy
 from schemas.keys import KEYS
-from schemas.messages import Action, Demonstration, ResetRequest, Trajectory, Twist, Vector3
+from schemas.messages import Action, Demonstration, ResetRequest, Twist, Vector3
 from schemas.topology import load_topology
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy, lifelong_paper_curriculum
 from services.demonstrations import user_policies
@@ -20,7 +20,7 @@ from services.learner import core as core_module
 from services.learner import exactly_once
 from services.learner.core import LearnerCore
 from services.policies import phi
-from tests.test_policies import observation
+from tests.helpers import observation, trajectory
 
 
 def test_latch_latest_wins_and_goes_stale():
@@ -51,7 +51,7 @@ def test_lockstep_env_answers_messages_and_refuses_stale_actions(env):
     step = env.step(Action(episode=4, step=0, linear=0.5, angular=0.2))
     assert step.step == 1 and step.applied_linear == 0.5
     for stale in (Action(episode=4, step=0), Action(episode=3, step=1)):
-        with pytest.raises(ActionRefused) as refused:
+        with pytest.raises(ActionRefused, match="stale action") as refused:
             env.step(stale)
         assert refused.value.reason == "stale action"
     env.reset(ResetRequest(episode=5, seed=1, mode="discrete"))
@@ -61,42 +61,23 @@ def test_lockstep_env_answers_messages_and_refuses_stale_actions(env):
     assert env.step(Action(episode=5, step=0, discrete=0)).step == 1
 
 
-def _traj(robot, seq, task=1, h=5, source="learned"):
-    rng = np.random.default_rng(seq)
-    return Trajectory(
-        robot=robot,
-        episode=seq,
-        seq=seq,
-        task_index=task,
-        policy_source=source,
-        states=np.column_stack([rng.uniform(0.5, 3, h + 1), rng.uniform(-60, 60, h + 1)]),
-        discrete_states=np.zeros((h + 1, 4), dtype=np.int64),
-        actions=rng.normal(size=(h, 2)),
-        action_indices=np.full(h, -1),
-        rewards=rng.normal(size=h),
-        terminated=False,
-        truncated=True,
-        success=False,
-    )
-
-
 def test_learner_core_consumes_exactly_once_per_robot():
     core = LearnerCore("reinforce")
     for seq in (0, 1, 1, 0, 2, 5):  # replays of 0 and 1, a gap 3-4
-        core.consume(_traj("tb0", seq))
-    core.consume(_traj("tb1", 0))
+        core.consume(trajectory("tb0", seq))
+    core.consume(trajectory("tb1", 0))
     s = core.status()
     assert s.trajectories_consumed == 5 and s.consumed_per_robot == {"tb0": 4, "tb1": 1}
     assert core.duplicates == 2 and core.lost == 0 and core.missing() == 2  # 3 and 4 may still be resent
     assert "duplicates dropped 2, lost 0, awaiting resend 2" in s.message
-    ack = core.receipt(_traj("tb0", 5))
+    ack = core.receipt(trajectory("tb0", 5))
     assert (ack.robot, ack.run, ack.applied_through, ack.seqs) == ("tb0", "", 3, (5,))
     for seq in (4, 3, 5, 4):  # the resends fill the gap, in any order, each once
-        core.consume(_traj("tb0", seq))
+        core.consume(trajectory("tb0", seq))
     assert core.consumed == 7 and core.duplicates == 4 and core.missing() == 0
-    ack = core.receipt(_traj("tb0", 3))
+    ack = core.receipt(trajectory("tb0", 3))
     assert ack.applied_through == 6 and ack.seqs == ()
-    restarted = _traj("tb0", 0).model_copy(update={"run": "second-run"})  # a restarted agent counts anew
+    restarted = trajectory("tb0", 0).model_copy(update={"run": "second-run"})  # a restarted agent counts anew
     core.consume(restarted)
     core.consume(restarted)
     assert core.consumed == 8 and core.duplicates == 5
@@ -106,25 +87,26 @@ def test_learner_core_gives_a_gap_up_as_lost_only_past_its_bound(monkeypatch, tm
     monkeypatch.setattr(exactly_once, "MAX_AHEAD", 3)
     core = LearnerCore("reinforce")
     for seq in (0, 2, 3, 4):  # 1 missing, 3 applied above it: still awaited
-        core.consume(_traj("tb0", seq))
+        core.consume(trajectory("tb0", seq))
     assert core.lost == 0 and core.missing() == 1
     core.checkpoint(tmp_path)  # the seqs above the watermark survive a restore
     restored = LearnerCore.restore(tmp_path)
-    restored.consume(_traj("tb0", 3))
+    restored.consume(trajectory("tb0", 3))
     assert restored.duplicates == 1 and restored.missing() == 1
-    restored.consume(_traj("tb0", 5))  # a fourth above the gap: 1 is given up
-    assert restored.lost == 1 and restored.missing() == 0 and restored.receipt(_traj("tb0", 5)).applied_through == 6
-    restored.consume(_traj("tb0", 1))
+    restored.consume(trajectory("tb0", 5))  # a fourth above the gap: 1 is given up
+    assert restored.lost == 1 and restored.missing() == 0
+    assert restored.receipt(trajectory("tb0", 5)).applied_through == 6
+    restored.consume(trajectory("tb0", 1))
     assert restored.duplicates == 2  # a gap given up is not learned from later
 
 
 def test_refused_trajectories_are_receipted_so_they_are_not_resent_forever(monkeypatch):
     monkeypatch.setattr(core_module, "MAX_STREAMS", 1)
     core = LearnerCore("reinforce")
-    core.consume(_traj("tb0", 0))
-    with pytest.raises(core_module.TrajectoryRefused):
-        core.consume(_traj("tb1", 7))
-    ack = core.receipt(_traj("tb1", 7), refused=True)
+    core.consume(trajectory("tb0", 0))
+    with pytest.raises(core_module.TrajectoryRefused, match="new agent run tb1/ beyond the bound of 1 runs"):
+        core.consume(trajectory("tb1", 7))
+    ack = core.receipt(trajectory("tb1", 7), refused=True)
     assert ack.robot == "tb1" and ack.applied_through == 0 and ack.seqs == (7,)
 
 
@@ -135,15 +117,15 @@ def test_on_policy_learners_skip_episodes_of_an_older_policy(tmp_path):
     batch = core.active.config.batch_size
     published = []
     for seq in range(batch):
-        published += core.consume(_traj("tb0", seq).model_copy(update={"policy_version": 0}))
+        published += core.consume(trajectory("tb0", seq).model_copy(update={"policy_version": 0}))
     assert [p.version for p in published] == [1] and core.published == {1: 1}
     learner = core.active
-    late = _traj("tb0", batch).model_copy(update={"policy_version": 0})  # acted with the old θ
-    fresh = _traj("tb0", batch + 1).model_copy(update={"policy_version": 1})
+    late = trajectory("tb0", batch).model_copy(update={"policy_version": 0})  # acted with the old θ
+    fresh = trajectory("tb0", batch + 1).model_copy(update={"policy_version": 1})
     assert core.consume(late) == [] and core.stale == 1 and len(learner.tasks.batches.get(1, [])) == 0
     core.consume(fresh)
     assert len(learner.tasks.batches[1]) == 1 and core.consumed == batch + 2  # stale ones still count as received
-    user = _traj("tb0", batch + 2, source="user").model_copy(update={"policy_version": 0})
+    user = trajectory("tb0", batch + 2, source="user").model_copy(update={"policy_version": 0})
     core.consume(user)  # user episodes are cloned whatever the version
     assert core.stale == 1 and "stale 1" in core.status().message
     core.checkpoint(tmp_path)
@@ -155,7 +137,7 @@ def test_on_policy_learners_skip_episodes_of_an_older_policy(tmp_path):
 
 def test_learner_core_swap_carries_policies_over_and_resumes_old_state(tmp_path):
     core = LearnerCore("reinforce")
-    core.consume(_traj("tb0", 0, task=3, source="user"))  # clones θ for task 3
+    core.consume(trajectory("tb0", 0, task=3, source="user"))  # clones θ for task 3
     theta = core.policy(3).theta.copy()
     status, published = core.swap("pg-ella")
     assert status.active == "pg-ella" and any("tasks [3]" in c for c in status.carried_over)
@@ -260,17 +242,17 @@ def test_learner_core_bounds_what_a_client_can_make_it_hold(monkeypatch):
     monkeypatch.setattr(core_module, "MAX_STREAMS", 2)
     core = LearnerCore("reinforce")
     for task in (1, 2, 3):
-        core.consume(_traj("tb0", task - 1, task=task))
+        core.consume(trajectory("tb0", task - 1, task=task))
     with pytest.raises(core_module.TrajectoryRefused, match="new task 4 beyond the bound of 3"):
-        core.consume(_traj("tb0", 3, task=4))
-    core.consume(_traj("tb0", 3, task=2))  # known tasks still learn
-    core.consume(_traj("tb1", 0))
+        core.consume(trajectory("tb0", 3, task=4))
+    core.consume(trajectory("tb0", 3, task=2))  # known tasks still learn
+    core.consume(trajectory("tb1", 0))
     with pytest.raises(core_module.TrajectoryRefused, match="new agent run tb2/ beyond the bound of 2"):
-        core.consume(_traj("tb2", 0))
-    long = _traj("tb0", 4, h=core_module.MAX_LEARNED_STEPS + 1)
+        core.consume(trajectory("tb2", 0))
+    long = trajectory("tb0", 4, h=core_module.MAX_LEARNED_STEPS + 1)
     with pytest.raises(core_module.TrajectoryRefused, match="over the 10000 learned from"):
         core.consume(long)
-    core.consume(_traj("tb0", 5))
+    core.consume(trajectory("tb0", 5))
     assert core.lost == 0 and core.consumed == 6  # the refused long episode is not counted as lost
 
 
@@ -278,13 +260,13 @@ def test_learner_core_bounds_what_a_client_can_make_it_hold(monkeypatch):
 def test_learner_core_bounds_the_steps_waiting_in_unfinished_batches(monkeypatch, algorithm):
     monkeypatch.setattr(core_module, "MAX_BUFFERED_STEPS", 12)
     core = LearnerCore(algorithm)
-    core.consume(_traj("tb0", 0, task=1))  # 5 steps wait in task 1's batch
-    core.consume(_traj("tb0", 1, task=2))  # 10, over two tasks
+    core.consume(trajectory("tb0", 0, task=1))  # 5 steps wait in task 1's batch
+    core.consume(trajectory("tb0", 1, task=2))  # 10, over two tasks
     assert core.active.buffered_steps() == 10
     with pytest.raises(core_module.TrajectoryRefused, match="10 steps already wait in unfinished batches"):
-        core.consume(_traj("tb0", 2, task=3))
-    assert core.applied(_traj("tb0", 2)) and core.active.buffered_steps() == 10  # taken, so never resent
-    core.consume(_traj("tb0", 3, task=1, source="user"))  # cloning holds statistics, not steps
+        core.consume(trajectory("tb0", 2, task=3))
+    assert core.applied(trajectory("tb0", 2)) and core.active.buffered_steps() == 10  # taken, so never resent
+    core.consume(trajectory("tb0", 3, task=1, source="user"))  # cloning holds statistics, not steps
     assert core.consumed == 3
 
 
@@ -299,13 +281,13 @@ def test_episode_draws_depend_on_curriculum_seed_robot_and_episode_only():
 def test_policy_versions_never_go_back_across_a_restore(tmp_path):
     core = LearnerCore("reinforce")
     for seq in range(20):
-        core.consume(_traj("tb0", seq, source="user"))
+        core.consume(trajectory("tb0", seq, source="user"))
     core.checkpoint(tmp_path)
     # then 60 more publications, and a crash before the next checkpoint
-    published = [p.version for seq in range(20, 80) for p in core.consume(_traj("tb0", seq, source="user"))]
+    published = [p.version for seq in range(20, 80) for p in core.consume(trajectory("tb0", seq, source="user"))]
     assert len(published) == 60  # every cloned user episode changes θ
     restored = LearnerCore.restore(tmp_path)
-    after = [p.version for seq in range(80, 100) for p in restored.consume(_traj("tb0", seq, source="user"))]
+    after = [p.version for seq in range(80, 100) for p in restored.consume(trajectory("tb0", seq, source="user"))]
     assert after and min(after) > max(published)
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from sarl.demo import DemoPlan, run_demo
 from services.learner.core import LearnerCore
-from tests.system import endpoint, free_port
+from tests.helpers import endpoint, free_port
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -5,22 +5,21 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from sarl.experiments import NAMES, runner, stats
+from sarl.experiments import NAMES
 from sarl.experiments.registry import registry
 
 pytestmark = pytest.mark.timeout(300)
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _sarl(*args: str, **kwargs) -> subprocess.CompletedProcess:
@@ -32,20 +31,8 @@ def _sarl(*args: str, **kwargs) -> subprocess.CompletedProcess:
 # ------------------------------------------------------------------------------------ statistics
 
 
-def test_interval_is_the_student_t_interval_and_paired_flags_a_one_sided_interval():
-    i = stats.interval([1.0, 2.0, 3.0, 4.0, 5.0])
-    assert i["mean"] == 3.0 and i["n"] == 5
-    assert i["half"] == pytest.approx(2.776 * math.sqrt(2.5) / math.sqrt(5))
-    assert math.isnan(stats.interval([4.0])["half"])
-    assert stats.paired([2.0, 3.0, 2.5], [1.0, 1.1, 0.9])["excludes_zero"]
-    assert not stats.paired([2.0, -1.0, 0.5], [1.0, 1.1, 0.9])["excludes_zero"]
-    with pytest.raises(ValueError, match="as many"):
-        stats.paired([1.0], [1.0, 2.0])
-    assert stats.moving_average([1, 2, 3, 4], 2).tolist() == [1.0, 1.5, 2.5, 3.5]
 
 
-def test_the_registry_matches_the_names_the_cli_offers():
-    assert tuple(registry()) == NAMES
 
 
 # ------------------------------------------------------------------------- quick profiles, each
@@ -87,24 +74,51 @@ def _profile():
     return Profile(seeds=2, quick=True)
 
 
+def _mean(values) -> float:
+    values = [float(v) for v in values]
+    assert values, "no rows to take a mean of"
+    return sum(values) / len(values)
+
+
 def _check_figures(name: str, f: dict, rows: list[dict]) -> None:
-    """What each experiment's results.json must say, beyond its existence."""
+    """What each experiment's results.json must say beyond its existence: its figures recomputed from the
+    raw episodes it wrote (episodes.csv keeps 4 significant digits), and the rules between them."""
+    evals = [r for r in rows if r["kind"] == "eval"]
     if name.startswith("q-"):
-        for config in f["configs"].values():
-            assert 0.0 <= config["final_greedy_success"]["mean"] <= 1.0
+        for label, config in f["configs"].items():
             assert len(config["reward_moving_average"]) == f["settings"]["episodes"]
             assert config["greedy_at"] == list(range(0, f["settings"]["episodes"] + 1, f["settings"]["eval_every"]))
             assert set(config["convergence_by_seed"]) <= set(config["greedy_at"]) | {None}
+            end = config["greedy_at"][-1]
+            last = [r["success"] for r in evals if r["run"] == label and int(r["trajectories"]) == end]
+            assert len(last) == 2 and abs(config["final_greedy_success"]["mean"] - _mean(last)) < 1e-3, (label, last)
+            window = f["settings"]["window"]
+            train = [r for r in rows if r["run"] == label and r["kind"] == "train"]
+            tail = [r["return"] for r in train if int(r["trajectories"]) >= f["settings"]["episodes"] - window]
+            assert abs(config["last_window_reward"]["mean"] - _mean(tail)) < 1e-2 * max(1.0, abs(_mean(tail)))
         train = [r for r in rows if r["kind"] == "train"]
         assert len(train) == 2 * 2 * f["settings"]["episodes"]  # two configs, two seeds
     elif name == "pg-learning-rates":
         for task in f["tasks"].values():
-            assert task["best_pair"] in task["grid"] and "pi_u" in task and task["paper"] > 0
+            assert task["grid"][task["best_pair"]] == max(task["grid"].values()) and task["paper"] > 0
+            assert task["best"]["mean"] == pytest.approx(task["grid"][task["best_pair"]])
     elif name == "pg-vs-user":
         assert set(f["pi_u"]) == {"reward", "steps"} and f["paper"]["pi_u"] == [92.394, 16.198]
         assert {r["run"] for r in rows} == {"user", "learned"}
+        for phase in ("user", "learned"):
+            by_seed = {}
+            for r in rows:
+                if r["run"] == phase and r["kind"] == "train":
+                    by_seed.setdefault(r["seed"], []).append(float(r["return"]))
+            mean = _mean(_mean(v) for v in by_seed.values())
+            figure = f["pi_u" if phase == "user" else "pi"]["reward"]["mean"]
+            assert abs(figure - mean) < 1e-2 * max(1.0, abs(mean)), (phase, figure, mean)
     elif name == "transfer-headroom":
         assert len(f["tasks"]) == 2 and len(f["mean_tuned_theta"]) == 2
+        mean = np.mean([t["tuned_theta"] for t in f["tasks"]], axis=0)
+        np.testing.assert_allclose(f["mean_tuned_theta"], mean)
+        hard = sum(t["pi_u"]["success_rate"] < 0.7 for t in f["tasks"])
+        assert f["tasks_pi_u_below_70"] == hard
     elif name == "lifelong":
         assert set(f["summary"]) == {
             f"{m}/{b}" for m in ("scratch", "previous", "mean", "pg-ella") for b in ("reinforce", "enac")
@@ -115,6 +129,13 @@ def _check_figures(name: str, f: dict, rows: list[dict]) -> None:
                 assert "excludes_zero" in c["success_rate"][figure]
         assert set(f["ablations"]) == {"k=1", "k=2"}
         assert f["reverse_transfer"]["reinforce"]["success_rate"]["n"] == 2
+        for what, figures in f["summary"].items():  # start: each seed's mean over tasks of its first evaluation
+            firsts = {}
+            for r in evals:
+                if r["run"].startswith(f"{what}/seed") and int(r["trajectories"]) == 0:
+                    firsts.setdefault(r["seed"], []).append(float(r["success"]))
+            assert len(firsts) == 2, (what, firsts)
+            assert abs(figures["success_rate"]["start"]["mean"] - _mean(_mean(v) for v in firsts.values())) < 1e-3
 
 
 # ------------------------------------------------------------------------------------ bad input
@@ -161,16 +182,20 @@ def test_an_interrupted_run_keeps_its_episodes_and_resumes_to_the_figures_of_an_
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,  # its own group, with its workers: killed whole if the test fails
     )
-    deadline = time.monotonic() + 120
-    while not (out / "jobs").exists() or not list((out / "jobs").glob("*.json")):
-        assert time.monotonic() < deadline and proc.poll() is None, "no job finished"
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    if proc.returncode == 0:
-        pytest.skip("the run finished before the interrupt landed")
-    assert proc.returncode == 130, err
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "jobs").exists() or not list((out / "jobs").glob("*.json")):
+            assert time.monotonic() < deadline and proc.poll() is None, "no job finished"
+            time.sleep(0.05)  # a file appearing has no event to wait on
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err  # 0 would mean Ctrl-C went unheard: 19 of 20 jobs were still to run
     assert "Traceback" not in err and "--resume" in err and "episodes.csv" in err
     kept = list(csv.DictReader((out / "episodes.csv").open()))
     assert kept
@@ -227,47 +252,9 @@ def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_
     starts = [r for r in table if r["what"] == "scratch/reinforce" and r["figure"] == "start"]
     assert len(starts) == 1 and starts[0]["a"]["mean"] == starts[0]["b"]["mean"]  # θ_u on the same starts
     assert {r["what"] for r in table} >= {"pg-ella/enac", "pg-ella/enac - mean/enac"}
-    assert "interval pairs overlap" in compare(local, over)
+    agree = sum(r["overlap"] for r in table)  # one seed: intervals without a width, so few or none overlap
+    assert compare(local, over).endswith(f"{agree} of {len(table)} interval pairs overlap.\n")
     with pytest.raises(CompareError, match="no readable results"):
         compare(local, tmp_path)
     bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
     assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr
-
-
-# ------------------------------------------------------------------------------------ resume identity
-
-
-@dataclass(frozen=True)
-class _Job:
-    value: int
-    log: str | None = None
-
-
-def _square(job: _Job) -> dict:
-    Path(job.log).write_text(f"{job.value}\n")
-    return {"square": job.value**2, "pid": os.getpid()}
-
-
-def _toy(values: tuple[int, ...]) -> runner.Experiment:
-    return runner.Experiment(
-        name="toy",
-        summary="squares",
-        default_seeds=1,
-        jobs=lambda profile: [_Job(v) for v in values],
-        run_job=_square,
-        analyze=lambda results, profile: {"squares": [r["square"] for r in results]},
-        report=lambda f: "toy\n",
-        plots=lambda f, results, out: [],
-    )
-
-
-def test_resume_reruns_a_job_whose_definition_changed_and_keeps_the_others(tmp_path):
-    """A job file written for another job (the experiment changed since the run began) is stale: resume
-    runs that job again instead of reporting the old job's result under the new job's name."""
-    out = tmp_path / "toy"
-    assert runner.run(_toy((1, 2, 3)), runner.Profile(seeds=1), out, workers=1)["squares"] == [1, 4, 9]
-    kept = (out / "jobs" / "0000.json").read_text()
-    figures = runner.run(_toy((1, 5, 3)), runner.Profile(seeds=1), out, workers=1, resume=True)
-    assert figures["squares"] == [1, 25, 9]
-    assert (out / "jobs" / "0000.json").read_text() == kept  # unchanged jobs are not run again
-    assert (out / "episodes" / "0001.csv").read_text() == "5\n"

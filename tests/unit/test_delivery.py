@@ -15,7 +15,7 @@ from services.agent.outbox import Outbox
 from services.learner.core import LearnerCore
 from services.learner.journal import JOURNAL_NAME, Journal
 from services.record_log import RecordLog
-from tests.test_service_cores import _traj
+from tests.helpers import trajectory as _traj
 
 
 def test_a_torn_last_record_is_cut_off_and_the_rest_kept(tmp_path):

@@ -16,12 +16,11 @@ import zenoh
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult
-from services.files import atomic_write
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
 from services.queries import reply_ok
 from services.runtime import ServiceRuntime, UndeclaredKey
 from services.session import SessionConfig, open_session, peer_socket, with_peer_link
-from tests.system import client, endpoint, error_text, free_port, router
+from tests.helpers import client, endpoint, error_text, free_port, router
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -96,7 +95,9 @@ def test_the_inbox_takes_jobs_from_several_sources_and_drops_malformed_ones(net,
         assert error_text(answers[0]).startswith("invalid: malformed ResetRequest")
         assert rt.dropped["env/reset"] == 1
         rt.stop()
-        assert inbox.next(timeout=30) is None  # a stopping service is not kept waiting
+        t0 = time.perf_counter()
+        assert inbox.next(timeout=30) is None  # a stopping service is not kept waiting ...
+        assert time.perf_counter() - t0 < 1.0  # ... the 30 s it asked for
 
 
 @pytest.mark.parametrize("pace", sorted(PACES))
@@ -183,22 +184,6 @@ def test_signals_never_deadlock_a_thread_waiting_on_the_stop_event():
             proc.wait()
 
 
-def test_atomic_write_replaces_whole_files_and_never_writes_through_a_planted_link(tmp_path):
-    target, victim = tmp_path / "hub.json", tmp_path / "victim"
-    victim.write_text("precious")
-    atomic_write(target, b"one")
-    (tmp_path / ".hub.json.tmp").symlink_to(victim)  # where a naive writer would put its temporary file
-    atomic_write(target, lambda f: f.write(b"two"))
-    assert target.read_bytes() == b"two" and victim.read_text() == "precious"
-
-    def fail(f):
-        f.write(b"half")
-        raise OSError("disk full")
-
-    with pytest.raises(OSError, match="disk full"):
-        atomic_write(target, fail)
-    assert target.read_bytes() == b"two"  # the old content survives a failed write
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".hub.json.tmp", "hub.json", "victim"]
 
 
 def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():

@@ -150,7 +150,7 @@ def test_bad_inputs_are_refused():
         model.observe(1, np.array([np.nan, 0, 0]), np.eye(3))
     with pytest.raises(ValueError, match="L must have shape"):
         model.L = np.zeros((2, 2))
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError, match="task 5 has not been observed"):
         model.theta(5)
 
 

@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from schemas.messages import Observation, Point2D, PolicyParams, Pose2D
-from services.environment.geometry import relative_geometry
+from schemas.messages import PolicyParams
 from services.policies import (
     SIGMA_DEFAULT,
     THETA_USER,
@@ -26,24 +25,7 @@ from services.policies import (
     q_row,
     q_rows,
 )
-
-
-def observation(d: float = 2.0, omega_deg: float = 30.0) -> Observation:
-    """An observation of a target at distance d and bearing ω from a robot at the origin heading +x."""
-    g = relative_geometry(0.0, 0.0, 0.0, d * math.cos(math.radians(omega_deg)), d * math.sin(math.radians(omega_deg)))
-    d_bin, omega_bin, beta_bin, zeta_bin = g.bins(8)
-    return Observation(
-        d=g.d,
-        omega_deg=g.omega_deg,
-        beta_deg=g.beta_deg,
-        zeta_deg=g.zeta_deg,
-        d_bin=d_bin,
-        omega_bin=omega_bin,
-        beta_bin=beta_bin,
-        zeta_bin=zeta_bin,
-        pose=Pose2D(x=0.0, y=0.0),
-        target=Point2D(x=d, y=0.0),
-    )
+from tests.helpers import observation
 
 
 def test_gaussian_from_params_acts_with_theta_and_its_mean_when_deterministic():

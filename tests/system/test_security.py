@@ -9,8 +9,6 @@ the identity that may send it, so a test cannot pass because nothing gets throug
 from __future__ import annotations
 
 import io
-import os
-import stat
 import subprocess
 import sys
 import threading
@@ -21,20 +19,19 @@ import msgpack
 import pytest
 import zenoh
 
-from deploy.certs import CertsError, make_material
-from deploy.secure import SecureError, SecureProfile, access_control, identities, open_listen_warning
+from deploy.certs import make_material
+from deploy.secure import SecureProfile, identities
 from deploy.supervisor import Supervisor
 from sarl.status import gather
 from schemas import keys
 from schemas.messages import LearnerCommand, LearnerStatus
 from schemas.topology import load_topology
-from services.learner.persistence import CheckpointError, named_checkpoint
 from services.queries import query
 from services.session import SessionConfig, open_session, read_credentials
-from tests.system import Host, error_text, free_port, learner_status, service_env, stop, wait_until
+from tests.helpers import Host, error_text, free_port, learner_status, service_env, stop, wait_until
 
 pytestmark = pytest.mark.timeout(240)
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TOPOLOGY = load_topology()
 
 
@@ -139,7 +136,7 @@ def test_a_client_without_the_deployments_ca_does_not_trust_the_router(secrets, 
     make_material(other, ["teleop"])
     user, password = read_credentials(secrets / "credentials" / "teleop")
     cfg = SessionConfig(connect=(tls(port),), user=user, password=password, tls_ca=str(other / "ca.pem"))
-    with pytest.raises(ConnectionError):
+    with pytest.raises(ConnectionError, match=r"no zenoh router answers.*TLS certificate"):
         open_session(cfg).close()
 
 
@@ -266,52 +263,11 @@ def test_the_admin_space_is_closed_to_every_identity(secrets, secure_router):
             assert others == [], identity
 
 
-def test_the_access_control_grants_each_identity_only_its_part_of_the_topology():
-    acl = access_control(TOPOLOGY)
-    assert acl["enabled"] and acl["default_permission"] == "deny"
-
-    def who(message: str, flow: str, key: str) -> set[str]:
-        expr = zenoh.KeyExpr(key)
-        return {
-            r["id"].split(".")[0]
-            for r in acl["rules"]
-            if message in r["messages"]
-            and flow in r["flows"]
-            and any(zenoh.KeyExpr(k).intersects(expr) for k in r["key_exprs"])
-        }
-
-    assert who("put", "ingress", keys.agent_trajectory("tb0")) == {"agent"}
-    assert who("put", "ingress", keys.learner_policy("pg-ella", 3)) == {"learner"}
-    assert who("put", "ingress", keys.env_cmd_vel("tb0")) == {"teleop"}
-    assert who("query", "ingress", keys.LEARNER_CONTROL) == {"operator"}
-    assert who("liveliness_token", "ingress", keys.alive("learner", "0")) == {"learner"}
-    teleop = {tuple(r["messages"]) for r in acl["rules"] if r["id"].startswith("teleop.") and "ingress" in r["flows"]}
-    assert ("put", "delete") in teleop and not any("query" in m or "declare_queryable" in m for m in teleop)
 
 
 # ------------------------------------------------------------------------------------ secrets
 
 
-def test_certs_writes_secrets_private_and_refuses_an_existing_directory(tmp_path):
-    out = tmp_path / "s"
-    written = make_material(out, ["agent", "teleop"], hosts=("robot.local", "10.0.0.7"))
-    assert stat.S_IMODE(out.stat().st_mode) == 0o700
-    for name in ("router.key", "users.txt", "credentials/agent", "credentials/teleop"):
-        assert stat.S_IMODE((out / name).stat().st_mode) == 0o600, name
-    assert read_credentials(out / "credentials" / "agent")[0] == "agent"
-    users = (out / "users.txt").read_text().splitlines()
-    assert len(users) == 2 and len({u.split(":")[1] for u in users}) == 2  # a password per identity
-    assert out / "ca.pem" in written and not list(out.glob("ca.key*"))  # the CA's key is never kept
-    from cryptography import x509
-
-    cert = x509.load_pem_x509_certificate((out / "router.pem").read_bytes())
-    names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert "robot.local" in names.get_values_for_type(x509.DNSName)
-    assert {str(a) for a in names.get_values_for_type(x509.IPAddress)} >= {"10.0.0.7", "127.0.0.1"}
-    with pytest.raises(CertsError, match="already exists"):
-        make_material(out, ["agent"])
-    with pytest.raises(CertsError, match="neither an IP address nor a DNS name"):
-        make_material(tmp_path / "t", ["agent"], hosts=("tcp/1.2.3.4:7447",))
 
 
 def test_sarl_certs_makes_the_secrets_once_and_says_where(tmp_path):
@@ -331,20 +287,19 @@ def test_sarl_certs_makes_the_secrets_once_and_says_where(tmp_path):
     assert bad.returncode == 2 and "--days must be >= 1" in bad.stderr
 
 
-def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(secrets, tmp_path):
-    with pytest.raises(SecureError, match=r"ca\.pem is missing"):
-        SecureProfile(tmp_path, ("tls/127.0.0.1:7448",))
-    with pytest.raises(SecureError, match=r"tls/ endpoints only, got tcp/0\.0\.0\.0:7447"):
-        SecureProfile(secrets, ("tls/127.0.0.1:7448", "tcp/0.0.0.0:7447"))
-    loose = tmp_path / "loose"
-    make_material(loose, ["agent"])
-    (loose / "users.txt").chmod(0o644)
-    with pytest.raises(SecureError, match=r"users\.txt is readable by others \(mode 644\)"):
-        SecureProfile(loose, ("tls/127.0.0.1:7448",))
-    partial = tmp_path / "partial"
-    make_material(partial, ["environment", "world_control", "learner"])  # no agent
-    with pytest.raises(SecureError, match="'agent' has no credentials"):
-        Supervisor(secure=SecureProfile(partial, ("tls/127.0.0.1:7448",)), out=io.StringIO())
+
+
+
+
+# ----------------------------------------------------------------------------- checkpoint names
+
+
+
+
+# -------------------------------------------------------------------------- the whole system
+
+
+def test_sarl_up_secure_without_its_secrets_is_one_line_and_exit_2(tmp_path):
     run = subprocess.run(
         [sys.executable, "-m", "sarl.cli", "up", "--secure", "--secrets", str(tmp_path / "none")],
         cwd=ROOT,
@@ -354,41 +309,6 @@ def test_the_secure_profile_fails_fast_on_missing_secrets_and_plain_endpoints(se
     )
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert "is missing: make the secrets with `sarl certs" in run.stderr
-
-
-def test_listening_beyond_loopback_without_secure_warns():
-    assert open_listen_warning(("tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447")) is None
-    warning = open_listen_warning(("tcp/127.0.0.1:7447", "tcp/0.0.0.0:7447"))
-    assert warning and "tcp/0.0.0.0:7447 without --secure" in warning and "full control" in warning
-    assert "10.0.0.5" in open_listen_warning(("tcp/10.0.0.5:7447",))
-
-
-# ----------------------------------------------------------------------------- checkpoint names
-
-
-def test_checkpoint_names_stay_inside_the_checkpoint_directory(tmp_path):
-    root, outside = tmp_path / "ckpt", tmp_path / "outside"
-    root.mkdir()
-    outside.mkdir()
-    made = named_checkpoint(root, "before-swap_1.2")
-    assert made == root / "named" / "before-swap_1.2" and made.is_dir()
-    for bad in ("/tmp/x", "../x", "a/b", "..", ".hidden", "", "x" * 65, "a\nb"):
-        with pytest.raises(CheckpointError, match="must be 1-64 letters"):
-            named_checkpoint(root, bad)
-    (root / "named" / "evil").symlink_to(outside)
-    with pytest.raises(CheckpointError, match="not a directory"):
-        named_checkpoint(root, "evil")
-    with pytest.raises(CheckpointError, match="no --checkpoint-dir"):
-        named_checkpoint(None, "x")
-    elsewhere = tmp_path / "ckpt2"
-    elsewhere.mkdir()
-    (elsewhere / "named").symlink_to(outside)
-    with pytest.raises(CheckpointError, match="not a directory"):
-        named_checkpoint(elsewhere, "x")
-    assert list(outside.iterdir()) == []
-
-
-# -------------------------------------------------------------------------- the whole system
 
 
 def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_namespace(tmp_path):
@@ -416,6 +336,7 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
             starter.join(timeout=90)
             assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
             assert "secure profile" in log.getvalue()
+            host.assert_apart(port)  # the learner that made the start possible is on another network stack
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             runner.join(timeout=150)
@@ -446,8 +367,6 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
     assert answered["environment/tb0"].figures["commands_taken"] > 0, answered["environment/tb0"]
     assert rc == 0, out
     assert "--link" not in " ".join(" ".join(c.argv) for c in sup.children)  # no unauthenticated peer link
-    if host.netns:
-        assert host.robot_ip.startswith("10.213.") and os.geteuid() == 0
 
 
 def test_the_learner_refuses_checkpoint_paths_and_planted_symlinks_over_the_wire(services_net, tmp_path):
@@ -455,7 +374,7 @@ def test_the_learner_refuses_checkpoint_paths_and_planted_symlinks_over_the_wire
     (running as root here): each is refused with a reply that names the rule, and nothing is written
     outside its checkpoint directory."""
     from services.queries import QueryError
-    from tests.system import spawn
+    from tests.helpers import spawn
 
     port, session, tokens = services_net
     checkpoints, outside = tmp_path / "ck", tmp_path / "outside"

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: Bottom to top: a module imports its own layer or a lower one, never a higher one.
 LAYERS = ("schemas", "services", "deploy", "sarl")
 
@@ -132,3 +132,29 @@ def test_there_is_no_import_cycle(graph):
         if node not in state:
             visit(node)
     assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+#: What a unit test must not touch (README, "Tests"): a process, a zenoh session or the supervisor.
+NOT_IN_A_UNIT_TEST = ("subprocess", "multiprocessing", "zenoh.open", "open_session", "Supervisor(", "services_net",
+                      "spawn(", "ServiceRuntime(")  # fmt: skip
+
+
+def test_unit_tests_start_no_process_and_open_no_session():
+    wrong = [
+        f"{path.relative_to(ROOT)}: {word}"
+        for path in sorted((ROOT / "tests" / "unit").glob("test_*.py"))
+        if path.name != "test_layers.py"
+        for word in NOT_IN_A_UNIT_TEST
+        if word in path.read_text()
+    ]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_test_file_imports_another_test_file():
+    wrong = [
+        f"{path.relative_to(ROOT)} imports {node.module}"
+        for path in sorted((ROOT / "tests").rglob("test_*.py"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom) and node.module and ".test_" in f".{node.module}"
+    ]
+    assert not wrong, "test files share helpers through tests/helpers.py:\n" + "\n".join(wrong)

@@ -1,0 +1,96 @@
+"""The experiment machinery in process: the statistics, the registry, and a resume that runs again a job whose
+definition changed."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from sarl.experiments import NAMES, runner, stats
+from sarl.experiments.registry import registry
+
+pytestmark = pytest.mark.timeout(300)
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_interval_is_the_student_t_interval_and_paired_flags_a_one_sided_interval():
+    i = stats.interval([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert i["mean"] == 3.0 and i["n"] == 5
+    assert i["half"] == pytest.approx(2.776 * math.sqrt(2.5) / math.sqrt(5))
+    assert math.isnan(stats.interval([4.0])["half"])
+    assert stats.paired([2.0, 3.0, 2.5], [1.0, 1.1, 0.9])["excludes_zero"]
+    assert not stats.paired([2.0, -1.0, 0.5], [1.0, 1.1, 0.9])["excludes_zero"]
+    with pytest.raises(ValueError, match="as many"):
+        stats.paired([1.0], [1.0, 2.0])
+    assert stats.moving_average([1, 2, 3, 4], 2).tolist() == [1.0, 1.5, 2.5, 3.5]
+
+
+def test_the_registry_matches_the_names_the_cli_offers():
+    assert tuple(registry()) == NAMES
+
+
+@dataclass(frozen=True)
+class _Job:
+    value: int
+    log: str | None = None
+
+
+def _square(job: _Job) -> dict:
+    Path(job.log).write_text(f"{job.value}\n")
+    return {"square": job.value**2, "pid": os.getpid()}
+
+
+def _toy(values: tuple[int, ...]) -> runner.Experiment:
+    return runner.Experiment(
+        name="toy",
+        summary="squares",
+        default_seeds=1,
+        jobs=lambda profile: [_Job(v) for v in values],
+        run_job=_square,
+        analyze=lambda results, profile: {"squares": [r["square"] for r in results]},
+        report=lambda f: "toy\n",
+        plots=lambda f, results, out: [],
+    )
+
+
+def test_resume_reruns_a_job_whose_definition_changed_and_keeps_the_others(tmp_path):
+    """A job file written for another job (the experiment changed since the run began) is stale: resume
+    runs that job again instead of reporting the old job's result under the new job's name."""
+    out = tmp_path / "toy"
+    assert runner.run(_toy((1, 2, 3)), runner.Profile(seeds=1), out, workers=1)["squares"] == [1, 4, 9]
+    kept = (out / "jobs" / "0000.json").read_text()
+    figures = runner.run(_toy((1, 5, 3)), runner.Profile(seeds=1), out, workers=1, resume=True)
+    assert figures["squares"] == [1, 25, 9]
+    assert (out / "jobs" / "0000.json").read_text() == kept  # unchanged jobs are not run again
+    assert (out / "episodes" / "0001.csv").read_text() == "5\n"
+
+
+def _lifelong(directory: Path, intervals: dict[str, tuple[float, float]]) -> Path:
+    """A lifelong results directory whose methods have these (low, high) success intervals at start."""
+    directory.mkdir()
+    summary = {what: {"success_rate": {"start": {"mean": (lo + hi) / 2, "low": lo, "high": hi, "half": (hi - lo) / 2,
+                                                 "n": 5}}} for what, (lo, hi) in intervals.items()}  # fmt: skip
+    figures = {"experiment": "lifelong", "tasks": [1, 2], "profile": {"seeds": 5}, "summary": summary}
+    figures["comparisons"] = {}
+    (directory / "results.json").write_text(json.dumps(figures))
+    return directory
+
+
+def test_compare_counts_the_interval_pairs_that_overlap(tmp_path):
+    from sarl.experiments.compare import CompareError, compare
+
+    a = _lifelong(tmp_path / "a", {"scratch/reinforce": (0.5, 0.7), "mean/reinforce": (0.2, 0.3), "x": (0, 1)})
+    b = _lifelong(tmp_path / "b", {"scratch/reinforce": (0.6, 0.9), "mean/reinforce": (0.4, 0.5)})
+    text = compare(a, b)
+    assert text.endswith("1 of 2 interval pairs overlap.\n"), text  # "x" is in one run only
+    assert "| mean/reinforce | start | 25.0 ± 5.0 | 45.0 ± 5.0 | **no** |" in text, text
+    assert compare(b, b).endswith("2 of 2 interval pairs overlap.\n")
+    none = _lifelong(tmp_path / "c", {"scratch/reinforce": (0.0, 0.1), "mean/reinforce": (0.9, 1.0)})
+    assert compare(a, none).endswith("0 of 2 interval pairs overlap.\n")
+    with pytest.raises(CompareError, match="no readable results"):
+        compare(a, tmp_path)
