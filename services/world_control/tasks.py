@@ -3,7 +3,7 @@ and obstacle layouts. Pure functions over `schemas.messages.TaskSpec`; no pybull
 
 Paper tasks (Lee et al. 2014, Gazebo (μ1, μ2)):
 
-| index | (μ1, μ2)  | regime (measured, `tests/test_tasks_physics.py`)                 |
+| index | (μ1, μ2)  | regime (measured, `tests/unit/test_tasks_physics.py`)            |
 |-------|-----------|------------------------------------------------------------------|
 | 1     | (100, 50) | grippy: traction saturated                                       |
 | 2     | (5, 5)    | grippy: physically the same as task 1 (both saturate near μ = 2) |

@@ -60,14 +60,25 @@ def _code(session, key: str, payload: bytes | None) -> str:
 def test_a_full_inbox_answers_busy_and_the_agents_reset_asks_again_until_answered(services_net):
     port, session, _ = services_net
     env = LockstepEnv(RescueEnvCore(EnvConfig(), paper_task(1)), "tb9")
-    busy = threading.Event()
+    busy, queued = threading.Event(), threading.Event()
     try:
         with _runtime("environment", "tb9", port) as server, _runtime("agent", "tb9", port) as agent:
             count_drop = server.count_drop
             server.count_drop = lambda where, reason: (count_drop(where, reason), busy.set())  # type: ignore[method-assign]
-            inbox = Inbox(server, "direct", capacity=1)
-            inbox.serve(keys.env_reset("tb9"), lambda q: (server.decode_query(q, ResetRequest, "env/reset"), q))
+            inbox = Inbox(server, "callback", capacity=1)  # jobs are made on arrival, so a probe is never queued
+
+            def job(q):
+                request = server.decode_query(q, ResetRequest, "env/reset")
+                if request is not None and request.episode == 99:  # a probe: answered at once, not queued
+                    return reply_ok(q, keys.env_reset("tb9"), env.reset(request))
+                queued.set()
+                return request, q
+
+            inbox.serve(keys.env_reset("tb9"), job)
+            probe = ResetRequest(robot="tb9", episode=99, seed=0)
+            assert isinstance(_once_served(session, keys.env_reset("tb9"), probe, StepResult), StepResult)
             filler = session.get(keys.env_reset("tb9"), payload=encode(ResetRequest(robot="tb9", episode=0, seed=1)))
+            assert queued.wait(10), "the filler never reached the inbox"  # the inbox is full from here on
             remote = RemoteEnv(agent, "tb9", Inbox(agent), reset_timeout=20.0)
             answer: list[StepResult] = []
             asking = threading.Thread(
