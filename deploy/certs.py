@@ -37,6 +37,10 @@ CA_FILE, ROUTER_CERT, ROUTER_KEY, USERS_FILE, CREDENTIALS_DIR = (
 )
 
 
+#: How long the certificates `sarl certs` makes are valid, days.
+DEFAULT_DAYS = 90
+
+
 class CertsError(ValueError):
     """A request `sarl certs` cannot satisfy (existing directory, bad host name): one line, exit 2."""
 
@@ -72,7 +76,9 @@ def _certificate(subject: str, issuer: x509.Name, public_key, signing_key, days:
     return builder.sign(signing_key, hashes.SHA256())
 
 
-def make_material(out: Path, identities: Iterable[str], hosts: Iterable[str] = (), days: int = 90) -> list[Path]:
+def make_material(
+    out: Path, identities: Iterable[str], hosts: Iterable[str] = (), days: int = DEFAULT_DAYS
+) -> list[Path]:
     """Write the CA, the router's certificate and key, and one password per identity into `out` (new).
     Returns the files written. Raises CertsError naming the problem."""
     if days < 1:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from ipaddress import ip_address
 from pathlib import Path
 
-from deploy.certs import CA_FILE, CREDENTIALS_DIR, ROUTER_CERT, ROUTER_KEY, USERS_FILE, make_material
+from deploy.certs import CA_FILE, CREDENTIALS_DIR, DEFAULT_DAYS, ROUTER_CERT, ROUTER_KEY, USERS_FILE, make_material
 from schemas.keys import KEYS
 from schemas.topology import ServiceSpec, Topology, load_topology
 
@@ -100,7 +100,7 @@ def default_secrets_dir() -> Path:
     return Path(tomllib.loads(PROFILE_PATH.read_text())["secrets"]["dir"]).expanduser()
 
 
-def make_secrets(out: Path | None, hosts: tuple[str, ...] = (), days: int = 90) -> tuple[Path, list[Path]]:
+def make_secrets(out: Path | None, hosts: tuple[str, ...] = (), days: int = DEFAULT_DAYS) -> tuple[Path, list[Path]]:
     """`sarl certs`: the secrets for every identity of the topology in `out` (default: the profile's
     directory); (the directory, the files written). CertsError naming what is wrong."""
     directory = Path(out).expanduser() if out else default_secrets_dir()

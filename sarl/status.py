@@ -70,7 +70,11 @@ def report(alive: list[str], statuses: list[ServiceStatus]) -> str:
     return "\n".join(lines)
 
 
-def main(connect: tuple[str, ...] | None, timeout: float = 0.8) -> int:
+#: s `sarl status` waits for the services' answers.
+DEFAULT_TIMEOUT = 0.8
+
+
+def main(connect: tuple[str, ...] | None, timeout: float = DEFAULT_TIMEOUT) -> int:
     """Print the report; 1 with one clear line when no router answers."""
     t0 = time.monotonic()
     cfg = dataclasses.replace(SessionConfig.from_env(connect=connect), mode="client", connect_timeout_ms=1000)

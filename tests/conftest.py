@@ -57,6 +57,19 @@ def services_net():
         tokens.close()
 
 
+@pytest.fixture(scope="module")
+def secrets(tmp_path_factory):
+    """A secrets directory of `sarl certs` for every identity of the topology (the router's certificate
+    also names 10.213.0.1), made once per test module."""
+    from deploy.certs import make_material
+    from deploy.secure import identities
+    from schemas.topology import load_topology
+
+    out = tmp_path_factory.mktemp("secure") / "secrets"
+    make_material(out, identities(load_topology()), hosts=("10.213.0.1",))
+    return out
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

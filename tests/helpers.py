@@ -36,6 +36,10 @@ def error_text(reply) -> str:
     return f"{err['code']}: {err['text']}"
 
 
+def tls(port: int, host: str = "127.0.0.1") -> str:
+    return f"tls/{host}:{port}"
+
+
 def endpoint(port: int, host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{port}"
 

@@ -1,6 +1,6 @@
 """Every benchmark's options (`sarl bench NAME --help`), light to import: the command line lists them
-without loading a simulator. Each benchmark's `run(...)` takes these fields as keyword arguments, with
-these defaults (`arguments()`)."""
+without loading a simulator. Each benchmark's `run(...)` takes these fields as keyword arguments (or, where
+a class says so, what its `arguments()` makes of them), with these defaults."""
 
 from __future__ import annotations
 
@@ -14,17 +14,11 @@ class EnvOptions:
     steps: int = option(2000, "control steps per measurement")
     rounds: int = option(5, "interleaved rounds")
 
-    def arguments(self) -> dict:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
 class TransportOptions:
     steps: int = option(100, "control steps per block")
     rounds: int = option(40, "interleaved blocks per variant")
-
-    def arguments(self) -> dict:
-        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -43,9 +37,6 @@ class FloodOptions:
 class FuzzOptions:
     count: int = option(40_000, "hostile payloads")
 
-    def arguments(self) -> dict:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
 class LearnOptions:
@@ -62,17 +53,16 @@ class LearnOptions:
 class LearnerOptions:
     count: int = option(2000, "trajectories replayed per algorithm")
 
-    def arguments(self) -> dict:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
 class PPOOptions:
     count: int = option(200_000, "environment steps per seed")
     seeds: int = option(1, "seeds")
 
-    def arguments(self) -> dict:
-        return asdict(self)
+
+def arguments(options) -> dict:
+    """The keyword arguments of the benchmark's `run` that `options` stand for."""
+    return options.arguments() if hasattr(options, "arguments") else asdict(options)
 
 
 #: The options of each benchmark, by name.

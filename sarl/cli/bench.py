@@ -33,11 +33,13 @@ def add_parsers(sub) -> None:
 
 
 def bench(args, parser) -> int:
+    from sarl.bench.options import arguments
+
     try:
         options = from_namespace(args.options, args)
     except ValueError as exc:
         args.usage.error(str(exc))
     module = importlib.import_module(f"sarl.bench.{args.bench}")
-    figures = module.run(**options.arguments())
+    figures = module.run(**arguments(options))
     print(json.dumps(figures, indent=2, default=str) if args.json else module.report(figures))
     return 0

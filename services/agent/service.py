@@ -1,10 +1,6 @@
-"""The agent service: runs the curriculum, acts, ships trajectories, applies the learner's policies.
-
-Its keys are `agent` in schemas/topology.toml. The episode loop is `runner.AgentRunner` (the same one the
-in-process runs use) over `link.RemoteEnv`; the policies it acts with come from `policy_cache.py`, the
-trajectories it sends go through `delivery.py` (outbox, receipts, resends). This shell declares the keys,
-decodes what arrives and hands it to them.
-"""
+"""The agent service (keys: `agent` in schemas/topology.toml): `runner.AgentRunner`, the episode loop the
+in-process runs use, over `link.RemoteEnv`, acting with the policies of `policy_cache.py` and sending through
+`delivery.py` (outbox, receipts, resends). This shell declares the keys, decodes and hands on."""
 
 from __future__ import annotations
 
@@ -56,7 +52,8 @@ class AgentService:
         env = RemoteEnv(rt, robot, inbox, step_timeout=step_timeout, reset_timeout=2 * step_timeout)
         self.runner = AgentRunner(env, curriculum, self, self.select_task, robot, user, stop=lambda: rt.stopping,
                                   hooks=RunHooks(on_task=self._on_task, on_evaluation=self.publish_evaluation,
-                                                 on_lost=self._on_lost))  # fmt: skip
+                                                 on_lost=lambda n, why: rt.log.warning(
+                                                     "episode %d abandoned, not sent: %s", n, why)))  # fmt: skip
         rt.subscribe(keys.LEARNER_POLICY_ALL, self._on_policy)
         rt.subscribe(keys.learner_ack(robot), self._on_ack)
         rt.watch_token(keys.alive("learner", "0"), self._on_learner)
@@ -91,9 +88,6 @@ class AgentService:
     def _on_task(self, index: int, spec: TaskSpec) -> None:
         self.task_spec = spec
         self.rt.log.info("task %d: %s", index, spec.name)
-
-    def _on_lost(self, episode: int, exc: Exception) -> None:
-        self.rt.log.warning("episode %d abandoned, not sent: %s", episode, exc)
 
     # ------------------------------------------ the runner's learner link and world (runner.py)
 

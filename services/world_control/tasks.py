@@ -44,6 +44,8 @@ FAMILIES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "skid": ((2.0, 10.0), (0.02, 0.2)),
     "broad": ((0.05, 5.0), (0.05, 5.0)),
 }
+#: The family a catalog samples unless told otherwise (`sarl world_control --family`, `sarl tasks --family`).
+DEFAULT_FAMILY = "skid"
 #: Friction of the terrain kinds (Gazebo μ1, μ2): loose sand has little traction; carpet grips.
 TERRAIN_FRICTION: dict[str, tuple[float, float]] = {"sand": (0.3, 0.25), "carpet": (2.0, 1.5)}
 
@@ -62,7 +64,7 @@ def paper_task(index: int, arena_half_extent: float = 5.0) -> TaskSpec:
 
 
 def sample_friction_task(
-    rng: np.random.Generator, index: int = 0, arena_half_extent: float = 5.0, family: str = "skid"
+    rng: np.random.Generator, index: int = 0, arena_half_extent: float = 5.0, family: str = DEFAULT_FAMILY
 ) -> TaskSpec:
     """Draw one friction task from a documented log-uniform family (`FAMILIES`)."""
     if family not in FAMILIES:
@@ -91,7 +93,7 @@ class TaskCatalog:
         size: int = 1000,
         terrain: str = "none",
         obstacles: str = "none",
-        family: str = "skid",
+        family: str = DEFAULT_FAMILY,
     ) -> None:
         if family not in FAMILIES:
             raise ValueError(f"task family must be one of {', '.join(FAMILIES)}, got {family!r}")

@@ -28,22 +28,11 @@ from schemas.messages import LearnerCommand, LearnerStatus
 from schemas.topology import load_topology
 from services.queries import query
 from services.session import SessionConfig, open_session, read_credentials
-from tests.helpers import Host, error_text, free_port, learner_status, service_env, stop, wait_until
+from tests.helpers import Host, error_text, free_port, learner_status, service_env, stop, tls, wait_until
 
 pytestmark = pytest.mark.timeout(240)
 ROOT = Path(__file__).resolve().parents[2]
 TOPOLOGY = load_topology()
-
-
-def tls(port: int, host: str = "127.0.0.1") -> str:
-    return f"tls/{host}:{port}"
-
-
-@pytest.fixture(scope="module")
-def secrets(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("secure") / "secrets"
-    make_material(out, identities(TOPOLOGY), hosts=("10.213.0.1",))
-    return out
 
 
 def _as(secrets: Path, identity: str | None, port: int, password: str | None = None, endpoint: str | None = None):

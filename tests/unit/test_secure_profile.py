@@ -10,7 +10,7 @@ import pytest
 import zenoh
 
 from deploy.certs import CertsError, make_material
-from deploy.secure import SecureError, SecureProfile, access_control, identities, open_listen_warning
+from deploy.secure import SecureError, SecureProfile, access_control, open_listen_warning
 from schemas import keys
 from schemas.topology import load_topology
 from services.learner.persistence import CheckpointError, named_checkpoint
@@ -19,17 +19,6 @@ from services.session import read_credentials
 pytestmark = pytest.mark.timeout(240)
 ROOT = Path(__file__).resolve().parents[2]
 TOPOLOGY = load_topology()
-
-
-def tls(port: int, host: str = "127.0.0.1") -> str:
-    return f"tls/{host}:{port}"
-
-
-@pytest.fixture(scope="module")
-def secrets(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("secure") / "secrets"
-    make_material(out, identities(TOPOLOGY), hosts=("10.213.0.1",))
-    return out
 
 
 def test_the_access_control_grants_each_identity_only_its_part_of_the_topology():
