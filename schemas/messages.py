@@ -115,10 +115,12 @@ class Action(Message):
 
 
 class Observation(Message):
-    """The robot's view of the target, continuous and discretized (paper §2.1, docs/environment.md)."""
+    """The robot's view of the target, continuous and discretized (paper §2.1, docs/environment.md): what its
+    sensors read (a task's sensor factors make d and ω differ from the truth; `pose` and `target` are the
+    truth, for the record, not for the policy)."""
 
-    d: float = Field(ge=0.0, description="distance robot→target, m")
-    omega_deg: float = Field(ge=-180.0, le=180.0, description="ω, CCW angle heading→target, deg, (-180, 180]")
+    d: float = Field(ge=0.0, description="distance robot→target as read, m")
+    omega_deg: float = Field(ge=-180.0, le=180.0, description="ω as read, CCW angle heading→target, deg, (-180, 180]")
     beta_deg: float = Field(ge=0.0, lt=360.0, description="β, world angle of the robot→target vector, deg")
     zeta_deg: float = Field(ge=0.0, lt=360.0, description="ζ, world heading of the robot, deg")
     d_bin: int = Field(ge=0, description="[d]: round(d), capped at the last distance bin")
@@ -127,6 +129,12 @@ class Observation(Message):
     zeta_bin: int = Field(ge=0, lt=ANGLE_BINS, description="[ζ]/12: round(ζ/12) mod 30")
     pose: Pose2D = Field(description="ground-truth robot pose (base_link on the ground)")
     target: Point2D = Field(description="target position")
+    # Readings beyond (d, ω) for a richer policy (docs/family.md); their defaults are what an old sender means.
+    target_visible: bool = Field(True, description="the target is in sight; when not, d and ω hold their last reading")
+    odom_linear: float = Field(0.0, description="forward speed by wheel odometry, m/s")
+    odom_angular: float = Field(0.0, description="turn rate by wheel odometry, rad/s, CCW positive")
+    previous_linear: float = Field(0.0, description="the previous command's v_l as the environment took it, m/s")
+    previous_angular: float = Field(0.0, description="the previous command's v_ω as the environment took it, rad/s")
 
 
 class ResetRequest(Message):
@@ -195,6 +203,16 @@ class Obstacle(Message):
     height: float = Field(0.3, gt=0.0, le=10.0, description="height, m")
 
 
+#: The order of a task's descriptor (TaskSpec.descriptor; docs/family.md): the ground's friction as log10 μ,
+#: the share of the arena each patch kind covers, then the robot, mission and sensor factors in their units
+#: (a time limit and a visible range that are not set read as 200 steps and 30 m).
+DESCRIPTOR_FIELDS: tuple[str, ...] = (
+    "log10_mu1", "log10_mu2", "sand_share", "carpet_share", "wheel_gain_left", "wheel_gain_right",
+    "bearing_offset", "latency_steps", "payload", "time_limit", "noise_d", "noise_omega", "visible_range",
+    "dropout_rate", "dropout_steps",
+)  # fmt: skip
+
+
 class TaskSpec(Message):
     """One task: ground friction in Gazebo's (μ1, μ2) sense, plus optional terrain and obstacles.
 
@@ -211,6 +229,53 @@ class TaskSpec(Message):
     arena_half_extent: float = Field(5.0, gt=1.0, le=100.0, description="arena is the square |x|,|y| <= this, m")
     patches: tuple[TerrainPatch, ...] = Field((), max_length=64, description="terrain patches; later ones win")
     obstacles: tuple[Obstacle, ...] = Field((), max_length=256, description="static boxes")
+    # The task factors (docs/family.md): each off at its default, so a task of the paper runs as it always has.
+    wheel_gain_left: float = Field(
+        1.0,
+        ge=0.3,
+        le=1.0,
+        description="robot: the left wheel achieves this share of its commanded rate (a worn wheel)",
+    )
+    wheel_gain_right: float = Field(1.0, ge=0.3, le=1.0, description="robot: the same for the right wheel")
+    bearing_offset: float = Field(
+        0.0, ge=-0.6, le=0.6, description="robot: the bearing sensor reads ω plus this, rad (a miscalibrated camera)"
+    )
+    latency_steps: int = Field(
+        0, ge=0, le=3, description="robot: a command takes effect this many control steps after it is sent"
+    )
+    payload: float = Field(0.0, ge=0.0, le=5.0, description="robot: extra mass carried on the base, kg")
+    time_limit: int | None = Field(
+        None,
+        ge=10,
+        le=1000,
+        description="mission: control steps an episode has to reach the target (default: the env's)",
+    )
+    noise_d: float = Field(0.0, ge=0.0, le=0.5, description="sensors: std of the Gaussian noise on the d reading, m")
+    noise_omega: float = Field(
+        0.0, ge=0.0, le=0.5, description="sensors: std of the Gaussian noise on the ω reading, rad"
+    )
+    visible_range: float | None = Field(
+        None, gt=0.0, le=30.0, description="sensors: beyond this distance the target is not seen, m (default: always)"
+    )
+    dropout_rate: float = Field(
+        0.0, ge=0.0, le=0.5, description="sensors: chance per control step that the target drops out of sight"
+    )
+    dropout_steps: int = Field(0, ge=0, le=30, description="sensors: control steps a dropout lasts")
+    descriptor: tuple[float, ...] = Field(
+        (),
+        max_length=len(DESCRIPTOR_FIELDS),
+        description="the task's factors as one vector in the order of DESCRIPTOR_FIELDS (set by world_control; "
+        "empty when unknown). The robot's policy never sees it",
+    )
+
+    @model_validator(mode="after")
+    def _descriptor_length(self) -> TaskSpec:
+        if self.descriptor and len(self.descriptor) != len(DESCRIPTOR_FIELDS):
+            raise ValueError(
+                f"descriptor has {len(self.descriptor)} values, expected {len(DESCRIPTOR_FIELDS)} "
+                f"({', '.join(DESCRIPTOR_FIELDS)}) or none"
+            )
+        return self
 
     @model_validator(mode="after")
     def _inside_arena(self) -> TaskSpec:
@@ -240,6 +305,10 @@ class TaskRequest(Message):
 # ------------------------------------------------------------------------------------- experience
 
 
+#: The columns of Trajectory.readings: the Observation fields of the same names (a bool as 0 or 1).
+READING_FIELDS = ("odom_linear", "odom_angular", "previous_linear", "previous_angular", "target_visible")
+
+
 class Trajectory(Message):
     """One episode of experience, as arrays. H = number of actions taken (at most 100,000: 80 bytes a step).
 
@@ -250,6 +319,7 @@ class Trajectory(Message):
     | actions          | (H, 2)   | (v_l m/s, v_ω rad/s) as sampled by the policy, unclipped  |
     | action_indices   | (H,)     | discrete action (0 F, 1 L, 2 R), -1 for continuous        |
     | rewards          | (H,)     | reward after each action                                  |
+    | readings         | (H+1, 5) | odom v, odom ω, previous v_l, previous v_ω, target visible (optional) |
     """
 
     max_bytes: ClassVar[int] = 16 * 1024 * 1024  # 100,000 steps at 80 bytes, and room
@@ -272,6 +342,9 @@ class Trajectory(Message):
     actions: array_field("float64", 2)
     action_indices: array_field("int64", 1)
     rewards: array_field("float64", 1)
+    readings: array_field("float64", 2) | None = Field(
+        None, description="(H+1, 5) the Observation's readings beyond (d, ω) (READING_FIELDS); none from an old sender"
+    )
     terminated: bool
     truncated: bool
     success: bool
@@ -287,6 +360,8 @@ class Trajectory(Message):
             "actions": ((h, 2), self.actions.shape),
             "action_indices": ((h,), self.action_indices.shape),
         }
+        if self.readings is not None:
+            expect["readings"] = ((h + 1, len(READING_FIELDS)), self.readings.shape)
         for name, (want, got) in expect.items():
             if want != got:
                 raise ValueError(f"{name} has shape {got}, expected {want} for {h} rewards")

@@ -14,16 +14,13 @@ runs. Randomness comes only from the generator passed to `act`.
 | PQMixPolicy            | discrete   | the paper's scheme: random w.p. p, π_u w.p. q, else greedy       |
 | RandomPolicy           | either     | uniform actions: the floor of every comparison                   |
 
-Feature map of the Gaussian policies, state s = (d m, ω deg), ω in radians below:
-
-    φ(s) = (d·cos ω, ω)
-
-d·cos ω is the distance *along the heading*: large when the target is ahead and far, zero when it is
-abeam, negative behind, so v_l = θ·φ slows down (or backs off) while the robot still has to turn; a
-linear policy on d instead drives fast arcs and, on (10, 0.1), skids into orbits around the target.
-There is no constant feature: with one, the mean policy v_l = k d cos ω + b stops where d cos ω = -b/k,
-and once that is past the 0.55 m success radius the deterministic policy never arrives, a cliff the
-exploring policy, which jitters in, does not feel (docs/learning.md). Both features are O(1) over the arena.
+The Gaussian policies' feature map φ is named by the policy (`services/features.py`). The paper's tasks use
+`dcos-omega`, φ(s) = (d·cos ω, ω) on s = (d m, ω deg): d·cos ω is the distance *along the heading*, large
+when the target is ahead and far, zero when it is abeam, negative behind, so v_l = θ·φ slows down (or backs
+off) while the robot still has to turn; a linear policy on d instead drives fast arcs and, on (10, 0.1),
+skids into orbits around the target. It has no constant feature: with one, the mean policy v_l = k d cos ω
++ b stops where d cos ω = -b/k, and once that is past the 0.55 m success radius the deterministic policy
+never arrives (docs/learning.md). The task family's `rich` map has one, and much more (docs/family.md).
 """
 
 from __future__ import annotations
@@ -35,14 +32,12 @@ from typing import Literal, NamedTuple, Protocol
 import numpy as np
 
 from schemas.messages import ACTION_LIMIT, ANGLE_BINS, Observation, PolicyParams
+from services.features import DCOS_OMEGA, DEFAULT_FEATURES, N_ACTIONS, FeatureMap, feature_map
 
 Mode = Literal["continuous", "discrete"]
 
 # ----------------------------------------------------------------------------- continuous (PG)
 
-FEATURES_NAME = "dcos-omega"
-N_FEATURES = 2
-N_ACTIONS = 2  # (v_l m/s, v_ω rad/s)
 #: Exploration std of a new Gaussian policy (m/s, rad/s).
 SIGMA_DEFAULT = (0.15, 0.3)
 #: The user policy π_u of the PG learners: v_l = 0.5 d cos ω, v_ω = 2 ω. Hand-found like the paper's θ_u.
@@ -50,14 +45,17 @@ THETA_USER = np.array([[0.5, 0.0], [0.0, 2.0]])
 #: The weights a mirror-symmetric policy may use (docs/learning.md, "Mirror symmetry"). Reflecting the world
 #: left-right maps ω -> -ω and v_ω -> -v_ω and keeps v_l, and the arena, robot and friction are symmetric,
 #: so the best policy is symmetric too: v_l even in ω (from d cos ω only), v_ω odd (from ω only).
-MIRROR_MASK = np.array([[1.0, 0.0], [0.0, 1.0]])
+MIRROR_MASK = DCOS_OMEGA.mirror_mask
 
 
 def phi(states: np.ndarray) -> np.ndarray:
-    """φ for states (..., 2) of (d m, ω deg) -> (..., 2)."""
-    s = np.asarray(states, dtype=np.float64)
-    d, omega = s[..., 0], np.radians(s[..., 1])
-    return np.stack((d * np.cos(omega), omega), axis=-1)
+    """φ of the paper's map for states (..., 2) of (d m, ω deg) -> (..., 2)."""
+    return DCOS_OMEGA(states)
+
+
+def user_theta(features: str = DEFAULT_FEATURES) -> np.ndarray:
+    """θ_u on the map `features`: v_l = 0.5 d cos ω, v_ω = 2 ω, every other weight 0."""
+    return feature_map(features).embed(THETA_USER)
 
 
 class Command(NamedTuple):
@@ -75,27 +73,30 @@ class Policy(Protocol):
     def deterministic(self) -> Policy: ...
 
 
-def _state(o: Observation) -> np.ndarray:
-    return np.array((o.d, o.omega_deg))
-
-
 @dataclass
 class GaussianLinearPolicy:
-    """a ~ N(θ φ(s), diag σ²); θ (2, n_features), σ (2,). With `exploring=False` it acts with the mean."""
+    """a ~ N(θ φ(s), diag σ²); θ (2, n) on the feature map named `features`, σ (2,). With `exploring=False`
+    it acts with the mean."""
 
-    theta: np.ndarray = field(default_factory=lambda: np.zeros((N_ACTIONS, N_FEATURES)))
+    theta: np.ndarray = field(default_factory=lambda: np.zeros((N_ACTIONS, DCOS_OMEGA.n)))
     sigma: np.ndarray = field(default_factory=lambda: np.array(SIGMA_DEFAULT))
     exploring: bool = True
     mode: Mode = "continuous"
+    features: str = DEFAULT_FEATURES
 
-    def mean(self, state: np.ndarray) -> np.ndarray:
-        return self.theta @ phi(state)
+    @property
+    def feature_map(self) -> FeatureMap:
+        return feature_map(self.features)
 
-    def sample(self, state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        return self.mean(state) + self.sigma * rng.standard_normal(N_ACTIONS)
+    def mean(self, inputs: np.ndarray) -> np.ndarray:
+        """The mean action for the map's inputs (n_inputs,): (d, ω deg[, readings])."""
+        return self.theta @ self.feature_map(inputs)
+
+    def sample(self, inputs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return self.mean(inputs) + self.sigma * rng.standard_normal(N_ACTIONS)
 
     def act(self, observation: Observation, rng: np.random.Generator) -> Command:
-        s = _state(observation)
+        s = self.feature_map.observation_inputs(observation)
         a = self.sample(s, rng) if self.exploring else self.mean(s)
         return Command(float(a[0]), float(a[1]))
 
@@ -105,27 +106,33 @@ class GaussianLinearPolicy:
 
 @dataclass
 class CloningStats:
-    """Running least-squares statistics ΦᵀΦ (n, n) and ΦᵀA (n, 2) of a user's (state, action) pairs, so
-    that cloning θ costs the same however many user episodes came before."""
+    """Running least-squares statistics ΦᵀΦ (n, n) and ΦᵀA (n, 2) of a user's (state, action) pairs on the
+    map `features`, so that cloning θ costs the same however many user episodes came before."""
 
-    gram: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_FEATURES)))
-    cross: np.ndarray = field(default_factory=lambda: np.zeros((N_FEATURES, N_ACTIONS)))
+    features: str = DEFAULT_FEATURES
+    gram: np.ndarray | None = None
+    cross: np.ndarray | None = None
 
-    def add(self, states: np.ndarray, actions: np.ndarray) -> None:
-        """states (N, 2) of (d, ω deg), actions (N, 2) the user took there."""
-        features = phi(states)
+    def __post_init__(self) -> None:
+        n = feature_map(self.features).n
+        self.gram = np.zeros((n, n)) if self.gram is None else self.gram
+        self.cross = np.zeros((n, N_ACTIONS)) if self.cross is None else self.cross
+
+    def add(self, inputs: np.ndarray, actions: np.ndarray) -> None:
+        """inputs (N, n_inputs) of the map ((d, ω deg[, readings])), actions (N, 2) the user took there."""
+        features = feature_map(self.features)(inputs)
         self.gram = self.gram + features.T @ features
         self.cross = self.cross + features.T @ actions
 
     def theta(self, ridge: float = 1e-6) -> np.ndarray:
         """θ (2, n) = argmin Σ ||a - θ φ(s)||² + ridge ||θ||²: behaviour cloning of the user."""
-        return np.linalg.solve(self.gram + ridge * np.eye(N_FEATURES), self.cross).T
+        return np.linalg.solve(self.gram + ridge * np.eye(len(self.gram)), self.cross).T
 
 
-def clone_theta(states: np.ndarray, actions: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
-    """θ (2, n) by least squares of actions (N, 2) on φ(states): θ_u from demonstrations."""
-    stats = CloningStats()
-    stats.add(states, actions)
+def clone_theta(inputs: np.ndarray, actions: np.ndarray, ridge: float = 1e-6, features: str = DEFAULT_FEATURES):
+    """θ (2, n) by least squares of actions (N, 2) on φ(inputs): θ_u from demonstrations."""
+    stats = CloningStats(features)
+    stats.add(inputs, actions)
     return stats.theta(ridge)
 
 
@@ -343,15 +350,13 @@ def from_params(params: PolicyParams, user: DemonstrationPolicy | None = None) -
         return PQMixPolicy(table, user, params.p_random, params.q_user) if params.p_random or params.q_user else table
     if params.theta is None:
         raise ValueError(f"{params.algorithm} policy for task {params.task_index} has neither theta nor q_table")
-    theta = np.asarray(params.theta)
-    if theta.shape != (N_ACTIONS, N_FEATURES) or params.features not in ("", FEATURES_NAME):
-        raise ValueError(
-            f"theta of shape {theta.shape} on features {params.features!r} does not fit φ = {FEATURES_NAME}"
-        )
+    theta, fmap = np.asarray(params.theta), feature_map(params.features)  # (an unknown map is a ValueError)
+    if theta.shape != (N_ACTIONS, fmap.n):
+        raise ValueError(f"theta of shape {theta.shape} does not fit φ = {fmap.name} ({N_ACTIONS}, {fmap.n})")
     sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma)
     if sigma.shape != (N_ACTIONS,) or np.any(sigma < 0):  # (the schema refuses NaN and infinity)
         raise ValueError(f"sigma must be {N_ACTIONS} non-negative stds, got {sigma.tolist()}")
-    return GaussianLinearPolicy(theta.copy(), sigma.copy())
+    return GaussianLinearPolicy(theta.copy(), sigma.copy(), features=fmap.name)
 
 
 def gaussian_params(algorithm: str, task: int, version: int, policy: GaussianLinearPolicy) -> PolicyParams:
@@ -359,7 +364,7 @@ def gaussian_params(algorithm: str, task: int, version: int, policy: GaussianLin
         algorithm=algorithm,  # type: ignore[arg-type]
         task_index=task,
         version=version,
-        features=FEATURES_NAME,
+        features=policy.features,
         theta=policy.theta,
         sigma=policy.sigma,
     )

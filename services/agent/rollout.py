@@ -15,7 +15,16 @@ from typing import Protocol
 import numpy as np
 
 from schemas.keys import DEFAULT_ROBOT
-from schemas.messages import Action, EpisodeMetrics, Point2D, Pose2D, ResetRequest, StepResult, Trajectory
+from schemas.messages import (
+    READING_FIELDS,
+    Action,
+    EpisodeMetrics,
+    Point2D,
+    Pose2D,
+    ResetRequest,
+    StepResult,
+    Trajectory,
+)
 from services.policies import Policy
 
 
@@ -81,7 +90,7 @@ def rollout(
         target=None if target is None else Point2D(x=target[0], y=target[1]),
     )
     result = env.reset(request)
-    states, bins = [_state(result)], [_bins(result)]
+    states, bins, readings = [_state(result)], [_bins(result)], [_readings(result)]
     actions: list[tuple[float, float]] = []
     indices: list[int] = []
     rewards: list[float] = []
@@ -109,6 +118,7 @@ def rollout(
         rewards.append(result.reward)
         states.append(_state(result))
         bins.append(_bins(result))
+        readings.append(_readings(result))
     return Trajectory(
         robot=tag.robot,
         episode=tag.episode,
@@ -124,6 +134,7 @@ def rollout(
         actions=np.array(actions, dtype=np.float64).reshape(-1, 2),
         action_indices=np.array(indices, dtype=np.int64),
         rewards=np.array(rewards, dtype=np.float64),
+        readings=np.array(readings, dtype=np.float64),
         terminated=result.terminated,
         truncated=result.truncated,
         success=result.terminated,
@@ -154,6 +165,11 @@ def episode_metrics(t: Trajectory, evaluation: str = "") -> EpisodeMetrics:
 
 def _state(r: StepResult) -> tuple[float, float]:
     return r.observation.d, r.observation.omega_deg
+
+
+def _readings(r: StepResult) -> tuple[float, ...]:
+    """The observation's readings beyond (d, ω), in the order of READING_FIELDS (visible as 0 or 1)."""
+    return tuple(float(getattr(r.observation, f)) for f in READING_FIELDS)
 
 
 def _bins(r: StepResult) -> tuple[int, int, int, int]:

@@ -8,6 +8,10 @@ passed in) and rebuilds the world; each `step` (continuous: one control period o
   shaping toward the target, `reward="exit"` charges leaving the arena), limit `max_steps` control steps;
 - discrete mode: Q reward (+100 on success, else -1), limit `max_discrete_steps` decisions;
 - terminated when the mode's success test holds; truncated at the limit or on leaving the arena.
+
+A task's factors (docs/family.md) act here: the robot's (wheel gains, latency: `factors.Actuators`; payload:
+`sim.py`), the mission's (a time limit caps a continuous episode's steps) and the sensors' (the reading the
+observation carries: `factors.Sensors`). Rewards and success are always the truth's.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import numpy as np
 from schemas.messages import Observation, Point2D, Pose2D, StepResult, TaskSpec
 from services.environment import geometry, robot
 from services.environment.config import EnvConfig
+from services.environment.factors import Actuators, Sensors
 from services.environment.sim import TurtleBotSim
 from services.world_control.tasks import is_free
 
@@ -47,17 +52,20 @@ class StepOutcome:
     step: int
     sim_time: float
     distance_driven: float
+    reading: tuple[float, float]  # (d m, ω deg) as the sensors read them (the truth is `geometry`)
+    visible: bool = True
+    odometry: tuple[float, float] = (0.0, 0.0)  # (v m/s, ω rad/s) by wheel odometry
 
     @property
     def state(self) -> np.ndarray:
-        """Continuous PG state (d m, ω deg), float64."""
-        return np.array((self.geometry.d, self.geometry.omega_deg))
+        """Continuous PG state (d m, ω deg) as read, float64."""
+        return np.array(self.reading)
 
     def observation(self) -> Observation:
         g = self.geometry
         return Observation(
-            d=g.d,
-            omega_deg=g.omega_deg,
+            d=self.reading[0],
+            omega_deg=self.reading[1],
             beta_deg=g.beta_deg,
             zeta_deg=g.zeta_deg,
             d_bin=self.bins[0],
@@ -66,6 +74,11 @@ class StepOutcome:
             zeta_bin=self.bins[3],
             pose=Pose2D(x=self.x, y=self.y, yaw=self.yaw),
             target=Point2D(x=self.target[0], y=self.target[1]),
+            target_visible=self.visible,
+            odom_linear=self.odometry[0],
+            odom_angular=self.odometry[1],
+            previous_linear=self.applied[0],
+            previous_angular=self.applied[1],
         )
 
     def as_message(self, robot_id: str, episode: int, task_index: int | None) -> StepResult:
@@ -138,6 +151,10 @@ class RescueEnvCore:
         self._mode = mode
         default_limit = self.config.max_steps if mode == "continuous" else self.config.max_discrete_steps
         self._max_steps = max_steps or default_limit
+        if mode == "continuous" and self.task.time_limit is not None:  # the mission's limit: no more time
+            self._max_steps = min(self._max_steps, self.task.time_limit)
+        self._actuators = Actuators(self.task)
+        self._sensors = Sensors(self.task, rng.spawn(1)[0] if Sensors.needs_draws(self.task) else None)
         self._target, self._steps, self._ticks, self._driven = target, 0, 0, 0.0
         self._last = self._outcome((0.0, 0.0), after_action=False)
         return self._last
@@ -187,7 +204,7 @@ class RescueEnvCore:
 
     def _drive(self, applied: tuple[float, float]) -> None:
         x0, y0, _ = self.sim.pose()
-        self.sim.drive(*robot.wheel_speeds(*applied))
+        self.sim.drive(*self._actuators.wheel_rates(*robot.wheel_speeds(*self._actuators.acting(applied))))
         x1, y1, _ = self.sim.pose()
         self._driven += math.hypot(x1 - x0, y1 - y0)
         self._ticks += 1
@@ -215,6 +232,9 @@ class RescueEnvCore:
         x, y, yaw = self.sim.pose()
         g = geometry.relative_geometry(x, y, yaw, *self._target)
         success = self._success(g.d, g.omega_deg)
+        d, omega, visible = (self._sensors.read if after_action else self._sensors.start)(g.d, g.omega_deg)
+        read = g if (d, omega) == (g.d, g.omega_deg) else geometry.RelativeGeometry(d, omega, g.beta_deg, g.zeta_deg)
+        odometry = robot.body_twist(*self.sim.wheel_rates()) if after_action else (0.0, 0.0)
         reward, reason = 0.0, ""
         if after_action:
             if self._mode == "continuous":
@@ -236,7 +256,7 @@ class RescueEnvCore:
             yaw=yaw,
             target=self._target,
             geometry=g,
-            bins=g.bins(self.config.distance_bins),
+            bins=read.bins(self.config.distance_bins),
             reward=reward,
             terminated=success and after_action,
             truncated=bool(reason),
@@ -246,6 +266,9 @@ class RescueEnvCore:
             step=self._steps,
             sim_time=self._ticks / self.config.control_hz,
             distance_driven=self._driven,
+            reading=(d, omega),
+            visible=visible,
+            odometry=odometry,
         )
 
     # ------------------------------------------------------------------------------ placement

@@ -106,6 +106,9 @@ class TurtleBotSim:
             forces=(self.motor_force, self.motor_force),
             physicsClientId=cid,
         )
+        if self.task is not None and self.task.payload > 0:  # a load on the base (docs/family.md)
+            mass = pb.getDynamicsInfo(self._robot, -1, physicsClientId=cid)[0]
+            pb.changeDynamics(self._robot, -1, mass=mass + self.task.payload, physicsClientId=cid)
         for link in robot.CASTER_LINKS:  # Gazebo's casters have μ = 0; friction there biases turns
             pb.changeDynamics(
                 self._robot,
@@ -136,6 +139,11 @@ class TurtleBotSim:
             step(physicsClientId=cid)
         if self.task is not None and self.task.patches:
             self._update_wheel_friction(*self.pose())
+
+    def wheel_rates(self) -> tuple[float, float]:
+        """(left, right) wheel rates now, rad/s: what the wheel encoders read."""
+        left, right = (pb.getJointState(self._robot, j, physicsClientId=self._client)[1] for j in self._wheels)
+        return left, right
 
     def pose(self) -> tuple[float, float, float]:
         """(x, y, yaw) of base_link on the ground, m and rad."""

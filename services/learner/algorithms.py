@@ -77,7 +77,8 @@ def carry_over(old: Learner, new: Learner) -> list[str]:
         if new.adopt(params):
             taken.append(t)
         else:
-            reason = refusal(params) if new.name != "q-learning" else "Q-learning takes no PG policy"
+            fmap = getattr(new, "feature_map", None)
+            reason = refusal(params, fmap) if fmap is not None else "Q-learning takes no PG policy"
             refused.setdefault(reason or "refused", []).append(t)
     out = [f"policies of tasks {taken} from {old.name}"] if taken else []
     out += [f"not carried, tasks {tasks}: {reason}" for reason, tasks in refused.items()]

@@ -29,10 +29,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from services.features import N_ACTIONS
 from services.learner.gaussian_pg import Batch, GaussianPGLearner, PGConfig
 from services.learner.reinforce import discounted_return, score, start_features
 from services.learner.step_size import step_scale
-from services.policies import MIRROR_MASK, N_ACTIONS, GaussianLinearPolicy, phi
+from services.policies import GaussianLinearPolicy
 
 
 def natural_gradient(
@@ -40,9 +41,10 @@ def natural_gradient(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """(w_θ (2, n), w_ρ (2,), J): the eNAC regression (eqs. N1-N2) on a batch of the task's trajectories;
     J is the batch's mean value estimate."""
-    features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
+    fmap = policy.feature_map
+    features = [fmap(inputs[: len(rewards)]) for inputs, _, rewards in batch]
     scores = [score(policy.theta, policy.sigma, f, a) for f, (_, a, _) in zip(features, batch, strict=True)]
-    free = (MIRROR_MASK if config.mirror else np.ones_like(policy.theta)).ravel() > 0  # the θ entries we move
+    free = (fmap.mirror_mask if config.mirror else np.ones_like(policy.theta)).ravel() > 0  # the θ entries we move
     rho_part = (lambda s_rho: s_rho) if config.learn_sigma else (lambda s_rho: s_rho[:0])
     psi = np.array([np.concatenate([s_theta.ravel()[free], rho_part(s_rho)]) for s_theta, s_rho in scores])
     returns = np.array([discounted_return(r, config.gamma) for _, _, r in batch])
@@ -63,14 +65,14 @@ def natural_gradient(
 def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> GaussianLinearPolicy:
     """One eNAC step (eq. N3); returns the new policy."""
     w_theta, w_rho, _ = natural_gradient(policy, batch, config)
-    features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
+    features = [policy.feature_map(inputs[: len(rewards)]) for inputs, _, rewards in batch]
     eta = step_scale(config.step, w_theta, policy.sigma, features, w_rho if config.learn_sigma else None)
     theta = policy.theta + eta * w_theta
     sigma = policy.sigma
     if config.learn_sigma:
         rho = np.log(policy.sigma) + np.clip(eta[:, 0] * w_rho, -0.5, 0.5)
         sigma = np.clip(np.exp(rho), config.sigma_min, config.sigma_max)
-    return GaussianLinearPolicy(theta, sigma)
+    return GaussianLinearPolicy(theta, sigma, features=policy.features)
 
 
 class ENAC(GaussianPGLearner):

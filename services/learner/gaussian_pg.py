@@ -16,20 +16,12 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from schemas.messages import PolicyParams, Trajectory
+from services.features import DEFAULT_FEATURES, N_ACTIONS, FeatureMap, feature_map
 from services.learner import persistence as ps
 from services.learner.step_size import StepRule
-from services.policies import (
-    FEATURES_NAME,
-    N_ACTIONS,
-    N_FEATURES,
-    SIGMA_DEFAULT,
-    THETA_USER,
-    CloningStats,
-    GaussianLinearPolicy,
-    gaussian_params,
-)
+from services.policies import SIGMA_DEFAULT, THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
 
-Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (states (H+1, 2), actions (H, 2), rewards (H,))
+Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (inputs (H+1, n_inputs), actions (H, 2), rewards (H,))
 #: The learners' exploration std (m/s, rad/s), twice π_u's: per-step noise at 10 Hz is smoothed by the
 #: robot's inertia, so a small σ leaves the likelihood-ratio gradient weak (docs/learning.md, "Exploration").
 PG_SIGMA = (0.3, 0.5)
@@ -50,7 +42,9 @@ class PGConfig:
     met last (``previous``) or the mean θ of every task so far (``mean``), as they stand when the new task
     is first asked for; ``none``, and the first task, start from `initial`. σ always starts at sigma_init.
     mirror: updates move only the mirror-symmetric weights (`services.policies.MIRROR_MASK`); the others
-    keep what the task started with (0 for θ_u and θ = 0).
+    keep what the task started with (0 for θ_u and θ = 0). Only the `dcos-omega` features have that form.
+    features: the policy's feature map (`services/features.py`): `dcos-omega` (the paper's tasks) or `rich`
+    (the task family, with `mirror = false`).
     start_baseline: subtract a baseline fitted on each trajectory's start state (`reinforce.advantages`;
     in eNAC, the start features join the regression's constant).
     """
@@ -74,6 +68,7 @@ class PGConfig:
     transfer: Literal["none", "previous", "mean"] = "none"
     mirror: bool = True
     start_baseline: bool = False
+    features: str = DEFAULT_FEATURES
 
     def __post_init__(self) -> None:
         StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
@@ -91,6 +86,12 @@ class PGConfig:
             raise ValueError(f"initial must be one of {', '.join(INITIAL_POLICIES)}, got {self.initial!r}")
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
+        if self.mirror and feature_map(self.features).mirror_mask is None:  # (an unknown name is refused here)
+            raise ValueError(f"mirror: the {self.features} features have no mirror-symmetric form; set mirror = false")
+
+    @property
+    def feature_map(self) -> FeatureMap:
+        return feature_map(self.features)
 
     @property
     def step(self) -> StepRule:
@@ -114,14 +115,14 @@ class PGConfig:
         return asdict(self)
 
 
-def refusal(params: PolicyParams) -> str | None:
-    """Why another learner's policy cannot start a task of ours, or None if it fits."""
+def refusal(params: PolicyParams, fmap: FeatureMap) -> str | None:
+    """Why another learner's policy cannot start a task of ours (on `fmap`), or None if it fits."""
     if params.theta is None:
         return f"{params.algorithm} policy of task {params.task_index} has no theta (a Q table does not carry over)"
-    if params.features != FEATURES_NAME or params.theta.shape != (N_ACTIONS, N_FEATURES):
+    if (params.features or DEFAULT_FEATURES) != fmap.name or params.theta.shape != (N_ACTIONS, fmap.n):
         return (
             f"theta of shape {params.theta.shape} on features {params.features!r} does not fit "
-            f"{FEATURES_NAME} ({N_ACTIONS}, {N_FEATURES})"
+            f"{fmap.name} ({N_ACTIONS}, {fmap.n})"
         )
     if not np.all(np.isfinite(params.theta)):
         return "theta is not finite"
@@ -130,9 +131,9 @@ def refusal(params: PolicyParams) -> str | None:
     return None
 
 
-def adoptable_theta(params: PolicyParams) -> tuple[np.ndarray, np.ndarray] | None:
+def adoptable_theta(params: PolicyParams, fmap: FeatureMap) -> tuple[np.ndarray, np.ndarray] | None:
     """(θ, σ) of another PG learner's policy in our feature space, or None if it does not fit (`refusal`)."""
-    if refusal(params) is not None:
+    if refusal(params, fmap) is not None:
         return None
     sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma, dtype=np.float64)
     return np.array(params.theta), sigma.copy()
@@ -154,13 +155,17 @@ class GaussianTasks:
             return next(reversed(self.policies.values())).theta.copy()
         if self.policies and self.config.transfer == "mean":
             return np.mean([p.theta for p in self.policies.values()], axis=0)
-        return THETA_USER.copy() if self.config.initial == "user" else np.zeros((N_ACTIONS, N_FEATURES))
+        fmap = self.config.feature_map
+        return fmap.embed(THETA_USER) if self.config.initial == "user" else np.zeros((N_ACTIONS, fmap.n))
 
     def policy(self, task: int) -> GaussianLinearPolicy:
         """The policy the agent runs on `task` (`initial` until it has one)."""
         if task not in self.policies:
-            self.policies[task] = GaussianLinearPolicy(self.initial_theta(), np.array(self.config.sigma_init))
+            self.policies[task] = self._policy(self.initial_theta(), np.array(self.config.sigma_init))
         return self.policies[task]
+
+    def _policy(self, theta: np.ndarray, sigma: np.ndarray) -> GaussianLinearPolicy:
+        return GaussianLinearPolicy(theta, sigma, features=self.config.features)
 
     def observe(
         self,
@@ -169,12 +174,12 @@ class GaussianTasks:
         from_user: bool,
         update: Callable[[GaussianLinearPolicy, Batch], GaussianLinearPolicy],
     ) -> bool:
-        """Take one episode (states, actions, rewards); a full batch calls `update`. True if θ changed."""
-        states, actions, rewards = episode
+        """Take one episode (inputs, actions, rewards); a full batch calls `update`. True if θ changed."""
+        inputs, actions, rewards = episode
         if from_user:
-            stats = self.user_data.setdefault(task, CloningStats())
-            stats.add(states[: len(rewards)], actions)
-            self.policies[task] = GaussianLinearPolicy(stats.theta(), self.policy(task).sigma.copy())
+            stats = self.user_data.setdefault(task, CloningStats(self.config.features))
+            stats.add(inputs[: len(rewards)], actions)
+            self.policies[task] = self._policy(stats.theta(), self.policy(task).sigma.copy())
             return True
         batch = self.batches.setdefault(task, [])
         batch.append(episode)
@@ -186,10 +191,10 @@ class GaussianTasks:
         return True
 
     def adopt(self, params: PolicyParams) -> bool:
-        found = adoptable_theta(params)
+        found = adoptable_theta(params, self.config.feature_map)
         if found is None:
             return False
-        self.policies[params.task_index] = GaussianLinearPolicy(*found)
+        self.policies[params.task_index] = self._policy(*found)
         return True
 
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
@@ -211,9 +216,9 @@ class GaussianTasks:
         store = cls(PGConfig.from_dict(meta["config"]))
         thetas, sigmas = ps.unpack_task_arrays("theta", arrays), ps.unpack_task_arrays("sigma", arrays)
         order = meta.get("order", sorted(thetas))
-        store.policies = {t: GaussianLinearPolicy(thetas[t], sigmas[t]) for t in order}
+        store.policies = {t: store._policy(thetas[t], sigmas[t]) for t in order}
         store.batches = ps.unpack_episode_lists("batch", arrays, 3)
-        store.user_data = ps.unpack_cloning(arrays)
+        store.user_data = ps.unpack_cloning(arrays, store.config.features)
         store.updates = {int(t): n for t, n in meta["updates"].items()}
         return store
 
@@ -234,6 +239,10 @@ class GaussianPGLearner:
     def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> GaussianLinearPolicy:
         raise NotImplementedError
 
+    @property
+    def feature_map(self) -> FeatureMap:
+        return self.config.feature_map
+
     def policy(self, task: int) -> GaussianLinearPolicy:
         """The policy the agent runs on `task`."""
         return self.tasks.policy(task)
@@ -246,7 +255,7 @@ class GaussianPGLearner:
         return self.tasks.observe(task, episode, from_user, lambda p, b: self.update(p, b, self.config.at_update(k)))
 
     def consume(self, trajectory: Trajectory) -> list[int]:
-        return consume_continuous(self.observe, trajectory)
+        return consume_continuous(self.observe, trajectory, self.config.feature_map)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.policy(task))
@@ -273,11 +282,13 @@ class GaussianPGLearner:
         return learner
 
 
-def consume_continuous(observe, trajectory: Trajectory) -> list[int]:
-    """The PG learners' `consume`: a continuous episode goes to `observe` (user episodes to cloning);
-    F/L/R episodes carry no Gaussian-policy actions. Returns the task if its policy changed."""
+def consume_continuous(observe, trajectory: Trajectory, fmap: FeatureMap) -> list[int]:
+    """The PG learners' `consume`: a continuous episode's inputs on `fmap`, actions and rewards go to
+    `observe` (user episodes to cloning); F/L/R episodes carry no Gaussian-policy actions. Returns the task
+    if its policy changed. ValueError for a trajectory without the readings `fmap` needs."""
     t = trajectory
     if t.mode != "continuous":
         return []
-    changed = observe(t.task_index, t.states, t.actions, t.rewards, from_user=t.policy_source == "user")
+    inputs = fmap.trajectory_inputs(t)
+    changed = observe(t.task_index, inputs, t.actions, t.rewards, from_user=t.policy_source == "user")
     return [t.task_index] if changed else []

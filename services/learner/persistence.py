@@ -168,6 +168,6 @@ def pack_cloning(stats: dict[int, CloningStats]) -> dict[str, np.ndarray]:
     }
 
 
-def unpack_cloning(arrays: dict[str, np.ndarray]) -> dict[int, CloningStats]:
+def unpack_cloning(arrays: dict[str, np.ndarray], features: str) -> dict[int, CloningStats]:
     grams, crosses = unpack_task_arrays("user_gram", arrays), unpack_task_arrays("user_cross", arrays)
-    return {t: CloningStats(grams[t], crosses[t]) for t in grams}
+    return {t: CloningStats(features, grams[t], crosses[t]) for t in grams}

@@ -21,23 +21,13 @@ from typing import ClassVar
 import numpy as np
 
 from schemas.messages import PolicyParams, Trajectory
+from services.features import N_ACTIONS
 from services.learner import enac, reinforce
 from services.learner import persistence as ps
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
 from services.learner.reinforce import discounted_return
-from services.policies import (
-    MIRROR_MASK,
-    N_ACTIONS,
-    N_FEATURES,
-    THETA_USER,
-    CloningStats,
-    GaussianLinearPolicy,
-    gaussian_params,
-    phi,
-)
-
-D = N_ACTIONS * N_FEATURES
+from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
 
 
 def to_vec(theta: np.ndarray) -> np.ndarray:
@@ -46,7 +36,8 @@ def to_vec(theta: np.ndarray) -> np.ndarray:
 
 
 def to_theta(alpha: np.ndarray) -> np.ndarray:
-    return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, N_FEATURES)
+    """α (d,) -> θ (2, d / 2)."""
+    return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, -1)
 
 
 #: PG-ELLA's base learners: the single-task step that gives α⁽ᵗ⁾ from a session.
@@ -109,8 +100,9 @@ class PGELLALearner:
 
     def __init__(self, config: PGELLAConfig | None = None):
         self.config = config or PGELLAConfig()
-        c = self.config
-        self.model = PGELLA(D, c.k, c.mu, c.lam, c.seeding, MIRROR_MASK.reshape(-1) if c.pg.mirror else None)
+        c, fmap = self.config, self.config.pg.feature_map
+        mask = fmap.mirror_mask.reshape(-1) if c.pg.mirror else None  # (PGConfig refuses a mirror without one)
+        self.model = PGELLA(N_ACTIONS * fmap.n, c.k, c.mu, c.lam, c.seeding, mask)
         self.encoded: dict[int, np.ndarray] = {}  # codes of tasks met after L froze (observe_tasks)
         self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
         self.sigma: dict[int, np.ndarray] = {}
@@ -121,10 +113,14 @@ class PGELLALearner:
 
     # --------------------------------------------------------------------------------- policies
 
+    @property
+    def feature_map(self):
+        return self.config.pg.feature_map
+
     def mean_policy(self) -> np.ndarray:
         """L s̄: the basis's average policy, the exploratory policy of a new task (zeros if T = 0)."""
         if self.model.T == 0:
-            return np.zeros(D)
+            return np.zeros(self.model.d)
         s_bar = np.mean([m.s for m in self.model.tasks.values()], axis=0)
         return self.model.L @ s_bar
 
@@ -132,11 +128,11 @@ class PGELLALearner:
         """The policy the agent should run on `task` now."""
         alpha = self.alpha.get(task)
         if alpha is None and self.model.T == 0 and self.config.pg.initial == "user":
-            alpha = to_vec(THETA_USER)  # no basis yet: the first task starts from θ_u, as the others' learners do
+            alpha = to_vec(self.config.pg.feature_map.embed(THETA_USER))  # no basis yet: θ_u, as for the others
         if alpha is None:
             alpha = self.mean_policy()
         sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
-        return GaussianLinearPolicy(to_theta(alpha), sigma.copy())
+        return GaussianLinearPolicy(to_theta(alpha), sigma.copy(), features=self.config.pg.features)
 
     def theta(self, task: int) -> np.ndarray:
         """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n) (for a task met after L froze, s is its latest encoding)."""
@@ -151,17 +147,17 @@ class PGELLALearner:
     # -------------------------------------------------------------------------------- sessions
 
     def observe(
-        self, task: int, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
+        self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
     ) -> bool:
-        """Take one episode; returns True when the acting policy of `task` changed."""
+        """Take one episode (the policy's inputs (H+1, n_inputs)); True when the acting policy changed."""
         if from_user:
-            stats = self.user_data.setdefault(task, CloningStats())
-            stats.add(states[: len(rewards)], actions)
+            stats = self.user_data.setdefault(task, CloningStats(self.config.pg.features))
+            stats.add(inputs[: len(rewards)], actions)
             self.alpha[task] = to_vec(stats.theta())
             self.warm_started.add(task)  # the user policy is its start
             return True
         session = self.sessions.setdefault(task, [])
-        session.append((states, actions, rewards))
+        session.append((inputs, actions, rewards))
         if len(session) < self.config.pg.batch_size:
             return False
         self.sessions[task] = []
@@ -171,7 +167,7 @@ class PGELLALearner:
     def _step(self, policy: GaussianLinearPolicy, batch: list, k: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One base-learner step (the task's k-th) from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
         stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg.at_update(k))
-        features = [phi(s[: len(r)]) for s, _, r in batch]
+        features = [self.config.pg.feature_map(x[: len(r)]) for x, _, r in batch]
         mean_rewards = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
         hessian = gaussian_hessian(features, mean_rewards, stepped.sigma, normalize=self.config.normalize_hessian)
         return to_vec(stepped.theta), hessian, stepped.sigma
@@ -206,14 +202,16 @@ class PGELLALearner:
 
     def warm_start(self, batch: list) -> np.ndarray:
         """θ₀ = L s (2, n) from one exploratory batch run with `mean_policy()`; L is not touched."""
-        policy = GaussianLinearPolicy(to_theta(self.mean_policy()), np.array(self.config.pg.sigma_init))
+        policy = GaussianLinearPolicy(
+            to_theta(self.mean_policy()), np.array(self.config.pg.sigma_init), features=self.config.pg.features
+        )
         alpha, hessian, _ = self._step(policy, batch)
         return to_theta(self.model.L @ self.model.encode(alpha, hessian))
 
     # ------------------------------------------------------------------ the learner interface
 
     def consume(self, trajectory: Trajectory) -> list[int]:
-        return consume_continuous(self.observe, trajectory)
+        return consume_continuous(self.observe, trajectory, self.config.pg.feature_map)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.acting_policy(task))
@@ -228,7 +226,7 @@ class PGELLALearner:
     def adopt(self, params: PolicyParams) -> bool:
         """Start a task's exploration policy α⁽ᵗ⁾ from another PG learner's policy; the task's next
         session folds it into L."""
-        found = adoptable_theta(params)
+        found = adoptable_theta(params, self.config.pg.feature_map)
         if found is None:
             return False
         theta, sigma = found
@@ -272,7 +270,7 @@ class PGELLALearner:
         learner.alpha, learner.sigma = ps.unpack_task_arrays("alpha", arrays), ps.unpack_task_arrays("sigma", arrays)
         learner.encoded = ps.unpack_task_arrays("encoded", arrays)
         learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
-        learner.user_data = ps.unpack_cloning(arrays)
+        learner.user_data = ps.unpack_cloning(arrays, learner.config.pg.features)
         learner.warm_started = set(meta["warm_started"])
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
         return learner

@@ -43,7 +43,7 @@ import numpy as np
 
 from services.learner.gaussian_pg import Batch, GaussianPGLearner, PGConfig
 from services.learner.step_size import step_scale
-from services.policies import MIRROR_MASK, GaussianLinearPolicy, phi
+from services.policies import GaussianLinearPolicy
 
 
 def discounted_return(rewards: np.ndarray, gamma: float) -> float:
@@ -103,8 +103,9 @@ def gradient_from_features(
 def gradient(
     policy: GaussianLinearPolicy, batch: Batch, gamma: float, start_baseline: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """REINFORCE estimate from trajectories (states (H+1, 2), actions (H, 2), rewards (H,)) of the task."""
-    features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
+    """REINFORCE estimate from trajectories (inputs (H+1, n_inputs), actions (H, 2), rewards (H,))."""
+    fmap = policy.feature_map
+    features = [fmap(inputs[: len(rewards)]) for inputs, _, rewards in batch]
     returns = np.array([discounted_return(rewards, gamma) for _, _, rewards in batch])
     if start_baseline:
         returns = advantages(batch, returns)
@@ -115,8 +116,8 @@ def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> Gaus
     """One REINFORCE step (eq. R4) on a batch, its size from `config.step_rule`; returns the new policy."""
     g_theta, g_rho = gradient(policy, batch, config.gamma, config.start_baseline)
     if config.mirror:
-        g_theta = g_theta * MIRROR_MASK
-    features = [phi(states[: len(rewards)]) for states, _, rewards in batch]
+        g_theta = g_theta * config.feature_map.mirror_mask
+    features = [config.feature_map(inputs[: len(rewards)]) for inputs, _, rewards in batch]
     step = step_scale(config.step, g_theta, policy.sigma, features) * g_theta
     if config.step_rule == "fixed":  # the paper's α has no scale of its own: cap one step's length
         norms = np.linalg.norm(step, axis=1, keepdims=True)
@@ -125,7 +126,7 @@ def update(policy: GaussianLinearPolicy, batch: Batch, config: PGConfig) -> Gaus
     if config.learn_sigma:
         rho = np.log(policy.sigma) + np.clip(config.alpha_sigma * g_rho, -0.2, 0.2)
         sigma = np.clip(np.exp(rho), config.sigma_min, config.sigma_max)
-    return GaussianLinearPolicy(policy.theta + step, sigma)
+    return GaussianLinearPolicy(policy.theta + step, sigma, features=policy.features)
 
 
 class Reinforce(GaussianPGLearner):

@@ -8,7 +8,7 @@ import pytest
 from schemas.messages import PolicyParams
 from services.learner import algorithms
 from services.learner.core import LearnerCore
-from services.learner.gaussian_pg import refusal
+from services.learner.gaussian_pg import PGConfig, refusal
 from services.learner.pg_ella import PGELLAConfig
 from services.learner.settings import learner_factories
 
@@ -62,7 +62,11 @@ def test_a_policy_that_does_not_fit_is_refused_with_its_reason():
     wide = PolicyParams(algorithm="reinforce", task_index=4, version=0, features="other", theta=np.zeros((2, 5)))
     new = algorithms.make("reinforce")
     assert not new.adopt(wide) and 4 not in new.known_tasks()
-    assert "shape (2, 5) on features 'other' does not fit" in refusal(wide)
+    assert "shape (2, 5) on features 'other' does not fit dcos-omega (2, 2)" in refusal(wide, new.feature_map)
+    rich = algorithms.make("reinforce", config=PGConfig(features="rich", mirror=False))
+    assert not rich.adopt(new.policy_params(1, 0)) and "does not fit rich (2, 10)" in refusal(
+        new.policy_params(1, 0), rich.feature_map
+    )  # a policy of the paper's map does not start a task of the rich one
     old = algorithms.make("enac")
     old.tasks.policy(3)
     assert algorithms.carry_over(old, new) == ["policies of tasks [3] from enac"]
