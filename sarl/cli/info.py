@@ -12,13 +12,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--markdown", action="store_true", help="instead: the key table as markdown (as in the README)")
     p.set_defaults(func=schema)
 
-    from services.world_control.tasks import DEFAULT_FAMILY, FAMILIES
+    from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY
 
     p = sub.add_parser("tasks", help="print the task catalog with each task's measured motion signature")
     p.add_argument("--count", type=int, default=8, help="tasks to list; 1-5 are the paper's (default: 8)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled family (default: 0)")
     p.add_argument(
-        "--family", default=DEFAULT_FAMILY, choices=tuple(FAMILIES), help="sampled family (default: %(default)s)"
+        "--family", default=DEFAULT_FAMILY, choices=ALL_FAMILIES, help="sampled family (default: %(default)s)"
     )
     p.set_defaults(func=tasks)
 

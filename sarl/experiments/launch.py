@@ -28,7 +28,9 @@ class ExperimentOptions:
     over_services: bool = option(
         False, "lifelong: run every chain through sarl up (router, services, one agent) instead of in process"
     )
-    tasks: int | None = option(None, "lifelong: only the first N tasks of each seed's order (default: all 35)")
+    tasks: int | None = option(
+        None, "lifelong: only the first N tasks of each seed's order (default: all 35); family: N sampled tasks (40)"
+    )
 
     def __post_init__(self) -> None:
         if self.name != "all" and self.name not in NAMES:
@@ -39,8 +41,8 @@ class ExperimentOptions:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.over_services and self.name != "lifelong":
             raise ValueError("--over-services applies to the lifelong experiment only")
-        if self.tasks is not None and self.name != "lifelong":
-            raise ValueError("--tasks applies to the lifelong experiment only")
+        if self.tasks is not None and self.name not in ("lifelong", "family"):
+            raise ValueError("--tasks applies to the lifelong and family experiments only")
         if self.tasks is not None and self.tasks < 1:
             raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
         if self.resume and not self.out:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sarl.experiments import NAMES, headroom, lifelong, pg_tables, q_figures
+from sarl.experiments import NAMES, family, headroom, lifelong, pg_tables, q_figures
 from sarl.experiments.runner import Experiment
 
 
@@ -14,6 +14,7 @@ def registry() -> dict[str, Experiment]:
         pg_tables.LEARNING_RATES,
         pg_tables.VS_USER,
         headroom.HEADROOM,
+        family.EXPERIMENT,
         lifelong.EXPERIMENT,
     )
     found = {e.name: e for e in experiments}

@@ -8,14 +8,14 @@ from services.options import endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import SessionConfig
 from services.world_control.service import SERVICE, WorldControlService
-from services.world_control.tasks import DEFAULT_FAMILY, FAMILIES, LAYOUTS, TERRAINS, TaskCatalog
+from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY, LAYOUTS, TERRAINS, TaskCatalog
 
 
 @dataclass(frozen=True)
 class WorldControlOptions:
     connect: str | None = option(None, "zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
     seed: int = option(0, "seed of the sampled task family")
-    family: str = option(DEFAULT_FAMILY, "sampled task family (tasks.py)", choices=tuple(FAMILIES))
+    family: str = option(DEFAULT_FAMILY, "sampled task family (tasks.py)", choices=ALL_FAMILIES)
     terrain: str = option("none", "terrain layout", choices=TERRAINS)
     obstacles: str = option("none", "obstacle layout", choices=LAYOUTS)
 

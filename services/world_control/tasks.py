@@ -20,6 +20,10 @@ Sampled families (index >= 6), μ1 and μ2 drawn independently and log-uniformly
   controller of the same class still arrives (docs/learning.md, "The task family", has the table).
 - ``broad``: both in [0.05, 5], ice-like to saturated grip, every qualitative regime of the paper's pairs;
   θ_u succeeds on nearly all of it, so it has little transfer headroom.
+- ``rescue``: every task factor drawn at once (`family.py`, docs/family.md): ground, a worn wheel, a
+  miscalibrated bearing, latency, payload, a time limit, noisy sensors and dropouts.
+
+Every task the catalog gives carries its descriptor (`family.descriptor`).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from schemas.messages import Obstacle, TaskSpec, TerrainPatch
+from services.world_control.family import TERRAIN_FRICTION, sample_rescue_task, with_descriptor
 
 PAPER_FRICTIONS: dict[int, tuple[float, float]] = {
     1: (100.0, 50.0),
@@ -44,10 +49,10 @@ FAMILIES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "skid": ((2.0, 10.0), (0.02, 0.2)),
     "broad": ((0.05, 5.0), (0.05, 5.0)),
 }
+#: Every family a catalog can sample: the friction-only ones, and the one of every factor.
+ALL_FAMILIES: tuple[str, ...] = (*FAMILIES, "rescue")
 #: The family a catalog samples unless told otherwise (`sarl world_control --family`, `sarl tasks --family`).
 DEFAULT_FAMILY = "skid"
-#: Friction of the terrain kinds (Gazebo μ1, μ2): loose sand has little traction; carpet grips.
-TERRAIN_FRICTION: dict[str, tuple[float, float]] = {"sand": (0.3, 0.25), "carpet": (2.0, 1.5)}
 
 #: Robot footprint radius used for free-space checks (base cylinder 0.177 m plus a margin), m.
 ROBOT_CLEARANCE = 0.25
@@ -95,8 +100,8 @@ class TaskCatalog:
         obstacles: str = "none",
         family: str = DEFAULT_FAMILY,
     ) -> None:
-        if family not in FAMILIES:
-            raise ValueError(f"task family must be one of {', '.join(FAMILIES)}, got {family!r}")
+        if family not in ALL_FAMILIES:
+            raise ValueError(f"task family must be one of {', '.join(ALL_FAMILIES)}, got {family!r}")
         self.family = family
         if size < 5:
             raise ValueError(f"catalog size must be >= 5 (the paper tasks), got {size}")
@@ -115,13 +120,14 @@ class TaskCatalog:
             task = paper_task(index, self.arena_half_extent)
         else:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, index]))
-            task = sample_friction_task(rng, index, self.arena_half_extent, self.family)
-        return task.model_copy(
-            update={
-                "patches": patch_layout(self.terrain, self.arena_half_extent),
-                "obstacles": obstacle_layout(self.obstacles, self.arena_half_extent),
-            }
-        )
+            if self.family == "rescue":
+                task = sample_rescue_task(rng, index, self.arena_half_extent)
+            else:
+                task = sample_friction_task(rng, index, self.arena_half_extent, self.family)
+        layout = {"obstacles": obstacle_layout(self.obstacles, self.arena_half_extent)}
+        if self.terrain != "none" or not task.patches:  # a terrain layout replaces a family's own patches
+            layout["patches"] = patch_layout(self.terrain, self.arena_half_extent)
+        return with_descriptor(task.model_copy(update=layout))
 
 
 # ------------------------------------------------------------------------------------- terrain
