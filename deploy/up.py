@@ -26,6 +26,8 @@ from services.environment.config import REWARD_OPTIONS
 from services.environment.main import EnvironmentOptions
 from services.learner.main import LearnerOptions
 from services.options import endpoints, option, to_argv
+from services.world_control.main import WorldControlOptions
+from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,11 @@ class UpOptions:
         "(deploy/secure/profile.toml; make the secrets first with `sarl certs`)",
     )
     secrets: Path | None = option(None, "the secrets directory `sarl certs` wrote (default: ~/.sarl/secure)")
+    family: str = option(
+        DEFAULT_FAMILY,
+        "the task family of task indices 6 and up (rescue: every task factor, docs/family.md)",
+        choices=ALL_FAMILIES,
+    )
 
     def __post_init__(self) -> None:
         if self.secrets is not None and not self.secure:
@@ -91,7 +98,9 @@ def service_arguments(opts: UpOptions, state_dir: Path) -> dict[str, list[str]]:
     )
     learner = LearnerOptions(algorithm=opts.algorithm, checkpoint_dir=opts.checkpoint_dir or state_dir / "learner")
     environment = EnvironmentOptions(reward=opts.reward, mode="realtime" if opts.teleop else "lockstep")
-    return {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment)}
+    world = WorldControlOptions(family=opts.family)
+    return {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment),
+            "world_control": to_argv(world)}  # fmt: skip
 
 
 def supervisor(opts: UpOptions) -> Supervisor:

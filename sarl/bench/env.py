@@ -22,6 +22,7 @@ import pybullet as pb
 
 from sarl.bench.options import EnvOptions
 from sarl.bench.timing import interleaved, median, rate
+from schemas.messages import TaskSpec, TerrainPatch
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.robot import wheel_speeds
@@ -31,8 +32,19 @@ from services.world_control.tasks import paper_task
 COMMAND = (0.5, 0.3)
 
 
-def _core(task_index: int = 1, config: EnvConfig | None = None) -> RescueEnvCore:
-    core = RescueEnvCore(config or EnvConfig(), paper_task(task_index))
+def every_factor(task: TaskSpec) -> TaskSpec:
+    """`task` with every factor on that costs a step anything: a worn wheel, a bearing offset, latency, a
+    payload, noise on both readings, a visible range, dropouts and a sand band (a time limit only ends
+    episodes sooner; it is left off so that one episode lasts the measurement)."""
+    sand = TerrainPatch(kind="sand", x_min=-5.0, x_max=5.0, y_min=-0.5, y_max=0.5, mu1=0.3, mu2=0.25)
+    return task.model_copy(update={"wheel_gain_left": 0.8, "bearing_offset": 0.3, "latency_steps": 2, "payload": 1.5,
+                                   "noise_d": 0.05, "noise_omega": 0.05, "visible_range": 6.0, "dropout_rate": 0.05,
+                                   "dropout_steps": 3, "patches": (sand,)})  # fmt: skip
+
+
+def _core(task_index: int = 1, config: EnvConfig | None = None, factors: bool = False) -> RescueEnvCore:
+    task = paper_task(task_index)
+    core = RescueEnvCore(config or EnvConfig(), every_factor(task) if factors else task)
     core.reset(np.random.default_rng(0), start=(0.0, -1.6, 0.0), target=(0.0, 1.0), max_steps=10**5)
     return core
 
@@ -121,16 +133,19 @@ def two_processes(steps: int) -> list[float]:
 
 
 def run(steps: int = EnvOptions.steps, rounds: int = EnvOptions.rounds) -> dict[str, float]:
-    core = _core()
+    core, factored = _core(), _core(factors=True)
     results = interleaved(
         rounds,
         {
             "bare": lambda: bare_steps_per_s(core, steps),
             "core": lambda: core_steps_per_s(core, steps),
             "core_resets": lambda: core_with_resets_steps_per_s(core, steps),
+            "core_factors": lambda: core_steps_per_s(factored, steps),
         },
     )
+    factored.close()
     ratios = [b / c for b, c in zip(results["bare"], results["core"], strict=True)]
+    factor_cost = [c / f for c, f in zip(results["core"], results["core_factors"], strict=True)]
     hot = core_step_ms_after_idle(core, steps // 4, 0.0)
     idle = core_step_ms_after_idle(core, steps // 4, 0.001)
     core.close()
@@ -141,6 +156,8 @@ def run(steps: int = EnvOptions.steps, rounds: int = EnvOptions.rounds) -> dict[
         "bare_steps_per_s": median(results["bare"]),
         "core_steps_per_s": median(results["core"]),
         "core_with_resets_steps_per_s": median(results["core_resets"]),
+        "core_every_factor_steps_per_s": median(results["core_factors"]),
+        "every_factor_step_cost": median(factor_cost),
         "bare_over_core": median(ratios),
         "two_process_per_process_steps_per_s": median([min(p) for p in pair]),
         "two_process_total_steps_per_s": median([sum(p) for p in pair]),
@@ -159,6 +176,8 @@ def report(figures: dict[str, float]) -> str:
             f"  environment core, one process                {f['core_steps_per_s']:8.0f} control steps/s"
             f"   (core costs {f['bare_over_core']:.3f}x bare; target <= 1.2x)",
             f"  environment core incl. a reset every 200     {f['core_with_resets_steps_per_s']:8.0f} control steps/s",
+            f"  environment core, every task factor on       {f['core_every_factor_steps_per_s']:8.0f} control steps/s"
+            f"   (a step costs {f['every_factor_step_cost']:.3f}x the plain core's; target <= 1.1x)",
             f"  two processes, slower of the two             "
             f"{f['two_process_per_process_steps_per_s']:8.0f} control steps/s"
             f"   (total {f['two_process_total_steps_per_s']:.0f}; target >= 450 per process)",

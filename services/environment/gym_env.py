@@ -28,8 +28,18 @@ located, on ground whose friction is given by a task (Gazebo (μ1, μ2); paper t
 - Action: ``Discrete(3)``: Forward, Left, Right (magnitudes and hold in EnvConfig).
 - Reward: +100 when [d] < 1 and |[ω]/12| < 2, else -1. Truncated after 100 decisions.
 
-Both accept ``reset(options={"task": TaskSpec | 1-5 | (μ1, μ2), "start": (x, y, yaw), "target": (x, y)})``.
-`info` carries d, ω, success, distance_driven, truncation_reason and the task index.
+## TurtleBotRescueFamily-v0 (the `rescue` task family, docs/family.md)
+
+The continuous task on a task of the family: each reset draws one (task index uniform in
+``[6, 6 + family_size)`` of a ``TaskCatalog(seed=catalog_seed, family="rescue")``) unless
+``options={"task": ...}`` names one (an index or a TaskSpec). The robot's and the sensors' factors act.
+
+- Observation: ``Box(7,)``, the `rich` feature map's inputs: (d m, ω deg) as read, the odometry
+  (v m/s, ω rad/s), the previous command (v_l, v_ω) and whether the target is in sight (0 or 1).
+- Action, reward and ends as TurtleBotRescue-v0; an episode also ends at the task's time limit.
+
+All accept ``reset(options={"task": TaskSpec | 1-5 | (μ1, μ2), "start": (x, y, yaw), "target": (x, y)})``.
+`info` carries the true d and ω, success, distance_driven, truncation_reason and the task index.
 """
 
 from __future__ import annotations
@@ -121,7 +131,7 @@ class TurtleBotRescueEnv(_RescueBase):
             self.action_space = spaces.Box(-ACTION_LIMIT, ACTION_LIMIT, shape=(2,), dtype=np.float32)
 
     def _obs(self, o: StepOutcome) -> np.ndarray:
-        d, omega = o.geometry.d, o.geometry.omega_deg
+        d, omega = o.reading  # what the sensors read: the truth unless a task's sensor factors say otherwise
         if self.normalize:  # d over [0, d_max] and ω over [-180, 180] onto [-1, 1]
             return np.clip(np.array((2.0 * d / self.d_max - 1.0, omega / 180.0), dtype=np.float32), -1.0, 1.0)
         return np.array((d, omega), dtype=np.float32)
@@ -169,3 +179,39 @@ class TurtleBotRescueDiscreteEnv(_RescueBase):
     def step(self, action):
         o = self.core.step_discrete(int(action) if isinstance(action, np.integer | np.ndarray) else action)
         return self._obs(o), o.reward, o.terminated, o.truncated, self._info(o, self.core.task)
+
+
+class TurtleBotRescueFamilyEnv(TurtleBotRescueEnv):
+    """TurtleBotRescueFamily-v0: a task of the `rescue` family per reset, the `rich` inputs observed (module
+    docstring)."""
+
+    def __init__(
+        self,
+        config: EnvConfig | dict | None = None,
+        render_mode: str | None = None,
+        catalog_seed: int = 0,
+        family_size: int = 100,
+    ):
+        from services.world_control.tasks import TaskCatalog  # the catalog is world_control's
+
+        if family_size < 1:
+            raise ValueError(f"family_size must be >= 1, got {family_size}")
+        self.catalog, self.family_size = TaskCatalog(seed=catalog_seed, family="rescue"), family_size
+        super().__init__(self.catalog.get(6), config, render_mode)
+        high = np.array([self.d_max, 180.0, 3.0, 15.0, ACTION_LIMIT, ACTION_LIMIT, 1.0], np.float32)
+        low = np.array([0.0, -180.0, -3.0, -15.0, -ACTION_LIMIT, -ACTION_LIMIT, 0.0], np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+
+    def _obs(self, o: StepOutcome) -> np.ndarray:
+        values = (*o.reading, *o.odometry, *o.applied, 1.0 if o.visible else 0.0)
+        return np.clip(np.array(values, dtype=np.float32), self.observation_space.low, self.observation_space.high)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super(TurtleBotRescueEnv, self).reset(seed=seed)  # seeds np_random before the task is drawn
+        options = dict(options or {})
+        task = options.get("task")
+        if task is None or (isinstance(task, int) and not isinstance(task, bool)):
+            index = int(self.np_random.integers(6, 6 + self.family_size)) if task is None else task
+            options["task"] = self.catalog.get(index)
+        o = self._reset_core(None, options, "continuous")
+        return self._obs(o), self._info(o, self.core.task)

@@ -19,8 +19,9 @@ def banner(robot: str) -> str:
 
 
 def status_line(state: TeleopState, latest: StepResult | None, width: int = 160) -> str:
-    """One line of at most `width` characters: what is being sent, who drives, the robot's (d, ω), the
-    task, the speed scales and the pose, as the environment last reported them. When they do not all fit,
+    """One line of at most `width` characters: what is being sent, who drives, the robot's (d, ω) as read
+    (and whether the target is in sight), the task, the speed scales, the pose and the odometry, as the
+    environment last reported them. When they do not all fit,
     the least needed go first (pose, scales, task), so the line never wraps and redraws in place."""
     twist = state.twist()
     parts = [  # (drop order: higher goes first, text), in display order
@@ -35,8 +36,9 @@ def status_line(state: TeleopState, latest: StepResult | None, width: int = 160)
         parts += [
             (1, f"{latest.controlled_by} drives"),
             (3, f"task {task} ep {latest.episode} step {latest.step}"),
-            (2, f"d {o.d:.2f} m ω {o.omega_deg:+.0f}°"),
+            (2, f"d {o.d:.2f} m ω {o.omega_deg:+.0f}°" + ("" if o.target_visible else " (target out of sight)")),
             (5, f"pose ({o.pose.x:+.2f}, {o.pose.y:+.2f}, {math.degrees(o.pose.yaw):+.0f}°)"),
+            (6, f"odom {o.odom_linear:+.2f} m/s {o.odom_angular:+.2f} rad/s"),
         ]
     while len(parts) > 1 and len(" | ".join(text for _, text in parts)) > width:
         parts.remove(max(parts, key=lambda part: part[0]))

@@ -4,6 +4,7 @@ one-line errors, and an interrupted run that keeps its episodes and resumes to t
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import signal
@@ -44,6 +45,7 @@ EXPECTED_PLOTS = {
     "pg-learning-rates": ["learning_rates.png"],
     "pg-vs-user": ["reward.png"],
     "transfer-headroom": ["headroom.png"],
+    "family": ["cross_matrix.png", "baselines_and_rank.png"],
     "lifelong": ["jumpstart_by_position.png", "pg_ella_differences.png"],
 }
 
@@ -119,6 +121,22 @@ def _check_figures(name: str, f: dict, rows: list[dict]) -> None:
         np.testing.assert_allclose(f["mean_tuned_theta"], mean)
         hard = sum(t["pi_u"]["success_rate"] < 0.7 for t in f["tasks"])
         assert f["tasks_pi_u_below_70"] == hard
+    elif name == "family":
+        n, tasks = len(f["tasks"]), f["tasks"]
+        assert np.array(f["matrix"]).shape == (n, n) and f["weights"] == 20
+        for t in tasks:  # θ*_t's own figure is the matrix's diagonal task, on more starts, and in episodes.csv
+            row = [r for r in evals if r["run"] == "theta_star" and int(r["task"]) == t["task"]]
+            assert len(row) == 1 and float(row[0]["success"]) == pytest.approx(t["theta_star"]["success_rate"])
+            assert len(t["descriptor"]) == 15 and np.array(t["theta"]).shape == (2, 10)
+        mean = np.mean([t["theta"] for t in tasks], axis=0)
+        np.testing.assert_allclose(f["mean_theta_star"], mean)
+        shares = f["variance_explained"]
+        assert all(a <= b + 1e-12 for a, b in itertools.pairwise(shares)) and shares[-1] <= 1 + 1e-9
+        assert set(f["targets"]) >= {"every_theta_star_at_least_90", "variance_in_4_directions", "weights"}
+        for t in f["targets"].values():
+            assert t["holds"] == (t["value"] >= t["threshold"] if t["op"] == ">=" else t["value"] <= t["threshold"])
+        worst = min(t["theta_star"]["success_rate"] for t in tasks)
+        assert f["targets"]["every_theta_star_at_least_90"]["value"] == worst
     elif name == "lifelong":
         assert set(f["summary"]) == {
             f"{m}/{b}" for m in ("scratch", "previous", "mean", "pg-ella") for b in ("reinforce", "enac")

@@ -134,3 +134,21 @@ def test_the_descriptor_lists_every_factor_in_its_order():
     assert d == {"log10_mu1": 2.0, "log10_mu2": pytest.approx(math.log10(50))}
     full = descriptor(task)
     assert len(full) == 15 and full[5] == 0.7 and full[7] == 2.0 and full[9] == 80.0 and full[12] == 30.0
+
+
+def test_a_family_episode_runs_again_exactly_from_its_seed(env):
+    """Noise, dropouts, latency and a worn wheel all come from the task and the episode's seed: `sarl replay`
+    runs a recorded episode of the family again, reading for reading."""
+    from sarl.replay import rerun
+    from services.agent.rollout import EpisodeTag, rollout
+    from services.features import RICH
+    from services.policies import GaussianLinearPolicy, user_theta
+    from services.world_control.tasks import TaskCatalog
+
+    task = TaskCatalog(family="rescue").get(8)
+    assert task.noise_d > 0 and task.latency_steps > 0 and task.dropout_rate > 0
+    env.set_task(task)
+    policy = GaussianLinearPolicy(user_theta(RICH.name), features=RICH.name)
+    traj = rollout(env, policy, np.random.default_rng(3), EpisodeTag(task=8), seed=77)
+    assert traj.readings is not None and traj.readings.shape == (traj.horizon + 1, 5)
+    assert rerun(traj, task, 77).max_state_error == (0.0, 0.0)

@@ -14,7 +14,12 @@ import services.environment as environment
 
 @pytest.mark.parametrize(
     "env_id,kwargs",
-    [(environment.CONTINUOUS_ID, {}), (environment.DISCRETE_ID, {}), (environment.DISCRETE_ID, {"state": "3d"})],
+    [
+        (environment.CONTINUOUS_ID, {}),
+        (environment.DISCRETE_ID, {}),
+        (environment.DISCRETE_ID, {"state": "3d"}),
+        (environment.FAMILY_ID, {}),
+    ],
 )
 def test_check_env_passes(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
@@ -28,7 +33,24 @@ def test_check_env_passes(env_id, kwargs):
 
 
 def test_registered_on_import():
-    assert environment.CONTINUOUS_ID in gym.registry and environment.DISCRETE_ID in gym.registry
+    assert {environment.CONTINUOUS_ID, environment.DISCRETE_ID, environment.FAMILY_ID} <= set(gym.registry)
+
+
+def test_the_family_env_draws_a_task_per_seed_and_observes_the_readings():
+    env = gym.make(environment.FAMILY_ID, family_size=20)
+    try:
+        first = [env.reset(seed=s)[1]["task_index"] for s in range(8)]
+        again = [env.reset(seed=s)[1]["task_index"] for s in range(8)]
+        assert first == again and len(set(first)) > 2 and all(6 <= i < 26 for i in first)
+        obs, info = env.reset(seed=3, options={"task": 9})
+        assert info["task_index"] == 9 and obs.shape == (7,) and obs[6] == 1.0  # in sight at the start
+        assert env.unwrapped.core.task.bearing_offset != 0.0  # a family task, factors and all
+        omega_read, omega_true = obs[1], info["omega_deg"]
+        assert abs(omega_read - omega_true) > 5.0  # the offset bearing reads ω off the truth
+        obs, *_ = env.step(np.array([0.4, 0.1], dtype=np.float32))
+        assert obs[4:6].tolist() == pytest.approx([0.4, 0.1]) and env.observation_space.contains(obs)
+    finally:
+        env.close()
 
 
 def test_spaces():

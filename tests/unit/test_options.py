@@ -71,10 +71,11 @@ def test_every_service_option_round_trips_through_its_command_line(cls):
 
 
 def test_sarl_up_hands_each_service_only_what_it_changes(tmp_path):
-    args = service_arguments(UpOptions(episodes=4, sync=True, teleop=True, reward="exit"), tmp_path)
+    args = service_arguments(UpOptions(episodes=4, sync=True, teleop=True, reward="exit", family="rescue"), tmp_path)
     assert args["agent"] == ["--episodes", "4", "--wait", "--sync", "--state-dir", str(tmp_path)]
     assert args["learner"] == ["--checkpoint-dir", str(tmp_path / "learner")]  # pg-ella is the learner's default
     assert args["environment"] == ["--mode", "realtime", "--reward", "exit"]
+    assert args["world_control"] == ["--family", "rescue"]
     assert parse_options(AgentOptions, args["agent"], "a", "").episodes == 4
     assert service_arguments(UpOptions(), tmp_path)["environment"] == []
 

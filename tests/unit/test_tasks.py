@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from schemas.messages import Obstacle, TaskSpec, TerrainPatch
 from services.world_control import friction, tasks
+from services.world_control.family import with_descriptor
 
 
 def test_paper_tasks_by_index():
@@ -49,7 +50,8 @@ def test_catalog_indices_are_stable_and_independent_of_order():
     forward = [c1.get(i) for i in range(1, 12)]
     backward = [c2.get(i) for i in reversed(range(1, 12))][::-1]
     assert forward == backward
-    assert forward[0] == tasks.paper_task(1)
+    assert forward[0] == with_descriptor(tasks.paper_task(1))  # a served task carries its descriptor
+    assert forward[0].descriptor[:2] == (2.0, pytest.approx(math.log10(50)))
     assert tasks.TaskCatalog(seed=5).get(6) != forward[5]
     with pytest.raises(ValueError, match="task index"):
         c1.get(0)

@@ -114,3 +114,7 @@ def test_the_status_line_shows_scales_what_is_sent_who_drives_and_the_robot():
     assert status_line(state, result, 80) == "sending +0.55 m/s +1.10 rad/s | teleop drives | d 1.23 m ω -12°"
     assert "task 3" in status_line(state, result, 100) and "pose" not in status_line(state, result, 100)
     assert status_line(state, result, 20) == "sending +0.55 m/s +1"  # the one part left, cut
+    unseen = obs.model_copy(update={"target_visible": False, "odom_linear": 0.3})
+    lost = result.model_copy(update={"observation": unseen})
+    assert "d 1.23 m ω -12° (target out of sight)" in status_line(state, lost, 100)
+    assert status_line(state, lost, 300).endswith("odom +0.30 m/s +0.00 rad/s")

@@ -1,0 +1,109 @@
+"""The rescue family through the services: world_control serves its tasks with their factors and descriptors,
+the environment applies them (the readings say so), and a task out of bounds or an unknown family is refused
+by name while the services keep serving."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import msgpack
+import pytest
+
+from schemas import keys
+from schemas.codec import encode
+from schemas.messages import DESCRIPTOR_FIELDS, Action, ResetRequest, StepResult, TaskRequest, TaskSpec
+from services.environment.geometry import relative_geometry
+from services.queries import query
+from tests.helpers import error_reply, spawn, stop_all
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def test_world_control_serves_the_family_and_the_environment_applies_its_factors(services_net):
+    port, session, tokens = services_net
+    procs = [spawn(["environment", "--robot", "tb7"], port), spawn(["world_control", "--family", "rescue"], port)]
+    try:
+        assert tokens.wait(keys.alive("environment", "tb7")) and tokens.wait(keys.alive("world_control", "0"))
+        spec = query(session, keys.WORLD_TASK, TaskRequest(index=7, robot="tb7"), TaskSpec, timeout=10)
+        assert spec.name == "rescue-7" and len(spec.descriptor) == len(DESCRIPTOR_FIELDS)
+        assert abs(spec.bearing_offset) >= 0.2 and spec.time_limit is not None  # a family task, factors and all
+        r = query(session, keys.env_reset("tb7"), ResetRequest(robot="tb7", episode=1, seed=5), StepResult)
+        for step in range(3):
+            o = r.observation
+            truth = relative_geometry(o.pose.x, o.pose.y, o.pose.yaw, o.target.x, o.target.y)
+            offset = math.radians(o.omega_deg - truth.omega_deg)
+            assert abs(offset - spec.bearing_offset) < 0.2, (offset, spec.bearing_offset)  # offset plus noise
+            r = _step(session, r, step)
+        assert r.observation.previous_linear == 0.3 and r.task_index == 7
+        bad = msgpack.unpackb(encode(spec))
+        bad["latency_steps"] = 9
+        replies = list(session.get(keys.env_task("tb7"), payload=msgpack.packb(bad), timeout=10))
+        err = error_reply(replies[0])
+        assert err["code"] == "invalid" and "latency_steps" in err["text"] and "less than or equal to 3" in err["text"]
+        again = query(session, keys.WORLD_TASK, TaskRequest(index=8, robot="tb7"), TaskSpec, timeout=10)
+        assert again.name == "rescue-8"  # both still serve
+    finally:
+        outputs = stop_all(procs)
+    assert all(rc == 0 for rc, _ in outputs), outputs
+
+
+def _step(session, r: StepResult, step: int) -> StepResult:
+    from tests.helpers import Collector
+
+    states = Collector(session, keys.env_state("tb7"), StepResult)
+    try:
+        for _ in range(50):  # the subscription reaches the router within a few puts
+            session.put(keys.env_action("tb7"), encode(Action(robot="tb7", episode=1, step=step, linear=0.3)))
+            if states.wait(1, timeout=0.2):
+                break
+        return next(s for s in states.items if s.step == step + 1)
+    finally:
+        states.close()
+
+
+def test_an_unknown_family_is_one_line_naming_the_known_ones():
+    done = subprocess.run([sys.executable, "-m", "sarl.cli", "world_control", "--family", "mars"],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 2 and "invalid choice: 'mars'" in done.stderr and "rescue" in done.stderr
+
+
+@pytest.mark.timeout(300)
+def test_sarl_up_trains_on_the_family_with_the_rich_policy(tmp_path):
+    """`sarl up --family rescue`: world_control serves family tasks to a curriculum of task indices, the
+    agent's trajectories carry the rich readings, and a REINFORCE learner on the rich features learns from
+    every one of them."""
+    import io
+    import threading
+
+    from deploy.supervisor import Supervisor
+    from deploy.up import UpOptions, service_arguments
+    from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
+    from services.agent.curriculum import Curriculum, Stage
+    from tests.helpers import Collector, client, endpoint, free_port
+
+    curriculum = tmp_path / "curriculum.json"
+    stage = Stage(tasks=(7, 8), episodes_per_task=3, policy="learned")
+    curriculum.write_text(Curriculum(stages=(stage,), default_algorithm="reinforce").model_dump_json())
+    extra = service_arguments(UpOptions(family="rescue", algorithm="reinforce", curriculum=curriculum), tmp_path)
+    extra["learner"] += ["--set", "reinforce.features=rich", "--set", "reinforce.mirror=false",
+                         "--set", "reinforce.initial=user", "--set", "reinforce.batch_size=3"]  # fmt: skip
+    port, log, seen = free_port(), io.StringIO(), []
+    sup = Supervisor(listen=(endpoint(port),), out=log, extra_args=extra)
+    try:
+        sup.start(on_router=lambda router: seen.append(Collector(router, keys.AGENT_TRAJECTORY_ALL, Trajectory)))
+        runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+        runner.start()
+        runner.join(timeout=240)
+        assert sup.finished("agent") and sup.failure is None, log.getvalue()[-3000:]
+        with client(port) as session:
+            status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+    finally:
+        sup.stop()
+    trajectories = seen[0].items
+    assert status.trajectories_consumed == 12 and set(status.tasks_seen) == {7, 8}, status
+    assert ("unlearnable" not in log.getvalue() and "stale 0" in status.message) or "stale" in status.message
+    assert all(t.readings is not None and t.readings.shape[1] == 5 for t in trajectories)
+    assert {t.policy_version for t in trajectories if t.task_index == 7} != {-1}  # the learner's policies drove
+    assert "task 7: rescue-7" in log.getvalue() and "--family" in " ".join(" ".join(c.argv) for c in sup.children)
