@@ -80,6 +80,9 @@ class UpOptions:
         "the task family of task indices 6 and up (rescue: every task factor, docs/family.md)",
         choices=ALL_FAMILIES,
     )
+    tasks_file: Path | None = option(
+        None, "JSON list of TaskSpecs, each with its index, that world_control serves in place of the catalog's"
+    )
 
     def __post_init__(self) -> None:
         if self.secrets is not None and not self.secure:
@@ -98,7 +101,7 @@ def service_arguments(opts: UpOptions, state_dir: Path) -> dict[str, list[str]]:
     )
     learner = LearnerOptions(algorithm=opts.algorithm, checkpoint_dir=opts.checkpoint_dir or state_dir / "learner")
     environment = EnvironmentOptions(reward=opts.reward, mode="realtime" if opts.teleop else "lockstep")
-    world = WorldControlOptions(family=opts.family)
+    world = WorldControlOptions(family=opts.family, tasks_file=opts.tasks_file)  # a bad tasks file fails here
     return {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment),
             "world_control": to_argv(world)}  # fmt: skip
 

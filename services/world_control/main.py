@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
-from services.options import endpoints, option, parse_options
+from services.options import ConfigError, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import SessionConfig
 from services.world_control.service import SERVICE, WorldControlService
-from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY, LAYOUTS, TERRAINS, TaskCatalog
+from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY, LAYOUTS, TERRAINS, TaskCatalog, load_task_file
 
 
 @dataclass(frozen=True)
@@ -18,12 +19,19 @@ class WorldControlOptions:
     family: str = option(DEFAULT_FAMILY, "sampled task family (tasks.py)", choices=ALL_FAMILIES)
     terrain: str = option("none", "terrain layout", choices=TERRAINS)
     obstacles: str = option("none", "obstacle layout", choices=LAYOUTS)
+    tasks_file: Path | None = option(None, "JSON list of TaskSpecs (each with its index) that replace the catalog's")
 
     def catalog(self) -> TaskCatalog:
-        return TaskCatalog(seed=self.seed, terrain=self.terrain, obstacles=self.obstacles, family=self.family)
+        try:
+            own = load_task_file(self.tasks_file) if self.tasks_file else None
+            return TaskCatalog(
+                seed=self.seed, terrain=self.terrain, obstacles=self.obstacles, family=self.family, own=own
+            )
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
     def __post_init__(self) -> None:
-        self.catalog()  # a bad seed fails here, named
+        self.catalog()  # a bad seed or tasks file fails here, named
 
 
 def run(opts: WorldControlOptions) -> int:

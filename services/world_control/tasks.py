@@ -23,15 +23,20 @@ Sampled families (index >= 6), μ1 and μ2 drawn independently and log-uniformly
 - ``rescue``: every task factor drawn at once (`family.py`, docs/family.md): ground, a worn wheel, a
   miscalibrated bearing, latency, payload, a time limit, noisy sensors and dropouts.
 
-Every task the catalog gives carries its descriptor (`family.descriptor`).
+A tasks file (`load_task_file`, `sarl world_control --tasks-file`) puts tasks of the user's own at given
+indices, every factor as the file says. Every task the catalog gives carries its descriptor
+(`family.descriptor`).
 """
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
+from pydantic import TypeAdapter, ValidationError
 
 from schemas.messages import Obstacle, TaskSpec, TerrainPatch
 from services.world_control.family import TERRAIN_FRICTION, sample_rescue_task, with_descriptor
@@ -99,7 +104,9 @@ class TaskCatalog:
         terrain: str = "none",
         obstacles: str = "none",
         family: str = DEFAULT_FAMILY,
+        own: Mapping[int, TaskSpec] | None = None,
     ) -> None:
+        """`own`: tasks that replace the catalog's at their indices (`load_task_file`)."""
         if family not in ALL_FAMILIES:
             raise ValueError(f"task family must be one of {', '.join(ALL_FAMILIES)}, got {family!r}")
         self.family = family
@@ -107,6 +114,9 @@ class TaskCatalog:
             raise ValueError(f"catalog size must be >= 5 (the paper tasks), got {size}")
         self.seed, self.arena_half_extent, self.size = seed, arena_half_extent, size
         self.terrain, self.obstacles = terrain, obstacles
+        self.own = dict(own or {})
+        if self.own and max(self.own) > size:
+            raise ValueError(f"task index {max(self.own)} of the tasks file is beyond the catalog's {size}")
         patch_layout(terrain, arena_half_extent)  # fail fast on unknown names
         obstacle_layout(obstacles, arena_half_extent)
 
@@ -116,6 +126,8 @@ class TaskCatalog:
     def get(self, index: int) -> TaskSpec:
         if not 1 <= index <= self.size:
             raise ValueError(f"task index must be in 1..{self.size}, got {index}")
+        if index in self.own:
+            return with_descriptor(self.own[index])  # the user's task as written: no layout added
         if index in PAPER_FRICTIONS:
             task = paper_task(index, self.arena_half_extent)
         else:
@@ -128,6 +140,28 @@ class TaskCatalog:
         if self.terrain != "none" or not task.patches:  # a terrain layout replaces a family's own patches
             layout["patches"] = patch_layout(self.terrain, self.arena_half_extent)
         return with_descriptor(task.model_copy(update=layout))
+
+
+_TASK_LIST = TypeAdapter(list[TaskSpec])
+
+
+def load_task_file(path: Path) -> dict[int, TaskSpec]:
+    """A JSON list of TaskSpec objects, each with its `index` (>= 1, each once), by index. ValueError in one
+    line naming the file, the task's position and the field with its bound."""
+    try:
+        tasks = _TASK_LIST.validate_python(json.loads(Path(path).read_text()))
+    except ValidationError as exc:
+        wrong = "; ".join(f"task {'.'.join(map(str, e['loc'])) or '(top)'}: {e['msg']}" for e in exc.errors())
+        raise ValueError(f"bad tasks file {path}: {wrong}") from None
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"bad tasks file {path}: {exc}") from None
+    by_index: dict[int, TaskSpec] = {}
+    for position, task in enumerate(tasks):
+        if task.index is None or task.index < 1 or task.index in by_index:
+            why = "has no index >= 1" if task.index is None or task.index < 1 else f"repeats index {task.index}"
+            raise ValueError(f"bad tasks file {path}: task {position} {why}")
+        by_index[task.index] = task
+    return by_index
 
 
 # ------------------------------------------------------------------------------------- terrain

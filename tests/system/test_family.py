@@ -4,6 +4,7 @@ by name while the services keep serving."""
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -21,9 +22,12 @@ from tests.helpers import error_reply, spawn, stop_all
 pytestmark = pytest.mark.timeout(120)
 
 
-def test_world_control_serves_the_family_and_the_environment_applies_its_factors(services_net):
+def test_world_control_serves_the_family_and_the_environment_applies_its_factors(services_net, tmp_path):
     port, session, tokens = services_net
-    procs = [spawn(["environment", "--robot", "tb7"], port), spawn(["world_control", "--family", "rescue"], port)]
+    own = tmp_path / "tasks.json"
+    own.write_text(json.dumps([{"index": 6, "name": "worn", "mu1": 2.0, "mu2": 0.5, "wheel_gain_left": 0.6}]))
+    world = ["world_control", "--family", "rescue", "--tasks-file", str(own)]
+    procs = [spawn(["environment", "--robot", "tb7"], port), spawn(world, port)]
     try:
         assert tokens.wait(keys.alive("environment", "tb7")) and tokens.wait(keys.alive("world_control", "0"))
         spec = query(session, keys.WORLD_TASK, TaskRequest(index=7, robot="tb7"), TaskSpec, timeout=10)
@@ -44,6 +48,8 @@ def test_world_control_serves_the_family_and_the_environment_applies_its_factors
         assert err["code"] == "invalid" and "latency_steps" in err["text"] and "less than or equal to 3" in err["text"]
         again = query(session, keys.WORLD_TASK, TaskRequest(index=8, robot="tb7"), TaskSpec, timeout=10)
         assert again.name == "rescue-8"  # both still serve
+        worn = query(session, keys.WORLD_TASK, TaskRequest(index=6, robot="tb7"), TaskSpec, timeout=10)
+        assert worn.name == "worn" and worn.wheel_gain_left == 0.6 and worn.descriptor[4] == 0.6
     finally:
         outputs = stop_all(procs)
     assert all(rc == 0 for rc, _ in outputs), outputs
@@ -63,10 +69,17 @@ def _step(session, r: StepResult, step: int) -> StepResult:
         states.close()
 
 
-def test_an_unknown_family_is_one_line_naming_the_known_ones():
+def test_an_unknown_family_or_a_factor_out_of_bounds_is_one_line_naming_it(tmp_path):
     done = subprocess.run([sys.executable, "-m", "sarl.cli", "world_control", "--family", "mars"],
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 2 and "invalid choice: 'mars'" in done.stderr and "rescue" in done.stderr
+    bad = tmp_path / "tasks.json"
+    bad.write_text(json.dumps([{"index": 6, "mu1": 2.0, "mu2": 0.5, "payload": 9.0}]))
+    done = subprocess.run([sys.executable, "-m", "sarl.cli", "world_control", "--tasks-file", str(bad)],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    last = done.stderr.strip().splitlines()[-1]
+    wrong = f"bad tasks file {bad}: task 0.payload: Input should be less than or equal to 5"
+    assert done.returncode == 2 and last.endswith(wrong), done.stderr
 
 
 @pytest.mark.timeout(300)

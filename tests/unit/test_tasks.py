@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -125,3 +127,25 @@ def test_gazebo_world_mapping():
         friction.to_bullet(-1, 1)
     with pytest.raises(ValueError, match="friction_mode"):
         friction.to_bullet(1, 1, "magic")  # type: ignore[arg-type]
+
+
+def test_a_tasks_file_puts_the_users_tasks_at_their_indices(tmp_path):
+    path = tmp_path / "tasks.json"
+    worn = {"index": 6, "name": "worn", "mu1": 2.0, "mu2": 0.5, "wheel_gain_left": 0.6, "latency_steps": 2}
+    path.write_text(json.dumps([worn]))
+    catalog = tasks.TaskCatalog(family="rescue", own=tasks.load_task_file(path))
+    own, sampled = catalog.get(6), catalog.get(7)
+    assert own.name == "worn" and own.wheel_gain_left == 0.6 and own.latency_steps == 2
+    assert own.descriptor == with_descriptor(own).descriptor and len(own.descriptor) == 15
+    assert sampled == tasks.TaskCatalog(family="rescue").get(7)  # the others as before
+    for body, wrong in (
+        ([{**worn, "latency_steps": 7}], "task 0.latency_steps: Input should be less than or equal to 3"),
+        ([worn, worn], "task 1 repeats index 6"),
+        ([{**worn, "index": None}], "task 0 has no index >= 1"),
+        ({"index": 6}, "task (top): Input should be a valid list"),
+    ):
+        path.write_text(json.dumps(body))
+        with pytest.raises(ValueError, match=re.escape(f"bad tasks file {path}: {wrong}")):
+            tasks.load_task_file(path)
+    with pytest.raises(ValueError, match="task index 2000 of the tasks file is beyond the catalog's 1000"):
+        tasks.TaskCatalog(own={2000: own.model_copy(update={"index": 2000})})
