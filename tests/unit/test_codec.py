@@ -267,3 +267,39 @@ def test_a_payload_over_its_message_limit_is_refused_unparsed():
     assert decode(m.Trajectory, longest).rewards.shape == (100_000,)
     with pytest.raises(CodecError, match="over its limit"):
         decode(m.Trajectory, longest + b"\x00" * m.Trajectory.max_bytes)
+
+
+#: The fields the rescue family added, by message: a sender from before them leaves them out.
+FAMILY_FIELDS = {
+    m.Observation: m.READING_FIELDS,
+    m.Trajectory: ("readings",),
+    m.TaskSpec: (*(f for f in m.DESCRIPTOR_FIELDS if f in m.TaskSpec.model_fields), "descriptor", "dropout_steps"),
+}
+
+
+@pytest.mark.parametrize("kind", list(FAMILY_FIELDS), ids=lambda k: k.__name__)
+def test_a_message_without_the_family_fields_still_decodes_to_their_defaults(kind):
+    sample = next(s for s in SAMPLES if type(s) is kind)
+    wire = msgpack.unpackb(encode(sample))
+    old = {k: v for k, v in wire.items() if k not in FAMILY_FIELDS[kind]}
+    assert len(old) < len(wire)  # the sample carries some family field, which the old sender lacks
+    decoded = decode(kind, msgpack.packb(old))
+    for name in FAMILY_FIELDS[kind]:
+        assert getattr(decoded, name) == kind.model_fields[name].default, name
+
+
+def test_a_rich_learner_drops_a_trajectory_without_readings_by_name_and_keeps_learning():
+    from services.learner.core import LearnerCore
+    from services.learner.settings import learner_factories
+    from tests.helpers import trajectory
+
+    rich = ("reinforce.features=rich", "reinforce.mirror=false", "reinforce.batch_size=2")
+    core = LearnerCore("reinforce", learner_factories(overrides=rich))
+    old = core.take(trajectory("tb0", 0))
+    assert old.drop == "unlearnable trajectory" and "need Trajectory.readings" in old.reason
+    assert old.receipt.applied_through == 1  # taken, so never resent
+    h = 5
+    readings = {"readings": np.zeros((h + 1, len(m.READING_FIELDS)))}
+    first, second = (core.take(trajectory("tb0", s, h=h).model_copy(update=readings)) for s in (1, 2))
+    assert first.drop == second.drop == "" and not first.policies  # a batch of two: the second updates
+    assert second.policies and np.asarray(second.policies[0].theta).shape == (2, 10)
