@@ -41,7 +41,9 @@ class FactorRanges:
     bearing_offset: tuple[float, float] = (0.2, 0.45)
     latency: int = 2
     payload: tuple[float, float] = (0.0, 3.0)
-    time_limit: tuple[int, int] = (80, 150)
+    # Below 100 steps even the tuned θ* of a task fell short of 90% (a first full run: every task with a
+    # limit <= 97 scored 0.80-0.88, every one at >= 98 scored >= 0.96), so the family starts there.
+    time_limit: tuple[int, int] = (100, 150)
     noise_d: tuple[float, float] = (0.0, 0.05)
     noise_omega: tuple[float, float] = (0.0, 0.05)
     visible_range: tuple[float, float] = (4.0, 8.0)
