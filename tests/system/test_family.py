@@ -82,7 +82,7 @@ def test_an_unknown_family_or_a_factor_out_of_bounds_is_one_line_naming_it(tmp_p
     assert done.returncode == 2 and last.endswith(wrong), done.stderr
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(200)
 def test_sarl_up_trains_on_the_family_with_the_rich_policy(tmp_path):
     """`sarl up --family rescue`: world_control serves family tasks to a curriculum of task indices, the
     agent's trajectories carry the rich readings, and a REINFORCE learner on the rich features learns from
@@ -92,9 +92,9 @@ def test_sarl_up_trains_on_the_family_with_the_rich_policy(tmp_path):
 
     from deploy.supervisor import Supervisor
     from deploy.up import UpOptions, service_arguments
-    from schemas.messages import LearnerCommand, LearnerStatus, Trajectory
+    from schemas.messages import Trajectory
     from services.agent.curriculum import Curriculum, Stage
-    from tests.helpers import Collector, client, endpoint, free_port
+    from tests.helpers import Collector, client, endpoint, free_port, learner_status
 
     curriculum = tmp_path / "curriculum.json"
     stage = Stage(tasks=(7, 8), episodes_per_task=3, policy="learned")
@@ -103,20 +103,23 @@ def test_sarl_up_trains_on_the_family_with_the_rich_policy(tmp_path):
     extra["learner"] += ["--set", "reinforce.features=rich", "--set", "reinforce.mirror=false",
                          "--set", "reinforce.initial=user", "--set", "reinforce.batch_size=3"]  # fmt: skip
     port, log, seen = free_port(), io.StringIO(), []
-    sup = Supervisor(listen=(endpoint(port),), out=log, extra_args=extra)
+    sup, stop = Supervisor(listen=(endpoint(port),), out=log, extra_args=extra), threading.Event()
     try:
         sup.start(on_router=lambda router: seen.append(Collector(router, keys.AGENT_TRAJECTORY_ALL, Trajectory)))
-        runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+        # `sarl up` keeps its agents alive after the curriculum (--wait): the run ends when the learner has all
+        runner = threading.Thread(target=sup.run, kwargs={"until": stop.is_set}, daemon=True)
         runner.start()
-        runner.join(timeout=240)
-        assert sup.finished("agent") and sup.failure is None, log.getvalue()[-3000:]
+        assert seen[0].wait(6, timeout=120), log.getvalue()[-3000:]
         with client(port) as session:
-            status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)
+            status = learner_status(session, 6, timeout=60)
+        assert sup.failure is None, log.getvalue()[-3000:]
     finally:
+        stop.set()
         sup.stop()
     trajectories = seen[0].items
-    assert status.trajectories_consumed == 12 and set(status.tasks_seen) == {7, 8}, status
-    assert ("unlearnable" not in log.getvalue() and "stale 0" in status.message) or "stale" in status.message
+    assert status.trajectories_consumed == 6 and set(status.tasks_seen) == {7, 8}, status
+    assert status.policy_version == 2 and "lost 0" in status.message, status  # one update per task's batch of 3
+    assert "unlearnable" not in log.getvalue() and "dropped" not in log.getvalue(), log.getvalue()[-3000:]
     assert all(t.readings is not None and t.readings.shape[1] == 5 for t in trajectories)
     assert {t.policy_version for t in trajectories if t.task_index == 7} != {-1}  # the learner's policies drove
     assert "task 7: rescue-7" in log.getvalue() and "--family" in " ".join(" ".join(c.argv) for c in sup.children)
