@@ -29,6 +29,7 @@ from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.learner import algorithms
 from services.learner.gaussian_pg import PGConfig
+from services.learner.lpg_ftw import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
 from services.learner.q_learning import QConfig, QLearning
 from services.policies import THETA_USER, Command, DemonstrationPolicy, GaussianLinearPolicy, from_params
@@ -121,11 +122,12 @@ class LearnResult:
 
 
 def make_learner(algorithm: str, pg: dict):
-    """A PG learner (REINFORCE, eNAC or PG-ELLA) with the base-learner settings `pg` (PGConfig fields)."""
-    if algorithm not in ("reinforce", "enac", "pg-ella"):
-        raise ValueError(f"a learning job runs a PG learner (reinforce, enac, pg-ella), got {algorithm!r}")
-    if algorithm == "pg-ella":
-        return algorithms.make(algorithm, config=PGELLAConfig(pg=PGConfig.from_dict(pg)))
+    """A PG learner (REINFORCE, eNAC, PG-ELLA or LPG-FTW) with the base-learner settings `pg` (PGConfig fields)."""
+    if algorithm not in ("reinforce", "enac", "pg-ella", "lpg-ftw"):
+        raise ValueError(f"a learning job runs a PG learner (reinforce, enac, pg-ella, lpg-ftw), got {algorithm!r}")
+    if algorithm in ("pg-ella", "lpg-ftw"):
+        lifelong = PGELLAConfig if algorithm == "pg-ella" else LPGFTWConfig
+        return algorithms.make(algorithm, config=lifelong(pg=PGConfig.from_dict(pg)))
     defaults = algorithms.REGISTRY[algorithm].default_config
     return algorithms.make(algorithm, config=PGConfig.from_dict(pg, defaults))
 

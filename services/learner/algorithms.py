@@ -23,6 +23,7 @@ from schemas.messages import ALGORITHM_NAMES, PolicyParams, Trajectory
 from services.learner import persistence as ps
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import refusal
+from services.learner.lpg_ftw import LPGFTWLearner
 from services.learner.pg_ella import PGELLALearner
 from services.learner.q_learning import QLearning
 from services.learner.reinforce import Reinforce
@@ -38,7 +39,7 @@ class Learner(Protocol):
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]: ...
 
 
-REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner, ENAC)}
+REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner, ENAC, LPGFTWLearner)}
 if tuple(REGISTRY) != ALGORITHM_NAMES:
     raise ImportError(f"learner registry {tuple(REGISTRY)} does not match the wire's {ALGORITHM_NAMES}")
 

@@ -36,6 +36,16 @@ from services.learner.step_size import step_scale
 from services.policies import GaussianLinearPolicy
 
 
+def compatible_regression(psi: np.ndarray, returns: np.ndarray, offset: np.ndarray, ridge: float) -> np.ndarray:
+    """[w; J]: least squares of the returns (N,) on [ψ_i, offset_i] (eq. N2), ψ (N, p), offset (N, q), the
+    ridge on w relative to the Gram matrix's mean diagonal. w is the natural gradient in ψ's coordinates."""
+    design = np.hstack([psi, offset])  # eq. N2: [ψ_i, 1] or [ψ_i, 1, d_0, |ω_0|]
+    gram = design.T @ design
+    p = psi.shape[1]
+    gram[:p, :p] += ridge * np.eye(p) * max(np.trace(gram) / len(gram), 1e-12)
+    return np.linalg.lstsq(gram, design.T @ returns, rcond=None)[0]
+
+
 def natural_gradient(
     policy: GaussianLinearPolicy, batch: Batch, config: PGConfig
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -49,11 +59,8 @@ def natural_gradient(
     psi = np.array([np.concatenate([s_theta.ravel()[free], rho_part(s_rho)]) for s_theta, s_rho in scores])
     returns = np.array([discounted_return(r, config.gamma) for _, _, r in batch])
     offset = start_features(batch) if config.start_baseline else np.ones((len(batch), 1))
-    design = np.hstack([psi, offset])  # eq. N2: [ψ_i, 1] or [ψ_i, 1, d_0, |ω_0|]
-    gram = design.T @ design
+    solution = compatible_regression(psi, returns, offset, config.ridge)
     p = psi.shape[1]
-    gram[:p, :p] += config.ridge * np.eye(p) * max(np.trace(gram) / len(gram), 1e-12)
-    solution = np.linalg.lstsq(gram, design.T @ returns, rcond=None)[0]
     n_theta = int(free.sum())
     w_theta = np.zeros(policy.theta.size)
     w_theta[free] = solution[:n_theta]

@@ -84,6 +84,13 @@ def kkt_violation(Q: np.ndarray, q: np.ndarray, mu: float, s: np.ndarray) -> flo
     return float(max(viol_active.max(initial=0.0), viol_zero.max(initial=0.0)))
 
 
+def reward_weights(returns: np.ndarray) -> np.ndarray:
+    """w_i = (R_i - min R + ε) / mean(R - min R + ε): positive, in the returns' order, averaging 1."""
+    R = np.asarray(returns, dtype=np.float64)
+    w = R - R.min() + 1e-3 * (np.abs(R).max() + 1.0)
+    return w / w.mean()
+
+
 def gaussian_hessian(
     features: list[np.ndarray], returns: np.ndarray, sigma: np.ndarray, eig_floor: float = 1e-3, normalize: bool = True
 ) -> np.ndarray:
@@ -99,9 +106,7 @@ def gaussian_hessian(
 
     features: per trajectory (H_i, n) φ of the visited states; returns: (N,); sigma: (n_actions,).
     """
-    R = np.asarray(returns, dtype=np.float64)
-    w = R - R.min() + 1e-3 * (np.abs(R).max() + 1.0)
-    w = w / w.mean()
+    w = reward_weights(returns)
     n_phi = features[0].shape[1]
     moment = sum(wi * (f.T @ f) / max(len(f), 1) for wi, f in zip(w, features, strict=True)) / len(features)
     blocks = [moment / s**2 for s in sigma]

@@ -78,7 +78,7 @@ def score(
     return psi_theta, psi_rho
 
 
-def _baselined_mean(psi: np.ndarray, returns: np.ndarray) -> np.ndarray:
+def baselined_mean(psi: np.ndarray, returns: np.ndarray) -> np.ndarray:
     """g_k = (1/N) Σ_i ψ_ik (R_i - b_k) with b_k the optimal baseline (eqs. R2-R3). psi: (N, ...)."""
     r = returns.reshape((-1,) + (1,) * (psi.ndim - 1))
     sq = psi**2
@@ -97,7 +97,7 @@ def gradient_from_features(
     """REINFORCE estimate of (∇_θ J, ∇_ρ J) for any linear-Gaussian policy (eqs. R1-R3)."""
     scores = [score(theta, sigma, f, a) for f, a in zip(features, actions, strict=True)]
     R = np.asarray(returns, dtype=np.float64)
-    return (_baselined_mean(np.array([s[0] for s in scores]), R), _baselined_mean(np.array([s[1] for s in scores]), R))
+    return (baselined_mean(np.array([s[0] for s in scores]), R), baselined_mean(np.array([s[1] for s in scores]), R))
 
 
 def gradient(

@@ -11,6 +11,10 @@ A file has one table per algorithm, each optional (every key is a field of that 
     base = "enac"
     [pg-ella.pg]           # the base learner's PGConfig
     epsilon = 0.1
+    [lpg-ftw]              # LPGFTWConfig: k, mu, lam, base, gradient_term, update_tasks
+    k = 4
+    [lpg-ftw.pg]           # its base learner's PGConfig
+    features = "rich"
     [q-learning]           # QConfig
     alpha = 0.1
 
@@ -28,6 +32,7 @@ from typing import Any
 from schemas.messages import ALGORITHM_NAMES
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import PGConfig
+from services.learner.lpg_ftw import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
 from services.learner.q_learning import QConfig
 
@@ -47,6 +52,7 @@ _BUILDERS = {
     "reinforce": PGConfig.from_dict,
     "enac": lambda values: PGConfig.from_dict(values, ENAC.default_config),
     "pg-ella": PGELLAConfig.from_dict,
+    "lpg-ftw": LPGFTWConfig.from_dict,
 }
 
 

@@ -9,6 +9,7 @@ import pytest
 from schemas.messages import Trajectory
 from services.learner import algorithms, persistence
 from services.learner.gaussian_pg import PGConfig
+from services.learner.lpg_ftw import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
 
 
@@ -39,8 +40,9 @@ def _fed(name, rng):
         trajs = [_trajectory(rng, 1, source="user")] + [
             _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 1, 2, 1])
         ]
-    else:
-        algo = algorithms.make(name, config=PGELLAConfig(pg=PGConfig(batch_size=2)))
+    else:  # the lifelong learners: tasks 1, 2, 3, back to 1 (LPG-FTW folds at each switch)
+        lifelong = LPGFTWConfig if name == "lpg-ftw" else PGELLAConfig
+        algo = algorithms.make(name, config=lifelong(k=2, pg=PGConfig(batch_size=2)))
         trajs = [_trajectory(rng, 1, source="user")] + [
             _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 2, 2, 2, 3, 1])
         ]

@@ -1,0 +1,300 @@
+"""LPG-FTW as a session loop over incoming trajectories (docs/lifelong.md; the model in lpg_ftw_basis.py).
+
+Per task t, trajectories arrive in sessions of `pg.batch_size`, and each session is one base-learner step
+(`base`: REINFORCE or eNAC):
+
+- the first k tasks each make a column of L: θ⁽ᵗ⁾ is trained directly (s⁽ᵗ⁾ = e_j), starting from the
+  mean θ of the tasks before it (the first from `pg.initial`);
+- every later task is trained in the basis, L fixed: s⁽ᵗ⁾ starts at the mean code s̄ of the tasks folded
+  in, and each session steps s (eqs. F1-F2);
+- once a task is trained, it is folded into L (eqs. F3-F5) from its last session. In a stream of
+  trajectories a task is done when a learned trajectory of another task arrives (`consume`), or when
+  `end_task` says so (the experiments); with `update_tasks`, L stops changing after that many tasks.
+
+User episodes are cloned into θ⁽ᵗ⁾ (least squares on φ) and, for a basis task, projected onto L.
+`theta(t)` is the policy the task has now: θ⁽ᵗ⁾ while a column task trains, L s⁽ᵗ⁾ otherwise, so a later
+L-update moves it (what the study's Final measures).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from schemas.messages import PolicyParams, Trajectory
+from services.features import N_ACTIONS
+from services.learner import persistence as ps
+from services.learner.enac import compatible_regression
+from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
+from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
+from services.learner.pg_ella import BASE_LEARNERS, to_theta, to_vec
+from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
+from services.learner.step_size import step_scale
+from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
+
+
+@dataclass(frozen=True)
+class LPGFTWConfig:
+    """k: columns of L (one per first task); mu: L1 weight on s; lam: ridge on L; base: the base learner;
+    pg: its settings (its batch_size is the session size); gradient_term: keep g in the L-update (eq. F4;
+    without it, PG-ELLA's update with α = θ); normalize_hessian: scale each task's H (and g) to
+    trace/d = 1; update_tasks: after this many tasks L is frozen (None: never)."""
+
+    k: int = 3
+    mu: float = 1e-5
+    lam: float = 1e-5
+    base: str = "reinforce"
+    pg: PGConfig = field(default_factory=PGConfig)
+    gradient_term: bool = True
+    normalize_hessian: bool = True
+    update_tasks: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.base not in BASE_LEARNERS:
+            raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
+        if self.k < 1 or self.mu < 0 or self.lam <= 0:
+            raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
+        if self.update_tasks is not None and self.update_tasks < self.k:
+            raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> LPGFTWConfig:
+        values = dict(values)
+        pg = PGConfig.from_dict(values.pop("pg", {}))
+        known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks"}
+        if set(values) - known:
+            raise ValueError(
+                f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
+            )
+        return cls(pg=pg, **values)
+
+
+def basis_step(
+    L: np.ndarray, s: np.ndarray, sigma: np.ndarray, batch: Batch, config: LPGFTWConfig, pg: PGConfig
+) -> np.ndarray:
+    """One base-learner step on s (k,) from a session run with θ = L s (eqs. F1-F2); σ is not moved."""
+    fmap = pg.feature_map
+    features = [fmap(inputs[: len(rewards)]) for inputs, _, rewards in batch]
+    theta = to_theta(L @ s)
+    scores = [score(theta, sigma, f, a)[0] for f, (_, a, _) in zip(features, batch, strict=True)]
+    psi = np.array([L.T @ psi_theta.reshape(-1) for psi_theta in scores])  # eq. F1
+    returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
+    if config.base == "reinforce":
+        direction = baselined_mean(psi, advantages(batch, returns) if pg.start_baseline else returns)
+    else:
+        offset = start_features(batch) if pg.start_baseline else np.ones((len(batch), 1))
+        direction = compatible_regression(psi, returns, offset, pg.ridge)[: len(s)]
+    eta = float(step_scale(pg.step, to_theta(L @ direction), sigma, features)[0, 0])  # its KL is in θ space
+    return soft(s + eta * direction, eta * config.mu)  # eq. F2
+
+
+class LPGFTWLearner:
+    name: ClassVar[str] = "lpg-ftw"
+    on_policy: ClassVar[bool] = True
+
+    def __init__(self, config: LPGFTWConfig | None = None):
+        self.config = config or LPGFTWConfig()
+        self.basis = FTWBasis(N_ACTIONS * self.config.pg.feature_map.n, self.config.k, self.config.lam)
+        self.column: dict[int, int] = {}  # the first k tasks: their column of L
+        self.direct: dict[int, np.ndarray] = {}  # a column task's θ (d,) as trained
+        self.codes: dict[int, np.ndarray] = {}  # s⁽ᵗ⁾ (k,) of every task met
+        self.sigma: dict[int, np.ndarray] = {}
+        self.starts: dict[int, np.ndarray] = {}  # θ (d,) adopted for a task not met yet
+        self.sessions: dict[int, Batch] = {}
+        self.last: dict[int, Batch] = {}  # each task's last session: the data of its fold
+        self.pending: set[int] = set()  # trained since their last fold
+        self.current: int | None = None  # the task of the last learned trajectory
+        self.user_data: dict[int, CloningStats] = {}
+        self.updates: dict[int, int] = {}
+
+    # --------------------------------------------------------------------------------- policies
+
+    @property
+    def feature_map(self):
+        return self.config.pg.feature_map
+
+    def _mean_code(self) -> np.ndarray:
+        folded = [s for s, _, _ in self.basis.terms.values()] or list(self.codes.values())
+        return np.mean(folded, axis=0)
+
+    def _start_theta(self) -> np.ndarray:
+        """A new task's θ (d,): the mean θ so far while columns remain (the first from `pg.initial`), then L s̄."""
+        if len(self.column) >= self.config.k:
+            return self.basis.L @ self._mean_code()
+        if self.codes:
+            return np.mean([self._theta_vec(t) for t in self.codes], axis=0)
+        fmap = self.feature_map
+        return to_vec(fmap.embed(THETA_USER) if self.config.pg.initial == "user" else np.zeros((N_ACTIONS, fmap.n)))
+
+    def _theta_vec(self, task: int) -> np.ndarray:
+        if task in self.column and (task in self.pending or task not in self.basis.terms):
+            return self.direct[task]
+        if task in self.codes:
+            return self.basis.L @ self.codes[task]
+        return self.starts.get(task, self._start_theta())
+
+    def theta(self, task: int) -> np.ndarray:
+        """The task's policy weights (2, n) as they stand (see the module docstring)."""
+        return to_theta(self._theta_vec(task))
+
+    def acting_policy(self, task: int) -> GaussianLinearPolicy:
+        sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
+        return GaussianLinearPolicy(self.theta(task), sigma.copy(), features=self.config.pg.features)
+
+    def _meet(self, task: int) -> None:
+        """Give a new task its column (while fewer than k) or its code s̄ (or the projection of an adopted θ)."""
+        if task in self.codes:
+            return
+        theta0 = self.starts.pop(task, None)
+        start = self._start_theta() if theta0 is None else theta0
+        if len(self.column) < self.config.k:
+            j = len(self.column)
+            self.column[task], self.codes[task], self.direct[task] = j, np.eye(self.config.k)[j], start
+        else:
+            self.codes[task] = self._mean_code() if theta0 is None else self._project(theta0)
+
+    def _project(self, theta: np.ndarray) -> np.ndarray:
+        """The code whose L s is nearest θ (least squares)."""
+        return np.linalg.lstsq(self.basis.L, theta, rcond=None)[0]
+
+    def _set_theta(self, task: int, theta: np.ndarray) -> None:
+        self._meet(task)
+        if task in self.column:
+            self.direct[task] = theta
+        else:
+            self.codes[task] = self._project(theta)
+
+    # -------------------------------------------------------------------------------- sessions
+
+    def observe(
+        self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
+    ) -> bool:
+        """Take one episode (the policy's inputs (H+1, n_inputs)); True when the task's policy changed."""
+        if from_user:
+            stats = self.user_data.setdefault(task, CloningStats(self.config.pg.features))
+            stats.add(inputs[: len(rewards)], actions)
+            self._set_theta(task, to_vec(stats.theta()))
+            return True
+        session = self.sessions.setdefault(task, [])
+        session.append((inputs, actions, rewards))
+        if len(session) < self.config.pg.batch_size:
+            return False
+        self.sessions[task] = []
+        self._session(task, session)
+        return True
+
+    def _session(self, task: int, batch: Batch) -> None:
+        self._meet(task)
+        k, pg = self.updates.get(task, 0), self.config.pg.at_update(self.updates.get(task, 0))
+        policy = self.acting_policy(task)
+        if task in self.column:  # a column task trains θ itself
+            stepped = BASE_LEARNERS[self.config.base](policy, batch, pg)
+            self.direct[task], self.sigma[task] = to_vec(stepped.theta), stepped.sigma
+        else:
+            self.codes[task] = basis_step(self.basis.L, self.codes[task], policy.sigma, batch, self.config, pg)
+        self.last[task], self.updates[task] = batch, k + 1
+        self.pending.add(task)
+
+    def end_task(self, task: int | None = None) -> list[int]:
+        """Fold a trained task (default: the current one) into L (eqs. F3-F5); returns the tasks whose
+        policy changed (every task met when L was re-solved)."""
+        task = self.current if task is None else task
+        if task is None or task not in self.pending:
+            return []
+        self.pending.discard(task)
+        c, was_folded = self.config, task in self.basis.terms
+        if c.update_tasks is not None and c.update_tasks <= self.basis.T and not was_folded:
+            return []  # L is frozen: the task keeps what it trained
+        theta, batch = self._theta_vec_trained(task), self.last[task]
+        fmap = self.feature_map
+        features = [fmap(x[: len(r)]) for x, _, r in batch]
+        returns = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
+        sigma = self.sigma.get(task, np.array(c.pg.sigma_init))
+        hessian, target = expansion(to_theta(theta), sigma, features, [a for _, a, _ in batch], returns,
+                                    c.gradient_term, c.normalize_hessian)  # fmt: skip
+        solve = self.basis.T + (0 if was_folded else 1) > c.k  # from the (k+1)-th task on (eq. F5)
+        self.basis.fold(task, self.codes[task], hessian, target, solve)
+        if not solve:
+            self.basis.L[:, self.column[task]] = theta  # column j is task j's θ until then
+            return []
+        return sorted(self.codes)
+
+    def _theta_vec_trained(self, task: int) -> np.ndarray:
+        return self.direct[task] if task in self.column else self.basis.L @ self.codes[task]
+
+    # ------------------------------------------------------------------ the learner interface
+
+    def consume(self, trajectory: Trajectory) -> list[int]:
+        changed = []
+        if trajectory.mode == "continuous" and trajectory.policy_source == "learned":
+            if self.current is not None and trajectory.task_index != self.current:
+                changed = self.end_task(self.current)  # a learned episode of another task: the last one is done
+            self.current = trajectory.task_index
+        return sorted(set(changed) | set(consume_continuous(self.observe, trajectory, self.feature_map)))
+
+    def policy_params(self, task: int, version: int) -> PolicyParams:
+        return gaussian_params(self.name, task, version, self.acting_policy(task))
+
+    def buffered_steps(self) -> int:
+        return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)
+
+    def known_tasks(self) -> list[int]:
+        return sorted(set(self.codes) | set(self.starts))
+
+    def adopt(self, params: PolicyParams) -> bool:
+        """Start a task from another PG learner's policy: its θ (projected onto L for a basis task)."""
+        found = adoptable_theta(params, self.feature_map)
+        if found is None:
+            return False
+        theta, self.sigma[params.task_index] = to_vec(found[0]), found[1]
+        if params.task_index in self.codes:
+            self._set_theta(params.task_index, theta)
+        else:
+            self.starts[params.task_index] = theta
+        return True
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        b = self.basis
+        arrays = {
+            "L": b.L, "A": b.A, "b": b.b,
+            **ps.pack_task_arrays("term_s", {t: v[0] for t, v in b.terms.items()}),
+            **ps.pack_task_arrays("term_hessian", {t: v[1] for t, v in b.terms.items()}),
+            **ps.pack_task_arrays("term_target", {t: v[2] for t, v in b.terms.items()}),
+            **ps.pack_task_arrays("direct", self.direct), **ps.pack_task_arrays("code", self.codes),
+            **ps.pack_task_arrays("sigma", self.sigma), **ps.pack_task_arrays("start", self.starts),
+            **ps.pack_episode_lists("session", self.sessions), **ps.pack_episode_lists("last", self.last),
+            **ps.pack_cloning(self.user_data),
+        }  # fmt: skip
+        meta = {
+            "config": asdict(self.config),
+            "column": {str(t): j for t, j in self.column.items()},
+            "term_order": list(b.terms),
+            "code_order": list(self.codes),
+            "pending": sorted(self.pending),
+            "current": self.current,
+            "updates": {str(t): n for t, n in self.updates.items()},
+        }
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> LPGFTWLearner:
+        learner = cls(LPGFTWConfig.from_dict(meta["config"]))
+        b = learner.basis
+        if arrays["L"].shape != (b.d, b.k):
+            raise ValueError(f"L has shape {arrays['L'].shape}, expected {(b.d, b.k)}")
+        b.L, b.A, b.b = arrays["L"].copy(), arrays["A"].copy(), arrays["b"].copy()
+        s, h, target = (ps.unpack_task_arrays(p, arrays) for p in ("term_s", "term_hessian", "term_target"))
+        b.terms = {t: (s[t], h[t], target[t]) for t in meta["term_order"]}
+        codes = ps.unpack_task_arrays("code", arrays)
+        learner.codes = {t: codes[t] for t in meta["code_order"]}
+        learner.column = {int(t): j for t, j in meta["column"].items()}
+        learner.direct, learner.sigma = ps.unpack_task_arrays("direct", arrays), ps.unpack_task_arrays("sigma", arrays)
+        learner.starts = ps.unpack_task_arrays("start", arrays)
+        learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
+        learner.last = ps.unpack_episode_lists("last", arrays, 3)
+        learner.user_data = ps.unpack_cloning(arrays, learner.config.pg.features)
+        learner.pending, learner.current = set(meta["pending"]), meta["current"]
+        learner.updates = {int(t): n for t, n in meta["updates"].items()}
+        return learner

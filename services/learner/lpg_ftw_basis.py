@@ -1,0 +1,121 @@
+"""LPG-FTW's model (Mendez, Wang & Eaton, NeurIPS 2020): a shared basis L that later tasks search in, and
+its once-per-task update from a second-order expansion of the task's objective (docs/lifelong.md).
+
+| symbol | shape          | meaning                                                                   |
+|--------|----------------|---------------------------------------------------------------------------|
+| θ⁽ᵗ⁾   | (d,)           | task t's policy weights, vec θ action-major (all of v_l's weights first)  |
+| L      | (d, k)         | shared basis; column j is the first k tasks' j-th                         |
+| s⁽ᵗ⁾   | (k,)           | task t's code: θ⁽ᵗ⁾ = L s⁽ᵗ⁾ (e_j for the task that made column j)         |
+| H⁽ᵗ⁾   | (d, d)         | curvature of the task's objective at θ⁽ᵗ⁾ (PSD, `gaussian_hessian`)        |
+| g⁽ᵗ⁾   | (d,)           | gradient of the same objective at θ⁽ᵗ⁾ (`surrogate_gradient`)             |
+| A, b   | (dk, dk), (dk,)| running sums Σ_t (s sᵀ)⊗H and Σ_t s⊗(H θ + g) over the tasks folded in    |
+| μ, λ   | scalars        | L1 weight on s, ridge on L                                                |
+
+Training a task in the basis (L fixed): the score of θ = L s in s's coordinates is Lᵀ ψ_θ, so the base
+learner's update runs on
+
+    ψ_s,i = Lᵀ vec ψ_θ,i                                                         (eq. F1)
+
+(REINFORCE: g_s = the baselined mean of ψ_s R; eNAC: the compatible regression on ψ_s), and its step length
+is the step rule's in θ space, where the KL is: η from Δθ = L Δs (`step_size.py`, eq. S1). The L1 term
+−μ‖s‖₁ of the paper's objective is applied as its proximal step, s ← soft(s, η μ)        (eq. F2)
+
+Folding a task in, once it is trained (the L-update):
+
+    −J(L s) ≈ −J(θ) − gᵀ(L s − θ) + ½ (L s − θ)ᵀ H (L s − θ)                      (eq. F3)
+    A += (s sᵀ) ⊗ H,   b += s ⊗ (H θ + g)        (replacing the task's earlier terms, never twice)  (eq. F4)
+    vec L = (A/T + λ I)⁻¹ b/T      (from the (k+1)-th task on; column j is θ of task j before)      (eq. F5)
+
+Dropping g (`gradient_term = False`) leaves PG-ELLA's update with α = θ: the gradient term is what lets
+the update move L s along the direction the task still improves in. sarl takes H and g from one objective,
+the reward-weighted log-likelihood of the task's last session that PG-ELLA's Γ is already the curvature of,
+so the two have one scale; then H θ + g = H θ̂, θ̂ the reward-weighted regression of the session's sampled
+actions: one EM step of policy search (docs/lifelong.md, "LPG-FTW in sarl").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.learner.pg_ella_basis import gaussian_hessian, mat, reward_weights, vec
+from services.learner.reinforce import score
+
+
+def soft(x: np.ndarray, t: float) -> np.ndarray:
+    """The proximal map of t‖·‖₁: shrink every entry toward 0 by t (eq. F2)."""
+    return np.sign(x) * np.maximum(np.abs(x) - t, 0.0)
+
+
+def surrogate_gradient(
+    theta: np.ndarray, sigma: np.ndarray, features: list[np.ndarray], actions: list[np.ndarray], returns: np.ndarray
+) -> np.ndarray:
+    """g (d,): the gradient at θ (2, n) of (1/N) Σ_i w_i (1/H_i) Σ_h log π(a_h | s_h), w = `reward_weights`
+    of the returns (N,): the objective whose negative Hessian is `gaussian_hessian` (unnormalized)."""
+    w = reward_weights(returns)
+    terms = zip(w, features, actions, strict=True)
+    total = sum(wi * score(theta, sigma, f, a)[0] / max(len(f), 1) for wi, f, a in terms)
+    return np.asarray(total, dtype=np.float64).reshape(-1) / len(features)
+
+
+def expansion(
+    theta: np.ndarray,
+    sigma: np.ndarray,
+    features: list[np.ndarray],
+    actions: list[np.ndarray],
+    returns: np.ndarray,
+    gradient_term: bool = True,
+    normalize: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H (d, d), H θ + g (d,)) of eq. F3 at θ (2, n) from one session; with `normalize` both are divided by
+    trace(H)/d, as PG-ELLA's Γ is, so μ and λ mean the same on every task."""
+    hessian = gaussian_hessian(features, returns, sigma, normalize=False)
+    g = surrogate_gradient(theta, sigma, features, actions, returns) if gradient_term else np.zeros(len(hessian))
+    scale = float(np.trace(hessian)) / len(hessian) if normalize else 1.0
+    hessian, g = hessian / scale, g / scale
+    return hessian, hessian @ np.asarray(theta, dtype=np.float64).reshape(-1) + g
+
+
+class FTWBasis:
+    """L, A, b and each folded task's terms; see the module docstring."""
+
+    def __init__(self, d: int, k: int, lam: float = 1e-5):
+        if not (d >= 1 and k >= 1 and lam > 0):
+            raise ValueError(f"need d >= 1, k >= 1 and lam > 0, got d={d}, k={k}, lam={lam}")
+        self.d, self.k, self.lam = d, k, lam
+        self.L = np.zeros((d, k))
+        self.A = np.zeros((d * k, d * k))
+        self.b = np.zeros(d * k)
+        self.terms: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # t -> (s, H, H θ + g)
+
+    @property
+    def T(self) -> int:
+        """Tasks folded in."""
+        return len(self.terms)
+
+    def fold(self, task: int, s: np.ndarray, hessian: np.ndarray, target: np.ndarray, solve: bool = True) -> None:
+        """Add task t's terms (eq. F4), replacing any it had, and re-solve L (eq. F5) if `solve`."""
+        s, hessian, target = np.asarray(s, np.float64), np.asarray(hessian, np.float64), np.asarray(target, np.float64)
+        if s.shape != (self.k,) or hessian.shape != (self.d, self.d) or target.shape != (self.d,):
+            raise ValueError(f"need s ({self.k},), H ({self.d}, {self.d}), target ({self.d},); got "
+                             f"{s.shape}, {hessian.shape}, {target.shape}")  # fmt: skip
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(hessian)) and np.all(np.isfinite(target))):
+            raise ValueError("s, H and the target must be finite")
+        if task in self.terms:
+            old_s, old_h, old_target = self.terms[task]
+            self.A -= np.kron(np.outer(old_s, old_s), old_h)
+            self.b -= np.kron(old_s, old_target)
+        self.A += np.kron(np.outer(s, s), hessian)  # eq. F4
+        self.b += np.kron(s, target)
+        self.terms[task] = (s.copy(), hessian.copy(), target.copy())
+        if solve:
+            T = self.T
+            system = self.A / T + self.lam * np.eye(self.d * self.k)
+            # eq. F5, kept in C order as a loaded checkpoint's is: the products then round alike
+            self.L = np.ascontiguousarray(mat(np.linalg.solve(system, self.b / T), self.d, self.k))
+
+    def residual(self) -> float:
+        """‖(A/T + λI) vec L − b/T‖: zero right after a solve (a check for tests)."""
+        if self.T == 0:
+            return 0.0
+        system = self.A / self.T + self.lam * np.eye(self.d * self.k)
+        return float(np.linalg.norm(system @ vec(self.L) - self.b / self.T))

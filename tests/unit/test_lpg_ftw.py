@@ -1,0 +1,198 @@
+"""LPG-FTW (services/learner/lpg_ftw.py, lpg_ftw_basis.py) without a simulator: the step in the basis is the
+base learner's step in the basis's coordinates, the first k tasks make the columns, later tasks start from
+s̄ and move only s, the L-update solves eqs. F4-F5 and replaces a task's terms, and the state round-trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.learner import algorithms, enac, reinforce
+from services.learner.gaussian_pg import PGConfig
+from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner, basis_step
+from services.learner.lpg_ftw_basis import FTWBasis, expansion, surrogate_gradient
+from services.learner.pg_ella import to_theta, to_vec
+from services.learner.pg_ella_basis import gaussian_hessian
+from services.policies import GaussianLinearPolicy, phi
+
+PG = PGConfig(mirror=False, batch_size=5, epsilon=0.05)
+
+
+def _batch(rng, theta, sigma, n=12, horizon=15):
+    """Episodes of θ (2, 2) on the paper's φ over random (d, ω) states, rewarding a fast approach."""
+    batch = []
+    for _ in range(n):
+        states = np.column_stack([rng.uniform(0.3, 3.0, horizon + 1), rng.uniform(-90, 90, horizon + 1)])
+        actions = phi(states[:horizon]) @ theta.T + sigma * rng.standard_normal((horizon, 2))
+        rewards = actions[:, 0] - 0.5 * np.abs(actions[:, 1] - 0.8 * np.radians(states[:horizon, 1]))
+        batch.append((states, actions, rewards))
+    return batch
+
+
+@pytest.mark.parametrize("base,update", [("reinforce", reinforce.update), ("enac", enac.update)])
+def test_a_step_in_an_identity_basis_is_the_base_learners_step(base, update):
+    """With L = I the coordinates of s are θ's, so eq. F1 must give exactly the base learner's update."""
+    rng = np.random.default_rng(0)
+    theta, sigma = np.array([[0.3, 0.1], [0.05, 0.6]]), np.array(PG.sigma_init)
+    batch = _batch(rng, theta, sigma)
+    config = LPGFTWConfig(k=4, mu=0.0, base=base, pg=PG)
+    stepped = basis_step(np.eye(4), to_vec(theta), sigma, batch, config, PG)
+    expected = update(GaussianLinearPolicy(theta, sigma), batch, PG)
+    np.testing.assert_allclose(stepped, to_vec(expected.theta), rtol=1e-10, atol=1e-12)
+    assert not np.allclose(stepped, to_vec(theta))
+
+
+def test_a_step_in_a_basis_moves_theta_only_within_its_span_and_by_the_kl_rule():
+    rng = np.random.default_rng(1)
+    L = rng.normal(size=(4, 2))
+    s, sigma = np.array([0.2, -0.1]), np.array(PG.sigma_init)
+    batch = _batch(rng, to_theta(L @ s), sigma)
+    new = basis_step(L, s, sigma, batch, LPGFTWConfig(k=2, mu=0.0, pg=PG), PG)
+    move = to_theta(L @ (new - s))
+    features = [phi(x[: len(r)]) for x, _, r in batch]
+    kl = 0.5 * np.mean(np.sum((np.concatenate(features) @ move.T / sigma) ** 2, axis=1))
+    assert kl == pytest.approx(PG.epsilon, rel=1e-9)  # eq. S1 measured in θ space
+
+
+def test_the_l1_term_shrinks_the_code_by_its_proximal_step():
+    rng = np.random.default_rng(2)
+    L, s, sigma = rng.normal(size=(4, 2)), np.array([0.2, -0.1]), np.array(PG.sigma_init)
+    batch = _batch(rng, to_theta(L @ s), sigma)
+    plain = basis_step(L, s, sigma, batch, LPGFTWConfig(k=2, mu=0.0, pg=PG), PG)
+    sparse = basis_step(L, s, sigma, batch, LPGFTWConfig(k=2, mu=1e6, pg=PG), PG)
+    assert np.any(plain != 0) and np.all(sparse == 0)
+
+
+def test_the_expansion_is_one_objectives_curvature_and_gradient():
+    """H is PG-ELLA's Γ unnormalized-then-normalized; H θ + g is H θ̂ with θ̂ the reward-weighted fit of the
+    sampled actions, whatever θ the expansion is taken at."""
+    rng = np.random.default_rng(3)
+    theta, sigma = np.array([[0.3, 0.1], [0.05, 0.6]]), np.array([0.3, 0.5])
+    batch = _batch(rng, theta, sigma)
+    features, actions = [phi(x[: len(r)]) for x, _, r in batch], [a for _, a, _ in batch]
+    returns = np.array([r.mean() for _, _, r in batch])
+    h, target = expansion(theta, sigma, features, actions, returns)
+    np.testing.assert_allclose(h, gaussian_hessian(features, returns, sigma), rtol=1e-10)
+    _, elsewhere = expansion(theta + 0.3, sigma, features, actions, returns)
+    np.testing.assert_allclose(target, elsewhere, rtol=1e-8, atol=1e-10)
+    _, no_gradient = expansion(theta, sigma, features, actions, returns, gradient_term=False)
+    np.testing.assert_allclose(no_gradient, h @ to_vec(theta), rtol=1e-10)
+    # g is the derivative of the weighted log-likelihood: a finite difference agrees
+    g = surrogate_gradient(theta, sigma, features, actions, returns)
+    w = returns - returns.min() + 1e-3 * (np.abs(returns).max() + 1.0)
+    w = w / w.mean()
+
+    def loglik(th):
+        return np.mean([wi * np.mean(-0.5 * np.sum(((a - f @ th.T) / sigma) ** 2, axis=1))
+                        for wi, f, a in zip(w, features, actions, strict=True)])  # fmt: skip
+
+    e = np.zeros(4)
+    e[1] = 1e-6
+    fd = (loglik(theta + to_theta(e)) - loglik(theta - to_theta(e))) / 2e-6
+    assert g[1] == pytest.approx(fd, rel=1e-5)
+
+
+def test_the_l_update_solves_its_normal_equations_and_replaces_a_tasks_terms():
+    rng = np.random.default_rng(4)
+    basis = FTWBasis(d=4, k=2, lam=1e-3)
+    spd = lambda: (lambda m: m @ m.T + np.eye(4))(rng.normal(size=(4, 4)))  # noqa: E731
+    for t in range(3):
+        basis.fold(t, rng.normal(size=2), spd(), rng.normal(size=4))
+    assert basis.T == 3 and basis.residual() < 1e-10
+    A, b = basis.A.copy(), basis.b.copy()
+    s, h, target = rng.normal(size=2), spd(), rng.normal(size=4)
+    basis.fold(1, s, h, target)
+    basis.fold(1, s, h, target)  # the same task again: its terms replaced, never added twice
+    old_s, old_h, old_target = s, h, target
+    assert basis.T == 3 and basis.residual() < 1e-10
+    basis.fold(1, *basis.terms[1])
+    np.testing.assert_allclose(basis.terms[1][0], old_s)
+    assert not np.allclose(basis.A, A) and not np.allclose(basis.b, b)
+    with pytest.raises(ValueError, match=r"need s \(2,\)"):
+        basis.fold(5, np.zeros(3), old_h, old_target)
+    with pytest.raises(ValueError, match="finite"):
+        basis.fold(5, np.zeros(2), old_h, np.full(4, np.nan))
+
+
+def _run_task(learner, task, rng, sessions=2, end=True):
+    """`sessions` learned sessions of `task` from the policy the learner publishes, then its end."""
+    for _ in range(sessions):
+        policy = learner.acting_policy(task)
+        for states, actions, rewards in _batch(rng, policy.theta, policy.sigma, n=learner.config.pg.batch_size):
+            learner.observe(task, states, actions, rewards)
+    return learner.end_task(task) if end else []
+
+
+def test_the_first_k_tasks_make_the_columns_and_later_tasks_start_from_their_mean_code():
+    rng = np.random.default_rng(5)
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG))
+    assert _run_task(learner, 10, rng) == [] and _run_task(learner, 11, rng) == []  # L is not solved yet
+    np.testing.assert_array_equal(learner.basis.L[:, 0], learner.direct[10])
+    np.testing.assert_array_equal(learner.basis.L[:, 1], learner.direct[11])
+    assert learner.column == {10: 0, 11: 1}
+    # the third task starts in the basis at s̄ = (½, ½): the mean θ of the first two
+    start = learner.theta(12)
+    np.testing.assert_allclose(to_vec(start), (learner.direct[10] + learner.direct[11]) / 2)
+    L_before = learner.basis.L.copy()
+    _run_task(learner, 12, rng, sessions=1, end=False)  # its training moves s only
+    assert 12 not in learner.column and not np.allclose(learner.codes[12], [0.5, 0.5])
+    np.testing.assert_array_equal(learner.basis.L, L_before)
+    changed = learner.end_task(12)
+    assert changed == [10, 11, 12] and learner.basis.T == 3 and learner.basis.residual() < 1e-10
+    assert not np.allclose(learner.basis.L, L_before)  # the (k+1)-th task's fold solves eq. F5
+
+
+def test_a_stream_folds_a_task_when_a_learned_episode_of_another_arrives():
+    from tests.helpers import trajectory
+
+    learner = LPGFTWLearner(LPGFTWConfig(k=1, pg=PG))
+    for seq in range(5):
+        learner.consume(trajectory("tb0", seq, task=3, h=6))
+    assert learner.pending == {3} and learner.basis.T == 0
+    learner.consume(trajectory("tb0", 5, task=4, h=6))
+    assert learner.basis.T == 1 and 3 not in learner.pending and learner.current == 4
+
+
+def test_frozen_l_keeps_what_later_tasks_trained():
+    rng = np.random.default_rng(6)
+    learner = LPGFTWLearner(LPGFTWConfig(k=1, update_tasks=2, pg=PG))
+    for task in (1, 2):
+        _run_task(learner, task, rng)
+    L = learner.basis.L.copy()
+    assert _run_task(learner, 3, rng) == [] and np.array_equal(learner.basis.L, L) and learner.basis.T == 2
+    with pytest.raises(ValueError, match="update_tasks must be >= k"):
+        LPGFTWConfig(k=3, update_tasks=2)
+
+
+def test_the_state_round_trips_bit_for_bit_and_learning_continues_alike(tmp_path):
+    rng = np.random.default_rng(7)
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG))
+    for task in (1, 2, 3):
+        _run_task(learner, task, rng)
+    states, actions, rewards = _batch(rng, learner.theta(4), np.array(PG.sigma_init), n=1)[0]
+    learner.observe(4, states, actions, rewards)  # a session in progress
+    path = algorithms.save(learner, tmp_path / "ftw.npz")
+    restored = algorithms.load(path)
+    assert isinstance(restored, LPGFTWLearner) and restored.config == learner.config
+    for task in (1, 2, 3, 4):
+        np.testing.assert_array_equal(restored.theta(task), learner.theta(task))
+    twin = np.random.default_rng(8), np.random.default_rng(8)
+    _run_task(learner, 4, twin[0]), _run_task(restored, 4, twin[1])
+    np.testing.assert_array_equal(restored.basis.L, learner.basis.L)
+    np.testing.assert_array_equal(restored.theta(4), learner.theta(4))
+
+
+def test_it_adopts_another_learners_policy_and_is_set_from_the_config_files():
+    from services.learner.settings import learner_factories
+
+    theta = np.array([[0.2, 0.0], [0.0, 0.9]])
+    donor = algorithms.make("reinforce", config=PG)
+    donor.tasks.policies[5] = GaussianLinearPolicy(theta, np.array([0.3, 0.5]))
+    learner = LPGFTWLearner(LPGFTWConfig(pg=PG))
+    assert algorithms.carry_over(donor, learner) == ["policies of tasks [5] from reinforce"]
+    np.testing.assert_array_equal(learner.theta(5), theta)
+    factories = learner_factories(overrides=("lpg-ftw.k=4", "lpg-ftw.pg.features=rich", "lpg-ftw.pg.mirror=false"))
+    config = factories["lpg-ftw"]["config"]
+    assert config.k == 4 and config.pg.features == "rich" and LPGFTWLearner(config).basis.d == 20
+    with pytest.raises(ValueError, match="unknown LPG-FTW setting"):
+        learner_factories(overrides=("lpg-ftw.rank=4",))
