@@ -37,9 +37,12 @@ class SearchBudget:
     corrections: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(-6, 7))  # b, rad
     refine: float = 0.05  # b ± this at the best (k_v, k_ω)
     screen_starts: int = 2
-    finalists: int = 4
-    final_starts: int = 8
-    generations: int = 5
+    # 8 finalists on 10 starts: on 2 screening starts many candidates tie at 100%, and with only 4 finalists
+    # on 8 starts a first full run kept slow ones that ran out of time on 14-18% of a short-limit task's
+    # held-out starts, where faster ones of the same sweep reached all (tasks 21 and 31 of the family)
+    finalists: int = 8
+    final_starts: int = 10
+    generations: int = 4
     popsize: int = 6
     cma_starts: int = 5
     sigma0: float = 0.1
