@@ -196,3 +196,25 @@ def test_it_adopts_another_learners_policy_and_is_set_from_the_config_files():
     assert config.k == 4 and config.pg.features == "rich" and LPGFTWLearner(config).basis.d == 20
     with pytest.raises(ValueError, match="unknown LPG-FTW setting"):
         learner_factories(overrides=("lpg-ftw.rank=4",))
+
+
+def test_a_zero_shot_code_comes_from_the_descriptor_through_the_coupled_dictionary():
+    """Descriptors made by a dictionary from the codes: a new task's code is recovered from its descriptor
+    alone (eqs. Z1-Z3); the average descriptor gives the mean code; a bad descriptor is named."""
+    from services.learner.descriptors import checked_descriptor, zero_shot_code
+
+    rng = np.random.default_rng(9)
+    D_true, offset = rng.normal(size=(6, 3)), rng.normal(size=6)
+    codes = rng.normal(size=(30, 3))
+    descriptors = codes @ D_true.T + offset
+    descriptors[:, 5] = 2.0  # a factor no task varies
+    new_code = rng.normal(size=3)
+    got = zero_shot_code(descriptors, codes, new_code @ D_true.T + offset, ridge=1e-9, mu=0.0)
+    np.testing.assert_allclose(got, new_code, atol=1e-6)
+    np.testing.assert_allclose(zero_shot_code(descriptors, codes, descriptors.mean(axis=0)), codes.mean(axis=0),
+                               atol=1e-9)  # fmt: skip
+    np.testing.assert_array_equal(zero_shot_code(descriptors[:1], codes[:1], descriptors[3]), codes[0])
+    with pytest.raises(ValueError, match=r"has 15 values .* got 14"):
+        checked_descriptor(np.zeros(14), 15)
+    with pytest.raises(ValueError, match="must be finite"):
+        checked_descriptor([0.0, np.inf], 2)

@@ -1,0 +1,59 @@
+"""Zero-shot codes from task descriptors (TaDeLL: Isele, Rostami & Eaton, IJCAI 2016), over a learner's basis.
+
+Each task t met so far has a descriptor m_t (`schemas.messages.DESCRIPTOR_FIELDS`, the factors world_control
+sets) and a code s_t in the basis L. A dictionary D couples the two, and a task never met gets its code from
+its descriptor alone, before any trajectory of it (docs/lifelong.md, "Zero-shot"):
+
+| symbol | shape  | meaning                                                                 |
+|--------|--------|-------------------------------------------------------------------------|
+| m_t    | (p,)   | task t's descriptor                                                     |
+| φ(m)   | (p',)  | m standardized over the tasks met (factors that never vary dropped)     |
+| s_t    | (k,)   | task t's code; s̄ their mean                                             |
+| D      | (p', k)| the descriptor dictionary: φ(m_t) ≈ D (s_t − s̄)                         |
+
+    φ(m) = (m − m̄) / sd(m)                                                            (eq. Z1)
+    D = argmin Σ_t ‖φ(m_t) − D (s_t − s̄)‖² + λ_D ‖D‖²,  in closed form                (eq. Z2)
+    s̃ = s̄ + argmin_u ‖φ(m) − D u‖² + μ ‖u‖₁    (a Lasso)                             (eq. Z3)
+    θ̃ = L s̃                                                                          (eq. Z4)
+
+TaDeLL fits L, D and the codes jointly; here the codes are the learner's own (trained in the basis by
+LPG-FTW, encoded by PG-ELLA), and D is its D-step with them held, refitted from every task's pair each time
+(a few dozen tasks: no running sums needed). The centring makes the average descriptor give the mean code
+s̄, the start a learner takes without descriptors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.learner.pg_ella_basis import lasso
+
+
+def checked_descriptor(descriptor, length: int) -> np.ndarray:
+    """A descriptor as a float array (length,); ValueError, one line, for a wrong length or a non-finite value."""
+    m = np.asarray(descriptor, dtype=np.float64).reshape(-1)
+    if m.shape != (length,):
+        raise ValueError(f"a task descriptor has {length} values (DESCRIPTOR_FIELDS), got {m.size}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"a task descriptor must be finite, got {m.tolist()}")
+    return m
+
+
+def zero_shot_code(
+    descriptors: np.ndarray, codes: np.ndarray, descriptor: np.ndarray, ridge: float = 1e-2, mu: float = 1e-3
+) -> np.ndarray:
+    """s̃ (k,) for a new task's descriptor (p,) from the met tasks' descriptors (T, p) and codes (T, k) (eqs.
+    Z1-Z3). With fewer than two tasks there is nothing to regress on: the mean code."""
+    M, S = np.asarray(descriptors, np.float64), np.asarray(codes, np.float64)
+    s_bar = S.mean(axis=0)
+    if len(M) < 2:
+        return s_bar
+    m_bar, sd = M.mean(axis=0), M.std(axis=0)
+    varies = sd > 1e-12 * (1.0 + np.abs(m_bar))
+    if not varies.any():
+        return s_bar
+    Phi = (M[:, varies] - m_bar[varies]) / sd[varies]  # eq. Z1
+    U = S - s_bar
+    D = np.linalg.solve(U.T @ U + ridge * np.eye(U.shape[1]), U.T @ Phi).T  # eq. Z2: (p', k)
+    phi = (np.asarray(descriptor, np.float64)[varies] - m_bar[varies]) / sd[varies]
+    return s_bar + lasso(D.T @ D, D.T @ phi, mu)  # eq. Z3
