@@ -213,6 +213,20 @@ DESCRIPTOR_FIELDS: tuple[str, ...] = (
 )  # fmt: skip
 
 
+def descriptor_field(description: str):
+    """A task descriptor: empty, or one finite value per DESCRIPTOR_FIELDS (`check_descriptor` the length)."""
+    return Field((), max_length=len(DESCRIPTOR_FIELDS), description=description)
+
+
+def check_descriptor(values: tuple[float, ...]) -> None:
+    """ValueError, one line, when a descriptor is neither empty nor len(DESCRIPTOR_FIELDS) long."""
+    if values and len(values) != len(DESCRIPTOR_FIELDS):
+        raise ValueError(
+            f"descriptor has {len(values)} values, expected {len(DESCRIPTOR_FIELDS)} ({', '.join(DESCRIPTOR_FIELDS)}) "
+            "or none"
+        )
+
+
 class TaskSpec(Message):
     """One task: ground friction in Gazebo's (μ1, μ2) sense, plus optional terrain and obstacles.
 
@@ -261,20 +275,14 @@ class TaskSpec(Message):
         0.0, ge=0.0, le=0.5, description="sensors: chance per control step that the target drops out of sight"
     )
     dropout_steps: int = Field(0, ge=0, le=30, description="sensors: control steps a dropout lasts")
-    descriptor: tuple[float, ...] = Field(
-        (),
-        max_length=len(DESCRIPTOR_FIELDS),
-        description="the task's factors as one vector in the order of DESCRIPTOR_FIELDS (set by world_control; "
-        "empty when unknown). The robot's policy never sees it",
+    descriptor: tuple[float, ...] = descriptor_field(
+        "the task's factors as one vector in the order of DESCRIPTOR_FIELDS (set by world_control; empty when "
+        "unknown). The robot's policy never sees it"
     )
 
     @model_validator(mode="after")
     def _descriptor_length(self) -> TaskSpec:
-        if self.descriptor and len(self.descriptor) != len(DESCRIPTOR_FIELDS):
-            raise ValueError(
-                f"descriptor has {len(self.descriptor)} values, expected {len(DESCRIPTOR_FIELDS)} "
-                f"({', '.join(DESCRIPTOR_FIELDS)}) or none"
-            )
+        check_descriptor(self.descriptor)
         return self
 
     @model_validator(mode="after")
@@ -350,9 +358,14 @@ class Trajectory(Message):
     success: bool
     truncation_reason: TruncationReason = Field("", description="why truncated, empty if not")
     distance_driven: float = Field(0.0, ge=0.0, description="path length driven in the episode, m")
+    task_descriptor: tuple[float, ...] = descriptor_field(
+        "the descriptor of the task the episode ran on (TaskSpec.descriptor, as world_control sent it); empty "
+        "when unknown"
+    )
 
     @model_validator(mode="after")
     def _shapes(self) -> Trajectory:
+        check_descriptor(self.task_descriptor)
         h = self.rewards.shape[0]
         expect = {
             "states": ((h + 1, 2), self.states.shape),
@@ -395,6 +408,18 @@ class Demonstration(Message):
 
 
 # ---------------------------------------------------------------------------------------- learner
+
+
+class PolicyQuery(Message):
+    """The optional payload of a policy query (get `sarl/learner/policy/*/<task>`): what the asker knows of
+    the task, so a learner can answer a task it never met from its descriptor (zero-shot)."""
+
+    descriptor: tuple[float, ...] = descriptor_field("the task's TaskSpec.descriptor; empty when unknown")
+
+    @model_validator(mode="after")
+    def _descriptor_length(self) -> PolicyQuery:
+        check_descriptor(self.descriptor)
+        return self
 
 
 class PolicyParams(Message):
@@ -525,6 +550,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     TaskRequest,
     Trajectory,
     Demonstration,
+    PolicyQuery,
     PolicyParams,
     LearnerCommand,
     LearnerStatus,

@@ -11,7 +11,7 @@ import zenoh
 
 from schemas import keys
 from schemas.codec import encode
-from schemas.messages import PolicyParams, TaskRequest, TaskSpec, Trajectory, TrajectoryAck
+from schemas.messages import PolicyParams, PolicyQuery, TaskRequest, TaskSpec, Trajectory, TrajectoryAck
 from services.agent.curriculum import Curriculum, UserPolicies
 from services.agent.delivery import RESEND_PERIOD, Delivery
 from services.agent.link import RemoteEnv
@@ -91,8 +91,15 @@ class AgentService:
 
     # ------------------------------------------ the runner's learner link and world (runner.py)
 
+    def _descriptor(self, task: int) -> tuple[float, ...]:
+        """The descriptor world_control sent with `task` (empty if none, or for another task)."""
+        spec = self.task_spec
+        return spec.descriptor if spec is not None and spec.index == task else ()
+
     def _ask_policy(self, task: int, timeout: float) -> PolicyParams:
-        return self.rt.query(keys.learner_policy_query(task), None, PolicyParams, timeout)
+        descriptor = self._descriptor(task)  # lets a lifelong learner start a task it never met from it
+        request = PolicyQuery(descriptor=descriptor) if descriptor else None
+        return self.rt.query(keys.learner_policy_query(task), request, PolicyParams, timeout)
 
     def policy(self, task: int) -> PolicyParams | None:
         if not self.sync:
@@ -104,7 +111,11 @@ class AgentService:
         return self.policy(task) if self.sync else self.policies.fresh(task)
 
     def send(self, traj: Trajectory) -> None:
-        """Into the outbox and out, with the episode's metrics (and into the recording, if one is kept)."""
+        """Into the outbox and out, with the task's descriptor and the episode's metrics (and into the
+        recording, if one is kept)."""
+        descriptor = self._descriptor(traj.task_index)
+        if descriptor:
+            traj = traj.model_copy(update={"task_descriptor": descriptor})
         self.delivery.send(traj)
         self._metrics_pub.put(encode(episode_metrics(traj)))
         if self.recorder is not None and self.task_spec is not None:

@@ -108,7 +108,12 @@ class LearnerCore:
     def active(self) -> Learner:
         return self.instances[self.active_name]
 
-    def policy(self, task: int) -> PolicyParams:
+    def policy(self, task: int, descriptor: tuple[float, ...] = ()) -> PolicyParams:
+        """The task's policy now; for a task the active learner never met, from its descriptor when the
+        learner can start one from it (`zero_shot_params`: the lifelong learners, docs/lifelong.md)."""
+        zero_shot = getattr(self.active, "zero_shot_params", None)
+        if descriptor and zero_shot is not None:
+            return zero_shot(task, self.version, descriptor)
         return self.active.policy_params(task, self.version)
 
     def _publishable(self, tasks: list[int]) -> list[PolicyParams]:

@@ -11,6 +11,12 @@ Per task t, trajectories arrive in sessions of `pg.batch_size`, and each session
   trajectories a task is done when a learned trajectory of another task arrives (`consume`), or when
   `end_task` says so (the experiments); with `update_tasks`, L stops changing after that many tasks.
 
+Zero-shot (`zero_shot`, TaDeLL; descriptors.py): a later task whose descriptor is known starts from the code
+its descriptor gives through the dictionary coupled to the folded tasks' codes, not from s̄; a policy query
+that carries the descriptor of a task never met is answered with that start (`zero_shot_params`). The
+descriptor enters the learner's state only with the task's trajectories (`Trajectory.task_descriptor`), so a
+journal replay rebuilds it. Without descriptors (the paper's tasks, an old agent) nothing changes.
+
 User episodes are cloned into θ⁽ᵗ⁾ (least squares on φ) and, for a basis task, projected onto L.
 `theta(t)` is the policy the task has now: θ⁽ᵗ⁾ while a column task trains, L s⁽ᵗ⁾ otherwise, so a later
 L-update moves it (what the study's Final measures).
@@ -23,9 +29,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from schemas.messages import PolicyParams, Trajectory
+from schemas.messages import DESCRIPTOR_FIELDS, PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
+from services.learner.descriptors import checked_descriptor, zero_shot_code
 from services.learner.enac import compatible_regression
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
@@ -34,13 +41,16 @@ from services.learner.reinforce import advantages, baselined_mean, discounted_re
 from services.learner.step_size import step_scale
 from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
 
+DESCRIPTOR_LENGTH = len(DESCRIPTOR_FIELDS)
+
 
 @dataclass(frozen=True)
 class LPGFTWConfig:
     """k: columns of L (one per first task); mu: L1 weight on s; lam: ridge on L; base: the base learner;
     pg: its settings (its batch_size is the session size); gradient_term: keep g in the L-update (eq. F4;
     without it, PG-ELLA's update with α = θ); normalize_hessian: scale each task's H (and g) to
-    trace/d = 1; update_tasks: after this many tasks L is frozen (None: never)."""
+    trace/d = 1; update_tasks: after this many tasks L is frozen (None: never); zero_shot: start a later task
+    from its descriptor when it has one (descriptors.py), with the dictionary's ridge and L1 weight."""
 
     k: int = 3
     mu: float = 1e-5
@@ -50,6 +60,9 @@ class LPGFTWConfig:
     gradient_term: bool = True
     normalize_hessian: bool = True
     update_tasks: int | None = None
+    zero_shot: bool = True
+    zero_shot_ridge: float = 1e-2
+    zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.base not in BASE_LEARNERS:
@@ -63,7 +76,8 @@ class LPGFTWConfig:
     def from_dict(cls, values: dict) -> LPGFTWConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
-        known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks"}
+        known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
+                 "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -108,6 +122,7 @@ class LPGFTWLearner:
         self.current: int | None = None  # the task of the last learned trajectory
         self.user_data: dict[int, CloningStats] = {}
         self.updates: dict[int, int] = {}
+        self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
 
     # --------------------------------------------------------------------------------- policies
 
@@ -118,6 +133,15 @@ class LPGFTWLearner:
     def _mean_code(self) -> np.ndarray:
         folded = [s for s, _, _ in self.basis.terms.values()] or list(self.codes.values())
         return np.mean(folded, axis=0)
+
+    def _zero_shot_code(self, descriptor: np.ndarray) -> np.ndarray:
+        """s̃ from a descriptor and the folded tasks that have one (eqs. Z1-Z3); s̄ with fewer than two."""
+        known = [t for t in self.basis.terms if t in self.descriptors]
+        if len(known) < 2:
+            return self._mean_code()
+        M = np.array([self.descriptors[t] for t in known])
+        S = np.array([self.basis.terms[t][0] for t in known])
+        return zero_shot_code(M, S, descriptor, self.config.zero_shot_ridge, self.config.zero_shot_mu)
 
     def _start_theta(self) -> np.ndarray:
         """A new task's θ (d,): the mean θ so far while columns remain (the first from `pg.initial`), then L s̄."""
@@ -133,7 +157,15 @@ class LPGFTWLearner:
             return self.direct[task]
         if task in self.codes:
             return self.basis.L @ self.codes[task]
-        return self.starts.get(task, self._start_theta())
+        if task in self.starts:
+            return self.starts[task]
+        if self._zero_shot_applies(task):
+            return self.basis.L @ self._zero_shot_code(self.descriptors[task])
+        return self._start_theta()
+
+    def _zero_shot_applies(self, task: int) -> bool:
+        """A later task (the columns are made) whose descriptor is known, with zero-shot on."""
+        return self.config.zero_shot and task in self.descriptors and len(self.column) >= self.config.k
 
     def theta(self, task: int) -> np.ndarray:
         """The task's policy weights (2, n) as they stand (see the module docstring)."""
@@ -152,8 +184,12 @@ class LPGFTWLearner:
         if len(self.column) < self.config.k:
             j = len(self.column)
             self.column[task], self.codes[task], self.direct[task] = j, np.eye(self.config.k)[j], start
+        elif theta0 is not None:
+            self.codes[task] = self._project(theta0)
+        elif self._zero_shot_applies(task):
+            self.codes[task] = self._zero_shot_code(self.descriptors[task])
         else:
-            self.codes[task] = self._mean_code() if theta0 is None else self._project(theta0)
+            self.codes[task] = self._mean_code()
 
     def _project(self, theta: np.ndarray) -> np.ndarray:
         """The code whose L s is nearest θ (least squares)."""
@@ -227,6 +263,8 @@ class LPGFTWLearner:
     # ------------------------------------------------------------------ the learner interface
 
     def consume(self, trajectory: Trajectory) -> list[int]:
+        if trajectory.task_descriptor and trajectory.task_index not in self.descriptors:
+            self.descriptors[trajectory.task_index] = checked_descriptor(trajectory.task_descriptor, DESCRIPTOR_LENGTH)
         changed = []
         if trajectory.mode == "continuous" and trajectory.policy_source == "learned":
             if self.current is not None and trajectory.task_index != self.current:
@@ -236,6 +274,17 @@ class LPGFTWLearner:
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.acting_policy(task))
+
+    def zero_shot_params(self, task: int, version: int, descriptor: tuple[float, ...]) -> PolicyParams:
+        """The policy of `task` for an asker that knows its descriptor: for a later task never met, θ̃ = L s̃
+        (eq. Z4) without recording anything; otherwise `policy_params`. ValueError for a bad descriptor."""
+        m = checked_descriptor(descriptor, DESCRIPTOR_LENGTH)
+        if not self.config.zero_shot or task in self.codes or task in self.starts or len(self.column) < self.config.k:
+            return self.policy_params(task, version)
+        sigma = np.array(self.config.pg.sigma_init)
+        theta = to_theta(self.basis.L @ self._zero_shot_code(m))
+        policy = GaussianLinearPolicy(theta, sigma, features=self.config.pg.features)
+        return gaussian_params(self.name, task, version, policy)
 
     def buffered_steps(self) -> int:
         return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)
@@ -265,7 +314,7 @@ class LPGFTWLearner:
             **ps.pack_task_arrays("direct", self.direct), **ps.pack_task_arrays("code", self.codes),
             **ps.pack_task_arrays("sigma", self.sigma), **ps.pack_task_arrays("start", self.starts),
             **ps.pack_episode_lists("session", self.sessions), **ps.pack_episode_lists("last", self.last),
-            **ps.pack_cloning(self.user_data),
+            **ps.pack_cloning(self.user_data), **ps.pack_task_arrays("descriptor", self.descriptors),
         }  # fmt: skip
         meta = {
             "config": asdict(self.config),
@@ -297,4 +346,5 @@ class LPGFTWLearner:
         learner.user_data = ps.unpack_cloning(arrays, learner.config.pg.features)
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
+        learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)
         return learner

@@ -13,7 +13,7 @@ from pathlib import Path
 import zenoh
 
 from schemas import keys
-from schemas.messages import LearnerCommand, LearnerStatus, PolicyParams, Trajectory
+from schemas.messages import LearnerCommand, LearnerStatus, PolicyParams, PolicyQuery, Trajectory
 from services.inbox import Asked, Heard, Inbox, job_name
 from services.learner.core import LearnerCore
 from services.learner.journal import Journal
@@ -30,6 +30,7 @@ class PolicyAsk:
 
     algorithm: str | None  # None: whichever is active
     task: int
+    descriptor: tuple[float, ...] = ()  # the task's descriptor, when the asker sent one (PolicyQuery)
 
 
 class LearnerService:
@@ -55,11 +56,15 @@ class LearnerService:
 
     def _policy_ask(self, q: zenoh.Query) -> Asked | None:
         try:
-            return Asked(PolicyAsk(*keys.parse_policy_key(str(q.key_expr))), q)
+            algorithm, task = keys.parse_policy_key(str(q.key_expr))
         except ValueError as exc:
             self.rt.count_drop("learner/policy query", exc)
             reply_error(q, "invalid", str(exc))
             return None
+        if q.payload is None or not q.payload.to_bytes():  # an asker without a descriptor (or from before them)
+            return Asked(PolicyAsk(algorithm, task), q)
+        query = self.rt.decode_query(q, PolicyQuery, "learner/policy query")
+        return None if query is None else Asked(PolicyAsk(algorithm, task, query.descriptor), q)
 
     def run(self) -> None:
         self.rt.announce()
@@ -75,8 +80,8 @@ class LearnerService:
                 self._take(trajectory)
             case Asked(PolicyAsk(algorithm, _), q) if algorithm not in (None, self.core.active_name):
                 reply_error(q, "not_found", f"{algorithm} is not the active learner ({self.core.active_name} is)")
-            case Asked(PolicyAsk(_, task), q):
-                params = self.core.policy(task)
+            case Asked(PolicyAsk(_, task, descriptor), q):
+                params = self.core.policy(task, descriptor)
                 reply_ok(q, keys.learner_policy(params.algorithm, params.task_index), params)
             case Asked(LearnerCommand() as command, q):
                 self._command(command, q)

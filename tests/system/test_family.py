@@ -83,25 +83,29 @@ def test_an_unknown_family_or_a_factor_out_of_bounds_is_one_line_naming_it(tmp_p
 
 
 @pytest.mark.timeout(200)
-def test_sarl_up_trains_on_the_family_with_the_rich_policy(tmp_path):
-    """`sarl up --family rescue`: world_control serves family tasks to a curriculum of task indices, the
-    agent's trajectories carry the rich readings, and a REINFORCE learner on the rich features learns from
-    every one of them."""
+def test_sarl_up_trains_lpg_ftw_on_the_family_and_starts_a_new_task_from_its_descriptor(tmp_path):
+    """`sarl up --family rescue --algorithm lpg-ftw`: world_control serves family tasks to a curriculum of
+    task indices, the agent's trajectories carry the rich readings and their task's descriptor, LPG-FTW on the
+    rich features learns from every one (the first task a column of L, the next two in the basis) and answers
+    a policy query for a task it never met from the descriptor the query carries; a malformed one is refused
+    by name."""
     import io
     import threading
 
+    import numpy as np
+
     from deploy.supervisor import Supervisor
     from deploy.up import UpOptions, service_arguments
-    from schemas.messages import Trajectory
+    from schemas.messages import PolicyParams, PolicyQuery, Trajectory
     from services.agent.curriculum import Curriculum, Stage
     from tests.helpers import Collector, client, endpoint, free_port, learner_status
 
     curriculum = tmp_path / "curriculum.json"
-    stage = Stage(tasks=(7, 8), episodes_per_task=3, policy="learned")
-    curriculum.write_text(Curriculum(stages=(stage,), default_algorithm="reinforce").model_dump_json())
-    extra = service_arguments(UpOptions(family="rescue", algorithm="reinforce", curriculum=curriculum), tmp_path)
-    extra["learner"] += ["--set", "reinforce.features=rich", "--set", "reinforce.mirror=false",
-                         "--set", "reinforce.initial=user", "--set", "reinforce.batch_size=3"]  # fmt: skip
+    stage = Stage(tasks=(7, 8, 9), episodes_per_task=3, policy="learned")
+    curriculum.write_text(Curriculum(stages=(stage,), default_algorithm="lpg-ftw").model_dump_json())
+    extra = service_arguments(UpOptions(family="rescue", algorithm="lpg-ftw", curriculum=curriculum), tmp_path)
+    settings = ("k=1", "pg.features=rich", "pg.mirror=false", "pg.initial=user", "pg.batch_size=3")
+    extra["learner"] += [arg for setting in settings for arg in ("--set", f"lpg-ftw.{setting}")]
     port, log, seen = free_port(), io.StringIO(), []
     sup, stop = Supervisor(listen=(endpoint(port),), out=log, extra_args=extra), threading.Event()
     try:
@@ -109,17 +113,29 @@ def test_sarl_up_trains_on_the_family_with_the_rich_policy(tmp_path):
         # `sarl up` keeps its agents alive after the curriculum (--wait): the run ends when the learner has all
         runner = threading.Thread(target=sup.run, kwargs={"until": stop.is_set}, daemon=True)
         runner.start()
-        assert seen[0].wait(6, timeout=120), log.getvalue()[-3000:]
+        assert seen[0].wait(9, timeout=120), log.getvalue()[-3000:]
         with client(port) as session:
-            status = learner_status(session, 6, timeout=60)
+            status = learner_status(session, 9, timeout=60)
+            descriptor = seen[0].items[-1].task_descriptor
+            blind = query(session, keys.learner_policy_query(40), None, PolicyParams)
+            told = query(session, keys.learner_policy_query(40), PolicyQuery(descriptor=descriptor), PolicyParams)
+            replies = session.get(keys.learner_policy_query(40), payload=msgpack.packb({"descriptor": [1.0, 2.0]}))
+            bad = error_reply(next(iter(replies)))
         assert sup.failure is None, log.getvalue()[-3000:]
     finally:
         stop.set()
         sup.stop()
     trajectories = seen[0].items
-    assert status.trajectories_consumed == 6 and set(status.tasks_seen) == {7, 8}, status
-    assert status.policy_version == 2 and "lost 0" in status.message, status  # one update per task's batch of 3
-    assert "unlearnable" not in log.getvalue() and "dropped" not in log.getvalue(), log.getvalue()[-3000:]
+    assert status.trajectories_consumed == 9 and set(status.tasks_seen) == {7, 8, 9}, status
+    assert "lost 0" in status.message, status
+    assert all(len(t.task_descriptor) == len(DESCRIPTOR_FIELDS) for t in trajectories)
+    assert {t.task_descriptor for t in trajectories if t.task_index == 7} != {t.task_descriptor for t in trajectories
+                                                                             if t.task_index == 8}  # fmt: skip
+    # tasks 7 and 8 are folded (8 at 9's first trajectory): task 40's start comes from the descriptor asked with
+    assert blind.algorithm == told.algorithm == "lpg-ftw" and not np.allclose(blind.theta, told.theta)
+    assert bad["code"] == "invalid" and "descriptor has 2 values" in bad["text"], bad
+    text = log.getvalue()
+    assert "unlearnable" not in text and text.count("dropped a message") == 1, text[-3000:]  # the bad query only
     assert all(t.readings is not None and t.readings.shape[1] == 5 for t in trajectories)
     assert {t.policy_version for t in trajectories if t.task_index == 7} != {-1}  # the learner's policies drove
     assert "task 7: rescue-7" in log.getvalue() and "--family" in " ".join(" ".join(c.argv) for c in sup.children)

@@ -95,6 +95,7 @@ SAMPLES: list[m.Message] = [
         action_indices=[0, 1],
         success=True,
     ),
+    m.PolicyQuery(descriptor=tuple(float(i) for i in range(len(m.DESCRIPTOR_FIELDS)))),
     m.PolicyParams(
         algorithm="pg-ella",
         task_index=2,

@@ -218,3 +218,53 @@ def test_a_zero_shot_code_comes_from_the_descriptor_through_the_coupled_dictiona
         checked_descriptor(np.zeros(14), 15)
     with pytest.raises(ValueError, match="must be finite"):
         checked_descriptor([0.0, np.inf], 2)
+
+
+def test_a_task_never_met_starts_from_its_descriptor_and_the_start_is_kept_with_its_trajectories():
+    """Zero-shot through LPG-FTW: once the columns are made and two tasks with descriptors are folded, a
+    query with a new task's descriptor is answered from the dictionary, without changing the learner; the
+    task's first trajectories (carrying the descriptor) make that start its code. Without a descriptor, s̄."""
+    from schemas.messages import DESCRIPTOR_FIELDS
+
+    rng = np.random.default_rng(10)
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG))
+    descriptors = {t: rng.normal(size=len(DESCRIPTOR_FIELDS)) for t in (1, 2, 3, 4, 5)}
+    for task in (1, 2, 3, 4):
+        learner.descriptors[task] = descriptors[task]  # as their trajectories would have carried them
+        _run_task(learner, task, rng)
+    mean_start = learner.policy_params(5, 0).theta
+    before = learner.state_dict()
+    asked = learner.zero_shot_params(5, 0, tuple(descriptors[5]))
+    assert not np.allclose(asked.theta, mean_start)  # the descriptor moved the start off s̄
+    after = learner.state_dict()
+    assert before[0] == after[0] and all(np.array_equal(before[1][k], after[1][k]) for k in before[1])
+    learner.descriptors[5] = descriptors[5]
+    np.testing.assert_array_equal(learner.theta(5), asked.theta)
+    learner._meet(5)
+    np.testing.assert_array_equal(learner.theta(5), asked.theta)
+    off = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG, zero_shot=False))
+    assert off.zero_shot_params(5, 0, tuple(descriptors[5])) == off.policy_params(5, 0)
+    with pytest.raises(ValueError, match="has 15 values"):
+        learner.zero_shot_params(6, 0, (1.0, 2.0))
+
+
+def test_the_learner_core_answers_a_policy_query_with_a_descriptor_from_the_active_learners_dictionary():
+    """The wire's path: trajectories carry their task's descriptor, a query for a task never met carries
+    its own; LPG-FTW answers from it, a learner without zero-shot answers as without one."""
+    from schemas.messages import DESCRIPTOR_FIELDS
+    from services.learner.core import LearnerCore
+    from tests.helpers import trajectory
+
+    rng = np.random.default_rng(11)
+    core = LearnerCore("lpg-ftw", factories={"lpg-ftw": {"config": LPGFTWConfig(k=1, pg=PG)}})
+    seq = 0
+    for task in (1, 2, 3):
+        m = tuple(rng.normal(size=len(DESCRIPTOR_FIELDS)))
+        for _ in range(PG.batch_size):
+            core.consume(trajectory("tb0", seq, task=task, h=6).model_copy(update={"task_descriptor": m}))
+            seq += 1
+    assert set(core.active.descriptors) == {1, 2, 3} and core.active.basis.T == 2  # 1 and 2 folded at switches
+    new = tuple(rng.normal(size=len(DESCRIPTOR_FIELDS)))
+    assert not np.allclose(core.policy(9, new).theta, core.policy(9).theta)
+    plain = LearnerCore("reinforce")
+    assert plain.policy(9, new) == plain.policy(9)
