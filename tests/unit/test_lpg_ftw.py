@@ -268,3 +268,25 @@ def test_the_learner_core_answers_a_policy_query_with_a_descriptor_from_the_acti
     assert not np.allclose(core.policy(9, new).theta, core.policy(9).theta)
     plain = LearnerCore("reinforce")
     assert plain.policy(9, new) == plain.policy(9)
+
+
+def test_a_swap_to_lpg_ftw_and_back_carries_policies_and_resumes_its_state(tmp_path):
+    from services.learner.core import LearnerCore
+    from tests.helpers import trajectory
+
+    core = LearnerCore("reinforce")
+    core.consume(trajectory("tb0", 0, task=3, source="user"))  # clones θ for task 3
+    theta = core.policy(3).theta.copy()
+    status, published = core.swap("lpg-ftw")
+    assert status.active == "lpg-ftw" and any("tasks [3]" in c for c in status.carried_over)
+    assert [p.algorithm for p in published] == ["lpg-ftw"] and np.allclose(published[0].theta, theta)
+    for seq in range(1, 11):  # a session of task 3 (batch 10) with that policy: the first column, from θ
+        core.consume(trajectory("tb0", seq, task=3).model_copy(update={"policy_version": published[0].version}))
+    trained = core.policy(3).theta.copy()
+    assert not np.allclose(trained, theta) and core.active.column == {3: 0}
+    core.swap("reinforce")
+    status, _ = core.swap("lpg-ftw")
+    assert any("own state" in c for c in status.carried_over) and np.array_equal(core.policy(3).theta, trained)
+    core.checkpoint(tmp_path / "ck")
+    restored = LearnerCore.restore(tmp_path / "ck")
+    assert restored.active_name == "lpg-ftw" and np.array_equal(restored.policy(3).theta, trained)
