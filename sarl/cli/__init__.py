@@ -9,6 +9,7 @@ Every option's default lives once, in the library's option dataclass or function
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from sarl.cli import bench, demo, experiments, info, services, system
@@ -28,6 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Ctrl-C (SIGINT) stops every command cleanly, even when it was started with SIGINT ignored (as a
+    # shell's `cmd &` starts it): Python installs its KeyboardInterrupt handler only if SIGINT was not
+    # ignored at start, and the services handle SIGINT themselves either way (services/runtime.py).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     parser = build_parser()
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     return run_command(
