@@ -223,7 +223,8 @@ class LPGFTWLearner:
 
     def _session(self, task: int, batch: Batch) -> None:
         self._meet(task)
-        k, pg = self.updates.get(task, 0), self.config.pg.at_update(self.updates.get(task, 0))
+        k = self.updates.get(task, 0)
+        pg = self.config.pg.at_update(k)
         policy = self.acting_policy(task)
         if task in self.column:  # a column task trains θ itself
             stepped = BASE_LEARNERS[self.config.base](policy, batch, pg)
@@ -239,11 +240,11 @@ class LPGFTWLearner:
         task = self.current if task is None else task
         if task is None or task not in self.pending:
             return []
+        theta, batch = self._theta_vec(task), self.last[task]  # while pending: the θ it trained
         self.pending.discard(task)
         c, was_folded = self.config, task in self.basis.terms
         if c.update_tasks is not None and c.update_tasks <= self.basis.T and not was_folded:
             return []  # L is frozen: the task keeps what it trained
-        theta, batch = self._theta_vec_trained(task), self.last[task]
         fmap = self.feature_map
         features = [fmap(x[: len(r)]) for x, _, r in batch]
         returns = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
@@ -253,12 +254,10 @@ class LPGFTWLearner:
         solve = self.basis.T + (0 if was_folded else 1) > c.k  # from the (k+1)-th task on (eq. F5)
         self.basis.fold(task, self.codes[task], hessian, target, solve)
         if not solve:
-            self.basis.L[:, self.column[task]] = theta  # column j is task j's θ until then
+            if task in self.column:  # column j is task j's θ until then (a basis task folded early waits)
+                self.basis.L[:, self.column[task]] = theta
             return []
         return sorted(self.codes)
-
-    def _theta_vec_trained(self, task: int) -> np.ndarray:
-        return self.direct[task] if task in self.column else self.basis.L @ self.codes[task]
 
     # ------------------------------------------------------------------ the learner interface
 

@@ -290,3 +290,16 @@ def test_a_swap_to_lpg_ftw_and_back_carries_policies_and_resumes_its_state(tmp_p
     core.checkpoint(tmp_path / "ck")
     restored = LearnerCore.restore(tmp_path / "ck")
     assert restored.active_name == "lpg-ftw" and np.array_equal(restored.policy(3).theta, trained)
+
+
+def test_a_basis_task_folded_before_every_column_is_leaves_l_to_the_later_solve():
+    """Interleaved streams: columns 1 and 2 are given out, only 1 is folded, and basis task 3 ends first.
+    Its terms join A and b; L is not solved yet and no column is overwritten."""
+    rng = np.random.default_rng(12)
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG))
+    _run_task(learner, 1, rng)
+    _run_task(learner, 2, rng, end=False)  # column 2 given out, not folded
+    L = learner.basis.L.copy()
+    assert _run_task(learner, 3, rng) == [] and 3 in learner.basis.terms and 3 not in learner.column
+    np.testing.assert_array_equal(learner.basis.L, L)
+    assert learner.end_task(2) == [1, 2, 3] and learner.basis.residual() < 1e-10  # the third fold solves
