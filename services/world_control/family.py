@@ -37,8 +37,10 @@ class FactorRanges:
     mu1: tuple[float, float] = (0.3, 5.0)
     mu2: tuple[float, float] = (0.12, 5.0)
     patch_chance: float = 0.5
-    wheel_gain: tuple[float, float] = (0.65, 1.0)
-    bearing_offset: tuple[float, float] = (0.2, 0.45)
+    # Milder faults (gains from 0.65, offsets 0.2-0.45 rad) left one compromise θ at 63% over the family
+    # (docs/family.md, "What was measured"): these ranges are the ones that defeat it.
+    wheel_gain: tuple[float, float] = (0.4, 0.7)
+    bearing_offset: tuple[float, float] = (0.35, 0.6)
     latency: int = 2
     payload: tuple[float, float] = (0.0, 3.0)
     # Below 100 steps even the tuned θ* of a task fell short of 90% (a first full run: every task with a
