@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from schemas.messages import DESCRIPTOR_FIELDS
 from services.learner.pg_ella_basis import lasso
+
+DESCRIPTOR_LENGTH = len(DESCRIPTOR_FIELDS)
 
 
 def checked_descriptor(descriptor, length: int) -> np.ndarray:
@@ -37,6 +40,19 @@ def checked_descriptor(descriptor, length: int) -> np.ndarray:
     if not np.all(np.isfinite(m)):
         raise ValueError(f"a task descriptor must be finite, got {m.tolist()}")
     return m
+
+
+def code_for(
+    descriptor: np.ndarray, descriptors: dict[int, np.ndarray], codes: dict[int, np.ndarray], ridge: float, mu: float
+) -> np.ndarray | None:
+    """s̃ (k,) for `descriptor` from the tasks that have both a descriptor and a code (eqs. Z1-Z3); None with
+    fewer than two such tasks (the caller keeps its own start)."""
+    known = [t for t in codes if t in descriptors]
+    if len(known) < 2:
+        return None
+    M = np.array([descriptors[t] for t in known])
+    S = np.array([codes[t] for t in known])
+    return zero_shot_code(M, S, descriptor, ridge, mu)
 
 
 def zero_shot_code(

@@ -29,10 +29,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from schemas.messages import DESCRIPTOR_FIELDS, PolicyParams, Trajectory
+from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
-from services.learner.descriptors import checked_descriptor, zero_shot_code
+from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor, code_for
 from services.learner.enac import compatible_regression
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
@@ -40,8 +40,6 @@ from services.learner.pg_ella import BASE_LEARNERS, to_theta, to_vec
 from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
 from services.learner.step_size import step_scale
 from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
-
-DESCRIPTOR_LENGTH = len(DESCRIPTOR_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -136,12 +134,9 @@ class LPGFTWLearner:
 
     def _zero_shot_code(self, descriptor: np.ndarray) -> np.ndarray:
         """s̃ from a descriptor and the folded tasks that have one (eqs. Z1-Z3); s̄ with fewer than two."""
-        known = [t for t in self.basis.terms if t in self.descriptors]
-        if len(known) < 2:
-            return self._mean_code()
-        M = np.array([self.descriptors[t] for t in known])
-        S = np.array([self.basis.terms[t][0] for t in known])
-        return zero_shot_code(M, S, descriptor, self.config.zero_shot_ridge, self.config.zero_shot_mu)
+        folded = {t: s for t, (s, _, _) in self.basis.terms.items()}
+        code = code_for(descriptor, self.descriptors, folded, self.config.zero_shot_ridge, self.config.zero_shot_mu)
+        return self._mean_code() if code is None else code
 
     def _start_theta(self) -> np.ndarray:
         """A new task's θ (d,): the mean θ so far while columns remain (the first from `pg.initial`), then L s̄."""

@@ -11,6 +11,11 @@ eNAC) turns each into a step:
   trajectories"), Γ⁽ᵗ⁾ at the session's states, then observe(t, α, Γ), which re-fits s⁽ᵗ⁾ and L.
 
 Acting: the agent explores with α⁽ᵗ⁾ (the paper's choice); `theta(t)` = L s⁽ᵗ⁾ is the model's policy.
+
+Zero-shot (`zero_shot`, TaDeLL; descriptors.py): a new task whose descriptor is known, once two observed
+tasks have one, starts from θ̃ = L s̃ with s̃ from its descriptor, in place of the exploratory session: its
+first session is already a step from θ̃. Descriptors come with the trajectories (`Trajectory.task_descriptor`)
+or with a policy query (`zero_shot_params`, which records nothing). Without them nothing changes.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import enac, reinforce
 from services.learner import persistence as ps
+from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor, code_for
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
 from services.learner.reinforce import discounted_return
@@ -58,6 +64,8 @@ class PGELLAConfig:
     standard deviation of the observed tasks' codes long (docs/pgella.md, "Warm starts").
     normalize_hessian: scale every Γ to trace/d = 1. seeding: `pg_ella.SEEDINGS`.
     observe_tasks: after this many distinct tasks L is frozen; later new tasks are only encoded.
+    zero_shot: start a new task from its descriptor when it has one (descriptors.py), with the dictionary's
+    ridge and L1 weight.
     """
 
     k: int = 3
@@ -69,6 +77,9 @@ class PGELLAConfig:
     normalize_hessian: bool = True
     seeding: str = "alpha"
     observe_tasks: int | None = None
+    zero_shot: bool = True
+    zero_shot_ridge: float = 1e-2
+    zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.base not in BASE_LEARNERS:
@@ -86,7 +97,8 @@ class PGELLAConfig:
     def from_dict(cls, values: dict) -> PGELLAConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
-        known = {"k", "mu", "lam", "base", "warm_start", "normalize_hessian", "seeding", "observe_tasks"}
+        known = {"k", "mu", "lam", "base", "warm_start", "normalize_hessian", "seeding", "observe_tasks",
+                 "zero_shot", "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -110,6 +122,7 @@ class PGELLALearner:
         self.user_data: dict[int, CloningStats] = {}
         self.warm_started: set[int] = set()
         self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
+        self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
 
     # --------------------------------------------------------------------------------- policies
 
@@ -124,9 +137,24 @@ class PGELLALearner:
         s_bar = np.mean([m.s for m in self.model.tasks.values()], axis=0)
         return self.model.L @ s_bar
 
+    def zero_shot_theta(self, descriptor: np.ndarray) -> np.ndarray | None:
+        """θ̃ = L s̃ (d,) from a descriptor (eqs. Z1-Z4), None while fewer than two observed tasks have one."""
+        codes = {t: m.s for t, m in self.model.tasks.items()}
+        s = code_for(descriptor, self.descriptors, codes, self.config.zero_shot_ridge, self.config.zero_shot_mu)
+        return None if s is None else self.model.L @ s
+
+    def _zero_shot_start(self, task: int) -> np.ndarray | None:
+        """A new task's zero-shot θ̃ when it applies (zero_shot on, its descriptor known), else None."""
+        new = task not in self.alpha and task not in self.model.tasks and task not in self.encoded
+        if not (self.config.zero_shot and new and task in self.descriptors):
+            return None
+        return self.zero_shot_theta(self.descriptors[task])
+
     def acting_policy(self, task: int) -> GaussianLinearPolicy:
         """The policy the agent should run on `task` now."""
         alpha = self.alpha.get(task)
+        if alpha is None:
+            alpha = self._zero_shot_start(task)
         if alpha is None and self.model.T == 0 and self.config.pg.initial == "user":
             alpha = to_vec(self.config.pg.feature_map.embed(THETA_USER))  # no basis yet: θ_u, as for the others
         if alpha is None:
@@ -173,6 +201,10 @@ class PGELLALearner:
         return to_vec(stepped.theta), hessian, stepped.sigma
 
     def _session(self, task: int, batch: list) -> None:
+        zero_shot = self._zero_shot_start(task)
+        if zero_shot is not None:  # the session ran θ̃: it is the task's start, not an exploratory policy
+            self.alpha[task] = zero_shot
+            self.warm_started.add(task)
         k = self.updates.get(task, 0)
         alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch, k)
         self.updates[task] = k + 1
@@ -211,10 +243,24 @@ class PGELLALearner:
     # ------------------------------------------------------------------ the learner interface
 
     def consume(self, trajectory: Trajectory) -> list[int]:
+        if trajectory.task_descriptor and trajectory.task_index not in self.descriptors:
+            self.descriptors[trajectory.task_index] = checked_descriptor(trajectory.task_descriptor, DESCRIPTOR_LENGTH)
         return consume_continuous(self.observe, trajectory, self.config.pg.feature_map)
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.acting_policy(task))
+
+    def zero_shot_params(self, task: int, version: int, descriptor: tuple[float, ...]) -> PolicyParams:
+        """The policy of `task` for an asker that knows its descriptor: θ̃ for a task never met (recording
+        nothing), otherwise `policy_params`. ValueError for a bad descriptor."""
+        m = checked_descriptor(descriptor, DESCRIPTOR_LENGTH)
+        met = task in self.alpha or task in self.model.tasks or task in self.encoded or task in self.descriptors
+        theta = None if met or not self.config.zero_shot else self.zero_shot_theta(m)
+        if theta is None:
+            return self.policy_params(task, version)
+        sigma = np.array(self.config.pg.sigma_init)
+        policy = GaussianLinearPolicy(to_theta(theta), sigma, features=self.config.pg.features)
+        return gaussian_params(self.name, task, version, policy)
 
     def buffered_steps(self) -> int:
         """Steps held in sessions not yet stepped on, over every task (the core bounds it)."""
@@ -248,6 +294,7 @@ class PGELLALearner:
             **ps.pack_task_arrays("encoded", self.encoded),
             **ps.pack_episode_lists("session", self.sessions),
             **ps.pack_cloning(self.user_data),
+            **ps.pack_task_arrays("descriptor", self.descriptors),
         }
         meta = {
             "config": asdict(self.config),
@@ -273,4 +320,5 @@ class PGELLALearner:
         learner.user_data = ps.unpack_cloning(arrays, learner.config.pg.features)
         learner.warm_started = set(meta["warm_started"])
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
+        learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)  # none in a checkpoint from before them
         return learner

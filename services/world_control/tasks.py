@@ -130,16 +130,21 @@ class TaskCatalog:
             return with_descriptor(self.own[index])  # the user's task as written: no layout added
         if index in PAPER_FRICTIONS:
             task = paper_task(index, self.arena_half_extent)
+            described = False
         else:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, index]))
-            if self.family == "rescue":
+            described = self.family == "rescue"
+            if described:
                 task = sample_rescue_task(rng, index, self.arena_half_extent)
             else:
                 task = sample_friction_task(rng, index, self.arena_half_extent, self.family)
         layout = {"obstacles": obstacle_layout(self.obstacles, self.arena_half_extent)}
         if self.terrain != "none" or not task.patches:  # a terrain layout replaces a family's own patches
             layout["patches"] = patch_layout(self.terrain, self.arena_half_extent)
-        return with_descriptor(task.model_copy(update=layout))
+        task = task.model_copy(update=layout)
+        # Only the family's draws and the user's own tasks carry a descriptor: the paper's tasks and the
+        # friction families stay as they were, so a zero-shot learner behaves on them as before (docs/family.md).
+        return with_descriptor(task) if described else task
 
 
 _TASK_LIST = TypeAdapter(list[TaskSpec])

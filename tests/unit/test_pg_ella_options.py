@@ -74,3 +74,62 @@ def test_observe_tasks_freezes_L_and_later_tasks_are_encoded_only():
     )
     with pytest.raises(ValueError, match="unknown PG-ELLA setting"):
         PGELLAConfig.from_dict({"warmstart": "spread"})
+
+
+def _described(task: int, seq: int, m: tuple[float, ...] | None, version: int = 10**6):
+    """A learned trajectory of `task` carrying descriptor `m`, of a version newer than any published (an
+    on-policy learner takes it)."""
+    from tests.helpers import trajectory
+
+    t = trajectory("tb0", seq, task=task, h=6).model_copy(update={"policy_version": version})
+    return t.model_copy(update={"task_descriptor": m}) if m else t
+
+
+def _pg_ella_core(zero_shot: bool = True):
+    from services.learner.core import LearnerCore
+    from services.learner.gaussian_pg import PGConfig
+    from services.learner.pg_ella import PGELLAConfig
+
+    config = PGELLAConfig(k=1, pg=PGConfig(mirror=False, batch_size=3), zero_shot=zero_shot)
+    return LearnerCore("pg-ella", factories={"pg-ella": {"config": config}})
+
+
+def test_pg_ella_starts_a_described_new_task_from_its_descriptor_and_steps_from_there():
+    """Zero-shot in PG-ELLA: with two observed tasks that carry descriptors, a query for a task never met is
+    answered by L s̃ from the query's descriptor (the learner unchanged); that task's first session is a
+    step from it, observed into L, where without zero-shot it is an exploratory session that is only
+    encoded. Trajectories without descriptors leave PG-ELLA as it was (bit-equal to zero-shot off)."""
+    from schemas.messages import DESCRIPTOR_FIELDS
+
+    rng = np.random.default_rng(3)
+    m = {t: tuple(rng.normal(size=len(DESCRIPTOR_FIELDS))) for t in (1, 2, 3, 9)}
+    runs = {}
+    for zero_shot in (True, False):
+        core, seq = _pg_ella_core(zero_shot), 0
+        for task in (1, 2, 3):
+            for _ in range(2 * 3):  # two sessions: the exploratory one and one observed
+                core.consume(_described(task, seq, m[task]))
+                seq += 1
+        runs[zero_shot] = (core, seq)
+    core, seq = runs[True]
+    learner = core.active
+    assert set(learner.model.tasks) == {1, 2, 3} and set(learner.descriptors) == {1, 2, 3}
+    before = learner.state_dict()
+    asked = core.policy(9, m[9])
+    assert not np.allclose(asked.theta, core.policy(9).theta)  # off the basis's mean policy
+    after = learner.state_dict()
+    assert before[0] == after[0] and all(np.array_equal(before[1][k], after[1][k]) for k in before[1])
+    off, off_seq = runs[False]
+    assert off.policy(9, m[9]) == off.policy(9)
+    for n in range(3):  # task 9's first session, run with the policy the query gave
+        core.consume(_described(9, seq + n, m[9]))
+        off.consume(_described(9, off_seq + n, m[9]))
+    assert 9 in learner.model.tasks and 9 not in off.active.model.tasks
+
+    plain, quiet = _pg_ella_core(True), _pg_ella_core(False)
+    for seq in range(12):
+        for core in (plain, quiet):
+            core.consume(_described(1 + seq // 6, seq, None))
+    a, b = plain.active.state_dict(), quiet.active.state_dict()
+    assert {k: v for k, v in a[0].items() if k != "config"} == {k: v for k, v in b[0].items() if k != "config"}
+    assert all(np.array_equal(a[1][k], b[1][k]) for k in a[1])

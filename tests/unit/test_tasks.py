@@ -52,8 +52,11 @@ def test_catalog_indices_are_stable_and_independent_of_order():
     forward = [c1.get(i) for i in range(1, 12)]
     backward = [c2.get(i) for i in reversed(range(1, 12))][::-1]
     assert forward == backward
-    assert forward[0] == with_descriptor(tasks.paper_task(1))  # a served task carries its descriptor
-    assert forward[0].descriptor[:2] == (2.0, pytest.approx(math.log10(50)))
+    assert forward[0] == tasks.paper_task(1) and forward[0].descriptor == ()  # the paper's tasks: none
+    assert all(t.descriptor == () for t in forward)  # nor the friction family's draws
+    rescue = tasks.TaskCatalog(seed=4, family="rescue")
+    assert rescue.get(1).descriptor == () and rescue.get(6) == with_descriptor(rescue.get(6))
+    assert len(rescue.get(6).descriptor) == 15
     assert tasks.TaskCatalog(seed=5).get(6) != forward[5]
     with pytest.raises(ValueError, match="task index"):
         c1.get(0)
