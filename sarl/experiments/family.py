@@ -156,18 +156,30 @@ def _best_single(matrix: np.ndarray, thetas: np.ndarray, indices: list[int], s: 
     return best.reshape(2, -1), episodes
 
 
+def descriptor_regression(descriptors: np.ndarray, thetas: np.ndarray, ridge: float = 1e-3):
+    """A ridge regression from the descriptor (p,) to θ, fitted on tasks' (descriptors (T, p), θ (T, ...)),
+    the descriptor standardized on them (a factor they do not vary dropped), with a constant. Returns the
+    predictor m -> θ (shape of one θ)."""
+    flat = thetas.reshape(len(thetas), -1)
+    mu, sd = descriptors.mean(axis=0), descriptors.std(axis=0)
+    varies = sd > 1e-12 * (1.0 + np.abs(mu))
+    x = np.column_stack([np.ones(len(flat)), (descriptors[:, varies] - mu[varies]) / sd[varies]])
+    w = np.linalg.solve(x.T @ x + ridge * np.eye(x.shape[1]), x.T @ flat)
+
+    def predict(m: np.ndarray) -> np.ndarray:
+        row = np.concatenate([[1.0], (np.asarray(m, dtype=np.float64)[varies] - mu[varies]) / sd[varies]])
+        return (row @ w).reshape(thetas.shape[1:])
+
+    return predict
+
+
 def _loo_regression(descriptors: np.ndarray, thetas: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
-    """Each task's θ predicted from its descriptor by a ridge regression fitted on the other tasks (the
-    descriptor standardized on them, with a constant)."""
-    n, out = len(thetas), np.zeros_like(thetas)
-    flat = thetas.reshape(n, -1)
-    for t in range(n):
-        rest = np.arange(n) != t
-        mu, sd = descriptors[rest].mean(axis=0), descriptors[rest].std(axis=0) + 1e-9
-        x = np.column_stack([np.ones(rest.sum()), (descriptors[rest] - mu) / sd])
-        w = np.linalg.solve(x.T @ x + ridge * np.eye(x.shape[1]), x.T @ flat[rest])
-        out[t] = (np.concatenate([[1.0], (descriptors[t] - mu) / sd]) @ w).reshape(thetas.shape[1:])
-    return out
+    """Each task's θ predicted from its descriptor by `descriptor_regression` fitted on the other tasks."""
+    out = []
+    for t in range(len(thetas)):
+        rest = np.arange(len(thetas)) != t
+        out.append(descriptor_regression(descriptors[rest], thetas[rest], ridge)(descriptors[t]))
+    return np.array(out)
 
 
 def _previous(matrix: np.ndarray, orders: int) -> np.ndarray:

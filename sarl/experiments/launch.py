@@ -31,6 +31,9 @@ class ExperimentOptions:
     tasks: int | None = option(
         None, "lifelong: only the first N tasks of each seed's order (default: all 35); family: N sampled tasks (40)"
     )
+    family: str | None = option(
+        None, "lifelong: the study on a task family (rescue) instead of the friction tasks (docs/lifelong.md)"
+    )
 
     def __post_init__(self) -> None:
         if self.name != "all" and self.name not in NAMES:
@@ -43,6 +46,10 @@ class ExperimentOptions:
             raise ValueError("--over-services applies to the lifelong experiment only")
         if self.tasks is not None and self.name not in ("lifelong", "family"):
             raise ValueError("--tasks applies to the lifelong and family experiments only")
+        if self.family is not None and self.name != "lifelong":
+            raise ValueError("--family applies to the lifelong experiment only")
+        if self.family is not None and self.family != "rescue":
+            raise ValueError(f"--family: the lifelong study knows the rescue family, got {self.family!r}")
         if self.tasks is not None and self.tasks < 1:
             raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
         if self.resume and not self.out:
@@ -56,6 +63,7 @@ class ExperimentOptions:
         again = f"sarl experiment {self.name} --out {base} --resume" + (" --quick" if self.quick else "")
         again += f" --seeds {self.seeds}" if self.seeds else ""
         again += " --over-services" if self.over_services else ""
+        again += f" --family {self.family}" if self.family else ""
         return again + (f" --tasks {self.tasks}" if self.tasks else "")
 
 
@@ -78,7 +86,7 @@ def launch(opts: ExperimentOptions) -> int:
         out = base / name if opts.name == "all" else base
         # `all --resume` resumes what had started and starts the rest
         resume = opts.resume and (opts.name != "all" or (out / "experiment.json").exists())
-        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks)
+        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks, opts.family)
         try:
             figures = _with_progress(name, partial(run, experiment, profile, out, opts.workers, resume))
         except ExperimentError as exc:

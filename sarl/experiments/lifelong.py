@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.experiments import stats
+from sarl.experiments import lifelong_family, lifelong_family_report, stats
 from sarl.experiments.chains import BASES, METHODS, ChainJob, run_chain
+from sarl.experiments.family_chains import FamilyChainJob, run_family_chain
 from sarl.experiments.over_services import run_chain_over_services
 from sarl.experiments.runner import Experiment, Profile
 from services.world_control.tasks import TaskCatalog
@@ -368,18 +369,32 @@ def plots(f: dict, results: list[dict], out: Path) -> list[str]:
     return ["jumpstart_by_position.png", "pg_ella_differences.png"]
 
 
-def run_lifelong_chain(job: ChainJob) -> dict:
-    """One chain in process (`chains.run_chain`), or through `sarl up` when the job says `over_services`."""
+def run_lifelong_chain(job) -> dict:
+    """One chain in process (`chains.run_chain`; a family chain: `family_chains.run_family_chain`), or
+    through `sarl up` when the job says `over_services`."""
+    if isinstance(job, FamilyChainJob):
+        return run_family_chain(job)
     return run_chain_over_services(job) if job.over_services else run_chain(job)
+
+
+def _by_family(friction, family):
+    """`friction` for the friction study, `family` for `--family` (told by the profile, or the figures)."""
+
+    def pick(first, *rest):
+        on_family = first.family if isinstance(first, Profile) else first.get("family")
+        return (family if on_family else friction)(first, *rest)
+
+    return pick
 
 
 EXPERIMENT = Experiment(
     name="lifelong",
-    summary="PG-ELLA against scratch and naive transfer over 35 tasks, with reverse transfer and ablations",
+    summary="PG-ELLA against scratch and naive transfer over 35 tasks (--family rescue: LPG-FTW, zero-shot, "
+    "every simple start over 30 family tasks)",
     default_seeds=5,
-    jobs=jobs,
+    jobs=_by_family(jobs, lifelong_family.jobs),
     run_job=run_lifelong_chain,
-    analyze=analyze,
-    report=report,
-    plots=plots,
+    analyze=_by_family(analyze, lifelong_family.analyze),
+    report=_by_family(report, lifelong_family_report.report),
+    plots=_by_family(plots, lifelong_family_report.plots),
 )

@@ -36,12 +36,14 @@ class ExperimentError(Exception):
 class Profile:
     """seeds: independent repetitions; quick: the small CI profile (under 2 minutes); over_services: run
     through the real services where the experiment can (lifelong); tasks: only the first N tasks of each
-    task sequence (lifelong), None for all."""
+    task sequence (lifelong), None for all; family: the lifelong study on that task family (None: the
+    friction tasks)."""
 
     seeds: int
     quick: bool = False
     over_services: bool = False
     tasks: int | None = None
+    family: str | None = None
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,8 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
         meta["over_services"] = True
     if profile.tasks is not None:
         meta["tasks"] = profile.tasks
+    if profile.family is not None:
+        meta["family"] = profile.family
     marker = out / "experiment.json"
     if resume:
         if not marker.exists():
@@ -110,6 +114,7 @@ def run(
         "quick": profile.quick,
         "over_services": profile.over_services,
         "tasks": profile.tasks,
+        "family": profile.family,
         "workers": workers,
     }
     figures["seconds_this_run"] = time.perf_counter() - t0

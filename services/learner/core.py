@@ -200,6 +200,8 @@ class LearnerCore:
         if name == old.name:
             return self.status(f"{name} is already active"), []
         resumed = name in self.instances
+        if resumed:
+            self._check_basis(name)
         new = self._activate(name)
         carried = ["trajectory counts and sequence numbers", f"tasks seen {sorted(self.tasks_seen)}"]
         if resumed:
@@ -208,6 +210,17 @@ class LearnerCore:
         self.carried = tuple(carried)
         tasks = sorted(set(new.known_tasks()) | self.tasks_seen)
         return self.status(f"swapped {old.name} -> {name}"), self._publishable(tasks)
+
+    def _check_basis(self, name: str) -> None:
+        """ValueError, naming both sizes, when the state `name` holds from before (a checkpoint's) has
+        another basis size (d × k) than its configuration now asks for: resuming it would run another model."""
+        held = getattr(self.instances[name], "basis_shape", None)
+        if held is None or name not in self.factories:
+            return
+        asked = algorithms.make(name, **self.factories[name]).basis_shape
+        if asked != held:
+            raise ValueError(f"a swap to {name} is refused: its state from before has a basis of d x k = "
+                             f"{held[0]} x {held[1]}, its configuration asks for {asked[0]} x {asked[1]}")  # fmt: skip
 
     def checkpoint(self, path: str | Path) -> LearnerStatus:
         """Save every algorithm's state and the bookkeeping under `path` (a directory)."""

@@ -128,6 +128,11 @@ class LPGFTWLearner:
     def feature_map(self):
         return self.config.pg.feature_map
 
+    @property
+    def basis_shape(self) -> tuple[int, int]:
+        """(d, k) of L."""
+        return self.basis.d, self.basis.k
+
     def _mean_code(self) -> np.ndarray:
         folded = [s for s, _, _ in self.basis.terms.values()] or list(self.codes.values())
         return np.mean(folded, axis=0)

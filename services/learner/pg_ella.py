@@ -130,6 +130,11 @@ class PGELLALearner:
     def feature_map(self):
         return self.config.pg.feature_map
 
+    @property
+    def basis_shape(self) -> tuple[int, int]:
+        """(d, k) of L."""
+        return self.model.d, self.model.k
+
     def mean_policy(self) -> np.ndarray:
         """L s̄: the basis's average policy, the exploratory policy of a new task (zeros if T = 0)."""
         if self.model.T == 0:

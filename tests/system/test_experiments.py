@@ -32,10 +32,6 @@ def _sarl(*args: str, **kwargs) -> subprocess.CompletedProcess:
 # ------------------------------------------------------------------------------------ statistics
 
 
-
-
-
-
 # ------------------------------------------------------------------------- quick profiles, each
 
 
@@ -167,6 +163,8 @@ def test_bad_requests_are_one_line_errors_without_a_traceback(tmp_path):
         (("experiment", "lifelong", "--seeds", "0"), "--seeds must be >= 1"),
         (("experiment", "pg-vs-user", "--quick", "--out", str(taken)), "already exists"),
         (("experiment", "pg-vs-user", "--resume"), "--resume needs --out"),
+        (("experiment", "family", "--family", "rescue"), "--family applies to the lifelong experiment only"),
+        (("experiment", "lifelong", "--family", "skid"), "knows the rescue family, got 'skid'"),
         (
             ("experiment", "pg-vs-user", "--quick", "--out", str(tmp_path / "none"), "--resume"),
             "no experiment to resume",
@@ -276,3 +274,56 @@ def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_
         compare(local, tmp_path)
     bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
     assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr
+
+
+def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_follow_from_its_episodes(tmp_path):
+    """`lifelong --family rescue --quick`: every method and the oracle, each figure of its summary recomputed
+    from episodes.csv (Start: evaluations at 0 trajectories; the oracle: the family report's θ*_t), the
+    forward transfer from the per-task AUCs, the zero-shot start of LPG-FTW's third task (k = 1: two tasks
+    folded) differs from the mean code's, and every target's verdict follows from its value."""
+    from sarl.experiments.lifelong_family import MAIN, family_report, task_figures
+
+    out = tmp_path / "fam"
+    done = _sarl("experiment", "lifelong", "--family", "rescue", "--quick", "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    f = json.loads((out / "results.json").read_text())
+    assert f["profile"]["family"] == "rescue" and f["plots"] == [
+        "start_and_auc_by_position.png",
+        "lpg_ftw_differences.png",
+    ]
+    assert set(f["summary"]) == {f"{m}/reinforce" for m in MAIN} | {"oracle"}
+    rows = [r for r in csv.DictReader((out / "episodes.csv").open()) if r["kind"] == "eval"]
+    for label, figures in f["summary"].items():
+        run = "oracle/reinforce/seed0" if label == "oracle" else None
+        starts = {}
+        for r in rows:
+            if (r["run"] == run or (run is None and r["run"].startswith(f"{label}/seed"))) and r["trajectories"] == "0":
+                starts.setdefault(r["seed"], []).append(float(r["success"]))
+        want = _mean(_mean(v) for v in starts.values())
+        assert abs(figures["start"]["mean"] - want) < 1e-3, (label, figures["start"], starts)
+    stars, _ = family_report()
+    jobs = {r["job"]["name"]: r for r in (json.loads(p.read_text()) for p in (out / "jobs").glob("*.json"))}
+    oracle = jobs["oracle/reinforce/seed0"]
+    assert [t["theta"] for t in oracle["tasks"]] == [stars[t["task"]] for t in oracle["tasks"]]
+    per_seed, undefined = [], 0
+    for seed in (0, 1):
+        a = task_figures(jobs[f"lpg-ftw/reinforce/seed{seed}"])
+        b = task_figures(jobs[f"scratch/reinforce/seed{seed}"])
+        ft = [(a[t]["auc"] - b[t]["auc"]) / (1 - b[t]["auc"]) for t in a if b[t]["auc"] < 1]
+        undefined += len(a) - len(ft)
+        per_seed += [np.mean(ft)] if ft else []
+    ft = f["summary"]["lpg-ftw/reinforce"]["forward_transfer"]
+    assert ft["undefined"] == undefined and ft["n"] == len(per_seed)
+    if per_seed:
+        assert ft["mean"] == pytest.approx(np.mean(per_seed))
+    lpg = jobs["lpg-ftw/reinforce/seed0"]
+    third = lpg["tasks"][2]
+    assert "update" in third and len(lpg["final"]) == 3 and set(f["ablations"]) == {"zero-shot off"}
+    off = jobs["lpg-ftw/reinforce zero-shot off/seed0"]
+    for a, b in zip(lpg["tasks"][:2], off["tasks"][:2], strict=True):  # one folded task: no dictionary yet
+        assert a["start_theta"] == b["start_theta"] and a["theta"] == b["theta"]
+    assert not np.allclose(third["start_theta"], off["tasks"][2]["start_theta"])  # the descriptor's start
+    for t in f["targets"].values():
+        ops = {">=": t["value"] >= t["threshold"], ">": t["value"] > t["threshold"], "<=": t["value"] <= t["threshold"]}
+        assert t["holds"] == ops[t["op"]]
+    assert "lpg-ftw start over the oracle's" in f["targets"] and "Targets" in (out / "report.md").read_text()

@@ -303,3 +303,23 @@ def test_a_basis_task_folded_before_every_column_is_leaves_l_to_the_later_solve(
     assert _run_task(learner, 3, rng) == [] and 3 in learner.basis.terms and 3 not in learner.column
     np.testing.assert_array_equal(learner.basis.L, L)
     assert learner.end_task(2) == [1, 2, 3] and learner.basis.residual() < 1e-10  # the third fold solves
+
+
+def test_a_swap_to_a_basis_of_another_size_than_the_configured_one_is_refused_naming_both(tmp_path):
+    """A checkpoint's LPG-FTW state with k = 2, restored under a configuration asking for k = 4: the swap
+    back to it is refused with both sizes and the active learner stays; with the same k it resumes."""
+    from services.learner.core import LearnerCore
+    from tests.helpers import trajectory
+
+    core = LearnerCore("lpg-ftw", factories={"lpg-ftw": {"config": LPGFTWConfig(k=2, pg=PG)}})
+    for seq in range(PG.batch_size):
+        core.consume(trajectory("tb0", seq, task=3))
+    core.swap("reinforce")
+    core.checkpoint(tmp_path / "ck")
+    restored = LearnerCore.restore(tmp_path / "ck", factories={"lpg-ftw": {"config": LPGFTWConfig(k=4, pg=PG)}})
+    with pytest.raises(ValueError, match=r"basis of d x k = 4 x 2, its configuration asks for 4 x 4"):
+        restored.swap("lpg-ftw")
+    assert restored.active_name == "reinforce"
+    same = LearnerCore.restore(tmp_path / "ck", factories={"lpg-ftw": {"config": LPGFTWConfig(k=2, pg=PG)}})
+    status, _ = same.swap("lpg-ftw")
+    assert status.active == "lpg-ftw" and same.active.column == {3: 0}

@@ -3,6 +3,8 @@ an interrupted save leaves the previous checkpoint intact."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -156,3 +158,32 @@ def test_demonstration_files_round_trip_and_fail_clearly(tmp_path):
         load_demonstrations(path)
     with pytest.raises(ValueError, match="no such demonstration file"):
         load_demonstrations(tmp_path / "missing.msgpack")
+
+
+def test_a_checkpoint_from_before_descriptors_loads_and_learns_on_with_zero_shot(tmp_path):
+    """tests/data/checkpoint-before-descriptors: written by commit f1ebd51 (PG-ELLA active, REINFORCE
+    beside it, tasks 1-3), before LPG-FTW, PolicyQuery and zero-shot existed. It restores with its state
+    whole, zero-shot on by default, and takes described trajectories of a new task on top."""
+    import shutil
+
+    from schemas.messages import DESCRIPTOR_FIELDS
+    from services.learner.core import LearnerCore
+    from tests.helpers import trajectory
+
+    source = Path(__file__).resolve().parents[1] / "data" / "checkpoint-before-descriptors"
+    shutil.copytree(source, tmp_path / "ck")
+    core = LearnerCore.restore(tmp_path / "ck")
+    assert core.active_name == "pg-ella" and core.consumed == 70 and core.tasks_seen == {1, 2, 3}
+    learner = core.active
+    assert set(learner.model.tasks) >= {1} and learner.config.zero_shot and learner.descriptors == {}
+    before = core.policy(2).theta
+    m = tuple(float(i) for i in range(len(DESCRIPTOR_FIELDS)))
+    assert core.policy(9, m) == core.policy(9)  # no task has a descriptor yet: as before
+    for seq in range(70, 80):
+        core.consume(trajectory("tb0", seq, task=9, h=6).model_copy(update={"policy_version": 10**6,
+                                                                             "task_descriptor": m}))  # fmt: skip
+    assert 9 in learner.descriptors and 9 in learner.alpha  # the new task's session was taken
+    np.testing.assert_array_equal(core.policy(2).theta, before)  # an old task's policy stays
+    core.checkpoint(tmp_path / "again")
+    again = LearnerCore.restore(tmp_path / "again")
+    assert np.array_equal(again.active.descriptors[9], np.array(m)) and again.consumed == 80

@@ -1,0 +1,232 @@
+"""`sarl experiment lifelong --family rescue`: the lifelong learners against every simple start on the rescue
+family, at equal trajectories per task (docs/lifelong.md, "The study on the family").
+
+Tasks: the first `tasks` tasks the family report tuned (`results/family`), met in a random order per seed.
+Every method of `family_chains.py` runs one chain per seed and base learner; the oracle (the report's θ*_t)
+is evaluated once, since it does not depend on the order. Figures per task, as LPG-FTW's paper reports
+them: Start (before any trajectory of the task), Tune (after its `budget` trajectories), Update (after the
+basis update; the single-task learners' Tune), Final (after the last task), AUC (the trapezoid mean of the
+evaluation curve over the budget) and Continual World's normalized forward transfer against scratch,
+(AUC − AUC_scratch) / (1 − AUC_scratch) per task where AUC_scratch < 1. Averages are per-seed means over
+tasks with 95% t-intervals over seeds; differences are paired by seed. Ablations (the first
+`ablation_tasks` of each order): LPG-FTW's k, the tasks after which L is frozen, zero-shot off, and
+PG-ELLA's zero-shot off.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sarl.experiments import stats
+from sarl.experiments.family_chains import FamilyChainJob, family_task
+from sarl.experiments.runner import ExperimentError, Profile
+
+#: The family report whose θ*_t (the oracle) and single best θ the study starts from.
+FAMILY_REPORT = Path(__file__).resolve().parents[2] / "results" / "family" / "results.json"
+MAIN = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw")
+NAIVE = ("previous", "mean", "single-best")
+FIGURES = ("start", "tune", "update", "final", "auc")
+#: (label, method, FamilyChainJob changes) of the ablations; the reference is lpg-ftw with the defaults.
+ABLATIONS = (
+    ("k=1", "lpg-ftw", {"k": 1}),
+    ("k=2", "lpg-ftw", {"k": 2}),
+    ("k=5", "lpg-ftw", {"k": 5}),
+    ("L frozen after 5 tasks", "lpg-ftw", {"learner": {"update_tasks": 5}}),
+    ("zero-shot off", "lpg-ftw", {"learner": {"zero_shot": False}}),
+    ("PG-ELLA zero-shot off", "pg-ella", {"learner": {"zero_shot": False}}),
+)
+
+
+def settings(profile: Profile) -> dict:
+    if profile.quick:
+        out = {"tasks": 3, "budget": 4, "eval_every": 2, "n_eval": 2, "k": 1, "pg": {"batch_size": 2},
+               "bases": ["reinforce"], "ablation_tasks": 3, "ablations": ["zero-shot off"],
+               "ablation_seeds": profile.seeds}  # fmt: skip
+    else:
+        out = {"tasks": 30, "budget": 40, "eval_every": 20, "n_eval": 20, "k": 3, "pg": {}, "bases": ["reinforce"],
+               "ablation_tasks": 10, "ablations": [a[0] for a in ABLATIONS],
+               "ablation_seeds": min(profile.seeds, 3)}  # fmt: skip
+    if profile.tasks is not None:
+        out["tasks"] = profile.tasks
+        out["ablation_tasks"] = min(out["ablation_tasks"], profile.tasks)
+    return out
+
+
+def family_report(path: Path = FAMILY_REPORT) -> tuple[dict[int, list], list]:
+    """({task: θ*_t}, the single best θ) of the family report at `path`, checked against today's family:
+    ExperimentError naming the file when it is missing or was made on other draws."""
+    if not path.exists():
+        raise ExperimentError(f"the study on the family starts from the family report {path}, which is missing: "
+                              "make it with `sarl experiment family --out results/family`")  # fmt: skip
+    f = json.loads(path.read_text())
+    for t in f["tasks"]:
+        if tuple(t["descriptor"]) != family_task(t["task"]).descriptor:
+            raise ExperimentError(f"{path}: task {t['task']} was tuned on another draw of the family (its "
+                                  "descriptor differs from today's): run `sarl experiment family` again")  # fmt: skip
+    return {t["task"]: t["theta"] for t in f["tasks"]}, f["best_single_theta"]
+
+
+def task_orders(profile: Profile) -> list[tuple[int, ...]]:
+    """Per seed, the study's tasks in the order its chains meet them."""
+    stars, _ = family_report()
+    tasks = sorted(stars)[: settings(profile)["tasks"]]
+    permutation = lambda seed: np.random.default_rng(seed).permutation(len(tasks))  # noqa: E731
+    return [tuple(tasks[i] for i in permutation(seed)) for seed in range(profile.seeds)]
+
+
+def jobs(profile: Profile) -> list[FamilyChainJob]:
+    s, (stars, best) = settings(profile), family_report()
+    orders = task_orders(profile)
+    common = {"budget": s["budget"], "eval_every": s["eval_every"], "n_eval": s["n_eval"], "k": s["k"], "pg": s["pg"]}
+    as_tuple = lambda theta: tuple(map(tuple, theta))  # noqa: E731 (hashable, for the job's identity)
+    out = [FamilyChainJob("oracle", "reinforce", 0, orders[0], **common,
+                          oracle=tuple(as_tuple(stars[t]) for t in orders[0]))]  # fmt: skip
+    for base in s["bases"]:
+        for method in MAIN:
+            extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
+            out += [FamilyChainJob(method, base, seed, order, **common, **extra) for seed, order in enumerate(orders)]
+    for label, method, change in [a for a in ABLATIONS if a[0] in s["ablations"]]:
+        for seed in range(s["ablation_seeds"]):
+            job = {**common, **change, "tasks": orders[seed][: s["ablation_tasks"]], "variant": f" {label}"}
+            out.append(FamilyChainJob(method, s["bases"][0], seed, **job))
+    return out
+
+
+# ------------------------------------------------------------------------------------- analysis
+
+
+def task_figures(result: dict) -> dict[int, dict[str, float]]:
+    """Per task of one chain: start, tune, update, final, auc (success rates)."""
+    final = {r["task"]: r["success_rate"] for r in result["final"]}
+    out = {}
+    for r in result["tasks"]:
+        at, y = np.asarray(r["at"], np.float64), np.array([e["success_rate"] for e in r["curve"]])
+        auc = float(np.sum((y[1:] + y[:-1]) / 2 * np.diff(at)) / (at[-1] - at[0]))
+        update = r["update"]["success_rate"] if "update" in r else float(y[-1])
+        out[r["task"]] = {"start": float(y[0]), "tune": float(y[-1]), "update": update, "final": final[r["task"]],
+                          "auc": auc}  # fmt: skip
+    return out
+
+
+def _chains(results: list[dict], variant: str = "") -> dict[str, dict[int, dict[int, dict]]]:
+    """label (method/base) -> seed -> task -> figures, for chains of `variant`; the oracle under every seed."""
+    out: dict[str, dict[int, dict[int, dict]]] = {}
+    for r in results:
+        j = r["job"]
+        if j["variant"] == variant and j["method"] != "oracle":
+            out.setdefault(f"{j['method']}/{j['base']}", {})[j["seed"]] = task_figures(r)
+    return out
+
+
+def _seed_means(chains: dict[int, dict[int, dict]], figure: str, orders: list[tuple]) -> list[float]:
+    return [float(np.mean([chains[s][t][figure] for t in orders[s] if t in chains[s]])) for s in sorted(chains)]
+
+
+def _forward_transfer(chains: dict, scratch: dict, orders: list[tuple]) -> dict:
+    """Continual World's normalized forward transfer against scratch, per seed the mean over the tasks
+    where scratch's AUC < 1 (elsewhere it is undefined); `undefined` counts those left out."""
+    per_seed, undefined = [], 0
+    for s in sorted(set(chains) & set(scratch)):
+        ft = []
+        for t in orders[s]:
+            ref = scratch[s][t]["auc"]
+            if ref >= 1.0:
+                undefined += 1
+                continue
+            ft.append((chains[s][t]["auc"] - ref) / (1.0 - ref))
+        if ft:
+            per_seed.append(float(np.mean(ft)))
+    return {**stats.interval(per_seed), "undefined": undefined}
+
+
+def analyze(results: list[dict], profile: Profile) -> dict:
+    s, orders = settings(profile), task_orders(profile)
+    chains = _chains(results)
+    oracle = task_figures(next(r for r in results if r["job"]["method"] == "oracle"))
+    chains["oracle"] = {seed: oracle for seed in range(profile.seeds)}
+    summary = {label: {f: stats.interval(_seed_means(c, f, orders)) for f in FIGURES} for label, c in chains.items()}
+    for label, c in chains.items():
+        scratch = chains.get(f"scratch/{label.split('/')[-1]}", chains.get(f"scratch/{s['bases'][0]}"))
+        summary[label]["forward_transfer"] = _forward_transfer(c, scratch, orders)
+        late = [tuple(o[s["k"] + 2 :]) for o in orders]  # tasks a zero-shot start can reach (two folded codes)
+        summary[label]["start_after_first"] = stats.interval(_seed_means(c, "start", late)) if late[0] else None
+    others = [label for label in chains if label.split("/")[0] not in ("pg-ella", "lpg-ftw")]
+    comparisons = {}
+    for lifelong in [label for label in chains if label.split("/")[0] in ("pg-ella", "lpg-ftw")]:
+        for other in [*others, *[x for x in chains if x.startswith("pg-ella") and x != lifelong]]:
+            comparisons[f"{lifelong} - {other}"] = _paired(chains[lifelong], chains[other], orders)
+    figures = {
+        "settings": s,
+        "family": profile.family,
+        "tasks": list(orders[0]),
+        "orders": [list(o) for o in orders],
+        "summary": summary,
+        "comparisons": comparisons,
+        "ablations": _ablations(results, s, orders),
+        "task_means": {label: _task_means(c) for label, c in chains.items()},
+    }
+    figures["targets"] = targets(figures)
+    return figures
+
+
+def _paired(a: dict, b: dict, orders: list[tuple]) -> dict:
+    """Per figure, a minus b paired by seed (the seeds both ran)."""
+    seeds = sorted(set(a) & set(b))
+    a, b = {x: a[x] for x in seeds}, {x: b[x] for x in seeds}
+    return {f: stats.paired(_seed_means(a, f, orders), _seed_means(b, f, orders)) for f in FIGURES}
+
+
+def _task_means(chains: dict[int, dict[int, dict]]) -> dict[str, dict]:
+    tasks = sorted({t for c in chains.values() for t in c})
+    return {str(t): {f: float(np.mean([c[t][f] for c in chains.values() if t in c])) for f in FIGURES} for t in tasks}
+
+
+def _ablations(results: list[dict], s: dict, orders: list[tuple]) -> dict:
+    """Per ablation: the variant minus its reference (LPG-FTW or PG-ELLA with the defaults) on the same
+    first `ablation_tasks` tasks, paired by seed."""
+    main, out = _chains(results), {}
+    first = [tuple(o[: s["ablation_tasks"]]) for o in orders]
+    for label, method, _ in [a for a in ABLATIONS if a[0] in s["ablations"]]:
+        variant = _chains(results, f" {label}").get(f"{method}/{s['bases'][0]}")
+        reference = main.get(f"{method}/{s['bases'][0]}")
+        if not variant or not reference:
+            continue
+        out[label] = _paired(variant, reference, first)
+    return out
+
+
+def targets(f: dict) -> dict:
+    """The issue's goals: {name: {value, threshold, holds, op}} (docs/lifelong.md, "The study on the family")."""
+    base = f["settings"]["bases"][0]
+    summary, comparisons = f["summary"], f["comparisons"]
+    lifelong = [x for x in (f"lpg-ftw/{base}", f"pg-ella/{base}") if x in summary]
+    best = max(lifelong, key=lambda x: summary[x]["auc"]["mean"])
+    out = {}
+    for naive in NAIVE:
+        for figure in ("start", "auc"):
+            d = comparisons[f"{best} - {naive}/{base}"][figure]
+            out[f"{best} minus {naive} at {figure}"] = (d["mean"], ">=", 0.10)
+            out[f"{best} minus {naive} at {figure}, interval low"] = (np.nan_to_num(d["low"], nan=-1.0), ">", 0.0)
+    zero_shot = summary[f"lpg-ftw/{base}"]["start"]["mean"]
+    out["lpg-ftw start over the oracle's"] = (zero_shot / max(summary["oracle"]["start"]["mean"], 1e-9), ">=", 0.8)
+    out["lpg-ftw start minus the regression's"] = (comparisons[f"lpg-ftw/{base} - regression/{base}"]["start"]["mean"],
+                                                  ">", 0.0)  # fmt: skip
+    for x in lifelong:
+        out[f"{x} |final - tune|"] = (abs(summary[x]["final"]["mean"] - summary[x]["tune"]["mean"]), "<=", 0.02)
+    out["lpg-ftw tune minus pg-ella's"] = (comparisons[f"lpg-ftw/{base} - pg-ella/{base}"]["tune"]["mean"], ">=", 0.0)
+    verdict = {">=": lambda v, t: v >= t, ">": lambda v, t: v > t, "<=": lambda v, t: v <= t}
+    return {name: {"value": v, "threshold": t, "op": op, "holds": bool(verdict[op](v, t))}
+            for name, (v, op, t) in out.items()}  # fmt: skip
+
+
+def settings_text(f: dict) -> str:
+    s = f["settings"]
+    return (f"{len(f['tasks'])} tasks of the rescue family per chain, {f['profile']['seeds']} seeds (task orders), "
+            f"{s['budget']} trajectories per task for every method ({', '.join(s['bases'])} base learner, k = "
+            f"{s['k']}), evaluated every {s['eval_every']} on {s['n_eval']} held-out starts (deterministic policy, "
+            "the paper's reward, success within the task's time limit; training under `exit`). Means over seeds "
+            "of per-seed task averages, 95% t-intervals over seeds. The oracle is the family report's θ*_t, "
+            "evaluated and not trained.")  # fmt: skip

@@ -1,0 +1,104 @@
+"""The report and plots of `sarl experiment lifelong --family` (lifelong_family.py's figures)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sarl.experiments import stats
+from sarl.experiments.lifelong_family import FIGURES, MAIN, _chains, settings_text
+
+HEAD = {"start": "Start", "tune": "Tune", "update": "Update", "final": "Final", "auc": "AUC"}
+
+
+def _mark(i: dict, scale: float = 100.0) -> str:
+    return stats.fmt(i, scale) + (" *" if i.get("excludes_zero") else "")
+
+
+def report(f: dict) -> str:
+    lines = [
+        "# Lifelong on the rescue family: LPG-FTW and PG-ELLA against every simple start",
+        "",
+        settings_text(f),
+        "",
+        "## Success rate (%)",
+        "",
+        "| method | " + " | ".join(HEAD[x] for x in FIGURES) + " | forward transfer | Start after the first k+2 |",
+        "|---" * (len(FIGURES) + 3) + "|",
+    ]
+    for label, m in f["summary"].items():
+        later = stats.fmt(m["start_after_first"], 100) if m.get("start_after_first") else "—"
+        ft = m["forward_transfer"]
+        lines.append(f"| {label} | " + " | ".join(stats.fmt(m[x], 100) for x in FIGURES)
+                     + f" | {stats.fmt(ft, 100)} ({ft['undefined']} undefined) | {later} |")  # fmt: skip
+    lines += [
+        "",
+        "Forward transfer: (AUC − AUC_scratch) / (1 − AUC_scratch) per task, in %, over the tasks where scratch's "
+        "AUC < 1 (the others are counted as undefined).",
+        "",
+        "## Differences (success points, paired by seed)",
+        "",
+        "| comparison | " + " | ".join(HEAD[x] for x in FIGURES) + " |",
+        "|---" * (len(FIGURES) + 1) + "|",
+    ]
+    for label, c in f["comparisons"].items():
+        lines.append(f"| {label} | " + " | ".join(_mark(c[x]) for x in FIGURES) + " |")
+    lines += ["", "`*`: the interval excludes zero.", ""]
+    if f["ablations"]:
+        s = f["settings"]
+        lines += [
+            f"## Ablations (first {s['ablation_tasks']} tasks, {s['ablation_seeds']} seeds; variant minus its "
+            "method with the defaults)",
+            "",
+            "| variant | " + " | ".join(HEAD[x] for x in FIGURES) + " |",
+            "|---" * (len(FIGURES) + 1) + "|",
+        ]
+        for label, a in f["ablations"].items():
+            lines.append(f"| {label} | " + " | ".join(_mark(a[x]) for x in FIGURES) + " |")
+        lines.append("")
+    lines += ["## Targets", "", "| target | measured | threshold | holds |", "|---|---|---|---|"]
+    for name, t in f["targets"].items():
+        lines.append(f"| {name} | {t['value']:.3f} | {t['op']} {t['threshold']} | {'yes' if t['holds'] else 'NO'} |")
+    lines += ["", f"Plots: {', '.join(f['plots'])}.", f"Took {f['seconds_this_run']:.0f} s this run."]
+    return "\n".join(lines) + "\n"
+
+
+def plots(f: dict, results: list[dict], out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    chains, base = _chains(results), f["settings"]["bases"][0]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
+    for ax, figure in zip(axes, ("start", "auc"), strict=True):
+        for method in MAIN:
+            c = chains.get(f"{method}/{base}")
+            if not c:
+                continue
+            curve = np.mean([[c[s][t][figure] for t in f["orders"][s]] for s in sorted(c)], axis=0)
+            ax.plot(np.arange(1, len(curve) + 1), stats.moving_average(curve, 5) * 100, label=method)
+        ax.set_title(f"{HEAD[figure]} success by task position ({base})")
+        ax.set_xlabel("task position in the sequence")
+    axes[0].set_ylabel("success, % (moving mean of 5)")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "start_and_auc_by_position.png", dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(10, 4))
+    labels = [k for k in f["comparisons"] if k.startswith(f"lpg-ftw/{base} - ")]
+    for offset, figure in enumerate(("start", "auc", "final")):
+        vals = [f["comparisons"][k][figure] for k in labels]
+        x = np.arange(len(labels)) + (offset - 1) * 0.25
+        ax.bar(x, [v["mean"] * 100 for v in vals], 0.25, yerr=[np.nan_to_num(v["half"]) * 100 for v in vals],
+               label=HEAD[figure], capsize=3)  # fmt: skip
+    ax.axhline(0, color="black", lw=0.8)
+    ax.set_xticks(np.arange(len(labels)), [k.split(" - ")[1] for k in labels], fontsize=7)
+    ax.set_ylabel("LPG-FTW minus method, success pts (95% CI)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "lpg_ftw_differences.png", dpi=100)
+    plt.close(fig)
+    return ["start_and_auc_by_position.png", "lpg_ftw_differences.png"]
