@@ -62,7 +62,8 @@ def settings(profile: Profile) -> dict:
 
 def budget(profile: Profile) -> SearchBudget:
     if profile.quick:
-        small = {"speeds": (0.2, 0.5), "turns": (3.0,), "creeps": (0.0,), "corrections": (-0.375, 0.0, 0.375)}
+        small = {"speeds": (0.2, 0.5), "turns": (3.0,), "creeps": (0.0,), "corrections": (-0.375, 0.0, 0.375),
+                 "couplings": (-1.0, 1.0)}  # fmt: skip
         return SearchBudget(**small, refine=0.0, finalists=2, final_starts=2, generations=1, popsize=4, cma_starts=2)
     return SearchBudget()
 

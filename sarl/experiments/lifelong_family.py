@@ -151,7 +151,7 @@ def analyze(results: list[dict], profile: Profile) -> dict:
     for label, c in chains.items():
         scratch = chains.get(f"scratch/{label.split('/')[-1]}", chains.get(f"scratch/{s['bases'][0]}"))
         summary[label]["forward_transfer"] = _forward_transfer(c, scratch, orders)
-        late = [tuple(o[s["k"] + 2 :]) for o in orders]  # tasks a zero-shot start can reach (two folded codes)
+        late = [tuple(o[max(s["k"], 2) :]) for o in orders]  # where a zero-shot start can apply: k columns
         summary[label]["start_after_first"] = stats.interval(_seed_means(c, "start", late)) if late[0] else None
     others = [label for label in chains if label.split("/")[0] not in ("pg-ella", "lpg-ftw")]
     comparisons = {}

@@ -24,7 +24,7 @@ def report(f: dict) -> str:
         "",
         "## Success rate (%)",
         "",
-        "| method | " + " | ".join(HEAD[x] for x in FIGURES) + " | forward transfer | Start after the first k+2 |",
+        "| method | " + " | ".join(HEAD[x] for x in FIGURES) + " | forward transfer | Start from task max(k, 2) + 1 |",
         "|---" * (len(FIGURES) + 3) + "|",
     ]
     for label, m in f["summary"].items():
@@ -35,7 +35,8 @@ def report(f: dict) -> str:
     lines += [
         "",
         "Forward transfer: (AUC − AUC_scratch) / (1 − AUC_scratch) per task, in %, over the tasks where scratch's "
-        "AUC < 1 (the others are counted as undefined).",
+        "AUC < 1 (the others are counted as undefined). The last column leaves out the first max(k, 2) tasks of "
+        "each order, before which no zero-shot start exists (LPG-FTW needs its k columns and two coded tasks).",
         "",
         "## Differences (success points, paired by seed)",
         "",

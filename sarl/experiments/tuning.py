@@ -5,9 +5,10 @@ The search runs the deterministic policy on *tuning* starts (a seed stream neith
 draws) and scores a θ by success first, return second: 100 × success rate + 0.1 × mean return.
 
 1. A structured sweep in the paper's controller form on the `rich` features, v_l = k_v d cos ω + c and
-   v_ω = k_ω (ω − b), with θ_u among the candidates: first the bearing correction b (the bias −k_ω b) at
-   (k_v, k_ω, c) = (0.3, 3, 0), then every (k_v, k_ω, c) of the grid at the best b, then b ± `refine` at the
-   best (k_v, k_ω, c); each on `screen_starts` starts.
+   v_ω = k_ω (ω − b) + u k_v d cos ω, with θ_u among the candidates: first the bearing correction b (the
+   bias −k_ω b) at (k_v, k_ω, c, u) = (0.3, 3, 0, 0), then the coupling u at the best b (a worn wheel turns
+   the robot in proportion to its speed, so v_ω must lean against v_l), then every (k_v, k_ω, c) of the
+   grid at the best (b, u), then b ± `refine` at the best (k_v, k_ω, c); each on `screen_starts` starts.
 2. The `finalists` best of the sweep again on `final_starts` starts: the best is x0.
 3. CMA-ES (the `cma` package) over all 2 × 10 weights from x0, `popsize` candidates for `generations`
    generations, each on `cma_starts` starts, scored minus `ridge` ‖θ − x0‖² so that a weight moves only
@@ -34,7 +35,9 @@ class SearchBudget:
     speeds: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5, 0.8)  # k_v
     turns: tuple[float, ...] = (1.5, 3.0, 5.0)  # k_ω
     creeps: tuple[float, ...] = (0.0, 0.15)  # c, m/s: a speed kept up to the target
-    corrections: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(-6, 7))  # b, rad
+    # to ±0.9: a worn wheel adds its own bearing error to offsets of up to 0.6 rad (best b reached -0.65)
+    corrections: tuple[float, ...] = tuple(round(0.1 * k, 1) for k in range(-9, 10))  # b, rad
+    couplings: tuple[float, ...] = (-2.0, -1.0, -0.5, 0.5, 1.0, 2.0)  # u, rad/m (0 is swept with b)
     refine: float = 0.05  # b ± this at the best (k_v, k_ω)
     screen_starts: int = 2
     # 8 finalists on 10 starts: on 2 screening starts many candidates tie at 100%, and with only 4 finalists
@@ -61,10 +64,14 @@ class Tuned:
     score: float  # its objective on the tuning starts
 
 
-def structured_theta(speed: float, turn: float, correction: float, creep: float = 0.0) -> np.ndarray:
-    """θ of v_l = speed · d cos ω + creep, v_ω = turn · (ω − correction) on the rich features."""
+def structured_theta(
+    speed: float, turn: float, correction: float, creep: float = 0.0, coupling: float = 0.0
+) -> np.ndarray:
+    """θ of v_l = speed · d cos ω + creep, v_ω = turn · (ω − correction) + coupling · speed · d cos ω on the
+    rich features."""
     theta = np.zeros((2, RICH.n))
     theta[0, _ALONG], theta[0, _BIAS], theta[1, _OMEGA], theta[1, _BIAS] = speed, creep, turn, -turn * correction
+    theta[1, _ALONG] = coupling * speed
     return theta
 
 
@@ -88,16 +95,21 @@ def tune(env: Env, task: int, budget: SearchBudget = SearchBudget(), seed: int =
 
     b = budget
     score = _Scorer(env, task, evaluation_seeds(b.most_starts, TUNING_SEED))
-    swept = {(0.5, 2.0, 0.0, 0.0): score(structured_theta(0.5, 2.0, 0.0), b.screen_starts)}  # θ_u
-    swept |= {(0.3, 3.0, c, 0.0): score(structured_theta(0.3, 3.0, c), b.screen_starts) for c in b.corrections}
+    # keys: (k_v, k_ω, b, c, u), the arguments of structured_theta
+    swept = {(0.5, 2.0, 0.0, 0.0, 0.0): score(structured_theta(0.5, 2.0, 0.0), b.screen_starts)}  # θ_u
+    swept |= {(0.3, 3.0, c, 0.0, 0.0): score(structured_theta(0.3, 3.0, c), b.screen_starts) for c in b.corrections}
     correction = max(swept, key=swept.get)[2]
+    for u in b.couplings:
+        swept[(0.3, 3.0, correction, 0.0, u)] = score(structured_theta(0.3, 3.0, correction, 0.0, u), b.screen_starts)
+    coupling = max(swept, key=swept.get)[4]
     for speed, turn, creep in itertools.product(b.speeds, b.turns, b.creeps):
-        key = (speed, turn, correction, creep)
+        key = (speed, turn, correction, creep, coupling)
         if key not in swept:
             swept[key] = score(structured_theta(*key), b.screen_starts)
-    speed, turn, _, creep = max(swept, key=swept.get)
+    speed, turn, _, creep, coupling = max(swept, key=swept.get)
     for c in (correction - b.refine, correction + b.refine) if b.refine else ():
-        swept[(speed, turn, c, creep)] = score(structured_theta(speed, turn, c, creep), b.screen_starts)
+        swept[(speed, turn, c, creep, coupling)] = score(structured_theta(speed, turn, c, creep, coupling),
+                                                         b.screen_starts)  # fmt: skip
     finalists = sorted(swept, key=swept.get, reverse=True)[: b.finalists]
     final = {k: score(structured_theta(*k), b.final_starts) for k in finalists}
     x0 = structured_theta(*max(final, key=final.get)).ravel()

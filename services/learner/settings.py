@@ -7,11 +7,11 @@ A file has one table per algorithm, each optional (every key is a field of that 
     epsilon = 0.1
     [enac]                 # PGConfig too
     batch_size = 20
-    [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac")
+    [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac"), zero_shot
     base = "enac"
     [pg-ella.pg]           # the base learner's PGConfig
     epsilon = 0.1
-    [lpg-ftw]              # LPGFTWConfig: k, mu, lam, base, gradient_term, update_tasks
+    [lpg-ftw]              # LPGFTWConfig: k, mu, lam, base, gradient_term, update_tasks, zero_shot
     k = 4
     [lpg-ftw.pg]           # its base learner's PGConfig
     features = "rich"

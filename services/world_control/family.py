@@ -43,9 +43,10 @@ class FactorRanges:
     bearing_offset: tuple[float, float] = (0.35, 0.6)
     latency: int = 2
     payload: tuple[float, float] = (0.0, 3.0)
-    # Below 100 steps even the tuned θ* of a task fell short of 90% (a first full run: every task with a
-    # limit <= 97 scored 0.80-0.88, every one at >= 98 scored >= 0.96), so the family starts there.
-    time_limit: tuple[int, int] = (100, 150)
+    # A robot with a wheel at 0.4-0.7 drives straight at most that share of its speed: with limits of
+    # 100-150 steps the tuned θ* of such tasks needed 113-124 steps on average and reached only 45-65% in
+    # time, 100% at 200 (docs/family.md, "What was measured"), so the limits start at 140.
+    time_limit: tuple[int, int] = (140, 200)
     noise_d: tuple[float, float] = (0.0, 0.05)
     noise_omega: tuple[float, float] = (0.0, 0.05)
     visible_range: tuple[float, float] = (4.0, 8.0)
