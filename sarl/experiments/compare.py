@@ -2,7 +2,8 @@
 
 Meant for a run in process beside the same study over the services (`--over-services`, docs/experiments.md,
 "Over the services"): the two draw different episodes, so their figures agree only statistically. For
-every method and figure (success rate: start, jumpstart, AUC, final) and every PG-ELLA difference, it
+every method and figure (success rate: start, jumpstart, AUC, final; on the family: start, tune, update,
+final, AUC, forward transfer) and every difference both runs report, it
 puts the two intervals side by side and says whether they overlap. Returns are left out: over the services
 they are under the training reward.
 """
@@ -34,6 +35,13 @@ def _overlap(a: dict, b: dict) -> bool:
     return a["low"] <= b["high"] and b["low"] <= a["high"]
 
 
+def _figures(entry: dict) -> dict[str, dict]:
+    """A method's or difference's success intervals by figure: the friction study keeps them under
+    `success_rate`, the family study (`--family`) at the top, beside its other intervals."""
+    inner = entry.get("success_rate", entry)
+    return {k: v for k, v in inner.items() if isinstance(v, dict) and "low" in v}
+
+
 def agreement(a: dict, b: dict) -> list[dict]:
     """One row per (what, figure) both runs report: their success intervals and whether they overlap."""
     if a["tasks"] != b["tasks"] or a["profile"]["seeds"] != b["profile"]["seeds"]:
@@ -44,8 +52,8 @@ def agreement(a: dict, b: dict) -> list[dict]:
         for what in left:
             if what not in right:
                 continue
-            for figure, x in left[what]["success_rate"].items():  # start, jumpstart, auc, final
-                y = right[what]["success_rate"].get(figure)
+            for figure, x in _figures(left[what]).items():  # start, jumpstart, auc, final, ...
+                y = _figures(right[what]).get(figure)
                 if y is None:
                     continue
                 rows.append({"what": what, "figure": figure, "a": x, "b": y, "overlap": _overlap(x, y)})

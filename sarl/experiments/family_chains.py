@@ -70,6 +70,7 @@ class FamilyChainJob:
     single_best: tuple | None = None
     oracle: tuple | None = None
     variant: str = ""
+    over_services: bool = False
     log: str | None = None
 
     def __post_init__(self) -> None:

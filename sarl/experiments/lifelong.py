@@ -19,7 +19,7 @@ import numpy as np
 from sarl.experiments import lifelong_family, lifelong_family_report, stats
 from sarl.experiments.chains import BASES, METHODS, ChainJob, run_chain
 from sarl.experiments.family_chains import FamilyChainJob, run_family_chain
-from sarl.experiments.over_services import run_chain_over_services
+from sarl.experiments.over_services import run_chain_over_services, run_family_chain_over_services
 from sarl.experiments.runner import Experiment, Profile
 from services.world_control.tasks import TaskCatalog
 
@@ -373,7 +373,7 @@ def run_lifelong_chain(job) -> dict:
     """One chain in process (`chains.run_chain`; a family chain: `family_chains.run_family_chain`), or
     through `sarl up` when the job says `over_services`."""
     if isinstance(job, FamilyChainJob):
-        return run_family_chain(job)
+        return run_family_chain_over_services(job) if job.over_services else run_family_chain(job)
     return run_chain_over_services(job) if job.over_services else run_chain(job)
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from sarl.experiments import stats
 from sarl.experiments.family_chains import FamilyChainJob, family_task
+from sarl.experiments.over_services import FAMILY_METHODS
 from sarl.experiments.runner import ExperimentError, Profile
 
 #: The family report whose θ*_t (the oracle) and single best θ the study starts from.
@@ -84,10 +85,14 @@ def jobs(profile: Profile) -> list[FamilyChainJob]:
     as_tuple = lambda theta: tuple(map(tuple, theta))  # noqa: E731 (hashable, for the job's identity)
     out = [FamilyChainJob("oracle", "reinforce", 0, orders[0], **common,
                           oracle=tuple(as_tuple(stars[t]) for t in orders[0]))]  # fmt: skip
+    methods = FAMILY_METHODS if profile.over_services else MAIN  # the others set starts from outside the learner
     for base in s["bases"]:
-        for method in MAIN:
+        for method in methods:
             extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
+            extra["over_services"] = profile.over_services
             out += [FamilyChainJob(method, base, seed, order, **common, **extra) for seed, order in enumerate(orders)]
+    if profile.over_services:  # the main comparison only; the oracle is evaluated in process
+        return out
     for label, method, change in [a for a in ABLATIONS if a[0] in s["ablations"]]:
         for seed in range(s["ablation_seeds"]):
             job = {**common, **change, "tasks": orders[seed][: s["ablation_tasks"]], "variant": f" {label}"}
@@ -205,15 +210,16 @@ def targets(f: dict) -> dict:
     lifelong = [x for x in (f"lpg-ftw/{base}", f"pg-ella/{base}") if x in summary]
     best = max(lifelong, key=lambda x: summary[x]["auc"]["mean"])
     out = {}
-    for naive in NAIVE:
+    for naive in [n for n in NAIVE if f"{best} - {n}/{base}" in comparisons]:  # (over the services: two)
         for figure in ("start", "auc"):
             d = comparisons[f"{best} - {naive}/{base}"][figure]
             out[f"{best} minus {naive} at {figure}"] = (d["mean"], ">=", 0.10)
             out[f"{best} minus {naive} at {figure}, interval low"] = (np.nan_to_num(d["low"], nan=-1.0), ">", 0.0)
     zero_shot = summary[f"lpg-ftw/{base}"]["start"]["mean"]
     out["lpg-ftw start over the oracle's"] = (zero_shot / max(summary["oracle"]["start"]["mean"], 1e-9), ">=", 0.8)
-    out["lpg-ftw start minus the regression's"] = (comparisons[f"lpg-ftw/{base} - regression/{base}"]["start"]["mean"],
-                                                  ">", 0.0)  # fmt: skip
+    regression = comparisons.get(f"lpg-ftw/{base} - regression/{base}")
+    if regression:
+        out["lpg-ftw start minus the regression's"] = (regression["start"]["mean"], ">", 0.0)
     for x in lifelong:
         out[f"{x} |final - tune|"] = (abs(summary[x]["final"]["mean"] - summary[x]["tune"]["mean"]), "<=", 0.02)
     out["lpg-ftw tune minus pg-ella's"] = (comparisons[f"lpg-ftw/{base} - pg-ella/{base}"]["tune"]["mean"], ">=", 0.0)

@@ -13,6 +13,13 @@ Differences from the in-process chain, by construction: the agent draws each tra
 (curriculum seed, robot, episode index) rather than one generator per chain, so the runs are statistically,
 not bitwise, the same; evaluation returns are under the environment's (training) reward, success is the
 same test; the agent also evaluates θ_u at each stage (ignored here).
+
+A chain of the family study (`family_chains.FamilyChainJob`, `lifelong --family rescue --over-services`)
+runs the same way with world_control serving the rescue family, so every task and trajectory carries its
+descriptor over the wire and the agent's policy query for a new task asks with it (the zero-shot start).
+Its methods are the learner's own options (scratch, zero, previous, mean, pg-ella, lpg-ftw); a last stage
+evaluates every task again (its Final) before one more trajectory of it. Update, which falls between two
+tasks, is not measured over the services (its figure is Tune's).
 """
 
 from __future__ import annotations
@@ -23,7 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sarl.experiments import family_chains
 from sarl.experiments.chains import ChainJob, job_dict
+from schemas.messages import TaskSpec
 from services.agent.curriculum import Curriculum, Stage
 from services.learner.enac import ENAC
 from services.session import free_port
@@ -47,6 +56,37 @@ def learner_args(job: ChainJob) -> list[str]:
     return ["--algorithm", algorithm, *[arg for s in sets for arg in ("--set", s)]]
 
 
+#: The family study's methods that are a learner's own options, and so run over the services.
+FAMILY_METHODS = ("scratch", "zero", "previous", "mean", "pg-ella", "lpg-ftw")
+
+
+def family_learner_args(job: family_chains.FamilyChainJob) -> list[str]:
+    """The learner's command line for a family chain: its method's learner on the rich features."""
+    if job.method not in FAMILY_METHODS:
+        raise ValueError(f"{job.method} sets its starts from outside the learner: it runs in process only")
+    pg = family_chains.pg_config(job)
+    own = {"features": pg.features, "mirror": False, "initial": pg.initial, "transfer": pg.transfer,
+           "batch_size": pg.batch_size, **job.pg}  # fmt: skip
+    if job.method in family_chains.LIFELONG:
+        sets = [f"{job.method}.base={job.base}", f"{job.method}.k={job.k}"]
+        sets += [f"{job.method}.{k}={_toml(v)}" for k, v in job.learner.items()]
+        sets += [f"{job.method}.pg.{k}={_toml(v)}" for k, v in own.items()]
+        algorithm = job.method
+    else:
+        sets, algorithm = [f"{job.base}.{k}={_toml(v)}" for k, v in own.items()], job.base
+    return ["--algorithm", algorithm, *[arg for s in sets for arg in ("--set", s)]]
+
+
+def family_curriculum(job: family_chains.FamilyChainJob) -> Curriculum:
+    """Each task's stages of `eval_every` trajectories, then one stage over every task whose start
+    evaluation is the task's Final."""
+    stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, policy="learned", evaluate=job.n_eval)
+              for t in job.tasks for _ in range(job.budget // job.eval_every)]  # fmt: skip
+    stages.append(Stage(tasks=job.tasks, episodes_per_task=1, policy="learned", evaluate=job.n_eval))
+    algorithm = job.method if job.method in family_chains.LIFELONG else job.base
+    return Curriculum(stages=tuple(stages), default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
+
+
 def _toml(value) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
@@ -64,16 +104,38 @@ def chain_curriculum(job: ChainJob) -> Curriculum:
 def run_chain_over_services(job: ChainJob) -> dict:
     """The chain through `sarl up`; returns the record `chains.run_chain` returns (without PG-ELLA's
     model re-evaluations, which need the learner's internals)."""
+    metrics = _run_supervised(job, chain_curriculum(job), learner_args(job), [])
+    records = records_from_metrics(job, metrics)
+    if job.log:
+        _log_episodes(job, metrics, records)
+    return {"job": job_dict(job), "tasks": records, "reverse": []}
+
+
+def run_family_chain_over_services(job: family_chains.FamilyChainJob) -> dict:
+    """A family chain through `sarl up --family rescue`; the record `family_chains.run_family_chain`
+    returns, with Update = Tune (see the module docstring)."""
+    world = ["--family", family_chains.FAMILY, "--seed", str(family_chains.CATALOG_SEED)]
+    metrics = _run_supervised(job, family_curriculum(job), family_learner_args(job), world)
+    records = records_from_metrics(job, metrics, final_stage=True)
+    finals = [{"task": r["task"], **r.pop("final")} for r in records]
+    if job.log:
+        _log_episodes(job, metrics, records)
+    return {"job": family_chains.job_dict(job), "tasks": records, "final": finals}
+
+
+def _run_supervised(job, curriculum: Curriculum, learner: list[str], world: list[str]) -> list:
+    """Run `curriculum` through one supervised system; the agent's EpisodeMetrics."""
     from deploy.supervisor import Supervisor
     from sarl.metrics_watcher import MetricsWatcher
 
     watcher, log = MetricsWatcher(), io.StringIO()
     with tempfile.TemporaryDirectory(prefix="sarl-chain-") as tmp:
         path = Path(tmp) / "curriculum.json"
-        path.write_text(chain_curriculum(job).model_dump_json())
+        path.write_text(curriculum.model_dump_json())
         extra = {
-            "learner": [*learner_args(job), "--checkpoint-dir", str(Path(tmp) / "learner")],
+            "learner": [*learner, "--checkpoint-dir", str(Path(tmp) / "learner")],
             "environment": ["--reward", job.reward],
+            "world_control": world,
             f"agent/{ROBOT}": ["--curriculum", str(path), "--sync"],
         }
         sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{free_port()}",), out=log, extra_args=extra)
@@ -84,10 +146,7 @@ def run_chain_over_services(job: ChainJob) -> dict:
                 raise RuntimeError(f"{job.name}: {sup.failure}\n{log.getvalue()[-2000:]}")
         finally:
             sup.stop()
-    records = records_from_metrics(job, watcher.items)
-    if job.log:
-        _log_episodes(job, watcher.items, records)
-    return {"job": job_dict(job), "tasks": records, "reverse": []}
+    return watcher.items
 
 
 def _log_episodes(job: ChainJob, metrics: list, records: list[dict]) -> None:
@@ -107,9 +166,10 @@ def _log_episodes(job: ChainJob, metrics: list, records: list[dict]) -> None:
         log.close()
 
 
-def records_from_metrics(job: ChainJob, metrics: list) -> list[dict]:
+def records_from_metrics(job, metrics: list, final_stage: bool = False) -> list[dict]:
     """Per task, the evaluation curve at 0, eval_every, ..., budget trajectories from the agent's metrics:
-    each stage's `start` evaluation, and the last stage's `end`."""
+    each stage's `start` evaluation, and the last stage's `end`; with `final_stage`, the curriculum's last
+    stage (`family_curriculum`) gives the task's `final` too."""
     evaluations: dict[int, list[list]] = {}
     for m in metrics:
         if m.evaluation in ("start", "end") and m.robot == ROBOT:
@@ -117,22 +177,20 @@ def records_from_metrics(job: ChainJob, metrics: list) -> list[dict]:
             if m.evaluation == "start" and (not stages or len(stages[-1]) >= 2 * job.n_eval):
                 stages.append([])
             stages[-1].append(m)
-    records = []
+    records, trained = [], job.budget // job.eval_every
     for position, task in enumerate(job.tasks):
-        stages = evaluations.get(task.index, [])
-        if len(stages) != job.budget // job.eval_every:
-            raise RuntimeError(f"{job.name}: task {task.index} has {len(stages)} evaluated stages")
-        points = [stage[: job.n_eval] for stage in stages] + [stages[-1][job.n_eval :]]
-        curve = [_evaluation(p) for p in points]
-        records.append(
-            {
-                "position": position,
-                "task": task.index,
-                "name": task.name,
-                "at": list(range(0, job.budget + 1, job.eval_every)),
-                "curve": curve,
-            }
-        )
+        index = task.index if isinstance(task, TaskSpec) else task
+        name = task.name if isinstance(task, TaskSpec) else family_chains.family_task(task).name
+        stages = evaluations.get(index, [])
+        if len(stages) != trained + final_stage:
+            raise RuntimeError(f"{job.name}: task {index} has {len(stages)} evaluated stages")
+        points = [stage[: job.n_eval] for stage in stages[:trained]] + [stages[trained - 1][job.n_eval :]]
+        at = list(range(0, job.budget + 1, job.eval_every))
+        record = {"position": position, "task": index, "name": name, "at": at,
+                  "curve": [_evaluation(p) for p in points]}  # fmt: skip
+        if final_stage:
+            record["final"] = _evaluation(stages[trained][: job.n_eval])
+        records.append(record)
     return records
 
 

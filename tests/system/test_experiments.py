@@ -327,3 +327,27 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
         ops = {">=": t["value"] >= t["threshold"], ">": t["value"] > t["threshold"], "<=": t["value"] <= t["threshold"]}
         assert t["holds"] == ops[t["op"]]
     assert "lpg-ftw start over the oracle's" in f["targets"] and "Targets" in (out / "report.md").read_text()
+
+
+def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start():
+    """LPG-FTW on three family tasks through `sarl up --family rescue --sync`: every task's curve and its
+    Final (the curriculum's last stage) come from the agent's metrics; the first task starts at θ_u on the
+    same held-out starts as in process, so that evaluation is equal; the learner ran on the rich features."""
+    from sarl.experiments.family_chains import FamilyChainJob, run_family_chain
+    from sarl.experiments.lifelong_family import task_figures
+    from sarl.experiments.over_services import family_learner_args, run_family_chain_over_services
+
+    job = FamilyChainJob("lpg-ftw", "reinforce", 0, (7, 8, 9), budget=4, eval_every=2, n_eval=2, k=1,
+                         pg={"batch_size": 2}, over_services=True)  # fmt: skip
+    args = family_learner_args(job)
+    assert "lpg-ftw.pg.features=rich" in args and "lpg-ftw.pg.mirror=false" in args and "lpg-ftw.k=1" in args
+    over = run_family_chain_over_services(job)
+    local = run_family_chain(job)
+    assert [t["task"] for t in over["tasks"]] == [7, 8, 9] and [t["task"] for t in over["final"]] == [7, 8, 9]
+    assert all(len(t["curve"]) == 3 and t["curve"][0]["episodes"] == 2 for t in over["tasks"])
+    first, twin = over["tasks"][0]["curve"][0], local["tasks"][0]["curve"][0]
+    assert first["success_rate"] == twin["success_rate"] and first["mean_steps"] == twin["mean_steps"]
+    figures = task_figures(over)
+    assert figures[7]["update"] == figures[7]["tune"] and set(figures) == {7, 8, 9}
+    with pytest.raises(ValueError, match="in process only"):
+        family_learner_args(FamilyChainJob("regression", "reinforce", 0, (7,), budget=2, eval_every=2))
