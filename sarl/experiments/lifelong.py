@@ -380,9 +380,10 @@ def run_lifelong_chain(job) -> dict:
 def _by_family(friction, family):
     """`friction` for the friction study, `family` for `--family` (told by the profile, or the figures)."""
 
-    def pick(first, *rest):
-        on_family = first.family if isinstance(first, Profile) else first.get("family")
-        return (family if on_family else friction)(first, *rest)
+    def pick(*args):
+        profile = next((a for a in args if isinstance(a, Profile)), None)
+        on_family = profile.family if profile is not None else args[0].get("family")  # (report, plots: figures)
+        return (family if on_family else friction)(*args)
 
     return pick
 
