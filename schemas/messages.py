@@ -264,6 +264,13 @@ class TaskSpec(Message):
         le=1000,
         description="mission: control steps an episode has to reach the target (default: the env's)",
     )
+    arrival_turn_rate: float | None = Field(
+        None,
+        gt=0.0,
+        le=10.0,
+        description="mission: success also asks the robot to turn slower than this as it reaches the target, "
+        "rad/s, so that spinning past it does not count (default: any rate; continuous mode)",
+    )
     noise_d: float = Field(0.0, ge=0.0, le=0.5, description="sensors: std of the Gaussian noise on the d reading, m")
     noise_omega: float = Field(
         0.0, ge=0.0, le=0.5, description="sensors: std of the Gaussian noise on the ω reading, rad"

@@ -34,12 +34,12 @@ COMMAND = (0.5, 0.3)
 
 def every_factor(task: TaskSpec) -> TaskSpec:
     """`task` with every factor on that costs a step anything: a worn wheel, a bearing offset, latency, a
-    payload, noise on both readings, a visible range, dropouts and a sand band (a time limit only ends
+    payload, noise on both readings, a visible range, dropouts, the arrival test and a sand band (a time limit only ends
     episodes sooner; it is left off so that one episode lasts the measurement)."""
     sand = TerrainPatch(kind="sand", x_min=-5.0, x_max=5.0, y_min=-0.5, y_max=0.5, mu1=0.3, mu2=0.25)
     return task.model_copy(update={"wheel_gain_left": 0.8, "bearing_offset": 0.3, "latency_steps": 2, "payload": 1.5,
                                    "noise_d": 0.05, "noise_omega": 0.05, "visible_range": 6.0, "dropout_rate": 0.05,
-                                   "dropout_steps": 3, "patches": (sand,)})  # fmt: skip
+                                   "dropout_steps": 3, "arrival_turn_rate": 0.5, "patches": (sand,)})  # fmt: skip
 
 
 def _core(task_index: int = 1, config: EnvConfig | None = None, factors: bool = False) -> RescueEnvCore:

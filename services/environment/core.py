@@ -217,8 +217,15 @@ class RescueEnvCore:
     def _success(self, d: float, omega_deg: float) -> bool:
         c = self.config
         if self._mode == "continuous":
-            return geometry.pg_success(d, omega_deg, c.reward_reading, c.pg_success_distance, c.pg_success_angle)
+            there = geometry.pg_success(d, omega_deg, c.reward_reading, c.pg_success_distance, c.pg_success_angle)
+            return there and self._settled()
         return geometry.q_success(d, omega_deg, c.reward_reading)
+
+    def _settled(self) -> bool:
+        """The task's arrival test (TaskSpec.arrival_turn_rate): the body turning slower than its bound, read
+        from the wheel rates, so that a robot spinning in place as it faces the target has not arrived."""
+        bound = self.task.arrival_turn_rate
+        return bound is None or abs(robot.body_twist(*self.sim.wheel_rates())[1]) < bound
 
     def _left_arena(self) -> bool:
         x, y, _ = self.sim.pose()

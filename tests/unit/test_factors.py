@@ -152,3 +152,29 @@ def test_a_family_episode_runs_again_exactly_from_its_seed(env):
     traj = rollout(env, policy, np.random.default_rng(3), EpisodeTag(task=8), seed=77)
     assert traj.readings is not None and traj.readings.shape == (traj.horizon + 1, 5)
     assert rerun(traj, task, 77).max_state_error == (0.0, 0.0)
+
+
+def test_with_an_arrival_turn_rate_a_robot_spinning_past_the_target_has_not_arrived(env):
+    """0.3 m from the target and side-on to it: spinning in place (3 rad/s asked, 1.5 applied) faces it in a second,
+    which the plain test counts as success; with arrival_turn_rate = 0.5 rad/s it is not, and turning to it
+    at 0.3 rad/s still succeeds. Without the field the paper's test is unchanged."""
+    near = {"start": {"x": 0.3, "y": 0.0, "yaw": math.pi / 2}, "target": {"x": 0.0, "y": 0.0}}
+    settled = GRIP.model_copy(update={"arrival_turn_rate": 0.5})
+
+    def run(task, w, steps):
+        env.set_task(task)
+        r = env.reset(ResetRequest.model_validate({"episode": 0, "seed": 1, **near}))
+        for k in range(steps):
+            r = env.step(Action(episode=0, step=k, linear=0.0, angular=w))
+            if r.terminated or r.truncated:
+                return r, k + 1
+        return r, steps
+
+    spun, k = run(GRIP, 3.0, 20)
+    assert spun.terminated and spun.success and k <= 12  # (the robot turns at most 1.5 rad/s)
+    spun, _ = run(settled, 3.0, 20)
+    assert not spun.success
+    turned, _ = run(settled, 0.3, 80)
+    assert turned.success
+    with pytest.raises(ValueError, match="arrival_turn_rate"):
+        TaskSpec(mu1=1.0, mu2=1.0, arrival_turn_rate=0.0)
