@@ -27,7 +27,7 @@ from sarl.experiments import stats
 from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.family_report import plots, report
 from sarl.experiments.runner import Experiment, Profile
-from sarl.experiments.tuning import SearchBudget, tune
+from sarl.experiments.tuning import SearchBudget, structured_theta, tune
 from sarl.learning import make_env
 from sarl.workers import default_workers, run_jobs
 from services.agent.evaluation import evaluate, evaluation_seeds
@@ -53,9 +53,11 @@ NEUTRAL = {"mu1": 100.0, "mu2": 50.0}  # the paper's task 1: saturated grip, the
 
 def settings(profile: Profile) -> dict:
     quick = {"tasks": 3, "n_eval": 4, "matrix_starts": 2, "orders": 3, "effect_tasks": 2, "effect_starts": 2,
-             "best_generations": 1, "best_popsize": 4, "best_starts": 1}  # fmt: skip
+             "best_generations": 1, "best_popsize": 4, "best_starts": 1, "best_restarts": 1,
+             "single_starts": 2}  # fmt: skip
     full = {"tasks": 40, "n_eval": 50, "matrix_starts": 5, "orders": 5, "effect_tasks": 10, "effect_starts": 10,
-            "best_generations": 5, "best_popsize": 6, "best_starts": 2}  # fmt: skip
+            "best_generations": 4, "best_popsize": 6, "best_starts": 2, "best_restarts": 2,
+            "single_starts": len(SINGLE_STARTS)}  # fmt: skip
     out = quick if profile.quick else full
     return {**out, "tasks": profile.tasks or out["tasks"]}
 
@@ -136,24 +138,37 @@ def _mean_success(job: tuple[list, list[int], int]) -> float:
     return float(np.mean([e["success_rate"] for e in _evaluate_on((theta, indices, starts, None))]))
 
 
+#: Single controllers the search for the family's best θ also starts from (k_v, k_ω, c): the high gains
+#: among them, since one θ that turns fast near the target served 66.5% of the family while a search from
+#: the θ*_i alone stayed at 46% (docs/family.md, "What was measured").
+SINGLE_STARTS = tuple(itertools.product((0.5, 1.5, 3.0), (2.0, 6.0, 12.0), (0.0, 0.15)))
+
+
 def _best_single(matrix: np.ndarray, thetas: np.ndarray, indices: list[int], s: dict) -> tuple[np.ndarray, int]:
-    """CMA-ES on the family's mean success (each candidate on `best_starts` starts of every task), from
-    the θ*_i whose column of the matrix is best; (θ, episodes it ran)."""
+    """The family's single best θ and the episodes its search ran: candidate starts (the θ*_i with the best
+    row of the matrix, the mean θ*, the `SINGLE_STARTS` controllers) screened on one start of every task,
+    then CMA-ES on the family's mean success (`best_starts` starts of every task a candidate) from each of
+    the `best_restarts` best; the best θ any candidate scored wins."""
     import cma
 
-    x0 = thetas[int(np.argmax(matrix.mean(axis=1)))].ravel()
-    es = cma.CMAEvolutionStrategy(x0, 0.1, {"popsize": s["best_popsize"], "maxiter": s["best_generations"],
-                                            "verbose": -9, "seed": 1})  # fmt: skip
-    best, best_score, episodes = x0, -1.0, 0
-    while not es.stop():
-        xs = es.ask()
-        scores = run_jobs([(x.reshape(2, -1).tolist(), indices, s["best_starts"]) for x in xs], _mean_success,
-                          default_workers(len(xs)))  # fmt: skip
-        episodes += len(xs) * len(indices) * s["best_starts"]
-        es.tell(xs, [-v for v in scores])
-        for x, v in zip(xs, scores, strict=True):
-            if v > best_score:
-                best, best_score = np.asarray(x), v
+    starts = [thetas[int(np.argmax(matrix.mean(axis=1)))], thetas.mean(axis=0)]
+    starts += [structured_theta(v, w, 0.0, c) for v, w, c in SINGLE_STARTS[: s["single_starts"]]]
+    workers = default_workers(len(starts))
+    screen = run_jobs([(x.tolist(), indices, 1) for x in starts], _mean_success, workers)
+    episodes = len(starts) * len(indices)
+    best, best_score = starts[0].ravel(), -1.0
+    for k in np.argsort(screen)[::-1][: s["best_restarts"]]:
+        es = cma.CMAEvolutionStrategy(starts[k].ravel(), 0.1, {"popsize": s["best_popsize"], "verbose": -9,
+                                      "maxiter": s["best_generations"], "seed": 1 + int(k)})  # fmt: skip
+        while not es.stop():
+            xs = es.ask()
+            scores = run_jobs([(x.reshape(2, -1).tolist(), indices, s["best_starts"]) for x in xs], _mean_success,
+                              default_workers(len(xs)))  # fmt: skip
+            episodes += len(xs) * len(indices) * s["best_starts"]
+            es.tell(xs, [-v for v in scores])
+            for x, v in zip(xs, scores, strict=True):
+                if v > best_score:
+                    best, best_score = np.asarray(x), v
     return best.reshape(2, -1), episodes
 
 

@@ -47,8 +47,10 @@ def report(f: dict) -> str:
         "",
         f"The previous task's θ* is read off the cross-performance matrix ({s['matrix_starts']} starts per cell) in "
         f"{s['orders']} sampled orders. The single best θ: CMA-ES on the family's mean success "
-        f"({s['best_generations']} generations of {s['best_popsize']}, {s['best_starts']} starts per task, "
-        f"{search['best_single_episodes']} episodes) from the best θ*_i of the matrix.",
+        f"({s['best_generations']} generations of {s['best_popsize']}, {s['best_starts']} starts per task) from "
+        f"each of the {s.get('best_restarts', 1)} best of {s.get('single_starts', 0) + 2} screened starts (the "
+        f"best θ*_i of the matrix, the mean θ*, fixed controllers up to high gains); "
+        f"{search['best_single_episodes']} episodes in all.",
         "",
         "## How θ* was found, and what it cost",
         "",
