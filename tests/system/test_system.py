@@ -341,7 +341,7 @@ def _teleop_takes_over(host) -> None:
     sup = Supervisor(
         listen=tuple({endpoint(port), endpoint(port, host.robot_ip)}),
         out=log,
-        extra_args={"agent": ["--episodes", "4", "--user-episodes", "0"]},
+        extra_args={"agent": ["--episodes", "8", "--user-episodes", "0"]},
     )
     seen: list = []
     try:
@@ -358,15 +358,20 @@ def _teleop_takes_over(host) -> None:
         runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
         assert trajectories.wait(3, timeout=60), log.getvalue()
         argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 15]
-        teleop = subprocess.run(
-            host.command([*argv, "--connect", endpoint(port, host.robot_ip)]),
-            env=service_env(port),
-            capture_output=True,
-            text=True,
-            timeout=60,
-            stdin=subprocess.DEVNULL,
-        )
-        assert teleop.returncode == 0, teleop.stdout + teleop.stderr
+        # A takeover that lands between two episodes preempts none (the agent only waits), so teleop tries
+        # again while the curriculum (40 episodes) runs, up to three times, until one lands mid-episode.
+        for _ in range(3):
+            teleop = subprocess.run(
+                host.command([*argv, "--connect", endpoint(port, host.robot_ip)]),
+                env=service_env(port),
+                capture_output=True,
+                text=True,
+                timeout=60,
+                stdin=subprocess.DEVNULL,
+            )
+            assert teleop.returncode == 0, teleop.stdout + teleop.stderr
+            if "preempted" in log.getvalue() or not runner.is_alive():
+                break
         runner.join(timeout=150)
         assert not runner.is_alive() and sup.failure is None, log.getvalue()
     finally:
@@ -376,7 +381,7 @@ def _teleop_takes_over(host) -> None:
     assert "preempted" in text and "abandoned, not sent" in text, text
     driven = [s for s in states.items if s.controlled_by == "teleop"]
     assert len(driven) >= 5 and max(s.applied_linear for s in driven) > 0.1
-    assert sorted({t.seq for t in trajectories.items}) == list(range(20))
+    assert sorted({t.seq for t in trajectories.items}) == list(range(40))
     assert not [t for t in trajectories.items if t.truncation_reason == "preempted"]
     assert "exited with 3" not in text, text
 
