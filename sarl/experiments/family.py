@@ -95,6 +95,7 @@ def run_tune(job: TuneJob) -> dict:
             log.evaluation("theta_star", "tuned", 0, job.index, tuned.episodes, star)
             log.evaluation("pi_u", "pi_u", 0, job.index, 0, pi_u)
         return {"task": job.index, "name": spec.name, "descriptor": list(descriptor(spec)),
+                "spec": spec.model_dump(mode="json"),
                 "theta": tuned.theta.tolist(), "structured": tuned.structured.tolist(),
                 "search_episodes": tuned.episodes, "search_seconds": time.perf_counter() - t0,
                 "theta_star": asdict(star), "pi_u": asdict(pi_u)}  # fmt: skip

@@ -185,18 +185,18 @@ def run_family_chain(job: FamilyChainJob) -> dict:
             chain.train_env.set_task(spec)
             chain.eval_env.set_task(spec)
             _start(learner, job, spec, tuned)
-            curve, at = [], []
-            start = np.array(published(learner, index, spec.descriptor).theta)
+            curve, at, start = [], [], published(learner, index, spec.descriptor)
             for n in range(job.budget + 1):
                 if n % job.eval_every == 0:
-                    curve.append(chain.evaluate(published(learner, index, spec.descriptor), index, n, position))
+                    policy = start if n == 0 else published(learner, index, spec.descriptor)
+                    curve.append(chain.evaluate(policy, index, n, position))
                     at.append(n)
                 if n < job.budget:
                     chain.train(learner, spec, n, position)
             theta = np.array(published(learner, index, spec.descriptor).theta)
             tuned[index] = (spec.descriptor, theta)
             record = {"position": position, "task": index, "name": spec.name, "at": at,
-                      "curve": [asdict(e) for e in curve], "start_theta": start.tolist(),
+                      "curve": [asdict(e) for e in curve], "start_theta": np.asarray(start.theta).tolist(),
                       "theta": theta.tolist()}  # fmt: skip
             if isinstance(learner, LPGFTWLearner):
                 learner.end_task(index)

@@ -278,8 +278,8 @@ def report(f: dict) -> str:
         "|---|---|---|---|---|---|",
     ]
     for label, c in f["comparisons"].items():
-        cells = [_mark(c["success_rate"][x], 100) for x in ("jumpstart", "auc", "final")]
-        cells += [_mark(c["mean_return"][x]) for x in ("jumpstart", "auc")]
+        cells = [stats.fmt_marked(c["success_rate"][x], 100) for x in ("jumpstart", "auc", "final")]
+        cells += [stats.fmt_marked(c["mean_return"][x]) for x in ("jumpstart", "auc")]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -304,8 +304,8 @@ def report(f: dict) -> str:
             "|---|---|---|---|---|",
         ]
         for label, a in f["ablations"].items():
-            cells = [_mark(a["success_rate"][x], 100) for x in ("jumpstart", "auc")]
-            cells += [_mark(a["mean_return"][x]) for x in ("jumpstart", "auc")]
+            cells = [stats.fmt_marked(a["success_rate"][x], 100) for x in ("jumpstart", "auc")]
+            cells += [stats.fmt_marked(a["mean_return"][x]) for x in ("jumpstart", "auc")]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
     ranks = f["effective_rank"]
     if ranks:
@@ -317,10 +317,6 @@ def report(f: dict) -> str:
         ]
     lines += ["", f"Plots: {', '.join(f['plots'])}.", f"Took {f['seconds_this_run']:.0f} s this run."]
     return "\n".join(lines) + "\n"
-
-
-def _mark(i: dict, scale: float = 1.0) -> str:
-    return stats.fmt(i, scale) + (" *" if i.get("excludes_zero") else "")
 
 
 def plots(f: dict, results: list[dict], out: Path) -> list[str]:

@@ -24,6 +24,7 @@ from sarl.experiments import stats
 from sarl.experiments.family_chains import FamilyChainJob, family_task
 from sarl.experiments.over_services import FAMILY_METHODS
 from sarl.experiments.runner import ExperimentError, Profile
+from schemas.messages import TaskSpec
 
 #: The family report whose θ*_t (the oracle) and single best θ the study starts from.
 FAMILY_REPORT = Path(__file__).resolve().parents[2] / "results" / "family" / "results.json"
@@ -58,15 +59,21 @@ def settings(profile: Profile) -> dict:
 
 def family_report(path: Path = FAMILY_REPORT) -> tuple[dict[int, list], list]:
     """({task: θ*_t}, the single best θ) of the family report at `path`, checked against today's family:
-    ExperimentError naming the file when it is missing or was made on other draws."""
+    ExperimentError naming the file when it is missing or was made on other tasks (the whole TaskSpec where
+    the report keeps it, its descriptor in reports from before it did)."""
     if not path.exists():
         raise ExperimentError(f"the study on the family starts from the family report {path}, which is missing: "
                               "make it with `sarl experiment family --out results/family`")  # fmt: skip
     f = json.loads(path.read_text())
     for t in f["tasks"]:
-        if tuple(t["descriptor"]) != family_task(t["task"]).descriptor:
+        today = family_task(t["task"])
+        if "spec" in t:
+            same = TaskSpec.model_validate(t["spec"]) == today
+        else:
+            same = tuple(t["descriptor"]) == today.descriptor
+        if not same:
             raise ExperimentError(f"{path}: task {t['task']} was tuned on another draw of the family (its "
-                                  "descriptor differs from today's): run `sarl experiment family` again")  # fmt: skip
+                                  "task differs from today's): run `sarl experiment family` again")  # fmt: skip
     return {t["task"]: t["theta"] for t in f["tasks"]}, f["best_single_theta"]
 
 
@@ -116,8 +123,9 @@ def task_figures(result: dict) -> dict[int, dict[str, float]]:
     return out
 
 
-def _chains(results: list[dict], variant: str = "") -> dict[str, dict[int, dict[int, dict]]]:
-    """label (method/base) -> seed -> task -> figures, for chains of `variant`; the oracle under every seed."""
+def by_label(results: list[dict], variant: str = "") -> dict[str, dict[int, dict[int, dict]]]:
+    """label (method/base) -> seed -> task -> figures, for the chains of `variant` (the oracle left out:
+    `analyze` puts its one chain under every seed)."""
     out: dict[str, dict[int, dict[int, dict]]] = {}
     for r in results:
         j = r["job"]
@@ -149,14 +157,14 @@ def _forward_transfer(chains: dict, scratch: dict, orders: list[tuple]) -> dict:
 
 def analyze(results: list[dict], profile: Profile) -> dict:
     s, orders = settings(profile), task_orders(profile)
-    chains = _chains(results)
+    chains = by_label(results)
     oracle = task_figures(next(r for r in results if r["job"]["method"] == "oracle"))
     chains["oracle"] = {seed: oracle for seed in range(profile.seeds)}
     summary = {label: {f: stats.interval(_seed_means(c, f, orders)) for f in FIGURES} for label, c in chains.items()}
+    late = [tuple(o[max(s["k"], 2) :]) for o in orders]  # where a zero-shot start can apply: k columns
     for label, c in chains.items():
         scratch = chains.get(f"scratch/{label.split('/')[-1]}", chains.get(f"scratch/{s['bases'][0]}"))
         summary[label]["forward_transfer"] = _forward_transfer(c, scratch, orders)
-        late = [tuple(o[max(s["k"], 2) :]) for o in orders]  # where a zero-shot start can apply: k columns
         summary[label]["start_after_first"] = stats.interval(_seed_means(c, "start", late)) if late[0] else None
     others = [label for label in chains if label.split("/")[0] not in ("pg-ella", "lpg-ftw")]
     comparisons = {}
@@ -192,10 +200,10 @@ def _task_means(chains: dict[int, dict[int, dict]]) -> dict[str, dict]:
 def _ablations(results: list[dict], s: dict, orders: list[tuple]) -> dict:
     """Per ablation: the variant minus its reference (LPG-FTW or PG-ELLA with the defaults) on the same
     first `ablation_tasks` tasks, paired by seed."""
-    main, out = _chains(results), {}
+    main, out = by_label(results), {}
     first = [tuple(o[: s["ablation_tasks"]]) for o in orders]
     for label, method, _ in [a for a in ABLATIONS if a[0] in s["ablations"]]:
-        variant = _chains(results, f" {label}").get(f"{method}/{s['bases'][0]}")
+        variant = by_label(results, f" {label}").get(f"{method}/{s['bases'][0]}")
         reference = main.get(f"{method}/{s['bases'][0]}")
         if not variant or not reference:
             continue
@@ -204,7 +212,7 @@ def _ablations(results: list[dict], s: dict, orders: list[tuple]) -> dict:
 
 
 def targets(f: dict) -> dict:
-    """The issue's goals: {name: {value, threshold, holds, op}} (docs/lifelong.md, "The study on the family")."""
+    """The study's goals: {name: {value, threshold, holds, op}} (docs/experiments.md, "Lifelong on the family")."""
     base = f["settings"]["bases"][0]
     summary, comparisons = f["summary"], f["comparisons"]
     lifelong = [x for x in (f"lpg-ftw/{base}", f"pg-ella/{base}") if x in summary]

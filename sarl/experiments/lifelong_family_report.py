@@ -7,13 +7,19 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.lifelong_family import FIGURES, MAIN, _chains, settings_text
+from sarl.experiments.lifelong_family import FIGURES, MAIN, by_label, settings_text
 
 HEAD = {"start": "Start", "tune": "Tune", "update": "Update", "final": "Final", "auc": "AUC"}
 
 
-def _mark(i: dict, scale: float = 100.0) -> str:
-    return stats.fmt(i, scale) + (" *" if i.get("excludes_zero") else "")
+def _header(first: str, *extra: str) -> list[str]:
+    """A table's head row and rule: `first`, one column per figure, then `extra`."""
+    columns = [first, *(HEAD[x] for x in FIGURES), *extra]
+    return ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
+
+
+def _marked(i: dict) -> str:
+    return stats.fmt_marked(i, 100)
 
 
 def report(f: dict) -> str:
@@ -24,8 +30,7 @@ def report(f: dict) -> str:
         "",
         "## Success rate (%)",
         "",
-        "| method | " + " | ".join(HEAD[x] for x in FIGURES) + " | forward transfer | Start from task max(k, 2) + 1 |",
-        "|---" * (len(FIGURES) + 3) + "|",
+        *_header("method", "forward transfer", "Start from task max(k, 2) + 1"),
     ]
     for label, m in f["summary"].items():
         later = stats.fmt(m["start_after_first"], 100) if m.get("start_after_first") else "—"
@@ -40,11 +45,10 @@ def report(f: dict) -> str:
         "",
         "## Differences (success points, paired by seed)",
         "",
-        "| comparison | " + " | ".join(HEAD[x] for x in FIGURES) + " |",
-        "|---" * (len(FIGURES) + 1) + "|",
+        *_header("comparison"),
     ]
     for label, c in f["comparisons"].items():
-        lines.append(f"| {label} | " + " | ".join(_mark(c[x]) for x in FIGURES) + " |")
+        lines.append(f"| {label} | " + " | ".join(_marked(c[x]) for x in FIGURES) + " |")
     lines += ["", "`*`: the interval excludes zero.", ""]
     if f["ablations"]:
         s = f["settings"]
@@ -52,11 +56,10 @@ def report(f: dict) -> str:
             f"## Ablations (first {s['ablation_tasks']} tasks, {s['ablation_seeds']} seeds; variant minus its "
             "method with the defaults)",
             "",
-            "| variant | " + " | ".join(HEAD[x] for x in FIGURES) + " |",
-            "|---" * (len(FIGURES) + 1) + "|",
+            *_header("variant"),
         ]
         for label, a in f["ablations"].items():
-            lines.append(f"| {label} | " + " | ".join(_mark(a[x]) for x in FIGURES) + " |")
+            lines.append(f"| {label} | " + " | ".join(_marked(a[x]) for x in FIGURES) + " |")
         lines.append("")
     lines += ["## Targets", "", "| target | measured | threshold | holds |", "|---|---|---|---|"]
     for name, t in f["targets"].items():
@@ -71,7 +74,7 @@ def plots(f: dict, results: list[dict], out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    chains, base = _chains(results), f["settings"]["bases"][0]
+    chains, base = by_label(results), f["settings"]["bases"][0]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
     for ax, figure in zip(axes, ("start", "auc"), strict=True):
         for method in MAIN:

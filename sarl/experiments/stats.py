@@ -79,6 +79,11 @@ def fmt(i: dict, scale: float = 1.0, digits: int = 1) -> str:
     return f"{i['mean'] * scale:.{digits}f} ± {i['half'] * scale:.{digits}f}"
 
 
+def fmt_marked(i: dict, scale: float = 1.0) -> str:
+    """`fmt` of a paired difference, with " *" when its interval excludes zero."""
+    return fmt(i, scale) + (" *" if i.get("excludes_zero") else "")
+
+
 def moving_average(x: Sequence[float], window: int) -> np.ndarray:
     """Trailing mean over up to `window` values (the first values average what there is)."""
     x = np.asarray(x, dtype=np.float64)

@@ -148,10 +148,13 @@ class PGELLALearner:
         s = code_for(descriptor, self.descriptors, codes, self.config.zero_shot_ridge, self.config.zero_shot_mu)
         return None if s is None else self.model.L @ s
 
+    def _met(self, task: int) -> bool:
+        """The task has a policy of its own: an α, a code in L, or an encoding against a frozen L."""
+        return task in self.alpha or task in self.model.tasks or task in self.encoded
+
     def _zero_shot_start(self, task: int) -> np.ndarray | None:
         """A new task's zero-shot θ̃ when it applies (zero_shot on, its descriptor known), else None."""
-        new = task not in self.alpha and task not in self.model.tasks and task not in self.encoded
-        if not (self.config.zero_shot and new and task in self.descriptors):
+        if not self.config.zero_shot or self._met(task) or task not in self.descriptors:
             return None
         return self.zero_shot_theta(self.descriptors[task])
 
@@ -259,7 +262,7 @@ class PGELLALearner:
         """The policy of `task` for an asker that knows its descriptor: θ̃ for a task never met (recording
         nothing), otherwise `policy_params`. ValueError for a bad descriptor."""
         m = checked_descriptor(descriptor, DESCRIPTOR_LENGTH)
-        met = task in self.alpha or task in self.model.tasks or task in self.encoded or task in self.descriptors
+        met = self._met(task) or task in self.descriptors  # (then its own descriptor gives its start)
         theta = None if met or not self.config.zero_shot else self.zero_shot_theta(m)
         if theta is None:
             return self.policy_params(task, version)

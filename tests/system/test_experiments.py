@@ -347,7 +347,7 @@ def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_f
     assert all(len(t["curve"]) == 3 and t["curve"][0]["episodes"] == 2 for t in over["tasks"])
     first, twin = over["tasks"][0]["curve"][0], local["tasks"][0]["curve"][0]
     assert first["success_rate"] == twin["success_rate"] and first["mean_steps"] == twin["mean_steps"]
-    figures = task_figures(over)
-    assert figures[7]["update"] == figures[7]["tune"] and set(figures) == {7, 8, 9}
+    assert not [t for t in over["tasks"] if "update" in t]  # not measured over the services: Tune stands for it
+    assert set(task_figures(over)) == {7, 8, 9}
     with pytest.raises(ValueError, match="in process only"):
         family_learner_args(FamilyChainJob("regression", "reinforce", 0, (7,), budget=2, eval_every=2))

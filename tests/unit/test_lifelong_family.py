@@ -74,3 +74,12 @@ def test_a_family_report_that_is_missing_or_from_other_draws_is_named(tmp_path):
     path.write_text(json.dumps(report))
     with pytest.raises(ExperimentError, match="task 6 was tuned on another draw"):
         lf.family_report(path)
+    # a report that keeps the task itself: a change the descriptor does not show (the arrival test) is seen
+    report["tasks"][0]["descriptor"] = list(spec.descriptor)
+    report["tasks"][0]["spec"] = spec.model_dump(mode="json")
+    path.write_text(json.dumps(report))
+    assert set(lf.family_report(path)[0]) == {6}
+    report["tasks"][0]["spec"]["arrival_turn_rate"] = 0.5
+    path.write_text(json.dumps(report))
+    with pytest.raises(ExperimentError, match="task 6 was tuned on another draw"):
+        lf.family_report(path)
