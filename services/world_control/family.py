@@ -7,7 +7,8 @@ A task's factors, drawn independently from the task's own generator (`FactorRang
 - robot: one wheel (left or right, even odds) worn to a gain in `wheel_gain`, the other whole; a bearing
   offset of a magnitude uniform in `bearing_offset` and either sign; a latency of 0 to `latency` control
   steps; a payload in `payload`;
-- mission: a time limit in `time_limit` control steps;
+- mission: a time limit in `time_limit` control steps; the arrival rule `arrival_turn_rate`, the same on
+  every task;
 - sensors: noise stds in `noise_d` and `noise_omega`, a visible range in `visible_range`, dropouts of
   chance `dropout_rate` and length `dropout_steps`.
 
@@ -53,6 +54,11 @@ class FactorRanges:
     visible_range: tuple[float, float] = (4.0, 8.0)
     dropout_rate: tuple[float, float] = (0.0, 0.05)
     dropout_steps: tuple[int, int] = (0, 5)
+    # The mission's arrival rule, the same on every task: a robot that turns faster than this (rad/s) as
+    # it reaches the target has not arrived. Without it a high-gain θ that spins in place at the target
+    # until the instantaneous success test fires served 62-66% of the family; with 0.5 it serves 32%
+    # and each tuned θ* still 99% of its own task (docs/family.md, "What was measured").
+    arrival_turn_rate: float | None = 0.5
 
 
 RESCUE = FactorRanges()
@@ -98,6 +104,7 @@ def sample_rescue_task(
         mu2=round(mu2, 6),
         arena_half_extent=h,
         patches=patches,
+        arrival_turn_rate=r.arrival_turn_rate,
         **factors,
     )
 

@@ -79,7 +79,7 @@ def test_a_family_report_that_is_missing_or_from_other_draws_is_named(tmp_path):
     report["tasks"][0]["spec"] = spec.model_dump(mode="json")
     path.write_text(json.dumps(report))
     assert set(lf.family_report(path)[0]) == {6}
-    report["tasks"][0]["spec"]["arrival_turn_rate"] = 0.5
+    report["tasks"][0]["spec"]["arrival_turn_rate"] = None  # a draw before the family asked for it
     path.write_text(json.dumps(report))
     with pytest.raises(ExperimentError, match="task 6 was tuned on another draw"):
         lf.family_report(path)
