@@ -9,17 +9,33 @@ its descriptor alone, before any trajectory of it (docs/lifelong.md, "Zero-shot"
 | m_t    | (p,)   | task t's descriptor                                                     |
 | φ(m)   | (p',)  | m standardized over the tasks met (factors that never vary dropped)     |
 | s_t    | (k,)   | task t's code; s̄ their mean                                             |
-| D      | (p', k)| the descriptor dictionary: φ(m_t) ≈ D (s_t − s̄)                         |
+| W      | (k, p')| the code regression: s_t − s̄ ≈ W φ(m_t)                                 |
+| D      | (p', k)| TaDeLL's descriptor dictionary: φ(m_t) ≈ D (s_t − s̄)                    |
 
     φ(m) = (m − m̄) / sd(m)                                                            (eq. Z1)
-    D = argmin Σ_t ‖φ(m_t) − D (s_t − s̄)‖² + λ_D ‖D‖²,  in closed form                (eq. Z2)
+
+sarl's default map (``regression``) predicts the code from the descriptor:
+
+    W = argmin Σ_t ‖(s_t − s̄) − W φ(m_t)‖² + λ ‖W‖²,  in closed form                  (eq. Z2r)
+    s̃ = s̄ + W φ(m)                                                                   (eq. Z3r)
+
+TaDeLL's own map (``dictionary``) models the descriptor from the code and inverts that model:
+
+    D = argmin Σ_t ‖φ(m_t) − D (s_t − s̄)‖² + λ ‖D‖²,  in closed form                 (eq. Z2)
     s̃ = s̄ + argmin_u ‖φ(m) − D u‖² + μ ‖u‖₁    (a Lasso)                             (eq. Z3)
-    θ̃ = L s̃                                                                          (eq. Z4)
+
+and either way θ̃ = L s̃                                                               (eq. Z4)
+
+Why the regression is the default (docs/lifelong.md, "Zero-shot"): the dictionary's inversion weighs every
+standardized factor alike, so the factors that do not shape the policy (friction, noise, payload on the
+rescue family) pull the code as hard as those that do (the bearing offset, the worn wheel). Measured on the
+family report's tuned θ* (a basis of the other 39 tasks' θ*, leave one out, 10 starts a task): the
+dictionary's zero-shot start succeeded on 24% (k = 3), the regression's on 87.5% (k = 2) and 82% (k = 3).
 
 TaDeLL fits L, D and the codes jointly; here the codes are the learner's own (trained in the basis by
-LPG-FTW, encoded by PG-ELLA), and D is its D-step with them held, refitted from every task's pair each time
-(a few dozen tasks: no running sums needed). The centring makes the average descriptor give the mean code
-s̄, the start a learner takes without descriptors.
+LPG-FTW, encoded by PG-ELLA), and W or D is refitted from every task's pair each time (a few dozen tasks: no
+running sums needed). The centring makes the average descriptor give the mean code s̄, the start a learner
+takes without descriptors.
 """
 
 from __future__ import annotations
@@ -30,6 +46,7 @@ from schemas.messages import DESCRIPTOR_FIELDS
 from services.learner.pg_ella_basis import lasso
 
 DESCRIPTOR_LENGTH = len(DESCRIPTOR_FIELDS)
+ZERO_SHOT_MAPS = ("regression", "dictionary")
 
 
 def checked_descriptor(descriptor, length: int) -> np.ndarray:
@@ -43,23 +60,36 @@ def checked_descriptor(descriptor, length: int) -> np.ndarray:
 
 
 def code_for(
-    descriptor: np.ndarray, descriptors: dict[int, np.ndarray], codes: dict[int, np.ndarray], ridge: float, mu: float
+    descriptor: np.ndarray,
+    descriptors: dict[int, np.ndarray],
+    codes: dict[int, np.ndarray],
+    ridge: float,
+    mu: float,
+    how: str = "regression",
 ) -> np.ndarray | None:
-    """s̃ (k,) for `descriptor` from the tasks that have both a descriptor and a code (eqs. Z1-Z3); None with
-    fewer than two such tasks (the caller keeps its own start)."""
+    """s̃ (k,) for `descriptor` from the tasks that have both a descriptor and a code (module docstring; `how`
+    one of ZERO_SHOT_MAPS); None with fewer than two such tasks (the caller keeps its own start)."""
     known = [t for t in codes if t in descriptors]
     if len(known) < 2:
         return None
     M = np.array([descriptors[t] for t in known])
     S = np.array([codes[t] for t in known])
-    return zero_shot_code(M, S, descriptor, ridge, mu)
+    return zero_shot_code(M, S, descriptor, ridge, mu, how)
 
 
 def zero_shot_code(
-    descriptors: np.ndarray, codes: np.ndarray, descriptor: np.ndarray, ridge: float = 1e-2, mu: float = 1e-3
+    descriptors: np.ndarray,
+    codes: np.ndarray,
+    descriptor: np.ndarray,
+    ridge: float = 1.0,
+    mu: float = 1e-3,
+    how: str = "regression",
 ) -> np.ndarray:
-    """s̃ (k,) for a new task's descriptor (p,) from the met tasks' descriptors (T, p) and codes (T, k) (eqs.
-    Z1-Z3). With fewer than two tasks there is nothing to regress on: the mean code."""
+    """s̃ (k,) for a new task's descriptor (p,) from the met tasks' descriptors (T, p) and codes (T, k): the
+    code regression (eqs. Z1, Z2r, Z3r) or TaDeLL's dictionary (eqs. Z1-Z3). With fewer than two tasks, or
+    no factor that varies, there is nothing to regress on: the mean code."""
+    if how not in ZERO_SHOT_MAPS:
+        raise ValueError(f"zero-shot map must be one of {', '.join(ZERO_SHOT_MAPS)}, got {how!r}")
     M, S = np.asarray(descriptors, np.float64), np.asarray(codes, np.float64)
     s_bar = S.mean(axis=0)
     if len(M) < 2:
@@ -69,7 +99,10 @@ def zero_shot_code(
     if not varies.any():
         return s_bar
     Phi = (M[:, varies] - m_bar[varies]) / sd[varies]  # eq. Z1
-    U = S - s_bar
-    D = np.linalg.solve(U.T @ U + ridge * np.eye(U.shape[1]), U.T @ Phi).T  # eq. Z2: (p', k)
     phi = (np.asarray(descriptor, np.float64)[varies] - m_bar[varies]) / sd[varies]
+    U = S - s_bar
+    if how == "regression":
+        W = np.linalg.solve(Phi.T @ Phi + ridge * np.eye(Phi.shape[1]), Phi.T @ U).T  # eq. Z2r: (k, p')
+        return s_bar + W @ phi  # eq. Z3r
+    D = np.linalg.solve(U.T @ U + ridge * np.eye(U.shape[1]), U.T @ Phi).T  # eq. Z2: (p', k)
     return s_bar + lasso(D.T @ D, D.T @ phi, mu)  # eq. Z3

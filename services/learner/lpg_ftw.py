@@ -32,7 +32,7 @@ import numpy as np
 from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
-from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor, code_for
+from services.learner.descriptors import DESCRIPTOR_LENGTH, ZERO_SHOT_MAPS, checked_descriptor, code_for
 from services.learner.enac import compatible_regression
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
@@ -48,7 +48,8 @@ class LPGFTWConfig:
     pg: its settings (its batch_size is the session size); gradient_term: keep g in the L-update (eq. F4;
     without it, PG-ELLA's update with α = θ); normalize_hessian: scale each task's H (and g) to
     trace/d = 1; update_tasks: after this many tasks L is frozen (None: never); zero_shot: start a later task
-    from its descriptor when it has one (descriptors.py), with the dictionary's ridge and L1 weight."""
+    from its descriptor when it has one (descriptors.py); zero_shot_map: how the code comes from the
+    descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the dictionary's L1 weight."""
 
     k: int = 3
     mu: float = 1e-5
@@ -59,7 +60,8 @@ class LPGFTWConfig:
     normalize_hessian: bool = True
     update_tasks: int | None = None
     zero_shot: bool = True
-    zero_shot_ridge: float = 1e-2
+    zero_shot_map: str = "regression"
+    zero_shot_ridge: float = 1.0
     zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -67,6 +69,8 @@ class LPGFTWConfig:
             raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
+        if self.zero_shot_map not in ZERO_SHOT_MAPS:
+            raise ValueError(f"zero_shot_map must be one of {', '.join(ZERO_SHOT_MAPS)}, got {self.zero_shot_map!r}")
         if self.update_tasks is not None and self.update_tasks < self.k:
             raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
 
@@ -75,7 +79,7 @@ class LPGFTWConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
         known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
-                 "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
+                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -140,7 +144,8 @@ class LPGFTWLearner:
     def _zero_shot_code(self, descriptor: np.ndarray) -> np.ndarray:
         """s̃ from a descriptor and the folded tasks that have one (eqs. Z1-Z3); s̄ with fewer than two."""
         folded = {t: s for t, (s, _, _) in self.basis.terms.items()}
-        code = code_for(descriptor, self.descriptors, folded, self.config.zero_shot_ridge, self.config.zero_shot_mu)
+        code = code_for(descriptor, self.descriptors, folded, self.config.zero_shot_ridge,
+                     self.config.zero_shot_mu, self.config.zero_shot_map)  # fmt: skip
         return self._mean_code() if code is None else code
 
     def _start_theta(self) -> np.ndarray:

@@ -29,7 +29,7 @@ from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import enac, reinforce
 from services.learner import persistence as ps
-from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor, code_for
+from services.learner.descriptors import DESCRIPTOR_LENGTH, ZERO_SHOT_MAPS, checked_descriptor, code_for
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
 from services.learner.reinforce import discounted_return
@@ -64,8 +64,9 @@ class PGELLAConfig:
     standard deviation of the observed tasks' codes long (docs/pgella.md, "Warm starts").
     normalize_hessian: scale every Γ to trace/d = 1. seeding: `pg_ella.SEEDINGS`.
     observe_tasks: after this many distinct tasks L is frozen; later new tasks are only encoded.
-    zero_shot: start a new task from its descriptor when it has one (descriptors.py), with the dictionary's
-    ridge and L1 weight.
+    zero_shot: start a new task from its descriptor when it has one (descriptors.py); zero_shot_map: how
+    the code comes from the descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the
+    dictionary's L1 weight.
     """
 
     k: int = 3
@@ -78,7 +79,8 @@ class PGELLAConfig:
     seeding: str = "alpha"
     observe_tasks: int | None = None
     zero_shot: bool = True
-    zero_shot_ridge: float = 1e-2
+    zero_shot_map: str = "regression"
+    zero_shot_ridge: float = 1.0
     zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -90,6 +92,8 @@ class PGELLAConfig:
             raise ValueError(f"warm_start must be one of {', '.join(WARM_STARTS)}, got {self.warm_start!r}")
         if self.seeding not in SEEDINGS:
             raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {self.seeding!r}")
+        if self.zero_shot_map not in ZERO_SHOT_MAPS:
+            raise ValueError(f"zero_shot_map must be one of {', '.join(ZERO_SHOT_MAPS)}, got {self.zero_shot_map!r}")
         if self.observe_tasks is not None and self.observe_tasks < 1:
             raise ValueError(f"observe_tasks must be >= 1 or None, got {self.observe_tasks}")
 
@@ -98,7 +102,7 @@ class PGELLAConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
         known = {"k", "mu", "lam", "base", "warm_start", "normalize_hessian", "seeding", "observe_tasks",
-                 "zero_shot", "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
+                 "zero_shot", "zero_shot_map", "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -145,7 +149,8 @@ class PGELLALearner:
     def zero_shot_theta(self, descriptor: np.ndarray) -> np.ndarray | None:
         """θ̃ = L s̃ (d,) from a descriptor (eqs. Z1-Z4), None while fewer than two observed tasks have one."""
         codes = {t: m.s for t, m in self.model.tasks.items()}
-        s = code_for(descriptor, self.descriptors, codes, self.config.zero_shot_ridge, self.config.zero_shot_mu)
+        s = code_for(descriptor, self.descriptors, codes, self.config.zero_shot_ridge,
+                     self.config.zero_shot_mu, self.config.zero_shot_map)  # fmt: skip
         return None if s is None else self.model.L @ s
 
     def _met(self, task: int) -> bool:

@@ -198,9 +198,10 @@ def test_it_adopts_another_learners_policy_and_is_set_from_the_config_files():
         learner_factories(overrides=("lpg-ftw.rank=4",))
 
 
-def test_a_zero_shot_code_comes_from_the_descriptor_through_the_coupled_dictionary():
+def test_a_zero_shot_code_comes_from_the_descriptor_by_either_map():
     """Descriptors made by a dictionary from the codes: a new task's code is recovered from its descriptor
-    alone (eqs. Z1-Z3); the average descriptor gives the mean code; a bad descriptor is named."""
+    alone by the code regression (eqs. Z1, Z2r, Z3r) and by TaDeLL's dictionary (eqs. Z1-Z3); the average
+    descriptor gives the mean code; a bad descriptor or map is named."""
     from services.learner.descriptors import checked_descriptor, zero_shot_code
 
     rng = np.random.default_rng(9)
@@ -209,15 +210,35 @@ def test_a_zero_shot_code_comes_from_the_descriptor_through_the_coupled_dictiona
     descriptors = codes @ D_true.T + offset
     descriptors[:, 5] = 2.0  # a factor no task varies
     new_code = rng.normal(size=3)
-    got = zero_shot_code(descriptors, codes, new_code @ D_true.T + offset, ridge=1e-9, mu=0.0)
-    np.testing.assert_allclose(got, new_code, atol=1e-6)
-    np.testing.assert_allclose(zero_shot_code(descriptors, codes, descriptors.mean(axis=0)), codes.mean(axis=0),
-                               atol=1e-9)  # fmt: skip
-    np.testing.assert_array_equal(zero_shot_code(descriptors[:1], codes[:1], descriptors[3]), codes[0])
+    for how in ("regression", "dictionary"):
+        got = zero_shot_code(descriptors, codes, new_code @ D_true.T + offset, ridge=1e-9, mu=0.0, how=how)
+        np.testing.assert_allclose(got, new_code, atol=1e-6)
+        np.testing.assert_allclose(zero_shot_code(descriptors, codes, descriptors.mean(axis=0), how=how),
+                                   codes.mean(axis=0), atol=1e-9)  # fmt: skip
+        np.testing.assert_array_equal(zero_shot_code(descriptors[:1], codes[:1], descriptors[3], how=how), codes[0])
+    with pytest.raises(ValueError, match="zero-shot map must be one of regression, dictionary, got 'lasso'"):
+        zero_shot_code(descriptors, codes, descriptors[0], how="lasso")
     with pytest.raises(ValueError, match=r"has 15 values .* got 14"):
         checked_descriptor(np.zeros(14), 15)
     with pytest.raises(ValueError, match="must be finite"):
         checked_descriptor([0.0, np.inf], 2)
+
+
+def test_the_code_regression_is_not_pulled_by_factors_that_do_not_shape_the_policy():
+    """Two factors set the code and eight others are noise (as friction and payload are to the rescue
+    family's θ*): the regression predicts held-out codes well, the dictionary's inversion, which weighs every
+    factor alike, does not (the reason the regression is the default: services/learner/descriptors.py)."""
+    from services.learner.descriptors import zero_shot_code
+
+    rng = np.random.default_rng(4)
+    descriptors = rng.normal(size=(40, 10))
+    codes = descriptors[:, :2] @ np.array([[1.0, 0.5], [-0.5, 1.0]]) + 0.05 * rng.normal(size=(40, 2))
+    errors = {}
+    for how in ("regression", "dictionary"):
+        predicted = [zero_shot_code(np.delete(descriptors, t, 0), np.delete(codes, t, 0), descriptors[t], how=how)
+                     for t in range(40)]  # fmt: skip
+        errors[how] = float(np.sqrt(np.mean((np.array(predicted) - codes) ** 2)))
+    assert errors["regression"] < 0.15 < 0.3 < errors["dictionary"], errors
 
 
 def test_a_task_never_met_starts_from_its_descriptor_and_the_start_is_kept_with_its_trajectories():
