@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sarl.experiments import NAMES, family, headroom, lifelong, pg_tables, q_figures
+from sarl.experiments import NAMES, family, headroom, lifelong, pg_tables, q_figures, zero_shot
 from sarl.experiments.runner import Experiment
 
 
@@ -15,6 +15,7 @@ def registry() -> dict[str, Experiment]:
         pg_tables.VS_USER,
         headroom.HEADROOM,
         family.EXPERIMENT,
+        zero_shot.EXPERIMENT,
         lifelong.EXPERIMENT,
     )
     found = {e.name: e for e in experiments}
