@@ -28,9 +28,9 @@ and either way θ̃ = L s̃                                                     
 
 Why the regression is the default (docs/lifelong.md, "Zero-shot"): the dictionary's inversion weighs every
 standardized factor alike, so the factors that do not shape the policy (friction, noise, payload on the
-rescue family) pull the code as hard as those that do (the bearing offset, the worn wheel). Measured on the
-family report's tuned θ* (a basis of the other 39 tasks' θ*, leave one out, 10 starts a task): the
-dictionary's zero-shot start succeeded on 24% (k = 3), the regression's on 87.5% (k = 2) and 82% (k = 3).
+rescue family) pull the code as hard as those that do (the bearing offset, the worn wheel). Measured by
+`sarl experiment zero-shot` (a basis of the other 39 tasks' θ*, leave one out, 20 starts a task): the
+dictionary's zero-shot start succeeded on 30% of the family (k = 2), the regression's on 87% (k = 2 and 3).
 
 TaDeLL fits L, D and the codes jointly; here the codes are the learner's own (trained in the basis by
 LPG-FTW, encoded by PG-ELLA), and W or D is refitted from every task's pair each time (a few dozen tasks: no
@@ -57,6 +57,12 @@ def checked_descriptor(descriptor, length: int) -> np.ndarray:
     if not np.all(np.isfinite(m)):
         raise ValueError(f"a task descriptor must be finite, got {m.tolist()}")
     return m
+
+
+def check_map(how: str, field: str = "zero-shot map") -> None:
+    """ValueError naming `field` unless `how` is one of ZERO_SHOT_MAPS."""
+    if how not in ZERO_SHOT_MAPS:
+        raise ValueError(f"{field} must be one of {', '.join(ZERO_SHOT_MAPS)}, got {how!r}")
 
 
 def code_for(
@@ -88,8 +94,7 @@ def zero_shot_code(
     """s̃ (k,) for a new task's descriptor (p,) from the met tasks' descriptors (T, p) and codes (T, k): the
     code regression (eqs. Z1, Z2r, Z3r) or TaDeLL's dictionary (eqs. Z1-Z3). With fewer than two tasks, or
     no factor that varies, there is nothing to regress on: the mean code."""
-    if how not in ZERO_SHOT_MAPS:
-        raise ValueError(f"zero-shot map must be one of {', '.join(ZERO_SHOT_MAPS)}, got {how!r}")
+    check_map(how)
     M, S = np.asarray(descriptors, np.float64), np.asarray(codes, np.float64)
     s_bar = S.mean(axis=0)
     if len(M) < 2:

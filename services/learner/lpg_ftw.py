@@ -32,7 +32,7 @@ import numpy as np
 from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
-from services.learner.descriptors import DESCRIPTOR_LENGTH, ZERO_SHOT_MAPS, checked_descriptor, code_for
+from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
 from services.learner.enac import compatible_regression
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
@@ -69,8 +69,7 @@ class LPGFTWConfig:
             raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
-        if self.zero_shot_map not in ZERO_SHOT_MAPS:
-            raise ValueError(f"zero_shot_map must be one of {', '.join(ZERO_SHOT_MAPS)}, got {self.zero_shot_map!r}")
+        check_map(self.zero_shot_map, "zero_shot_map")
         if self.update_tasks is not None and self.update_tasks < self.k:
             raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
 

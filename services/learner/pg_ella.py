@@ -29,7 +29,7 @@ from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import enac, reinforce
 from services.learner import persistence as ps
-from services.learner.descriptors import DESCRIPTOR_LENGTH, ZERO_SHOT_MAPS, checked_descriptor, code_for
+from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
 from services.learner.reinforce import discounted_return
@@ -92,8 +92,7 @@ class PGELLAConfig:
             raise ValueError(f"warm_start must be one of {', '.join(WARM_STARTS)}, got {self.warm_start!r}")
         if self.seeding not in SEEDINGS:
             raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {self.seeding!r}")
-        if self.zero_shot_map not in ZERO_SHOT_MAPS:
-            raise ValueError(f"zero_shot_map must be one of {', '.join(ZERO_SHOT_MAPS)}, got {self.zero_shot_map!r}")
+        check_map(self.zero_shot_map, "zero_shot_map")
         if self.observe_tasks is not None and self.observe_tasks < 1:
             raise ValueError(f"observe_tasks must be >= 1 or None, got {self.observe_tasks}")
 

@@ -39,8 +39,8 @@ class FactorRanges:
     mu2: tuple[float, float] = (0.12, 5.0)
     patch_chance: float = 0.5
     # Milder faults (gains from 0.65, offsets 0.2-0.45 rad) left one compromise θ at 63% over the family;
-    # these drop it to 46%, though a high-gain θ still serves 62-66% under the plain success test
-    # (docs/family.md, "What was measured").
+    # these, with the arrival rule below, leave the best single θ found at 47% (docs/family.md, "What was
+    # measured").
     wheel_gain: tuple[float, float] = (0.4, 0.7)
     bearing_offset: tuple[float, float] = (0.35, 0.6)
     latency: int = 2

@@ -42,6 +42,7 @@ EXPECTED_PLOTS = {
     "pg-vs-user": ["reward.png"],
     "transfer-headroom": ["headroom.png"],
     "family": ["cross_matrix.png", "baselines_and_rank.png"],
+    "zero-shot": ["zero_shot.png"],
     "lifelong": ["jumpstart_by_position.png", "pg_ella_differences.png"],
 }
 
@@ -133,6 +134,12 @@ def _check_figures(name: str, f: dict, rows: list[dict]) -> None:
             assert t["holds"] == (t["value"] >= t["threshold"] if t["op"] == ">=" else t["value"] <= t["threshold"])
         worst = min(t["theta_star"]["success_rate"] for t in tasks)
         assert f["targets"]["every_theta_star_at_least_90"]["value"] == worst
+    elif name == "zero-shot":
+        names = {"oracle", "regression k=2", "dictionary k=2", "theta regression"}
+        assert set(f["success"]) == names and len(f["tasks"]) == f["settings"]["tasks"]
+        for start in names:  # each start's mean over tasks, from its evaluations in episodes.csv
+            got = [float(r["success"]) for r in evals if r["run"] == start]
+            assert len(got) == len(f["tasks"]) and f["success"][start]["mean"] == pytest.approx(_mean(got), abs=1e-3)
     elif name == "lifelong":
         assert set(f["summary"]) == {
             f"{m}/{b}" for m in ("scratch", "previous", "mean", "pg-ella") for b in ("reinforce", "enac")

@@ -11,7 +11,7 @@ from services.learner import algorithms, enac, reinforce
 from services.learner.gaussian_pg import PGConfig
 from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner, basis_step
 from services.learner.lpg_ftw_basis import FTWBasis, expansion, surrogate_gradient
-from services.learner.pg_ella import to_theta, to_vec
+from services.learner.pg_ella import PGELLAConfig, to_theta, to_vec
 from services.learner.pg_ella_basis import gaussian_hessian
 from services.policies import GaussianLinearPolicy, phi
 
@@ -218,6 +218,10 @@ def test_a_zero_shot_code_comes_from_the_descriptor_by_either_map():
         np.testing.assert_array_equal(zero_shot_code(descriptors[:1], codes[:1], descriptors[3], how=how), codes[0])
     with pytest.raises(ValueError, match="zero-shot map must be one of regression, dictionary, got 'lasso'"):
         zero_shot_code(descriptors, codes, descriptors[0], how="lasso")
+    for config in (LPGFTWConfig, PGELLAConfig):  # the learners' settings name the field
+        with pytest.raises(ValueError, match="zero_shot_map must be one of regression, dictionary, got 'lasso'"):
+            config.from_dict({"zero_shot_map": "lasso"})
+        assert config.from_dict({"zero_shot_map": "dictionary"}).zero_shot_map == "dictionary"
     with pytest.raises(ValueError, match=r"has 15 values .* got 14"):
         checked_descriptor(np.zeros(14), 15)
     with pytest.raises(ValueError, match="must be finite"):
