@@ -32,7 +32,7 @@ RobotId = Annotated[
     Field(description="robot id, a key-expression chunk: letters, digits, '_' or '-' (default 'tb0')"),
 ]
 #: The learners, by their wire name: the one definition every registry and CLI choice derives from.
-Algorithm = Literal["q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw"]
+Algorithm = Literal["q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw", "pgpe"]
 ALGORITHM_NAMES: tuple[str, ...] = get_args(Algorithm)
 EpisodeMode = Literal["continuous", "discrete"]
 PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
@@ -369,6 +369,10 @@ class Trajectory(Message):
         "the descriptor of the task the episode ran on (TaskSpec.descriptor, as world_control sent it); empty "
         "when unknown"
     )
+    parameter_noise: array_field("float64", 1) | None = Field(
+        None, description="(m,) z of a parameter-exploring episode: it ran θ + B z deterministically "
+        "(PolicyParams.parameter_sigma, noise_basis); none for action noise"
+    )
 
     @model_validator(mode="after")
     def _shapes(self) -> Trajectory:
@@ -447,6 +451,29 @@ class PolicyParams(Message):
     state_kind: Literal["2d", "3d"] | None = Field(None, description="Q-learning state: 2-D or 3-D discrete")
     p_random: float = Field(0.0, ge=0.0, le=1.0, description="Q exploration: random-action probability p")
     q_user: float = Field(0.0, ge=0.0, le=1.0, description="Q exploration: user-policy probability q")
+    parameter_sigma: float = Field(
+        0.0, ge=0.0, le=10.0, description="PG exploration in θ (PGPE): each episode runs the mean policy at "
+        "θ + B z, z ~ N(0, parameter_sigma² I), with no action noise; 0: action noise (sigma) as before"
+    )
+    noise_basis: array_field("float64", 2) | None = Field(
+        None, description="(2 n_features, m) B, the directions z moves vec θ in (action-major); none: the identity"
+    )
+    noise_mirror: array_field("float64", 1) | None = Field(
+        None, description="(m,) run z = -noise_mirror instead of a fresh draw (the antithetic twin of an episode)"
+    )
+
+    @model_validator(mode="after")
+    def _parameter_noise(self) -> PolicyParams:
+        if self.noise_basis is None and self.noise_mirror is None:
+            return self
+        if self.theta is None or self.parameter_sigma == 0.0:
+            raise ValueError("noise_basis and noise_mirror need theta and a positive parameter_sigma")
+        m = self.theta.size if self.noise_basis is None else self.noise_basis.shape[1]
+        if self.noise_basis is not None and self.noise_basis.shape[0] != self.theta.size:
+            raise ValueError(f"noise_basis has {self.noise_basis.shape[0]} rows, theta {self.theta.size} weights")
+        if self.noise_mirror is not None and self.noise_mirror.shape != (m,):
+            raise ValueError(f"noise_mirror has shape {self.noise_mirror.shape}, expected ({m},)")
+        return self
 
 
 class LearnerCommand(Message):

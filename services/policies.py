@@ -105,6 +105,47 @@ class GaussianLinearPolicy:
 
 
 @dataclass
+class ParameterExploringPolicy:
+    """PGPE's exploration (Sehnke et al. 2010; docs/lifelong.md, "PGPE"): each episode runs the mean policy
+    deterministically at θ + B z, z ~ N(0, σ_p² I_m) (B (d, m): `basis`, None for the identity on vec θ),
+    or at θ − B `mirror` when the learner asks for the antithetic twin of an episode. `draw` gives the
+    episode's policy and its z, which the trajectory carries; `deterministic` is the mean."""
+
+    mean_policy: GaussianLinearPolicy
+    sigma_p: float
+    basis: np.ndarray | None = None
+    mirror: np.ndarray | None = None
+    mode: Mode = "continuous"
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.mean_policy.theta
+
+    @property
+    def features(self) -> str:
+        return self.mean_policy.features
+
+    @property
+    def dimension(self) -> int:
+        """m, the length of z."""
+        return self.theta.size if self.basis is None else self.basis.shape[1]
+
+    def draw(self, rng: np.random.Generator) -> tuple[GaussianLinearPolicy, np.ndarray]:
+        """(the episode's deterministic policy, z (m,))."""
+        z = -self.mirror if self.mirror is not None else self.sigma_p * rng.standard_normal(self.dimension)
+        step = z if self.basis is None else self.basis @ z
+        theta = self.theta + step.reshape(self.theta.shape)
+        return replace(self.mean_policy, theta=theta, exploring=False), z
+
+    def act(self, observation: Observation, rng: np.random.Generator) -> Command:
+        """The mean's action: an episode of exploration runs `draw`'s policy (`rollout`)."""
+        return self.deterministic().act(observation, rng)
+
+    def deterministic(self) -> GaussianLinearPolicy:
+        return self.mean_policy.deterministic()
+
+
+@dataclass
 class CloningStats:
     """Running least-squares statistics ΦᵀΦ (n, n) and ΦᵀA (n, 2) of a user's (state, action) pairs on the
     map `features`, so that cloning θ costs the same however many user episodes came before."""
@@ -356,15 +397,31 @@ def from_params(params: PolicyParams, user: DemonstrationPolicy | None = None) -
     sigma = np.array(SIGMA_DEFAULT) if params.sigma is None else np.asarray(params.sigma)
     if sigma.shape != (N_ACTIONS,) or np.any(sigma < 0):  # (the schema refuses NaN and infinity)
         raise ValueError(f"sigma must be {N_ACTIONS} non-negative stds, got {sigma.tolist()}")
-    return GaussianLinearPolicy(theta.copy(), sigma.copy(), features=fmap.name)
+    gaussian = GaussianLinearPolicy(theta.copy(), sigma.copy(), features=fmap.name)
+    if params.parameter_sigma == 0.0:
+        return gaussian
+    basis = None if params.noise_basis is None else np.array(params.noise_basis)
+    mirror = None if params.noise_mirror is None else np.array(params.noise_mirror)
+    return ParameterExploringPolicy(gaussian, params.parameter_sigma, basis, mirror)  # (the schema checks shapes)
 
 
-def gaussian_params(algorithm: str, task: int, version: int, policy: GaussianLinearPolicy) -> PolicyParams:
+def gaussian_params(
+    algorithm: str,
+    task: int,
+    version: int,
+    policy: GaussianLinearPolicy | ParameterExploringPolicy,
+) -> PolicyParams:
+    """The wire form of a Gaussian policy, or of a parameter-exploring one (its mean, σ_p, B, mirror)."""
+    explore = policy if isinstance(policy, ParameterExploringPolicy) else None
+    gaussian = policy.mean_policy if explore else policy
     return PolicyParams(
         algorithm=algorithm,  # type: ignore[arg-type]
         task_index=task,
         version=version,
-        features=policy.features,
-        theta=policy.theta,
-        sigma=policy.sigma,
+        features=gaussian.features,
+        theta=gaussian.theta,
+        sigma=gaussian.sigma,
+        parameter_sigma=explore.sigma_p if explore else 0.0,
+        noise_basis=explore.basis if explore else None,
+        noise_mirror=explore.mirror if explore else None,
     )

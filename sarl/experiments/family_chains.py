@@ -36,12 +36,13 @@ from services.learner.enac import ENAC
 from services.learner.gaussian_pg import PGConfig
 from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner
 from services.learner.pg_ella import PGELLAConfig, PGELLALearner
-from services.policies import GaussianLinearPolicy, from_params, gaussian_params
+from services.learner.pgpe import PGPE
+from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params
 from services.world_control.tasks import TaskCatalog
 
 METHODS = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw", "oracle")
 LIFELONG = ("pg-ella", "lpg-ftw")
-BASES = ("reinforce", "enac")
+BASES = ("reinforce", "enac", "pgpe")
 FAMILY, CATALOG_SEED = "rescue", 0
 
 
@@ -91,7 +92,7 @@ class FamilyChainJob:
 def pg_config(job: FamilyChainJob) -> PGConfig:
     """The base learner's settings on the family: the rich features (no mirror), θ_u for a new task (θ = 0
     for ``zero``), naive transfer for ``previous`` and ``mean``, then the job's own."""
-    defaults = ENAC.default_config if job.base == "enac" else PGConfig()
+    defaults = {"enac": ENAC.default_config, "pgpe": PGPE.default_config}.get(job.base, PGConfig())
     own = {"features": RICH.name, "mirror": False, "initial": "zero" if job.method == "zero" else "user",
            "transfer": job.method if job.method in ("previous", "mean") else "none"}  # fmt: skip
     return PGConfig.from_dict({**own, **job.pg}, defaults)
@@ -106,7 +107,7 @@ def make_chain_learner(job: FamilyChainJob):
     return algorithms.make(job.base, config=pg)
 
 
-def published(learner, task: int, descriptor: tuple[float, ...]) -> GaussianLinearPolicy:
+def published(learner, task: int, descriptor: tuple[float, ...]) -> GaussianLinearPolicy | ParameterExploringPolicy:
     """The policy an agent's query for `task`, carrying its descriptor, is answered with (LearnerCore.policy)."""
     ask = getattr(learner, "zero_shot_params", None)
     params = ask(task, 0, descriptor) if ask and descriptor else learner.policy_params(task, 0)
@@ -135,7 +136,10 @@ class _Chain:
         self.episode = 0
 
     def evaluate(self, theta, task: int, n: int, position: int) -> Evaluation:
-        policy = theta if isinstance(theta, GaussianLinearPolicy) else GaussianLinearPolicy(theta, features=RICH.name)
+        if isinstance(theta, GaussianLinearPolicy | ParameterExploringPolicy):
+            policy = theta.deterministic()  # (evaluate runs the mean either way)
+        else:
+            policy = GaussianLinearPolicy(theta, features=RICH.name)
         e = evaluate(self.eval_env, policy, task, self.seeds)
         if self.log:
             self.log.evaluation(self.job.name, self.job.method, self.job.seed, task, n, e, position)

@@ -25,7 +25,7 @@ from schemas.messages import (
     StepResult,
     Trajectory,
 )
-from services.policies import Policy
+from services.policies import ParameterExploringPolicy, Policy
 
 
 class Env(Protocol):
@@ -78,7 +78,9 @@ def rollout(
 
     The episode runs in the policy's mode. Actions are recorded as the policy chose them (a Gaussian
     policy's sample, before the environment clips it); a discrete action's (v_l, v_ω) is the command the
-    environment applied. Raises StopRequested when `stop()` turns true, and whatever `env` raises.
+    environment applied. A parameter-exploring policy runs its `draw` for the whole episode, and the
+    trajectory carries its z (`parameter_noise`). Raises StopRequested when `stop()` turns true, and
+    whatever `env` raises.
     """
     request = ResetRequest(
         robot=tag.robot,
@@ -89,6 +91,9 @@ def rollout(
         start=None if start is None else Pose2D(x=start[0], y=start[1], yaw=start[2]),
         target=None if target is None else Point2D(x=target[0], y=target[1]),
     )
+    noise = None
+    if isinstance(policy, ParameterExploringPolicy):  # PGPE: one perturbation of θ for the whole episode
+        policy, noise = policy.draw(rng)
     result = env.reset(request)
     states, bins, readings = [_state(result)], [_bins(result)], [_readings(result)]
     actions: list[tuple[float, float]] = []
@@ -140,6 +145,7 @@ def rollout(
         success=result.terminated,
         truncation_reason=result.truncation_reason,
         distance_driven=result.distance_driven,
+        parameter_noise=noise,
     )
 
 

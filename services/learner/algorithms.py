@@ -25,6 +25,7 @@ from services.learner.enac import ENAC
 from services.learner.gaussian_pg import refusal
 from services.learner.lpg_ftw import LPGFTWLearner
 from services.learner.pg_ella import PGELLALearner
+from services.learner.pgpe import PGPE
 from services.learner.q_learning import QLearning
 from services.learner.reinforce import Reinforce
 
@@ -39,7 +40,7 @@ class Learner(Protocol):
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]: ...
 
 
-REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner, ENAC, LPGFTWLearner)}
+REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner, ENAC, LPGFTWLearner, PGPE)}
 if tuple(REGISTRY) != ALGORITHM_NAMES:
     raise ImportError(f"learner registry {tuple(REGISTRY)} does not match the wire's {ALGORITHM_NAMES}")
 

@@ -47,6 +47,8 @@ class PGConfig:
     (the task family, with `mirror = false`).
     start_baseline: subtract a baseline fitted on each trajectory's start state (`reinforce.advantages`;
     in eNAC, the start features join the regression's constant).
+    parameter_sigma, pgpe_alpha, return_window, return_floor: PGPE's σ_p, α, the returns s_R is the std of,
+    and the least s_R in return units (`pgpe.py`, eqs. P1-P2; docs/lifelong.md, "PGPE").
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
@@ -69,6 +71,11 @@ class PGConfig:
     mirror: bool = True
     start_baseline: bool = False
     features: str = DEFAULT_FEATURES
+    # PGPE (pgpe.py): σ_p of the perturbation of θ (or of a code), its step α and the returns s_R is taken over
+    parameter_sigma: float = 0.3
+    pgpe_alpha: float = 0.3
+    return_window: int = 20
+    return_floor: float = 10.0
 
     def __post_init__(self) -> None:
         StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
@@ -84,6 +91,11 @@ class PGConfig:
             raise ValueError(f"transfer must be one of {', '.join(TRANSFERS)}, got {self.transfer!r}")
         if self.initial not in INITIAL_POLICIES:
             raise ValueError(f"initial must be one of {', '.join(INITIAL_POLICIES)}, got {self.initial!r}")
+        if not (0 < self.parameter_sigma <= 10 and self.pgpe_alpha > 0 and self.return_window >= 2):
+            raise ValueError("need 0 < parameter_sigma <= 10, pgpe_alpha > 0 and return_window >= 2, got "
+                             f"{self.parameter_sigma}, {self.pgpe_alpha}, {self.return_window}")  # fmt: skip
+        if not self.return_floor >= 0:
+            raise ValueError(f"return_floor must be >= 0, got {self.return_floor}")
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
         if self.mirror and feature_map(self.features).mirror_mask is None:  # (an unknown name is refused here)
@@ -282,13 +294,15 @@ class GaussianPGLearner:
         return learner
 
 
-def consume_continuous(observe, trajectory: Trajectory, fmap: FeatureMap) -> list[int]:
+def consume_continuous(observe, trajectory: Trajectory, fmap: FeatureMap, pgpe: bool = False) -> list[int]:
     """The PG learners' `consume`: a continuous episode's inputs on `fmap`, actions and rewards go to
-    `observe` (user episodes to cloning); F/L/R episodes carry no Gaussian-policy actions. Returns the task
-    if its policy changed. ValueError for a trajectory without the readings `fmap` needs."""
+    `observe` (user episodes to cloning; with `pgpe`, its z as `noise`); F/L/R episodes carry no
+    Gaussian-policy actions. Returns the task if its policy changed. ValueError for a trajectory without
+    the readings `fmap` needs."""
     t = trajectory
     if t.mode != "continuous":
         return []
     inputs = fmap.trajectory_inputs(t)
-    changed = observe(t.task_index, inputs, t.actions, t.rewards, from_user=t.policy_source == "user")
+    extra = {"noise": t.parameter_noise} if pgpe else {}
+    changed = observe(t.task_index, inputs, t.actions, t.rewards, from_user=t.policy_source == "user", **extra)
     return [t.task_index] if changed else []

@@ -36,10 +36,14 @@ from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_d
 from services.learner.enac import compatible_regression
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
-from services.learner.pg_ella import BASE_LEARNERS, to_theta, to_vec
+from services.learner.pg_ella import BASE_LEARNERS, BASES, to_theta, to_vec
+from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
 from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
 from services.learner.step_size import step_scale
-from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
+from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
+
+#: With base = pgpe, a task is folded in from its last this many episodes (10 twins of the last sessions).
+FOLD_EPISODES = 10
 
 
 @dataclass(frozen=True)
@@ -65,8 +69,8 @@ class LPGFTWConfig:
     zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
-        if self.base not in BASE_LEARNERS:
-            raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
+        if self.base not in BASES:
+            raise ValueError(f"base learner must be one of {', '.join(BASES)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         check_map(self.zero_shot_map, "zero_shot_map")
@@ -124,6 +128,7 @@ class LPGFTWLearner:
         self.user_data: dict[int, CloningStats] = {}
         self.updates: dict[int, int] = {}
         self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
+        self.perturbations = Perturbations(self.config.pg.return_window)  # base = pgpe: each session's z
 
     # --------------------------------------------------------------------------------- policies
 
@@ -179,6 +184,27 @@ class LPGFTWLearner:
         sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
         return GaussianLinearPolicy(self.theta(task), sigma.copy(), features=self.config.pg.features)
 
+    def _in_basis(self, task: int) -> bool:
+        """The task searches its code s (L fixed), not θ: it is not a column, and the columns are made."""
+        return task not in self.column and (task in self.codes or len(self.column) >= self.config.k)
+
+    def _code_directions(self) -> np.ndarray:
+        """Q (d, k), orthonormal with the span of L: PGPE's B for a code search, so σ_p means a step of the
+        same length in θ as in a search of θ itself, whatever the scale of L's columns."""
+        return np.linalg.qr(self.basis.L)[0]
+
+    def published_policy(self, task: int) -> GaussianLinearPolicy | ParameterExploringPolicy:
+        """What the agent runs: the acting policy; with base = pgpe, explored in θ (a column task) or in
+        the span of L (a basis task)."""
+        policy, pg = self.acting_policy(task), self.config.pg
+        if self.config.base != "pgpe":
+            return policy
+        basis = self._code_directions() if self._in_basis(task) else theta_basis(pg)
+        return exploring(policy, pg, self.perturbations.mirror(task), basis)
+
+    def _search_size(self, task: int) -> int:
+        return self.config.k if self._in_basis(task) else search_size(self.config.pg)
+
     def _meet(self, task: int) -> None:
         """Give a new task its column (while fewer than k) or its code s̄ (or the projection of an adopted θ)."""
         if task in self.codes:
@@ -209,18 +235,29 @@ class LPGFTWLearner:
     # -------------------------------------------------------------------------------- sessions
 
     def observe(
-        self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
+        self,
+        task: int,
+        inputs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        from_user: bool = False,
+        noise: np.ndarray | None = None,
     ) -> bool:
-        """Take one episode (the policy's inputs (H+1, n_inputs)); True when the task's policy changed."""
+        """Take one episode (the policy's inputs (H+1, n_inputs); with base = pgpe its z); True when the
+        task's published policy changed."""
+        pg = self.config.pg
         if from_user:
-            stats = self.user_data.setdefault(task, CloningStats(self.config.pg.features))
+            stats = self.user_data.setdefault(task, CloningStats(pg.features))
             stats.add(inputs[: len(rewards)], actions)
             self._set_theta(task, to_vec(stats.theta()))
+            self.perturbations.reset(task)
             return True
+        if self.config.base == "pgpe":
+            self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), self._search_size(task))
         session = self.sessions.setdefault(task, [])
         session.append((inputs, actions, rewards))
-        if len(session) < self.config.pg.batch_size:
-            return False
+        if len(session) < pg.batch_size:
+            return self.config.base == "pgpe"  # the next episode runs the twin
         self.sessions[task] = []
         self._session(task, session)
         return True
@@ -230,13 +267,30 @@ class LPGFTWLearner:
         k = self.updates.get(task, 0)
         pg = self.config.pg.at_update(k)
         policy = self.acting_policy(task)
-        if task in self.column:  # a column task trains θ itself
+        if self.config.base == "pgpe":
+            self._pgpe_session(task, policy, batch)
+        elif task in self.column:  # a column task trains θ itself
             stepped = BASE_LEARNERS[self.config.base](policy, batch, pg)
             self.direct[task], self.sigma[task] = to_vec(stepped.theta), stepped.sigma
         else:
             self.codes[task] = basis_step(self.basis.L, self.codes[task], policy.sigma, batch, self.config, pg)
-        self.last[task], self.updates[task] = batch, k + 1
+        # the fold's data: the last session, or PGPE's last FOLD_EPISODES (a pair alone is too few)
+        window = FOLD_EPISODES if self.config.base == "pgpe" else len(batch)
+        self.last[task] = (self.last.get(task, []) + batch)[-window:] if task in self.pending else batch[-window:]
+        self.updates[task] = k + 1
         self.pending.add(task)
+
+    def _pgpe_session(self, task: int, policy: GaussianLinearPolicy, batch: Batch) -> None:
+        """PGPE's step (eq. P1): on θ for a column task; on s for a basis task, Δs the code of Q Δz (eq. F2's
+        shrinkage after it)."""
+        pg = self.config.pg
+        returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
+        if task in self.column:
+            self.direct[task] = to_vec(theta_step(policy, pg, self.perturbations, task, returns))
+            return
+        step = self.perturbations.step(task, returns, pg.pgpe_alpha, pg.return_floor)
+        delta = np.linalg.lstsq(self.basis.L, self._code_directions() @ step, rcond=None)[0]
+        self.codes[task] = soft(self.codes[task] + delta, pg.pgpe_alpha * self.config.mu)
 
     def end_task(self, task: int | None = None) -> list[int]:
         """Fold a trained task (default: the current one) into L (eqs. F3-F5); returns the tasks whose
@@ -273,10 +327,11 @@ class LPGFTWLearner:
             if self.current is not None and trajectory.task_index != self.current:
                 changed = self.end_task(self.current)  # a learned episode of another task: the last one is done
             self.current = trajectory.task_index
-        return sorted(set(changed) | set(consume_continuous(self.observe, trajectory, self.feature_map)))
+        pgpe = self.config.base == "pgpe"
+        return sorted(set(changed) | set(consume_continuous(self.observe, trajectory, self.feature_map, pgpe)))
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
-        return gaussian_params(self.name, task, version, self.acting_policy(task))
+        return gaussian_params(self.name, task, version, self.published_policy(task))
 
     def zero_shot_params(self, task: int, version: int, descriptor: tuple[float, ...]) -> PolicyParams:
         """The policy of `task` for an asker that knows its descriptor: for a later task never met, θ̃ = L s̃
@@ -284,9 +339,11 @@ class LPGFTWLearner:
         m = checked_descriptor(descriptor, DESCRIPTOR_LENGTH)
         if not self.config.zero_shot or task in self.codes or task in self.starts or len(self.column) < self.config.k:
             return self.policy_params(task, version)
-        sigma = np.array(self.config.pg.sigma_init)
+        pg = self.config.pg
         theta = to_theta(self.basis.L @ self._zero_shot_code(m))
-        policy = GaussianLinearPolicy(theta, sigma, features=self.config.pg.features)
+        policy = GaussianLinearPolicy(theta, np.array(pg.sigma_init), features=pg.features)
+        if self.config.base == "pgpe":  # a basis task to be: its search is in the span of L
+            policy = exploring(policy, pg, None, self._code_directions())
         return gaussian_params(self.name, task, version, policy)
 
     def buffered_steps(self) -> int:
@@ -301,6 +358,8 @@ class LPGFTWLearner:
         if found is None:
             return False
         theta, self.sigma[params.task_index] = to_vec(found[0]), found[1]
+        self.perturbations.reset(params.task_index)
+        self.sessions.pop(params.task_index, None)
         if params.task_index in self.codes:
             self._set_theta(params.task_index, theta)
         else:
@@ -318,6 +377,7 @@ class LPGFTWLearner:
             **ps.pack_task_arrays("sigma", self.sigma), **ps.pack_task_arrays("start", self.starts),
             **ps.pack_episode_lists("session", self.sessions), **ps.pack_episode_lists("last", self.last),
             **ps.pack_cloning(self.user_data), **ps.pack_task_arrays("descriptor", self.descriptors),
+            **self.perturbations.state("pgpe"),
         }  # fmt: skip
         meta = {
             "config": asdict(self.config),
@@ -350,4 +410,5 @@ class LPGFTWLearner:
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
         learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)
+        learner.perturbations = Perturbations.from_state(learner.config.pg.return_window, "pgpe", arrays)
         return learner

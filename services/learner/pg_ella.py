@@ -20,7 +20,7 @@ or with a policy query (`zero_shot_params`, which records nothing). Without them
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -32,8 +32,9 @@ from services.learner import persistence as ps
 from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
+from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
 from services.learner.reinforce import discounted_return
-from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, gaussian_params
+from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
 
 
 def to_vec(theta: np.ndarray) -> np.ndarray:
@@ -46,8 +47,10 @@ def to_theta(alpha: np.ndarray) -> np.ndarray:
     return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, -1)
 
 
-#: PG-ELLA's base learners: the single-task step that gives α⁽ᵗ⁾ from a session.
+#: PG-ELLA's action-noise base learners: the single-task step that gives α⁽ᵗ⁾ from a session.
 BASE_LEARNERS = {"reinforce": reinforce.update, "enac": enac.update}
+#: Every base learner: those, and PGPE (pgpe.py), whose step needs each episode's z as well.
+BASES = (*BASE_LEARNERS, "pgpe")
 
 
 #: How a new task's exploratory session becomes its start (`PGELLALearner._warm_start_code`).
@@ -84,8 +87,8 @@ class PGELLAConfig:
     zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
-        if self.base not in BASE_LEARNERS:
-            raise ValueError(f"base learner must be one of {', '.join(BASE_LEARNERS)}, got {self.base!r}")
+        if self.base not in BASES:
+            raise ValueError(f"base learner must be one of {', '.join(BASES)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         if self.warm_start not in WARM_STARTS:
@@ -126,6 +129,7 @@ class PGELLALearner:
         self.warm_started: set[int] = set()
         self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
         self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
+        self.perturbations = Perturbations(c.pg.return_window)  # base = pgpe: each session's z
 
     # --------------------------------------------------------------------------------- policies
 
@@ -174,6 +178,13 @@ class PGELLALearner:
         sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
         return GaussianLinearPolicy(to_theta(alpha), sigma.copy(), features=self.config.pg.features)
 
+    def published_policy(self, task: int) -> GaussianLinearPolicy | ParameterExploringPolicy:
+        """What the agent runs: the acting policy, explored in θ with base = pgpe."""
+        policy, pg = self.acting_policy(task), self.config.pg
+        if self.config.base != "pgpe":
+            return policy
+        return exploring(policy, pg, self.perturbations.mirror(task), theta_basis(pg))
+
     def theta(self, task: int) -> np.ndarray:
         """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n) (for a task met after L froze, s is its latest encoding)."""
         if task in self.encoded:
@@ -187,26 +198,45 @@ class PGELLALearner:
     # -------------------------------------------------------------------------------- sessions
 
     def observe(
-        self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, from_user: bool = False
+        self,
+        task: int,
+        inputs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        from_user: bool = False,
+        noise: np.ndarray | None = None,
     ) -> bool:
-        """Take one episode (the policy's inputs (H+1, n_inputs)); True when the acting policy changed."""
+        """Take one episode (the policy's inputs (H+1, n_inputs); with base = pgpe its z); True when the
+        published policy changed."""
+        pg = self.config.pg
         if from_user:
-            stats = self.user_data.setdefault(task, CloningStats(self.config.pg.features))
+            stats = self.user_data.setdefault(task, CloningStats(pg.features))
             stats.add(inputs[: len(rewards)], actions)
             self.alpha[task] = to_vec(stats.theta())
             self.warm_started.add(task)  # the user policy is its start
+            self.perturbations.reset(task)
             return True
+        if self.config.base == "pgpe":
+            self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), search_size(pg))
         session = self.sessions.setdefault(task, [])
         session.append((inputs, actions, rewards))
-        if len(session) < self.config.pg.batch_size:
-            return False
+        if len(session) < pg.batch_size:
+            return self.config.base == "pgpe"  # the next episode runs the twin
         self.sessions[task] = []
         self._session(task, session)
         return True
 
-    def _step(self, policy: GaussianLinearPolicy, batch: list, k: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One base-learner step (the task's k-th) from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,))."""
-        stepped = BASE_LEARNERS[self.config.base](policy, batch, self.config.pg.at_update(k))
+    def _step(
+        self, policy: GaussianLinearPolicy, batch: list, k: int = 0, task: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One base-learner step (the task's k-th) from `policy` on `batch`: (α (d,), Γ (d, d), σ (2,)).
+        PGPE's step (eq. P1) reads the session's z, which `task`'s perturbations hold."""
+        pg = self.config.pg
+        if self.config.base == "pgpe":
+            returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
+            stepped = replace(policy, theta=theta_step(policy, pg, self.perturbations, task, returns))
+        else:
+            stepped = BASE_LEARNERS[self.config.base](policy, batch, pg.at_update(k))
         features = [self.config.pg.feature_map(x[: len(r)]) for x, _, r in batch]
         mean_rewards = np.array([discounted_return(r, 1.0) / max(len(r), 1) for _, _, r in batch])
         hessian = gaussian_hessian(features, mean_rewards, stepped.sigma, normalize=self.config.normalize_hessian)
@@ -218,7 +248,7 @@ class PGELLALearner:
             self.alpha[task] = zero_shot
             self.warm_started.add(task)
         k = self.updates.get(task, 0)
-        alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch, k)
+        alpha, hessian, self.sigma[task] = self._step(self.acting_policy(task), batch, k, task)
         self.updates[task] = k + 1
         if task not in self.warm_started and task not in self.model.tasks and self.model.T > 0:
             self.alpha[task] = self.model.L @ self._warm_start_code(alpha, hessian)  # L untouched
@@ -257,10 +287,10 @@ class PGELLALearner:
     def consume(self, trajectory: Trajectory) -> list[int]:
         if trajectory.task_descriptor and trajectory.task_index not in self.descriptors:
             self.descriptors[trajectory.task_index] = checked_descriptor(trajectory.task_descriptor, DESCRIPTOR_LENGTH)
-        return consume_continuous(self.observe, trajectory, self.config.pg.feature_map)
+        return consume_continuous(self.observe, trajectory, self.config.pg.feature_map, self.config.base == "pgpe")
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
-        return gaussian_params(self.name, task, version, self.acting_policy(task))
+        return gaussian_params(self.name, task, version, self.published_policy(task))
 
     def zero_shot_params(self, task: int, version: int, descriptor: tuple[float, ...]) -> PolicyParams:
         """The policy of `task` for an asker that knows its descriptor: θ̃ for a task never met (recording
@@ -270,8 +300,10 @@ class PGELLALearner:
         theta = None if met or not self.config.zero_shot else self.zero_shot_theta(m)
         if theta is None:
             return self.policy_params(task, version)
-        sigma = np.array(self.config.pg.sigma_init)
-        policy = GaussianLinearPolicy(to_theta(theta), sigma, features=self.config.pg.features)
+        pg = self.config.pg
+        policy = GaussianLinearPolicy(to_theta(theta), np.array(pg.sigma_init), features=pg.features)
+        if self.config.base == "pgpe":
+            policy = exploring(policy, pg, None, theta_basis(pg))
         return gaussian_params(self.name, task, version, policy)
 
     def buffered_steps(self) -> int:
@@ -289,6 +321,8 @@ class PGELLALearner:
             return False
         theta, sigma = found
         self.alpha[params.task_index], self.sigma[params.task_index] = to_vec(theta), sigma
+        self.perturbations.reset(params.task_index)
+        self.sessions.pop(params.task_index, None)
         self.warm_started.add(params.task_index)
         return True
 
@@ -307,6 +341,7 @@ class PGELLALearner:
             **ps.pack_episode_lists("session", self.sessions),
             **ps.pack_cloning(self.user_data),
             **ps.pack_task_arrays("descriptor", self.descriptors),
+            **self.perturbations.state("pgpe"),
         }
         meta = {
             "config": asdict(self.config),
@@ -333,4 +368,5 @@ class PGELLALearner:
         learner.warm_started = set(meta["warm_started"])
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
         learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)  # none in a checkpoint from before them
+        learner.perturbations = Perturbations.from_state(learner.config.pg.return_window, "pgpe", arrays)
         return learner

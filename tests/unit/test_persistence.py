@@ -13,6 +13,7 @@ from services.learner import algorithms, persistence
 from services.learner.gaussian_pg import PGConfig
 from services.learner.lpg_ftw import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
+from services.learner.pgpe import search_size
 
 
 def _trajectory(rng, task, mode="continuous", source="learned", h=12, seq=0):
@@ -41,6 +42,13 @@ def _fed(name, rng):
         algo = algorithms.make(name, config=PGConfig(batch_size=3))
         trajs = [_trajectory(rng, 1, source="user")] + [
             _trajectory(rng, t, seq=i) for i, t in enumerate([1, 1, 1, 2, 1])
+        ]
+    elif name == "pgpe":  # an odd session in progress: its z and the mirror asked for survive the round trip
+        algo = algorithms.make(name, config=PGConfig(batch_size=2))
+        m = search_size(algo.config)
+        trajs = [_trajectory(rng, 1, source="user")] + [
+            _trajectory(rng, t, seq=i).model_copy(update={"parameter_noise": rng.normal(size=m)})
+            for i, t in enumerate([1, 1, 1, 2, 1])
         ]
     else:  # the lifelong learners: tasks 1, 2, 3, back to 1 (LPG-FTW folds at each switch)
         lifelong = LPGFTWConfig if name == "lpg-ftw" else PGELLAConfig

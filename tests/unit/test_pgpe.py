@@ -1,0 +1,150 @@
+"""PGPE (services/learner/pgpe.py): the step of a session (eq. P1), the antithetic twins over the wire's
+fields, a search that finds a known optimum, the agent's side (one perturbation a whole episode, carried by
+the trajectory) and the refusals (a z of the wrong length, a noise basis that does not fit θ)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from sarl.experiments.family_chains import family_task
+from sarl.learning import make_env
+from schemas.codec import decode, encode
+from schemas.messages import PolicyParams, Trajectory
+from services.agent.rollout import EpisodeTag, rollout
+from services.features import RICH
+from services.learner import algorithms
+from services.learner.core import LEARNING_ERRORS
+from services.learner.gaussian_pg import PGConfig
+from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
+from services.learner.pgpe import PGPE, Perturbations, direction, search_size
+from services.policies import ParameterExploringPolicy, from_params
+
+RICH_PG = PGConfig(batch_size=2, features=RICH.name, mirror=False, initial="zero")
+
+
+def _episode(task: int, z: np.ndarray | None, ret: float, seq: int = 0, h: int = 3) -> Trajectory:
+    """A continuous learned episode whose return is `ret` (one reward), carrying z."""
+    return Trajectory(
+        episode=seq, seq=seq, task_index=task, states=np.ones((h + 1, 2)), discrete_states=np.zeros((h + 1, 4), int),
+        actions=np.zeros((h, 2)), action_indices=np.full(h, -1), rewards=np.r_[ret, np.zeros(h - 1)],
+        readings=np.zeros((h + 1, 5)), terminated=False, truncated=True, success=False, parameter_noise=z,
+    )  # fmt: skip
+
+
+def test_a_pair_steps_along_its_better_twin():
+    z = np.array([1.0, -2.0])
+    # one pair: (R₊ − R₋) z / (2 s)
+    assert np.allclose(direction(np.array([z, -z]), np.array([3.0, 1.0]), 2.0), (3.0 - 1.0) * z / (2 * 2.0))
+    assert np.allclose(direction(np.array([z, -z]), np.array([1.0, 1.0]), 2.0), 0.0)
+    p = Perturbations(window=4)
+    p.add(1, z, 3.0, 2)
+    assert np.array_equal(p.mirror(1), z)  # the twin is asked for
+    p.add(1, -z, 1.0, 2)
+    assert p.mirror(1) is None
+    step = p.step(1, np.array([3.0, 1.0]), alpha=0.5)
+    assert np.allclose(step, 0.5 * 2.0 * z / (2 * np.std([3.0, 1.0])))
+    p.add(1, z, 3.0, 2)
+    p.add(1, -z, 1.0, 2)  # the floor bounds s_R from below: two twins a little apart take a short step
+    assert np.allclose(p.step(1, np.array([3.0, 1.0]), alpha=0.5, floor=10.0), 0.5 * 2.0 * z / (2 * 10.0))
+    with pytest.raises(ValueError, match="3 entries, the policy searches 2"):
+        p.add(1, np.zeros(3), 0.0, 2)
+
+
+def test_the_learner_asks_for_the_twin_and_finds_the_optimum():
+    """A return of −‖θ_run − θ*‖²: the mean walks to θ* through the wire's policies and trajectories."""
+    learner = algorithms.make("pgpe", config=replace(RICH_PG, return_floor=0.0))  # (returns of a few units)
+    target = np.random.default_rng(1).normal(size=(2, RICH.n))
+    rng = np.random.default_rng(2)
+    start = np.linalg.norm(learner.tasks.policy(4).theta - target)
+    previous = np.zeros(2 * RICH.n)
+    for seq in range(400):
+        params = learner.policy_params(4, seq)
+        policy = from_params(decode(PolicyParams, encode(params)))
+        assert isinstance(policy, ParameterExploringPolicy)
+        run, z = policy.draw(rng)
+        if seq % 2:
+            assert np.array_equal(z, -previous)  # the antithetic twin of the episode before
+        previous = z
+        assert np.allclose(run.theta, policy.theta + z.reshape(policy.theta.shape)) and not run.exploring
+        learner.consume(_episode(4, z, -float(np.sum((run.theta - target) ** 2)), seq))
+    end = np.linalg.norm(learner.tasks.policy(4).theta - target)
+    assert end < 0.25 * start, (start, end)
+    # the state, mid-pair included, survives a checkpoint
+    learner.consume(_episode(4, rng.normal(size=2 * RICH.n), -1.0, 400))
+    again = PGPE.from_state(*learner.state_dict())
+    assert again.policy_params(4, 0) == learner.policy_params(4, 0)
+    assert again.policy_params(4, 0).noise_mirror is not None
+
+
+def test_an_episode_runs_one_perturbed_theta_and_carries_it():
+    env = make_env(family_task(6))
+    learner = algorithms.make("pgpe", config=RICH_PG)
+    policy = from_params(learner.policy_params(6, 0))
+    t = rollout(env, policy, np.random.default_rng(0), EpisodeTag(task=6), seed=3)
+    env.core.close()
+    assert t.parameter_noise is not None and t.parameter_noise.shape == (2 * RICH.n,)
+    theta = policy.theta + t.parameter_noise.reshape(2, RICH.n)
+    inputs = RICH.trajectory_inputs(t)[: t.horizon]
+    assert np.allclose(t.actions, (theta @ RICH(inputs).T).T)  # deterministic at θ + z: no action noise
+    assert decode(Trajectory, encode(t)).parameter_noise.tolist() == t.parameter_noise.tolist()
+
+
+def test_an_episode_without_z_moves_nothing_but_the_scale():
+    learner = algorithms.make("pgpe", config=RICH_PG)
+    before = learner.tasks.policy(2).theta.copy()
+    learner.consume(_episode(2, None, 5.0, 0))  # an agent from before PGPE: z = 0
+    learner.consume(_episode(2, None, 1.0, 1))
+    assert np.array_equal(learner.tasks.policy(2).theta, before)
+    assert learner.perturbations.recent[2] == [5.0, 1.0]
+
+
+def test_wire_refusals_name_the_fields():
+    theta = np.zeros((2, RICH.n))
+    with pytest.raises(ValidationError, match="noise_basis has 3 rows, theta 20 weights"):
+        PolicyParams(algorithm="pgpe", task_index=1, version=0, theta=theta, parameter_sigma=0.3,
+                     noise_basis=np.zeros((3, 2)))  # fmt: skip
+    with pytest.raises(ValidationError, match=r"noise_mirror has shape \(3,\), expected \(2,\)"):
+        PolicyParams(algorithm="pgpe", task_index=1, version=0, theta=theta, parameter_sigma=0.3,
+                     noise_basis=np.zeros((20, 2)), noise_mirror=np.zeros(3))  # fmt: skip
+    with pytest.raises(ValidationError, match="need theta and a positive parameter_sigma"):
+        PolicyParams(algorithm="pgpe", task_index=1, version=0, theta=theta, noise_mirror=np.zeros(20))
+    with pytest.raises(ValueError, match="parameter_sigma"):
+        PGConfig(parameter_sigma=0.0)
+
+
+def test_lpg_ftw_searches_a_later_task_in_the_span_of_its_basis():
+    config = LPGFTWConfig(k=1, base="pgpe", pg=RICH_PG, zero_shot=False)
+    learner, rng = LPGFTWLearner(config), np.random.default_rng(3)
+    d = 2 * RICH.n
+    for seq in range(4):  # task 1 makes the column: it searches θ
+        assert learner.policy_params(1, seq).noise_basis is None
+        learner.consume(_episode(1, rng.normal(size=d), float(rng.normal()), seq))
+    learner.end_task(1)
+    params = learner.policy_params(2, 0)
+    assert params.noise_basis.shape == (d, 1)
+    assert np.allclose(np.linalg.norm(params.noise_basis), 1.0)  # orthonormal: σ_p means the same step in θ
+    with pytest.raises(LEARNING_ERRORS, match="20 entries, the policy searches 1"):
+        learner.consume(_episode(2, rng.normal(size=d), 0.0, 4))
+    before = learner.theta(2).reshape(-1)
+    learner.consume(_episode(2, np.array([0.5]), 2.0, 5))
+    learner.consume(_episode(2, np.array([-0.5]), 0.0, 6))
+    moved = learner.theta(2).reshape(-1) - before
+    assert moved @ params.noise_basis[:, 0] > 0.01  # toward the better twin, θ + B z
+    assert np.allclose(moved, (moved @ params.noise_basis[:, 0]) * params.noise_basis[:, 0])  # within span L
+    assert np.allclose(learner.theta(2), (learner.basis.L @ learner.codes[2]).reshape(2, -1))
+
+
+def test_pg_ella_with_pgpe_publishes_explored_policies():
+    learner = PGELLALearner(PGELLAConfig(k=1, base="pgpe", pg=RICH_PG))
+    rng = np.random.default_rng(4)
+    for seq in range(4):
+        params = learner.policy_params(1, seq)
+        assert params.parameter_sigma == RICH_PG.parameter_sigma
+        learner.consume(_episode(1, rng.normal(size=search_size(RICH_PG)), float(seq), seq))
+    assert learner.model.T == 1  # its sessions were folded in
+    assert PGELLALearner.from_state(*learner.state_dict()).policy_params(1, 0) == learner.policy_params(1, 0)
