@@ -45,10 +45,10 @@ ABLATIONS = (
 def settings(profile: Profile) -> dict:
     if profile.quick:
         out = {"tasks": 3, "budget": 4, "eval_every": 2, "n_eval": 2, "k": 1, "pg": {"batch_size": 2},
-               "bases": ["reinforce"], "ablation_tasks": 3, "ablations": ["zero-shot off"],
+               "bases": ["pgpe"], "ablation_tasks": 3, "ablations": ["zero-shot off"],
                "ablation_seeds": profile.seeds}  # fmt: skip
-    else:
-        out = {"tasks": 30, "budget": 40, "eval_every": 20, "n_eval": 20, "k": 3, "pg": {}, "bases": ["reinforce"],
+    else:  # PGPE: the one base learner that learns a family task's correction within the budget (docs/lifelong.md)
+        out = {"tasks": 30, "budget": 40, "eval_every": 20, "n_eval": 20, "k": 3, "pg": {}, "bases": ["pgpe"],
                "ablation_tasks": 10, "ablations": [a[0] for a in ABLATIONS],
                "ablation_seeds": min(profile.seeds, 3)}  # fmt: skip
     if profile.tasks is not None:

@@ -47,8 +47,9 @@ class PGConfig:
     (the task family, with `mirror = false`).
     start_baseline: subtract a baseline fitted on each trajectory's start state (`reinforce.advantages`;
     in eNAC, the start features join the regression's constant).
-    parameter_sigma, pgpe_alpha, return_window, return_floor: PGPE's σ_p, α, the returns s_R is the std of,
-    and the least s_R in return units (`pgpe.py`, eqs. P1-P2; docs/lifelong.md, "PGPE").
+    parameter_sigma, pgpe_alpha, return_window, return_floor, pgpe_alpha_sigma: PGPE's initial σ_p, α, the
+    returns s_R is the std of, the least s_R in return units, and σ_p's rate (0: fixed) (`pgpe.py`, eqs.
+    P1-P3; docs/lifelong.md, "PGPE").
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
@@ -76,6 +77,7 @@ class PGConfig:
     pgpe_alpha: float = 0.3
     return_window: int = 20
     return_floor: float = 10.0
+    pgpe_alpha_sigma: float = 0.1
 
     def __post_init__(self) -> None:
         StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
@@ -94,8 +96,9 @@ class PGConfig:
         if not (0 < self.parameter_sigma <= 10 and self.pgpe_alpha > 0 and self.return_window >= 2):
             raise ValueError("need 0 < parameter_sigma <= 10, pgpe_alpha > 0 and return_window >= 2, got "
                              f"{self.parameter_sigma}, {self.pgpe_alpha}, {self.return_window}")  # fmt: skip
-        if not self.return_floor >= 0:
-            raise ValueError(f"return_floor must be >= 0, got {self.return_floor}")
+        if not (self.return_floor >= 0 and self.pgpe_alpha_sigma >= 0):
+            raise ValueError(f"need return_floor >= 0 and pgpe_alpha_sigma >= 0, got {self.return_floor}, "
+                             f"{self.pgpe_alpha_sigma}")  # fmt: skip
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
         if self.mirror and feature_map(self.features).mirror_mask is None:  # (an unknown name is refused here)

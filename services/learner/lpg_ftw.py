@@ -53,7 +53,10 @@ class LPGFTWConfig:
     without it, PG-ELLA's update with α = θ); normalize_hessian: scale each task's H (and g) to
     trace/d = 1; update_tasks: after this many tasks L is frozen (None: never); zero_shot: start a later task
     from its descriptor when it has one (descriptors.py); zero_shot_map: how the code comes from the
-    descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the dictionary's L1 weight."""
+    descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the dictionary's L1 weight;
+    outside_sigma: with base = pgpe, a basis task also perturbs θ outside L's span, at this fraction of σ_p:
+    its code's step ignores those directions, but its L-update sees them, so L can turn toward what the
+    first k tasks did not span (0: the search stays in the span, and so does L)."""
 
     k: int = 3
     mu: float = 1e-5
@@ -67,6 +70,7 @@ class LPGFTWConfig:
     zero_shot_map: str = "regression"
     zero_shot_ridge: float = 1.0
     zero_shot_mu: float = 1e-3
+    outside_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         if self.base not in BASES:
@@ -74,6 +78,8 @@ class LPGFTWConfig:
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         check_map(self.zero_shot_map, "zero_shot_map")
+        if not 0.0 <= self.outside_sigma <= 1.0:
+            raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
         if self.update_tasks is not None and self.update_tasks < self.k:
             raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
 
@@ -82,7 +88,7 @@ class LPGFTWConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
         known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
-                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
+                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "outside_sigma"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -128,7 +134,7 @@ class LPGFTWLearner:
         self.user_data: dict[int, CloningStats] = {}
         self.updates: dict[int, int] = {}
         self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
-        self.perturbations = Perturbations(self.config.pg.return_window)  # base = pgpe: each session's z
+        self.perturbations = Perturbations.of(self.config.pg)  # base = pgpe: each session's z
 
     # --------------------------------------------------------------------------------- policies
 
@@ -189,9 +195,14 @@ class LPGFTWLearner:
         return task not in self.column and (task in self.codes or len(self.column) >= self.config.k)
 
     def _code_directions(self) -> np.ndarray:
-        """Q (d, k), orthonormal with the span of L: PGPE's B for a code search, so σ_p means a step of the
-        same length in θ as in a search of θ itself, whatever the scale of L's columns."""
-        return np.linalg.qr(self.basis.L)[0]
+        """B of a code search: Q (d, k), orthonormal with the span of L, so σ_p means a step of the same
+        length in θ as in a search of θ itself, whatever the scale of L's columns; with `outside_sigma` ρ,
+        [Q, ρ Q⊥] (d, d), Q⊥ an orthonormal basis of the rest."""
+        rho = self.config.outside_sigma
+        if rho == 0.0:
+            return np.linalg.qr(self.basis.L)[0]
+        full = np.linalg.qr(self.basis.L, mode="complete")[0]
+        return full * np.r_[np.ones(self.config.k), np.full(self.basis.d - self.config.k, rho)]
 
     def published_policy(self, task: int) -> GaussianLinearPolicy | ParameterExploringPolicy:
         """What the agent runs: the acting policy; with base = pgpe, explored in θ (a column task) or in
@@ -200,10 +211,13 @@ class LPGFTWLearner:
         if self.config.base != "pgpe":
             return policy
         basis = self._code_directions() if self._in_basis(task) else theta_basis(pg)
-        return exploring(policy, pg, self.perturbations.mirror(task), basis)
+        p = self.perturbations
+        return exploring(policy, p.sigma_of(task), p.mirror(task), basis)
 
     def _search_size(self, task: int) -> int:
-        return self.config.k if self._in_basis(task) else search_size(self.config.pg)
+        if not self._in_basis(task):
+            return search_size(self.config.pg)
+        return self.basis.d if self.config.outside_sigma else self.config.k
 
     def _meet(self, task: int) -> None:
         """Give a new task its column (while fewer than k) or its code s̄ (or the projection of an adopted θ)."""
@@ -288,8 +302,9 @@ class LPGFTWLearner:
         if task in self.column:
             self.direct[task] = to_vec(theta_step(policy, pg, self.perturbations, task, returns))
             return
-        step = self.perturbations.step(task, returns, pg.pgpe_alpha, pg.return_floor)
-        delta = np.linalg.lstsq(self.basis.L, self._code_directions() @ step, rcond=None)[0]
+        step = self.perturbations.step(task, returns, pg.pgpe_alpha, pg.return_floor, pg.pgpe_alpha_sigma)
+        k = self.config.k  # (z's first k entries are the span's; the rest only inform the L-update)
+        delta = np.linalg.lstsq(self.basis.L, self._code_directions()[:, :k] @ step[:k], rcond=None)[0]
         self.codes[task] = soft(self.codes[task] + delta, pg.pgpe_alpha * self.config.mu)
 
     def end_task(self, task: int | None = None) -> list[int]:
@@ -343,7 +358,7 @@ class LPGFTWLearner:
         theta = to_theta(self.basis.L @ self._zero_shot_code(m))
         policy = GaussianLinearPolicy(theta, np.array(pg.sigma_init), features=pg.features)
         if self.config.base == "pgpe":  # a basis task to be: its search is in the span of L
-            policy = exploring(policy, pg, None, self._code_directions())
+            policy = exploring(policy, pg.parameter_sigma, None, self._code_directions())
         return gaussian_params(self.name, task, version, policy)
 
     def buffered_steps(self) -> int:
@@ -410,5 +425,5 @@ class LPGFTWLearner:
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
         learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)
-        learner.perturbations = Perturbations.from_state(learner.config.pg.return_window, "pgpe", arrays)
+        learner.perturbations = Perturbations.of(learner.config.pg, arrays)
         return learner

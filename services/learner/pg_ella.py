@@ -129,7 +129,7 @@ class PGELLALearner:
         self.warm_started: set[int] = set()
         self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
         self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
-        self.perturbations = Perturbations(c.pg.return_window)  # base = pgpe: each session's z
+        self.perturbations = Perturbations.of(c.pg)  # base = pgpe: each session's z
 
     # --------------------------------------------------------------------------------- policies
 
@@ -183,7 +183,8 @@ class PGELLALearner:
         policy, pg = self.acting_policy(task), self.config.pg
         if self.config.base != "pgpe":
             return policy
-        return exploring(policy, pg, self.perturbations.mirror(task), theta_basis(pg))
+        p = self.perturbations
+        return exploring(policy, p.sigma_of(task), p.mirror(task), theta_basis(pg))
 
     def theta(self, task: int) -> np.ndarray:
         """θ⁽ᵗ⁾ = L s⁽ᵗ⁾ as (2, n) (for a task met after L froze, s is its latest encoding)."""
@@ -303,7 +304,7 @@ class PGELLALearner:
         pg = self.config.pg
         policy = GaussianLinearPolicy(to_theta(theta), np.array(pg.sigma_init), features=pg.features)
         if self.config.base == "pgpe":
-            policy = exploring(policy, pg, None, theta_basis(pg))
+            policy = exploring(policy, pg.parameter_sigma, None, theta_basis(pg))
         return gaussian_params(self.name, task, version, policy)
 
     def buffered_steps(self) -> int:
@@ -368,5 +369,5 @@ class PGELLALearner:
         learner.warm_started = set(meta["warm_started"])
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
         learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)  # none in a checkpoint from before them
-        learner.perturbations = Perturbations.from_state(learner.config.pg.return_window, "pgpe", arrays)
+        learner.perturbations = Perturbations.of(learner.config.pg, arrays)
         return learner

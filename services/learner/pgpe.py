@@ -26,8 +26,15 @@ estimate. s_R is the standard deviation of the task's last `return_window` retur
 The floor is what lets a solved task settle: once every recent episode succeeds the returns' spread
 collapses, and without it a difference of a few steps' cost would still make a step as long as the first
 (measured: tasks solved at 20 trajectories lost at 40, docs/lifelong.md).
-σ_p is held fixed. An episode without z (an agent from before PGPE, or one that ran action noise) counts
-as z = 0: its return enters R̄ and s_R, its direction nothing.
+σ_p adapts as in Sehnke et al.'s symmetric sampling, from how a pair's mean return compares with the
+recent mean b:
+
+    σ_p += α_σ ((R₊ + R₋)/2 − b) / s_R · (‖z‖²/m − σ_p²) / σ_p                     (eq. P3)
+
+so draws longer than σ_p that paid widen it and draws that cost narrow it: near a task's optimum every
+perturbation costs, σ_p shrinks, and a solved task stops being pushed off its optimum. An episode
+without z (an agent from before PGPE, or one that ran action noise) counts as z = 0: its return enters R̄
+and s_R, its direction nothing.
 """
 
 from __future__ import annotations
@@ -67,10 +74,19 @@ class Perturbations:
     session) and the last `window` returns (s_R). The learners that run PGPE keep one of these beside
     their sessions of (inputs, actions, rewards)."""
 
-    def __init__(self, window: int):
-        self.window = window
+    def __init__(self, window: int, sigma0: float = 0.3):
+        self.window, self.sigma0 = window, sigma0
         self.noises: dict[int, list[np.ndarray]] = {}
         self.recent: dict[int, list[float]] = {}
+        self.sigma: dict[int, float] = {}  # σ_p of the tasks whose σ_p has moved (eq. P3)
+
+    @classmethod
+    def of(cls, config: PGConfig, arrays: dict[str, np.ndarray] | None = None) -> Perturbations:
+        """Empty for `config`'s settings, or the state a checkpoint's `arrays` hold ("pgpe_*")."""
+        return cls.from_state(config.return_window, config.parameter_sigma, "pgpe", arrays or {})
+
+    def sigma_of(self, task: int) -> float:
+        return self.sigma.get(task, self.sigma0)
 
     def add(self, task: int, z: np.ndarray | None, ret: float, m: int) -> None:
         """Record an episode's z (None: z = 0) and return. ValueError when z is not (m,)."""
@@ -87,10 +103,24 @@ class Perturbations:
         noises = self.noises.get(task, [])
         return noises[-1].copy() if len(noises) % 2 == 1 and np.any(noises[-1]) else None
 
-    def step(self, task: int, returns: np.ndarray, alpha: float, floor: float = 0.0) -> np.ndarray:
-        """Δμ (m,) of the session just completed (eq. P1, s_R at least `floor`), which is then cleared."""
+    def step(self, task: int, returns: np.ndarray, alpha: float, floor: float = 0.0, alpha_sigma: float = 0.0):
+        """Δμ (m,) of the session just completed (eq. P1, s_R at least `floor`), which is then cleared;
+        with `alpha_sigma`, σ_p moves too (eq. P3)."""
         noises = np.array(self.noises.pop(task))
-        return alpha * direction(noises, returns, max(return_scale(self.recent[task], returns), floor))
+        scale = max(return_scale(self.recent[task], returns), floor)
+        if alpha_sigma:
+            self._adapt_sigma(task, noises, returns, scale, alpha_sigma)
+        return alpha * direction(noises, returns, scale)
+
+    def _adapt_sigma(self, task: int, noises: np.ndarray, returns: np.ndarray, scale: float, rate: float) -> None:
+        """σ_p += α_σ mean over the session's twins of ((R₊ + R₋)/2 − b)/s_R (‖z‖²/m − σ_p²)/σ_p (eq. P3),
+        b the mean of the recent returns; at most ×1.5 or ×0.5 a session."""
+        sigma, baseline, m = self.sigma_of(task), float(np.mean(self.recent[task])), noises.shape[1]
+        twins = [i for i in range(len(noises) - 1) if np.any(noises[i]) and np.array_equal(noises[i + 1], -noises[i])]
+        terms = [((returns[i] + returns[i + 1]) / 2 - baseline) / max(scale, MIN_SCALE)
+                 * (noises[i] @ noises[i] / m - sigma**2) / sigma for i in twins]  # fmt: skip
+        if terms:
+            self.sigma[task] = float(np.clip(sigma + rate * np.mean(terms), 0.5 * sigma, 1.5 * sigma))
 
     def reset(self, task: int) -> None:
         """Forget a session in progress (its mean moved for another reason: a user episode, an adoption)."""
@@ -99,12 +129,15 @@ class Perturbations:
     def state(self, prefix: str) -> dict[str, np.ndarray]:
         noises = {t: np.array(v).reshape(len(v), -1) for t, v in self.noises.items() if v}
         recent = {t: np.array(v) for t, v in self.recent.items()}
-        return {**ps.pack_task_arrays(f"{prefix}_noise", noises), **ps.pack_task_arrays(f"{prefix}_recent", recent)}
+        sigma = {t: np.array(v) for t, v in self.sigma.items()}
+        return {**ps.pack_task_arrays(f"{prefix}_noise", noises), **ps.pack_task_arrays(f"{prefix}_recent", recent),
+                **ps.pack_task_arrays(f"{prefix}_sigma", sigma)}  # fmt: skip
 
     @classmethod
-    def from_state(cls, window: int, prefix: str, arrays: dict[str, np.ndarray]) -> Perturbations:
+    def from_state(cls, window: int, sigma0: float, prefix: str, arrays: dict[str, np.ndarray]) -> Perturbations:
         """The state `state` saved; a checkpoint from before PGPE has none, and loads empty."""
-        out = cls(window)
+        out = cls(window, sigma0)
+        out.sigma = {t: float(a) for t, a in ps.unpack_task_arrays(f"{prefix}_sigma", arrays).items()}
         out.noises = {t: list(a) for t, a in ps.unpack_task_arrays(f"{prefix}_noise", arrays).items()}
         out.recent = {t: a.tolist() for t, a in ps.unpack_task_arrays(f"{prefix}_recent", arrays).items()}
         return out
@@ -128,15 +161,15 @@ def theta_basis(config: PGConfig) -> np.ndarray | None:
 def theta_step(policy: GaussianLinearPolicy, config: PGConfig, perturbations: Perturbations, task: int,
                returns: np.ndarray) -> np.ndarray:  # fmt: skip
     """θ (2, n) after the session just completed (eq. P1 mapped through B)."""
-    step = perturbations.step(task, returns, config.pgpe_alpha, config.return_floor)
+    step = perturbations.step(task, returns, config.pgpe_alpha, config.return_floor, config.pgpe_alpha_sigma)
     basis = theta_basis(config)
     return policy.theta + (step if basis is None else basis @ step).reshape(policy.theta.shape)
 
 
-def exploring(policy: GaussianLinearPolicy, config: PGConfig, mirror: np.ndarray | None,
+def exploring(policy: GaussianLinearPolicy, sigma_p: float, mirror: np.ndarray | None,
               basis: np.ndarray | None = None) -> ParameterExploringPolicy:  # fmt: skip
     """The policy an agent runs to explore around `policy`'s θ (its σ is sent, and unused)."""
-    return ParameterExploringPolicy(policy, config.parameter_sigma, basis, mirror)
+    return ParameterExploringPolicy(policy, sigma_p, basis, mirror)
 
 
 class PGPE:
@@ -152,7 +185,7 @@ class PGPE:
     def __init__(self, config: PGConfig | None = None):
         self.config = config or self.default_config
         self.tasks = GaussianTasks(self.config)
-        self.perturbations = Perturbations(self.config.return_window)
+        self.perturbations = Perturbations.of(self.config)
 
     @property
     def feature_map(self) -> FeatureMap:
@@ -182,7 +215,8 @@ class PGPE:
 
     def acting_policy(self, task: int) -> ParameterExploringPolicy:
         c = self.config
-        return exploring(self.tasks.policy(task), c, self.perturbations.mirror(task), theta_basis(c))
+        p = self.perturbations
+        return exploring(self.tasks.policy(task), p.sigma_of(task), p.mirror(task), theta_basis(c))
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         return gaussian_params(self.name, task, version, self.acting_policy(task))
@@ -208,5 +242,5 @@ class PGPE:
         learner = cls()
         learner.tasks = GaussianTasks.from_state(meta, arrays)
         learner.config = learner.tasks.config
-        learner.perturbations = Perturbations.from_state(learner.config.return_window, "pgpe", arrays)
+        learner.perturbations = Perturbations.of(learner.config, arrays)
         return learner

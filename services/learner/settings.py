@@ -7,7 +7,9 @@ A file has one table per algorithm, each optional (every key is a field of that 
     epsilon = 0.1
     [enac]                 # PGConfig too
     batch_size = 20
-    [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac"), zero_shot
+    [pgpe]                 # PGConfig too: parameter_sigma, pgpe_alpha, batch_size (2: one twin pair)
+    parameter_sigma = 0.3
+    [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac" | "pgpe"), zero_shot
     base = "enac"
     [pg-ella.pg]           # the base learner's PGConfig
     epsilon = 0.1
@@ -34,6 +36,7 @@ from services.learner.enac import ENAC
 from services.learner.gaussian_pg import PGConfig
 from services.learner.lpg_ftw import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
+from services.learner.pgpe import PGPE
 from services.learner.q_learning import QConfig
 
 ALGORITHMS = ALGORITHM_NAMES  # the wire's names (schemas/messages.py), the one list of learners
@@ -53,6 +56,7 @@ _BUILDERS = {
     "enac": lambda values: PGConfig.from_dict(values, ENAC.default_config),
     "pg-ella": PGELLAConfig.from_dict,
     "lpg-ftw": LPGFTWConfig.from_dict,
+    "pgpe": lambda values: PGConfig.from_dict(values, PGPE.default_config),
 }
 
 

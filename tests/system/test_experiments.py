@@ -298,7 +298,7 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
         "start_and_auc_by_position.png",
         "lpg_ftw_differences.png",
     ]
-    assert set(f["summary"]) == {f"{m}/reinforce" for m in MAIN} | {"oracle"}
+    assert set(f["summary"]) == {f"{m}/pgpe" for m in MAIN} | {"oracle"}
     rows = [r for r in csv.DictReader((out / "episodes.csv").open()) if r["kind"] == "eval"]
     for label, figures in f["summary"].items():
         run = "oracle/reinforce/seed0" if label == "oracle" else None
@@ -314,19 +314,19 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
     assert [t["theta"] for t in oracle["tasks"]] == [stars[t["task"]] for t in oracle["tasks"]]
     per_seed, undefined = [], 0
     for seed in (0, 1):
-        a = task_figures(jobs[f"lpg-ftw/reinforce/seed{seed}"])
-        b = task_figures(jobs[f"scratch/reinforce/seed{seed}"])
+        a = task_figures(jobs[f"lpg-ftw/pgpe/seed{seed}"])
+        b = task_figures(jobs[f"scratch/pgpe/seed{seed}"])
         ft = [(a[t]["auc"] - b[t]["auc"]) / (1 - b[t]["auc"]) for t in a if b[t]["auc"] < 1]
         undefined += len(a) - len(ft)
         per_seed += [np.mean(ft)] if ft else []
-    ft = f["summary"]["lpg-ftw/reinforce"]["forward_transfer"]
+    ft = f["summary"]["lpg-ftw/pgpe"]["forward_transfer"]
     assert ft["undefined"] == undefined and ft["n"] == len(per_seed)
     if per_seed:
         assert ft["mean"] == pytest.approx(np.mean(per_seed))
-    lpg = jobs["lpg-ftw/reinforce/seed0"]
+    lpg = jobs["lpg-ftw/pgpe/seed0"]
     third = lpg["tasks"][2]
     assert "update" in third and len(lpg["final"]) == 3 and set(f["ablations"]) == {"zero-shot off"}
-    off = jobs["lpg-ftw/reinforce zero-shot off/seed0"]
+    off = jobs["lpg-ftw/pgpe zero-shot off/seed0"]
     for a, b in zip(lpg["tasks"][:2], off["tasks"][:2], strict=True):  # one folded task: no dictionary yet
         assert a["start_theta"] == b["start_theta"] and a["theta"] == b["theta"]
     assert not np.allclose(third["start_theta"], off["tasks"][2]["start_theta"])  # the descriptor's start
@@ -344,10 +344,11 @@ def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_f
     from sarl.experiments.lifelong_family import task_figures
     from sarl.experiments.over_services import family_learner_args, run_family_chain_over_services
 
-    job = FamilyChainJob("lpg-ftw", "reinforce", 0, (7, 8, 9), budget=4, eval_every=2, n_eval=2, k=1,
+    job = FamilyChainJob("lpg-ftw", "pgpe", 0, (7, 8, 9), budget=4, eval_every=2, n_eval=2, k=1,
                          pg={"batch_size": 2}, over_services=True)  # fmt: skip
     args = family_learner_args(job)
     assert "lpg-ftw.pg.features=rich" in args and "lpg-ftw.pg.mirror=false" in args and "lpg-ftw.k=1" in args
+    assert "lpg-ftw.base=pgpe" in args
     over = run_family_chain_over_services(job)
     local = run_family_chain(job)
     assert [t["task"] for t in over["tasks"]] == [7, 8, 9] and [t["task"] for t in over["final"]] == [7, 8, 9]

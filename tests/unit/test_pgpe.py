@@ -148,3 +148,42 @@ def test_pg_ella_with_pgpe_publishes_explored_policies():
         learner.consume(_episode(1, rng.normal(size=search_size(RICH_PG)), float(seq), seq))
     assert learner.model.T == 1  # its sessions were folded in
     assert PGELLALearner.from_state(*learner.state_dict()).policy_params(1, 0) == learner.policy_params(1, 0)
+
+
+def test_sigma_p_widens_after_long_draws_that_paid_and_narrows_after_ones_that_cost():
+    def after(pair_returns, earlier):
+        p = Perturbations(window=20, sigma0=0.3)
+        for r in earlier:  # the recent returns set b
+            p.recent.setdefault(1, []).append(r)
+        z = np.full(4, 0.6)  # ‖z‖²/m = 0.36 > σ_p² = 0.09: a long draw
+        p.add(1, z, pair_returns[0], 4)
+        p.add(1, -z, pair_returns[1], 4)
+        p.step(1, np.array(pair_returns), alpha=0.3, floor=0.0, alpha_sigma=0.1)
+        return p.sigma_of(1)
+
+    assert after((10.0, 8.0), [0.0, 1.0]) > 0.3  # the twins beat the recent mean
+    assert after((-10.0, -8.0), [0.0, 1.0]) < 0.3
+    assert 0.15 <= after((-1e6, -1e6), [0.0, 1.0]) < 0.3  # at most halved a session
+
+
+def test_lpg_ftw_outside_sigma_perturbs_beyond_the_span_and_steps_the_code_within_it():
+    config = LPGFTWConfig(k=1, base="pgpe", pg=RICH_PG, zero_shot=False, outside_sigma=0.5)
+    learner, rng = LPGFTWLearner(config), np.random.default_rng(5)
+    d = 2 * RICH.n
+    for seq in range(4):
+        learner.consume(_episode(1, rng.normal(size=d), float(rng.normal()), seq))
+    learner.end_task(1)
+    params = learner.policy_params(2, 0)
+    basis = params.noise_basis
+    assert basis.shape == (d, d)
+    assert np.allclose(np.linalg.norm(basis, axis=0), np.r_[1.0, np.full(d - 1, 0.5)])
+    span = learner.basis.L[:, 0] / np.linalg.norm(learner.basis.L[:, 0])
+    assert np.allclose(abs(basis[:, 0] @ span), 1.0) and np.allclose(basis[:, 1:].T @ span, 0.0)
+    before = learner.theta(2).reshape(-1)
+    z = np.r_[0.5, np.full(d - 1, 0.4)]
+    learner.consume(_episode(2, z, 2.0, 4))
+    learner.consume(_episode(2, -z, 0.0, 5))
+    moved = learner.theta(2).reshape(-1) - before
+    assert np.linalg.norm(moved) > 0.01 and np.allclose(moved, (moved @ span) * span)  # the code moved, in span
+    with pytest.raises(ValueError, match="outside_sigma"):
+        LPGFTWConfig(outside_sigma=1.5)
