@@ -38,6 +38,7 @@ ABLATIONS = (
     ("k=5", "lpg-ftw", {"k": 5}),
     ("L frozen after 5 tasks", "lpg-ftw", {"learner": {"update_tasks": 5}}),
     ("zero-shot off", "lpg-ftw", {"learner": {"zero_shot": False}}),
+    ("zero-shot weighted by success", "lpg-ftw", {"learner": {"zero_shot_weights": "success"}}),
     ("PG-ELLA zero-shot off", "pg-ella", {"learner": {"zero_shot": False}}),
 )
 

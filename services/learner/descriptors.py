@@ -72,15 +72,28 @@ def code_for(
     ridge: float,
     mu: float,
     how: str = "regression",
+    weights: dict[int, float] | None = None,
 ) -> np.ndarray | None:
     """s̃ (k,) for `descriptor` from the tasks that have both a descriptor and a code (module docstring; `how`
-    one of ZERO_SHOT_MAPS); None with fewer than two such tasks (the caller keeps its own start)."""
+    one of ZERO_SHOT_MAPS; `weights` per task, 1 where missing); None with fewer than two such tasks (the
+    caller keeps its own start)."""
     known = [t for t in codes if t in descriptors]
     if len(known) < 2:
         return None
     M = np.array([descriptors[t] for t in known])
     S = np.array([codes[t] for t in known])
-    return zero_shot_code(M, S, descriptor, ridge, mu, how)
+    w = None if weights is None else np.array([weights.get(t, 1.0) for t in known])
+    return zero_shot_code(M, S, descriptor, ridge, mu, how, w)
+
+
+def _normalized(weights: np.ndarray | None, n: int) -> np.ndarray | None:
+    """Weights (n,) summing to 1 (all zero: equal), None for none; ValueError unless finite and >= 0."""
+    if weights is None:
+        return None
+    w = np.asarray(weights, np.float64)
+    if w.shape != (n,) or not np.isfinite(w).all() or np.any(w < 0):
+        raise ValueError(f"need one finite weight >= 0 per task ({n}), got {w.tolist()}")
+    return w / w.sum() if w.sum() > 0 else np.full(n, 1.0 / n)
 
 
 def zero_shot_code(
@@ -90,16 +103,19 @@ def zero_shot_code(
     ridge: float = 1.0,
     mu: float = 1e-3,
     how: str = "regression",
+    weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """s̃ (k,) for a new task's descriptor (p,) from the met tasks' descriptors (T, p) and codes (T, k): the
-    code regression (eqs. Z1, Z2r, Z3r) or TaDeLL's dictionary (eqs. Z1-Z3). With fewer than two tasks, or
-    no factor that varies, there is nothing to regress on: the mean code."""
+    code regression (eqs. Z1, Z2r, Z3r) or TaDeLL's dictionary (eqs. Z1-Z3). `weights` (T,) ≥ 0 weigh the
+    tasks in the means and in the regression (eq. Z2w; none: all alike). With fewer than two tasks, or no
+    factor that varies, there is nothing to regress on: the (weighted) mean code."""
     check_map(how)
     M, S = np.asarray(descriptors, np.float64), np.asarray(codes, np.float64)
-    s_bar = S.mean(axis=0)
+    w = _normalized(weights, len(M))
+    s_bar = S.mean(axis=0) if w is None else w @ S
     if len(M) < 2:
         return s_bar
-    m_bar, sd = M.mean(axis=0), M.std(axis=0)
+    m_bar, sd = (M.mean(axis=0), M.std(axis=0)) if w is None else (w @ M, np.sqrt(w @ (M - w @ M) ** 2))
     varies = sd > 1e-12 * (1.0 + np.abs(m_bar))
     if not varies.any():
         return s_bar
@@ -107,7 +123,10 @@ def zero_shot_code(
     phi = (np.asarray(descriptor, np.float64)[varies] - m_bar[varies]) / sd[varies]
     U = S - s_bar
     if how == "regression":
-        W = np.linalg.solve(Phi.T @ Phi + ridge * np.eye(Phi.shape[1]), Phi.T @ U).T  # eq. Z2r: (k, p')
+        # eq. Z2r, weighted (Z2w): Σ_t w_t ‖(s_t − s̄) − W φ(m_t)‖² + λ ‖W‖² / T, which is Z2r at equal weights
+        if w is not None:
+            Phi, U = Phi * np.sqrt(w * len(M))[:, None], U * np.sqrt(w * len(M))[:, None]
+        W = np.linalg.solve(Phi.T @ Phi + ridge * np.eye(Phi.shape[1]), Phi.T @ U).T  # (k, p')
         return s_bar + W @ phi  # eq. Z3r
     D = np.linalg.solve(U.T @ U + ridge * np.eye(U.shape[1]), U.T @ Phi).T  # eq. Z2: (p', k)
     return s_bar + lasso(D.T @ D, D.T @ phi, mu)  # eq. Z3

@@ -44,6 +44,10 @@ from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, Pa
 
 #: With base = pgpe, a task is folded in from its last this many episodes (10 twins of the last sessions).
 FOLD_EPISODES = 10
+#: How a folded task weighs in the zero-shot map (`LPGFTWConfig.zero_shot_weights`), and over how many of
+#: its last learned episodes its success rate is taken.
+ZERO_SHOT_WEIGHTS = ("equal", "success")
+RECENT = 10
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,9 @@ class LPGFTWConfig:
     trace/d = 1; update_tasks: after this many tasks L is frozen (None: never); zero_shot: start a later task
     from its descriptor when it has one (descriptors.py); zero_shot_map: how the code comes from the
     descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the dictionary's L1 weight;
+    zero_shot_weights: ``equal``, or ``success``: each folded task weighs in the zero-shot map (and the
+    mean code) by the success rate of its last `RECENT` learned episodes, so a task whose search failed
+    does not pull a new task's start toward a code that solved nothing;
     outside_sigma: with base = pgpe, a basis task also perturbs θ outside L's span, at this fraction of σ_p:
     its code's step ignores those directions, but its L-update sees them, so L can turn toward what the
     first k tasks did not span (0: the search stays in the span, and so does L)."""
@@ -70,6 +77,7 @@ class LPGFTWConfig:
     zero_shot_map: str = "regression"
     zero_shot_ridge: float = 1.0
     zero_shot_mu: float = 1e-3
+    zero_shot_weights: str = "equal"
     outside_sigma: float = 0.0
 
     def __post_init__(self) -> None:
@@ -78,6 +86,9 @@ class LPGFTWConfig:
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         check_map(self.zero_shot_map, "zero_shot_map")
+        if self.zero_shot_weights not in ZERO_SHOT_WEIGHTS:
+            raise ValueError(f"zero_shot_weights must be one of {', '.join(ZERO_SHOT_WEIGHTS)}, "
+                             f"got {self.zero_shot_weights!r}")  # fmt: skip
         if not 0.0 <= self.outside_sigma <= 1.0:
             raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
         if self.update_tasks is not None and self.update_tasks < self.k:
@@ -88,7 +99,8 @@ class LPGFTWConfig:
         values = dict(values)
         pg = PGConfig.from_dict(values.pop("pg", {}))
         known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
-                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "outside_sigma"}  # fmt: skip
+                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "zero_shot_weights",
+                 "outside_sigma"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -135,6 +147,7 @@ class LPGFTWLearner:
         self.updates: dict[int, int] = {}
         self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
         self.perturbations = Perturbations.of(self.config.pg)  # base = pgpe: each session's z
+        self.outcomes: dict[int, list[bool]] = {}  # the last RECENT learned episodes' successes, per task
 
     # --------------------------------------------------------------------------------- policies
 
@@ -147,15 +160,26 @@ class LPGFTWLearner:
         """(d, k) of L."""
         return self.basis.d, self.basis.k
 
+    def _weights(self) -> dict[int, float] | None:
+        """Per task, the weight of its code in the zero-shot map and the mean code (`zero_shot_weights`)."""
+        if self.config.zero_shot_weights == "equal":
+            return None
+        return {t: float(np.mean(v)) for t, v in self.outcomes.items() if v}
+
     def _mean_code(self) -> np.ndarray:
-        folded = [s for s, _, _ in self.basis.terms.values()] or list(self.codes.values())
-        return np.mean(folded, axis=0)
+        folded = dict(self.basis.terms) or self.codes
+        codes = [v[0] if isinstance(v, tuple) else v for v in folded.values()]
+        weights = self._weights()
+        if weights is None:
+            return np.mean(codes, axis=0)
+        w = np.array([weights.get(t, 0.0) for t in folded])
+        return w @ np.array(codes) / w.sum() if w.sum() > 0 else np.mean(codes, axis=0)
 
     def _zero_shot_code(self, descriptor: np.ndarray) -> np.ndarray:
         """s̃ from a descriptor and the folded tasks that have one (eqs. Z1-Z3); s̄ with fewer than two."""
         folded = {t: s for t, (s, _, _) in self.basis.terms.items()}
         code = code_for(descriptor, self.descriptors, folded, self.config.zero_shot_ridge,
-                     self.config.zero_shot_mu, self.config.zero_shot_map)  # fmt: skip
+                     self.config.zero_shot_mu, self.config.zero_shot_map, self._weights())  # fmt: skip
         return self._mean_code() if code is None else code
 
     def _start_theta(self) -> np.ndarray:
@@ -339,6 +363,9 @@ class LPGFTWLearner:
             self.descriptors[trajectory.task_index] = checked_descriptor(trajectory.task_descriptor, DESCRIPTOR_LENGTH)
         changed = []
         if trajectory.mode == "continuous" and trajectory.policy_source == "learned":
+            recent = self.outcomes.setdefault(trajectory.task_index, [])
+            recent.append(bool(trajectory.success))
+            del recent[:-RECENT]
             if self.current is not None and trajectory.task_index != self.current:
                 changed = self.end_task(self.current)  # a learned episode of another task: the last one is done
             self.current = trajectory.task_index
@@ -352,8 +379,9 @@ class LPGFTWLearner:
         """The policy of `task` for an asker that knows its descriptor: for a later task never met, θ̃ = L s̃
         (eq. Z4) without recording anything; otherwise `policy_params`. ValueError for a bad descriptor."""
         m = checked_descriptor(descriptor, DESCRIPTOR_LENGTH)
-        if not self.config.zero_shot or task in self.codes or task in self.starts or len(self.column) < self.config.k:
-            return self.policy_params(task, version)
+        met = task in self.codes or task in self.starts or task in self.descriptors or task in self.sessions
+        if not self.config.zero_shot or met or len(self.column) < self.config.k:  # (a met task's own start
+            return self.policy_params(task, version)  # holds: its descriptor, and PGPE's twin to run next)
         pg = self.config.pg
         theta = to_theta(self.basis.L @ self._zero_shot_code(m))
         policy = GaussianLinearPolicy(theta, np.array(pg.sigma_init), features=pg.features)
@@ -393,6 +421,7 @@ class LPGFTWLearner:
             **ps.pack_episode_lists("session", self.sessions), **ps.pack_episode_lists("last", self.last),
             **ps.pack_cloning(self.user_data), **ps.pack_task_arrays("descriptor", self.descriptors),
             **self.perturbations.state("pgpe"),
+            **ps.pack_task_arrays("outcomes", {t: np.array(v, bool) for t, v in self.outcomes.items()}),
         }  # fmt: skip
         meta = {
             "config": asdict(self.config),
@@ -426,4 +455,5 @@ class LPGFTWLearner:
         learner.updates = {int(t): n for t, n in meta["updates"].items()}
         learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)
         learner.perturbations = Perturbations.of(learner.config.pg, arrays)
+        learner.outcomes = {t: a.tolist() for t, a in ps.unpack_task_arrays("outcomes", arrays).items()}
         return learner

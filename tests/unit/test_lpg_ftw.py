@@ -245,6 +245,30 @@ def test_the_code_regression_is_not_pulled_by_factors_that_do_not_shape_the_poli
     assert errors["regression"] < 0.15 < 0.3 < errors["dictionary"], errors
 
 
+def test_weights_keep_codes_that_solved_nothing_out_of_the_zero_shot_map():
+    """Ten tasks whose codes follow their descriptors, and ten whose search failed (codes of noise): at
+    equal weights the failures pull a new task's code off, weighted by success (0 for them) they do not;
+    equal weights given explicitly are the unweighted map; a negative weight is named."""
+    from services.learner.descriptors import zero_shot_code
+
+    rng = np.random.default_rng(6)
+    descriptors = rng.normal(size=(20, 4))
+    codes = descriptors[:, :2] @ np.array([[1.0, 0.3], [-0.4, 1.0]])
+    codes[10:] = 3.0 * rng.normal(size=(10, 2))
+    success = np.r_[np.ones(10), np.zeros(10)]
+    new = rng.normal(size=4)
+    truth = new[:2] @ np.array([[1.0, 0.3], [-0.4, 1.0]])
+    equal = zero_shot_code(descriptors, codes, new, ridge=0.1)
+    weighted = zero_shot_code(descriptors, codes, new, ridge=0.1, weights=success)
+    assert np.linalg.norm(weighted - truth) < 0.1 < 0.5 < np.linalg.norm(equal - truth)
+    np.testing.assert_allclose(zero_shot_code(descriptors, codes, new, weights=np.ones(20)),
+                               zero_shot_code(descriptors, codes, new), atol=1e-12)  # fmt: skip
+    with pytest.raises(ValueError, match="weight >= 0 per task"):
+        zero_shot_code(descriptors, codes, new, weights=-success)
+    with pytest.raises(ValueError, match="zero_shot_weights must be one of equal, success"):
+        LPGFTWConfig(zero_shot_weights="returns")
+
+
 def test_a_task_never_met_starts_from_its_descriptor_and_the_start_is_kept_with_its_trajectories():
     """Zero-shot through LPG-FTW: once the columns are made and two tasks with descriptors are folded, a
     query with a new task's descriptor is answered from the dictionary, without changing the learner; the

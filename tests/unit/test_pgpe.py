@@ -187,3 +187,21 @@ def test_lpg_ftw_outside_sigma_perturbs_beyond_the_span_and_steps_the_code_withi
     assert np.linalg.norm(moved) > 0.01 and np.allclose(moved, (moved @ span) * span)  # the code moved, in span
     with pytest.raises(ValueError, match="outside_sigma"):
         LPGFTWConfig(outside_sigma=1.5)
+
+
+def test_a_zero_shot_query_after_a_tasks_first_episode_asks_for_its_twin():
+    """The chains and the agents ask with the descriptor every time: once the task has had an episode, the
+    answer is its own policy (the twin to run), not a fresh zero-shot start."""
+    from schemas.messages import DESCRIPTOR_FIELDS
+
+    config = LPGFTWConfig(k=1, base="pgpe", pg=RICH_PG)
+    learner, rng = LPGFTWLearner(config), np.random.default_rng(7)
+    descriptor = tuple(rng.normal(size=len(DESCRIPTOR_FIELDS)))
+    for seq in range(4):
+        learner.consume(_episode(1, rng.normal(size=2 * RICH.n), float(seq), seq))
+    learner.end_task(1)
+    first = learner.zero_shot_params(2, 0, descriptor)
+    assert first.noise_mirror is None and first.noise_basis.shape == (2 * RICH.n, 1)
+    z = np.array([0.3])
+    learner.consume(_episode(2, z, 1.0, 4).model_copy(update={"task_descriptor": descriptor}))
+    assert np.array_equal(learner.zero_shot_params(2, 0, descriptor).noise_mirror, z)
