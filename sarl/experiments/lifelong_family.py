@@ -94,11 +94,12 @@ def jobs(profile: Profile) -> list[FamilyChainJob]:
     out = [FamilyChainJob("oracle", "reinforce", 0, orders[0], **common,
                           oracle=tuple(as_tuple(stars[t]) for t in orders[0]))]  # fmt: skip
     methods = FAMILY_METHODS if profile.over_services else MAIN  # the others set starts from outside the learner
-    for base in s["bases"]:
-        for method in methods:
-            extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
-            extra["over_services"] = profile.over_services
-            out += [FamilyChainJob(method, base, seed, order, **common, **extra) for seed, order in enumerate(orders)]
+    for seed, order in enumerate(orders):  # seed by seed: a run cut short has every method on its first seeds
+        for base in s["bases"]:
+            for method in methods:
+                extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
+                out.append(FamilyChainJob(method, base, seed, order, **common, **extra,
+                                          over_services=profile.over_services))  # fmt: skip
     if profile.over_services:  # the main comparison only; the oracle is evaluated in process
         return out
     for label, method, change in [a for a in ABLATIONS if a[0] in s["ablations"]]:
