@@ -72,8 +72,10 @@ class PGConfig:
     mirror: bool = True
     start_baseline: bool = False
     features: str = DEFAULT_FEATURES
-    # PGPE (pgpe.py): σ_p of the perturbation of θ (or of a code), its step α and the returns s_R is taken over
-    parameter_sigma: float = 0.3
+    # PGPE (pgpe.py): σ_p of the perturbation of θ (or of a code), its step α and the returns s_R is taken over.
+    # σ_p = 0.1: from θ_u on ten family tasks 0.05, 0.1, 0.15 and 0.3 ended at 69%, 93%, 82% and 68%
+    # (docs/lifelong.md, "PGPE"); larger draws knock solved tasks off, smaller ones never find the hard ones.
+    parameter_sigma: float = 0.1
     pgpe_alpha: float = 0.3
     return_window: int = 20
     return_floor: float = 10.0

@@ -8,7 +8,7 @@ A file has one table per algorithm, each optional (every key is a field of that 
     [enac]                 # PGConfig too
     batch_size = 20
     [pgpe]                 # PGConfig too: parameter_sigma, pgpe_alpha, batch_size (2: one twin pair)
-    parameter_sigma = 0.3
+    parameter_sigma = 0.2
     [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac" | "pgpe"), zero_shot
     base = "enac"
     [pg-ella.pg]           # the base learner's PGConfig
