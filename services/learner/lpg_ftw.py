@@ -167,9 +167,8 @@ class LPGFTWLearner:
         return {t: float(np.mean(v)) for t, v in self.outcomes.items() if v}
 
     def _mean_code(self) -> np.ndarray:
-        folded = dict(self.basis.terms) or self.codes
-        codes = [v[0] if isinstance(v, tuple) else v for v in folded.values()]
-        weights = self._weights()
+        folded = {t: s for t, (s, _, _) in self.basis.terms.items()} or self.codes
+        codes, weights = list(folded.values()), self._weights()
         if weights is None:
             return np.mean(codes, axis=0)
         w = np.array([weights.get(t, 0.0) for t in folded])

@@ -51,7 +51,7 @@ from services.learner.gaussian_pg import GaussianTasks, PGConfig, consume_contin
 from services.learner.reinforce import discounted_return
 from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
 
-#: Fewer returns than this give no standard deviation to normalize by: the first sessions use |R₊ − R₋|.
+#: The least s_R divided by: two equal returns give s_R = 0, and then the step is 0 whatever z was.
 MIN_SCALE = 1e-9
 
 
