@@ -5,8 +5,10 @@ function that runs one (in a worker), and the analysis of all their results. The
 
 - ``experiment.json``: name, seeds, profile (so `--resume` knows what it resumes);
 - ``episodes/NNNN.csv`` while running, one per job, flushed per episode; ``episodes.csv``: all of them;
-- ``jobs/NNNN.json``: a finished job's result with the job's identity (the unit `--resume` skips; a
-  file written for another job, after the experiment's definition changed, is run again);
+- ``jobs/NNNN.json``: a finished job's result with the job's identity (the unit `--resume` skips). A
+  resume finds each job's result by that identity, wherever the job now stands in the list (an
+  experiment whose jobs were reordered or added to keeps every finished one); a file no job claims is
+  stale and its job runs again;
 - ``results.json``: every reported figure and its interval; ``report.md``; ``*.png``.
 
 Interrupted (Ctrl-C), it keeps every finished episode and job, writes ``episodes.csv`` and says how to
@@ -98,6 +100,8 @@ def run(
     _prepare(experiment, profile, out, resume)
     jobs = [replace(job, log=str(out / "episodes" / f"{i:04d}.csv")) for i, job in enumerate(experiment.jobs(profile))]
     done = {i: out / "jobs" / f"{i:04d}.json" for i in range(len(jobs))}
+    if resume:
+        _relocate(out, jobs)
     todo = [i for i in range(len(jobs)) if not _finished(done[i], jobs[i])]
     t0 = time.perf_counter()
     if progress:
@@ -127,6 +131,27 @@ def run(
 def job_id(job: Any) -> str:
     """A job's identity: a digest of everything that defines it except where it logs."""
     return hashlib.sha256(repr(replace(job, log=None)).encode()).hexdigest()[:16]
+
+
+def _relocate(out: Path, jobs: list) -> None:
+    """Move each finished result (and its episodes) to the index its job has now, through temporary names,
+    so that a reordered list swaps files without overwriting one; results no job claims stay put."""
+    wanted = {job_id(job): i for i, job in enumerate(jobs)}
+    moves = []
+    for path in sorted((out / "jobs").glob("[0-9][0-9][0-9][0-9].json")):
+        i = wanted.get(json.loads(path.read_text()).get("job_id"))
+        if i is not None and path.stem != f"{i:04d}":
+            moves.append((path, out / "episodes" / f"{path.stem}.csv", i))
+    staged = []
+    for path, log, i in moves:
+        staged.append((path.rename(path.with_name(f"moving-{i:04d}.json")), i))
+        if log.exists():
+            log.rename(log.with_name(f"moving-{i:04d}.csv"))
+    for path, i in staged:
+        os.replace(path, out / "jobs" / f"{i:04d}.json")
+        log = out / "episodes" / f"moving-{i:04d}.csv"
+        if log.exists():
+            os.replace(log, out / "episodes" / f"{i:04d}.csv")
 
 
 def _finished(path: Path, job: Any) -> bool:

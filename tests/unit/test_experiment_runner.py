@@ -70,6 +70,22 @@ def test_resume_reruns_a_job_whose_definition_changed_and_keeps_the_others(tmp_p
     assert (out / "episodes" / "0001.csv").read_text() == "5\n"
 
 
+def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_grown(tmp_path):
+    """A study whose job list is reordered (and grows) between sessions keeps every finished job: resume
+    moves each result and its episodes to the job's new index and runs only the new job."""
+    out = tmp_path / "toy"
+    runner.run(_toy((1, 2, 3)), runner.Profile(seeds=1), out, workers=1)
+    for path in (out / "jobs").iterdir():  # mark each finished result: a job run again would lose its mark
+        result = json.loads(path.read_text())
+        path.write_text(json.dumps({**result, "mark": result["square"]}))
+    figures = runner.run(_toy((3, 7, 1, 2)), runner.Profile(seeds=1), out, workers=1, resume=True)
+    assert figures["squares"] == [9, 49, 1, 4]
+    results = [json.loads((out / "jobs" / f"{i:04d}.json").read_text()) for i in range(4)]
+    assert [r.get("mark") for r in results] == [9, None, 1, 4]  # moved, not run again; the new one ran
+    assert [(out / "episodes" / f"{i:04d}.csv").read_text() for i in range(4)] == ["3\n", "7\n", "1\n", "2\n"]
+    assert sorted(p.name for p in (out / "jobs").iterdir()) == [f"{i:04d}.json" for i in range(4)]
+
+
 def _lifelong(directory: Path, intervals: dict[str, tuple[float, float]]) -> Path:
     """A lifelong results directory whose methods have these (low, high) success intervals at start."""
     directory.mkdir()
