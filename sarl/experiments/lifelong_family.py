@@ -31,7 +31,10 @@ FAMILY_REPORT = Path(__file__).resolve().parents[2] / "results" / "family" / "re
 MAIN = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw")
 NAIVE = ("previous", "mean", "single-best")
 FIGURES = ("start", "tune", "update", "final", "auc")
-#: (label, method, FamilyChainJob changes) of the ablations; the reference is lpg-ftw with the defaults.
+#: LPG-FTW's settings in the study, beyond k and base (docs/lifelong.md, "The residual").
+LPG_FTW: dict = {}
+#: (label, method, FamilyChainJob changes) of the ablations; the reference is the method with the study's
+#: settings (for lpg-ftw, `LPG_FTW`, which a change's `learner` entries override).
 ABLATIONS = (
     ("k=1", "lpg-ftw", {"k": 1}),
     ("k=2", "lpg-ftw", {"k": 2}),
@@ -46,11 +49,11 @@ ABLATIONS = (
 def settings(profile: Profile) -> dict:
     if profile.quick:
         out = {"tasks": 3, "budget": 4, "eval_every": 2, "n_eval": 2, "k": 1, "pg": {"batch_size": 2},
-               "bases": ["pgpe"], "ablation_tasks": 3, "ablations": ["zero-shot off"],
+               "bases": ["pgpe"], "lpg_ftw": LPG_FTW, "ablation_tasks": 3, "ablations": ["zero-shot off"],
                "ablation_seeds": profile.seeds}  # fmt: skip
     else:  # PGPE: the one base learner that learns a family task's correction within the budget (docs/lifelong.md)
         out = {"tasks": 30, "budget": 40, "eval_every": 20, "n_eval": 20, "k": 3, "pg": {}, "bases": ["pgpe"],
-               "ablation_tasks": 10, "ablations": [a[0] for a in ABLATIONS],
+               "lpg_ftw": LPG_FTW, "ablation_tasks": 10, "ablations": [a[0] for a in ABLATIONS],
                "ablation_seeds": min(profile.seeds, 3)}  # fmt: skip
     if profile.tasks is not None:
         out["tasks"] = profile.tasks
@@ -94,18 +97,23 @@ def jobs(profile: Profile) -> list[FamilyChainJob]:
     out = [FamilyChainJob("oracle", "reinforce", 0, orders[0], **common,
                           oracle=tuple(as_tuple(stars[t]) for t in orders[0]))]  # fmt: skip
     methods = FAMILY_METHODS if profile.over_services else MAIN  # the others set starts from outside the learner
-    for seed, order in enumerate(orders):  # seed by seed: a run cut short has every method on its first seeds
-        for base in s["bases"]:
-            for method in methods:
-                extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
-                out.append(FamilyChainJob(method, base, seed, order, **common, **extra,
-                                          over_services=profile.over_services))  # fmt: skip
-    if profile.over_services:  # the main comparison only; the oracle is evaluated in process
-        return out
-    for label, method, change in [a for a in ABLATIONS if a[0] in s["ablations"]]:
-        for seed in range(s["ablation_seeds"]):
-            job = {**common, **change, "tasks": orders[seed][: s["ablation_tasks"]], "variant": f" {label}"}
-            out.append(FamilyChainJob(method, s["bases"][0], seed, **job))
+
+    def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> FamilyChainJob:
+        extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
+        learner = {**s["lpg_ftw"], **change.get("learner", {})} if method == "lpg-ftw" else change.get("learner", {})
+        return FamilyChainJob(method, base, seed, tasks, **{**common, **change, "learner": learner}, **extra,
+                              variant=variant, over_services=profile.over_services)  # fmt: skip
+
+    ablations = [] if profile.over_services else [a for a in ABLATIONS if a[0] in s["ablations"]]
+    # Seed by seed (a run cut short has every method on its first seeds), LPG-FTW's chains last: the
+    # other methods' finished chains do not depend on its settings, and a resume keeps them (runner.py).
+    for last in (False, True):
+        for seed, order in enumerate(orders):
+            for base, method in [(b, m) for b in s["bases"] for m in methods if (m == "lpg-ftw") == last]:
+                out.append(chain(method, base, seed, order, {}))
+        for label, method, change in [a for a in ablations if (a[1] == "lpg-ftw") == last]:
+            for seed in range(s["ablation_seeds"]):
+                out.append(chain(method, s["bases"][0], seed, orders[seed][: s["ablation_tasks"]], change, f" {label}"))
     return out
 
 
