@@ -63,7 +63,10 @@ class LPGFTWConfig:
     does not pull a new task's start toward a code that solved nothing;
     outside_sigma: with base = pgpe, a basis task also perturbs θ outside L's span, at this fraction of σ_p:
     its code's step ignores those directions, but its L-update sees them, so L can turn toward what the
-    first k tasks did not span (0: the search stays in the span, and so does L)."""
+    first k tasks did not span (0: the search stays in the span, and so does L);
+    residual: with outside_sigma, a basis task also steps those directions, into its own residual r⁽ᵗ⁾
+    outside L's span: θ⁽ᵗ⁾ = L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eq. F6). Its fold sees the whole θ it trained, and then r⁽ᵗ⁾ is
+    what the new L leaves over, so the task keeps its trained policy (docs/lifelong.md, "The residual")."""
 
     k: int = 3
     mu: float = 1e-5
@@ -79,6 +82,7 @@ class LPGFTWConfig:
     zero_shot_mu: float = 1e-3
     zero_shot_weights: str = "equal"
     outside_sigma: float = 0.0
+    residual: bool = False
 
     def __post_init__(self) -> None:
         if self.base not in BASES:
@@ -91,6 +95,8 @@ class LPGFTWConfig:
                              f"got {self.zero_shot_weights!r}")  # fmt: skip
         if not 0.0 <= self.outside_sigma <= 1.0:
             raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
+        if self.residual and (self.base != "pgpe" or self.outside_sigma == 0.0):
+            raise ValueError("residual needs base = pgpe and outside_sigma > 0 (its search outside L's span)")
         if self.update_tasks is not None and self.update_tasks < self.k:
             raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
 
@@ -100,7 +106,7 @@ class LPGFTWConfig:
         pg = PGConfig.from_dict(values.pop("pg", {}))
         known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
                  "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "zero_shot_weights",
-                 "outside_sigma"}  # fmt: skip
+                 "outside_sigma", "residual"}  # fmt: skip
         if set(values) - known:
             raise ValueError(
                 f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
@@ -127,6 +133,13 @@ def basis_step(
     return soft(s + eta * direction, eta * config.mu)  # eq. F2
 
 
+def weighted_code(L: np.ndarray, hessian: np.ndarray, theta: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
+    """argmin_s (θ − L s)ᵀ H (θ − L s) + ridge ‖s‖² (k,): the code of θ (d,) the fold's metric H (d, d)
+    keeps closest (eq. F7)."""
+    LH = L.T @ hessian
+    return np.linalg.solve(LH @ L + ridge * np.eye(L.shape[1]), LH @ theta)
+
+
 class LPGFTWLearner:
     name: ClassVar[str] = "lpg-ftw"
     on_policy: ClassVar[bool] = True
@@ -137,6 +150,7 @@ class LPGFTWLearner:
         self.column: dict[int, int] = {}  # the first k tasks: their column of L
         self.direct: dict[int, np.ndarray] = {}  # a column task's θ (d,) as trained
         self.codes: dict[int, np.ndarray] = {}  # s⁽ᵗ⁾ (k,) of every task met
+        self.residuals: dict[int, np.ndarray] = {}  # r⁽ᵗ⁾ (d,) of a basis task (`residual`)
         self.sigma: dict[int, np.ndarray] = {}
         self.starts: dict[int, np.ndarray] = {}  # θ (d,) adopted for a task not met yet
         self.sessions: dict[int, Batch] = {}
@@ -194,7 +208,7 @@ class LPGFTWLearner:
         if task in self.column and (task in self.pending or task not in self.basis.terms):
             return self.direct[task]
         if task in self.codes:
-            return self.basis.L @ self.codes[task]
+            return self.basis.L @ self.codes[task] + self.residuals.get(task, 0.0)  # eq. F6
         if task in self.starts:
             return self.starts[task]
         if self._zero_shot_applies(task):
@@ -252,22 +266,25 @@ class LPGFTWLearner:
             j = len(self.column)
             self.column[task], self.codes[task], self.direct[task] = j, np.eye(self.config.k)[j], start
         elif theta0 is not None:
-            self.codes[task] = self._project(theta0)
+            self._code(task, theta0)
         elif self._zero_shot_applies(task):
             self.codes[task] = self._zero_shot_code(self.descriptors[task])
         else:
             self.codes[task] = self._mean_code()
 
-    def _project(self, theta: np.ndarray) -> np.ndarray:
-        """The code whose L s is nearest θ (least squares)."""
-        return np.linalg.lstsq(self.basis.L, theta, rcond=None)[0]
+    def _code(self, task: int, theta: np.ndarray) -> None:
+        """Code θ for a basis task: the s whose L s is nearest θ (least squares), and with `residual` the
+        rest as r, so that L s + r = θ."""
+        self.codes[task] = np.linalg.lstsq(self.basis.L, theta, rcond=None)[0]
+        if self.config.residual:
+            self.residuals[task] = theta - self.basis.L @ self.codes[task]
 
     def _set_theta(self, task: int, theta: np.ndarray) -> None:
         self._meet(task)
         if task in self.column:
             self.direct[task] = theta
         else:
-            self.codes[task] = self._project(theta)
+            self._code(task, theta)
 
     # -------------------------------------------------------------------------------- sessions
 
@@ -326,9 +343,11 @@ class LPGFTWLearner:
             self.direct[task] = to_vec(theta_step(policy, pg, self.perturbations, task, returns))
             return
         step = self.perturbations.step(task, returns, pg.pgpe_alpha, pg.return_floor, pg.pgpe_alpha_sigma)
-        k = self.config.k  # (z's first k entries are the span's; the rest only inform the L-update)
-        delta = np.linalg.lstsq(self.basis.L, self._code_directions()[:, :k] @ step[:k], rcond=None)[0]
+        k, directions = self.config.k, self._code_directions()  # (z's first k entries are the span's)
+        delta = np.linalg.lstsq(self.basis.L, directions[:, :k] @ step[:k], rcond=None)[0]
         self.codes[task] = soft(self.codes[task] + delta, pg.pgpe_alpha * self.config.mu)
+        if self.config.residual:  # the rest steps r (eq. F6); without it, it only informs the L-update
+            self.residuals[task] = self.residuals.get(task, 0.0) + directions[:, k:] @ step[k:]
 
     def end_task(self, task: int | None = None) -> list[int]:
         """Fold a trained task (default: the current one) into L (eqs. F3-F5); returns the tasks whose
@@ -348,7 +367,11 @@ class LPGFTWLearner:
         hessian, target = expansion(to_theta(theta), sigma, features, [a for _, a, _ in batch], returns,
                                     c.gradient_term, c.normalize_hessian)  # fmt: skip
         solve = self.basis.T + (0 if was_folded else 1) > c.k  # from the (k+1)-th task on (eq. F5)
+        if task in self.residuals:  # the code that explains most of the trained θ, in H's metric (eq. F7)
+            self.codes[task] = weighted_code(self.basis.L, hessian, theta)
         self.basis.fold(task, self.codes[task], hessian, target, solve)
+        if solve and task in self.residuals:  # the task keeps what it trained; r is what L leaves over
+            self.residuals[task] = theta - self.basis.L @ self.codes[task]
         if not solve:
             if task in self.column:  # column j is task j's θ until then (a basis task folded early waits)
                 self.basis.L[:, self.column[task]] = theta
@@ -416,6 +439,7 @@ class LPGFTWLearner:
             **ps.pack_task_arrays("term_hessian", {t: v[1] for t, v in b.terms.items()}),
             **ps.pack_task_arrays("term_target", {t: v[2] for t, v in b.terms.items()}),
             **ps.pack_task_arrays("direct", self.direct), **ps.pack_task_arrays("code", self.codes),
+            **ps.pack_task_arrays("residual", self.residuals),
             **ps.pack_task_arrays("sigma", self.sigma), **ps.pack_task_arrays("start", self.starts),
             **ps.pack_episode_lists("session", self.sessions), **ps.pack_episode_lists("last", self.last),
             **ps.pack_cloning(self.user_data), **ps.pack_task_arrays("descriptor", self.descriptors),
@@ -444,6 +468,7 @@ class LPGFTWLearner:
         b.terms = {t: (s[t], h[t], target[t]) for t in meta["term_order"]}
         codes = ps.unpack_task_arrays("code", arrays)
         learner.codes = {t: codes[t] for t in meta["code_order"]}
+        learner.residuals = ps.unpack_task_arrays("residual", arrays)
         learner.column = {int(t): j for t, j in meta["column"].items()}
         learner.direct, learner.sigma = ps.unpack_task_arrays("direct", arrays), ps.unpack_task_arrays("sigma", arrays)
         learner.starts = ps.unpack_task_arrays("start", arrays)

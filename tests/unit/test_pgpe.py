@@ -189,6 +189,35 @@ def test_lpg_ftw_outside_sigma_perturbs_beyond_the_span_and_steps_the_code_withi
         LPGFTWConfig(outside_sigma=1.5)
 
 
+def test_lpg_ftw_residual_steps_outside_the_span_and_the_task_keeps_it_through_its_fold():
+    """θ = L s + r (eq. F6): a step outside L's span moves r; the fold sees the whole θ and turns L toward
+    it, and the task's policy after the fold is the one it trained; a checkpoint keeps r."""
+    config = LPGFTWConfig(k=1, base="pgpe", pg=RICH_PG, zero_shot=False, outside_sigma=0.5, residual=True)
+    learner, rng = LPGFTWLearner(config), np.random.default_rng(5)
+    d = 2 * RICH.n
+    for seq in range(4):
+        learner.consume(_episode(1, rng.normal(size=d), float(rng.normal()), seq))
+    learner.end_task(1)
+    span = learner.basis.L[:, 0] / np.linalg.norm(learner.basis.L[:, 0])
+    before = learner.theta(2).reshape(-1)
+    z = np.r_[0.5, np.full(d - 1, 0.4)]
+    for seq in range(4, 8):
+        learner.consume(_episode(2, z if seq % 2 == 0 else -z, 2.0 if seq % 2 == 0 else 0.0, seq))
+    trained = learner.theta(2).reshape(-1)
+    moved = trained - before
+    outside = moved - (moved @ span) * span
+    assert np.linalg.norm(outside) > 0.01  # (without `residual`, the previous test: in span only)
+    assert np.allclose(learner.residuals[2] @ span, 0.0)
+    learner.end_task(2)
+    new_span = learner.basis.L[:, 0] / np.linalg.norm(learner.basis.L[:, 0])
+    assert abs(new_span @ outside) / np.linalg.norm(outside) > abs(span @ outside) / np.linalg.norm(outside) + 1e-3
+    assert np.allclose(learner.theta(2).reshape(-1), trained)  # Update = Tune for the task folded
+    restored = LPGFTWLearner.from_state(*learner.state_dict())
+    assert np.array_equal(restored.theta(2), learner.theta(2))
+    with pytest.raises(ValueError, match="residual needs base = pgpe and outside_sigma > 0"):
+        LPGFTWConfig(base="pgpe", residual=True)
+
+
 def test_a_zero_shot_query_after_a_tasks_first_episode_asks_for_its_twin():
     """The chains and the agents ask with the descriptor every time: once the task has had an episode, the
     answer is its own policy (the twin to run), not a fresh zero-shot start."""
