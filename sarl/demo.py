@@ -65,7 +65,8 @@ class DemoPlan:
     evaluate: int = 50
     user_episodes: int = 10
     reward: str = "exit"  # the environments' reward option (module docstring)
-    seed: int = 0  # tb0's curriculum seed; tb1's is seed + 1
+    seed: int = 0  # tb0's curriculum seed; tb1's is seed + 1; tb2's (the unseen task) seed + 2
+    unseen_episodes: int = 20  # the unseen family task (demo_unseen.py); 0 leaves that part out
 
 
 def demo_curricula(plan: DemoPlan = DemoPlan(), seed: int = 0) -> dict[str, Curriculum]:
@@ -210,37 +211,58 @@ def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, conso
 
 
 def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen: tuple[str, ...] | None = None) -> Path:
+    """The paper part (two robots, PG-ELLA on the five paper tasks), then the unseen family task
+    (demo_unseen.py); results in runs_dir/<timestamp>/ (module docstring)."""
     from rich.console import Console
+
+    from sarl import demo_unseen
 
     console = Console()
     out = runs_dir / datetime.now().strftime("%Y%m%d-%H%M%S")
     (out / "curricula").mkdir(parents=True, exist_ok=True)
     curricula = demo_curricula(plan, plan.seed)
-    extra = {
-        "learner": [
-            "--algorithm",
-            "pg-ella",
-            "--checkpoint-dir",
-            str(out / "checkpoint"),
-            "--set",
-            "pg-ella.base=reinforce",
-        ],
-        "environment": ["--reward", plan.reward],
-    }
+    learner = ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint"), "--set", "pg-ella.base=reinforce"]
+    extra = {"learner": learner, "environment": ["--reward", plan.reward]}
+    t0 = time.monotonic()
+    run = run_system(out, "paper tasks", curricula, extra, listen, console)
+    metrics, status, interrupted = run.metrics, run.status, run.interrupted
+    unseen = None
+    if not interrupted and plan.unseen_episodes > 0:
+        unseen = demo_unseen.run(out, plan, listen, console)
+        metrics, interrupted = metrics + unseen.run.metrics, unseen.run.interrupted
+    _write_results(out, metrics, status, time.monotonic() - t0, plan.reward, interrupted, console, unseen)
+    return out
+
+
+@dataclass
+class SystemRun:
+    """What one supervised run left: every episode's metrics, the learner's status after its checkpoint."""
+
+    metrics: list[EpisodeMetrics]
+    status: LearnerStatus | None
+    interrupted: bool
+
+
+def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: dict[str, list[str]],
+               listen: tuple[str, ...] | None, console, log_name: str = "supervisor.log") -> SystemRun:  # fmt: skip
+    """One supervised system (router, the services, an agent per curriculum) until every agent's
+    curriculum is done, with a progress bar; the learner checkpoints into its --checkpoint-dir at the end.
+    Ctrl-C keeps what was done. SupervisorError when a service fails."""
+    extra = dict(extra)
     for robot, curriculum in curricula.items():
         path = out / "curricula" / f"{robot}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(curriculum.model_dump_json(indent=2))
         extra[f"agent/{robot}"] = ["--curriculum", str(path), "--record", str(out / "trajectories")]
     log = io.StringIO()
     sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
-    t0 = time.monotonic()
     watcher = MetricsWatcher()
     status: LearnerStatus | None = None
     interrupted = False
     try:
         cold = sup.start(on_router=watcher.attach)
-        console.print(f"[bold]sarl demo[/]: router and 6 services up in {cold:.2f} s; results in {out}")
+        console.print(f"[bold]sarl demo[/], {label}: router and services up in {cold:.2f} s; results in {out}")
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
@@ -251,20 +273,30 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
                 interrupted = True
             if sup.failure and not interrupted:
                 raise SupervisorError(sup.failure)
-            # into the learner's --checkpoint-dir, out/checkpoint (a query names no path)
+            # into the learner's --checkpoint-dir (a query names no path)
             status = rt.query(keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus, 30.0)
     finally:
         sup.stop()
-        (out / "supervisor.log").write_text(log.getvalue())
-    _write_results(out, watcher.items, status, time.monotonic() - t0, plan.reward, interrupted, console)
-    return out
+        (out / log_name).write_text(log.getvalue())
+    return SystemRun(list(watcher.items), status, interrupted)
 
 
-def _write_results(out: Path, metrics, status, seconds: float, reward: str, interrupted: bool, console) -> None:
+def _write_results(out: Path, metrics, status, seconds: float, reward: str, interrupted: bool, console,
+                   unseen=None) -> None:  # fmt: skip
     """metrics.csv, learning_curve.png, summary.txt and summary.json, for a whole run or the part done."""
+    from sarl import demo_unseen
+
     write_csv(out / "metrics.csv", metrics)
     plot_learning_curve(out / "learning_curve.png", metrics)
     figures = summary_figures(metrics)
+    verdict = None
+    if unseen is not None and str(unseen.task) in figures:
+        task = figures[str(unseen.task)]
+        task["starts_from"] = "expert basis"
+        e = unseen.mean_theta
+        task["mean_theta"] = {"success": e["success_rate"], "return": e["mean_return"], "path_m": e["mean_distance"],
+                              "starts": e["episodes"]}  # fmt: skip
+        verdict = {"task": unseen.task, **demo_unseen.targets(task)}
     footer = (
         f"{'interrupted after ' if interrupted else ''}{len(metrics)} episodes "
         f"({sum(1 for m in metrics if m.evaluation)} of them evaluation) in {seconds:.0f} s; "
@@ -280,6 +312,7 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
         "every_task_ends_at_90": not interrupted
         and bool(figures)
         and all(f["end"]["success"] >= 0.9 for f in figures.values()),
+        "unseen_task": verdict,
         "seconds": seconds,
         "episodes": len(metrics),
         "trajectories_consumed": status.trajectories_consumed,
@@ -287,5 +320,11 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     console.print(text)
+    if verdict:
+        console.print(
+            f"task {verdict['task']}, never seen: its zero-shot start is {verdict['start_minus_pi_u']:+.0%} against "
+            f"θ_u and {verdict['start_minus_mean_theta']:+.0%} against the basis's mean θ on the same starts; it ends "
+            f"at {verdict['end']:.0%}"
+        )
     console.print(footer)
     console.print(f"results: {out}/ (metrics.csv, learning_curve.png, checkpoint/, summary.txt, summary.json)")

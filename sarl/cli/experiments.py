@@ -1,4 +1,4 @@
-"""`sarl experiment`, `sarl compare` and `sarl replay`: a bad request is one line and exit status 2."""
+"""`sarl experiment`, `sarl compare`, `sarl replay` and `sarl basis`: a bad request is one line and exit status 2."""
 
 from __future__ import annotations
 
@@ -31,6 +31,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--frames", type=int, default=40, help="GIF frames at most (default: %(default)s)")
     p.add_argument("--no-gif", action="store_true", help="only the top-down PNG")
     p.set_defaults(func=replay)
+
+    p = sub.add_parser("basis", help="fit PG-ELLA to the family report's tuned tasks: the demo's expert basis")
+    p.add_argument("--out", help="the checkpoint directory to write (default: the repository's results/family-basis)")
+    p.add_argument("--k", type=int, default=3, help="columns of L (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=3, help="rollouts of each θ*_t for its Γ_t (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="the rollouts' seed (default: %(default)s)")
+    p.set_defaults(func=basis)
 
 
 def _fail(message: str) -> int:
@@ -68,4 +75,19 @@ def replay(args, parser) -> int:
         return _fail(str(exc))
     for path in written:
         print(path)
+    return 0
+
+
+def basis(args, parser) -> int:
+    from sarl import family_basis
+    from sarl.experiments.runner import ExperimentError
+
+    if args.k < 1 or args.episodes < 1:
+        return _fail(f"--k and --episodes must be >= 1, got {args.k} and {args.episodes}")
+    try:
+        learner = family_basis.build(k=args.k, episodes=args.episodes, seed=args.seed)
+    except ExperimentError as exc:
+        return _fail(str(exc))
+    out = family_basis.write(Path(args.out) if args.out else family_basis.EXPERT_BASIS, learner)
+    print(f"{out}: PG-ELLA (k = {args.k}) fit to {learner.model.T} tasks of the family report")
     return 0

@@ -1,0 +1,87 @@
+"""The rescue family's expert basis: PG-ELLA fit to the family report's tuned tasks, the basis `make demo`'s
+unseen task starts from (docs/lifelong.md, "The expert basis").
+
+PG-ELLA (Bou Ammar et al., ICML 2014) reads each task as (α_t, Γ_t): its single-task optimum and the
+curvature of its objective there. The family report (`results/family`, docs/family.md) holds such optima:
+θ*_t of 40 tasks, each at 90% or more on its evaluation starts. `build` takes them in index order and, per
+task, estimates Γ_t from `episodes` rollouts of θ*_t (the Gaussian policy at σ_init, on training starts
+drawn from the seeded generator; PG-ELLA's Γ of those episodes), folds (α_t = θ*_t, Γ_t) into L (the
+model's own update, eqs. 2-5 of docs/pgella.md) and records the task's descriptor for the zero-shot map.
+What comes out is a learner checkpoint (`sarl learner --restore DIR`): PG-ELLA on the rich features with
+PGPE as its base learner, as the family study runs it, whose zero-shot start for a task it never met is
+L s̃(m) from that task's descriptor.
+
+The basis is made from the report's experts, not learned by the demo: it stands for a fleet that has
+already solved those 40 tasks.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sarl.experiments.family_chains import family_task
+from sarl.experiments.lifelong_family import FAMILY_REPORT, family_report
+from sarl.learning import make_env
+from services.agent.rollout import EpisodeTag, rollout
+from services.environment.config import EnvConfig
+from services.features import RICH
+from services.learner.core import LearnerCore
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner, to_vec
+from services.learner.pg_ella_basis import gaussian_hessian
+from services.learner.pgpe import PGPE
+from services.policies import GaussianLinearPolicy
+
+#: Where the committed expert basis lives (made by `sarl basis`, read by `make demo`).
+EXPERT_BASIS = Path(__file__).resolve().parents[1] / "results" / "family-basis"
+
+
+def expert_config(k: int = 3) -> PGELLAConfig:
+    """PG-ELLA as the family study runs it: PGPE base, rich features, no mirror, zero-shot on."""
+    pg = PGConfig.from_dict({"features": RICH.name, "mirror": False}, PGPE.default_config)
+    return PGELLAConfig(k=k, base="pgpe", pg=pg)
+
+
+def build(report: Path = FAMILY_REPORT, k: int = 3, episodes: int = 3, seed: int = 0) -> PGELLALearner:
+    """PG-ELLA fit to the report's θ*_t (module docstring); same arguments, same learner."""
+    stars, _ = family_report(report)
+    learner = PGELLALearner(expert_config(k))
+    sigma = np.array(learner.config.pg.sigma_init)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 79]))
+    env = make_env(family_task(min(stars)), EnvConfig(reward="exit"))
+    try:
+        for task in sorted(stars):
+            spec = family_task(task)
+            env.set_task(spec)
+            theta = np.array(stars[task])
+            policy = GaussianLinearPolicy(theta, sigma, features=RICH.name)
+            features, returns = [], []
+            for i in range(episodes):
+                tag = EpisodeTag(episode=i, seq=i, task=task, source="learned", version=0)
+                t = rollout(env, policy, rng, tag, int(rng.integers(2**62)))
+                features.append(RICH(RICH.trajectory_inputs(t)[: len(t.rewards)]))
+                returns.append(float(np.sum(t.rewards)) / max(len(t.rewards), 1))
+            hessian = gaussian_hessian(features, np.array(returns), sigma)
+            learner.model.observe(task, to_vec(theta), hessian)
+            learner.alpha[task] = to_vec(theta)
+            learner.warm_started.add(task)
+            learner.descriptors[task] = np.array(spec.descriptor)
+    finally:
+        env.core.close()
+    return learner
+
+
+def write(out: Path, learner: PGELLALearner) -> Path:
+    """`learner` as a learner checkpoint directory at `out` (PG-ELLA active); returns `out`."""
+    core = LearnerCore("pg-ella", {"pg-ella": {"config": learner.config}})
+    core.instances["pg-ella"] = learner
+    core.tasks_seen = set(learner.model.tasks)
+    core.checkpoint(out)
+    return out
+
+
+def mean_theta(learner: PGELLALearner) -> np.ndarray:
+    """The mean of the basis tasks' own θ (2, n): the naive-transfer start a new task would get."""
+    return np.mean([learner.alpha[t] for t in learner.model.tasks], axis=0).reshape(2, -1)

@@ -1,0 +1,42 @@
+"""The expert basis (sarl/family_basis.py): the committed `results/family-basis` is what `sarl basis` makes
+(bit for bit), it holds the report's 40 tasks with their descriptors, and it starts a task it never met from
+that task's descriptor; bad arguments are one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sarl import family_basis
+from sarl.demo_unseen import UNSEEN_TASK
+from sarl.experiments.family_chains import family_task
+from sarl.experiments.lifelong_family import family_report
+from services.learner.core import LearnerCore
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def test_the_committed_expert_basis_is_what_sarl_basis_makes_and_starts_an_unseen_task_from_its_descriptor():
+    committed = LearnerCore.restore(family_basis.EXPERT_BASIS).instances["pg-ella"]
+    fresh = family_basis.build()
+    stars, _ = family_report()
+    assert sorted(committed.model.tasks) == sorted(stars) and UNSEEN_TASK not in stars
+    assert np.array_equal(committed.model.L, fresh.model.L)
+    for t in stars:
+        assert np.array_equal(committed.model.tasks[t].s, fresh.model.tasks[t].s)
+        assert np.array_equal(committed.descriptors[t], family_task(t).descriptor)
+    assert committed.config == family_basis.expert_config()
+    m = family_task(UNSEEN_TASK).descriptor
+    zero_shot = committed.zero_shot_params(UNSEEN_TASK, 0, m)
+    expected = committed.zero_shot_theta(np.array(m)).reshape(2, -1)
+    assert np.allclose(zero_shot.theta, expected) and not np.allclose(expected, family_basis.mean_theta(committed))
+
+
+def test_sarl_basis_refuses_bad_arguments_in_one_line(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "sarl.cli", "basis", "--k", "0", "--out", str(tmp_path / "b")],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 2 and done.stderr.strip().splitlines()[-1].startswith("sarl: --k and --episodes")
+    assert not (tmp_path / "b").exists()
