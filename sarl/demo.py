@@ -1,4 +1,5 @@
-"""`sarl demo` / `make demo`: the real system on a short lifelong PG-ELLA run over the five paper tasks.
+"""`sarl demo` / `make demo`: the real system on a short lifelong PG-ELLA run over the five paper tasks, then
+on a task of the rescue family the robot never met (`demo_unseen.py`).
 
 The supervisor starts the router and every service with two robots (tb0, tb1: one pair per core); each
 agent runs its curriculum below, and this process watches every episode's metrics with a progress bar.
@@ -14,6 +15,10 @@ its end: the deterministic policy on 50 held-out evaluation starts, beside θ_u 
 The environments train under the `exit` reward option (docs/learning.md, "Reward options"): the paper's
 reward, with an arena exit charged the steps it cut short, since under the paper's own a faster failure
 pays on task 3. Success is the same test either way; the summary's returns are under this reward.
+
+The unseen task's start, from the expert basis and its descriptor, must beat θ_u and the basis's mean θ by
+30 points on the same starts and end at 90% or more (`summary.json`'s `unseen_task`); `sarl demo` exits
+non-zero unless that holds and every task ends at 90%.
 """
 
 from __future__ import annotations
@@ -290,7 +295,7 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
     plot_learning_curve(out / "learning_curve.png", metrics)
     figures = summary_figures(metrics)
     verdict = None
-    if unseen is not None and str(unseen.task) in figures:
+    if unseen is not None and unseen.mean_theta is not None and str(unseen.task) in figures:
         task = figures[str(unseen.task)]
         task["starts_from"] = "expert basis"
         e = unseen.mean_theta

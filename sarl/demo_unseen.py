@@ -33,7 +33,7 @@ START_GAIN, END_SUCCESS = 0.30, 0.90
 class UnseenRun:
     run: object  # demo.SystemRun
     task: int
-    mean_theta: dict  # Evaluation of the basis's mean θ on the task's evaluation starts
+    mean_theta: dict | None  # Evaluation of the basis's mean θ on the task's starts (None: interrupted)
 
 
 def curriculum(plan) -> Curriculum:
@@ -76,6 +76,9 @@ def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = 
         mean = pool.submit(evaluate_mean_theta, str(basis), UNSEEN_TASK, plan.evaluate, plan.reward)
         system = run_system(out, "an unseen family task", {ROBOT: curriculum(plan)}, extra, listen, console,
                             "supervisor-unseen.log")  # fmt: skip
+        if system.interrupted:  # (Ctrl-C reached the worker too: its figure is lost, the run's episodes are not)
+            mean.cancel()
+            return UnseenRun(system, UNSEEN_TASK, None)
         return UnseenRun(system, UNSEEN_TASK, mean.result())
 
 

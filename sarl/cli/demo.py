@@ -55,4 +55,5 @@ def demo(args, parser) -> int:
     summary = json.loads((out / "summary.json").read_text())
     if summary["interrupted"]:
         return 130
-    return 0 if summary["every_task_ends_at_90"] else 1
+    unseen = summary["unseen_task"]  # (None when the run left that part out)
+    return 0 if summary["every_task_ends_at_90"] and (unseen is None or unseen["holds"]) else 1
