@@ -42,6 +42,7 @@ ABLATIONS = (
     ("L frozen after 5 tasks", "lpg-ftw", {"learner": {"update_tasks": 5}}),
     ("zero-shot off", "lpg-ftw", {"learner": {"zero_shot": False}}),
     ("zero-shot weighted by success", "lpg-ftw", {"learner": {"zero_shot_weights": "success"}}),
+    ("residual outside L's span", "lpg-ftw", {"learner": {"outside_sigma": 0.5, "residual": True}}),
     ("PG-ELLA zero-shot off", "pg-ella", {"learner": {"zero_shot": False}}),
 )
 
