@@ -249,7 +249,8 @@ class SystemRun:
 
 
 def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: dict[str, list[str]],
-               listen: tuple[str, ...] | None, console, log_name: str = "supervisor.log") -> SystemRun:  # fmt: skip
+               listen: tuple[str, ...] | None, console, log_name: str = "supervisor.log",
+               agent_args: tuple[str, ...] = ()) -> SystemRun:  # fmt: skip
     """One supervised system (router, the services, an agent per curriculum) until every agent's
     curriculum is done, with a progress bar; the learner checkpoints into its --checkpoint-dir at the end.
     Ctrl-C keeps what was done. SupervisorError when a service fails."""
@@ -258,7 +259,7 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
         path = out / "curricula" / f"{robot}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(curriculum.model_dump_json(indent=2))
-        extra[f"agent/{robot}"] = ["--curriculum", str(path), "--record", str(out / "trajectories")]
+        extra[f"agent/{robot}"] = ["--curriculum", str(path), "--record", str(out / "trajectories"), *agent_args]
     log = io.StringIO()
     sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())

@@ -7,7 +7,9 @@ curriculum is one family task that is not among them: rescue-47 (index 47 of the
 left wheel at 48% of its speed, the bearing reading 0.59 rad off, a step of latency, a 1.6 kg payload,
 noisy readings that drop out, 186 steps to arrive). The agent asks for the task's policy with its
 descriptor, so the first evaluation runs the zero-shot θ̃ = L s̃(m), before any trajectory of the task;
-then `unseen_episodes` trajectories train it (PGPE) and the end evaluation follows.
+then `unseen_episodes` trajectories train it (PGPE) and the end evaluation follows. The agent runs in
+lockstep with the learner (`--sync`): PGPE's twin episodes must run the policies it asked for, in turn,
+so this part depends on its seed alone.
 
 Beside the start, on the same evaluation starts: θ_u (the agent's own evaluation of π_u) and the mean θ of
 the basis's tasks (naive transfer's start), which this process evaluates while the system runs, on the
@@ -75,7 +77,7 @@ def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = 
     with ProcessPoolExecutor(1) as pool:  # the baseline beside the system, on the other core
         mean = pool.submit(evaluate_mean_theta, str(basis), UNSEEN_TASK, plan.evaluate, plan.reward)
         system = run_system(out, "an unseen family task", {ROBOT: curriculum(plan)}, extra, listen, console,
-                            "supervisor-unseen.log")  # fmt: skip
+                            "supervisor-unseen.log", ("--sync",))  # fmt: skip
         if system.interrupted:  # (Ctrl-C reached the worker too: its figure is lost, the run's episodes are not)
             mean.cancel()
             return UnseenRun(system, UNSEEN_TASK, None)
