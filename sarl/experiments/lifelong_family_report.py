@@ -64,7 +64,13 @@ def report(f: dict) -> str:
     lines += ["## Targets", "", "| target | measured | threshold | holds |", "|---|---|---|---|"]
     for name, t in f["targets"].items():
         lines.append(f"| {name} | {t['value']:.3f} | {t['op']} {t['threshold']} | {'yes' if t['holds'] else 'NO'} |")
-    lines += ["", f"Plots: {', '.join(f['plots'])}.", f"Took {f['seconds_this_run']:.0f} s this run."]
+    real = f.get("real_time")
+    took = f"Took {f['seconds_this_run']:.0f} s this run."
+    if real:  # a study resumed over several sessions: the sum of their wall times
+        took += (f" Real time {real['seconds']:.0f} s ({real['seconds'] / 3600:.2f} h) over {len(real['sessions'])} "
+                 f"session(s) with {', '.join(str(x['workers']) for x in real['sessions'])} workers; the chains' own "
+                 f"time {real['job_seconds']:.0f} s.")  # fmt: skip
+    lines += ["", f"Plots: {', '.join(f['plots'])}.", took]
     return "\n".join(lines) + "\n"
 
 

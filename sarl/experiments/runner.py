@@ -9,6 +9,8 @@ function that runs one (in a worker), and the analysis of all their results. The
   resume finds each job's result by that identity, wherever the job now stands in the list (an
   experiment whose jobs were reordered or added to keeps every finished one); a file no job claims is
   stale and its job runs again;
+- ``sessions.json``: one entry per run or resume (its start, wall seconds, jobs finished, workers): a
+  study run over several sessions reports its real time as their sum (`real_time` in results.json);
 - ``results.json``: every reported figure and its interval; ``report.md``; ``*.png``.
 
 Interrupted (Ctrl-C), it keeps every finished episode and job, writes ``episodes.csv`` and says how to
@@ -23,6 +25,8 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -103,13 +107,22 @@ def run(
     if resume:
         _relocate(out, jobs)
     todo = [i for i in range(len(jobs)) if not _finished(done[i], jobs[i])]
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), datetime.now(UTC).isoformat(timespec="seconds")
     if progress:
         progress(len(jobs) - len(todo), len(jobs))
+    finished = [0]
+
+    def left(n: int) -> None:
+        finished[0] = len(todo) - n
+        if progress:
+            progress(len(jobs) - n, len(jobs))
+
     try:
-        _execute(experiment, jobs, todo, done, workers, lambda n: progress and progress(len(jobs) - n, len(jobs)))
+        _execute(experiment, jobs, todo, done, workers, left)
     finally:
         merge([out / "episodes" / f"{i:04d}.csv" for i in range(len(jobs))], out / "episodes.csv")
+        sessions = _log_session(out, {"started": started, "seconds": time.perf_counter() - t0,
+                                      "jobs_finished": finished[0], "workers": workers})  # fmt: skip
     results = [json.loads(done[i].read_text()) for i in range(len(jobs))]
     figures = experiment.analyze(results, profile)
     figures["experiment"] = experiment.name
@@ -122,6 +135,8 @@ def run(
         "workers": workers,
     }
     figures["seconds_this_run"] = time.perf_counter() - t0
+    figures["real_time"] = {"seconds": sum(x["seconds"] for x in sessions), "sessions": sessions,
+                            "job_seconds": sum(r.get("seconds", 0.0) for r in results)}  # fmt: skip
     figures["plots"] = experiment.plots(figures, results, out)
     (out / "results.json").write_text(json.dumps(figures, indent=1, default=float))
     (out / "report.md").write_text(experiment.report(figures))
@@ -172,8 +187,27 @@ def _save(path: Path, job: Any, result: dict) -> None:
     os.replace(tmp, path)
 
 
+def _log_session(out: Path, entry: dict) -> list[dict]:
+    """Append this run's entry to sessions.json; every entry so far."""
+    path = out / "sessions.json"
+    sessions = json.loads(path.read_text()) if path.exists() else []
+    sessions.append(entry)
+    tmp = path.with_suffix(".part")
+    tmp.write_text(json.dumps(sessions, indent=1))
+    os.replace(tmp, path)
+    return sessions
+
+
+def _timed(run_job: Callable[[Any], dict], job: Any) -> dict:
+    """The job's result with its wall time in its worker (`seconds`)."""
+    t0 = time.perf_counter()
+    result = run_job(job)
+    return {**result, "seconds": time.perf_counter() - t0}
+
+
 def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, workers: int, left) -> None:
     """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run."""
-    for n, (k, result) in enumerate(run_each([jobs[i] for i in todo], experiment.run_job, workers), start=1):
+    timed = partial(_timed, experiment.run_job)
+    for n, (k, result) in enumerate(run_each([jobs[i] for i in todo], timed, workers), start=1):
         _save(done[todo[k]], jobs[todo[k]], result)
         left(len(todo) - n)

@@ -233,6 +233,10 @@ def test_an_interrupted_run_keeps_its_episodes_and_resumes_to_the_figures_of_an_
     a = json.loads((out / "results.json").read_text())
     b = json.loads((tmp_path / "whole" / "results.json").read_text())
     assert a["tasks"] == b["tasks"]
+    sessions = json.loads((out / "sessions.json").read_text())  # the real time of a run over two sessions
+    assert [x["jobs_finished"] for x in sessions] == [finished, 20 - finished]
+    assert a["real_time"]["seconds"] == pytest.approx(sum(x["seconds"] for x in sessions))
+    assert len(b["real_time"]["sessions"]) == 1 and b["real_time"]["job_seconds"] > 0
     assert len(list(csv.DictReader((out / "episodes.csv").open()))) == len(
         list(csv.DictReader((tmp_path / "whole" / "episodes.csv").open()))
     )
@@ -333,7 +337,8 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
     for t in f["targets"].values():
         ops = {">=": t["value"] >= t["threshold"], ">": t["value"] > t["threshold"], "<=": t["value"] <= t["threshold"]}
         assert t["holds"] == ops[t["op"]]
-    assert "lpg-ftw start over the oracle's" in f["targets"] and "Targets" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "lpg-ftw start over the oracle's" in f["targets"] and "Targets" in report and "Real time" in report
 
 
 def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start():

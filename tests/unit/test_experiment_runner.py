@@ -82,6 +82,7 @@ def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_
     assert figures["squares"] == [9, 49, 1, 4]
     results = [json.loads((out / "jobs" / f"{i:04d}.json").read_text()) for i in range(4)]
     assert [r.get("mark") for r in results] == [9, None, 1, 4]  # moved, not run again; the new one ran
+    assert all(r["seconds"] >= 0 for r in results)  # each job's own wall time
     assert [(out / "episodes" / f"{i:04d}.csv").read_text() for i in range(4)] == ["3\n", "7\n", "1\n", "2\n"]
     assert sorted(p.name for p in (out / "jobs").iterdir()) == [f"{i:04d}.json" for i in range(4)]
 
