@@ -33,13 +33,11 @@ from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
 from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
-from services.learner.enac import compatible_regression
 from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
-from services.learner.lpg_ftw_basis import FTWBasis, expansion, soft
+from services.learner.lpg_ftw_basis import FTWBasis, basis_step, expansion, soft, weighted_code
 from services.learner.pg_ella import BASE_LEARNERS, BASES, to_theta, to_vec
 from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
-from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
-from services.learner.step_size import step_scale
+from services.learner.reinforce import discounted_return
 from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
 
 #: With base = pgpe, a task is folded in from its last this many episodes (10 twins of the last sessions).
@@ -112,32 +110,6 @@ class LPGFTWConfig:
                 f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
             )
         return cls(pg=pg, **values)
-
-
-def basis_step(
-    L: np.ndarray, s: np.ndarray, sigma: np.ndarray, batch: Batch, config: LPGFTWConfig, pg: PGConfig
-) -> np.ndarray:
-    """One base-learner step on s (k,) from a session run with θ = L s (eqs. F1-F2); σ is not moved."""
-    fmap = pg.feature_map
-    features = [fmap(inputs[: len(rewards)]) for inputs, _, rewards in batch]
-    theta = to_theta(L @ s)
-    scores = [score(theta, sigma, f, a)[0] for f, (_, a, _) in zip(features, batch, strict=True)]
-    psi = np.array([L.T @ psi_theta.reshape(-1) for psi_theta in scores])  # eq. F1
-    returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
-    if config.base == "reinforce":
-        direction = baselined_mean(psi, advantages(batch, returns) if pg.start_baseline else returns)
-    else:
-        offset = start_features(batch) if pg.start_baseline else np.ones((len(batch), 1))
-        direction = compatible_regression(psi, returns, offset, pg.ridge)[: len(s)]
-    eta = float(step_scale(pg.step, to_theta(L @ direction), sigma, features)[0, 0])  # its KL is in θ space
-    return soft(s + eta * direction, eta * config.mu)  # eq. F2
-
-
-def weighted_code(L: np.ndarray, hessian: np.ndarray, theta: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
-    """argmin_s (θ − L s)ᵀ H (θ − L s) + ridge ‖s‖² (k,): the code of θ (d,) the fold's metric H (d, d)
-    keeps closest (eq. F7)."""
-    LH = L.T @ hessian
-    return np.linalg.solve(LH @ L + ridge * np.eye(L.shape[1]), LH @ theta)
 
 
 class LPGFTWLearner:

@@ -31,14 +31,28 @@ the update move L s along the direction the task still improves in. sarl takes H
 the reward-weighted log-likelihood of the task's last session that PG-ELLA's Γ is already the curvature of,
 so the two have one scale; then H θ + g = H θ̂, θ̂ the reward-weighted regression of the session's sampled
 actions: one EM step of policy search (docs/lifelong.md, "LPG-FTW in sarl").
+
+With a residual (`LPGFTWConfig.residual`, docs/lifelong.md, "LPG-FTW's residual"):
+
+    θ⁽ᵗ⁾ = L s⁽ᵗ⁾ + r⁽ᵗ⁾,  r⁽ᵗ⁾ outside span(L)                                      (eq. F6)
+    s⁽ᵗ⁾ = argmin_s (θ⁽ᵗ⁾ − L s)ᵀ H (θ⁽ᵗ⁾ − L s), before the task's fold                  (eq. F7)
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from services.learner.enac import compatible_regression
+from services.learner.gaussian_pg import Batch, PGConfig
+from services.learner.pg_ella import to_theta
 from services.learner.pg_ella_basis import gaussian_hessian, mat, reward_weights, vec
-from services.learner.reinforce import score
+from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
+from services.learner.step_size import step_scale
+
+if TYPE_CHECKING:
+    from services.learner.lpg_ftw import LPGFTWConfig
 
 
 def soft(x: np.ndarray, t: float) -> np.ndarray:
@@ -119,3 +133,29 @@ class FTWBasis:
             return 0.0
         system = self.A / self.T + self.lam * np.eye(self.d * self.k)
         return float(np.linalg.norm(system @ vec(self.L) - self.b / self.T))
+
+
+def basis_step(
+    L: np.ndarray, s: np.ndarray, sigma: np.ndarray, batch: Batch, config: LPGFTWConfig, pg: PGConfig
+) -> np.ndarray:
+    """One base-learner step on s (k,) from a session run with θ = L s (eqs. F1-F2); σ is not moved."""
+    fmap = pg.feature_map
+    features = [fmap(inputs[: len(rewards)]) for inputs, _, rewards in batch]
+    theta = to_theta(L @ s)
+    scores = [score(theta, sigma, f, a)[0] for f, (_, a, _) in zip(features, batch, strict=True)]
+    psi = np.array([L.T @ psi_theta.reshape(-1) for psi_theta in scores])  # eq. F1
+    returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
+    if config.base == "reinforce":
+        direction = baselined_mean(psi, advantages(batch, returns) if pg.start_baseline else returns)
+    else:
+        offset = start_features(batch) if pg.start_baseline else np.ones((len(batch), 1))
+        direction = compatible_regression(psi, returns, offset, pg.ridge)[: len(s)]
+    eta = float(step_scale(pg.step, to_theta(L @ direction), sigma, features)[0, 0])  # its KL is in θ space
+    return soft(s + eta * direction, eta * config.mu)  # eq. F2
+
+
+def weighted_code(L: np.ndarray, hessian: np.ndarray, theta: np.ndarray, ridge: float = 1e-6) -> np.ndarray:
+    """argmin_s (θ − L s)ᵀ H (θ − L s) + ridge ‖s‖² (k,): the code of θ (d,) the fold's metric H (d, d)
+    keeps closest (eq. F7)."""
+    LH = L.T @ hessian
+    return np.linalg.solve(LH @ L + ridge * np.eye(L.shape[1]), LH @ theta)

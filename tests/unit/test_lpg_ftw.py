@@ -9,8 +9,8 @@ import pytest
 
 from services.learner import algorithms, enac, reinforce
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner, basis_step
-from services.learner.lpg_ftw_basis import FTWBasis, expansion, surrogate_gradient
+from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner
+from services.learner.lpg_ftw_basis import FTWBasis, basis_step, expansion, surrogate_gradient
 from services.learner.pg_ella import PGELLAConfig, to_theta, to_vec
 from services.learner.pg_ella_basis import gaussian_hessian
 from services.policies import GaussianLinearPolicy, phi
