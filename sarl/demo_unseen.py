@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from sarl.family_basis import EXPERT_BASIS
+from sarl.supervised_run import SystemRun, run_system
 from services.agent.curriculum import Curriculum, Stage
 
 #: The unseen task (module docstring) and its robot.
@@ -33,7 +34,7 @@ START_GAIN, END_SUCCESS = 0.30, 0.90
 
 @dataclass
 class UnseenRun:
-    run: object  # demo.SystemRun
+    run: SystemRun
     task: int
     mean_theta: dict | None  # Evaluation of the basis's mean θ on the task's starts (None: interrupted)
 
@@ -64,8 +65,6 @@ def evaluate_mean_theta(basis: str, task: int, n: int, reward: str) -> dict:
 
 
 def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = EXPERT_BASIS) -> UnseenRun:
-    from sarl.demo import run_system
-
     if not (basis / "hub.json").exists():
         raise FileNotFoundError(f"the expert basis {basis} is missing: make it with `sarl basis --out {basis}`")
     learner = ["--algorithm", "pg-ella", "--restore", str(basis), "--checkpoint-dir", str(out / "unseen-checkpoint")]

@@ -76,7 +76,7 @@ def graph() -> dict[str, set[str]]:
 def test_the_walk_sees_the_imports_it_must(graph):
     assert "services.runtime" in graph["services.agent.service"]
     assert "schemas.topology" in graph["services.runtime"]
-    assert "deploy.supervisor" in graph["sarl.demo"]
+    assert "deploy.supervisor" in graph["sarl.supervised_run"] and "sarl.supervised_run" in graph["sarl.demo"]
     assert len(graph) > 100
 
 

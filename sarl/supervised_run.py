@@ -1,0 +1,85 @@
+"""One supervised system run to the end of its agents' curricula, with a progress bar: what `sarl demo`'s
+two parts each are (demo.py, demo_unseen.py)."""
+
+from __future__ import annotations
+
+import io
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from deploy.supervisor import Supervisor, SupervisorError
+from sarl.metrics_watcher import MetricsWatcher
+from schemas import keys
+from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus
+from services.agent.curriculum import Curriculum
+from services.runtime import ServiceRuntime
+from services.session import SessionConfig
+
+
+@dataclass
+class SystemRun:
+    """What one supervised run left: every episode's metrics, the learner's status after its checkpoint."""
+
+    metrics: list[EpisodeMetrics]
+    status: LearnerStatus | None
+    interrupted: bool
+
+
+def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: dict[str, list[str]],
+               listen: tuple[str, ...] | None, console, log_name: str = "supervisor.log",
+               agent_args: tuple[str, ...] = ()) -> SystemRun:  # fmt: skip
+    """One supervised system (router, the services, an agent per curriculum) until every agent's
+    curriculum is done, with a progress bar; the learner checkpoints into its --checkpoint-dir at the end.
+    Ctrl-C keeps what was done. SupervisorError when a service fails."""
+    extra = dict(extra)
+    for robot, curriculum in curricula.items():
+        path = out / "curricula" / f"{robot}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(curriculum.model_dump_json(indent=2))
+        extra[f"agent/{robot}"] = ["--curriculum", str(path), "--record", str(out / "trajectories"), *agent_args]
+    log = io.StringIO()
+    sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
+    total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
+    watcher = MetricsWatcher()
+    status: LearnerStatus | None = None
+    interrupted = False
+    try:
+        cold = sup.start(on_router=watcher.attach)
+        console.print(f"[bold]sarl demo[/], {label}: router and services up in {cold:.2f} s; results in {out}")
+        operator = SessionConfig(connect=(sup.connect_endpoint(),))
+        with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
+            runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+            runner.start()
+            try:
+                _follow(runner, watcher, total, console)
+            except KeyboardInterrupt:  # Ctrl-C: keep what was done (the learner's checkpoint included)
+                interrupted = True
+            if sup.failure and not interrupted:
+                raise SupervisorError(sup.failure)
+            # into the learner's --checkpoint-dir (a query names no path)
+            status = rt.query(keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus, 30.0)
+    finally:
+        sup.stop()
+        (out / log_name).write_text(log.getvalue())
+    return SystemRun(list(watcher.items), status, interrupted)
+
+
+def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, console) -> None:
+    """A progress bar over the episodes until the supervisor's run ends."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[info]}"),
+    )
+    with Progress(*columns, console=console) as progress:
+        bar = progress.add_task("episodes", total=total, info="")
+        while runner.is_alive():
+            watcher.changed.wait(0.5)
+            watcher.changed.clear()
+            progress.update(bar, completed=len(watcher.items), info=watcher.info())
+        progress.update(bar, completed=len(watcher.items))
