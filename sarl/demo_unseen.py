@@ -22,9 +22,15 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from sarl.family_basis import EXPERT_BASIS
+from sarl.experiments.family_chains import family_task
+from sarl.family_basis import EXPERT_BASIS, mean_theta
+from sarl.learning import make_env
 from sarl.supervised_run import SystemRun, run_system
 from services.agent.curriculum import Curriculum, Stage
+from services.agent.evaluation import evaluate, evaluation_seeds
+from services.environment.config import EnvConfig
+from services.learner.core import LearnerCore
+from services.policies import GaussianLinearPolicy
 
 #: The unseen task (module docstring) and its robot.
 UNSEEN_TASK, ROBOT = 47, "tb2"
@@ -47,14 +53,6 @@ def curriculum(plan) -> Curriculum:
 
 def evaluate_mean_theta(basis: str, task: int, n: int, reward: str) -> dict:
     """The mean θ of the basis's tasks on `task`'s `n` evaluation starts (in a worker process)."""
-    from sarl.experiments.family_chains import family_task
-    from sarl.family_basis import mean_theta
-    from sarl.learning import make_env
-    from services.agent.evaluation import evaluate, evaluation_seeds
-    from services.environment.config import EnvConfig
-    from services.learner.core import LearnerCore
-    from services.policies import GaussianLinearPolicy
-
     learner = LearnerCore.restore(basis).instances["pg-ella"]
     env = make_env(family_task(task), EnvConfig(reward=reward))
     try:
