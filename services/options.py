@@ -43,10 +43,12 @@ def option(
     metavar: str | None = None,
     positional: bool = False,
     repeat: bool = False,
+    bare: str | None = None,
 ) -> Any:
-    """A dataclass field that is also a command-line option (see the module docstring)."""
+    """A dataclass field that is also a command-line option (see the module docstring). `bare`: the value
+    of the flag given without one (`--ray` alone means `--ray local`)."""
     meta = {"help": help, "choices": tuple(choices) if choices else None, "metavar": metavar}
-    meta |= {"positional": positional, "repeat": repeat}
+    meta |= {"positional": positional, "repeat": repeat, "bare": bare}
     if repeat:
         return dataclasses.field(default_factory=lambda: list(default or ()), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -97,6 +99,8 @@ def add_options(parser: argparse.ArgumentParser, cls: type) -> None:
                 kwargs["metavar"] = meta["metavar"]
             if meta["repeat"]:
                 kwargs["action"] = "append"
+            if meta.get("bare") is not None:
+                kwargs |= {"nargs": "?", "const": meta["bare"]}
         if meta["positional"]:
             parser.add_argument(field.name, nargs=None if field.default is dataclasses.MISSING else "?", **kwargs)
         else:

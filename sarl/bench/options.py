@@ -22,6 +22,13 @@ class TransportOptions:
 
 
 @dataclass(frozen=True)
+class ClusterOptions:
+    jobs: int = option(8, "jobs per measurement")
+    episodes: int = option(6, "episodes per job")
+    rounds: int = option(3, "interleaved rounds")
+
+
+@dataclass(frozen=True)
 class FloodOptions:
     sections: str = option("stale,twist,oversized", "comma-separated flood kinds")
     rate: float = option(5000.0, "messages per second (oversized: 20)")
@@ -67,6 +74,7 @@ def arguments(options) -> dict:
 
 #: The options of each benchmark, by name.
 OPTIONS = {
+    "cluster": ClusterOptions,
     "env": EnvOptions,
     "flood": FloodOptions,
     "fuzz": FuzzOptions,

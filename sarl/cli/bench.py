@@ -10,6 +10,7 @@ import json
 from services.options import add_options, from_namespace
 
 SUMMARIES = {
+    "cluster": "episodes per second on Ray, one node and two, beside the local pool (needs the cluster extra)",
     "env": "control steps per second of the environment core, beside bare pybullet",
     "flood": "what a flooding client does to the environment's two loops",
     "fuzz": "every service's memory under a long stream of hostile payloads",

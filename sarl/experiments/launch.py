@@ -34,6 +34,10 @@ class ExperimentOptions:
     family: str | None = option(
         None, "lifelong: the study on a task family (rescue) instead of the friction tasks (docs/lifelong.md)"
     )
+    ray: str | None = option(
+        None, "run the jobs on Ray (extra `cluster`): alone, a local Ray instance of --workers CPUs; auto or "
+        "HOST:PORT, a running cluster (docs/experiments.md)", bare="local", metavar="ADDRESS",
+    )
 
     def __post_init__(self) -> None:
         if self.name != "all" and self.name not in NAMES:
@@ -50,6 +54,8 @@ class ExperimentOptions:
             raise ValueError("--family applies to the lifelong experiment only")
         if self.family is not None and self.family != "rescue":
             raise ValueError(f"--family: the lifelong study knows the rescue family, got {self.family!r}")
+        if self.ray is not None and self.over_services:
+            raise ValueError("--ray runs in-process chains; --over-services runs them through sarl up on this host")
         if self.tasks is not None and self.tasks < 1:
             raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
         if self.resume and not self.out:
@@ -64,6 +70,7 @@ class ExperimentOptions:
         again += f" --seeds {self.seeds}" if self.seeds else ""
         again += " --over-services" if self.over_services else ""
         again += f" --family {self.family}" if self.family else ""
+        again += (" --ray" + ("" if self.ray == "local" else f" {self.ray}")) if self.ray else ""
         return again + (f" --tasks {self.tasks}" if self.tasks else "")
 
 
@@ -74,6 +81,7 @@ def _fail(message: str) -> int:
 
 def launch(opts: ExperimentOptions) -> int:
     """Run the experiment(s); the exit status (0, 2 for a refused request, 130 on Ctrl-C)."""
+    from sarl.cluster import ClusterError, JobFailed
     from sarl.experiments.registry import registry
     from sarl.experiments.runner import ExperimentError, Profile, run
 
@@ -88,9 +96,12 @@ def launch(opts: ExperimentOptions) -> int:
         resume = opts.resume and (opts.name != "all" or (out / "experiment.json").exists())
         profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks, opts.family)
         try:
-            figures = _with_progress(name, partial(run, experiment, profile, out, opts.workers, resume))
-        except ExperimentError as exc:
+            figures = _with_progress(name, partial(run, experiment, profile, out, opts.workers, resume, ray=opts.ray))
+        except (ExperimentError, ClusterError) as exc:
             return _fail(str(exc))
+        except JobFailed as exc:
+            print(f"sarl: {name}: {exc}", file=sys.stderr)
+            return 1
         except KeyboardInterrupt:
             print(f"sarl: {name} interrupted; every finished episode is in {out}/episodes.csv and every finished "
                   f"job in {out}/jobs/. Resume with: {opts.resume_command(base)}", file=sys.stderr)  # fmt: skip

@@ -94,13 +94,29 @@ def run(
     workers: int = 2,
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    ray: str | None = None,
 ) -> dict:
-    """Run (or resume) `experiment` into `out`; returns the analysis (also in results.json).
+    """Run (or resume) `experiment` into `out`; returns the analysis (also in results.json). `ray`: run the
+    jobs as Ray tasks ("local": a Ray instance of `workers` CPUs started here; "auto" or HOST:PORT: a running
+    cluster; sarl/cluster.py) instead of the local pool of `workers` processes; the results are the same.
     KeyboardInterrupt propagates once the finished jobs and episodes are saved (the CLI says how to resume)."""
     if profile.seeds < 1:
         raise ExperimentError(f"--seeds must be >= 1, got {profile.seeds}")
     if workers < 1:
         raise ExperimentError(f"--workers must be >= 1, got {workers}")
+    if ray is None:
+        return _run(experiment, profile, out, workers, resume, progress, None)
+    from sarl import cluster  # Ray is an optional extra
+
+    cluster.connect(ray, workers)  # before the directory exists: a cluster that cannot run leaves nothing
+    try:
+        return _run(experiment, profile, out, workers, resume, progress, ray)
+    finally:
+        cluster.shutdown()
+
+
+def _run(experiment: Experiment, profile: Profile, out: Path, workers: int, resume: bool,
+         progress: Callable[[int, int], None] | None, ray: str | None) -> dict:  # fmt: skip
     _prepare(experiment, profile, out, resume)
     jobs = [replace(job, log=str(out / "episodes" / f"{i:04d}.csv")) for i, job in enumerate(experiment.jobs(profile))]
     done = {i: out / "jobs" / f"{i:04d}.json" for i in range(len(jobs))}
@@ -118,11 +134,12 @@ def run(
             progress(len(jobs) - n, len(jobs))
 
     try:
-        _execute(experiment, jobs, todo, done, workers, left)
+        _execute(experiment, jobs, todo, done, workers, left, ray)
     finally:
         merge([out / "episodes" / f"{i:04d}.csv" for i in range(len(jobs))], out / "episodes.csv")
-        sessions = _log_session(out, {"started": started, "seconds": time.perf_counter() - t0,
-                                      "jobs_finished": finished[0], "workers": workers})  # fmt: skip
+        entry = {"started": started, "seconds": time.perf_counter() - t0, "jobs_finished": finished[0],
+                 "workers": workers, **({"ray": ray} if ray else {})}  # fmt: skip
+        sessions = _log_session(out, entry)
     results = [json.loads(done[i].read_text()) for i in range(len(jobs))]
     figures = experiment.analyze(results, profile)
     figures["experiment"] = experiment.name
@@ -205,9 +222,19 @@ def _timed(run_job: Callable[[Any], dict], job: Any) -> dict:
     return {**result, "seconds": time.perf_counter() - t0}
 
 
-def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, workers: int, left) -> None:
+def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, workers: int, left,
+             ray: str | None = None) -> None:  # fmt: skip
     """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run."""
-    timed = partial(_timed, experiment.run_job)
-    for n, (k, result) in enumerate(run_each([jobs[i] for i in todo], timed, workers), start=1):
-        _save(done[todo[k]], jobs[todo[k]], result)
-        left(len(todo) - n)
+    timed, chosen = partial(_timed, experiment.run_job), [jobs[i] for i in todo]
+    if ray is None:
+        finishing = run_each(chosen, timed, workers)
+    else:
+        from sarl import cluster
+
+        finishing = cluster.run_each(chosen, timed)
+    try:
+        for n, (k, result) in enumerate(finishing, start=1):
+            _save(done[todo[k]], jobs[todo[k]], result)
+            left(len(todo) - n)
+    finally:
+        finishing.close()  # a generator: cancels what still runs

@@ -46,3 +46,14 @@ def test_bench_transport_compares_a_variant_with_the_in_process_loop():
         assert v["zenoh_steps_per_s"] > 0 and v["in_process_steps_per_s"] > 0
         assert v["same_steps_both_sides"] is True  # identical episodes on both sides of the ratio
         assert v["zenoh_step_ms"] > v["in_process_step_ms"] * 0.5 and v["agent_turnaround_zenoh_us"] > 0
+
+
+def test_bench_cluster_measures_the_pool_one_node_and_two_on_the_same_episodes():
+    done = subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "bench", "cluster", "--json", "--jobs", "2", "--episodes", "1",
+         "--rounds", "1"], capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    figures = json.loads(done.stdout)
+    assert set(figures["median_episodes_per_s"]) == {"pool", "one node", "two nodes"}
+    assert all(rate > 0 for rate in figures["median_episodes_per_s"].values())
+    assert figures["two_nodes_over_one"] > 0 and figures["one_node_over_pool"] > 0

@@ -26,6 +26,7 @@ class Toy:
     fast: bool = option(False, "a switch")
     mode: str = option("a", "one of two", choices=("a", "b"))
     set: list[str] = option((), "repeatable", repeat=True)
+    on: str | None = option(None, "a value that may be left out", bare="here")
 
     def __post_init__(self) -> None:
         if self.count < 0:
@@ -37,6 +38,13 @@ def test_the_fields_are_the_flags_with_their_types_and_defaults():
                                "--set", "b=2"], "toy", "")  # fmt: skip
     assert opts == Toy("x", 5, 0.5, Path("f"), True, "a", ["a=1", "b=2"])
     assert parse_options(Toy, ["y"], "toy", "") == Toy("y")
+
+
+def test_a_flag_with_a_bare_value_takes_it_when_given_alone_and_any_value_after_it():
+    assert parse_options(Toy, ["x", "--on"], "toy", "").on == "here"
+    assert parse_options(Toy, ["x", "--on", "there"], "toy", "").on == "there"
+    assert parse_options(Toy, ["x", "--on", "--fast"], "toy", "") == Toy("x", fast=True, on="here")
+    assert parse_options(Toy, ["x"], "toy", "").on is None
 
 
 def test_the_help_shows_each_default_once(capsys):
@@ -94,3 +102,14 @@ def test_the_checks_of_the_service_options_name_the_flag(tmp_path):
 
 def test_endpoints_split_a_comma_list():
     assert endpoints("tcp/a:1, tcp/b:2,") == ("tcp/a:1", "tcp/b:2") and endpoints(None) is None
+
+
+def test_an_experiment_on_ray_is_resumed_on_ray():
+    from sarl.experiments.launch import ExperimentOptions
+
+    local = ExperimentOptions("family", out=Path("o"), ray="local")
+    assert local.resume_command(Path("o")) == "sarl experiment family --out o --resume --ray"
+    joined = ExperimentOptions("family", out=Path("o"), ray="head:6379")
+    assert joined.resume_command(Path("o")).endswith(" --ray head:6379")
+    with pytest.raises(ValueError, match="--ray runs in-process chains"):
+        ExperimentOptions("lifelong", ray="local", over_services=True)
