@@ -48,7 +48,7 @@ def episodes_job(job: tuple[int, int]) -> dict:
     return {"steps": steps, "successes": successes}
 
 
-def run(jobs: int = 8, episodes: int = 6, rounds: int = 3) -> dict:
+def run(jobs: int = 8, episodes: int = 15, rounds: int = 5) -> dict:
     from ray.cluster_utils import Cluster
 
     from sarl import cluster

@@ -2,9 +2,12 @@
 
 Measured side by side, interleaved round by round in one run:
 
-- bare: the same world (built by the core), driven by `setJointMotorControlArray` plus
-  physics_hz/control_hz `stepSimulation` calls per control step and nothing else;
-- core: `RescueEnvCore.step` (clipping, kinematics, physics, pose, observation, reward, termination);
+- physics, bare and core, in alternating blocks of 20 control steps on one world (built by the core):
+  the physics_hz/control_hz `stepSimulation` calls of a control step alone; those plus the
+  `setJointMotorControlArray` before them; and `RescueEnvCore.step` (clipping, kinematics, motors,
+  physics, pose, observation, reward, termination). The core's cost over its physics is the target
+  (≤ 1.25x, issue 23), and the difference is "the rest";
+- rebuild: one episode's `reset` (resetSimulation, loadURDF, target, patches, settling substeps);
 - core + resets: the same with a fresh episode (`resetSimulation` + reload) every `episode_len` steps;
 - two processes: two worker processes running the core loop at the same time (each its own DIRECT
   client), started together after both have built their world.
@@ -28,6 +31,8 @@ from services.environment.core import RescueEnvCore
 from services.environment.robot import wheel_speeds
 from services.world_control.tasks import paper_task
 
+#: A control step's cost over its bare physics (issue 23); `.ci/run` fails beyond this plus 20%.
+PHYSICS_TARGET = 1.25
 #: A gentle circle (radius 1.67 m) that keeps the robot inside the arena for any number of steps.
 COMMAND = (0.5, 0.3)
 
@@ -49,19 +54,51 @@ def _core(task_index: int = 1, config: EnvConfig | None = None, factors: bool = 
     return core
 
 
-def bare_steps_per_s(core: RescueEnvCore, steps: int) -> float:
+def _drive_seconds(core: RescueEnvCore, steps: int, motors_timed: bool) -> float:
+    """Seconds spent driving the core's world directly for `steps` control steps: the 24 `stepSimulation`
+    calls of each, with the motor command on the clock (`motors_timed`) or off it."""
     sim = core.sim
     cid, body, wheels = sim._client, sim._robot, sim._wheels
     left, right = wheel_speeds(*COMMAND)
     forces = (sim.motor_force, sim.motor_force)
-    t0 = time.perf_counter()
+    spent = 0.0
     for _ in range(steps):
+        t0 = time.perf_counter()
         pb.setJointMotorControlArray(
             body, wheels, pb.VELOCITY_CONTROL, targetVelocities=(left, right), forces=forces, physicsClientId=cid
         )
+        t1 = time.perf_counter()
         for _ in range(sim.substeps):
             pb.stepSimulation(physicsClientId=cid)
-    return rate(steps, time.perf_counter() - t0)
+        spent += time.perf_counter() - (t0 if motors_timed else t1)
+    return spent
+
+
+def alternating_steps_per_s(core: RescueEnvCore, steps: int, block: int = 20) -> dict[str, float]:
+    """Control steps per second of the physics alone (24 `stepSimulation`), bare pybullet (motors + physics)
+    and the core's `step`, in alternating blocks of `block` steps on the same world: on a shared machine
+    the noise then falls on all three alike, so their ratios hold."""
+    spent, blocks = {"physics": 0.0, "bare": 0.0, "core": 0.0}, max(1, steps // block)
+    for _ in range(blocks):
+        spent["physics"] += _drive_seconds(core, block, motors_timed=False)
+        spent["bare"] += _drive_seconds(core, block, motors_timed=True)
+        t0 = time.perf_counter()
+        for _ in range(block):
+            core.step(*COMMAND)
+        spent["core"] += time.perf_counter() - t0
+    return {name: rate(blocks * block, seconds) for name, seconds in spent.items()}
+
+
+def rebuild_ms(core: RescueEnvCore, episodes: int) -> float:
+    """Median time (ms) of one episode's world rebuild: `reset` (resetSimulation, loadURDF, the target and
+    patches, the settling substeps) at random draws."""
+    rng, times = np.random.default_rng(2), []
+    for _ in range(episodes):
+        t0 = time.perf_counter()
+        core.reset(rng, max_steps=10**5)
+        times.append(time.perf_counter() - t0)
+    core.reset(np.random.default_rng(0), start=(0.0, -1.6, 0.0), target=(0.0, 1.0), max_steps=10**5)
+    return 1e3 * median(times)
 
 
 def core_steps_per_s(core: RescueEnvCore, steps: int) -> float:
@@ -137,14 +174,18 @@ def run(steps: int = EnvOptions.steps, rounds: int = EnvOptions.rounds) -> dict[
     results = interleaved(
         rounds,
         {
-            "bare": lambda: bare_steps_per_s(core, steps),
-            "core": lambda: core_steps_per_s(core, steps),
+            "alternating": lambda: alternating_steps_per_s(core, steps),
             "core_resets": lambda: core_with_resets_steps_per_s(core, steps),
             "core_factors": lambda: core_steps_per_s(factored, steps),
         },
     )
     factored.close()
+    for name in ("physics", "bare", "core"):
+        results[name] = [r[name] for r in results["alternating"]]  # type: ignore[index]
     ratios = [b / c for b, c in zip(results["bare"], results["core"], strict=True)]
+    over_physics = [p / c for p, c in zip(results["physics"], results["core"], strict=True)]
+    rest = [1e3 / c - 1e3 / p for p, c in zip(results["physics"], results["core"], strict=True)]
+    rebuild = rebuild_ms(core, max(5, steps // 100))
     factor_cost = [c / f for c, f in zip(results["core"], results["core_factors"], strict=True)]
     hot = core_step_ms_after_idle(core, steps // 4, 0.0)
     idle = core_step_ms_after_idle(core, steps // 4, 0.001)
@@ -153,12 +194,17 @@ def run(steps: int = EnvOptions.steps, rounds: int = EnvOptions.rounds) -> dict[
     return {
         "steps": steps,
         "rounds": rounds,
+        "physics_steps_per_s": median(results["physics"]),
         "bare_steps_per_s": median(results["bare"]),
         "core_steps_per_s": median(results["core"]),
         "core_with_resets_steps_per_s": median(results["core_resets"]),
         "core_every_factor_steps_per_s": median(results["core_factors"]),
         "every_factor_step_cost": median(factor_cost),
         "bare_over_core": median(ratios),
+        "core_over_physics": median(over_physics),
+        "physics_ms_per_step": 1e3 / median(results["physics"]),
+        "rest_ms_per_step": median(rest),
+        "rebuild_ms_per_episode": rebuild,
         "two_process_per_process_steps_per_s": median([min(p) for p in pair]),
         "two_process_total_steps_per_s": median([sum(p) for p in pair]),
         "step_ms_hot": hot,
@@ -172,9 +218,13 @@ def report(figures: dict[str, float]) -> str:
         [
             f"sarl bench env: {f['steps']} control steps x {f['rounds']} interleaved rounds, 10 Hz control / 240 Hz "
             "physics",
+            f"  physics alone (24 stepSimulation)            {f['physics_steps_per_s']:8.0f} control steps/s"
+            f"   ({f['physics_ms_per_step']:.3f} ms a step)",
             f"  bare pybullet (motors + 24 stepSimulation)   {f['bare_steps_per_s']:8.0f} control steps/s",
             f"  environment core, one process                {f['core_steps_per_s']:8.0f} control steps/s"
-            f"   (core costs {f['bare_over_core']:.3f}x bare; target <= 1.2x)",
+            f"   (core costs {f['bare_over_core']:.3f}x bare, {f['core_over_physics']:.3f}x its physics; target "
+            f"<= {PHYSICS_TARGET}x: the rest, observation, reward, motors and Python, {f['rest_ms_per_step']:.3f} ms)",
+            f"  world rebuild per episode (resetSimulation + loadURDF + settling) {f['rebuild_ms_per_episode']:.2f} ms",
             f"  environment core incl. a reset every 200     {f['core_with_resets_steps_per_s']:8.0f} control steps/s",
             f"  environment core, every task factor on       {f['core_every_factor_steps_per_s']:8.0f} control steps/s"
             f"   (a step costs {f['every_factor_step_cost']:.3f}x the plain core's; target <= 1.1x)",

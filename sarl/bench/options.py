@@ -24,8 +24,8 @@ class TransportOptions:
 @dataclass(frozen=True)
 class ClusterOptions:
     jobs: int = option(8, "jobs per measurement")
-    episodes: int = option(6, "episodes per job")
-    rounds: int = option(3, "interleaved rounds")
+    episodes: int = option(15, "episodes per job")
+    rounds: int = option(5, "interleaved rounds")
 
 
 @dataclass(frozen=True)

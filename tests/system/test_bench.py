@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -16,7 +17,7 @@ pytestmark = pytest.mark.timeout(240)
 
 def test_bench_env_prints_one_json_object():
     out = subprocess.run(
-        [sys.executable, "-m", "sarl.cli", "bench", "env", "--json", "--steps", "40", "--rounds", "1"],
+        [sys.executable, "-m", "sarl.cli", "bench", "env", "--json", "--steps", "200", "--rounds", "1"],
         capture_output=True,
         text=True,
         timeout=200,
@@ -24,6 +25,16 @@ def test_bench_env_prints_one_json_object():
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert figures["bare_over_core"] > 0 and figures["two_process_total_steps_per_s"] > 0
+    # the split: physics alone is a part of the core's step, so the core costs at least about its physics
+    assert figures["physics_steps_per_s"] > 0 and figures["core_over_physics"] > 0.5
+    assert figures["rebuild_ms_per_episode"] > 0
+    gate = subprocess.run([sys.executable, ".ci/bench_gate.py"], input=out.stdout, capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[2], timeout=30)  # fmt: skip
+    assert gate.returncode in (0, 1) and "costs" in gate.stdout
+    worse = json.dumps({**figures, "core_over_physics": 9.0})  # a step nine times its physics: the gate fails
+    gate = subprocess.run([sys.executable, ".ci/bench_gate.py"], input=worse, capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[2], timeout=30)  # fmt: skip
+    assert gate.returncode == 1
 
 
 def test_bench_learner_replays_trajectories_at_a_learner_service():
