@@ -34,6 +34,7 @@ class ExperimentOptions:
     family: str | None = option(
         None, "lifelong: the study on a task family (rescue) instead of the friction tasks (docs/lifelong.md)"
     )
+    interim: bool = option(False, "print the figures of the finished chains in --out and exit (a study under way)")
     ray: str | None = option(
         None, "run the jobs on Ray (extra `cluster`): alone, a local Ray instance of --workers CPUs; auto or "
         "HOST:PORT, a running cluster (docs/experiments.md)", bare="local", metavar="ADDRESS",
@@ -58,9 +59,11 @@ class ExperimentOptions:
             raise ValueError("--ray runs in-process chains; --over-services runs them through sarl up on this host")
         if self.tasks is not None and self.tasks < 1:
             raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
+        if self.interim and (self.out is None or not self.out.is_dir()):
+            raise ValueError("--interim needs --out, the directory of a run")
         if self.resume and not self.out:
             raise ValueError("--resume needs --out, the directory of the run to finish")
-        if self.out is not None and self.out.exists() and not self.resume:
+        if self.out is not None and self.out.exists() and not (self.resume or self.interim):
             raise ValueError(f"results directory {self.out} already exists: choose another --out, or add --resume")
         if self.resume and self.out is not None and not self.out.is_dir():
             raise ValueError(f"{self.out} holds no experiment to resume")
@@ -85,6 +88,14 @@ def launch(opts: ExperimentOptions) -> int:
     from sarl.experiments.registry import registry
     from sarl.experiments.runner import ExperimentError, Profile, run
 
+    if opts.interim:
+        from sarl.experiments.interim import interim_table
+
+        try:
+            print(interim_table(opts.out))  # type: ignore[arg-type]
+        except ExperimentError as exc:
+            return _fail(str(exc))
+        return 0
     base = opts.out or Path("experiments") / f"{opts.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     known, names = registry(), list(NAMES) if opts.name == "all" else [opts.name]
     t0 = time.perf_counter()

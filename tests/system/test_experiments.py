@@ -339,6 +339,15 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
         assert t["holds"] == ops[t["op"]]
     report = (out / "report.md").read_text()
     assert "lpg-ftw start over the oracle's" in f["targets"] and "Targets" in report and "Real time" in report
+    # --interim on the finished run: the same means as the report's, for every chain, from the job files alone
+    interim = _sarl("experiment", "lifelong", "--family", "rescue", "--quick", "--out", str(out), "--interim")
+    assert interim.returncode == 0, interim.stderr[-2000:]
+    for label, figures in f["summary"].items():
+        row = next(line for line in interim.stdout.splitlines() if line.startswith(f"| {label} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1] == ("0" if label == "oracle" else "0,1")
+        for figure, cell in zip(("start", "tune", "update", "final", "auc"), cells[3:], strict=True):
+            assert float(cell.rstrip("%")) == pytest.approx(100 * figures[figure]["mean"], abs=0.051), (label, figure)
 
 
 def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start():

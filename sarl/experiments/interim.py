@@ -1,0 +1,53 @@
+"""`sarl experiment lifelong --family rescue --out DIR --interim`: the figures of a study's finished chains
+while it is still running or cut off between sessions (docs/lifelong.md, "The study on the family").
+
+Per method and chain variant: the mean over each finished chain's tasks of Start, Tune, Update, Final and
+AUC (success rates, as in the study's report), and the seeds (task orders) behind it. With one or two
+seeds these are figures of those orders, not intervals over orders: the table says how many.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sarl.experiments.lifelong_family import FIGURES, task_figures
+from sarl.experiments.runner import ExperimentError
+
+
+def finished_chains(out: Path) -> list[dict]:
+    """The results of the finished jobs in the run directory `out` (jobs/NNNN.json)."""
+    if not (out / "experiment.json").exists():
+        raise ExperimentError(f"{out} holds no experiment (no experiment.json)")
+    return [json.loads(p.read_text()) for p in sorted((out / "jobs").glob("[0-9][0-9][0-9][0-9].json"))]
+
+
+def interim_figures(results: list[dict]) -> dict[str, dict]:
+    """label ("method/base[ variant]") -> {seeds, tasks, and per figure the mean over seeds of the per-seed
+    task means}."""
+    chains: dict[str, dict[int, dict]] = {}
+    for r in results:
+        j = r["job"]
+        label = "oracle" if j["method"] == "oracle" else f"{j['method']}/{j['base']}{j['variant']}"
+        chains.setdefault(label, {})[j["seed"]] = task_figures(r)
+    out = {}
+    for label, by_seed in chains.items():
+        per_seed = {f: [float(np.mean([t[f] for t in tasks.values()])) for tasks in by_seed.values()] for f in FIGURES}
+        out[label] = {"seeds": sorted(by_seed), "tasks": len(next(iter(by_seed.values()))),
+                      **{f: float(np.mean(v)) for f, v in per_seed.items()}}  # fmt: skip
+    return out
+
+
+def interim_table(out: Path) -> str:
+    """A markdown table of `interim_figures` for the run in `out`, with the jobs finished of all."""
+    results = finished_chains(out)
+    total = len(json.loads((out / "sessions.json").read_text())) if (out / "sessions.json").exists() else 0
+    rows = ["| chains | seeds | tasks | Start | Tune | Update | Final | AUC |", "|---|---|---|---|---|---|---|---|"]
+    for label, f in interim_figures(results).items():
+        cells = " | ".join(f"{100 * f[x]:.1f}%" for x in FIGURES)
+        rows.append(f"| {label} | {','.join(map(str, f['seeds']))} | {f['tasks']} | {cells} |")
+    head = (f"{out}: {len(results)} jobs finished ({total} session(s) ended); each figure the mean over a chain's "
+            "tasks, then over the seeds listed (no interval: an interim table)")  # fmt: skip
+    return "\n".join([head, "", *rows])
