@@ -1,5 +1,6 @@
 """The expert basis (sarl/family_basis.py): the committed `results/family-basis` is what `sarl basis` makes
-(bit for bit), it holds the report's 40 tasks with their descriptors, and it starts a task it never met from
+(to the last bits LAPACK leaves to its build: numpy 2.4.6 here differs from the recording's by 1e-13 in L),
+it holds the report's 40 tasks with their descriptors, and it starts a task it never met from
 that task's descriptor; bad arguments are one line."""
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ def test_the_committed_expert_basis_is_what_sarl_basis_makes_and_starts_an_unsee
     fresh = family_basis.build()
     stars, _ = family_report()
     assert sorted(committed.model.tasks) == sorted(stars) and UNSEEN_TASK not in stars
-    assert np.array_equal(committed.model.L, fresh.model.L)
+    assert np.allclose(committed.model.L, fresh.model.L, rtol=1e-9, atol=1e-11)  # the episodes: bit for bit
     for t in stars:
-        assert np.array_equal(committed.model.tasks[t].s, fresh.model.tasks[t].s)
+        assert np.allclose(committed.model.tasks[t].s, fresh.model.tasks[t].s, rtol=1e-9, atol=1e-10)
         assert np.array_equal(committed.descriptors[t], family_task(t).descriptor)
     assert committed.config == family_basis.expert_config()
     m = family_task(UNSEEN_TASK).descriptor

@@ -6,6 +6,12 @@ a recording (tests/data/family_episodes.npz, made by `record()` on the code of c
 the first chains of the family study). A resumed study mixes chains run by different commits, and a
 cheaper control step must keep trajectories bit-equal (issue 23): this is the check of both.
 
+The episodes and the scratch chain are compared bit for bit. PG-ELLA's chain runs through LAPACK (its
+Hessian solves and codes), whose last bits depend on the numpy build installed: under numpy 2.4.6 its
+returns and θ differ from the recording's by up to 8e-12 (relative 5e-11), its success rates not at all. So
+that chain's success rates are exact and the rest within a relative 1e-9 (docs/lifelong.md, "The study
+on the family").
+
 Regenerate only on purpose: python -m tests.unit.test_family_episodes_unchanged
 """
 
@@ -78,7 +84,14 @@ def test_family_episodes_and_chains_run_bit_for_bit_as_recorded():
     now = record()
     assert sorted(now) == sorted(reference.files)
     for name in reference.files:
-        np.testing.assert_array_equal(now[name], reference[name], err_msg=name)
+        if name != "chain/pg-ella":
+            np.testing.assert_array_equal(now[name], reference[name], err_msg=name)
+    now_rows, reference_rows = now["chain/pg-ella"], reference["chain/pg-ella"]
+    np.testing.assert_allclose(now_rows, reference_rows, rtol=1e-9, atol=1e-12, err_msg="chain/pg-ella")
+    for i in range(0, len(reference_rows) - 1, 2):  # per task: the curve's success rates, then its returns
+        curve = np.count_nonzero(~np.isnan(reference_rows[i])) // 2
+        np.testing.assert_array_equal(now_rows[i, :curve], reference_rows[i, :curve], err_msg="pg-ella success")
+    np.testing.assert_array_equal(now_rows[-1], reference_rows[-1], err_msg="pg-ella final success")
 
 
 if __name__ == "__main__":  # recorded once, on purpose: python -m tests.unit.test_family_episodes_unchanged
