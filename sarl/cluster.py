@@ -27,8 +27,9 @@ import sarl
 
 #: Ray retries a task whose worker or node died this many times (a job's own exception is not retried).
 NODE_RETRIES = 4
-#: Seconds to reach an address given to --ray, and for every node to answer the version check.
-CONNECT_TIMEOUT_S = 10.0
+#: Seconds to reach an address given to --ray; and for every node to answer the version check (a node may
+#: have to start a worker process first, which takes seconds on a loaded host).
+CONNECT_TIMEOUT_S, NODE_CHECK_TIMEOUT_S = 10.0, 60.0
 INSTALL_HINT = "Ray is not installed: pip install -e '.[cluster]' (on the head and on every node)"
 
 
@@ -112,26 +113,31 @@ def _identity_task():
 
 def check_nodes() -> list[dict]:
     """Every alive node's identity, from a task pinned to it; ClusterError naming the first node whose sarl
-    version or schemas differ from the head's, or that does not answer within CONNECT_TIMEOUT_S."""
+    version or schemas differ from the head's, or that does not answer within NODE_CHECK_TIMEOUT_S."""
     ray = _ray()
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     mine, probe = identity(), ray.remote(num_cpus=0)(_identity_task)
     nodes = [n for n in ray.nodes() if n.get("Alive")]
-    refs = {n["NodeManagerAddress"]: probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(
-        n["NodeID"], soft=False)).remote() for n in nodes}  # fmt: skip
+    refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote()
+            for n in nodes]  # fmt: skip
+    ready, _ = ray.wait(refs, num_returns=len(refs), timeout=NODE_CHECK_TIMEOUT_S)
     answers = []
-    for where, ref in refs.items():
+    for node, ref in zip(nodes, refs, strict=True):
+        where = f"{node['NodeManagerAddress']} (node {node['NodeID'][:8]})"
+        if ref not in ready:
+            raise ClusterError(f"node {where} did not answer sarl's version check within {NODE_CHECK_TIMEOUT_S:.0f} "
+                               "s: is sarl installed there?")  # fmt: skip
         try:
-            theirs, host = ray.get(ref, timeout=CONNECT_TIMEOUT_S)
+            theirs, host = ray.get(ref)
         except Exception as exc:
-            raise ClusterError(f"node {where} did not answer sarl's version check ({type(exc).__name__}): "
-                               "is sarl installed there?") from None  # fmt: skip
+            raise ClusterError(f"node {where} failed sarl's version check ({type(exc).__name__}): is sarl "
+                               "installed there?") from None  # fmt: skip
         if theirs != mine:
-            raise ClusterError(f"node {where} ({host}) runs sarl {theirs['version']} with schemas {theirs['schemas']}; "
-                               f"the head runs {mine['version']} with {mine['schemas']}: install the same sarl on "
-                               "every node")  # fmt: skip
-        answers.append({"node": where, "host": host, **theirs})
+            raise ClusterError(f"node {where} on {host} runs sarl {theirs['version']} with schemas "
+                               f"{theirs['schemas']}; the head runs {mine['version']} with {mine['schemas']}: "
+                               "install the same sarl on every node")  # fmt: skip
+        answers.append({"node": node["NodeManagerAddress"], "node_id": node["NodeID"], "host": host, **theirs})
     return answers
 
 

@@ -65,8 +65,8 @@ def run(jobs: int = 8, episodes: int = 15, rounds: int = 5) -> dict:
     try:
         nodes = cluster.check_nodes()
         started = time.perf_counter() - t0
-        head = next(n["NodeID"] for n in ray.nodes() if n["Alive"] and n["NodeManagerAddress"] == nodes[0]["node"]
-                    and n["Resources"].get("node:__internal_head__"))  # fmt: skip
+        head = next(n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("node:__internal_head__"))
+        assert len(nodes) == 2, nodes
         expected = run_jobs(work, episodes_job, 1)
 
         def timed(fn) -> float:

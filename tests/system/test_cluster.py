@@ -101,10 +101,12 @@ def test_a_run_begun_on_the_local_pool_resumes_on_ray_to_the_same_results(two_no
     assert [s["jobs_finished"] for s in sessions] == [2, 1] and "ray" not in sessions[0] and "ray" in sessions[1]
 
 
-def test_a_job_that_raises_fails_the_run_with_its_traceback(two_nodes):
+def test_every_node_is_checked_and_a_job_that_raises_fails_the_run_with_its_traceback(two_nodes):
     c, _, _ = two_nodes
     ray.init(address=c.address, log_to_driver=False)
     try:
+        answers = sarl_cluster.check_nodes()  # both nodes probed, though they share this host's address
+        assert len({a["node_id"] for a in answers}) == 2 and all(a["version"] == "0.1.0" for a in answers)
         finished = []
         with pytest.raises(sarl_cluster.JobFailed) as failure:
             for i, result in sarl_cluster.run_each([1.0, 0.0, 4.0], math.log):
