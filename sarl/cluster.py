@@ -174,7 +174,12 @@ def run_each(jobs: Sequence[Any], fn: Callable[[Any], dict]) -> Iterator[tuple[i
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 i = pending.pop(ref)
-                result, episodes, failure = ray.get(ref)
+                try:
+                    result, episodes, failure = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # its worker or node lost more often than Ray retries
+                    reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                    raise JobFailed(f"job {getattr(jobs[i], 'name', i)} was lost {NODE_RETRIES + 1} times "
+                                    f"({type(exc).__name__}: {reason})") from None  # fmt: skip
                 if failure is not None:
                     raise JobFailed(f"job {getattr(jobs[i], 'name', i)} failed {failure}")
                 if episodes is not None:

@@ -114,6 +114,9 @@ def test_every_node_is_checked_and_a_job_that_raises_fails_the_run_with_its_trac
         assert "job 1 failed" in str(failure.value) and "math domain error" in str(failure.value)
         assert "Traceback" in str(failure.value)
         assert 1 not in [i for i, _ in finished]
+        # a job that takes its worker down each time: retried, then reported, not hung and not silent
+        with pytest.raises(sarl_cluster.JobFailed, match=f"job 0 was lost {sarl_cluster.NODE_RETRIES + 1} times"):
+            list(sarl_cluster.run_each([3], os._exit))
     finally:
         ray.shutdown()
 
