@@ -84,10 +84,13 @@ def run(jobs: int = 8, episodes: int = 15, rounds: int = 5) -> dict:
         ray.shutdown()
         c.shutdown()
     med = {k: median(v) for k, v in rates.items()}
+    by_round = lambda a, b: median([x / y for x, y in zip(rates[a], rates[b], strict=True)])  # noqa: E731
     return {"jobs": jobs, "episodes_per_job": episodes, "rounds": rounds, "cluster_start_s": started,
             "episodes_per_s": rates, "median_episodes_per_s": med,
             "two_nodes_over_one": med["two nodes"] / med["one node"],
-            "one_node_over_pool": med["one node"] / med["pool"], "cpus_here": os.cpu_count()}  # fmt: skip
+            "one_node_over_pool": med["one node"] / med["pool"],
+            "two_nodes_over_one_by_round": by_round("two nodes", "one node"),
+            "one_node_over_pool_by_round": by_round("one node", "pool"), "cpus_here": os.cpu_count()}  # fmt: skip
 
 
 def _on_ray(ray, work: list, node: str | None) -> list[dict]:
@@ -113,5 +116,7 @@ def report(f: dict) -> str:
         f"target >= {OVERHEAD_TARGET}x)",
         f"  Ray, two nodes             {m['two nodes']:7.2f} episodes/s   ({f['two_nodes_over_one']:.3f}x one node; "
         f"target >= {SCALING_TARGET}x)",
+        f"  ratios within each round, median: two nodes / one {f['two_nodes_over_one_by_round']:.3f}, one node / pool "
+        f"{f['one_node_over_pool_by_round']:.3f}",
     ]
     return "\n".join(lines)
