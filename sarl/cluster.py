@@ -60,7 +60,8 @@ def identity() -> dict[str, str]:
     return {"version": sarl.__version__, "schemas": schema_digest()}
 
 
-def _ray():
+def require_ray():
+    """The `ray` module, or ClusterError naming the extra to install."""
     try:
         import ray
     except ImportError:
@@ -84,7 +85,7 @@ def _check_reachable(address: str) -> None:
 def connect(address: str, cpus: int) -> None:
     """Start a local Ray instance of `cpus` CPUs (`address` "local"), or join the cluster at `address`
     ("auto": the one `ray start` made on this host; or HOST:PORT); then check every node's identity."""
-    ray = _ray()
+    ray = require_ray()
     # The jobs print nothing of use (their failures come back as exceptions): keep the progress bar clean.
     kwargs = {"include_dashboard": False, "log_to_driver": False, "logging_level": "WARNING"}
     if address == "local":
@@ -114,7 +115,7 @@ def _identity_task():
 def check_nodes() -> list[dict]:
     """Every alive node's identity, from a task pinned to it; ClusterError naming the first node whose sarl
     version or schemas differ from the head's, or that does not answer within NODE_CHECK_TIMEOUT_S."""
-    ray = _ray()
+    ray = require_ray()
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     mine, probe = identity(), ray.remote(num_cpus=0)(_identity_task)
@@ -142,12 +143,12 @@ def check_nodes() -> list[dict]:
 
 
 def shutdown() -> None:
-    ray = _ray()
+    ray = require_ray()
     if ray.is_initialized():
         ray.shutdown()
 
 
-def _run_remote(fn: Callable[[Any], dict], job: Any) -> tuple[dict | None, bytes | None, str | None]:
+def run_remote(fn: Callable[[Any], dict], job: Any) -> tuple[dict | None, bytes | None, str | None]:
     """In a Ray worker: run `job` with its episodes logged to a file of this node; (result, that file's bytes
     (the csv module's \r\n kept), None), or (None, None, the traceback there) if the job raised. Returned, not
     raised: Ray retries only what a lost node or worker cost."""
@@ -166,8 +167,8 @@ def run_each(jobs: Sequence[Any], fn: Callable[[Any], dict]) -> Iterator[tuple[i
     """`fn(job)` for every job as Ray tasks of one CPU; yields (index into `jobs`, result) as each finishes,
     once each, after writing the episodes it logged to the job's own `log` path (on this host). A job that
     raises stops the run with JobFailed (its traceback) and cancels the others; so does Ctrl-C."""
-    ray = _ray()
-    task = ray.remote(num_cpus=1, max_retries=NODE_RETRIES)(_run_remote)
+    ray = require_ray()
+    task = ray.remote(num_cpus=1, max_retries=NODE_RETRIES)(run_remote)
     pending = {task.remote(fn, job): i for i, job in enumerate(jobs)}
     try:
         while pending:

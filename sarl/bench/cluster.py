@@ -52,9 +52,9 @@ def run(jobs: int = 8, episodes: int = 15, rounds: int = 5) -> dict:
     from ray.cluster_utils import Cluster
 
     from sarl import cluster
-    from sarl.cluster import _ray
+    from sarl.cluster import require_ray
 
-    ray = _ray()
+    ray = require_ray()
     work = [(seed, episodes) for seed in range(jobs)]
     t0 = time.perf_counter()
     env = {"RAY_worker_niceness": "0"}
@@ -97,9 +97,9 @@ def _on_ray(ray, work: list, node: str | None) -> list[dict]:
     """The jobs as tasks of one CPU, pinned to `node` or spread; their results in job order."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    from sarl.cluster import _run_remote
+    from sarl.cluster import run_remote
 
-    task = ray.remote(num_cpus=1)(_run_remote)
+    task = ray.remote(num_cpus=1)(run_remote)
     if node is not None:
         task = task.options(scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False))
     out = ray.get([task.remote(episodes_job, job) for job in work])
