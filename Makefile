@@ -3,7 +3,11 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: demo test lint bench clean
+# TEST_WORKERS: pytest-xdist workers. Many system tests wait on processes and events rather than compute, so
+# a 2-core machine runs 3 at once (README, "Tests").
+TEST_WORKERS ?= 3
+
+.PHONY: demo test lint bench clean durations
 
 $(VENV)/.base: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,7 +24,11 @@ demo: $(VENV)/.base
 
 test: $(VENV)/.test
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+
+# durations: run the suite once and record each test's seconds in tests/durations.json, the order it starts in
+durations: $(VENV)/.test
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --record-durations
 
 lint: $(VENV)/.test
 	$(VENV)/bin/ruff check .

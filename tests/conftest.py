@@ -5,11 +5,15 @@ zenoh on 127.0.0.1; no mocks.
 - `learning` (tests/learning/): learning runs in this process that must show learning (tens of seconds);
 - `system` (tests/system/): real service processes, real zenoh sessions, the command line.
 
-`pytest -m unit` runs one layer; `make test` runs all three.
+`pytest -m unit` runs one layer; `make test` runs all three, over pytest-xdist workers: the tests start
+longest first (as `tests/durations.json` recorded them; `make durations` records them again), so that no
+long test starts last on a worker while the other waits. Tests that share a machine-wide resource (a Ray
+instance) carry `@pytest.mark.xdist_group(...)` and run on one worker, one after another.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +25,34 @@ from services.environment.lockstep import LockstepEnv
 from services.world_control.tasks import paper_task
 
 LAYERS = ("unit", "learning", "system")
+DURATIONS = Path(__file__).with_name("durations.json")
+
+
+def recorded_durations() -> dict[str, float]:
+    """{test node id: seconds} of the last `make durations`; {} without the file (a test new since then
+    counts as 0 s and starts after the recorded ones)."""
+    try:
+        return {str(k): float(v) for k, v in json.loads(DURATIONS.read_text()).items()}
+    except FileNotFoundError:
+        return {}
+
+
+def pytest_addoption(parser) -> None:
+    parser.addoption("--record-durations", action="store_true",
+                     help=f"write each test's seconds (setup + call + teardown) to {DURATIONS.name}")  # fmt: skip
+
+
+_measured: dict[str, float] = {}
+
+
+def pytest_runtest_logreport(report) -> None:
+    """Sums each test's phases; under xdist the controller sees every worker's reports."""
+    _measured[report.nodeid] = _measured.get(report.nodeid, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    if session.config.getoption("--record-durations") and not hasattr(session.config, "workerinput"):
+        DURATIONS.write_text(json.dumps({k: round(v, 2) for k, v in sorted(_measured.items())}, indent=0) + "\n")
 
 
 def pytest_collection_modifyitems(config, items) -> None:
@@ -29,6 +61,8 @@ def pytest_collection_modifyitems(config, items) -> None:
         if layer not in LAYERS:
             raise pytest.UsageError(f"{item.nodeid}: every test lives in one of tests/{{{','.join(LAYERS)}}}/")
         item.add_marker(getattr(pytest.mark, layer))
+    seconds = recorded_durations()
+    items.sort(key=lambda item: -seconds.get(item.nodeid, 0.0))  # stable: equal times keep file order
 
 
 

@@ -196,7 +196,10 @@ class Host:
     def __init__(self):
         tag = f"{os.getpid() % 10000}"
         self.ns, self.veth_a, self.veth_b = f"sarl-lrn-{tag}", f"sla{tag}", f"slb{tag}"
-        octet = os.getpid() % 200 + 20
+        # a subnet of this pytest worker's own (gw0, gw1, ... of pytest-xdist), so that two workers' hosts
+        # never share one; 10.213.0.x stays for the certificates' fixed address
+        worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+        octet = 20 + (worker % 8) * 25 + os.getpid() % 25
         self.robot_ip, self.learner_ip = f"10.213.{octet}.1", f"10.213.{octet}.2"
         self.netns = False
 

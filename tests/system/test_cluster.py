@@ -21,7 +21,7 @@ from ray.cluster_utils import Cluster  # noqa: E402
 from sarl import cluster as sarl_cluster  # noqa: E402
 from services.session import free_port  # noqa: E402
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.xdist_group("ray")]  # one Ray instance at a time
 ROOT = Path(__file__).resolve().parents[2]
 EXPERIMENT = ("experiment", "transfer-headroom", "--quick")  # two jobs of a few seconds each
 TIMING = ("seconds", "seconds_this_run", "real_time", "plots", "profile")
@@ -57,14 +57,23 @@ def _node_env(tmp: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def two_nodes(tmp_path_factory):
-    """(cluster, the worker node, its TMPDIR): a head and a worker of one CPU each."""
+    """(cluster, the worker node, its TMPDIR): a head and a worker of one CPU each. A test that removes the
+    worker adds another back (`_replace_worker`): the tests may run in any order."""
     tmp = tmp_path_factory.mktemp("ray")
     c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
                                                       "env_vars": _node_env(tmp / "head")})  # fmt: skip
     worker = c.add_node(num_cpus=1, env_vars=_node_env(tmp / "worker"))
     c.wait_for_nodes()
-    yield c, worker, tmp / "worker"
+    nodes = [c, worker, tmp / "worker"]
+    yield nodes
     c.shutdown()
+
+
+def _replace_worker(nodes: list) -> None:
+    c, _, worker_tmp = nodes
+    fresh_tmp = worker_tmp.with_name(worker_tmp.name + "+")
+    nodes[1:] = [c.add_node(num_cpus=1, env_vars=_node_env(fresh_tmp)), fresh_tmp]
+    c.wait_for_nodes()
 
 
 @pytest.fixture(scope="module")
@@ -144,11 +153,11 @@ def test_a_node_of_another_sarl_version_is_refused_before_any_job_runs(two_nodes
 
 def test_a_worker_node_killed_mid_job_has_its_job_run_again_elsewhere_and_counted_once(two_nodes, pool_run,
                                                                                        tmp_path):  # fmt: skip
-    """Last in this module: it takes the worker node away. Two jobs on two one-CPU nodes: once the worker's
-    job has begun (its log directory exists under the node's TMPDIR), the node is killed; the run ends with
-    the undisturbed run's figures and each job saved once."""
+    """Two jobs on two one-CPU nodes: once the worker's job has begun (its log directory exists under the
+    node's TMPDIR), the node is killed; the run ends with the undisturbed run's figures and each job saved
+    once. A fresh worker node takes the killed one's place for the tests after this one."""
     c, worker, worker_tmp = two_nodes
-    out = tmp_path / "killed"
+    out, removed = tmp_path / "killed", False
     proc = subprocess.Popen([sys.executable, "-m", "sarl.cli", *EXPERIMENT, "--out", str(out), "--ray", c.address],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
@@ -157,11 +166,14 @@ def test_a_worker_node_killed_mid_job_has_its_job_run_again_elsewhere_and_counte
             assert time.monotonic() < deadline and proc.poll() is None, "the worker node never began a job"
             time.sleep(0.05)  # a directory appearing has no event to wait on
         c.remove_node(worker, allow_graceful=False)
+        removed = True
         _, err = proc.communicate(timeout=240)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        if removed:
+            _replace_worker(two_nodes)
     assert proc.returncode == 0, err[-2000:]
     assert _figures(out) == _figures(pool_run)
     assert (out / "episodes.csv").read_bytes() == (pool_run / "episodes.csv").read_bytes()  # no row twice
