@@ -96,18 +96,24 @@ def _unpack(data: Any, label: str) -> Any:
     if len(data) > MAX_MESSAGE_BYTES:
         raise CodecError(f"{label}: payload of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
     try:
-        return msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, object_hook=_unpack_hook)
+        # arrays as tuples: every sequence field of the contract is a tuple, which strict validation wants
+        return msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=False, object_hook=_unpack_hook)
     except CodecError as exc:
         raise CodecError(f"{label}: {exc}") from None
     except Exception as exc:  # msgpack raises many types (ExtraData, ValueError, TypeError, ...)
         raise CodecError(f"{label}: not valid msgpack ({type(exc).__name__}: {exc})") from None
 
 
+def _kind(obj: Any) -> str:
+    """What a msgpack value is, in msgpack's words where they differ from Python's."""
+    return "array" if isinstance(obj, tuple) else type(obj).__name__
+
+
 def _validate(model_type: type[M], obj: Any, where: str = "") -> M:
     if not isinstance(obj, dict):
-        raise CodecError(f"{model_type.__name__}{where}: expected a msgpack map, got {type(obj).__name__}")
+        raise CodecError(f"{model_type.__name__}{where}: expected a msgpack map, got {_kind(obj)}")
     try:
-        return model_type.model_validate(_tuples_for_strict(obj), strict=True)
+        return model_type.model_validate(obj, strict=True)
     except pydantic.ValidationError as exc:
         raise CodecError(f"invalid {model_type.__name__}{where}: {_describe(exc)}") from None
     except (TypeError, ValueError, RecursionError) as exc:
@@ -133,16 +139,7 @@ def decode_map(data: bytes, label: str = "payload") -> dict:
     that may not validate, such as an error reply's unknown code. Raises CodecError if it is not a map."""
     obj = _unpack(data, label)
     if not isinstance(obj, dict):
-        raise CodecError(f"{label}: expected a msgpack map, got {type(obj).__name__}")
-    return obj
-
-
-def _tuples_for_strict(obj: Any) -> Any:
-    """msgpack arrays arrive as lists; strict pydantic wants tuples for tuple-typed fields."""
-    if isinstance(obj, dict):
-        return {k: _tuples_for_strict(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return tuple(_tuples_for_strict(v) for v in obj)
+        raise CodecError(f"{label}: expected a msgpack map, got {_kind(obj)}")
     return obj
 
 
@@ -160,6 +157,6 @@ def encode_many(models: list[Message]) -> bytes:
 def decode_many(model_type: type[M], data: bytes) -> list[M]:
     """Parse a msgpack array of maps into `model_type` messages. Raises CodecError on any problem."""
     items = _unpack(data, f"{model_type.__name__} list")
-    if not isinstance(items, list):
-        raise CodecError(f"{model_type.__name__} list: expected a msgpack array, got {type(items).__name__}")
+    if not isinstance(items, tuple):
+        raise CodecError(f"{model_type.__name__} list: expected a msgpack array, got {_kind(items)}")
     return [_validate(model_type, obj, f" at item {i}") for i, obj in enumerate(items)]

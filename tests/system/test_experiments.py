@@ -19,13 +19,15 @@ import pytest
 from sarl.experiments import NAMES
 from sarl.experiments.registry import registry
 
-pytestmark = pytest.mark.timeout(300)
+# Hang guards, not speed limits: under `make test`'s three workers on two cores the family study's quick
+# profile has taken 276 s (56 s alone).
+pytestmark = pytest.mark.timeout(900)
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _sarl(*args: str, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "sarl.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=280, **kwargs
+        [sys.executable, "-m", "sarl.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=600, **kwargs
     )
 
 
