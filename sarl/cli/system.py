@@ -1,4 +1,4 @@
-"""`sarl up`, `sarl router`, `sarl certs` and `sarl status`: the system as a whole."""
+"""`sarl up`, `sarl router`, `sarl certs`, `sarl status`, `sarl record` and `sarl bag`: the system as a whole."""
 
 from __future__ import annotations
 
@@ -34,6 +34,53 @@ def add_parsers(sub) -> None:
         "--timeout", type=float, default=DEFAULT_TIMEOUT, help="s to wait for the answers (default: %(default)s)"
     )
     p.set_defaults(func=status)
+
+    p = sub.add_parser("record", help="record a running system as MCAP with ROS 2 messages (the ros extra)")
+    p.add_argument("file", help="the .mcap file to write")
+    p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+    p.add_argument("--robots", help="only these robots, comma-separated (default: every robot heard)")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: at Ctrl-C)")
+    p.add_argument("--episodes", type=int, help="stop once this many episodes have ended, all robots together")
+    p.set_defaults(func=record)
+
+    p = sub.add_parser("bag", help="a ROS 2 bag directory (metadata.yaml + the MCAP) from a recording")
+    p.add_argument("recording", help="a .mcap file of sarl record or a run")
+    p.add_argument("bag", help="the new bag directory (`ros2 bag play` it)")
+    p.set_defaults(func=bag)
+
+
+def record(args, parser) -> int:
+    from pathlib import Path
+
+    from sarl.recording.mcap_file import RecordingError
+    from sarl.recording.recorder import record
+
+    if (args.episodes is not None and args.episodes < 1) or (args.seconds is not None and args.seconds <= 0):
+        print("sarl: --episodes and --seconds must be positive", file=sys.stderr)
+        return 2
+    robots = tuple(r.strip() for r in args.robots.split(",") if r.strip()) if args.robots else None
+    try:
+        ready = lambda: print(f"recording to {args.file} (Ctrl-C stops)", flush=True)  # noqa: E731
+        summary = record(Path(args.file), endpoints(args.connect), robots, args.seconds, args.episodes, ready)
+    except (RecordingError, ConnectionError) as exc:
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
+    print(summary.text())
+    return 0
+
+
+def bag(args, parser) -> int:
+    from pathlib import Path
+
+    from sarl.recording.mcap_file import RecordingError, write_bag
+
+    try:
+        meta = write_bag(Path(args.recording), Path(args.bag))
+    except (RecordingError, OSError) as exc:
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
+    print(f"a ROS 2 bag in {meta.parent}: ros2 bag info {meta.parent}; ros2 bag play {meta.parent}")
+    return 0
 
 
 def up(args, parser) -> int:

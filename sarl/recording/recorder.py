@@ -1,0 +1,137 @@
+"""`sarl record FILE`: any running system, recorded as MCAP with ROS 2 messages (docs/recordings.md).
+
+It listens to every robot's `sarl/<robot>/env/state` and asks world_control once per task for its
+TaskSpec (`sarl/world/task`, `apply: false`: described, not applied) to draw its patches; it publishes
+nothing. A StepResult that does not decode is logged, counted and dropped. Each robot's episode end
+commits the file, so a recorder killed at any moment leaves every episode it finished readable.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sarl.recording.mcap_file import McapRecording
+from sarl.recording.ros2_frames import RobotFrames
+from schemas import keys
+from schemas.codec import CodecError, decode, encode
+from schemas.messages import StepResult, TaskRequest, TaskSpec
+from services.session import SessionConfig, open_session
+
+log = logging.getLogger("sarl.record")
+TASK_TIMEOUT_S = 2.0
+
+
+@dataclass
+class RecordSummary:
+    """What a recording holds: per robot, episodes finished and StepResults taken; drops by cause."""
+
+    path: Path
+    episodes: Counter = field(default_factory=Counter)
+    steps: Counter = field(default_factory=Counter)
+    dropped: Counter = field(default_factory=Counter)
+    messages: int = 0
+
+    def text(self) -> str:
+        robots = ", ".join(f"{r}: {self.episodes[r]} episodes, {self.steps[r]} steps" for r in sorted(self.steps))
+        drops = ", ".join(f"{n} {cause}" for cause, n in sorted(self.dropped.items())) or "none"
+        return f"recorded {self.messages} messages to {self.path} ({robots or 'no robot heard'}); dropped: {drops}"
+
+
+class Recorder:
+    """Records StepResults taken from `samples` (raw payloads) until `stop` is set or `episodes` episodes
+    have ended (all robots together)."""
+
+    def __init__(self, session, path: Path, robots: tuple[str, ...] | None = None, control_hz: int = 10):
+        self.session, self.robots, self.control_hz = session, robots, control_hz
+        self.file = McapRecording(path)
+        self.summary = RecordSummary(path)
+        self.frames: dict[str, RobotFrames] = {}
+        self.tasks: dict[int, TaskSpec | None] = {}
+        self.samples: queue.Queue = queue.Queue()
+        self.stop = threading.Event()
+        self._sub = session.declare_subscriber(keys.KEYS["env_state"].selector(), self._heard)
+
+    def _heard(self, sample) -> None:  # zenoh's thread: only hand the bytes over
+        self.samples.put(sample.payload.to_bytes())
+
+    def task(self, index: int | None, robot: str) -> TaskSpec | None:
+        """The TaskSpec of task `index` as world_control describes it; None when unknown or unanswered
+        (asked once per index)."""
+        if index is None:
+            return None
+        if index not in self.tasks:
+            self.tasks[index] = None
+            request = encode(TaskRequest(index=index, robot=robot, apply=False))
+            for reply in self.session.get(keys.KEYS["world_task"].key(), payload=request, timeout=TASK_TIMEOUT_S):
+                if reply.ok is not None:
+                    try:
+                        self.tasks[index] = decode(TaskSpec, reply.ok.payload.to_bytes())
+                    except CodecError as exc:
+                        self.summary.dropped["bad TaskSpec"] += 1
+                        log.warning("task %d: world_control's TaskSpec does not decode: %s", index, exc)
+            if self.tasks[index] is None:
+                log.warning("task %d: no TaskSpec from world_control; its patches are not drawn", index)
+        return self.tasks[index]
+
+    def take(self, payload: bytes) -> bool:
+        """Record one StepResult; True when it ended an episode."""
+        try:
+            result = decode(StepResult, payload)
+        except CodecError as exc:
+            self.summary.dropped["bad StepResult"] += 1
+            log.warning("dropped a StepResult: %s", exc)
+            return False
+        if self.robots is not None and result.robot not in self.robots:
+            return False
+        frames = self.frames.setdefault(result.robot, RobotFrames(result.robot, self.control_hz))
+        task = self.task(result.task_index, result.robot) if result.step == 0 else None
+        for message in frames.frames(result, task):
+            self.file.write(message)
+            self.summary.messages += 1
+        self.summary.steps[result.robot] += 1
+        if result.terminated or result.truncated:
+            self.summary.episodes[result.robot] += 1
+            self.file.commit()
+            return True
+        return False
+
+    def run(self, seconds: float | None = None, episodes: int | None = None) -> RecordSummary:
+        deadline = None if seconds is None else time.monotonic() + seconds
+        try:
+            while not self.stop.is_set():
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                try:
+                    payload = self.samples.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if self.take(payload) and episodes is not None and sum(self.summary.episodes.values()) >= episodes:
+                    break
+        finally:
+            self._sub.undeclare()
+            self.file.close()
+        return self.summary
+
+
+def record(path: Path, connect: tuple[str, ...] | None = None, robots: tuple[str, ...] | None = None,
+           seconds: float | None = None, episodes: int | None = None, on_ready=None) -> RecordSummary:  # fmt: skip
+    """Record the system at `connect` (default: $SARL_ZENOH_CONNECT or the local router) into `path` until
+    `seconds` have passed, `episodes` episodes have ended, or Ctrl-C. `on_ready()` runs once it listens."""
+    cfg = SessionConfig.from_env(**({"connect": connect} if connect else {}))
+    session = open_session(cfg)
+    try:
+        recorder = Recorder(session, path, robots)
+        if on_ready is not None:
+            on_ready()
+        try:
+            return recorder.run(seconds, episodes)
+        except KeyboardInterrupt:
+            return recorder.summary  # run's finally has closed the file
+    finally:
+        session.close()

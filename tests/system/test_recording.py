@@ -1,0 +1,120 @@
+"""`sarl record` on a live system (sarl/recording/): every episode the agent reports is in the MCAP, step for
+step, with the task's patches drawn from world_control's description; `sarl record` killed with SIGKILL
+mid-episode leaves a file that reads to its last finished episode; a malformed StepResult is counted and
+dropped; a bad request is one line."""
+
+from __future__ import annotations
+
+import io
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("mcap_ros2", reason="the ros extra (make test installs it)")
+from deploy.supervisor import Supervisor
+from sarl.recording.mcap_file import read_messages
+from sarl.recording.recorder import Recorder
+from schemas import keys
+from schemas.messages import EpisodeMetrics
+from tests.helpers import Collector, Lines, endpoint, free_port, service_env, stop
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _ends(path: Path) -> list[dict]:
+    return [json.loads(m.data) for topic, _, m, _ in read_messages(path)
+            if topic == "/tb0/events" and json.loads(m.data)["event"] == "episode_end"]  # fmt: skip
+
+
+def test_a_recording_of_a_run_holds_every_episode_the_agent_reported_step_for_step(tmp_path):
+    port, path, seen = free_port(), tmp_path / "run.mcap", {}
+    sup = Supervisor(listen=(endpoint(port),), out=io.StringIO(), extra_args={"agent": ["--episodes", "1"]})
+
+    def on_router(router) -> None:  # subscribed before any agent starts: it misses nothing
+        seen["metrics"] = Collector(router, keys.AGENT_METRICS_ALL, EpisodeMetrics)
+        seen["recorder"] = Recorder(router, path)
+        seen["thread"] = threading.Thread(target=seen["recorder"].run, daemon=True)
+        seen["thread"].start()
+        router.put(keys.env_state("tb9"), b"\xc1 not msgpack")  # logged, counted, dropped; recording goes on
+
+    try:
+        sup.start(on_router=on_router)
+        sup.run(until=lambda: sup.finished("agent"))
+        assert sup.finished("agent")
+        metrics = seen["metrics"]
+        assert metrics.wait(5, timeout=30)
+    finally:
+        if "recorder" in seen:
+            seen["recorder"].stop.set()
+            seen["thread"].join(timeout=30)
+        sup.stop()
+    reported = sorted((m.episode, m.steps, m.success) for m in metrics.items)
+    recorded = sorted((e["episode"], e["steps"], e["success"]) for e in _ends(path))
+    assert recorded == reported and len(reported) >= 5
+    messages = list(read_messages(path))
+    odom = [m for topic, _, m, _ in messages if topic == "/tb0/odom"]
+    assert len(odom) == sum(steps + 1 for _, steps, _ in reported)  # a pose after each reset and each step
+    assert seen["recorder"].summary.dropped == {"bad StepResult": 1}
+    # the paper's tasks have no patches; world_control described each task it was asked for
+    assert set(seen["recorder"].tasks) == {1, 2, 3, 4, 5} and all(seen["recorder"].tasks.values())
+    assert {m.markers[0].ns for topic, _, m, _ in messages if topic == "/tb0/markers"} == {"arena"}
+
+
+def test_sarl_record_killed_mid_episode_leaves_every_finished_episode_readable(tmp_path):
+    port, path = free_port(), tmp_path / "live.mcap"
+    sup = Supervisor(listen=(endpoint(port),), out=io.StringIO(), extra_args={"agent": ["--episodes", "3"]})
+    seen = {}
+
+    def on_router(router) -> None:
+        seen["metrics"] = Collector(router, keys.AGENT_METRICS_ALL, EpisodeMetrics)
+        proc = subprocess.Popen([sys.executable, "-m", "sarl.cli", "record", str(path), "--connect", endpoint(port)],
+                                env=service_env(port), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True, cwd=ROOT)  # fmt: skip
+        seen["proc"], seen["lines"] = proc, Lines(proc)
+        assert seen["lines"].wait("recording to", timeout=60), seen["lines"].text
+
+    runner = None
+    try:
+        sup.start(on_router=on_router)
+        runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
+        runner.start()
+        deadline = time.monotonic() + 120
+        while len(_ends(path)) < 3:  # the file reads while it is written: each commit is whole
+            assert time.monotonic() < deadline and seen["proc"].poll() is None, seen["lines"].text
+            time.sleep(0.05)  # a file growing has no event to wait on
+        seen["proc"].send_signal(signal.SIGKILL)
+        seen["proc"].wait(timeout=10)
+        with seen["metrics"].cond:
+            reported = {m.episode: (m.steps, m.success) for m in seen["metrics"].items}
+    finally:
+        if "proc" in seen and seen["proc"].poll() is None:
+            stop(seen["proc"], signal.SIGKILL)
+        sup.stop()
+        if runner is not None:
+            runner.join(timeout=30)
+    ends = _ends(path)
+    assert len(ends) >= 3
+    assert all(reported[e["episode"]] == (e["steps"], e["success"]) for e in ends)  # each whole, as reported
+    assert [e["episode"] for e in ends] == sorted(e["episode"] for e in ends)
+
+
+def test_bad_requests_to_sarl_record_and_sarl_bag_are_one_line(tmp_path):
+    def sarl(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "sarl.cli", *args], capture_output=True, text=True,
+                              timeout=60, cwd=ROOT)  # fmt: skip
+
+    done = sarl("record", str(tmp_path / "x.mcap"), "--episodes", "0")
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1] == "sarl: --episodes and --seconds must be positive"
+    port = free_port()  # nobody listens there
+    done = sarl("record", str(tmp_path / "y.mcap"), "--connect", endpoint(port), "--seconds", "1")
+    assert done.returncode == 2 and endpoint(port) in done.stderr and "Traceback" not in done.stderr
+    (tmp_path / "notes.mcap").write_text("no")
+    done = sarl("bag", str(tmp_path / "notes.mcap"), str(tmp_path / "bag"))
+    assert done.returncode == 2 and "not an MCAP file" in done.stderr and not (tmp_path / "bag").exists()
