@@ -16,7 +16,7 @@ $(VENV)/.base: pyproject.toml
 	touch $@
 
 $(VENV)/.test: $(VENV)/.base
-	$(PY) -m pip install -q -e '.[test,cluster,ros]'
+	$(PY) -m pip install -q -e '.[test,cluster]'
 	touch $@
 
 demo: $(VENV)/.base

@@ -75,6 +75,7 @@ class UpOptions:
         "(deploy/secure/profile.toml; make the secrets first with `sarl certs`)",
     )
     secrets: Path | None = option(None, "the secrets directory `sarl certs` wrote (default: ~/.sarl/secure)")
+    record: Path | None = option(None, "record the run to this .mcap file, ROS 2 messages (docs/recordings.md)")
     family: str = option(
         DEFAULT_FAMILY,
         "the task family of task indices 6 and up (rescue: every task factor, docs/family.md)",
@@ -137,12 +138,26 @@ def up(opts: UpOptions) -> int:
     except SecureError as exc:
         print(f"sarl: {exc}", file=sys.stderr)
         return 2
+    recording = None
+    if opts.record is not None:
+        from sarl.recording.mcap_file import RecordingError
+        from sarl.recording.recorder import BackgroundRecording
+
+        try:
+            recording = BackgroundRecording(opts.record)
+        except RecordingError as exc:
+            print(f"sarl: {exc}", file=sys.stderr)
+            return 2
     sup.install_signal_handlers()
     try:
-        sup.start()
-    except SupervisorError as exc:
-        interrupted = isinstance(exc, StartInterrupted)
-        sup.say("supervisor", f"{'' if interrupted else 'ERROR: '}{exc}")
-        sup.stop()
-        return 130 if interrupted else 1
-    return sup.run()
+        try:
+            sup.start(on_router=recording.attach if recording is not None else None)
+        except SupervisorError as exc:
+            interrupted = isinstance(exc, StartInterrupted)
+            sup.say("supervisor", f"{'' if interrupted else 'ERROR: '}{exc}")
+            sup.stop()
+            return 130 if interrupted else 1
+        return sup.run()
+    finally:
+        if recording is not None and (summary := recording.finish()) is not None:
+            sup.say("supervisor", summary.text())

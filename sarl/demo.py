@@ -3,7 +3,8 @@ on a task of the rescue family the robot never met (`demo_unseen.py`).
 
 The supervisor starts the router and every service with two robots (tb0, tb1: one pair per core); each
 agent runs its curriculum below, and this process watches every episode's metrics with a progress bar.
-Results go to `runs/<timestamp>/`: `metrics.csv` (one row per episode, evaluation episodes marked),
+Results go to `runs/<timestamp>/`: `run.mcap` (everything the robots did, ROS 2 messages: docs/recordings.md),
+`metrics.csv` (one row per episode, evaluation episodes marked),
 `checkpoint/` (the learner's state), `curricula/`, `learning_curve.png`, `summary.txt` and `summary.json`.
 
 Curricula (PG-ELLA, REINFORCE as its base learner): tb0 learns task 3, the skidding task, from π_u (the
@@ -259,4 +260,5 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
             f"at {verdict['end']:.0%}"
         )
     console.print(footer)
-    console.print(f"results: {out}/ (metrics.csv, learning_curve.png, checkpoint/, summary.txt, summary.json)")
+    files = "metrics.csv, run.mcap, learning_curve.png, checkpoint/, summary.txt, summary.json"
+    console.print(f"results: {out}/ ({files})")

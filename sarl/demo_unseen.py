@@ -74,7 +74,7 @@ def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = 
     with ProcessPoolExecutor(1) as pool:  # the baseline beside the system, on the other core
         mean = pool.submit(evaluate_mean_theta, str(basis), UNSEEN_TASK, plan.evaluate, plan.reward)
         system = run_system(out, "an unseen family task", {ROBOT: curriculum(plan)}, extra, listen, console,
-                            "supervisor-unseen.log", ("--sync",))  # fmt: skip
+                            "supervisor-unseen.log", ("--sync",), "run-unseen.mcap")  # fmt: skip
         if system.interrupted:  # (Ctrl-C reached the worker too: its figure is lost, the run's episodes are not)
             mean.cancel()
             return UnseenRun(system, UNSEEN_TASK, None)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from deploy.supervisor import Supervisor, SupervisorError
 from sarl.metrics_watcher import MetricsWatcher
+from sarl.recording.recorder import BackgroundRecording
 from schemas import keys
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum
@@ -28,9 +29,10 @@ class SystemRun:
 
 def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: dict[str, list[str]],
                listen: tuple[str, ...] | None, console, log_name: str = "supervisor.log",
-               agent_args: tuple[str, ...] = ()) -> SystemRun:  # fmt: skip
+               agent_args: tuple[str, ...] = (), recording: str = "run.mcap") -> SystemRun:  # fmt: skip
     """One supervised system (router, the services, an agent per curriculum) until every agent's
     curriculum is done, with a progress bar; the learner checkpoints into its --checkpoint-dir at the end.
+    Everything the environments report is recorded to out/`recording` (ROS 2 MCAP, docs/recordings.md).
     Ctrl-C keeps what was done. SupervisorError when a service fails."""
     extra = dict(extra)
     for robot, curriculum in curricula.items():
@@ -41,11 +43,16 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
     log = io.StringIO()
     sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
-    watcher = MetricsWatcher()
+    watcher, recorder = MetricsWatcher(), BackgroundRecording(out / recording)
     status: LearnerStatus | None = None
     interrupted = False
+
+    def on_router(session) -> None:  # before any service: the watcher and the recorder miss nothing
+        watcher.attach(session)
+        recorder.attach(session)
+
     try:
-        cold = sup.start(on_router=watcher.attach)
+        cold = sup.start(on_router=on_router)
         console.print(f"[bold]sarl demo[/], {label}: router and services up in {cold:.2f} s; results in {out}")
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
@@ -61,7 +68,8 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
             status = rt.query(keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus, 30.0)
     finally:
         sup.stop()
-        (out / log_name).write_text(log.getvalue())
+        recorded = recorder.finish()
+        (out / log_name).write_text(log.getvalue() + (recorded.text() + "\n" if recorded else ""))
     return SystemRun(list(watcher.items), status, interrupted)
 
 

@@ -35,7 +35,7 @@ def add_parsers(sub) -> None:
     )
     p.set_defaults(func=status)
 
-    p = sub.add_parser("record", help="record a running system as MCAP with ROS 2 messages (the ros extra)")
+    p = sub.add_parser("record", help="record a running system as MCAP with ROS 2 messages (docs/recordings.md)")
     p.add_argument("file", help="the .mcap file to write")
     p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
     p.add_argument("--robots", help="only these robots, comma-separated (default: every robot heard)")

@@ -2,7 +2,7 @@
 that a writer killed at any moment leaves a file whose every completed episode reads back: each `commit`
 closes the chunk in progress and appends everything since the last commit in one write(2).
 
-Needs the `ros` extra (`pip install -e '.[ros]'`: mcap, mcap-ros2-support); docs/recordings.md.
+mcap and mcap-ros2-support are core dependencies (light, pure Python); docs/recordings.md.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 from sarl.recording.ros2_frames import RosMessage
 from sarl.recording.ros2_msgs import definition
 
-INSTALL_HINT = "recordings need the ros extra: pip install -e '.[ros]' (mcap, mcap-ros2-support)"
+INSTALL_HINT = "recordings need mcap and mcap-ros2-support, sarl's own dependencies: pip install -e ."
 
 
 class RecordingError(RuntimeError):

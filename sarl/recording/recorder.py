@@ -47,14 +47,16 @@ class Recorder:
     """Records StepResults taken from `samples` (raw payloads) until `stop` is set or `episodes` episodes
     have ended (all robots together)."""
 
-    def __init__(self, session, path: Path, robots: tuple[str, ...] | None = None, control_hz: int = 10):
+    def __init__(self, session, file: Path | McapRecording, robots: tuple[str, ...] | None = None,
+                 control_hz: int = 10):  # fmt: skip
         self.session, self.robots, self.control_hz = session, robots, control_hz
-        self.file = McapRecording(path)
-        self.summary = RecordSummary(path)
+        self.file = file if isinstance(file, McapRecording) else McapRecording(file)
+        self.summary = RecordSummary(self.file.path)
         self.frames: dict[str, RobotFrames] = {}
         self.tasks: dict[int, TaskSpec | None] = {}
         self.samples: queue.Queue = queue.Queue()
         self.stop = threading.Event()
+        self.drain = False  # on stop, take what is already queued first
         self._sub = session.declare_subscriber(keys.KEYS["env_state"].selector(), self._heard)
 
     def _heard(self, sample) -> None:  # zenoh's thread: only hand the bytes over
@@ -113,6 +115,8 @@ class Recorder:
                     continue
                 if self.take(payload) and episodes is not None and sum(self.summary.episodes.values()) >= episodes:
                     break
+            for _ in range(self.samples.qsize() if self.drain else 0):  # what came before the stop
+                self.take(self.samples.get_nowait())
         finally:
             self._sub.undeclare()
             self.file.close()
@@ -135,3 +139,27 @@ def record(path: Path, connect: tuple[str, ...] | None = None, robots: tuple[str
             return recorder.summary  # run's finally has closed the file
     finally:
         session.close()
+
+
+class BackgroundRecording:
+    """A Recorder on its own thread, for a process that runs a system (`sarl up --record`, `sarl demo`).
+    The file is opened at once, so a path that cannot be written fails before anything starts; `attach`
+    starts recording on a session (the supervisor's router, before any service), `finish` stops it."""
+
+    def __init__(self, path: Path):
+        self.file, self.recorder, self.thread = McapRecording(path), None, None
+
+    def attach(self, session) -> None:
+        self.recorder = Recorder(session, self.file)
+        self.thread = threading.Thread(target=self.recorder.run, name="recorder", daemon=True)
+        self.thread.start()
+
+    def finish(self, timeout: float = 30.0) -> RecordSummary | None:
+        """Stop, take what is queued, close the file; the summary (None if it never attached)."""
+        if self.recorder is None:
+            self.file.close()
+            return None
+        self.recorder.drain = True
+        self.recorder.stop.set()
+        self.thread.join(timeout)
+        return self.recorder.summary

@@ -12,6 +12,7 @@ from sarl.demo_unseen import UNSEEN_TASK
 from sarl.experiments.family_chains import family_task
 from sarl.family_basis import EXPERT_BASIS
 from sarl.learning import make_env
+from sarl.recording.mcap_file import read_messages
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.environment.config import EnvConfig
 from services.learner.core import LearnerCore
@@ -47,6 +48,11 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
         assert figures["start"]["starts"] == figures["end"]["starts"] == figures["pi_u"]["starts"] == 2
     assert summary["every_task_ends_at_90"] == all(f["end"]["success"] >= 0.9 for f in summary["tasks"].values())
     assert "lost 0" in (out / "summary.txt").read_text()
+    # run.mcap (the paper part) and run-unseen.mcap: every episode metrics.csv has, step for step
+    ends = [json.loads(m.data) for name in ("run.mcap", "run-unseen.mcap")
+            for topic, _, m, _ in read_messages(out / name) if topic.endswith("/events")]  # fmt: skip
+    recorded = sorted((e["robot"], e["episode"], e["steps"]) for e in ends if e["event"] == "episode_end")
+    assert recorded == sorted((r["robot"], int(r["episode"]), int(r["steps"])) for r in rows)
 
     unseen = summary["tasks"][str(UNSEEN_TASK)]
     assert unseen["robot"] == "tb2" and unseen["starts_from"] == "expert basis"

@@ -14,9 +14,6 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
-
-pytest.importorskip("mcap_ros2", reason="the ros extra (make test installs it)")
 from deploy.supervisor import Supervisor
 from sarl.recording.mcap_file import read_messages
 from sarl.recording.recorder import Recorder
@@ -118,3 +115,28 @@ def test_bad_requests_to_sarl_record_and_sarl_bag_are_one_line(tmp_path):
     (tmp_path / "notes.mcap").write_text("no")
     done = sarl("bag", str(tmp_path / "notes.mcap"), str(tmp_path / "bag"))
     assert done.returncode == 2 and "not an MCAP file" in done.stderr and not (tmp_path / "bag").exists()
+
+
+def test_sarl_up_record_writes_the_run_and_finishes_the_file_on_sigterm(tmp_path):
+    from sarl.recording.mcap_file import ends_whole
+    from tests.helpers import spawn
+
+    port, path = free_port(), tmp_path / "up.mcap"
+    bad = subprocess.run([sys.executable, "-m", "sarl.cli", "up", "--record", str(tmp_path / "no" / "x.mcap")],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)  # fmt: skip
+    assert bad.returncode == 2 and "cannot write the recording" in bad.stderr and "Traceback" not in bad.stderr
+    up = spawn(["up", "--record", str(path), "--episodes", "1", "--listen", endpoint(port)], port)
+    lines = Lines(up)
+    try:
+        deadline = time.monotonic() + 120
+        while not path.exists() or len(_ends(path)) < 2:
+            assert time.monotonic() < deadline and up.poll() is None, lines.text
+            time.sleep(0.05)  # a file growing has no event to wait on
+        rc, rest = stop(up, signal.SIGTERM, timeout=30)
+    finally:
+        if up.poll() is None:
+            stop(up, signal.SIGKILL)
+    text = lines.text + rest  # the reader thread and stop() share the pipe
+    assert rc == 0, text
+    assert ends_whole(path)  # closed with its summary: the finished form
+    assert "recorded " in text and f"to {path} (tb0: " in text and "dropped: none" in text

@@ -10,8 +10,6 @@ import shutil
 from pathlib import Path
 
 import pytest
-
-pytest.importorskip("mcap_ros2", reason="the ros extra (make test installs it)")
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
