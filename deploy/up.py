@@ -140,8 +140,8 @@ def up(opts: UpOptions) -> int:
         return 2
     recording = None
     if opts.record is not None:
-        from sarl.recording.mcap_file import RecordingError
-        from sarl.recording.recorder import BackgroundRecording
+        from services.recording.mcap_file import RecordingError
+        from services.recording.recorder import BackgroundRecording
 
         try:
             recording = BackgroundRecording(opts.record)

@@ -10,10 +10,10 @@ from pathlib import Path
 
 from deploy.supervisor import Supervisor, SupervisorError
 from sarl.metrics_watcher import MetricsWatcher
-from sarl.recording.recorder import BackgroundRecording
 from schemas import keys
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus
 from services.agent.curriculum import Curriculum
+from services.recording.recorder import BackgroundRecording
 from services.runtime import ServiceRuntime
 from services.session import SessionConfig
 

@@ -52,8 +52,8 @@ def add_parsers(sub) -> None:
 def record(args, parser) -> int:
     from pathlib import Path
 
-    from sarl.recording.mcap_file import RecordingError
-    from sarl.recording.recorder import record
+    from services.recording.mcap_file import RecordingError
+    from services.recording.recorder import record
 
     if (args.episodes is not None and args.episodes < 1) or (args.seconds is not None and args.seconds <= 0):
         print("sarl: --episodes and --seconds must be positive", file=sys.stderr)
@@ -72,7 +72,7 @@ def record(args, parser) -> int:
 def bag(args, parser) -> int:
     from pathlib import Path
 
-    from sarl.recording.mcap_file import RecordingError, write_bag
+    from services.recording.mcap_file import RecordingError, write_bag
 
     try:
         meta = write_bag(Path(args.recording), Path(args.bag))

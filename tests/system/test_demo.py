@@ -12,11 +12,11 @@ from sarl.demo_unseen import UNSEEN_TASK
 from sarl.experiments.family_chains import family_task
 from sarl.family_basis import EXPERT_BASIS
 from sarl.learning import make_env
-from sarl.recording.mcap_file import read_messages
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.environment.config import EnvConfig
 from services.learner.core import LearnerCore
 from services.policies import THETA_USER, GaussianLinearPolicy, from_params
+from services.recording.mcap_file import read_messages
 from tests.helpers import endpoint, free_port
 
 pytestmark = pytest.mark.timeout(240)

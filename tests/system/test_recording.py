@@ -1,4 +1,4 @@
-"""`sarl record` on a live system (sarl/recording/): every episode the agent reports is in the MCAP, step for
+"""`sarl record` on a live system (services/recording/): every episode the agent reports is in the MCAP, step for
 step, with the task's patches drawn from world_control's description; `sarl record` killed with SIGKILL
 mid-episode leaves a file that reads to its last finished episode; a malformed StepResult is counted and
 dropped; a bad request is one line."""
@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 from deploy.supervisor import Supervisor
-from sarl.recording.mcap_file import read_messages
-from sarl.recording.recorder import Recorder
 from schemas import keys
 from schemas.messages import EpisodeMetrics
+from services.recording.mcap_file import read_messages
+from services.recording.recorder import Recorder
 from tests.helpers import Collector, Lines, endpoint, free_port, service_env, stop
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -118,7 +118,7 @@ def test_bad_requests_to_sarl_record_and_sarl_bag_are_one_line(tmp_path):
 
 
 def test_sarl_up_record_writes_the_run_and_finishes_the_file_on_sigterm(tmp_path):
-    from sarl.recording.mcap_file import ends_whole
+    from services.recording.mcap_file import ends_whole
     from tests.helpers import spawn
 
     port, path = free_port(), tmp_path / "up.mcap"

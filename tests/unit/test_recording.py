@@ -1,4 +1,4 @@
-"""ROS 2 recordings (sarl/recording/): real episodes in process, written as MCAP and read back by two
+"""ROS 2 recordings (services/recording/): real episodes in process, written as MCAP and read back by two
 independent readers, mcap's own with mcap-ros2-support's decoder and rosbags as a ROS 2 bag; an unfinished
 file reads to its last commit; a cut or foreign file is refused naming why."""
 
@@ -15,13 +15,13 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from sarl.recording.mcap_file import McapRecording, RecordingError, read_messages, write_bag
-from sarl.recording.ros2_frames import NS, RobotFrames
-from sarl.recording.ros2_msgs import DATATYPES, definition
 from schemas.messages import Action, ResetRequest
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
+from services.recording.mcap_file import McapRecording, RecordingError, read_messages, write_bag
+from services.recording.ros2_frames import NS, RobotFrames
+from services.recording.ros2_msgs import DATATYPES, definition
 from services.world_control.tasks import TaskCatalog
 
 HUMBLE = get_typestore(Stores.ROS2_HUMBLE)

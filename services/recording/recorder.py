@@ -16,11 +16,11 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sarl.recording.mcap_file import McapRecording
-from sarl.recording.ros2_frames import RobotFrames
 from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import StepResult, TaskRequest, TaskSpec
+from services.recording.mcap_file import McapRecording
+from services.recording.ros2_frames import RobotFrames
 from services.session import SessionConfig, open_session
 
 log = logging.getLogger("sarl.record")

@@ -11,8 +11,8 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-from sarl.recording.ros2_frames import RosMessage
-from sarl.recording.ros2_msgs import definition
+from services.recording.ros2_frames import RosMessage
+from services.recording.ros2_msgs import definition
 
 INSTALL_HINT = "recordings need mcap and mcap-ros2-support, sarl's own dependencies: pip install -e ."
 
