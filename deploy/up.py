@@ -12,6 +12,8 @@ State: a restarted agent resumes its run and a restarted learner its state, jour
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -25,7 +27,7 @@ from services.agent.main import AgentOptions
 from services.environment.config import REWARD_OPTIONS
 from services.environment.main import EnvironmentOptions
 from services.learner.main import LearnerOptions
-from services.options import endpoints, option, to_argv
+from services.options import ConfigError, endpoints, option, to_argv
 from services.world_control.main import WorldControlOptions
 from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY
 
@@ -57,7 +59,13 @@ class UpOptions:
         "how agents and environments wait in lockstep (default: hot for one pair per two cores)",
         choices=("hot", "economical"),
     )
-    demos: Path | None = option(None, "demonstration file (sarl teleop --record) for the user policies")
+    demos: Path | None = option(
+        None, "demonstrations for the user policies: a file of `sarl teleop --record`, or an MCAP recording of "
+        "teleop (sarl's own or a ROS 2 robot's cmd_vel + odom; docs/recordings.md)",
+    )
+    demos_target: str | None = option(
+        None, "X,Y: the target's position, m, for --demos FILE.mcap from a robot that did not record it"
+    )
     sync: bool = option(
         False,
         "agents in synchronous mode: each episode waits for the policy after every update before it "
@@ -88,6 +96,41 @@ class UpOptions:
     def __post_init__(self) -> None:
         if self.secrets is not None and not self.secure:
             raise ValueError("--secrets needs --secure")
+        if self.demos_target is not None:
+            if self.demos is None or self.demos.suffix != ".mcap":
+                raise ValueError("--demos-target needs --demos FILE.mcap")
+            self.target()
+
+    def target(self) -> tuple[float, float] | None:
+        """--demos-target as (x, y) m; ValueError naming it when it is not two finite numbers."""
+        if self.demos_target is None:
+            return None
+        try:
+            x, y = (float(v) for v in self.demos_target.split(","))
+        except ValueError:
+            raise ValueError(f"--demos-target: expected X,Y in m, got {self.demos_target!r}") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"--demos-target: expected finite X,Y in m, got {self.demos_target!r}")
+        return x, y
+
+
+def agent_demos(opts: UpOptions, state_dir: Path) -> Path | None:
+    """--demos as the agents read it: an MCAP recording becomes a demonstration file in the state directory
+    (once, here); ConfigError naming the file and what is missing."""
+    if opts.demos is None or opts.demos.suffix != ".mcap":
+        return opts.demos
+    from schemas.codec import encode_many
+    from services.recording.demonstrations import demonstrations_from_mcap
+    from services.recording.mcap_file import RecordingError
+
+    try:
+        demos = demonstrations_from_mcap(opts.demos, opts.target())
+    except (RecordingError, OSError) as exc:
+        raise ConfigError(f"bad demonstrations: {exc}") from None
+    out = state_dir / "demonstrations.msgpack"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(encode_many(demos))
+    return out
 
 
 def service_arguments(opts: UpOptions, state_dir: Path) -> dict[str, list[str]]:
@@ -116,8 +159,9 @@ def supervisor(opts: UpOptions) -> Supervisor:
         if warning:
             print(warning, file=sys.stderr, flush=True)
     load_curriculum(opts.curriculum)  # a bad file fails here, in one line, not in every restarted agent
-    load_user_policies(opts.demos)
     state_dir = opts.state_dir or Path(tempfile.mkdtemp(prefix="sarl-state-"))
+    opts = dataclasses.replace(opts, demos=agent_demos(opts, state_dir), demos_target=None)
+    load_user_policies(opts.demos)
     skip = (("learner",) if opts.no_learner else ()) + (("agent",) if opts.teleop else ())
     return Supervisor(
         robots=tuple(r.strip() for r in opts.robots.split(",") if r.strip()),

@@ -331,3 +331,45 @@ def observation(d: float = 2.0, omega_deg: float = 30.0):
         pose=Pose2D(x=0.0, y=0.0),
         target=Point2D(x=d, y=0.0),
     )
+
+
+def ros_bag(bag: Path, poses: list[tuple[float, float, float]], commands: list[tuple[float, float]],
+             odom_type: str = "nav_msgs/msg/Odometry") -> Path:  # fmt: skip
+    """A rosbag2 MCAP bag as a ROS 2 TurtleBot would record it (`ros2 bag record /cmd_vel /odom`), written by
+    rosbags with Humble's types: an odometry message, then the command sent from that pose, at 10 Hz."""
+    import math
+
+    import numpy as np
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    humble, ns_per_s = get_typestore(Stores.ROS2_HUMBLE), 1_000_000_000
+    t = humble.types
+
+    def header(ns: int):
+        stamp = t["builtin_interfaces/msg/Time"](sec=ns // ns_per_s, nanosec=ns % ns_per_s)
+        return t["std_msgs/msg/Header"](stamp=stamp, frame_id="odom")
+
+    def vec(x: float, y: float, z: float):
+        return t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)
+    with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        c_odom = w.add_connection("/odom", odom_type, typestore=humble)
+        c_cmd = w.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=humble)
+        for i, ((x, y, yaw), (v, omega)) in enumerate(zip(poses, commands, strict=True)):
+            ns = (i + 1) * ns_per_s // 10
+            if odom_type == "nav_msgs/msg/Odometry":
+                pose = t["geometry_msgs/msg/Pose"](
+                    position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                    orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                                  w=math.cos(yaw / 2)))  # fmt: skip
+                twist = t["geometry_msgs/msg/Twist"](linear=vec(v, 0.0, 0.0), angular=vec(0.0, 0.0, omega))
+                odom = t["nav_msgs/msg/Odometry"](
+                    header=header(ns), child_frame_id="base_footprint",
+                    pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+                    twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+            else:
+                odom = t[odom_type](data=f"{x},{y}")
+            w.write(c_odom, ns, humble.serialize_cdr(odom, odom_type))
+            cmd = t["geometry_msgs/msg/Twist"](linear=vec(v, 0.0, 0.0), angular=vec(0.0, 0.0, omega))
+            w.write(c_cmd, ns + 1000, humble.serialize_cdr(cmd, "geometry_msgs/msg/Twist"))
+    return next(bag.glob("*.mcap"))

@@ -140,3 +140,49 @@ def test_sarl_up_record_writes_the_run_and_finishes_the_file_on_sigterm(tmp_path
     assert rc == 0, text
     assert ends_whole(path)  # closed with its summary: the finished form
     assert "recorded " in text and f"to {path} (tb0: " in text and "dropped: none" in text
+
+
+def test_sarl_up_trains_from_a_ros_2_bag_of_teleop_with_the_target_given(tmp_path):
+    """A bag as a ROS 2 TurtleBot 2 records it (`/cmd_vel`, `/odom`, no target in it): `sarl up --demos
+    BAG.mcap --demos-target X,Y` turns it into demonstrations once, and Q-learning's user policy, which
+    cannot run without demonstrations, drives every episode of a `user` stage from them."""
+    import json as json_
+
+    from deploy.up import UpOptions, supervisor
+    from tests.helpers import ros_bag
+
+    poses = [(-2.0 + 0.15 * i, -1.0 + 0.05 * i, 0.3) for i in range(30)]
+    bag = ros_bag(tmp_path / "tb2-teleop", poses, [(0.3, 0.0 if i % 4 else 0.4) for i in range(30)])
+    curriculum = tmp_path / "user.json"
+    curriculum.write_text(json_.dumps({"stages": [{"tasks": [1], "episodes_per_task": 2, "policy": "user"}],
+                                       "default_algorithm": "q-learning", "max_steps": 30}))  # fmt: skip
+    port, seen = free_port(), {}
+    opts = UpOptions(demos=bag, demos_target="2.5,0.5", curriculum=curriculum, algorithm="q-learning",
+                     listen=endpoint(port), state_dir=tmp_path / "state")  # fmt: skip
+    sup, runner = supervisor(opts), None
+    sup.out = io.StringIO()
+    try:
+        sup.start(on_router=lambda router: seen.setdefault("m", Collector(router, keys.AGENT_METRICS_ALL,
+                                                                              EpisodeMetrics)))  # fmt: skip
+        # under sarl up an agent stays alive after its curriculum: the two episodes' metrics end the run
+        runner = threading.Thread(target=sup.run, kwargs={"until": lambda: len(seen["m"].items) >= 2}, daemon=True)
+        runner.start()
+        assert seen["m"].wait(2, timeout=60), sup.out.getvalue()[-3000:]
+        assert sup.failure is None, sup.failure
+    finally:
+        sup.stop()
+        if runner is not None:
+            runner.join(timeout=30)
+    assert [m.policy_source for m in seen["m"].items] == ["user", "user"]
+    assert (tmp_path / "state" / "demonstrations.msgpack").exists()  # converted once, in the state directory
+
+    def up(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "sarl.cli", "up", *args], capture_output=True, text=True,
+                              timeout=60, cwd=ROOT)  # fmt: skip
+
+    done = up("--demos", str(tmp_path / "user.json"), "--demos-target", "1,1")
+    assert done.returncode == 2 and "--demos-target needs --demos FILE.mcap" in done.stderr
+    done = up("--demos", str(bag), "--demos-target", "1,east")
+    assert done.returncode == 2 and "--demos-target: expected X,Y in m, got '1,east'" in done.stderr
+    done = up("--demos", str(bag))
+    assert done.returncode == 1 and "bad demonstrations" in done.stderr and "no target known" in done.stderr

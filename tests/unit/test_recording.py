@@ -9,6 +9,7 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -23,6 +24,7 @@ from services.recording.mcap_file import McapRecording, RecordingError, read_mes
 from services.recording.ros2_frames import NS, RobotFrames
 from services.recording.ros2_msgs import DATATYPES, definition
 from services.world_control.tasks import TaskCatalog
+from tests.helpers import ros_bag
 
 HUMBLE = get_typestore(Stores.ROS2_HUMBLE)
 
@@ -125,3 +127,44 @@ def test_an_unfinished_recording_reads_to_its_last_commit_and_a_cut_one_is_refus
         list(read_messages(foreign))
     with pytest.raises(RecordingError, match="already exists"):
         write_bag(path, tmp_path)
+
+
+# ------------------------------------------------------------------------------ training from a recording
+
+
+def test_a_ros_2_bag_of_cmd_vel_and_odom_becomes_demonstrations_against_the_given_target(tmp_path):
+    from services.demonstrations import user_policies
+    from services.environment.geometry import relative_geometry
+    from services.recording.demonstrations import demonstrations_from_mcap
+
+    poses = [(0.1 * i, 0.05 * i, 0.02 * i) for i in range(20)]
+    commands = [(0.0, 0.0) if i % 5 == 4 else (0.3, 0.1 * (i % 3 - 1)) for i in range(20)]  # every 5th: a stop
+    path = ros_bag(tmp_path / "bag", poses, commands)
+    demos = demonstrations_from_mcap(path, target=(3.0, 2.0))
+    assert len(demos) == 1 and demos[0].robot == "tb0"
+    moving = [(p, c) for p, c in zip(poses, commands, strict=True) if c != (0.0, 0.0)]
+    assert demos[0].twists.tolist() == [list(c) for _, c in moving]
+    g = [relative_geometry(*p, 3.0, 2.0) for p, _ in moving]
+    np.testing.assert_allclose(demos[0].states, [(x.d, x.omega_deg) for x in g], atol=1e-9)
+    assert demos[0].discrete_states.tolist() == [list(x.bins(EnvConfig().distance_bins)) for x in g]
+    assert user_policies(demos)[1] is not None  # enough pairs: θ_u is cloned from them
+    with pytest.raises(RecordingError, match="no target known"):
+        demonstrations_from_mcap(path)
+    wrong = ros_bag(tmp_path / "wrong", poses, commands, odom_type="std_msgs/msg/String")
+    with pytest.raises(RecordingError, match="/odom carries std_msgs/msg/String, expected nav_msgs/msg/Odometry"):
+        demonstrations_from_mcap(wrong, target=(3.0, 2.0))
+
+
+def test_sarls_own_recording_gives_one_demonstration_per_episode_with_its_markers_target(tmp_path):
+    from services.recording.demonstrations import demonstrations_from_mcap
+
+    path = tmp_path / "own.mcap"
+    _, runs, rec = _episodes(path, episodes=2)
+    rec.close()
+    demos = demonstrations_from_mcap(path)  # the target from each episode's target marker
+    assert [len(d.twists) for d in demos] == [sum(1 for r in run[1:] if (r.applied_linear, r.applied_angular) != (0, 0))
+                                              for run in runs]  # fmt: skip
+    assert demos[0].twists[0].tolist() == [runs[0][1].applied_linear, runs[0][1].applied_angular]
+    assert [d.success for d in demos] == [run[-1].success for run in runs]
+    with pytest.raises(RecordingError, match=r"no cmd_vel topic for robot tb7 \(it has: /tb0/cmd_vel, "):
+        demonstrations_from_mcap(path, robot="tb7")
