@@ -14,6 +14,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from deploy.supervisor import Supervisor
 from schemas import keys
 from schemas.messages import EpisodeMetrics
@@ -117,14 +119,18 @@ def test_bad_requests_to_sarl_record_and_sarl_bag_are_one_line(tmp_path):
     assert done.returncode == 2 and "not an MCAP file" in done.stderr and not (tmp_path / "bag").exists()
 
 
-def test_sarl_up_record_writes_the_run_and_finishes_the_file_on_sigterm(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+def test_sarl_up_record_writes_the_run_finished_on_sigterm_and_readable_after_sigkill(tmp_path, sig):
+    """SIGTERM: the supervisor stops and closes the file with its summary. SIGKILL of the whole group:
+    no summary, but every episode finished before the kill reads back whole."""
     from services.recording.mcap_file import ends_whole
     from tests.helpers import spawn
 
     port, path = free_port(), tmp_path / "up.mcap"
-    bad = subprocess.run([sys.executable, "-m", "sarl.cli", "up", "--record", str(tmp_path / "no" / "x.mcap")],
-                         capture_output=True, text=True, timeout=60, cwd=ROOT)  # fmt: skip
-    assert bad.returncode == 2 and "cannot write the recording" in bad.stderr and "Traceback" not in bad.stderr
+    if sig == signal.SIGTERM:
+        bad = subprocess.run([sys.executable, "-m", "sarl.cli", "up", "--record", str(tmp_path / "no" / "x.mcap")],
+                             capture_output=True, text=True, timeout=60, cwd=ROOT)  # fmt: skip
+        assert bad.returncode == 2 and "cannot write the recording" in bad.stderr and "Traceback" not in bad.stderr
     up = spawn(["up", "--record", str(path), "--episodes", "1", "--listen", endpoint(port)], port)
     lines = Lines(up)
     try:
@@ -132,14 +138,18 @@ def test_sarl_up_record_writes_the_run_and_finishes_the_file_on_sigterm(tmp_path
         while not path.exists() or len(_ends(path)) < 2:
             assert time.monotonic() < deadline and up.poll() is None, lines.text
             time.sleep(0.05)  # a file growing has no event to wait on
-        rc, rest = stop(up, signal.SIGTERM, timeout=30)
+        rc, rest = stop(up, sig, timeout=30)
     finally:
         if up.poll() is None:
             stop(up, signal.SIGKILL)
     text = lines.text + rest  # the reader thread and stop() share the pipe
-    assert rc == 0, text
-    assert ends_whole(path)  # closed with its summary: the finished form
-    assert "recorded " in text and f"to {path} (tb0: " in text and "dropped: none" in text
+    if sig == signal.SIGTERM:
+        assert rc == 0, text
+        assert ends_whole(path)  # closed with its summary: the finished form
+        assert "recorded " in text and f"to {path} (tb0: " in text and "dropped: none" in text
+    else:
+        assert not ends_whole(path)  # no summary: killed
+        assert len(_ends(path)) >= 2  # and yet every finished episode reads
 
 
 def test_sarl_up_trains_from_a_ros_2_bag_of_teleop_with_the_target_given(tmp_path):
