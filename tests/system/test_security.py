@@ -184,6 +184,32 @@ def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(network, key
         assert received.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
 
 
+def test_the_recorder_hears_every_robots_state_and_may_send_nothing(network):
+    """`sarl record`'s identity: env/state of any robot reaches it; what it publishes reaches nobody and its
+    queries reach no server (a task request could apply a task)."""
+    state, action = keys.env_state("tb1"), keys.env_action("tb1")
+    with (
+        network.connect("recorder") as recorder,
+        network.connect("environment") as env,
+        network.connect("agent") as agent,
+    ):
+        heard = _Received(recorder, state)
+        assert heard.until(b"state", lambda: env.put(state, b"state")), "the recorder hears no StepResult"
+        actions = _Received(env, action)
+        assert actions.until(b"genuine", lambda: agent.put(action, b"genuine"))
+        recorder.put(action, b"forged")
+        agent.put(action, b"after")
+        assert actions.wait(b"after", 10)
+        assert actions.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
+        with network.connect("world_control") as world:
+            world.declare_queryable(keys.WORLD_TASK, lambda q: q.reply(keys.WORLD_TASK, b"ok"))
+            deadline = time.monotonic() + 10  # the control: the agent's query reaches world_control
+            while not (answered := _replies(agent, keys.WORLD_TASK)) and time.monotonic() < deadline:
+                pass
+            assert answered, "world_control answers nobody"
+            assert (_replies(recorder, keys.WORLD_TASK) != []) == (not network.secure)
+
+
 def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):
     port, _, _ = secure_router
     with _as(secrets, "environment", port) as env, _as(secrets, "teleop", port) as teleop:
