@@ -11,6 +11,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+from services.recording.cdr import encoder
 from services.recording.ros2_frames import RosMessage
 from services.recording.ros2_msgs import definition
 
@@ -22,9 +23,10 @@ class RecordingError(RuntimeError):
 
 
 def require_mcap():
-    """mcap_ros2's Writer class; RecordingError naming the extra when it is not installed."""
+    """mcap's Writer class; RecordingError naming the packages when they are not installed."""
     try:
-        from mcap_ros2.writer import Writer
+        import mcap_ros2.decoder  # noqa: F401  # the reader's decoder, checked here so both fail alike
+        from mcap.writer import Writer
     except ImportError:
         raise RecordingError(INSTALL_HINT) from None
     return Writer
@@ -53,32 +55,39 @@ class _CommitStream:
 
 
 class McapRecording:
-    """`write` messages in stamp order per topic, `commit` at each episode's end, `close` once."""
+    """`write` messages in stamp order per topic, `commit` at each episode's end, `close` once. Messages
+    are encoded by `cdr.encoder` (held to mcap-ros2-support's bytes by a test)."""
 
     def __init__(self, path: Path):
         writer_type = require_mcap()
+        from mcap.writer import CompressionType
+
         try:
             self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         except OSError as exc:
             raise RecordingError(f"cannot write the recording {path}: {exc.strerror}") from None
         self.path, self.stream = path, _CommitStream(self.fd)
-        self.writer = writer_type(self.stream)
-        self.schemas: dict[str, object] = {}
+        self.writer = writer_type(self.stream, compression=CompressionType.ZSTD)
+        self.writer.start(profile="ros2", library="sarl")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
         self.count = 0
         self.stream.flush()  # the header: even an empty recording is a readable MCAP
 
     def write(self, message: RosMessage) -> None:
-        schema = self.schemas.get(message.datatype)
-        if schema is None:
-            schema = self.schemas[message.datatype] = self.writer.register_msgdef(
-                message.datatype, definition(message.datatype))
-        self.writer.write_message(message.topic, schema, message.message, log_time=message.stamp_ns,
-                                  publish_time=message.stamp_ns, sequence=self.count)  # fmt: skip
+        channel = self.channels.get(message.topic)
+        if channel is None:
+            schema = self.schemas.get(message.datatype)
+            if schema is None:
+                schema = self.schemas[message.datatype] = self.writer.register_schema(
+                    message.datatype, "ros2msg", definition(message.datatype).encode())
+            channel = self.channels[message.topic] = self.writer.register_channel(message.topic, "cdr", schema)
+        self.writer.add_message(channel, log_time=message.stamp_ns, data=encoder(message.datatype)(message.message),
+                                publish_time=message.stamp_ns, sequence=self.count)  # fmt: skip
         self.count += 1
 
     def commit(self) -> None:
-        # mcap_ros2's Writer keeps mcap's writer as `_writer`; its public flush() ends the chunk in progress
-        self.writer._writer.flush()
+        self.writer.flush()  # ends the chunk in progress and writes it: one write(2) through the stream
 
     def close(self) -> None:
         self.writer.finish()

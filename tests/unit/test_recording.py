@@ -168,3 +168,21 @@ def test_sarls_own_recording_gives_one_demonstration_per_episode_with_its_marker
     assert [d.success for d in demos] == [run[-1].success for run in runs]
     with pytest.raises(RecordingError, match=r"no cmd_vel topic for robot tb7 \(it has: /tb0/cmd_vel, "):
         demonstrations_from_mcap(path, robot="tb7")
+
+
+def test_sarls_cdr_is_mcap_ros2_supports_byte_for_byte_for_every_type(tmp_path):
+    """services/recording/cdr.py against the encoder mcap-ros2-support's own Writer uses, on every message
+    a recording of a task with patches holds (the markers' sequences, strings and padding included)."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from services.recording.cdr import encoder
+
+    task, runs, rec = _episodes(tmp_path / "x.mcap", episodes=1, steps=5)
+    rec.close()
+    frames, messages = RobotFrames("tb0"), []
+    for r in runs[0]:
+        messages += frames.frames(r, task)
+    assert {m.datatype for m in messages} == set(DATATYPES)  # every type a recording uses
+    for m in messages:
+        theirs = serialize_dynamic(m.datatype, definition(m.datatype))[m.datatype]
+        assert encoder(m.datatype)(m.message) == theirs(m.message), m.datatype
