@@ -2,7 +2,8 @@
 
 It listens to every robot's `sarl/<robot>/env/state` and asks world_control once per task for its
 TaskSpec (`sarl/world/task`, `apply: false`: described, not applied) to draw its patches; it publishes
-nothing. A StepResult that does not decode is logged, counted and dropped. Each robot's episode end
+nothing. A StepResult that does not decode, is over its size limit or finds the queue full (a flood the
+recorder cannot keep up with) is counted and dropped. Each robot's episode end
 commits the file, so a recorder killed at any moment leaves every episode it finished readable.
 """
 
@@ -25,6 +26,7 @@ from services.session import SessionConfig, open_session
 
 log = logging.getLogger("sarl.record")
 TASK_TIMEOUT_S = 2.0
+QUEUE_LIMIT = 100_000  # StepResults waiting to be recorded (~50 MB at most): minutes of a fleet's steps
 
 
 @dataclass
@@ -54,13 +56,19 @@ class Recorder:
         self.summary = RecordSummary(self.file.path)
         self.frames: dict[str, RobotFrames] = {}
         self.tasks: dict[int, TaskSpec | None] = {}
-        self.samples: queue.Queue = queue.Queue()
+        self.samples: queue.Queue = queue.Queue(maxsize=QUEUE_LIMIT)
         self.stop = threading.Event()
         self.drain = False  # on stop, take what is already queued first
         self._sub = session.declare_subscriber(keys.KEYS["env_state"].selector(), self._heard)
 
     def _heard(self, sample) -> None:  # zenoh's thread: only hand the bytes over
-        self.samples.put(sample.payload.to_bytes())
+        if len(sample.payload) > StepResult.max_bytes:
+            self.summary.dropped["oversized"] += 1  # not even copied
+            return
+        try:
+            self.samples.put_nowait(sample.payload.to_bytes())
+        except queue.Full:  # a flood the recorder cannot keep up with: counted, never unbounded memory
+            self.summary.dropped["recorder behind"] += 1
 
     def task(self, index: int | None, robot: str) -> TaskSpec | None:
         """The TaskSpec of task `index` as world_control describes it; None when unknown or unanswered

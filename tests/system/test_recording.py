@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import json
+import queue
 import signal
 import subprocess
 import sys
@@ -18,7 +19,7 @@ import pytest
 
 from deploy.supervisor import Supervisor
 from schemas import keys
-from schemas.messages import EpisodeMetrics
+from schemas.messages import EpisodeMetrics, StepResult
 from services.recording.mcap_file import read_messages
 from services.recording.recorder import Recorder
 from tests.helpers import Collector, Lines, endpoint, free_port, service_env, stop
@@ -41,6 +42,7 @@ def test_a_recording_of_a_run_holds_every_episode_the_agent_reported_step_for_st
         seen["thread"] = threading.Thread(target=seen["recorder"].run, daemon=True)
         seen["thread"].start()
         router.put(keys.env_state("tb9"), b"\xc1 not msgpack")  # logged, counted, dropped; recording goes on
+        router.put(keys.env_state("tb9"), bytes(StepResult.max_bytes + 1))  # counted before it is even copied
 
     try:
         sup.start(on_router=on_router)
@@ -59,7 +61,7 @@ def test_a_recording_of_a_run_holds_every_episode_the_agent_reported_step_for_st
     messages = list(read_messages(path))
     odom = [m for topic, _, m, _ in messages if topic == "/tb0/odom"]
     assert len(odom) == sum(steps + 1 for _, steps, _ in reported)  # a pose after each reset and each step
-    assert seen["recorder"].summary.dropped == {"bad StepResult": 1}
+    assert seen["recorder"].summary.dropped == {"bad StepResult": 1, "oversized": 1}
     # the paper's tasks have no patches; world_control described each task it was asked for
     assert set(seen["recorder"].tasks) == {1, 2, 3, 4, 5} and all(seen["recorder"].tasks.values())
     assert {m.markers[0].ns for topic, _, m, _ in messages if topic == "/tb0/markers"} == {"arena"}
@@ -196,3 +198,23 @@ def test_sarl_up_trains_from_a_ros_2_bag_of_teleop_with_the_target_given(tmp_pat
     assert done.returncode == 2 and "--demos-target: expected X,Y in m, got '1,east'" in done.stderr
     done = up("--demos", str(bag))
     assert done.returncode == 1 and "bad demonstrations" in done.stderr and "no target known" in done.stderr
+
+
+def test_a_flood_the_recorder_cannot_keep_up_with_is_counted_not_queued_without_bound(tmp_path):
+    """The queue between zenoh's thread and the recorder is bounded: past it, a StepResult is counted as
+    `recorder behind` and dropped (here the recorder is not taking any, and the bound is 3)."""
+    from tests.helpers import router
+
+    port = free_port()
+    with router(port) as session:
+        recorder = Recorder(session, tmp_path / "flood.mcap")
+        recorder.samples = queue.Queue(maxsize=3)
+        for _ in range(10):
+            session.put(keys.env_state("tb0"), b"state")
+        deadline = time.monotonic() + 10
+        while recorder.samples.qsize() + recorder.summary.dropped["recorder behind"] < 10:
+            assert time.monotonic() < deadline, recorder.summary.dropped
+            time.sleep(0.01)  # deliveries on zenoh's thread have no event to wait on
+        assert recorder.samples.qsize() == 3 and recorder.summary.dropped["recorder behind"] == 7
+        recorder.stop.set()
+        recorder.run()  # stops at once, closes the file
