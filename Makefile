@@ -24,6 +24,7 @@ demo: $(VENV)/.base
 
 test: $(VENV)/.test
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 # durations: run the suite once and record each test's seconds in tests/durations.json, the order it starts in
@@ -32,6 +33,7 @@ durations: $(VENV)/.test
 
 lint: $(VENV)/.test
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 bench: $(VENV)/.base
 	$(VENV)/bin/sarl bench env

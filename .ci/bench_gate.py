@@ -10,6 +10,8 @@ figures = json.loads(sys.stdin.read())
 limit = baseline["core_over_physics"] * (1 + baseline["allowed_regression"])
 ratio = figures["core_over_physics"]
 rest, rebuild = figures["rest_ms_per_step"], figures["rebuild_ms_per_episode"]
-print(f"bench gate: a control step costs {ratio:.3f}x its physics (baseline {baseline['core_over_physics']}, "
-      f"limit {limit:.3f}; the rest {rest:.3f} ms a step, the rebuild {rebuild:.2f} ms an episode)")
+print(
+    f"bench gate: a control step costs {ratio:.3f}x its physics (baseline {baseline['core_over_physics']}, "
+    f"limit {limit:.3f}; the rest {rest:.3f} ms a step, the rebuild {rebuild:.2f} ms an episode)"
+)
 sys.exit(0 if ratio <= limit else 1)

@@ -60,7 +60,8 @@ class UpOptions:
         choices=("hot", "economical"),
     )
     demos: Path | None = option(
-        None, "demonstrations for the user policies: a file of `sarl teleop --record`, or an MCAP recording of "
+        None,
+        "demonstrations for the user policies: a file of `sarl teleop --record`, or an MCAP recording of "
         "teleop (sarl's own or a ROS 2 robot's cmd_vel + odom; docs/recordings.md)",
     )
     demos_target: str | None = option(

@@ -370,8 +370,9 @@ class Trajectory(Message):
         "when unknown"
     )
     parameter_noise: array_field("float64", 1) | None = Field(
-        None, description="(m,) z of a parameter-exploring episode: it ran θ + B z deterministically "
-        "(PolicyParams.parameter_sigma, noise_basis); none for action noise"
+        None,
+        description="(m,) z of a parameter-exploring episode: it ran θ + B z deterministically "
+        "(PolicyParams.parameter_sigma, noise_basis); none for action noise",
     )
 
     @model_validator(mode="after")
@@ -452,8 +453,11 @@ class PolicyParams(Message):
     p_random: float = Field(0.0, ge=0.0, le=1.0, description="Q exploration: random-action probability p")
     q_user: float = Field(0.0, ge=0.0, le=1.0, description="Q exploration: user-policy probability q")
     parameter_sigma: float = Field(
-        0.0, ge=0.0, le=10.0, description="PG exploration in θ (PGPE): each episode runs the mean policy at "
-        "θ + B z, z ~ N(0, parameter_sigma² I), with no action noise; 0: action noise (sigma) as before"
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="PG exploration in θ (PGPE): each episode runs the mean policy at "
+        "θ + B z, z ~ N(0, parameter_sigma² I), with no action noise; 0: action noise (sigma) as before",
     )
     noise_basis: array_field("float64", 2) | None = Field(
         None, description="(2 n_features, m) B, the directions z moves vec θ in (action-major); none: the identity"

@@ -65,7 +65,6 @@ def pytest_collection_modifyitems(config, items) -> None:
     items.sort(key=lambda item: -seconds.get(item.nodeid, 0.0))  # stable: equal times keep file order
 
 
-
 @pytest.fixture
 def core():
     env = RescueEnvCore(EnvConfig(), paper_task(1))

@@ -352,6 +352,7 @@ def ros_bag(bag: Path, poses: list[tuple[float, float, float]], commands: list[t
 
     def vec(x: float, y: float, z: float):
         return t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)
+
     with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as w:
         c_odom = w.add_connection("/odom", odom_type, typestore=humble)
         c_cmd = w.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=humble)
@@ -364,9 +365,11 @@ def ros_bag(bag: Path, poses: list[tuple[float, float, float]], commands: list[t
                                                                   w=math.cos(yaw / 2)))  # fmt: skip
                 twist = t["geometry_msgs/msg/Twist"](linear=vec(v, 0.0, 0.0), angular=vec(0.0, 0.0, omega))
                 odom = t["nav_msgs/msg/Odometry"](
-                    header=header(ns), child_frame_id="base_footprint",
+                    header=header(ns),
+                    child_frame_id="base_footprint",
                     pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
-                    twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+                    twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)),
+                )
             else:
                 odom = t[odom_type](data=f"{x},{y}")
             w.write(c_odom, ns, humble.serialize_cdr(odom, odom_type))

@@ -36,8 +36,11 @@ class ExperimentOptions:
     )
     interim: bool = option(False, "print the figures of the finished chains in --out and exit (a study under way)")
     ray: str | None = option(
-        None, "run the jobs on Ray (extra `cluster`): alone, a local Ray instance of --workers CPUs; auto or "
-        "HOST:PORT, a running cluster (docs/experiments.md)", bare="local", metavar="ADDRESS",
+        None,
+        "run the jobs on Ray (extra `cluster`): alone, a local Ray instance of --workers CPUs; auto or "
+        "HOST:PORT, a running cluster (docs/experiments.md)",
+        bare="local",
+        metavar="ADDRESS",
     )
 
     def __post_init__(self) -> None:

@@ -80,7 +80,8 @@ class McapRecording:
             schema = self.schemas.get(message.datatype)
             if schema is None:
                 schema = self.schemas[message.datatype] = self.writer.register_schema(
-                    message.datatype, "ros2msg", definition(message.datatype).encode())
+                    message.datatype, "ros2msg", definition(message.datatype).encode()
+                )
             channel = self.channels[message.topic] = self.writer.register_channel(message.topic, "cdr", schema)
         self.writer.add_message(channel, log_time=message.stamp_ns, data=encoder(message.datatype)(message.message),
                                 publish_time=message.stamp_ns, sequence=self.count)  # fmt: skip

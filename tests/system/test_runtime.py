@@ -184,8 +184,6 @@ def test_signals_never_deadlock_a_thread_waiting_on_the_stop_event():
             proc.wait()
 
 
-
-
 def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():
     import threading
 

@@ -278,11 +278,7 @@ def test_the_admin_space_is_closed_to_every_identity(secrets, secure_router):
             assert others == [], identity
 
 
-
-
 # ------------------------------------------------------------------------------------ secrets
-
-
 
 
 def test_sarl_certs_makes_the_secrets_once_and_says_where(tmp_path):
@@ -302,13 +298,7 @@ def test_sarl_certs_makes_the_secrets_once_and_says_where(tmp_path):
     assert bad.returncode == 2 and "--days must be >= 1" in bad.stderr
 
 
-
-
-
-
 # ----------------------------------------------------------------------------- checkpoint names
-
-
 
 
 # -------------------------------------------------------------------------- the whole system

@@ -274,8 +274,12 @@ def test_a_payload_over_its_message_limit_is_refused_unparsed():
 FAMILY_FIELDS = {
     m.Observation: m.READING_FIELDS,
     m.Trajectory: ("readings",),
-    m.TaskSpec: (*(f for f in m.DESCRIPTOR_FIELDS if f in m.TaskSpec.model_fields), "descriptor", "dropout_steps",
-                 "arrival_turn_rate"),
+    m.TaskSpec: (
+        *(f for f in m.DESCRIPTOR_FIELDS if f in m.TaskSpec.model_fields),
+        "descriptor",
+        "dropout_steps",
+        "arrival_turn_rate",
+    ),
 }
 
 

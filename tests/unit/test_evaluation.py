@@ -115,7 +115,9 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
         curriculum,
         link,
         lambda i: env.set_task(paper_task(i)),
-        hooks=RunHooks(on_evaluation=lambda t, phase: evaluated.append((t.task_index, phase, t.policy_source, t.states[0]))),  # noqa: E501
+        hooks=RunHooks(
+            on_evaluation=lambda t, phase: evaluated.append((t.task_index, phase, t.policy_source, t.states[0]))
+        ),
     )
     consumed = link.sent
     assert runner.run() == 5 + 2 * 2 + 3 * 2

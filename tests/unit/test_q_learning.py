@@ -75,5 +75,3 @@ def test_exploration_mix_and_decay(rng):
     assert params.q_user == 0.5 and isinstance(from_params(params, demo), PQMixPolicy)
     with pytest.raises(ValueError, match="p_random"):
         QConfig(p_random=0.7, q_user=0.5)
-
-

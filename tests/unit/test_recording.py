@@ -60,8 +60,12 @@ def test_every_message_reads_back_through_mcap_ros2_and_through_rosbags_as_a_bag
     states = [r for run in runs for r in run]
     # reader 1: mcap + mcap-ros2-support, as Foxglove's Python tooling reads a file
     with path.open("rb") as f:
-        odom = [(message.log_time, ros) for _, channel, message, ros in
-                make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/tb0/odom"])]
+        odom = [
+            (message.log_time, ros)
+            for _, channel, message, ros in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/tb0/odom"]
+            )
+        ]
     assert len(odom) == len(states)
     for (_, ros), r in zip(odom, states, strict=True):
         pose = ros.pose.pose

@@ -50,5 +50,3 @@ def test_config_is_validated():
         PGConfig(gamma=0.0)
     with pytest.raises(ValueError, match="batch_size"):
         PGConfig(batch_size=1)
-
-
