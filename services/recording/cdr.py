@@ -12,7 +12,7 @@ import struct
 from collections.abc import Callable
 from functools import cache
 
-from services.recording.ros2_msgs import _FIELDS
+from services.recording.ros2_msgs import FIELDS
 
 HEADER = b"\x00\x01\x00\x00"  # CDR_LE
 PRIMITIVES = {  # ROS 2 type: (struct code, size)
@@ -54,7 +54,7 @@ def _fields(datatype: str) -> list[tuple[str, str]]:
     if datatype in BUILTIN:
         return list(BUILTIN[datatype])
     out = []
-    for line in _FIELDS[datatype].splitlines():
+    for line in FIELDS[datatype].splitlines():
         kind, name = line.split()[:2]
         if "=" in name:  # a constant
             continue

@@ -18,12 +18,11 @@ import numpy as np
 
 from schemas.messages import Demonstration
 from services.environment.config import EnvConfig
-from services.environment.geometry import relative_geometry
+from services.environment.geometry import pg_success, relative_geometry
 from services.recording.mcap_file import RecordingError, read_messages
 from services.teleop.keys import nearest_discrete_action
 
 TWIST, ODOMETRY = "geometry_msgs/msg/Twist", "nav_msgs/msg/Odometry"
-SUCCESS_DISTANCE_M = 0.55  # PG success (docs/environment.md): a demonstration that ends this close succeeded
 
 
 def _topic(topics: dict[str, str], name: str, robot: str | None, path: Path) -> str:
@@ -63,10 +62,10 @@ def demonstrations_from_mcap(path: Path, target: tuple[float, float] | None = No
     def close() -> None:
         nonlocal rows, ended_well
         if rows:
-            s, b, tw, a, d = zip(*rows, strict=True)
+            s, b, tw, a, reached = zip(*rows, strict=True)  # reached: the PG success test at each pose
             episodes.append(Demonstration(robot=name, states=np.array(s), discrete_states=np.array(b, dtype=np.int64),
                                           twists=np.array(tw), action_indices=np.array(a, dtype=np.int64),
-                                          success=ended_well or d[-1] < SUCCESS_DISTANCE_M))  # fmt: skip
+                                          success=ended_well or reached[-1]))  # fmt: skip
         rows, ended_well = [], False
 
     for topic, _, m, _ in messages:
@@ -91,7 +90,7 @@ def demonstrations_from_mcap(path: Path, target: tuple[float, float] | None = No
                 raise RecordingError(f"{path}: no target known for its commands: give the target's position")
             g = relative_geometry(*pose, *known_target)
             rows.append(((g.d, g.omega_deg), g.bins(config.distance_bins), (linear, angular),
-                         nearest_discrete_action(linear, angular), g.d))  # fmt: skip
+                         nearest_discrete_action(linear, angular), pg_success(g.d, g.omega_deg)))  # fmt: skip
     close()
     if not episodes:
         raise RecordingError(f"{path}: no velocity command on {cmd} comes after a pose on {odom}")

@@ -18,8 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from schemas import keys
-from schemas.codec import CodecError, decode, encode
+from schemas.codec import CodecError, decode
 from schemas.messages import StepResult, TaskRequest, TaskSpec
+from services.environment.config import EnvConfig
+from services.queries import QueryError, query
 from services.recording.mcap_file import McapRecording
 from services.recording.ros2_frames import RobotFrames
 from services.session import SessionConfig, open_session
@@ -46,11 +48,11 @@ class RecordSummary:
 
 
 class Recorder:
-    """Records StepResults taken from `samples` (raw payloads) until `stop` is set or `episodes` episodes
-    have ended (all robots together)."""
+    """Records StepResults taken from `samples` (raw payloads) until `stop` is set (then what is queued
+    is recorded too) or `episodes` episodes have ended (all robots together)."""
 
     def __init__(self, session, file: Path | McapRecording, robots: tuple[str, ...] | None = None,
-                 control_hz: int = 10):  # fmt: skip
+                 control_hz: int = EnvConfig().control_hz):  # fmt: skip
         self.session, self.robots, self.control_hz = session, robots, control_hz
         self.file = file if isinstance(file, McapRecording) else McapRecording(file)
         self.summary = RecordSummary(self.file.path)
@@ -58,7 +60,6 @@ class Recorder:
         self.tasks: dict[int, TaskSpec | None] = {}
         self.samples: queue.Queue = queue.Queue(maxsize=QUEUE_LIMIT)
         self.stop = threading.Event()
-        self.drain = False  # on stop, take what is already queued first
         self._sub = session.declare_subscriber(keys.KEYS["env_state"].selector(), self._heard)
 
     def _heard(self, sample) -> None:  # zenoh's thread: only hand the bytes over
@@ -77,16 +78,13 @@ class Recorder:
             return None
         if index not in self.tasks:
             self.tasks[index] = None
-            request = encode(TaskRequest(index=index, robot=robot, apply=False))
-            for reply in self.session.get(keys.KEYS["world_task"].key(), payload=request, timeout=TASK_TIMEOUT_S):
-                if reply.ok is not None:
-                    try:
-                        self.tasks[index] = decode(TaskSpec, reply.ok.payload.to_bytes())
-                    except CodecError as exc:
-                        self.summary.dropped["bad TaskSpec"] += 1
-                        log.warning("task %d: world_control's TaskSpec does not decode: %s", index, exc)
-            if self.tasks[index] is None:
-                log.warning("task %d: no TaskSpec from world_control; its patches are not drawn", index)
+            try:
+                self.tasks[index] = query(self.session, keys.WORLD_TASK, TaskRequest(index=index, robot=robot,
+                                          apply=False), TaskSpec, TASK_TIMEOUT_S)  # fmt: skip
+            except QueryError as exc:
+                if exc.code == "invalid":  # world_control's reply did not decode
+                    self.summary.dropped["bad TaskSpec"] += 1
+                log.warning("task %d: no TaskSpec from world_control (%s); its patches are not drawn", index, exc)
         return self.tasks[index]
 
     def take(self, payload: bytes) -> bool:
@@ -123,7 +121,7 @@ class Recorder:
                     continue
                 if self.take(payload) and episodes is not None and sum(self.summary.episodes.values()) >= episodes:
                     break
-            for _ in range(self.samples.qsize() if self.drain else 0):  # what came before the stop
+            for _ in range(self.samples.qsize() if self.stop.is_set() else 0):  # what came before the stop
                 self.take(self.samples.get_nowait())
         finally:
             self._sub.undeclare()
@@ -167,7 +165,6 @@ class BackgroundRecording:
         if self.recorder is None:
             self.file.close()
             return None
-        self.recorder.drain = True
         self.recorder.stop.set()
         self.thread.join(timeout)
         return self.recorder.summary

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from schemas.messages import StepResult, TaskSpec
+from services.environment.config import EnvConfig
 
 NS = 1_000_000_000
 PATCH_COLOURS = {"sand": (0.86, 0.72, 0.45), "carpet": (0.55, 0.25, 0.30), "custom": (0.5, 0.5, 0.5)}
@@ -77,7 +78,7 @@ class RobotFrames:
     rate (the step a cmd_vel is stamped at, and the gap between episodes)."""
 
     robot: str
-    control_hz: int = 10
+    control_hz: int = EnvConfig().control_hz
     clock: RobotClock = field(init=False)
     episode_return: float = 0.0
     controller: str = ""

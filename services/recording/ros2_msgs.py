@@ -9,7 +9,7 @@ from __future__ import annotations
 SEPARATOR = "=" * 80
 
 # one definition per type, its fields only (constants included where the type declares them)
-_FIELDS: dict[str, str] = {
+FIELDS: dict[str, str] = {
     "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id",
     "std_msgs/msg/ColorRGBA": "float32 r\nfloat32 g\nfloat32 b\nfloat32 a",
     "std_msgs/msg/Float64": "float64 data",
@@ -76,7 +76,7 @@ _FIELDS: dict[str, str] = {
 def _uses(datatype: str) -> list[str]:
     """The message types `datatype`'s fields name, in full (package/msg/Type), builtin_interfaces left out."""
     used = []
-    for line in _FIELDS[datatype].splitlines():
+    for line in FIELDS[datatype].splitlines():
         kind = line.split()[0].split("[")[0]
         if "/" in kind and not kind.startswith("builtin_interfaces/"):
             package, name = kind.split("/")
@@ -96,7 +96,7 @@ def definition(datatype: str) -> str:
                 visit(used)
 
     visit(datatype)
-    parts = [_FIELDS[datatype]] + [f"{SEPARATOR}\nMSG: {t}\n{_FIELDS[t]}" for t in order]
+    parts = [FIELDS[datatype]] + [f"{SEPARATOR}\nMSG: {t}\n{FIELDS[t]}" for t in order]
     return "\n".join(parts) + "\n"
 
 
