@@ -6,6 +6,8 @@ PY      = $(VENV)/bin/python
 # TEST_WORKERS: pytest-xdist workers. Many system tests wait on processes and events rather than compute, so
 # a 2-core machine runs 3 at once (README, "Tests").
 TEST_WORKERS ?= 3
+# PYTEST_ARGS: more pytest options, e.g. `make test PYTEST_ARGS="--record-cpu cpu.json"` (tests/conftest.py)
+PYTEST_ARGS ?=
 
 .PHONY: demo test lint bench clean durations
 
@@ -25,7 +27,7 @@ demo: $(VENV)/.base
 test: $(VENV)/.test
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup $(PYTEST_ARGS)
 
 # durations: run the suite once and record each test's seconds in tests/durations.json, the order it starts in
 durations: $(VENV)/.test

@@ -40,19 +40,56 @@ def recorded_durations() -> dict[str, float]:
 def pytest_addoption(parser) -> None:
     parser.addoption("--record-durations", action="store_true",
                      help=f"write each test's seconds (setup + call + teardown) to {DURATIONS.name}")  # fmt: skip
+    parser.addoption("--record-cpu", metavar="FILE",
+                     help="write each test's CPU seconds (its worker's and its waited-for children's, which "
+                          "include the services a supervisor it ran waited for) to FILE, as JSON")  # fmt: skip
 
 
 _measured: dict[str, float] = {}
+_cpu: dict[str, float] = {}
+
+
+def _cpu_now() -> float:
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """With --record-cpu: the CPU a test's phase took rides on its report, which xdist sends to the
+    controller."""
+    started = getattr(item, "_cpu_started", None)
+    outcome = yield
+    if item.config.getoption("--record-cpu"):
+        now = _cpu_now()
+        outcome.get_result().user_properties.append(("cpu_s", now - (started if started is not None else now)))
+        item._cpu_started = now
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    if item.config.getoption("--record-cpu"):
+        item._cpu_started = _cpu_now()
+    yield
 
 
 def pytest_runtest_logreport(report) -> None:
     """Sums each test's phases; under xdist the controller sees every worker's reports."""
     _measured[report.nodeid] = _measured.get(report.nodeid, 0.0) + report.duration
+    for name, value in report.user_properties:
+        if name == "cpu_s":
+            _cpu[report.nodeid] = _cpu.get(report.nodeid, 0.0) + value
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:
-    if session.config.getoption("--record-durations") and not hasattr(session.config, "workerinput"):
+    if hasattr(session.config, "workerinput"):
+        return  # the controller writes, from every worker's reports
+    if session.config.getoption("--record-durations"):
         DURATIONS.write_text(json.dumps({k: round(v, 2) for k, v in sorted(_measured.items())}, indent=0) + "\n")
+    if path := session.config.getoption("--record-cpu"):
+        Path(path).write_text(json.dumps({k: round(v, 2) for k, v in sorted(_cpu.items())}, indent=0) + "\n")
 
 
 def pytest_collection_modifyitems(config, items) -> None:

@@ -57,6 +57,16 @@ class LearnOptions:
 
 
 @dataclass(frozen=True)
+class RecordOptions:
+    episodes: int = option(3, "paper-task episodes whose StepResults are recorded")
+    rounds: int = option(5, "interleaved rounds")
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1 or self.rounds < 1:
+            raise ValueError(f"--episodes and --rounds must be at least 1, got {self.episodes} and {self.rounds}")
+
+
+@dataclass(frozen=True)
 class LearnerOptions:
     count: int = option(2000, "trajectories replayed per algorithm")
 
@@ -81,5 +91,6 @@ OPTIONS = {
     "learn": LearnOptions,
     "learner": LearnerOptions,
     "ppo": PPOOptions,
+    "record": RecordOptions,
     "transport": TransportOptions,
 }

@@ -17,6 +17,7 @@ SUMMARIES = {
     "learn": "the learners in process, each figure on held-out evaluation starts beside the baselines",
     "learner": "trajectories per second a learner service takes, beside its core alone",
     "ppo": "Stable-Baselines3's PPO on the Gymnasium environment (needs the rl extra)",
+    "record": "the wire codec and a ROS 2 recording, per control step, in one process",
     "transport": "the lockstep loop over zenoh beside the in-process loop",
 }
 

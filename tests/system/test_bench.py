@@ -37,6 +37,19 @@ def test_bench_env_prints_one_json_object():
     assert gate.returncode == 1
 
 
+def test_bench_record_times_the_codec_and_both_recording_writers():
+    sarl = [sys.executable, "-m", "sarl.cli", "bench", "record"]
+    out = subprocess.run([*sarl, "--json", "--episodes", "1", "--rounds", "1"], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    figures = json.loads(out.stdout)
+    assert figures["step_results"] > 1 and all(v > 0 for v in figures["codec"].values())
+    assert set(figures["record_us_per_step_result"]) == {"sarl_cdr", "mcap_ros2_writer"} and figures["ratio"] > 0
+    assert 50 < figures["bytes_per_step"] < 2000  # compressed ROS 2 messages, not nothing and not raw
+    bad = subprocess.run([*sarl, "--episodes", "0"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--episodes and --rounds must be at least 1, got 0 and 5" in bad.stderr
+
+
 def test_bench_learner_replays_trajectories_at_a_learner_service():
     figures = learner.run(count=60, recorded=2)  # 12 per task: past one PG batch of 10
     json.dumps(figures)
