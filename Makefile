@@ -6,7 +6,7 @@ PY      = $(VENV)/bin/python
 # TEST_WORKERS: pytest-xdist workers. Many system tests wait on processes and events rather than compute, so
 # a 2-core machine runs 3 at once (README, "Tests").
 TEST_WORKERS ?= 3
-# PYTEST_ARGS: more pytest options, e.g. `make test PYTEST_ARGS="--record-cpu cpu.json"` (tests/conftest.py)
+# PYTEST_ARGS: more pytest options, e.g. `make test PYTEST_ARGS="--record-cpu=cpu.json"` (tests/conftest.py)
 PYTEST_ARGS ?=
 
 .PHONY: demo test lint bench clean durations
