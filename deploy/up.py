@@ -85,6 +85,9 @@ class UpOptions:
     )
     secrets: Path | None = option(None, "the secrets directory `sarl certs` wrote (default: ~/.sarl/secure)")
     record: Path | None = option(None, "record the run to this .mcap file, ROS 2 messages (docs/recordings.md)")
+    view: bool = option(False, "serve the live view: rerun's web viewer and relay (the view extra; docs/view.md)")
+    view_rrd: Path | None = option(None, "write the live view to this .rrd file too (`rerun FILE` replays it)")
+    view_port: int | None = option(None, "the web viewer's port for --view (default: a free one)")
     family: str = option(
         DEFAULT_FAMILY,
         "the task family of task indices 6 and up (rescue: every task factor, docs/family.md)",
@@ -97,6 +100,8 @@ class UpOptions:
     def __post_init__(self) -> None:
         if self.secrets is not None and not self.secure:
             raise ValueError("--secrets needs --secure")
+        if (self.view_rrd is not None or self.view_port is not None) and not self.view:
+            raise ValueError("--view-rrd and --view-port need --view")
         if self.demos_target is not None:
             if self.demos is None or self.demos.suffix != ".mcap":
                 raise ValueError("--demos-target needs --demos FILE.mcap")
@@ -175,6 +180,28 @@ def supervisor(opts: UpOptions) -> Supervisor:
     )
 
 
+def background_view(opts: UpOptions):
+    """`--view`: a BackgroundView serving the web viewer (and writing --view-rrd), or None."""
+    if not opts.view:
+        return None
+    from services.view.rerun_sink import RerunSink
+    from services.view.viewer import BackgroundView
+
+    return BackgroundView(RerunSink(opts.view_rrd, relay_port=0, web_port=opts.view_port or 0))
+
+
+def view_session(sup: Supervisor, router_session):
+    """The session the view listens on: the router's own, or under the secure profile a session of the
+    `viewer` identity, which may subscribe and nothing else (docs/view.md)."""
+    if sup.secure is None:
+        return router_session
+    from services.session import SessionConfig, open_session, read_credentials
+
+    user, password = read_credentials(sup.secure.credentials("viewer"))
+    cfg = SessionConfig(connect=(sup.connect_endpoint(),), user=user, password=password, tls_ca=str(sup.secure.ca))
+    return open_session(cfg)
+
+
 def up(opts: UpOptions) -> int:
     """Run the system until stopped; the exit status (2 a bad secure profile, 1 a failed start, 130 a stop
     during the start)."""
@@ -193,10 +220,25 @@ def up(opts: UpOptions) -> int:
         except RecordingError as exc:
             print(f"sarl: {exc}", file=sys.stderr)
             return 2
+    try:
+        if opts.view and sup.secure is not None:
+            sup.secure.credentials("viewer")  # SecureError naming the file when the view has no identity
+        view = background_view(opts)
+    except RuntimeError as exc:  # SecureError; ViewUnavailable: the extra missing, a port taken
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
+
+    def on_router(session) -> None:  # before any service: the recorder and the view miss nothing
+        if recording is not None:
+            recording.attach(session)
+        if view is not None:
+            view.attach(view_session(sup, session))
+            sup.say("supervisor", view.sink.serving.text())
+
     sup.install_signal_handlers()
     try:
         try:
-            sup.start(on_router=recording.attach if recording is not None else None)
+            sup.start(on_router=on_router)
         except SupervisorError as exc:
             interrupted = isinstance(exc, StartInterrupted)
             sup.say("supervisor", f"{'' if interrupted else 'ERROR: '}{exc}")
@@ -206,3 +248,5 @@ def up(opts: UpOptions) -> int:
     finally:
         if recording is not None and (summary := recording.finish()) is not None:
             sup.say("supervisor", summary.text())
+        if view is not None and (drawn := view.finish()) is not None:
+            sup.say("supervisor", drawn.text())

@@ -4,6 +4,7 @@ on a task of the rescue family the robot never met (`demo_unseen.py`).
 The supervisor starts the router and every service with two robots (tb0, tb1: one pair per core); each
 agent runs its curriculum below, and this process watches every episode's metrics with a progress bar.
 Results go to `runs/<timestamp>/`: `run.mcap` (everything the robots did, ROS 2 messages: docs/recordings.md),
+`run.rrd` (the live view's file with the view extra: `rerun run.rrd`, docs/view.md),
 `metrics.csv` (one row per episode, evaluation episodes marked),
 `checkpoint/` (the learner's state), `curricula/`, `learning_curve.png`, `summary.txt` and `summary.json`.
 
@@ -190,7 +191,8 @@ def summarize(figures: dict[str, dict], reward: str = "paper") -> str:
     return "\n".join(lines)
 
 
-def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen: tuple[str, ...] | None = None) -> Path:
+def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen: tuple[str, ...] | None = None,
+             view: bool = False) -> Path:  # fmt: skip
     """The paper part (two robots, PG-ELLA on the five paper tasks), then the unseen family task
     (demo_unseen.py); results in runs_dir/<timestamp>/ (module docstring)."""
     from rich.console import Console
@@ -204,11 +206,11 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     learner = ["--algorithm", "pg-ella", "--checkpoint-dir", str(out / "checkpoint"), "--set", "pg-ella.base=reinforce"]
     extra = {"learner": learner, "environment": ["--reward", plan.reward]}
     t0 = time.monotonic()
-    run = run_system(out, "paper tasks", curricula, extra, listen, console)
+    run = run_system(out, "paper tasks", curricula, extra, listen, console, view=view)
     metrics, status, interrupted = run.metrics, run.status, run.interrupted
     unseen = None
     if not interrupted and plan.unseen_episodes > 0:
-        unseen = demo_unseen.run(out, plan, listen, console)
+        unseen = demo_unseen.run(out, plan, listen, console, view=view)
         metrics, interrupted = metrics + unseen.run.metrics, unseen.run.interrupted
     _write_results(out, metrics, status, time.monotonic() - t0, plan.reward, interrupted, console, unseen)
     return out
@@ -260,5 +262,5 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
             f"at {verdict['end']:.0%}"
         )
     console.print(footer)
-    files = "metrics.csv, run.mcap, learning_curve.png, checkpoint/, summary.txt, summary.json"
+    files = "metrics.csv, run.mcap, run.rrd, learning_curve.png, checkpoint/, summary.txt, summary.json"
     console.print(f"results: {out}/ ({files})")

@@ -62,7 +62,8 @@ def evaluate_mean_theta(basis: str, task: int, n: int, reward: str) -> dict:
         env.core.close()
 
 
-def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = EXPERT_BASIS) -> UnseenRun:
+def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = EXPERT_BASIS,
+        view: bool = False) -> UnseenRun:  # fmt: skip
     if not (basis / "hub.json").exists():
         raise FileNotFoundError(f"the expert basis {basis} is missing: make it with `sarl basis --out {basis}`")
     learner = ["--algorithm", "pg-ella", "--restore", str(basis), "--checkpoint-dir", str(out / "unseen-checkpoint")]
@@ -74,7 +75,7 @@ def run(out: Path, plan, listen: tuple[str, ...] | None, console, basis: Path = 
     with ProcessPoolExecutor(1) as pool:  # the baseline beside the system, on the other core
         mean = pool.submit(evaluate_mean_theta, str(basis), UNSEEN_TASK, plan.evaluate, plan.reward)
         system = run_system(out, "an unseen family task", {ROBOT: curriculum(plan)}, extra, listen, console,
-                            "supervisor-unseen.log", ("--sync",), "run-unseen.mcap")  # fmt: skip
+                            "supervisor-unseen.log", ("--sync",), "run-unseen.mcap", view)  # fmt: skip
         if system.interrupted:  # (Ctrl-C reached the worker too: its figure is lost, the run's episodes are not)
             mean.cancel()
             return UnseenRun(system, UNSEEN_TASK, None)

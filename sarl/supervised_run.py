@@ -29,10 +29,13 @@ class SystemRun:
 
 def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: dict[str, list[str]],
                listen: tuple[str, ...] | None, console, log_name: str = "supervisor.log",
-               agent_args: tuple[str, ...] = (), recording: str = "run.mcap") -> SystemRun:  # fmt: skip
+               agent_args: tuple[str, ...] = (), recording: str = "run.mcap",
+               view: bool = False) -> SystemRun:  # fmt: skip
     """One supervised system (router, the services, an agent per curriculum) until every agent's
     curriculum is done, with a progress bar; the learner checkpoints into its --checkpoint-dir at the end.
-    Everything the environments report is recorded to out/`recording` (ROS 2 MCAP, docs/recordings.md).
+    Everything the environments report is recorded to out/`recording` (ROS 2 MCAP, docs/recordings.md) and
+    drawn into the live view's file beside it (`run.rrd` for `run.mcap`, with the view extra: docs/view.md),
+    which `view` also serves to a browser (ViewUnavailable without the extra).
     Ctrl-C keeps what was done. SupervisorError when a service fails."""
     extra = dict(extra)
     for robot, curriculum in curricula.items():
@@ -44,16 +47,21 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
     sup = Supervisor(robots=tuple(curricula), listen=listen, out=log, extra_args=extra)
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
     watcher, recorder = MetricsWatcher(), BackgroundRecording(out / recording)
+    drawing, no_view = _view(out / Path(recording).with_suffix(".rrd").name, view)
     status: LearnerStatus | None = None
     interrupted = False
 
     def on_router(session) -> None:  # before any service: the watcher and the recorder miss nothing
         watcher.attach(session)
         recorder.attach(session)
+        if drawing is not None:
+            drawing.attach(session)
 
     try:
         cold = sup.start(on_router=on_router)
         console.print(f"[bold]sarl demo[/], {label}: router and services up in {cold:.2f} s; results in {out}")
+        if view:
+            console.print(drawing.sink.serving.text())
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
@@ -69,8 +77,23 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
     finally:
         sup.stop()
         recorded = recorder.finish()
-        (out / log_name).write_text(log.getvalue() + (recorded.text() + "\n" if recorded else ""))
+        drawn = drawing.finish() if drawing is not None else None
+        notes = [x.text() for x in (recorded, drawn) if x is not None] + [no_view] * bool(no_view)
+        (out / log_name).write_text(log.getvalue() + "".join(f"{n}\n" for n in notes))
     return SystemRun(list(watcher.items), status, interrupted)
+
+
+def _view(rrd: Path, serve: bool):
+    """(the run's BackgroundView, or None with the line saying why there is none)."""
+    from services.view.rerun_sink import RerunSink, ViewUnavailable
+    from services.view.viewer import BackgroundView
+
+    try:
+        return BackgroundView(RerunSink(rrd, relay_port=0 if serve else None, web_port=0 if serve else None)), ""
+    except ViewUnavailable as exc:
+        if serve:
+            raise
+        return None, f"{rrd.name} not written: {exc}"
 
 
 def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, console) -> None:

@@ -135,6 +135,14 @@ KEY_SPACE: tuple[KeySpec, ...] = (
         "result of every reset and step",
     ),
     KeySpec(
+        "env_world",
+        f"{ROOT}/{{robot}}/env/world",
+        "pub/sub",
+        m.TaskSpec.__name__,
+        "",
+        "the task in effect (arena, patches, obstacles), at every reset and task change: for listeners",
+    ),
+    KeySpec(
         "env_reset",
         f"{ROOT}/{{robot}}/env/reset",
         "query",
@@ -231,6 +239,10 @@ def env_action(robot: str = DEFAULT_ROBOT) -> str:
 
 def env_state(robot: str = DEFAULT_ROBOT) -> str:
     return KEYS["env_state"].key(robot=robot)
+
+
+def env_world(robot: str = DEFAULT_ROBOT) -> str:
+    return KEYS["env_world"].key(robot=robot)
 
 
 def env_reset(robot: str = DEFAULT_ROBOT) -> str:

@@ -466,6 +466,23 @@ class PolicyParams(Message):
         None, description="(m,) run z = -noise_mirror instead of a fresh draw (the antithetic twin of an episode)"
     )
 
+    latent_basis: array_field("float64", 2) | None = Field(
+        None, description="(2 n_features, k) L of θ = L s (PG-ELLA, LPG-FTW), for viewers; none: a single-task learner"
+    )
+    latent_code: array_field("float64", 1) | None = Field(None, description="(k,) s_t, this task's code in L, if any")
+
+    @model_validator(mode="after")
+    def _latent(self) -> PolicyParams:
+        if self.latent_basis is None:
+            if self.latent_code is not None:
+                raise ValueError("latent_code needs latent_basis")
+            return self
+        if self.theta is not None and self.latent_basis.shape[0] != self.theta.size:
+            raise ValueError(f"latent_basis has {self.latent_basis.shape[0]} rows, theta {self.theta.size} weights")
+        if self.latent_code is not None and self.latent_code.shape != (self.latent_basis.shape[1],):
+            raise ValueError(f"latent_code has shape {self.latent_code.shape}, L {self.latent_basis.shape[1]} columns")
+        return self
+
     @model_validator(mode="after")
     def _parameter_noise(self) -> PolicyParams:
         if self.noise_basis is None and self.noise_mirror is None:

@@ -425,3 +425,12 @@ def gaussian_params(
         noise_basis=explore.basis if explore else None,
         noise_mirror=explore.mirror if explore else None,
     )
+
+
+def with_latent(params: PolicyParams, basis: np.ndarray, code: np.ndarray | None) -> PolicyParams:
+    """`params` carrying the latent basis L (2 n_features, k) and the task's code s (k,), for viewers; an
+    L still without columns is left out."""
+    if basis.ndim != 2 or basis.shape[1] == 0 or (params.theta is not None and basis.shape[0] != params.theta.size):
+        return params
+    code = None if code is None or np.shape(code) != (basis.shape[1],) else np.asarray(code)
+    return params.model_copy(update={"latent_basis": np.array(basis), "latent_code": code})

@@ -26,6 +26,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--listen", help="router endpoints (default tcp/127.0.0.1:7447)")
     p.add_argument("--scripted", action="store_true", help="instead: one scripted episode per paper task")
     p.add_argument(
+        "--view", action="store_true", help="serve the live view to a browser (the view extra; docs/view.md)"
+    )
+    p.add_argument(
         "--seed",
         type=int,
         help=f"the curricula's seed (default {plan.seed}); with --scripted, of the start/target draw ({SEED})",
@@ -51,7 +54,13 @@ def demo(args, parser) -> int:
     plan = DemoPlan(
         evaluate=args.evaluate, skid=args.skid_episodes, **({"seed": args.seed} if args.seed is not None else {})
     )
-    out = run_demo(Path(args.runs), plan, listen)
+    from services.view.rerun_sink import ViewUnavailable
+
+    try:
+        out = run_demo(Path(args.runs), plan, listen, view=args.view)
+    except ViewUnavailable as exc:
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
     summary = json.loads((out / "summary.json").read_text())
     if summary["interrupted"]:
         return 130

@@ -35,6 +35,7 @@ class EnvironmentService:
         self.shared = SharedRobot(env)  # lockstep: teleop may take the robot over
         self.realtime = RealtimeRobot(env) if realtime else None
         self._state_pub = rt.publisher(keys.env_state(robot), express=True)
+        self._world_pub = rt.publisher(keys.env_world(robot), express=True)  # (unbatched: ahead of its state)
         inbox.serve_messages(keys.env_reset(robot), ResetRequest, "env/reset")
         inbox.serve_messages(keys.env_task(robot), TaskSpec, "env/task")
         inbox.subscribe_messages(keys.env_cmd_vel(robot), Twist, "env/cmd_vel", ring=1)  # only the newest counts
@@ -46,6 +47,8 @@ class EnvironmentService:
 
     def publish(self, results: list[StepResult]) -> None:
         for result in results:
+            if result.step == 0:  # an episode starts: its task first, for listeners that draw it (a viewer)
+                self._world_pub.put(encode(self.env.core.task))
             self._state_pub.put(encode(result))
 
     def reset(self, request: ResetRequest, q: zenoh.Query) -> None:

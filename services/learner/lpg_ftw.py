@@ -38,7 +38,14 @@ from services.learner.lpg_ftw_basis import FTWBasis, basis_step, expansion, soft
 from services.learner.pg_ella import BASE_LEARNERS, BASES, to_theta, to_vec
 from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
 from services.learner.reinforce import discounted_return
-from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
+from services.policies import (
+    THETA_USER,
+    CloningStats,
+    GaussianLinearPolicy,
+    ParameterExploringPolicy,
+    gaussian_params,
+    with_latent,
+)
 
 #: With base = pgpe, a task is folded in from its last this many episodes (10 twins of the last sessions).
 FOLD_EPISODES = 10
@@ -367,7 +374,8 @@ class LPGFTWLearner:
         return sorted(set(changed) | set(consume_continuous(self.observe, trajectory, self.feature_map, pgpe)))
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
-        return gaussian_params(self.name, task, version, self.published_policy(task))
+        params = gaussian_params(self.name, task, version, self.published_policy(task))
+        return with_latent(params, self.basis.L, self.codes.get(task))
 
     def zero_shot_params(self, task: int, version: int, descriptor: tuple[float, ...]) -> PolicyParams:
         """The policy of `task` for an asker that knows its descriptor: for a later task never met, θ̃ = L s̃

@@ -34,7 +34,14 @@ from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consu
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
 from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
 from services.learner.reinforce import discounted_return
-from services.policies import THETA_USER, CloningStats, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
+from services.policies import (
+    THETA_USER,
+    CloningStats,
+    GaussianLinearPolicy,
+    ParameterExploringPolicy,
+    gaussian_params,
+    with_latent,
+)
 
 
 def to_vec(theta: np.ndarray) -> np.ndarray:
@@ -291,7 +298,9 @@ class PGELLALearner:
         return consume_continuous(self.observe, trajectory, self.config.pg.feature_map, self.config.base == "pgpe")
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
-        return gaussian_params(self.name, task, version, self.published_policy(task))
+        params = gaussian_params(self.name, task, version, self.published_policy(task))
+        return with_latent(params, self.model.L, self.model.tasks[task].s if task in self.model.tasks
+                           else self.encoded.get(task))  # fmt: skip
 
     def zero_shot_params(self, task: int, version: int, descriptor: tuple[float, ...]) -> PolicyParams:
         """The policy of `task` for an asker that knows its descriptor: θ̃ for a task never met (recording
