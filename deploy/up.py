@@ -180,26 +180,20 @@ def supervisor(opts: UpOptions) -> Supervisor:
     )
 
 
-def background_view(opts: UpOptions):
-    """`--view`: a BackgroundView serving the web viewer (and writing --view-rrd), or None."""
+def view_process(opts: UpOptions):
+    """`--view`: the live view as a low-priority child serving the web viewer (and writing --view-rrd), or
+    None. ViewUnavailable without the extra."""
     if not opts.view:
         return None
-    from services.view.rerun_sink import RerunSink
-    from services.view.viewer import BackgroundView
+    from services.view.process import ViewProcess
 
-    return BackgroundView(RerunSink(opts.view_rrd, relay_port=0, web_port=opts.view_port or 0))
+    return ViewProcess(opts.view_rrd, web=True, web_port=opts.view_port or 0)
 
 
-def view_session(sup: Supervisor, router_session):
-    """The session the view listens on: the router's own, or under the secure profile a session of the
-    `viewer` identity, which may subscribe and nothing else (docs/view.md)."""
-    if sup.secure is None:
-        return router_session
-    from services.session import SessionConfig, open_session, read_credentials
-
-    user, password = read_credentials(sup.secure.credentials("viewer"))
-    cfg = SessionConfig(connect=(sup.connect_endpoint(),), user=user, password=password, tls_ca=str(sup.secure.ca))
-    return open_session(cfg)
+def view_env(sup: Supervisor) -> dict[str, str]:
+    """What the view's session needs: nothing, or under the secure profile the `viewer` identity, which
+    may subscribe and nothing else (docs/view.md)."""
+    return sup.secure.service_env("viewer") if sup.secure is not None else {}
 
 
 def up(opts: UpOptions) -> int:
@@ -223,7 +217,7 @@ def up(opts: UpOptions) -> int:
     try:
         if opts.view and sup.secure is not None:
             sup.secure.credentials("viewer")  # SecureError naming the file when the view has no identity
-        view = background_view(opts)
+        view = view_process(opts)
     except RuntimeError as exc:  # SecureError; ViewUnavailable: the extra missing, a port taken
         print(f"sarl: {exc}", file=sys.stderr)
         return 2
@@ -232,8 +226,7 @@ def up(opts: UpOptions) -> int:
         if recording is not None:
             recording.attach(session)
         if view is not None:
-            view.attach(view_session(sup, session))
-            sup.say("supervisor", view.sink.serving.text())
+            sup.say("supervisor", view.start(sup.connect_endpoint(), view_env(sup)))
 
     sup.install_signal_handlers()
     try:
@@ -249,4 +242,4 @@ def up(opts: UpOptions) -> int:
         if recording is not None and (summary := recording.finish()) is not None:
             sup.say("supervisor", summary.text())
         if view is not None and (drawn := view.finish()) is not None:
-            sup.say("supervisor", drawn.text())
+            sup.say("supervisor", drawn)

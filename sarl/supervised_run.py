@@ -16,6 +16,7 @@ from services.agent.curriculum import Curriculum
 from services.recording.recorder import BackgroundRecording
 from services.runtime import ServiceRuntime
 from services.session import SessionConfig
+from services.view.rerun_sink import ViewUnavailable
 
 
 @dataclass
@@ -48,20 +49,27 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
     total = sum(c.total_episodes + c.most_evaluation_episodes for c in curricula.values())
     watcher, recorder = MetricsWatcher(), BackgroundRecording(out / recording)
     drawing, no_view = _view(out / Path(recording).with_suffix(".rrd").name, view)
+    serving = ""
     status: LearnerStatus | None = None
     interrupted = False
 
-    def on_router(session) -> None:  # before any service: the watcher and the recorder miss nothing
+    def on_router(session) -> None:  # before any service: the watcher, the recorder and the view miss nothing
+        nonlocal serving, no_view
         watcher.attach(session)
         recorder.attach(session)
         if drawing is not None:
-            drawing.attach(session)
+            try:
+                serving = drawing.start(sup.connect_endpoint())
+            except ViewUnavailable as exc:
+                if view:  # asked for: the run does not go on without it
+                    raise
+                no_view = f"{drawing.rrd.name} not written: {exc}"
 
     try:
         cold = sup.start(on_router=on_router)
         console.print(f"[bold]sarl demo[/], {label}: router and services up in {cold:.2f} s; results in {out}")
         if view:
-            console.print(drawing.sink.serving.text())
+            console.print(serving)
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
@@ -78,18 +86,17 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
         sup.stop()
         recorded = recorder.finish()
         drawn = drawing.finish() if drawing is not None else None
-        notes = [x.text() for x in (recorded, drawn) if x is not None] + [no_view] * bool(no_view)
+        notes = [recorded.text()] * bool(recorded) + [drawn] * bool(drawn) + [no_view] * bool(no_view)
         (out / log_name).write_text(log.getvalue() + "".join(f"{n}\n" for n in notes))
     return SystemRun(list(watcher.items), status, interrupted)
 
 
 def _view(rrd: Path, serve: bool):
-    """(the run's BackgroundView, or None with the line saying why there is none)."""
-    from services.view.rerun_sink import RerunSink, ViewUnavailable
-    from services.view.viewer import BackgroundView
+    """(the run's ViewProcess, or None with the line saying why there is none)."""
+    from services.view.process import ViewProcess
 
     try:
-        return BackgroundView(RerunSink(rrd, relay_port=0 if serve else None, web_port=0 if serve else None)), ""
+        return ViewProcess(rrd, web=serve), ""
     except ViewUnavailable as exc:
         if serve:
             raise

@@ -19,6 +19,8 @@ class EnvOptions:
 class TransportOptions:
     steps: int = option(100, "control steps per block")
     rounds: int = option(40, "interleaved blocks per variant")
+    view_only: bool = option(False, "only the live view's cost: the lockstep loop with and without `sarl view`")
+    view_rounds: int = option(8, "rounds of the view section (a block without the view, one with it)")
 
 
 @dataclass(frozen=True)

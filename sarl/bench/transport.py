@@ -280,8 +280,14 @@ def run(
     rounds: int = TransportOptions.rounds,
     window: float = 8.0,
     pair_rounds: int = 5,
+    view_only: bool = False,
+    view_rounds: int = 8,
 ) -> dict:
-    """Every figure of the benchmark, as a JSON-ready dict."""
+    """Every figure of the benchmark, as a JSON-ready dict (`view_only`: the live view's section alone)."""
+    from sarl.bench.view_cost import view_cost
+
+    if view_only:
+        return {"view": view_cost(rounds=view_rounds)}
     loops = lockstep_ratios(steps, rounds)
     pairs = interleaved(
         pair_rounds,
@@ -309,10 +315,15 @@ def run(
         "cold_start_s": median(cold),
         "cold_start_runs_s": cold,
         "echo": echo_round_trips(),
+        "view": view_cost(rounds=view_rounds),
     }
 
 
 def report(f: dict) -> str:
+    from sarl.bench import view_cost
+
+    if "lockstep" not in f:
+        return "sarl bench transport, the view section\n" + view_cost.report(f["view"])
     lines = [
         f"sarl bench transport (lockstep: {f['rounds']} interleaved rounds of {f['steps_per_block']} control steps "
         "each side; medians)",
@@ -339,5 +350,6 @@ def report(f: dict) -> str:
         + "; target < 3 s)",
         f"  bare zenoh round trip via the router  {f['echo']['back_to_back_s'] * 1e3:7.2f} ms back-to-back, "
         f"{f['echo']['after_1ms_idle_s'] * 1e3:.2f} ms after 1 ms idle",
+        view_cost.report(f["view"]),
     ]
     return "\n".join(lines)

@@ -44,16 +44,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--episodes", type=int, help="stop once this many episodes have ended, all robots together")
     p.set_defaults(func=record)
 
+    from services.view.main import add_arguments
+
     p = sub.add_parser("view", help="the live view of a running system in rerun (the view extra; docs/view.md)")
-    p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
-    p.add_argument("--robots", help="only these robots, comma-separated (default: every robot heard)")
-    p.add_argument("--web", action="store_true", help="serve rerun's web viewer too (open the URL it prints)")
-    p.add_argument("--web-port", type=int, default=0, help="the web viewer's port (default: a free one)")
-    p.add_argument("--port", type=int, default=0, help="the relay's port, for `rerun --connect` (default: a free one)")
-    p.add_argument("--bind", default="127.0.0.1", help="address to serve on (default: %(default)s)")
-    p.add_argument("--rrd", help="also write the view to this .rrd file")
-    p.add_argument("--seconds", type=float, help="stop after this long (default: at Ctrl-C)")
-    p.add_argument("--episodes", type=int, help="stop once this many episodes have ended, all robots together")
+    add_arguments(p)
     p.set_defaults(func=view)
 
     p = sub.add_parser("bag", help="a ROS 2 bag directory (metadata.yaml + the MCAP) from a recording")
@@ -83,40 +77,9 @@ def record(args, parser) -> int:
 
 
 def view(args, parser) -> int:
-    from pathlib import Path
+    from services.view.main import run
 
-    from services.session import SessionConfig, open_session
-    from services.view.rerun_sink import RerunSink, ViewUnavailable
-    from services.view.viewer import Viewer
-
-    if (args.episodes is not None and args.episodes < 1) or (args.seconds is not None and args.seconds <= 0):
-        print("sarl: --episodes and --seconds must be positive", file=sys.stderr)
-        return 2
-    robots = tuple(r.strip() for r in args.robots.split(",") if r.strip()) if args.robots else None
-    try:
-        sink = RerunSink(Path(args.rrd) if args.rrd else None, relay_port=args.port,
-                         web_port=args.web_port if args.web else None, bind=args.bind)  # fmt: skip
-    except ViewUnavailable as exc:
-        print(f"sarl: {exc}", file=sys.stderr)
-        return 2
-    connect = endpoints(args.connect)
-    try:
-        session = open_session(SessionConfig.from_env(**({"connect": connect} if connect else {})))
-    except ConnectionError as exc:
-        print(f"sarl: {exc}", file=sys.stderr)
-        return 2
-    try:
-        viewer = Viewer(session, sink, robots)
-        print(sink.serving.text() + "\n(Ctrl-C stops)", flush=True)
-        try:
-            summary = viewer.run(args.seconds, args.episodes)
-        except KeyboardInterrupt:
-            summary = viewer.summary
-    finally:
-        sink.close()
-        session.close()
-    print(summary.text())
-    return 0
+    return run(args)
 
 
 def bag(args, parser) -> int:

@@ -17,6 +17,8 @@ from services.view.scene import Log
 
 APPLICATION = "sarl"
 RELAY_MEMORY = "512MiB"
+COLUMN_KINDS = ("Scalars", "Arrows2D")  # the per-step records, sent as columns
+COLUMN_S = 0.25  # s between sends of the columns: the live view lags the robots by about this
 INSTALL_HINT = "the live view needs the view extra: pip install 'sarl[view]' (rerun-sdk>=0.47)"
 
 
@@ -85,6 +87,8 @@ class RerunSink:
             web = f"http://{bind}:{port}/?url={_quote(relay)}"
         self.serving = Serving(relay, web)
         self.robots: tuple[str, ...] = ()
+        self._columns: dict[tuple[str, str], list] = {}  # (entity, kind) -> [(sim s, wall s, fields)]
+        self._sent = time.time()
 
     def blueprint(self, robots: tuple[str, ...]) -> None:
         """The layout: per robot its arena above its velocities and reward; the evaluations, the events and
@@ -115,9 +119,17 @@ class RerunSink:
         self.rec.send_blueprint(rrb.Blueprint(layout, collapse_panels=True), make_active=True)
 
     def log(self, item: Log) -> None:
+        """Draw `item`: a robot's per-step record (Scalars, Arrows2D on its clock) joins its column, sent
+        every COLUMN_S (a tenth of the cost of a log call each); anything else goes at once."""
+        now = time.time()
+        if item.kind in COLUMN_KINDS and item.sim_s is not None:
+            self._columns.setdefault((item.entity, item.kind), []).append((item.sim_s, now, item.fields))
+            if now - self._sent >= COLUMN_S:
+                self._send_columns()
+            return
         rr, rec = self.rr, self.rec
         rec.reset_time()
-        rec.set_time("wall", timestamp=time.time())
+        rec.set_time("wall", timestamp=now)
         if item.sim_s is not None:
             rec.set_time("sim", duration=item.sim_s)
         fields = dict(item.fields)
@@ -129,8 +141,25 @@ class RerunSink:
             archetype = getattr(rr, item.kind)(**fields)
         rec.log(item.entity, archetype)
 
+    def _send_columns(self) -> None:
+        import numpy as np
+
+        rr = self.rr
+        for (entity, kind), rows in self._columns.items():
+            times = [rr.TimeColumn("sim", duration=np.array([r[0] for r in rows])),
+                     rr.TimeColumn("wall", timestamp=np.array([r[1] for r in rows]))]  # fmt: skip
+            if kind == "Scalars":
+                columns = rr.Scalars.columns(scalars=np.array([r[2]["scalars"] for r in rows], dtype=float))
+            else:  # Arrows2D, one arrow a row
+                columns = rr.Arrows2D.columns(**{name: np.array([r[2][name][0] for r in rows])
+                                                 for name in ("origins", "vectors", "colors", "radii")})  # fmt: skip
+            rr.send_columns(entity, times, columns, recording=self.rec)
+        self._columns.clear()
+        self._sent = time.time()
+
     def commit(self) -> None:
         """Everything logged so far onto the file and to the relay."""
+        self._send_columns()
         self.rec.flush(timeout_sec=10.0)
 
     def close(self) -> None:

@@ -10,7 +10,7 @@ Entities, per robot `R`:
 | `R/arena/target`            | Points2D      | the target (each episode)                                   |
 | `R/arena/robot`             | Arrows2D      | the pose, one per StepResult: the robot and its heading     |
 | `R/arena/path`              | LineStrips2D  | this episode's path, a strip per stretch of one driver      |
-| `R/velocity/{command,applied}/{linear,angular}` | Scalars | what was asked and what the environment applied |
+| `R/velocity/{command,applied}/{linear,angular}` | Scalars | asked (the Trajectory's, teleop's) and applied |
 | `R/reward`                  | Scalars       | each step's reward                                          |
 | `R/episode/{steps,success}` | Scalars       | each finished episode: its control steps, 1 if it succeeded |
 | `evaluation/task_<i>/R`     | Scalars       | success of the evaluation block so far (0-1), per episode   |
@@ -28,14 +28,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from schemas.messages import EpisodeMetrics, PolicyParams, StepResult, TaskSpec
+from schemas.messages import EpisodeMetrics, PolicyParams, StepResult, TaskSpec, Trajectory
 from services.environment.config import EnvConfig
 from services.recording.ros2_frames import NS, PATCH_COLOURS, RobotClock
 
 DRIVER_COLOURS = {"agent": (255, 120, 0), "teleop": (0, 150, 255)}  # the path's stretches; the browser test reads these
-PATH_EVERY = 5  # steps between redraws of the path (the whole episode's strip each time; and at the episode's end)
+PATH_S = 0.25  # wall s between redraws of the path (the episode's whole strip each time; and at its end)
 TARGET_COLOUR, BOUNDS_COLOUR, OBSTACLE_COLOUR = (230, 30, 30), (90, 90, 90), (110, 110, 120)
 SEEN_SEQS = 4096  # trajectory seqs remembered per agent run, to tell a resend from a new one
+KEPT_TASKS = 64  # TaskSpecs a robot keeps by index
+KEPT_EPISODES = 4  # episodes whose state times a robot keeps, for its commands that come with the Trajectory
 
 
 @dataclass(frozen=True)
@@ -90,30 +92,48 @@ class RobotScene:
     driver: str = ""
     task_index: int | None = None
     task_on_show: TaskSpec | None = None
-    pending_task: TaskSpec | None = None  # heard on env/world, drawn with the next episode's first state
+    heard_tasks: dict[int | None, TaskSpec] = field(default_factory=dict)  # heard on env/world, by index
     sim_s: float = 0.0
+    path_drawn: float = -math.inf  # wall s of the last redraw
+    times: dict[int, list[float]] = field(default_factory=dict)  # episode -> each state's clock, the last few
 
     def __post_init__(self) -> None:
         self.clock = RobotClock(NS // self.control_hz)
 
-    def world(self, task: TaskSpec) -> None:
-        self.pending_task = task
+    def world(self, task: TaskSpec) -> list[Log]:
+        """A task heard on env/world. It may come before or after its episode's first state (two keys,
+        no order between them): it is drawn with the first state of an episode on its index, or at once
+        when that episode has begun."""
+        self.heard_tasks[task.index] = task
+        for old in list(self.heard_tasks)[:-KEPT_TASKS]:
+            del self.heard_tasks[old]
+        if self.task_index is not None and task.index == self.task_index:
+            return self._show(task)
+        return []
 
-    def step(self, result: StepResult) -> list[Log]:
+    def _show(self, task: TaskSpec | None) -> list[Log]:
+        if task is None or task == self.task_on_show:
+            return []
+        self.task_on_show = task
+        return arena(self.robot, task, self.sim_s)
+
+    def step(self, result: StepResult, now: float = 0.0) -> list[Log]:
+        """The records of one StepResult; `now`, the wall clock (s), paces the path's redraws."""
         r, out = self.robot, []
         self.sim_s = self.clock.at(result) / NS
         pose, target = result.observation.pose, result.observation.target
         if result.step == 0:
             self.path = []
-            if self.pending_task is not None and self.pending_task != self.task_on_show:
-                self.task_on_show = self.pending_task
-                out += arena(r, self.task_on_show, self.sim_s)
-            self.pending_task = None
+            self.times[result.episode] = []
+            for old in sorted(self.times)[:-KEPT_EPISODES]:
+                del self.times[old]
             if result.task_index != self.task_index:
-                name = f" ({self.task_on_show.name})" if self.task_on_show is not None else ""
+                task = self.heard_tasks.get(result.task_index)
+                name = f" ({task.name})" if task is not None else ""
                 was = "" if self.task_index is None else f" after task {self.task_index}"
                 out.append(event(f"{r}: task {result.task_index}{name}{was}"))
                 self.task_index = result.task_index
+            out += self._show(self.heard_tasks.get(result.task_index))
             out.append(Log(f"{r}/arena/target", "Points2D", {"positions": [xy(target.x, target.y)],
                            "colors": [TARGET_COLOUR], "radii": [0.15]}, self.sim_s))  # fmt: skip
         if result.controlled_by != self.driver:
@@ -125,12 +145,14 @@ class RobotScene:
             start = self.path[-1][1][-1:] if self.path else []  # a new stretch starts where the last ended
             self.path.append((self.driver, list(start)))
         self.path[-1][1].append(xy(pose.x, pose.y))
+        self.times.setdefault(result.episode, []).append(self.sim_s)
         colour = DRIVER_COLOURS.get(self.driver, (200, 200, 200))
         out.append(Log(f"{r}/arena/robot", "Arrows2D", {
             "origins": [xy(pose.x, pose.y)], "vectors": [xy(0.4 * math.cos(pose.yaw), 0.4 * math.sin(pose.yaw))],
             "colors": [colour], "radii": [0.06]}, self.sim_s))  # fmt: skip
         ended = result.terminated or result.truncated
-        if result.step % PATH_EVERY == 0 or ended:
+        if now - self.path_drawn >= PATH_S or ended:
+            self.path_drawn = now
             out.append(self._path())
         if ended:  # one row per finished episode: what a reader counts whole episodes by
             out.append(Log(f"{r}/episode/steps", "Scalars", {"scalars": result.step}, self.sim_s))
@@ -141,8 +163,20 @@ class RobotScene:
             out.append(Log(f"{r}/reward", "Scalars", {"scalars": result.reward}, self.sim_s))
         return out
 
+    def commands(self, episode: int, actions) -> list[Log]:
+        """An episode's commands (H, 2) from its Trajectory, each at the time of the state it led to (as
+        the applied velocity); nothing when that episode's states were not seen (or are forgotten)."""
+        times = self.times.get(episode, [])
+        if len(times) < len(actions) + 1:
+            return []
+        r, out = self.robot, []
+        for (linear, angular), t in zip(actions, times[1:], strict=False):
+            out.append(Log(f"{r}/velocity/command/linear", "Scalars", {"scalars": float(linear)}, t))
+            out.append(Log(f"{r}/velocity/command/angular", "Scalars", {"scalars": float(angular)}, t))
+        return out
+
     def command(self, linear: float, angular: float) -> list[Log]:
-        """A velocity asked of the robot (an agent's Action or teleop's Twist), at the robot's clock now."""
+        """A velocity asked of the robot by teleop (a Twist), at the robot's clock now."""
         r = self.robot
         return [Log(f"{r}/velocity/command/linear", "Scalars", {"scalars": linear}, self.sim_s),
                 Log(f"{r}/velocity/command/angular", "Scalars", {"scalars": angular}, self.sim_s)]  # fmt: skip
@@ -173,10 +207,10 @@ class Scene:
             self.robots[robot] = RobotScene(robot, self.control_hz)
         return self.robots[robot]
 
-    def step(self, result: StepResult) -> list[Log]:
+    def step(self, result: StepResult, now: float = 0.0) -> list[Log]:
         scene = self.robot(result.robot)
         was = scene.driver
-        out = scene.step(result)
+        out = scene.step(result, now)
         if was and result.controlled_by == "teleop" and was != "teleop":
             self.counts["takeovers"] += 1
         return out
@@ -210,10 +244,10 @@ class Scene:
             out.append(Log("learner/code", "BarChart", {"values": p.latent_code}))
         return out
 
-    def trajectory(self, robot: str, run: str, seq: int) -> list[Log]:
-        """A Trajectory heard: a seq its agent run already sent is a resend (the learner's receipt did not
-        come: it was lost); a new run id on a robot is its agent restarted."""
-        out = []
+    def trajectory(self, t: Trajectory) -> list[Log]:
+        """A Trajectory heard: its commands, drawn once; a seq its agent run already sent is a resend (the
+        learner's receipt did not come: it was lost); a new run id on a robot is its agent restarted."""
+        robot, run, seq, out = t.robot, t.run, t.seq, []
         if robot in self.runs and self.runs[robot] != run:
             out.append(event(f"{robot}: agent restarted (run {run})", "WARN"))
         self.runs[robot] = run
@@ -224,6 +258,7 @@ class Scene:
         else:
             seen.append(seq)
             del seen[:-SEEN_SEQS]
+            out += self.robot(robot).commands(t.episode, t.actions)
         return out
 
     def liveliness(self, key: str, alive: bool, initial: bool = False) -> list[Log]:

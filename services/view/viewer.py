@@ -1,16 +1,20 @@
 """`sarl view`: the live view of a running system (docs/view.md), a client that listens and nothing else.
 
-It subscribes to every robot's states, tasks, commands, trajectories and metrics, to the learner's
+It subscribes to every robot's states, tasks, trajectories (their commands), teleop's commands and
+metrics, to the learner's
 policies, and watches the services' liveliness tokens; `services.view.scene` turns what it hears into
 records, `services.view.rerun_sink` hands them to rerun. zenoh's threads only queue the bytes (bounded:
-a flood the view cannot keep up with is counted and dropped, never waited on), so a slow or stopped view
-costs the lockstep loop nothing but the extra copy of each message the router sends it.
+a flood the view cannot keep up with is counted and dropped, never waited on) and the drawing thread wakes
+every DRAW_S to take them (a wake-up per message costs the robots' cores more than the drawing: the
+bench's view section, docs/view.md), so a slow or stopped view
+costs the lockstep loop nothing but the extra copy of each message the router sends it. It takes the agent's
+commands from each episode's Trajectory, not from its Actions: one message an episode, not one a step.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
-import queue
 import threading
 import time
 from collections import Counter
@@ -20,17 +24,17 @@ import zenoh
 
 from schemas import keys
 from schemas.codec import CodecError, decode
-from schemas.messages import Action, EpisodeMetrics, Message, PolicyParams, StepResult, TaskSpec, Trajectory, Twist
+from schemas.messages import EpisodeMetrics, Message, PolicyParams, StepResult, TaskSpec, Trajectory, Twist
 from services.view.scene import Scene
 
 log = logging.getLogger("sarl.view")
 QUEUE_LIMIT = 100_000  # messages waiting to be drawn
+DRAW_S = 0.05  # s between the drawing thread's turns: one wake-up per turn, not one per message
 
 # what the view listens to: key expression, the model its payloads carry, and the scene's handler for it
 SUBSCRIPTIONS: tuple[tuple[str, type[Message]], ...] = (
     (keys.KEYS["env_state"].selector(), StepResult),
     (keys.KEYS["env_world"].selector(), TaskSpec),
-    (keys.KEYS["env_action"].selector(), Action),
     (keys.KEYS["env_cmd_vel"].selector(), Twist),
     (keys.AGENT_TRAJECTORY_ALL, Trajectory),
     (keys.AGENT_METRICS_ALL, EpisodeMetrics),
@@ -60,7 +64,7 @@ class Viewer:
     def __init__(self, session, sink, robots: tuple[str, ...] | None = None):
         self.session, self.sink, self.only = session, sink, robots
         self.scene, self.summary = Scene(), ViewSummary()
-        self.inbox: queue.Queue = queue.Queue(maxsize=QUEUE_LIMIT)
+        self.inbox: collections.deque = collections.deque()  # appended by zenoh's threads, drained by run()
         self.stop = threading.Event()
         self._subs = [session.declare_subscriber(key, self._hearer(model)) for key, model in SUBSCRIPTIONS]
         self._subs.append(session.liveliness().declare_subscriber(keys.ALIVE_ALL, self._token, history=True))
@@ -78,10 +82,10 @@ class Viewer:
         self._put((None, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def _put(self, item) -> None:
-        try:
-            self.inbox.put_nowait(item)
-        except queue.Full:
+        if len(self.inbox) >= QUEUE_LIMIT:
             self.summary.dropped["view behind"] += 1
+            return
+        self.inbox.append(item)  # no wake-up: the drawing thread takes what came every DRAW_S
 
     def take(self, item) -> bool:
         """Draw one heard message; True when it ended an episode."""
@@ -101,13 +105,11 @@ class Viewer:
             case StepResult():
                 return self._step(message)
             case TaskSpec():
-                self.scene.robot(robot).world(message)
-            case Action():
-                self._draw(self.scene.robot(robot).command(message.linear, message.angular))
+                self._draw(self.scene.robot(robot).world(message))
             case Twist():
                 self._draw(self.scene.robot(robot).command(message.linear.x, message.angular.z))
             case Trajectory():
-                self._draw(self.scene.trajectory(message.robot, message.run, message.seq))
+                self._draw(self.scene.trajectory(message))
             case EpisodeMetrics():
                 self._draw(self.scene.metrics(message))
             case PolicyParams():
@@ -117,7 +119,7 @@ class Viewer:
     def _step(self, result: StepResult) -> bool:
         if result.robot not in self.summary.steps:
             self.sink.blueprint(tuple(sorted({*self.summary.steps, result.robot})))
-        self._draw(self.scene.step(result))
+        self._draw(self.scene.step(result, time.monotonic()))
         self.summary.steps[result.robot] += 1
         if result.terminated or result.truncated:
             self.summary.episodes[result.robot] += 1
@@ -131,43 +133,24 @@ class Viewer:
             self.summary.records += 1
         return False
 
+    def _drain(self, episodes: int | None) -> bool:
+        """Draw what is queued; True once `episodes` episodes have ended."""
+        for _ in range(len(self.inbox)):
+            ended = self.take(self.inbox.popleft())
+            if ended and episodes is not None and sum(self.summary.episodes.values()) >= episodes:
+                return True
+        return False
+
     def run(self, seconds: float | None = None, episodes: int | None = None) -> ViewSummary:
         deadline = None if seconds is None else time.monotonic() + seconds
         try:
-            while not self.stop.is_set() and (deadline is None or time.monotonic() < deadline):
-                try:
-                    item = self.inbox.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                if self.take(item) and episodes is not None and sum(self.summary.episodes.values()) >= episodes:
+            while not self.stop.wait(DRAW_S) and (deadline is None or time.monotonic() < deadline):
+                if self._drain(episodes):
                     break
-            for _ in range(self.inbox.qsize() if self.stop.is_set() else 0):  # what came before the stop
-                self.take(self.inbox.get_nowait())
+            if self.stop.is_set():
+                self._drain(None)  # what came before the stop
         finally:
             for sub in self._subs:
                 sub.undeclare()
             self.sink.commit()
         return self.summary
-
-
-class BackgroundView:
-    """A Viewer on its own thread, for a process that runs a system (`sarl up --view`, `sarl demo`): the
-    sink is made at once (a missing extra or a taken port fails before anything starts); `attach` starts
-    drawing on a session, `finish` stops and closes."""
-
-    def __init__(self, sink):
-        self.sink, self.viewer, self.thread = sink, None, None
-
-    def attach(self, session) -> None:
-        self.viewer = Viewer(session, self.sink)
-        self.thread = threading.Thread(target=self.viewer.run, name="view", daemon=True)
-        self.thread.start()
-
-    def finish(self, timeout: float = 30.0) -> ViewSummary | None:
-        if self.viewer is None:
-            self.sink.close()
-            return None
-        self.viewer.stop.set()
-        self.thread.join(timeout)
-        self.sink.close()
-        return self.viewer.summary

@@ -81,3 +81,12 @@ def test_bench_cluster_measures_the_pool_one_node_and_two_on_the_same_episodes()
     assert set(figures["median_episodes_per_s"]) == {"pool", "one node", "two nodes"}
     assert all(rate > 0 for rate in figures["median_episodes_per_s"].values())
     assert figures["two_nodes_over_one"] > 0 and figures["one_node_over_pool"] > 0
+
+
+def test_bench_transport_view_section_runs_the_loop_with_a_live_view_listening():
+    pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    from sarl.bench.view_cost import view_cost
+
+    figures = view_cost(steps=60, rounds=2)
+    assert 0.2 < figures["ratio"] < 5 and figures["steps_per_s_with_view"] > 0
+    assert "bench: " in figures["view_summary_last_round"] and "dropped: none" in figures["view_summary_last_round"]

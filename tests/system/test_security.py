@@ -210,6 +210,33 @@ def test_the_recorder_hears_every_robots_state_and_may_send_nothing(network):
             assert (_replies(recorder, keys.WORLD_TASK) != []) == (not network.secure)
 
 
+def test_the_viewer_hears_the_robots_and_the_learner_and_may_send_nothing(network):
+    """`sarl view`'s identity: states, tasks, metrics and policies reach it; what it publishes reaches
+    nobody and its queries reach no server."""
+    heard_keys = [(keys.env_state("tb1"), "environment"), (keys.env_world("tb1"), "environment"),
+                  (keys.agent_metrics("tb1"), "agent"), (keys.learner_policy("pg-ella", 3), "learner")]  # fmt: skip
+    with network.connect("viewer") as viewer:
+        for key, publisher in heard_keys:
+            with network.connect(publisher) as source:
+                heard = _Received(viewer, key)
+                assert heard.until(b"data", lambda s=source, k=key: s.put(k, b"data")), f"the viewer hears no {key}"
+        with network.connect("environment") as env, network.connect("agent") as agent:
+            action = keys.env_action("tb1")
+            actions = _Received(env, action)
+            assert actions.until(b"genuine", lambda: agent.put(action, b"genuine"))
+            viewer.put(action, b"forged")
+            agent.put(action, b"after")
+            assert actions.wait(b"after", 10)
+            assert actions.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
+        with network.connect("learner") as learner, network.connect("operator") as operator:
+            learner.declare_queryable(keys.LEARNER_CONTROL, lambda q: q.reply(keys.LEARNER_CONTROL, b"ok"))
+            deadline = time.monotonic() + 10  # the control: the operator's query reaches the learner
+            while not (answered := _replies(operator, keys.LEARNER_CONTROL)) and time.monotonic() < deadline:
+                pass
+            assert answered, "the learner answers nobody"
+            assert (_replies(viewer, keys.LEARNER_CONTROL) != []) == (not network.secure)
+
+
 def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):
     port, _, _ = secure_router
     with _as(secrets, "environment", port) as env, _as(secrets, "teleop", port) as teleop:
@@ -336,16 +363,22 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
         env = {k: v for k, v in service_env(port).items() if not k.startswith("SARL_ZENOH")}
         env.update(profile.service_env("learner"))
         argv = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "learner")]
-        learner = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env)
+        learner, view = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env), None
         try:
             starter.join(timeout=90)
             assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
             assert "secure profile" in log.getvalue()
             host.assert_apart(port)  # the learner that made the start possible is on another network stack
+            argv_view = ["view", "--connect", tls(port), "--nice", "0", "--episodes", "2"]  # (nice: a busy CI)
+            view_env = {**env, **profile.service_env("viewer")}
+            view = subprocess.Popen([sys.executable, "-m", "sarl.cli", *argv_view], stdout=subprocess.PIPE,
+                                    env=view_env, stderr=subprocess.STDOUT, text=True)  # fmt: skip
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             runner.join(timeout=150)
             assert sup.finished("agent"), log.getvalue()[-3000:]
+            viewed = view.communicate(timeout=30)[0]  # the viewer identity drew the robot's episodes
+            assert view.returncode == 0 and "tb0: 2 episodes" in viewed, viewed
             with _as(secrets, "operator", port) as operator:
                 status = learner_status(operator, 15)
                 command = LearnerCommand(command="checkpoint", path="secure-run")
@@ -363,6 +396,9 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
                 alive, statuses = gather(operator, 2.0)
             answered = {f"{st.service}/{st.instance}": st for st in statuses}
         finally:
+            if view is not None and view.poll() is None:
+                view.kill()
+                view.communicate()
             sup.stop()
             rc, out = stop(learner)
     assert status is not None and status.trajectories_consumed == 15 and "lost 0" in status.message, status
