@@ -32,9 +32,9 @@ import time
 import numpy as np
 import zenoh
 
+from sarl.bench.lockstep import DEFAULT_VARIANT, ROBOT, VARIANTS, remote_env, steps_of
 from sarl.bench.options import FloodOptions
 from sarl.bench.timing import interleaved, median, rate
-from sarl.bench.transport import DEFAULT_VARIANT, ROBOT, VARIANTS, _remote_env, _steps
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ServiceStatus, Twist, Vector3
@@ -124,10 +124,10 @@ def _flooded(active, run):
 def lockstep(kind: str, per_s: float, steps: int, rounds: int) -> dict:
     """Lockstep steps/s with and without a `kind` flood, and the flood's sent and counted totals."""
     variant = next(v for v in VARIANTS if v.name == DEFAULT_VARIANT)
-    with _remote_env(variant) as env:
+    with remote_env(variant) as env:
         endpoint = env.rt.session_config.connect[0]
         count = [0]
-        _steps(env, 100, np.random.default_rng(99), count)  # warm-up
+        steps_of(env, 100, np.random.default_rng(99), count)  # warm-up
         # the control: the same flood to a key only a channel in this process takes (no Python runs per
         # message), so the flooder's and the router's own CPU fall on the loop as in a flooded block
         sink = env.rt.session.declare_subscriber(VOID_KEY, zenoh.handlers.RingChannel(1))
@@ -140,9 +140,9 @@ def lockstep(kind: str, per_s: float, steps: int, rounds: int) -> dict:
             runs = interleaved(
                 rounds,
                 {
-                    "quiet": lambda: _steps(env, steps, rng_q, count),
-                    "void": lambda: _flooded(void, lambda: _steps(env, steps, rng_v, count)),
-                    "flooded": lambda: _flooded(active, lambda: _steps(env, steps, rng_f, count)),
+                    "quiet": lambda: steps_of(env, steps, rng_q, count),
+                    "void": lambda: _flooded(void, lambda: steps_of(env, steps, rng_v, count)),
+                    "flooded": lambda: _flooded(active, lambda: steps_of(env, steps, rng_f, count)),
                 },
             )
             time.sleep(0.5)  # let the last flood messages in flight arrive before counting

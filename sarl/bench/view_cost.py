@@ -18,8 +18,8 @@ import time
 
 import numpy as np
 
+from sarl.bench.lockstep import DEFAULT_VARIANT, VARIANTS, remote_env, steps_of
 from sarl.bench.timing import median
-from sarl.bench.transport import DEFAULT_VARIANT, VARIANTS, _remote_env, _steps
 
 
 def _start_view(endpoint: str) -> subprocess.Popen:
@@ -49,24 +49,24 @@ def view_cost(steps: int = 300, rounds: int = 8) -> dict:
         return {"skipped": "the view extra (rerun-sdk) is not installed"}
     variant = next(v for v in VARIANTS if v.name == DEFAULT_VARIANT)
     without, control, with_view, drawn = [], [], [], []
-    with _remote_env(variant) as env:
+    with remote_env(variant) as env:
         endpoint = env.rt.session_config.connect[0]
         count = [0]
-        _steps(env, 100, np.random.default_rng(99), count)  # warm-up
+        steps_of(env, 100, np.random.default_rng(99), count)  # warm-up
 
         def viewed(seed: int) -> float:
             view = _start_view(endpoint)
             try:
-                _steps(env, 60, np.random.default_rng(seed + 10_000), count)  # the view settles (first draws)
-                return _steps(env, steps, np.random.default_rng(seed), count)
+                steps_of(env, 60, np.random.default_rng(seed + 10_000), count)  # the view settles (first draws)
+                return steps_of(env, steps, np.random.default_rng(seed), count)
             finally:
                 drawn.append(_stop_view(view).strip().splitlines()[-1])
 
         for r in range(rounds):
             seed = 1000 + r  # every block of a round runs the same episodes
-            without.append(_steps(env, steps, np.random.default_rng(seed), count))
+            without.append(steps_of(env, steps, np.random.default_rng(seed), count))
             with_view.append(viewed(seed))
-            control.append(_steps(env, steps, np.random.default_rng(seed), count))
+            control.append(steps_of(env, steps, np.random.default_rng(seed), count))
     # a round's view block against the mean of the blocks before and after it, so drift within the round
     # cancels; the two blocks without a view against each other give the noise floor
     ratios = [w / ((a + b) / 2) for w, a, b in zip(with_view, without, control, strict=True)]

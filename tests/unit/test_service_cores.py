@@ -203,7 +203,7 @@ def test_topology_names_real_keys_and_binds_robots():
     order = topo.start_order()
     assert order.index("environment") < order.index("world_control") and order[-1] == "agent"
     env, learner = topo.spec("environment").allowed("tb7"), topo.spec("learner").allowed("0")
-    assert env["publishes"] == ("sarl/tb7/env/state",)
+    assert env["publishes"] == ("sarl/tb7/env/state", "sarl/tb7/env/world")
     assert set(env["queryables"]) == {"sarl/tb7/env/reset", "sarl/tb7/env/task", "sarl/status/environment/tb7"}
     assert learner["subscribes"] == ("sarl/*/agent/trajectory",)  # not per robot: every robot's
     used = {n for s in [*topo.services.values(), *topo.clients.values()] for names in s.keys.values() for n in names}
