@@ -39,7 +39,7 @@ from schemas.topology import Topology, load_topology
 from services.inbox import choose_pace
 from services.process_guard import SUPERVISOR_PID_ENV
 from services.queries import reply_ok
-from services.runtime import set_from_signal_handler
+from services.runtime import EXIT_UNMENDABLE, set_from_signal_handler
 from services.session import SessionConfig, open_session
 
 
@@ -82,6 +82,8 @@ class Child:
     done: bool = False
     restarts: int = 0
     token_missing_since: float | None = None
+    last_line: str = ""  # the newest line it wrote: what it said before an exit
+    pump: threading.Thread | None = None  # reads its output
 
 
 class SupervisorError(RuntimeError):
@@ -171,6 +173,8 @@ class Supervisor:
 
     def _pump(self, child: Child, stream) -> None:
         for line in iter(stream.readline, ""):
+            if line.strip():
+                child.last_line = line.strip()
             self.say(child.name, line)
         stream.close()
 
@@ -210,7 +214,9 @@ class Supervisor:
     def token(self, child: Child) -> str:
         return keys.alive(child.service, child.instance)
 
-    def wait_alive(self, tokens: set[str], timeout: float) -> bool:
+    def wait_alive(self, tokens: set[str], timeout: float, children: tuple[Child, ...] = ()) -> bool:
+        """True once every token is alive; False at the timeout or a stop. SupervisorError at once when one
+        of `children` exits with EXIT_UNMENDABLE (its own line says why; no wait mends it)."""
         deadline = time.monotonic() + timeout
         with self._alive_changed:
             while not tokens <= self.alive:
@@ -218,7 +224,18 @@ class Supervisor:
                 if left <= 0 or self.stop_event.is_set():
                     return False
                 self._alive_changed.wait(min(left, 0.2))
+                self._unmendable(children)
         return True
+
+    def _unmendable(self, children) -> None:
+        for child in children:
+            if child.proc is not None and child.proc.poll() == EXIT_UNMENDABLE:
+                raise SupervisorError(self._cannot_run(child))
+
+    def _cannot_run(self, child: Child) -> str:
+        if child.pump is not None:
+            child.pump.join(5.0)  # to the end of its output: its last line says why
+        return f"{child.name} cannot run: {child.last_line}"
 
     # ----------------------------------------------------------------------------------- children
 
@@ -236,7 +253,8 @@ class Supervisor:
             start_new_session=True,
         ).result()
         child.started_at, child.restart_at, child.token_missing_since = time.monotonic(), None, None
-        threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True).start()
+        child.pump = threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True)
+        child.pump.start()
         self.say("supervisor", f"started {child.name} (pid {child.proc.pid})")
 
     def start(self, on_router: Callable[[zenoh.Session], None] | None = None) -> float:
@@ -276,7 +294,7 @@ class Supervisor:
                 continue
             for child in wave:
                 self._spawn(child)
-            if not self.wait_alive({self.token(c) for c in wave}, self.ready_timeout):
+            if not self.wait_alive({self.token(c) for c in wave}, self.ready_timeout, tuple(wave)):
                 if self.stop_event.is_set():
                     raise StartInterrupted("stopped while the services were starting")
                 missing = sorted(self.token(c) for c in wave if self.token(c) not in self.alive)
@@ -312,6 +330,11 @@ class Supervisor:
                 child.done = True
                 self.say("supervisor", f"{child.name} finished")
                 continue
+            if rc == EXIT_UNMENDABLE:  # a bad config or corrupt state: restarting cannot mend it
+                self.failure = self._cannot_run(child)
+                self.say("supervisor", f"ERROR: {self.failure}")
+                self.stop_event.set()
+                return
             delay = child.policy.on_exit(now, now - child.started_at)
             if delay is None:
                 self.failure = f"{child.name} crashed too often (rc={rc}); giving up"

@@ -39,14 +39,20 @@ from services.session import SessionConfig, hint, open_session
 M = TypeVar("M", bound=Message)
 
 
-def run_command(main: Callable[[], int | None], name: str = "sarl") -> int:
+#: A service's exit status for an error that restarting it cannot mend (a bad config or file, corrupt state):
+#: sysexits' EX_CONFIG. The supervisor stops at once on it with the service's own line, instead of retrying.
+EXIT_UNMENDABLE = 78
+
+
+def run_command(main: Callable[[], int | None], name: str = "sarl", config_exit: int = 1) -> int:
     """Run a command's `main` the way a user sees it: a bad file (ConfigError), no router or a port taken
-    is one line on stderr and exit 1, and Ctrl-C that reached here is exit 130, not a traceback."""
+    is one line on stderr and exit 1 (a bad file: `config_exit`, which a service run by the supervisor
+    sets to EXIT_UNMENDABLE), and Ctrl-C that reached here is exit 130, not a traceback."""
     try:
         return int(main() or 0)
     except ConfigError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
-        return 1
+        return config_exit
     except ConnectionError as exc:
         print(f"{name}: {hint(exc)}", file=sys.stderr)
         return 1

@@ -122,6 +122,9 @@ def read_credentials(path: str | os.PathLike) -> tuple[str, str]:
     return user, password
 
 
+TX_DATA_BATCHES = 16
+
+
 def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
     """Build the zenoh.Config; raises ValueError naming the bad setting."""
     try:
@@ -131,6 +134,10 @@ def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
         c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
         c.insert_json5("scouting/multicast/enabled", "false")
         c.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+        # room for a burst of express messages (each a batch of its own) on a link whose reader is briefly
+        # slow, instead of zenoh's 2 batches: a busy listener (the live view) drops nothing it could take
+        # (docs/zenoh.md). Congestion control stays drop: a slow reader never holds the sender up.
+        c.insert_json5("transport/link/tx/queue/size/data", str(TX_DATA_BATCHES))
         if cfg.mode == "client":
             c.insert_json5("connect/timeout_ms", str(cfg.connect_timeout_ms))
         if cfg.mode == "router":

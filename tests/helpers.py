@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import zenoh
@@ -376,3 +377,14 @@ def ros_bag(bag: Path, poses: list[tuple[float, float, float]], commands: list[t
             cmd = t["geometry_msgs/msg/Twist"](linear=vec(v, 0.0, 0.0), angular=vec(0.0, 0.0, omega))
             w.write(c_cmd, ns + 1000, humble.serialize_cdr(cmd, "geometry_msgs/msg/Twist"))
     return next(bag.glob("*.mcap"))
+
+
+def rrd_rows(path: Path) -> Counter:
+    """Rows per entity path of a live view's .rrd, through rerun's own reader (a killed file reads to its
+    last complete message). Needs the view extra."""
+    from rerun.chunk import RrdReader
+
+    rows: Counter = Counter()
+    for chunk in RrdReader(path).stream():
+        rows[chunk.entity_path] += chunk.num_rows
+    return rows

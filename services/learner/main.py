@@ -53,7 +53,10 @@ def open_learner(opts: LearnerOptions) -> tuple[LearnerCore, Journal | None, str
     it, the journal, and a line saying what was resumed. ConfigError on a journal that cannot be used."""
     factories, directory = opts.factories(), opts.checkpoint_dir
     resume = opts.restore or (directory if directory and (directory / "hub.json").exists() else None)
-    core = LearnerCore.restore(resume, factories) if resume else LearnerCore(opts.algorithm, factories)
+    try:
+        core = LearnerCore.restore(resume, factories) if resume else LearnerCore(opts.algorithm, factories)
+    except ValueError as exc:  # a corrupt or foreign checkpoint: no restart mends it
+        raise ConfigError(f"cannot resume from {resume}: {exc}") from exc
     said = f"resumed from {resume}" if resume else ""
     if directory is None:
         return core, None, said

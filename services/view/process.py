@@ -18,10 +18,12 @@ START_TIMEOUT_S = 60.0
 
 
 class ViewProcess:
-    """`rrd`: the file it writes (None: none); `web`: serve the web viewer (on `web_port`, 0 a free one).
+    """`rrd`: the file it writes (None: none); `web`: serve the web viewer (on `web_port`, 0 a free one);
+    `nice`: its niceness, 0 by default, because a view that cannot keep up loses what the router drops for
+    it, and a run's file should hold every step (a `sarl view` of one's own runs at 10: docs/view.md).
     ViewUnavailable at once without the extra or when `rrd` cannot be written."""
 
-    def __init__(self, rrd: Path | None = None, web: bool = False, web_port: int = 0):
+    def __init__(self, rrd: Path | None = None, web: bool = False, web_port: int = 0, nice: int = 0):
         if importlib.util.find_spec("rerun") is None:
             raise ViewUnavailable(INSTALL_HINT)
         if rrd is not None:
@@ -30,14 +32,14 @@ class ViewProcess:
                 rrd.touch()
             except OSError as exc:
                 raise ViewUnavailable(f"cannot write {rrd}: {exc}") from exc
-        self.rrd, self.web, self.web_port = rrd, web, web_port
+        self.rrd, self.web, self.web_port, self.nice = rrd, web, web_port, nice
         self.proc: subprocess.Popen | None = None
         self.lines: list[str] = []
 
     def start(self, endpoint: str, env: dict[str, str] | None = None) -> str:
         """Start it on the router at `endpoint` (`env`: what its session needs, e.g. the secure profile's
         viewer identity); returns where it serves, once it listens. ViewUnavailable if it does not start."""
-        argv = [sys.executable, "-u", "-m", "services.view", "--connect", endpoint]
+        argv = [sys.executable, "-u", "-m", "services.view", "--connect", endpoint, "--nice", str(self.nice)]
         argv += ["--rrd", str(self.rrd)] if self.rrd is not None else []
         argv += ["--web", "--web-port", str(self.web_port)] if self.web else []
         child_env = {**os.environ, **(env or {})}

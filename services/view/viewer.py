@@ -30,6 +30,7 @@ from services.view.scene import Scene
 log = logging.getLogger("sarl.view")
 QUEUE_LIMIT = 100_000  # messages waiting to be drawn
 DRAW_S = 0.05  # s between the drawing thread's turns: one wake-up per turn, not one per message
+SETTLE_QUIET_S, SETTLE_MAX_S = 0.5, 10.0  # after a stop: drawing on until nothing came for this long, at most
 
 # what the view listens to: key expression, the model its payloads carry, and the scene's handler for it
 SUBSCRIPTIONS: tuple[tuple[str, type[Message]], ...] = (
@@ -66,6 +67,7 @@ class Viewer:
         self.scene, self.summary = Scene(), ViewSummary()
         self.inbox: collections.deque = collections.deque()  # appended by zenoh's threads, drained by run()
         self.stop = threading.Event()
+        self._heard_at = time.monotonic()
         self._subs = [session.declare_subscriber(key, self._hearer(model)) for key, model in SUBSCRIPTIONS]
         self._subs.append(session.liveliness().declare_subscriber(keys.ALIVE_ALL, self._token, history=True))
 
@@ -86,6 +88,7 @@ class Viewer:
             self.summary.dropped["view behind"] += 1
             return
         self.inbox.append(item)  # no wake-up: the drawing thread takes what came every DRAW_S
+        self._heard_at = time.monotonic()
 
     def take(self, item) -> bool:
         """Draw one heard message; True when it ended an episode."""
@@ -147,8 +150,12 @@ class Viewer:
             while not self.stop.wait(DRAW_S) and (deadline is None or time.monotonic() < deadline):
                 if self._drain(episodes):
                     break
-            if self.stop.is_set():
-                self._drain(None)  # what came before the stop
+            if self.stop.is_set():  # what came before the stop, and what is still on its way to us
+                settle = time.monotonic() + SETTLE_MAX_S
+                while time.monotonic() - self._heard_at < SETTLE_QUIET_S and time.monotonic() < settle:
+                    self._drain(None)
+                    time.sleep(DRAW_S)
+                self._drain(None)
         finally:
             for sub in self._subs:
                 sub.undeclare()

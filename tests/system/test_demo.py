@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 
 import pytest
@@ -17,7 +18,7 @@ from services.environment.config import EnvConfig
 from services.learner.core import LearnerCore
 from services.policies import THETA_USER, GaussianLinearPolicy, from_params
 from services.recording.mcap_file import read_messages
-from tests.helpers import endpoint, free_port
+from tests.helpers import endpoint, free_port, rrd_rows
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -53,6 +54,11 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
             for topic, _, m, _ in read_messages(out / name) if topic.endswith("/events")]  # fmt: skip
     recorded = sorted((e["robot"], e["episode"], e["steps"]) for e in ends if e["event"] == "episode_end")
     assert recorded == sorted((r["robot"], int(r["episode"]), int(r["steps"])) for r in rows)
+    if importlib.util.find_spec("rerun") is not None:  # run.rrd and run-unseen.rrd: a pose per StepResult
+        drawn = rrd_rows(out / "run.rrd") + rrd_rows(out / "run-unseen.rrd")
+        for robot in ("tb0", "tb1", "tb2"):
+            steps = sum(int(r["steps"]) + 1 for r in rows if r["robot"] == robot)
+            assert drawn[f"/{robot}/arena/robot"] == steps, (robot, drawn)
 
     unseen = summary["tasks"][str(UNSEEN_TASK)]
     assert unseen["robot"] == "tb2" and unseen["starts_from"] == "expert basis"

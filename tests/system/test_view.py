@@ -25,22 +25,11 @@ from schemas.codec import encode
 from schemas.messages import EpisodeMetrics, StepResult
 from services.view.rerun_sink import INSTALL_HINT
 from services.view.scene import DRIVER_COLOURS
-from tests.helpers import Collector, Lines, client, endpoint, free_port, observation, router, spawn, stop
+from tests.helpers import Collector, Lines, client, endpoint, free_port, observation, router, rrd_rows, spawn, stop
 
 ROOT = Path(__file__).resolve().parents[2]
 PATH_PIXELS = 150  # of the agent's colour in a 1280x800 screenshot: a path, not the robot's arrow alone
 rerun = pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
-
-
-def rrd_rows(path: Path) -> Counter:
-    """Rows per entity path of an .rrd, through rerun's own reader (a killed file reads to its last
-    complete message)."""
-    from rerun.chunk import RrdReader
-
-    rows: Counter = Counter()
-    for chunk in RrdReader(path).stream():
-        rows[chunk.entity_path] += chunk.num_rows
-    return rows
 
 
 def rrd_values(path: Path, entity: str) -> list[float]:
