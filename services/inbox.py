@@ -27,6 +27,7 @@ which `subscribe_messages` and `serve_messages` make.
 from __future__ import annotations
 
 import collections
+import contextlib
 import ctypes
 import os
 import queue
@@ -108,6 +109,10 @@ def choose_pace(pairs: int, cores: int | None = None) -> str:
     return "hot" if 2 * pairs <= cores else "economical"
 
 
+_ASKED = object()  # in `_queue`: a query waits in `_asked`
+ASKED_LIMIT = 1024  # queries waiting at once in an unbounded inbox; beyond, each is answered busy
+
+
 class CountedRing:
     """The newest `size` samples of a subscription, filled on zenoh's receive thread (the callback only
     appends) and taken with `try_recv` like a zenoh channel; `counter[0]` counts the samples pushed out
@@ -138,6 +143,10 @@ class Inbox:
         self.rt, self.receive, self.wait = rt, receive, wait or Wait()
         self._sources: list[tuple[Any, Callable[[Any], Any]]] = []  # channel mode
         self._queue: queue.Queue = queue.Queue(maxsize=capacity)  # direct: (wrap, raw); callback: jobs
+        # queries jump the queue: a status, swap or checkpoint is answered between two messages, not after
+        # a backlog of them (a learner working off 2,000 trajectories); `_queue` then carries a wake-up mark
+        self._asked: collections.deque = collections.deque()
+        self._asked_limit = capacity or ASKED_LIMIT  # a bounded inbox bounds its queries alike
         self._typical_wait = 0.0  # running average of how long a channel wait took until a job, s
         if receive == "channel":
             tighten_timer_slack()  # the thread that will poll is the one building the inbox
@@ -169,7 +178,7 @@ class Inbox:
         if self.receive == "callback":
             return self.rt.queryable(key, lambda q: self._put(wrap(q), q))
         entity = self.rt.queryable(key, zenoh.handlers.FifoChannel(fifo))
-        self._sources.append((entity, wrap))
+        self._sources.insert(0, (entity, wrap))  # queries before messages, as in the other modes
         return entity
 
     def subscribe_messages(self, key: str, model: type, where: str, ring: int | None = None, fifo: int = 256):
@@ -194,6 +203,15 @@ class Inbox:
 
     def _put(self, item: Any, q: zenoh.Query | None) -> None:
         if item is None:
+            return
+        if q is not None:
+            if len(self._asked) >= self._asked_limit:
+                self.rt.count_drop("queue full", f"a query refused: {self._asked_limit} wait already")
+                reply_error(q, "busy", f"the service's inbox is full ({self._asked_limit} queries wait)")
+                return
+            self._asked.append(item)
+            with contextlib.suppress(queue.Full):  # the wake-up; a full queue wakes the consumer anyway
+                self._queue.put_nowait(_ASKED)
             return
         try:
             self._queue.put_nowait(item)
@@ -221,21 +239,42 @@ class Inbox:
                 return job
 
     def _take(self, deadline: float) -> Any | None:
+        """The next item: a waiting query first, else the queue's next message."""
         spin_until = min(time.perf_counter() + self.wait.spin, deadline)
         while time.perf_counter() < spin_until:
-            try:
-                return self._queue.get_nowait()
-            except queue.Empty:
-                os.sched_yield()
+            if (item := self._first()) is not None:
+                return item
+            os.sched_yield()
         while not self.rt.stopping:
+            if (item := self._first()) is not None:
+                return item
             left = deadline - time.perf_counter()
             if left <= 0:
                 return None
             try:
-                return self._queue.get(timeout=min(left, 0.1))  # wakes on a put; 0.1 s to notice a stop
+                item = self._queue.get(timeout=min(left, 0.1))  # wakes on a put; 0.1 s to notice a stop
             except queue.Empty:
                 continue
+            if item is not _ASKED:
+                return item
         return None
+
+    def _first(self) -> Any | None:
+        try:
+            return self._asked.popleft()
+        except IndexError:
+            pass
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return None
+            if item is not _ASKED:  # (a mark whose query was taken already)
+                return item
+            try:
+                return self._asked.popleft()
+            except IndexError:
+                continue
 
     def _next_from_channels(self, timeout: float) -> Any | None:
         start = time.perf_counter()

@@ -45,8 +45,9 @@ class LearnerService:
         self.rt, self.core, self.checkpoint_dir, self.journal = rt, core, checkpoint_dir, journal
         self.checkpoint_every = checkpoint_every
         self.receipts = 0  # TrajectoryAcks sent
-        # callbacks decode and enqueue, unbounded: an agent's backlog after an outage is taken whole
-        self.inbox = Inbox(rt, "callback", capacity=0)
+        # callbacks only enqueue, unbounded: an agent's backlog after an outage is taken whole, and decoded
+        # here one at a time, so a query behind it is not held up by its decoding; queries go first
+        self.inbox = Inbox(rt, "direct", capacity=0)
         self.inbox.subscribe_messages(keys.AGENT_TRAJECTORY_ALL, Trajectory, "agent/trajectory")
         self.inbox.serve_messages(keys.LEARNER_CONTROL, LearnerCommand, "learner/control")
         self.inbox.serve(keys.LEARNER_POLICY_ALL, self._policy_ask)

@@ -365,3 +365,26 @@ def test_a_twin_refuses_to_start_beside_a_live_service(services_net):
     finally:
         rc, out = stop(env)
     assert rc == 0, out
+
+
+def test_the_learner_answers_its_operator_between_two_trajectories_of_a_backlog(services_net):
+    """2,000 trajectories queued at a PG-ELLA learner (its slowest consumer): a status query is answered
+    while the backlog is still being worked off (issue 25, item 5: it used to wait behind all of it)."""
+    from schemas.messages import LearnerCommand, LearnerStatus
+    from tests.helpers import trajectory
+
+    port, session, tokens = services_net
+    learner = spawn(["learner", "--algorithm", "pg-ella"], port)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        backlog = [trajectory("tb8", seq, task=1 + seq % 5, h=100, source="user") for seq in range(2000)]
+        backlog = [encode(t.model_copy(update={"run": "r"})) for t in backlog]
+        for payload in backlog:
+            session.put(keys.agent_trajectory("tb8"), payload)
+        asked = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 60.0)
+        later = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 60.0)
+        # answered mid-backlog, not after it: most of it is still to do, and the learner is at work on it
+        assert asked.trajectories_consumed < 1000 and later.trajectories_consumed < 2000, (asked, later)
+    finally:
+        rc, out = stop(learner)
+    assert rc == 0, out
