@@ -7,6 +7,9 @@ number and one of five tasks in turn. The figure is trajectories consumed per se
 publication until the learner's own status counts them all; it includes decoding, learning and
 publishing every changed policy. Beside it, in this process, the same trajectories through the learner's
 core alone (`LearnerCore.consume`, no network) and through decoding alone, which says where the time goes.
+While the learner works the backlog off, status queries are asked back to back: their latency (p50, p99,
+max) says whether an operator is answered under load (a swap or a checkpoint queues the same way), and a
+reply slower than 5 s is counted unanswered rather than ending the bench.
 
 A robot at 10 Hz with 200-step episodes sends one trajectory every 20 s, so one learner serves
 (trajectories/s) x 20 robots.
@@ -32,6 +35,7 @@ from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.learner.core import LearnerCore
 from services.policies import GaussianLinearPolicy, GreedyQPolicy, PQMixPolicy
+from services.queries import QueryError
 from services.runtime import ServiceRuntime
 from services.session import SessionConfig, free_port, open_session
 from services.world_control.tasks import paper_task
@@ -39,6 +43,7 @@ from services.world_control.tasks import paper_task
 EPISODE_STEPS = 200
 CONTROL_HZ = 10.0
 TASKS = 5
+STATUS_TIMEOUT_S = 5.0  # a status slower than this is counted unanswered, and the bench goes on
 
 
 def record(n: int, mode: str, seed: int = 0) -> list[Trajectory]:
@@ -89,8 +94,10 @@ def in_process(algorithm: str, payloads: list[bytes]) -> dict[str, float]:
     return {"decode_s": (t1 - t0) / n, "consume_s": (t2 - t1) / n, "stale": core.stale}
 
 
-def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) -> float:
-    """Trajectories/s a learner service process consumes when `payloads` are published at it."""
+def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) -> tuple[float, list[float], int]:
+    """(trajectories/s a learner service process consumes when `payloads` are published at it, the
+    latency in s of each status query asked while it works the backlog off, how many went unanswered
+    within STATUS_TIMEOUT_S: counted, not raised)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,)))
     proc = subprocess.Popen(
@@ -108,10 +115,20 @@ def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) ->
                 if time.monotonic() > deadline or proc.poll() is not None:
                     raise RuntimeError("learner service did not start")
 
+            latencies, unanswered = [], [0]
+
             def consumed() -> int:
-                return rt.query(
-                    keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus
-                ).trajectories_consumed
+                """The learner's count, -1 when it did not answer in time; each answer's latency noted."""
+                asked = time.perf_counter()
+                try:
+                    status = rt.query(keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus,
+                                      STATUS_TIMEOUT_S)  # fmt: skip
+                except QueryError:
+                    unanswered[0] += 1
+                    latencies.append(time.perf_counter() - asked)
+                    return -1
+                latencies.append(time.perf_counter() - asked)
+                return status.trajectories_consumed
 
             # an agent's publisher: trajectories must not be dropped, so congestion blocks
             pub = session.declare_publisher(
@@ -127,7 +144,7 @@ def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) ->
                 time.sleep(0.02)  # polling the learner's own count, with a deadline
             elapsed = time.perf_counter() - t0
             pub.undeclare()
-            return len(payloads) / elapsed
+            return len(payloads) / elapsed, latencies, unanswered[0]
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -140,10 +157,15 @@ def run(count: int = LearnerOptions.count, recorded: int = 40) -> dict:
     out: dict = {"trajectories": count, "episode_steps": EPISODE_STEPS, "tasks": TASKS, "algorithms": {}}
     for algorithm in ALGORITHM_NAMES:
         payloads = _stream(recordings["discrete" if algorithm == "q-learning" else "continuous"], count)
-        rate = over_zenoh(algorithm, payloads)
+        rate, latencies, unanswered = over_zenoh(algorithm, payloads)
         local = in_process(algorithm, payloads)
         out["algorithms"][algorithm] = {
             "trajectories_per_s": rate,
+            "status_queries": len(latencies),
+            "status_p50_s": float(np.percentile(latencies, 50)),
+            "status_p99_s": float(np.percentile(latencies, 99)),
+            "status_max_s": max(latencies),
+            "status_unanswered": unanswered,
             "robots_served": rate * EPISODE_STEPS / CONTROL_HZ,
             "payload_bytes": len(payloads[0]),
             "in_process_decode_ms": local["decode_s"] * 1e3,
@@ -152,6 +174,7 @@ def run(count: int = LearnerOptions.count, recorded: int = 40) -> dict:
             "in_process_stale": local["stale"],
         }
     out["min_robots_served"] = min(a["robots_served"] for a in out["algorithms"].values())
+    out["worst_status_p99_s"] = max(a["status_p99_s"] for a in out["algorithms"].values())
     return out
 
 
@@ -159,14 +182,18 @@ def report(f: dict) -> str:
     lines = [
         f"sarl bench learner: {f['trajectories']} recorded {f['episode_steps']}-step trajectories replayed at one "
         f"learner service ({f['tasks']} tasks in turn)",
-        "  algorithm     traj/s   robots at 10 Hz   payload   in process: decode + consume ms (traj/s)",
+        "  algorithm     traj/s   robots at 10 Hz   payload   in process: decode + consume ms (traj/s)   "
+        "status while it works: p50 | p99 | max ms (unanswered)",
     ]
     for name, a in f["algorithms"].items():
         rate, robots, kib = a["trajectories_per_s"], a["robots_served"], a["payload_bytes"] / 1024
         local = f"{a['in_process_decode_ms']:.2f} + {a['in_process_consume_ms']:.2f}"
         local += f" ({a['in_process_trajectories_per_s']:.0f})"
-        lines.append(f"  {name:<11} {rate:8.0f}   {robots:15.0f}   {kib:5.1f} KiB   {local}")
+        control = f"{1e3 * a['status_p50_s']:.0f} | {1e3 * a['status_p99_s']:.0f} | {1e3 * a['status_max_s']:.0f}"
+        lines.append(f"  {name:<11} {rate:8.0f}   {robots:15.0f}   {kib:5.1f} KiB   {local:<24} {control} "
+                     f"({a['status_unanswered']} of {a['status_queries']})")  # fmt: skip
     lines.append(
-        f"  fewest robots one learner serves: {f['min_robots_served']:.0f}   (goal >= 100 for every algorithm)"
+        f"  fewest robots one learner serves: {f['min_robots_served']:.0f}   (goal >= 100 for every algorithm); "
+        f"worst status p99 {1e3 * f['worst_status_p99_s']:.0f} ms (goal < 1000)"
     )
     return "\n".join(lines)

@@ -58,6 +58,8 @@ def test_bench_learner_replays_trajectories_at_a_learner_service():
         assert a["trajectories_per_s"] > 0 and a["robots_served"] == pytest.approx(a["trajectories_per_s"] * 20)
         assert a["payload_bytes"] > 200 * 16  # 200-step trajectories
         assert a["in_process_stale"] == 0  # every replayed trajectory was learned from, none skipped
+        assert a["status_queries"] >= 1 and 0 < a["status_p50_s"] <= a["status_p99_s"] <= a["status_max_s"]
+    assert "status while it works" in learner.report(figures)
 
 
 def test_bench_transport_compares_a_variant_with_the_in_process_loop():
