@@ -372,3 +372,16 @@ def test_a_swap_to_a_basis_of_another_size_than_the_configured_one_is_refused_na
     same = LearnerCore.restore(tmp_path / "ck", factories={"lpg-ftw": {"config": LPGFTWConfig(k=2, pg=PG)}})
     status, _ = same.swap("lpg-ftw")
     assert status.active == "lpg-ftw" and same.active.column == {3: 0}
+
+
+def test_its_policies_carry_the_basis_and_each_tasks_code_for_a_viewer():
+    """PolicyParams of LPG-FTW carry L (2 n_features, k) and the task's code s_t, and θ = L s_t for a task
+    of the basis (the live view draws them: docs/view.md)."""
+    rng = np.random.default_rng(11)
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG))
+    for task in (1, 2, 3):
+        _run_task(learner, task, rng)
+    params = learner.policy_params(3, 0)
+    assert params.latent_basis.shape == (params.theta.size, 2) and params.latent_code.shape == (2,)
+    np.testing.assert_array_equal(params.latent_basis, learner.basis.L)
+    np.testing.assert_array_equal(params.latent_code, learner.codes[3])
