@@ -1,9 +1,10 @@
 """`sarl record FILE`: any running system, recorded as MCAP with ROS 2 messages (docs/recordings.md).
 
-It listens to every robot's `sarl/<robot>/env/state` and asks world_control once per task for its
-TaskSpec (`sarl/world/task`, `apply: false`: described, not applied) to draw its patches; it publishes
-nothing. A StepResult that does not decode, is over its size limit or finds the queue full (a flood the
-recorder cannot keep up with) is counted and dropped. Each robot's episode end
+It listens to every robot's `sarl/<robot>/env/state` and `env/world` (the TaskSpec in effect, to draw its
+patches), and asks world_control for a task's TaskSpec (`sarl/world/task`, `apply: false`: described, not
+applied) only when env/world has not told it yet; it publishes nothing. A StepResult that does not decode,
+is over its size limit or finds the queue full (a flood the recorder cannot keep up with) is counted and
+dropped. Each robot's episode end
 commits the file, so a recorder killed at any moment leaves every episode it finished readable.
 """
 
@@ -60,7 +61,9 @@ class Recorder:
         self.tasks: dict[int, TaskSpec | None] = {}
         self.samples: queue.Queue = queue.Queue(maxsize=QUEUE_LIMIT)
         self.stop = threading.Event()
+        self.heard_tasks: dict[tuple[str, int | None], TaskSpec] = {}  # (robot, index) -> from env/world
         self._sub = session.declare_subscriber(keys.KEYS["env_state"].selector(), self._heard)
+        self._world = session.declare_subscriber(keys.KEYS["env_world"].selector(), self._heard_task)
 
     def _heard(self, sample) -> None:  # zenoh's thread: only hand the bytes over
         if len(sample.payload) > StepResult.max_bytes:
@@ -71,9 +74,20 @@ class Recorder:
         except queue.Full:  # a flood the recorder cannot keep up with: counted, never unbounded memory
             self.summary.dropped["recorder behind"] += 1
 
+    def _heard_task(self, sample) -> None:  # zenoh's thread: a TaskSpec an episode, decoded here
+        try:
+            spec = decode(TaskSpec, sample.payload.to_bytes())
+        except CodecError:
+            self.summary.dropped["bad TaskSpec"] += 1
+            return
+        self.heard_tasks[(str(sample.key_expr).split("/")[1], spec.index)] = spec
+
     def task(self, index: int | None, robot: str) -> TaskSpec | None:
-        """The TaskSpec of task `index` as world_control describes it; None when unknown or unanswered
-        (asked once per index)."""
+        """The TaskSpec of task `index`: as the robot's environment published it on env/world, else as
+        world_control describes it (asked once per index); None when unknown or unanswered. A recorder
+        that may not query (the secure profile's) draws patches from the first alone."""
+        if (robot, index) in self.heard_tasks:
+            return self.heard_tasks[(robot, index)]
         if index is None:
             return None
         if index not in self.tasks:
@@ -125,6 +139,7 @@ class Recorder:
                 self.take(self.samples.get_nowait())
         finally:
             self._sub.undeclare()
+            self._world.undeclare()
             self.file.close()
         return self.summary
 

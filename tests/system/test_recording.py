@@ -62,8 +62,10 @@ def test_a_recording_of_a_run_holds_every_episode_the_agent_reported_step_for_st
     odom = [m for topic, _, m, _ in messages if topic == "/tb0/odom"]
     assert len(odom) == sum(steps + 1 for _, steps, _ in reported)  # a pose after each reset and each step
     assert seen["recorder"].summary.dropped == {"bad StepResult": 1, "oversized": 1}
-    # the paper's tasks have no patches; world_control described each task it was asked for
-    assert set(seen["recorder"].tasks) == {1, 2, 3, 4, 5} and all(seen["recorder"].tasks.values())
+    # the paper's tasks have no patches; each task's TaskSpec came from env/world, or else from world_control
+    recorder = seen["recorder"]
+    assert {i for _, i in recorder.heard_tasks} | set(recorder.tasks) == {1, 2, 3, 4, 5}
+    assert all(recorder.tasks.values()) and {r for r, _ in recorder.heard_tasks} == {"tb0"}
     assert {m.markers[0].ns for topic, _, m, _ in messages if topic == "/tb0/markers"} == {"arena"}
 
 
