@@ -24,7 +24,11 @@ class ViewProcess:
     ViewUnavailable at once without the extra or when `rrd` cannot be written."""
 
     def __init__(self, rrd: Path | None = None, web: bool = False, web_port: int = 0, nice: int = 0):
-        if importlib.util.find_spec("rerun") is None:
+        try:
+            found = importlib.util.find_spec("rerun") is not None
+        except ValueError:  # (a module set to None in sys.modules: as good as missing)
+            found = False
+        if not found:
             raise ViewUnavailable(INSTALL_HINT)
         if rrd is not None:
             try:
