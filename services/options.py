@@ -152,6 +152,11 @@ def to_argv(options: Any) -> list[str]:
     return out
 
 
+def comma_list(text: str | None) -> tuple[str, ...] | None:
+    """`a, b,` as ("a", "b"); None when not given."""
+    return tuple(e.strip() for e in text.split(",") if e.strip()) if text else None
+
+
 def endpoints(text: str | None) -> tuple[str, ...] | None:
     """`--connect a,b` as a tuple of endpoints (None when not given)."""
-    return tuple(e.strip() for e in text.split(",") if e.strip()) if text else None
+    return comma_list(text)

@@ -182,18 +182,17 @@ def report(f: dict) -> str:
     lines = [
         f"sarl bench learner: {f['trajectories']} recorded {f['episode_steps']}-step trajectories replayed at one "
         f"learner service ({f['tasks']} tasks in turn)",
-        "  algorithm     traj/s   robots at 10 Hz   payload   in process: decode + consume ms (traj/s)   "
-        "status while it works: p50 | p99 | max ms (unanswered)",
+        "  algorithm     traj/s   robots at 10 Hz   payload   in process: decode + consume ms (traj/s)",
     ]
     for name, a in f["algorithms"].items():
         rate, robots, kib = a["trajectories_per_s"], a["robots_served"], a["payload_bytes"] / 1024
         local = f"{a['in_process_decode_ms']:.2f} + {a['in_process_consume_ms']:.2f}"
         local += f" ({a['in_process_trajectories_per_s']:.0f})"
+        lines.append(f"  {name:<11} {rate:8.0f}   {robots:15.0f}   {kib:5.1f} KiB   {local}")
+    lines.append("  status while it works the backlog off: p50 | p99 | max ms (unanswered of asked)")
+    for name, a in f["algorithms"].items():
         control = f"{1e3 * a['status_p50_s']:.0f} | {1e3 * a['status_p99_s']:.0f} | {1e3 * a['status_max_s']:.0f}"
-        lines.append(f"  {name:<11} {rate:8.0f}   {robots:15.0f}   {kib:5.1f} KiB   {local:<24} {control} "
-                     f"({a['status_unanswered']} of {a['status_queries']})")  # fmt: skip
-    lines.append(
-        f"  fewest robots one learner serves: {f['min_robots_served']:.0f}   (goal >= 100 for every algorithm); "
-        f"worst status p99 {1e3 * f['worst_status_p99_s']:.0f} ms (goal < 1000)"
-    )
+        lines.append(f"  {name:<11} {control:>17}   ({a['status_unanswered']} of {a['status_queries']})")
+    lines.append(f"  fewest robots one learner serves: {f['min_robots_served']:.0f}   (goal >= 100 for each algorithm)")
+    lines.append(f"  worst status p99: {1e3 * f['worst_status_p99_s']:.0f} ms   (goal < 1000)")
     return "\n".join(lines)

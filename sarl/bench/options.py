@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from services.options import option
+from services.view.main import VIEW_NICE
 
 
 @dataclass(frozen=True)
@@ -21,6 +22,7 @@ class TransportOptions:
     rounds: int = option(40, "interleaved blocks per variant")
     view_only: bool = option(False, "only the live view's cost: the lockstep loop with and without `sarl view`")
     view_rounds: int = option(8, "rounds of the view section (a block without the view, one with it)")
+    view_nice: int = option(VIEW_NICE, "the niceness `sarl view` runs at in the view section (its default)")
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,9 @@
 2. A recording (services/recording/): per StepResult, decode + its ROS 2 messages + writing them to an MCAP
    file, with sarl's CDR encoder (what `sarl record` does) against mcap-ros2-support's own Writer on the
    very same messages, in interleaved rounds; and the bytes a step takes on disk.
+3. The live view's own work (services/view/), with the view extra: per StepResult, decode, the scene's
+   records, and rerun's logging into an .rrd (what `sarl view --rrd` does), the StepResults paced as the
+   lockstep loop delivers them (VIEW_STEPS_PER_S: the path is redrawn by the wall clock).
 
 The StepResults are those of paper-task episodes driven to their end in process (deterministic).
 Figures are medians over rounds, each round the best of its repeats.
@@ -83,6 +86,38 @@ def _recording_us(payloads: list[bytes], path: Path, ours: bool) -> float:
     return seconds / len(payloads) * 1e6
 
 
+VIEW_STEPS_PER_S = 400.0  # about the lockstep loop's rate here (`sarl bench transport`)
+
+
+def _view_us(payloads: list[bytes], path: Path) -> dict[str, float]:
+    """µs per StepResult of each part of the live view's work: decode, scene, rerun (into `path`)."""
+    from services.view.rerun_sink import RerunSink
+    from services.view.scene import Scene
+
+    sink, scene = RerunSink(path), Scene()
+    t0 = time.perf_counter()
+    results = [decode(StepResult, p) for p in payloads]
+    t1 = time.perf_counter()
+    records = [scene.step(r, now=k / VIEW_STEPS_PER_S) for k, r in enumerate(results)]
+    t2 = time.perf_counter()
+    for step_records in records:
+        for record in step_records:
+            sink.log(record)
+    sink.close()
+    t3 = time.perf_counter()
+    n = len(payloads) / 1e6
+    return {"decode": (t1 - t0) / n, "scene": (t2 - t1) / n, "rerun": (t3 - t2) / n}
+
+
+def _view(payloads: list[bytes], tmp: Path, rounds: int) -> dict:
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        return {"skipped": "the view extra (rerun-sdk) is not installed"}
+    runs = [_view_us(payloads, tmp / f"view-{r}.rrd") for r in range(rounds)]
+    return {part: median([run[part] for run in runs]) for part in ("decode", "scene", "rerun")}
+
+
 def run(episodes: int = 3, rounds: int = 5) -> dict:
     payloads, action = _payloads(episodes)
     step = decode(StepResult, payloads[1])
@@ -99,6 +134,7 @@ def run(episodes: int = 3, rounds: int = 5) -> dict:
         times = interleaved(rounds, {"sarl_cdr": lambda: _recording_us(payloads, ours, True),
                                      "mcap_ros2_writer": lambda: _recording_us(payloads, theirs, False)})  # fmt: skip
         size = ours.stat().st_size
+        view = _view(payloads, Path(tmp), rounds)
     return {
         "step_results": len(payloads),
         "codec": codec,
@@ -106,6 +142,7 @@ def run(episodes: int = 3, rounds: int = 5) -> dict:
         "record_rounds": times,
         "ratio": median(times["mcap_ros2_writer"]) / median(times["sarl_cdr"]),
         "bytes_per_step": size / len(payloads),
+        "view_us_per_step_result": view,
     }
 
 
@@ -118,4 +155,12 @@ def report(f: dict) -> str:
         f"  recording, µs per StepResult: sarl's CDR {r['sarl_cdr']:.0f}, mcap-ros2-support's writer "
         f"{r['mcap_ros2_writer']:.0f} ({f['ratio']:.2f}x)",
         f"  on disk: {f['bytes_per_step']:.0f} bytes a step",
+        _view_line(f["view_us_per_step_result"]),
     ])  # fmt: skip
+
+
+def _view_line(v: dict) -> str:
+    if "skipped" in v:
+        return f"  live view: skipped ({v['skipped']})"
+    return (f"  live view, µs per StepResult: decode {v['decode']:.0f}, scene {v['scene']:.0f}, rerun {v['rerun']:.0f} "
+            f"({sum(v.values()):.0f} in all)")  # fmt: skip

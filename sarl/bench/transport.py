@@ -199,12 +199,13 @@ def run(
     pair_rounds: int = 5,
     view_only: bool = False,
     view_rounds: int = 8,
+    view_nice: int = TransportOptions.view_nice,
 ) -> dict:
     """Every figure of the benchmark, as a JSON-ready dict (`view_only`: the live view's section alone)."""
     from sarl.bench.view_cost import view_cost
 
     if view_only:
-        return {"view": view_cost(rounds=view_rounds)}
+        return {"view": view_cost(rounds=view_rounds, nice=view_nice)}
     loops = lockstep_ratios(steps, rounds)
     pairs = interleaved(
         pair_rounds,
@@ -232,7 +233,7 @@ def run(
         "cold_start_s": median(cold),
         "cold_start_runs_s": cold,
         "echo": echo_round_trips(),
-        "view": view_cost(rounds=view_rounds),
+        "view": view_cost(rounds=view_rounds, nice=view_nice),
     }
 
 

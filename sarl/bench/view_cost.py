@@ -20,12 +20,13 @@ import numpy as np
 
 from sarl.bench.lockstep import DEFAULT_VARIANT, VARIANTS, remote_env, steps_of
 from sarl.bench.timing import median
+from services.view.main import VIEW_NICE
 
 
-def _start_view(endpoint: str) -> subprocess.Popen:
+def _start_view(endpoint: str, nice: int) -> subprocess.Popen:
     """`sarl view --connect endpoint`, once it listens (its first line says where it serves)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    argv = [sys.executable, "-m", "sarl.cli", "view", "--connect", endpoint]
+    argv = [sys.executable, "-m", "sarl.cli", "view", "--connect", endpoint, "--nice", str(nice)]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     line = proc.stdout.readline()
     if "live view" not in line:
@@ -40,7 +41,7 @@ def _stop_view(proc: subprocess.Popen) -> str:
     return proc.communicate(timeout=30)[0]
 
 
-def view_cost(steps: int = 300, rounds: int = 8) -> dict:
+def view_cost(steps: int = 300, rounds: int = 8, nice: int = VIEW_NICE) -> dict:
     """{"ratio": with/without view, median over rounds, "cost": 1 - ratio, and each side's steps/s}; or
     {"skipped": why} without the view extra."""
     try:
@@ -55,7 +56,7 @@ def view_cost(steps: int = 300, rounds: int = 8) -> dict:
         steps_of(env, 100, np.random.default_rng(99), count)  # warm-up
 
         def viewed(seed: int) -> float:
-            view = _start_view(endpoint)
+            view = _start_view(endpoint, nice)
             try:
                 steps_of(env, 60, np.random.default_rng(seed + 10_000), count)  # the view settles (first draws)
                 return steps_of(env, steps, np.random.default_rng(seed), count)
@@ -82,15 +83,17 @@ def view_cost(steps: int = 300, rounds: int = 8) -> dict:
         "steps_per_s_without_view": median(without),
         "steps_per_s_with_view": median(with_view),
         "view_summary_last_round": drawn[-1],
+        "nice": nice,
     }
 
 
 def report(f: dict) -> str:
     if "skipped" in f:
         return f"  live view: skipped ({f['skipped']})"
-    return (
-        f"  live view listening / not (peer link, same episodes): {f['ratio']:.3f} ({f['ratio_min']:.2f}-"
-        f"{f['ratio_max']:.2f}), cost {100 * f['cost']:.1f}% (target <= 5%); steps/s {f['steps_per_s_with_view']:.0f}"
-        f" | {f['steps_per_s_without_view']:.0f}\n    control, two blocks without a view: {f['control_ratio']:.3f} "
-        f"({f['control_min']:.2f}-{f['control_max']:.2f})\n    the view drew: {f['view_summary_last_round']}"
-    )
+    return "\n".join([
+        f"  live view (nice {f['nice']}) listening / not, same episodes over the peer link:",
+        f"    {f['ratio']:.3f} ({f['ratio_min']:.2f}-{f['ratio_max']:.2f}), cost {100 * f['cost']:.1f}% (target <= 5%)",
+        f"    steps/s {f['steps_per_s_with_view']:.0f} with, {f['steps_per_s_without_view']:.0f} without",
+        f"    control, two blocks without: {f['control_ratio']:.3f} ({f['control_min']:.2f}-{f['control_max']:.2f})",
+        f"    the view drew: {f['view_summary_last_round']}",
+    ])  # fmt: skip

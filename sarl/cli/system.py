@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from services.options import add_options, endpoints, from_namespace
+from services.options import add_options, comma_list, endpoints, from_namespace
 
 
 def add_parsers(sub) -> None:
@@ -65,7 +65,7 @@ def record(args, parser) -> int:
     if (args.episodes is not None and args.episodes < 1) or (args.seconds is not None and args.seconds <= 0):
         print("sarl: --episodes and --seconds must be positive", file=sys.stderr)
         return 2
-    robots = tuple(r.strip() for r in args.robots.split(",") if r.strip()) if args.robots else None
+    robots = comma_list(args.robots)
     try:
         ready = lambda: print(f"recording to {args.file} (Ctrl-C stops)", flush=True)  # noqa: E731
         summary = record(Path(args.file), endpoints(args.connect), robots, args.seconds, args.episodes, ready)

@@ -2,7 +2,7 @@
 
 It runs at a low priority (nice 10 unless --nice says otherwise): on a machine whose cores the robots keep
 busy, the view takes what they leave, so it costs their lockstep loop what the bench's view section
-measures and not the share of a core it uses. SIGTERM stops it as Ctrl-C does: what came is drawn, the
+measures and not the share of a core it uses. SIGTERM and Ctrl-C stop it alike: what came is drawn, the
 file closed, the summary printed.
 """
 
@@ -14,7 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
-from services.options import endpoints
+from services.options import comma_list, endpoints
 
 READY = "(Ctrl-C stops)"  # the last line of the start: subscribed and serving
 VIEW_NICE = 10
@@ -34,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from services.runtime import set_from_signal_handler
     from services.session import SessionConfig, open_session
     from services.view.rerun_sink import RerunSink, ViewUnavailable
     from services.view.viewer import Viewer
@@ -43,7 +44,7 @@ def run(args) -> int:
         return 2
     if args.nice:
         os.nice(args.nice)  # before any thread starts: rerun's and zenoh's threads inherit it
-    robots = tuple(r.strip() for r in args.robots.split(",") if r.strip()) if args.robots else None
+    robots = comma_list(args.robots)
     try:
         sink = RerunSink(Path(args.rrd) if args.rrd else None, relay_port=args.port,
                          web_port=args.web_port if args.web else None, bind=args.bind)  # fmt: skip
@@ -58,12 +59,10 @@ def run(args) -> int:
         return 2
     try:
         viewer = Viewer(session, sink, robots)
-        signal.signal(signal.SIGTERM, lambda *_: viewer.stop.set())  # as Ctrl-C: draw what came, close the file
+        for sig in (signal.SIGTERM, signal.SIGINT):  # a stop: what came is drawn, the file closed
+            signal.signal(sig, lambda *_: set_from_signal_handler(viewer.stop))
         print(f"{sink.serving.text()}\n{READY}", flush=True)
-        try:
-            summary = viewer.run(args.seconds, args.episodes)
-        except KeyboardInterrupt:
-            summary = viewer.summary
+        summary = viewer.run(args.seconds, args.episodes)
     finally:
         sink.close()
         session.close()

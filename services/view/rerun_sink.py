@@ -12,7 +12,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import quote
 
+import numpy as np
+
+from services.session import free_port
 from services.view.scene import Log
 
 APPLICATION = "sarl"
@@ -68,8 +72,6 @@ class RerunSink:
             except (OSError, RuntimeError) as exc:
                 raise ViewUnavailable(f"cannot write {rrd}: {exc}") from exc
         if relay_port is not None or web_port is not None:
-            from services.session import free_port
-
             try:
                 server = rr.RelayServerSink(bind, relay_port or free_port(), server_memory_limit=RELAY_MEMORY)
             except (OSError, RuntimeError) as exc:
@@ -84,7 +86,7 @@ class RerunSink:
                 rr.serve_web_viewer(bind_ip=bind, web_port=port, open_browser=False, connect_to=relay)
             except (OSError, RuntimeError) as exc:
                 raise ViewUnavailable(f"cannot serve the web viewer on {bind}:{port}: {exc}") from exc
-            web = f"http://{bind}:{port}/?url={_quote(relay)}"
+            web = f"http://{bind}:{port}/?url={quote(relay or '', safe='')}"
         self.serving = Serving(relay, web)
         self.robots: tuple[str, ...] = ()
         self._columns: dict[tuple[str, str], list] = {}  # (entity, kind) -> [(sim s, wall s, fields)]
@@ -120,7 +122,7 @@ class RerunSink:
 
     def log(self, item: Log) -> None:
         """Draw `item`: a robot's per-step record (Scalars, Arrows2D on its clock) joins its column, sent
-        every COLUMN_S (a tenth of the cost of a log call each); anything else goes at once."""
+        every COLUMN_S (one rerun call per entity and send, not one per record); anything else goes at once."""
         now = time.time()
         if item.kind in COLUMN_KINDS and item.sim_s is not None:
             self._columns.setdefault((item.entity, item.kind), []).append((item.sim_s, now, item.fields))
@@ -132,7 +134,7 @@ class RerunSink:
         rec.set_time("wall", timestamp=now)
         if item.sim_s is not None:
             rec.set_time("sim", duration=item.sim_s)
-        fields = dict(item.fields)
+        fields = item.fields
         if item.kind == "TextLog":
             archetype = rr.TextLog(fields["text"], level=fields.get("level", "INFO"))
         elif item.kind == "Boxes2D" and not fields["mins"]:
@@ -142,8 +144,6 @@ class RerunSink:
         rec.log(item.entity, archetype)
 
     def _send_columns(self) -> None:
-        import numpy as np
-
         rr = self.rr
         for (entity, kind), rows in self._columns.items():
             times = [rr.TimeColumn("sim", duration=np.array([r[0] for r in rows])),
@@ -165,9 +165,3 @@ class RerunSink:
     def close(self) -> None:
         self.commit()
         self.rec.disconnect()
-
-
-def _quote(url: str | None) -> str:
-    from urllib.parse import quote
-
-    return quote(url or "", safe="")

@@ -33,6 +33,7 @@ from services.environment.config import EnvConfig
 from services.recording.ros2_frames import NS, PATCH_COLOURS, RobotClock
 
 DRIVER_COLOURS = {"agent": (255, 120, 0), "teleop": (0, 150, 255)}  # the path's stretches; the browser test reads these
+OTHER_DRIVER = (200, 200, 200)  # a driver the schema may name later
 PATH_S = 0.25  # wall s between redraws of the path (the episode's whole strip each time; and at its end)
 TARGET_COLOUR, BOUNDS_COLOUR, OBSTACLE_COLOUR = (230, 30, 30), (90, 90, 90), (110, 110, 120)
 SEEN_SEQS = 4096  # trajectory seqs remembered per agent run, to tell a resend from a new one
@@ -43,7 +44,7 @@ KEPT_EPISODES = 4  # episodes whose state times a robot keeps, for its commands 
 @dataclass(frozen=True)
 class Log:
     """One record for rerun: `entity`, the archetype's name in `rerun` and its arguments; `sim_s`, the robot's
-    simulation clock in s (None: wall clock only); `level`, a TextLog's level."""
+    simulation clock in s (None: wall clock only)."""
 
     entity: str
     kind: str
@@ -94,6 +95,7 @@ class RobotScene:
     task_on_show: TaskSpec | None = None
     heard_tasks: dict[int | None, TaskSpec] = field(default_factory=dict)  # heard on env/world, by index
     sim_s: float = 0.0
+    takeovers: int = 0  # teleop taking the robot from the agent
     path_drawn: float = -math.inf  # wall s of the last redraw
     times: dict[int, list[float]] = field(default_factory=dict)  # episode -> each state's clock, the last few
 
@@ -104,6 +106,7 @@ class RobotScene:
         """A task heard on env/world. It may come before or after its episode's first state (two keys,
         no order between them): it is drawn with the first state of an episode on its index, or at once
         when that episode has begun."""
+        self.heard_tasks.pop(task.index, None)  # the newest at the end: the oldest go first
         self.heard_tasks[task.index] = task
         for old in list(self.heard_tasks)[:-KEPT_TASKS]:
             del self.heard_tasks[old]
@@ -138,7 +141,9 @@ class RobotScene:
                            "colors": [TARGET_COLOUR], "radii": [0.15]}, self.sim_s))  # fmt: skip
         if result.controlled_by != self.driver:
             if self.driver:
-                verb = "takes over" if result.controlled_by == "teleop" else "hands back to the agent"
+                taken = result.controlled_by == "teleop"
+                self.takeovers += int(taken)
+                verb = "takes over" if taken else "hands back to the agent"
                 out.append(event(f"{r}: teleop {verb} (episode {result.episode}, step {result.step})", "WARN"))
             self.driver = result.controlled_by
         if not self.path or self.path[-1][0] != self.driver:
@@ -146,7 +151,7 @@ class RobotScene:
             self.path.append((self.driver, list(start)))
         self.path[-1][1].append(xy(pose.x, pose.y))
         self.times.setdefault(result.episode, []).append(self.sim_s)
-        colour = DRIVER_COLOURS.get(self.driver, (200, 200, 200))
+        colour = DRIVER_COLOURS.get(self.driver, OTHER_DRIVER)
         out.append(Log(f"{r}/arena/robot", "Arrows2D", {
             "origins": [xy(pose.x, pose.y)], "vectors": [xy(0.4 * math.cos(pose.yaw), 0.4 * math.sin(pose.yaw))],
             "colors": [colour], "radii": [0.06]}, self.sim_s))  # fmt: skip
@@ -183,7 +188,7 @@ class RobotScene:
 
     def _path(self) -> Log:
         strips = [points for _, points in self.path if len(points) >= 2]
-        colours = [DRIVER_COLOURS.get(d, (200, 200, 200)) for d, points in self.path if len(points) >= 2]
+        colours = [DRIVER_COLOURS.get(d, OTHER_DRIVER) for d, points in self.path if len(points) >= 2]
         return Log(f"{self.robot}/arena/path", "LineStrips2D", {"strips": strips, "colors": colours, "radii": [0.05]},
                    self.sim_s)  # fmt: skip
 
@@ -200,7 +205,7 @@ class Scene:
     runs: dict[str, str] = field(default_factory=dict)  # robot -> its agent's run id
     seqs: dict[tuple[str, str], list[int]] = field(default_factory=dict)
     gone: set[str] = field(default_factory=set)  # liveliness keys that went away
-    counts: dict[str, int] = field(default_factory=lambda: {"restarts": 0, "resent": 0, "swaps": 0, "takeovers": 0})
+    counts: dict[str, int] = field(default_factory=lambda: {"restarts": 0, "resent": 0, "swaps": 0})
 
     def robot(self, robot: str) -> RobotScene:
         if robot not in self.robots:
@@ -208,12 +213,7 @@ class Scene:
         return self.robots[robot]
 
     def step(self, result: StepResult, now: float = 0.0) -> list[Log]:
-        scene = self.robot(result.robot)
-        was = scene.driver
-        out = scene.step(result, now)
-        if was and result.controlled_by == "teleop" and was != "teleop":
-            self.counts["takeovers"] += 1
-        return out
+        return self.robot(result.robot).step(result, now)
 
     def metrics(self, m: EpisodeMetrics) -> list[Log]:
         """An evaluation episode: its block's success so far, per task; a training one ends the block."""
@@ -261,9 +261,8 @@ class Scene:
             out += self.robot(robot).commands(t.episode, t.actions)
         return out
 
-    def liveliness(self, key: str, alive: bool, initial: bool = False) -> list[Log]:
-        """A service's token: going is a fault, coming back a restart; the tokens present at the start are
-        only noted."""
+    def liveliness(self, key: str, alive: bool) -> list[Log]:
+        """A service's token: going is a fault, coming back a restart, a new one a service up."""
         name = "/".join(key.split("/")[-2:])
         if not alive:
             self.gone.add(key)
@@ -272,4 +271,4 @@ class Scene:
             self.gone.discard(key)
             self.counts["restarts"] += 1
             return [event(f"{name} back (restarted)", "WARN")]
-        return [] if initial else [event(f"{name} up")]
+        return [event(f"{name} up")]

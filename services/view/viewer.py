@@ -30,16 +30,16 @@ from services.view.scene import Scene
 log = logging.getLogger("sarl.view")
 QUEUE_LIMIT = 100_000  # messages waiting to be drawn
 DRAW_S = 0.05  # s between the drawing thread's turns: one wake-up per turn, not one per message
-SETTLE_QUIET_S, SETTLE_MAX_S = 0.5, 10.0  # after a stop: drawing on until nothing came for this long, at most
+SETTLE_QUIET_S, SETTLE_MAX_S = 0.5, 2.0  # after a stop: drawing on until nothing came for this long, at most
 
-# what the view listens to: key expression, the model its payloads carry, and the scene's handler for it
-SUBSCRIPTIONS: tuple[tuple[str, type[Message]], ...] = (
-    (keys.KEYS["env_state"].selector(), StepResult),
-    (keys.KEYS["env_world"].selector(), TaskSpec),
-    (keys.KEYS["env_cmd_vel"].selector(), Twist),
-    (keys.AGENT_TRAJECTORY_ALL, Trajectory),
-    (keys.AGENT_METRICS_ALL, EpisodeMetrics),
-    (keys.LEARNER_POLICY_ALL, PolicyParams),
+# what the view listens to: the key (every robot's, for a per-robot one) and the model its payloads carry
+SUBSCRIPTIONS: tuple[tuple[keys.KeySpec, type[Message]], ...] = (
+    (keys.KEYS["env_state"], StepResult),
+    (keys.KEYS["env_world"], TaskSpec),
+    (keys.KEYS["env_cmd_vel"], Twist),
+    (keys.KEYS["agent_trajectory"], Trajectory),
+    (keys.KEYS["agent_metrics"], EpisodeMetrics),
+    (keys.KEYS["learner_policy"], PolicyParams),
 )
 
 
@@ -68,20 +68,21 @@ class Viewer:
         self.inbox: collections.deque = collections.deque()  # appended by zenoh's threads, drained by run()
         self.stop = threading.Event()
         self._heard_at = time.monotonic()
-        self._subs = [session.declare_subscriber(key, self._hearer(model)) for key, model in SUBSCRIPTIONS]
+        self._subs = [session.declare_subscriber(spec.selector(), self._hearer(spec, model))
+                      for spec, model in SUBSCRIPTIONS]  # fmt: skip
         self._subs.append(session.liveliness().declare_subscriber(keys.ALIVE_ALL, self._token, history=True))
 
-    def _hearer(self, model: type[Message]):
+    def _hearer(self, spec: keys.KeySpec, model: type[Message]):
         def heard(sample) -> None:  # zenoh's thread: only hand the bytes over
             if len(sample.payload) > model.max_bytes:
                 self.summary.dropped[f"oversized {model.__name__}"] += 1
                 return
-            self._put((model, str(sample.key_expr), sample.payload.to_bytes()))
+            self._put((model, spec, str(sample.key_expr), sample.payload.to_bytes()))
 
         return heard
 
     def _token(self, sample) -> None:
-        self._put((None, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        self._put((None, None, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def _put(self, item) -> None:
         if len(self.inbox) >= QUEUE_LIMIT:
@@ -92,16 +93,17 @@ class Viewer:
 
     def take(self, item) -> bool:
         """Draw one heard message; True when it ended an episode."""
-        model, key, payload = item
+        model, spec, key, payload = item
         if model is None:
-            return self._draw(self.scene.liveliness(key, payload))
+            self._draw(self.scene.liveliness(key, payload))
+            return False
         try:
             message = decode(model, payload)
         except CodecError as exc:
             self.summary.dropped[f"bad {model.__name__}"] += 1
             log.warning("dropped a %s on %s: %s", model.__name__, key, exc)
             return False
-        robot = key.split("/")[1] if key.split("/")[1] not in ("learner",) else None
+        robot = spec.parse(key).get("robot")  # (None on the learner's keys)
         if self.only is not None and robot is not None and robot not in self.only:
             return False
         match message:
@@ -130,11 +132,10 @@ class Viewer:
             return True
         return False
 
-    def _draw(self, records) -> bool:
+    def _draw(self, records) -> None:
         for record in records:
             self.sink.log(record)
             self.summary.records += 1
-        return False
 
     def _drain(self, episodes: int | None) -> bool:
         """Draw what is queued; True once `episodes` episodes have ended."""

@@ -46,6 +46,8 @@ def test_bench_record_times_the_codec_and_both_recording_writers():
     assert figures["step_results"] > 1 and all(v > 0 for v in figures["codec"].values())
     assert set(figures["record_us_per_step_result"]) == {"sarl_cdr", "mcap_ros2_writer"} and figures["ratio"] > 0
     assert 50 < figures["bytes_per_step"] < 2000  # compressed ROS 2 messages, not nothing and not raw
+    view = figures["view_us_per_step_result"]  # with the view extra, which `make test` installs
+    assert set(view) == {"decode", "scene", "rerun"} and all(v > 0 for v in view.values()), view
     bad = subprocess.run([*sarl, "--episodes", "0"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--episodes and --rounds must be at least 1, got 0 and 5" in bad.stderr
 
@@ -59,7 +61,8 @@ def test_bench_learner_replays_trajectories_at_a_learner_service():
         assert a["payload_bytes"] > 200 * 16  # 200-step trajectories
         assert a["in_process_stale"] == 0  # every replayed trajectory was learned from, none skipped
         assert a["status_queries"] >= 1 and 0 < a["status_p50_s"] <= a["status_p99_s"] <= a["status_max_s"]
-    assert "status while it works" in learner.report(figures)
+    report = learner.report(figures)
+    assert "status while it works" in report and max(len(line) for line in report.splitlines()[2:]) <= 100
 
 
 def test_bench_transport_compares_a_variant_with_the_in_process_loop():

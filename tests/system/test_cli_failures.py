@@ -124,17 +124,16 @@ def test_a_bad_file_or_an_unknown_algorithm_is_one_line_naming_it(tmp_path):
 
 
 def test_sarl_up_stops_at_once_on_a_corrupt_checkpoint_with_the_learners_own_line(tmp_path):
-    """A malformed hub.json: the learner exits with EXIT_UNMENDABLE and the supervisor stops at once with
-    its line, instead of waiting 30 s for a learner that no restart mends."""
+    """A malformed hub.json: the learner exits with EXIT_UNMENDABLE and the supervisor stops on that exit
+    with its line, instead of waiting out the ready timeout (30 s) for a learner that no restart mends."""
     checkpoint = tmp_path / "learner"
     checkpoint.mkdir()
     (checkpoint / "hub.json").write_text('{"active": "reinforce", "version": ')
     args = ["up", "--listen", endpoint(free_port()), "--checkpoint-dir", str(checkpoint)]
-    t0 = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "sarl.cli", *args], capture_output=True, text=True, timeout=120,
                          stdin=subprocess.DEVNULL)  # fmt: skip
-    seconds, text = time.monotonic() - t0, out.stdout + out.stderr
+    text = out.stdout + out.stderr
     assert out.returncode == 1 and "Traceback" not in text, text
-    line = text.split("learner cannot run: ")[1].splitlines()[0]
+    line = text.split("learner cannot run: ")[1].splitlines()[0]  # (before: "not ready within 30 s")
     assert line.startswith("sarl learner: cannot resume from ") and "hub.json" in line, text
-    assert "restarting" not in text and seconds < 20, f"{seconds:.1f} s:\n{text}"
+    assert "restarting" not in text and "not ready within" not in text, text

@@ -184,30 +184,41 @@ def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(network, key
         assert received.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
 
 
+def _forged_action_arrives(network, sender) -> bool:
+    """Whether an Action that `sender`'s session publishes reaches the environment; the agent's genuine
+    ones before and after it are the control that the environment hears at all."""
+    action = keys.env_action("tb1")
+    with network.connect("environment") as env, network.connect("agent") as agent:
+        actions = _Received(env, action)
+        assert actions.until(b"genuine", lambda: agent.put(action, b"genuine"))
+        sender.put(action, b"forged")
+        agent.put(action, b"after")
+        assert actions.wait(b"after", 10)
+        return actions.wait(b"forged", 0.5 if network.secure else 10)
+
+
+def _query_answered(network, asker, key: str, server: str, rightful: str) -> bool:
+    """Whether `asker`'s query on `key` reaches `server`; the `rightful` identity's reaching it is the
+    control that the server answers at all."""
+    with network.connect(server) as serving, network.connect(rightful) as control:
+        serving.declare_queryable(key, lambda q: q.reply(key, b"ok"))
+        deadline = time.monotonic() + 10
+        while not (answered := _replies(control, key)) and time.monotonic() < deadline:
+            pass
+        assert answered, f"{server} answers nobody"
+        return _replies(asker, key) != []
+
+
 def test_the_recorder_hears_every_robots_state_and_may_send_nothing(network):
     """`sarl record`'s identity: env/state of any robot reaches it; what it publishes reaches nobody and its
     queries reach no server (a task request could apply a task)."""
-    state, action = keys.env_state("tb1"), keys.env_action("tb1")
-    with (
-        network.connect("recorder") as recorder,
-        network.connect("environment") as env,
-        network.connect("agent") as agent,
-    ):
+    state = keys.env_state("tb1")
+    with network.connect("recorder") as recorder, network.connect("environment") as env:
         heard = _Received(recorder, state)
         assert heard.until(b"state", lambda: env.put(state, b"state")), "the recorder hears no StepResult"
-        actions = _Received(env, action)
-        assert actions.until(b"genuine", lambda: agent.put(action, b"genuine"))
-        recorder.put(action, b"forged")
-        agent.put(action, b"after")
-        assert actions.wait(b"after", 10)
-        assert actions.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
-        with network.connect("world_control") as world:
-            world.declare_queryable(keys.WORLD_TASK, lambda q: q.reply(keys.WORLD_TASK, b"ok"))
-            deadline = time.monotonic() + 10  # the control: the agent's query reaches world_control
-            while not (answered := _replies(agent, keys.WORLD_TASK)) and time.monotonic() < deadline:
-                pass
-            assert answered, "world_control answers nobody"
-            assert (_replies(recorder, keys.WORLD_TASK) != []) == (not network.secure)
+        assert _forged_action_arrives(network, recorder) == (not network.secure)
+        answered = _query_answered(network, recorder, keys.WORLD_TASK, "world_control", "agent")
+        assert answered == (not network.secure)
 
 
 def test_the_viewer_hears_the_robots_and_the_learner_and_may_send_nothing(network):
@@ -220,21 +231,9 @@ def test_the_viewer_hears_the_robots_and_the_learner_and_may_send_nothing(networ
             with network.connect(publisher) as source:
                 heard = _Received(viewer, key)
                 assert heard.until(b"data", lambda s=source, k=key: s.put(k, b"data")), f"the viewer hears no {key}"
-        with network.connect("environment") as env, network.connect("agent") as agent:
-            action = keys.env_action("tb1")
-            actions = _Received(env, action)
-            assert actions.until(b"genuine", lambda: agent.put(action, b"genuine"))
-            viewer.put(action, b"forged")
-            agent.put(action, b"after")
-            assert actions.wait(b"after", 10)
-            assert actions.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
-        with network.connect("learner") as learner, network.connect("operator") as operator:
-            learner.declare_queryable(keys.LEARNER_CONTROL, lambda q: q.reply(keys.LEARNER_CONTROL, b"ok"))
-            deadline = time.monotonic() + 10  # the control: the operator's query reaches the learner
-            while not (answered := _replies(operator, keys.LEARNER_CONTROL)) and time.monotonic() < deadline:
-                pass
-            assert answered, "the learner answers nobody"
-            assert (_replies(viewer, keys.LEARNER_CONTROL) != []) == (not network.secure)
+        assert _forged_action_arrives(network, viewer) == (not network.secure)
+        answered = _query_answered(network, viewer, keys.LEARNER_CONTROL, "learner", "operator")
+        assert answered == (not network.secure)
 
 
 def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):

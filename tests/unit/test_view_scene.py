@@ -39,7 +39,7 @@ def test_an_episode_draws_a_pose_per_state_and_its_path_in_stretches_by_driver_w
     assert last["strips"][-1][-1] == pytest.approx((1.1, -2.2))  # rerun's y points down: the map's y negated
     texts = [log.fields["text"] for log in drawn["events"]]
     assert any("teleop takes over" in t for t in texts) and any("hands back" in t for t in texts)
-    assert scene.counts["takeovers"] == 1
+    assert scene.robot("tb0").takeovers == 1
     assert drawn["tb0/episode/steps"][0].fields["scalars"] == 11
 
 
