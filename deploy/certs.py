@@ -7,10 +7,13 @@ DIR (created with mode 0700; it must not exist) receives:
 - ``router.pem`` / ``router.key``: the router's TLS certificate, for the names and addresses it is
   reached by (localhost, 127.0.0.1, ::1 and every `--host`), and its key;
 - ``users.txt``: the router's user/password dictionary, one `user:password` line per identity;
-- ``credentials/<identity>``: that identity's own `user:password`, for `SARL_ZENOH_CREDENTIALS`.
+- ``credentials/<identity>``: that identity's own `user:password`, for `SARL_ZENOH_CREDENTIALS`;
+- with `mtls`, ``certs/<identity>.pem`` / ``certs/<identity>.key``: that identity's client certificate
+  (common name: the identity) and key, which the router then requires beside the password
+  (`SARL_ZENOH_TLS_CERT`, `SARL_ZENOH_TLS_KEY`).
 
-Identities are the topology's services and clients (`schemas/topology.toml`): each gets its own random
-password. Every file holding a secret is mode 0600.
+Identities are the topology's services and clients (`schemas/topology.toml`), the per-robot ones once per
+robot (`agent.tb0`): each gets its own random password. Every file holding a secret is mode 0600.
 """
 
 from __future__ import annotations
@@ -28,12 +31,13 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 LOCAL_NAMES = ("localhost", "127.0.0.1", "::1")
-CA_FILE, ROUTER_CERT, ROUTER_KEY, USERS_FILE, CREDENTIALS_DIR = (
+CA_FILE, ROUTER_CERT, ROUTER_KEY, USERS_FILE, CREDENTIALS_DIR, CLIENT_CERTS_DIR = (
     "ca.pem",
     "router.pem",
     "router.key",
     "users.txt",
     "credentials",
+    "certs",
 )
 
 
@@ -77,10 +81,11 @@ def _certificate(subject: str, issuer: x509.Name, public_key, signing_key, days:
 
 
 def make_material(
-    out: Path, identities: Iterable[str], hosts: Iterable[str] = (), days: int = DEFAULT_DAYS
+    out: Path, identities: Iterable[str], hosts: Iterable[str] = (), days: int = DEFAULT_DAYS, mtls: bool = False
 ) -> list[Path]:
-    """Write the CA, the router's certificate and key, and one password per identity into `out` (new).
-    Returns the files written. Raises CertsError naming the problem."""
+    """Write the CA, the router's certificate and key, one password per identity and (`mtls`) one client
+    certificate per identity into `out` (new). Returns the files written. Raises CertsError naming the
+    problem."""
     if days < 1:
         raise CertsError(f"--days must be >= 1, got {days}")
     if out.exists() or out.is_symlink():
@@ -140,6 +145,38 @@ def make_material(
     (out / CREDENTIALS_DIR).mkdir(mode=0o700)
     for identity, password in passwords.items():
         _write_secret(out / CREDENTIALS_DIR / identity, f"{identity}:{password}\n".encode())
-    return [out / CA_FILE, out / ROUTER_CERT, out / ROUTER_KEY, out / USERS_FILE] + [
-        out / CREDENTIALS_DIR / i for i in passwords
-    ]
+    written = [out / CA_FILE, out / ROUTER_CERT, out / ROUTER_KEY, out / USERS_FILE]
+    written += [out / CREDENTIALS_DIR / i for i in passwords]
+    if mtls:
+        (out / CLIENT_CERTS_DIR).mkdir(mode=0o700)
+        for identity in passwords:
+            written += _client_certificate(out / CLIENT_CERTS_DIR, identity, ca_name, ca_key, days)
+    return written
+
+
+def client_certificate_files(directory: Path, identity: str) -> tuple[Path, Path]:
+    """(certificate, key) of `identity` in a `certs/` directory."""
+    return directory / f"{identity}.pem", directory / f"{identity}.key"
+
+
+def _client_certificate(directory: Path, identity: str, ca_name: x509.Name, ca_key, days: int) -> list[Path]:
+    """`identity`'s client certificate, its common name the identity (the router's access control matches
+    it beside the user name), and its key."""
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = _certificate(
+        identity,
+        ca_name,
+        key.public_key(),
+        ca_key,
+        days,
+        [
+            (x509.BasicConstraints(ca=False, path_length=None), True),
+            (x509.ExtendedKeyUsage([ExtendedKeyUsageOID.CLIENT_AUTH]), False),
+            (x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), False),
+        ],
+    )
+    pem = serialization.Encoding.PEM
+    cert_path, key_path = client_certificate_files(directory, identity)
+    cert_path.write_bytes(cert.public_bytes(pem))
+    _write_secret(key_path, key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()))
+    return [cert_path, key_path]

@@ -1,11 +1,16 @@
-"""The secure profile (`sarl up --secure`, docs/security.md): TLS, one identity per service, and an
-access control that lets each identity do only what `schemas/topology.toml` gives it.
+"""The secure profile (`sarl up --secure`, docs/security.md): TLS, one identity per service (and per robot
+for the per-robot ones), and an access control that lets each identity do only what `schemas/topology.toml`
+gives it, on its own robot's keys.
 
 - The router listens on `tls/` endpoints only, with the certificate `sarl certs` made, and checks every
-  session's user and password against `users.txt` (zenoh's usrpwd authentication).
-- Access control is deny-by-default. Each identity (a service or client of the topology; its zenoh user
-  name) is allowed, on the keys the topology lists for it: to publish (`put`, `delete` in; the matching
-  subscribers' declarations out, without which a publisher drops its puts unsent), to subscribe
+  session's user and password against `users.txt` (zenoh's usrpwd authentication). With client
+  certificates (`sarl certs --mtls`) it also requires one signed by the deployment's CA, whose common
+  name is the session's user name.
+- The fleet is the robots whose identities `users.txt` holds (`agent.tb0`, ...).
+- Access control is deny-by-default. Each identity (a fleet-wide service or client of the topology, or a
+  per-robot one bound to its robot; its zenoh user name) is allowed, on the keys the topology lists for
+  it (a per-robot identity: with its robot in them, so `sarl/tb0/...` only): to publish (`put`, `delete`
+  in; the matching subscribers' declarations out, without which a publisher drops its puts unsent), to subscribe
   (`declare_subscriber` in, `put`/`delete` out), to serve (`declare_queryable` and `reply` in, `query`
   out), to query (`query` in, `reply` and the queryables' declarations out), its own liveliness token,
   and the tokens it `watches`.
@@ -25,7 +30,18 @@ from dataclasses import dataclass
 from ipaddress import ip_address
 from pathlib import Path
 
-from deploy.certs import CA_FILE, CREDENTIALS_DIR, DEFAULT_DAYS, ROUTER_CERT, ROUTER_KEY, USERS_FILE, make_material
+from deploy.certs import (
+    CA_FILE,
+    CLIENT_CERTS_DIR,
+    CREDENTIALS_DIR,
+    DEFAULT_DAYS,
+    ROUTER_CERT,
+    ROUTER_KEY,
+    USERS_FILE,
+    CertsError,
+    client_certificate_files,
+    make_material,
+)
 from schemas.keys import KEYS
 from schemas.topology import ServiceSpec, Topology, load_topology
 
@@ -59,6 +75,32 @@ class SecureProfile:
     def ca(self) -> Path:
         return self.secrets / CA_FILE
 
+    @property
+    def mtls(self) -> bool:
+        """Whether `sarl certs --mtls` made client certificates: the router then requires them."""
+        return (self.secrets / CLIENT_CERTS_DIR).is_dir()
+
+    def user_names(self) -> list[str]:
+        """The identities `users.txt` holds (its user names; the passwords are not read into anything)."""
+        return [line.partition(":")[0] for line in (self.secrets / USERS_FILE).read_text().splitlines() if line]
+
+    def fleet(self, topology: Topology) -> tuple[str, ...]:
+        """The robots that have identities here, in the order `sarl certs` wrote them."""
+        owners = (topology.identity_owner(u) for u in self.user_names())
+        return tuple(dict.fromkeys(owner[1] for owner in owners if owner is not None and owner[1] is not None))
+
+    def check_fleet(self, topology: Topology, robots: tuple[str, ...]) -> None:
+        """SecureError naming the first robot of `robots` without every per-robot identity it needs here."""
+        made, fleet = set(self.user_names()), self.fleet(topology)
+        for robot in robots:
+            lacking = [i for i in topology.identities((robot,)) if i not in made]
+            if lacking:
+                has = f"robots {', '.join(fleet)}" if fleet else "no per-robot identities (made before sarl had them)"
+                raise SecureError(
+                    f"robot {robot!r} has no identity in {self.secrets} ({', '.join(lacking)} missing; it holds "
+                    f"{has}): make the fleet's secrets with `sarl certs NEW_DIR --robots {','.join(robots)}`"
+                )
+
     def credentials(self, identity: str) -> Path:
         path = self.secrets / CREDENTIALS_DIR / identity
         if not path.is_file():
@@ -67,17 +109,27 @@ class SecureProfile:
 
     def service_env(self, identity: str) -> dict[str, str]:
         """What a service started by the supervisor needs to reach the router as `identity`."""
-        return {"SARL_ZENOH_TLS_CA": str(self.ca), "SARL_ZENOH_CREDENTIALS": str(self.credentials(identity))}
+        env = {"SARL_ZENOH_TLS_CA": str(self.ca), "SARL_ZENOH_CREDENTIALS": str(self.credentials(identity))}
+        if self.mtls:
+            cert, key = client_certificate_files(self.secrets / CLIENT_CERTS_DIR, identity)
+            if not cert.is_file():
+                raise SecureError(f"{cert} is missing: {identity!r} has no client certificate in {self.secrets}")
+            env.update({"SARL_ZENOH_TLS_CERT": str(cert), "SARL_ZENOH_TLS_KEY": str(_private(key))})
+        return env
 
     def router_settings(self, topology: Topology) -> dict[str, str]:
-        """zenoh JSON5 inserts (key path -> value) for the router."""
-        return {
+        """zenoh JSON5 inserts (key path -> value) for the router, its access control for this fleet."""
+        settings = {
             "transport/link/tls/listen_certificate": json.dumps(str(self.secrets / ROUTER_CERT)),
             "transport/link/tls/listen_private_key": json.dumps(str(self.secrets / ROUTER_KEY)),
             "transport/auth/usrpwd/dictionary_file": json.dumps(str(self.secrets / USERS_FILE)),
             "adminspace/enabled": "false",
-            "access_control": json.dumps(access_control(topology)),
+            "access_control": json.dumps(access_control(topology, self.fleet(topology), self.mtls)),
         }
+        if self.mtls:  # every client shows a certificate the deployment's CA signed
+            settings["transport/link/tls/enable_mtls"] = "true"
+            settings["transport/link/tls/root_ca_certificate"] = json.dumps(str(self.ca))
+        return settings
 
 
 def _private(path: Path) -> Path:
@@ -100,20 +152,41 @@ def default_secrets_dir() -> Path:
     return Path(tomllib.loads(PROFILE_PATH.read_text())["secrets"]["dir"]).expanduser()
 
 
-def make_secrets(out: Path | None, hosts: tuple[str, ...] = (), days: int = DEFAULT_DAYS) -> tuple[Path, list[Path]]:
-    """`sarl certs`: the secrets for every identity of the topology in `out` (default: the profile's
-    directory); (the directory, the files written). CertsError naming what is wrong."""
+def make_secrets(
+    out: Path | None,
+    hosts: tuple[str, ...] = (),
+    days: int = DEFAULT_DAYS,
+    robots: tuple[str, ...] | None = None,
+    mtls: bool = False,
+) -> tuple[Path, list[Path]]:
+    """`sarl certs`: the secrets for every identity of the topology and the fleet `robots` (default: the
+    topology's) in `out` (default: the profile's directory); (the directory, the files written).
+    CertsError naming what is wrong."""
     directory = Path(out).expanduser() if out else default_secrets_dir()
-    return directory, make_material(directory, identities(load_topology()), hosts, days)
+    try:
+        names = identities(load_topology(), robots)
+    except ValueError as exc:  # a robot id outside the topology's pattern
+        raise CertsError(f"--robots: {exc}") from None
+    return directory, make_material(directory, names, hosts, days, mtls)
 
 
-def identities(topology: Topology) -> list[str]:
-    """Every identity the secure profile knows: the topology's services, then its clients."""
-    return [*topology.services, *topology.clients]
+def identities(topology: Topology, robots: tuple[str, ...] | None = None) -> list[str]:
+    """Every identity the secure profile knows for a fleet of `robots` (default: the topology's)."""
+    return topology.identities(robots)
 
 
-def _acl_keys(spec: ServiceSpec) -> dict[str, tuple[str, ...]]:
-    """The spec's keys with every robot (and instance) a wildcard: one identity serves all robots."""
+def _acl_keys(spec: ServiceSpec, robot: str | None) -> dict[str, tuple[str, ...]]:
+    """The keys of one identity: a per-robot one's bound to its robot, a fleet-wide one's with every robot
+    (and instance) a wildcard."""
+    if spec.per_robot:
+        out = dict(spec.allowed(robot))
+        out["token"] = (KEYS["alive"].selector(service=spec.name, instance=robot),)
+        return out
+    return _fleet_keys(spec)
+
+
+def _fleet_keys(spec: ServiceSpec) -> dict[str, tuple[str, ...]]:
+    """The spec's keys with every robot (and instance) a wildcard; what it serves, under its own name."""
     out = {}
     for kind, names in spec.keys.items():
         own = {"service": spec.name} if kind == "queryables" else {}
@@ -125,43 +198,48 @@ def _acl_keys(spec: ServiceSpec) -> dict[str, tuple[str, ...]]:
     return out
 
 
-#: kind -> ((messages, flow), ...): what the router lets an identity do with the keys of that kind.
-GRANTS: dict[str, tuple[tuple[tuple[str, ...], str], ...]] = {
-    # a publisher is told of matching subscribers, or it drops its puts unsent (write-side filtering)
-    "publishes": ((("put", "delete"), "ingress"), (("declare_subscriber",), "egress")),
-    "subscribes": ((("declare_subscriber",), "ingress"), (("put", "delete"), "egress")),
-    "queryables": ((("declare_queryable", "reply"), "ingress"), (("query",), "egress")),
-    "queries": ((("query",), "ingress"), (("reply", "declare_queryable"), "egress")),
-    "token": ((("liveliness_token", "liveliness_query"), "ingress"), (("reply",), "egress")),
+#: kind -> ((messages, flow, any robot), ...): what the router lets an identity do with the keys of that
+#: kind. "Any robot": on the kind's keys with the robot a wildcard, even for a per-robot identity. Only
+#: declarations told *to* an identity are so widened: a publisher must hear of a subscriber to every robot's
+#: key (the learner's `sarl/*/agent/trajectory`) or it drops its puts unsent (zenoh's write-side
+#: filtering), and zenoh grants a declaration only on a rule key that includes it.
+GRANTS: dict[str, tuple[tuple[tuple[str, ...], str, bool], ...]] = {
+    "publishes": ((("put", "delete"), "ingress", False), (("declare_subscriber",), "egress", True)),
+    "subscribes": ((("declare_subscriber",), "ingress", False), (("put", "delete"), "egress", False)),
+    "queryables": ((("declare_queryable", "reply"), "ingress", False), (("query",), "egress", False)),
+    "queries": (
+        (("query",), "ingress", False),
+        (("reply",), "egress", False),
+        (("declare_queryable",), "egress", True),
+    ),
+    "token": ((("liveliness_token", "liveliness_query"), "ingress", False), (("reply",), "egress", False)),
     "watches": (
-        (("declare_liveliness_subscriber", "liveliness_query"), "ingress"),
-        (("liveliness_token", "reply"), "egress"),
+        (("declare_liveliness_subscriber", "liveliness_query"), "ingress", False),
+        (("liveliness_token", "reply"), "egress", False),
     ),
 }
 
 
-def access_control(topology: Topology) -> dict:
-    """zenoh's `access_control` section: deny by default, each identity's grants from the topology."""
+def access_control(topology: Topology, robots: tuple[str, ...] | None = None, mtls: bool = False) -> dict:
+    """zenoh's `access_control` section for a fleet of `robots` (default: the topology's): deny by default,
+    each identity's grants from the topology. A subject is one identity: its user name and (`mtls`) its
+    certificate's common name, both required (zenoh matches a subject's attributes together)."""
     rules, subjects, policies = [], [], []
-    for identity in identities(topology):
-        spec = topology.spec(identity)
+    for identity in identities(topology, robots):
+        spec, robot = topology.identity_owner(identity)
+        bound, wide = _acl_keys(spec, robot), _fleet_keys(spec)
         ids = []
-        for kind, exprs in _acl_keys(spec).items():
+        for kind, exprs in bound.items():
             if not exprs:
                 continue
-            for n, (messages, flow) in enumerate(GRANTS[kind]):
+            for n, (messages, flow, any_robot) in enumerate(GRANTS[kind]):
                 rule_id = f"{identity}.{kind}.{n}"
-                rules.append(
-                    {
-                        "id": rule_id,
-                        "messages": list(messages),
-                        "flows": [flow],
-                        "permission": "allow",
-                        "key_exprs": list(exprs),
-                    }
-                )
+                keys = wide[kind] if any_robot else exprs
+                rule = {"id": rule_id, "messages": list(messages), "flows": [flow], "permission": "allow"}
+                rules.append({**rule, "key_exprs": list(keys)})
                 ids.append(rule_id)
-        subjects.append({"id": identity, "usernames": [identity]})
+        subject = {"id": identity, "usernames": [identity]}
+        subjects.append({**subject, "cert_common_names": [identity]} if mtls else subject)
         policies.append({"id": identity, "rules": ids, "subjects": [identity]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 

@@ -76,6 +76,7 @@ class Child:
     argv: list[str]
     finishes: bool
     policy: RestartPolicy
+    identity: str  # its user name under the secure profile: `agent.tb0`, `learner`
     proc: subprocess.Popen | None = None
     started_at: float = 0.0
     restart_at: float | None = None
@@ -154,10 +155,12 @@ class Supervisor:
                 if spec.peer_link:
                     argv += ["--pace", self.pace]
                 label = f"{name}/{robot}" if spec.per_robot and len(robots) > 1 else name
-                self.children.append(Child(label, name, robot, argv, spec.finishes, policy_factory()))
+                child = Child(label, name, robot, argv, spec.finishes, policy_factory(), spec.identity(robot))
+                self.children.append(child)
         if secure is not None:
+            secure.check_fleet(self.topology, robots)  # a robot without its identities fails here, named
             for child in self.children:
-                secure.credentials(child.service)  # a service without its secret fails here, named
+                secure.credentials(child.identity)  # a service without its secret fails here, named
 
     def connect_endpoint(self) -> str:
         """The endpoint a local client uses to reach this router."""
@@ -249,7 +252,7 @@ class Supervisor:
             stderr=subprocess.STDOUT,
             text=True,
             stdin=subprocess.DEVNULL,
-            env={**self._env, **(self.secure.service_env(child.service) if self.secure else {})},
+            env={**self._env, **(self.secure.service_env(child.identity) if self.secure else {})},
             start_new_session=True,
         ).result()
         child.started_at, child.restart_at, child.token_missing_since = time.monotonic(), None, None

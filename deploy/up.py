@@ -22,6 +22,7 @@ from pathlib import Path
 from deploy.secure import SecureError, SecureProfile, load_profile, open_listen_warning
 from deploy.supervisor import StartInterrupted, Supervisor, SupervisorError
 from schemas.messages import ALGORITHM_NAMES
+from schemas.topology import default_topology
 from services.agent.curriculum import load_curriculum, load_user_policies
 from services.agent.main import AgentOptions
 from services.environment.config import REWARD_OPTIONS
@@ -34,7 +35,9 @@ from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY
 
 @dataclass(frozen=True)
 class UpOptions:
-    robots: str = option("tb0", "comma-separated robot ids (one environment and one agent each)")
+    robots: str | None = option(
+        None, "comma-separated robot ids, one environment and one agent each (default: the topology's fleet)"
+    )
     no_learner: bool = option(False, "leave the learner to another host")
     teleop: bool = option(
         False, "the recording profile: environments in real time, no agents; drive with `sarl teleop [--record F]`"
@@ -98,6 +101,7 @@ class UpOptions:
     )
 
     def __post_init__(self) -> None:
+        self.robot_ids()  # ValueError naming a robot id outside the topology's pattern
         if self.secrets is not None and not self.secure:
             raise ValueError("--secrets needs --secure")
         if (self.view_rrd is not None or self.view_port is not None) and not self.view:
@@ -106,6 +110,16 @@ class UpOptions:
             if self.demos is None or self.demos.suffix != ".mcap":
                 raise ValueError("--demos-target needs --demos FILE.mcap")
             self.target()
+
+    def robot_ids(self) -> tuple[str, ...]:
+        """--robots, or the topology's fleet; ValueError naming an id the topology's pattern refuses."""
+        topology = default_topology()
+        if self.robots is None:
+            return topology.robots
+        try:
+            return topology.check_robots([r.strip() for r in self.robots.split(",") if r.strip()])
+        except ValueError as exc:
+            raise ValueError(f"--robots: {exc}") from None
 
     def target(self) -> tuple[float, float] | None:
         """--demos-target as (x, y) m; ValueError naming it when it is not two finite numbers."""
@@ -170,7 +184,7 @@ def supervisor(opts: UpOptions) -> Supervisor:
     load_user_policies(opts.demos)
     skip = (("learner",) if opts.no_learner else ()) + (("agent",) if opts.teleop else ())
     return Supervisor(
-        robots=tuple(r.strip() for r in opts.robots.split(",") if r.strip()),
+        robots=opts.robot_ids(),
         listen=listen,
         skip=skip,
         extra_args=service_arguments(opts, state_dir),

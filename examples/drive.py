@@ -39,7 +39,8 @@ with zenoh.open(config) as session:
     sub = session.declare_subscriber(f"sarl/{robot}/env/state", on_state)
 
     # 1. switch the task: a query to world_control, answered by the TaskSpec it applied (or an error)
-    for reply in session.get("sarl/world/task", payload=msgpack.packb({"index": task, "robot": robot}), timeout=10):
+    request = msgpack.packb({"index": task, "robot": robot})
+    for reply in session.get(f"sarl/{robot}/world/task", payload=request, timeout=10):
         if reply.ok is not None:
             spec = msgpack.unpackb(reply.ok.payload.to_bytes())
             print(f"task {spec['index']} applied: {spec['name']} (mu1 {spec['mu1']}, mu2 {spec['mu2']})")

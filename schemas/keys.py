@@ -200,11 +200,11 @@ KEY_SPACE: tuple[KeySpec, ...] = (
     ),
     KeySpec(
         "world_task",
-        f"{ROOT}/world/task",
+        f"{ROOT}/{{robot}}/world/task",
         "query",
         m.TaskRequest.__name__,
         m.TaskSpec.__name__,
-        "task i: apply its dynamics, reply with its TaskSpec",
+        "task i for this robot: apply its dynamics, reply with its TaskSpec",
     ),
     KeySpec(
         "service_status",
@@ -282,6 +282,12 @@ def parse_policy_key(key: str) -> tuple[str | None, int]:
     return algorithm, _task_chunk(parts["task"])
 
 
+def world_task(robot: str = DEFAULT_ROBOT) -> str:
+    """world_control's task query for one robot: ``sarl/<robot>/world/task`` (per robot, so the router can
+    keep one robot's identity from changing another's task)."""
+    return KEYS["world_task"].key(robot=robot)
+
+
 def service_status(service: str, instance: str = "0") -> str:
     """Status queryable of one service instance: ``sarl/status/<service>/<instance>``."""
     return KEYS["service_status"].key(service=service, instance=instance)
@@ -293,7 +299,7 @@ def alive(service: str, instance: str = "0") -> str:
 
 
 LEARNER_CONTROL = KEYS["learner_control"].key()
-WORLD_TASK = KEYS["world_task"].key()
+WORLD_TASK_ALL = KEYS["world_task"].selector()
 AGENT_TRAJECTORY_ALL = KEYS["agent_trajectory"].selector()
 AGENT_METRICS_ALL = KEYS["agent_metrics"].selector()
 LEARNER_POLICY_ALL = KEYS["learner_policy"].selector()

@@ -308,12 +308,12 @@ class TaskSpec(Message):
 
 
 class TaskRequest(Message):
-    """Ask world_control for a task (query `sarl/world/task`); answered by the TaskSpec it applied."""
+    """Ask world_control for a task (query `sarl/<robot>/world/task`); answered by the TaskSpec it applied."""
 
     index: int = Field(
         ge=1, le=MAX_TASK_INDEX, description="task index: 1-5 the paper's tasks, above that the sampled family"
     )
-    robot: RobotId = Field("tb0", description="environment to apply the task to")
+    robot: RobotId = Field("tb0", description="environment to apply the task to: the robot of the key it is sent on")
     apply: bool = Field(True, description="apply the task's dynamics to the environment, not only describe it")
 
 

@@ -8,9 +8,10 @@ any entity outside them.
 
 from __future__ import annotations
 
+import re
 import sys
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
 
@@ -18,6 +19,8 @@ from schemas.keys import KEYS
 
 TOPOLOGY_PATH = Path(__file__).with_name("topology.toml")
 KEY_KINDS = ("publishes", "subscribes", "queryables", "queries")
+IDENTITY_SEPARATOR = "."
+_ROBOT_CHUNK = re.compile(r"[A-Za-z0-9_-]{1,32}")  # what a key chunk allows (schemas/keys.py)
 
 
 @dataclass(frozen=True)
@@ -31,9 +34,19 @@ class ServiceSpec:
     finishes: bool = False
     peer_link: bool = False  # takes `--link peer` when the supervisor runs a co-located pair
     watches: tuple[str, ...] = ()  # services whose liveliness tokens it follows ("*": all of them)
+    per_robot_peers: tuple[str, ...] = ()  # the topology's per-robot services (set by load_topology)
 
     def argv(self, robot: str) -> list[str]:
         return [part.replace("{python}", sys.executable).replace("{robot}", robot) for part in self.command]
+
+    def identity(self, robot: str | None = None) -> str:
+        """Its user name under the secure profile: `<name>.<robot>` for a per-robot service or client (one
+        identity per robot; '.' is never in a robot id), the bare name for a fleet-wide one."""
+        if self.per_robot:
+            if robot is None or not _ROBOT_CHUNK.fullmatch(robot):
+                raise ValueError(f"{self.name} is per robot: its identity needs a robot id, got {robot!r}")
+            return f"{self.name}{IDENTITY_SEPARATOR}{robot}"
+        return self.name
 
     def allowed(self, robot: str | None = None) -> dict[str, tuple[str, ...]]:
         """kind -> key expressions this service may use (robot bound only for a per-robot service)."""
@@ -46,8 +59,13 @@ class ServiceSpec:
             out[kind] = tuple(
                 KEYS[n].selector(**{k: v for k, v in b.items() if k in KEYS[n].placeholders}) for n in names
             )
-        out["watches"] = tuple(KEYS["alive"].selector(service=w) for w in self.watches)
+        out["watches"] = tuple(self._watched(w, robot) for w in self.watches)
         return out
+
+    def _watched(self, service: str, robot: str | None) -> str:
+        """The liveliness tokens of `service` it follows: of its own robot only, when both are per robot."""
+        per_robot = self.per_robot and robot is not None and service in self.per_robot_peers
+        return KEYS["alive"].selector(service=service, **({"instance": robot} if per_robot else {}))
 
 
 @dataclass(frozen=True)
@@ -55,6 +73,42 @@ class Topology:
     router_listen: tuple[str, ...]
     services: dict[str, ServiceSpec]
     clients: dict[str, ServiceSpec]
+    robots: tuple[str, ...] = ("tb0",)  # [fleet] robots: the default of `sarl up` and `sarl certs`
+    robot_pattern: str = _ROBOT_CHUNK.pattern  # [fleet] robot_pattern: every robot id matches it whole
+
+    def check_robots(self, robots: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+        """The robot ids, checked against the pattern (and the key chunk rule); ValueError naming the first
+        that is not one, or an empty or repeated list."""
+        if not robots:
+            raise ValueError("no robot ids given")
+        for robot in robots:
+            if not (_ROBOT_CHUNK.fullmatch(robot) and re.fullmatch(self.robot_pattern, robot)):
+                raise ValueError(
+                    f"robot id {robot!r} does not match the topology's robot_pattern {self.robot_pattern!r}"
+                )
+        if len(set(robots)) != len(robots):
+            raise ValueError(f"robot ids repeat: {', '.join(robots)}")
+        return tuple(robots)
+
+    def identities(self, robots: tuple[str, ...] | None = None) -> list[str]:
+        """Every identity of the secure profile for a fleet of `robots` (default: the topology's): each
+        fleet-wide service and client once, each per-robot one once per robot; services first."""
+        fleet = self.check_robots(tuple(self.robots if robots is None else robots))
+        out: list[str] = []
+        for spec in [*self.services.values(), *self.clients.values()]:
+            out += [spec.identity(r) for r in fleet] if spec.per_robot else [spec.identity()]
+        return out
+
+    def identity_owner(self, identity: str) -> tuple[ServiceSpec, str | None] | None:
+        """(the spec, its robot or None) an identity name stands for; None when it names nothing here."""
+        name, sep, robot = identity.partition(IDENTITY_SEPARATOR)
+        try:
+            spec = self.spec(name)
+        except KeyError:
+            return None
+        if spec.per_robot != bool(sep) or (sep and not _ROBOT_CHUNK.fullmatch(robot)):
+            return None
+        return spec, (robot if sep else None)
 
     def spec(self, name: str) -> ServiceSpec:
         """A service's or a client's spec; KeyError naming the known ones."""
@@ -114,6 +168,23 @@ def _spec(path: Path, section: str, name: str, raw: dict, client: bool) -> Servi
     )
 
 
+def _fleet(path: Path, raw: dict) -> tuple[tuple[str, ...], str]:
+    """[fleet]: (robots, robot_pattern), checked; ValueError naming the field."""
+    pattern = raw.get("robot_pattern", _ROBOT_CHUNK.pattern)
+    try:
+        re.compile(pattern)
+    except (re.error, TypeError) as exc:
+        raise ValueError(f"{path}: fleet.robot_pattern {pattern!r} is not a regular expression: {exc}") from None
+    robots = raw.get("robots", ["tb0"])
+    if not isinstance(robots, list) or not all(isinstance(r, str) for r in robots):
+        raise ValueError(f"{path}: fleet.robots must be a list of robot ids")
+    try:
+        Topology((), {}, {}, robot_pattern=pattern).check_robots(robots)
+    except ValueError as exc:
+        raise ValueError(f"{path}: fleet.robots: {exc}") from None
+    return tuple(robots), pattern
+
+
 def load_topology(path: Path = TOPOLOGY_PATH) -> Topology:
     """Parse and validate; a bad file fails fast naming the field."""
     try:
@@ -134,7 +205,10 @@ def load_topology(path: Path = TOPOLOGY_PATH) -> Topology:
     listen = tuple(raw.get("router", {}).get("listen", ()))
     if not listen:
         raise ValueError(f"{path}: router.listen is empty")
-    topo = Topology(listen, services, clients)
+    per_robot = tuple(n for n, s in services.items() if s.per_robot)
+    services = {n: replace(s, per_robot_peers=per_robot) for n, s in services.items()}
+    clients = {n: replace(s, per_robot_peers=per_robot) for n, s in clients.items()}
+    topo = Topology(listen, services, clients, *_fleet(path, raw.get("fleet", {})))
     topo.start_order()
     return topo
 

@@ -30,7 +30,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
-from schemas.topology import Topology, default_topology
+from schemas.topology import ServiceSpec, Topology, default_topology
 from services.options import ConfigError
 from services.process_guard import Watchdog, die_with_supervisor, refuse_twin
 from services.queries import query, reply_error, reply_ok
@@ -75,6 +75,20 @@ def set_from_signal_handler(event: threading.Event) -> None:
     threading.Thread(target=event.set, name="signal-stop", daemon=True).start()
 
 
+def check_identity(user: str | None, spec: ServiceSpec, instance: str) -> None:
+    """ConfigError when a per-robot service or client would run under another robot's identity (its
+    credentials name `<service>.<robot>`, docs/security.md): the router would drop everything it sends,
+    so it fails here in one line instead."""
+    if user is None or not spec.per_robot:
+        return
+    expected = spec.identity(instance)
+    if user != expected:
+        raise ConfigError(
+            f"SARL_ZENOH_CREDENTIALS are those of {user!r}, but this {spec.name} serves robot {instance!r}: "
+            f"use credentials/{expected} (a robot's identity may use that robot's keys only)"
+        )
+
+
 class UndeclaredKey(PermissionError):
     """A service tried to use a key that schemas/topology.toml does not give it."""
 
@@ -89,8 +103,9 @@ class ServiceRuntime:
         topology: Topology | None = None,
     ):
         self.service, self.instance = service, instance
-        self.session_config = session or SessionConfig.from_env()
+        self.session_config = session or SessionConfig.from_env()  # ConfigError: bad credentials, certificate
         spec = (topology or default_topology()).spec(service)
+        check_identity(self.session_config.user, spec, instance)
         self.allowed = {kind: [zenoh.KeyExpr(k) for k in ks] for kind, ks in spec.allowed(instance).items()}
         self.log = logging.getLogger(f"sarl.{service}")
         self.stop_event = threading.Event()

@@ -13,6 +13,7 @@ within 1.5 s. Settings come from arguments or the environment:
 | SARL_ZENOH_USER/PASSWORD | usrpwd credentials                           | (none)                  |
 | SARL_ZENOH_CREDENTIALS | a file holding `user:password` (mode 0600)     | (none)                  |
 | SARL_ZENOH_TLS_CA     | the CA that signed the router's TLS certificate | (none)                  |
+| SARL_ZENOH_TLS_CERT/KEY | this session's client certificate and key (mTLS) | (none)               |
 | SARL_ZENOH_CONFIG     | a zenoh JSON5 file, applied first               | (none)                  |
 | SARL_ZENOH_SHM        | 1: send every message through shared memory     | (zenoh's: above 3 KiB)  |
 
@@ -21,12 +22,14 @@ become peers of the router, the environment listens on a Unix socket in a direct
 enter, and the agent connects to it; their lockstep traffic then skips the router (docs/transport.md).
 
 The secure profile (`sarl up --secure`, docs/security.md) gives every service a `tls/` endpoint, the CA
-to check the router by, and a credentials file: `deploy/secure.py` builds the router's side.
+to check the router by, a credentials file and (with `sarl certs --mtls`) a client certificate:
+`deploy/secure.py` builds the router's side.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import hashlib
 import json
 import os
@@ -38,6 +41,8 @@ from pathlib import Path
 from typing import Literal
 
 import zenoh
+
+from services.options import ConfigError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LEASE_MS = 1500
@@ -67,6 +72,8 @@ class SessionConfig:
     user: str | None = None
     password: str | None = None
     tls_ca: str | None = None  # root CA for tls/ endpoints
+    tls_cert: str | None = None  # this session's client certificate (mutual TLS, `sarl certs --mtls`)
+    tls_key: str | None = None  # and its private key
     config_file: str | None = None
     shm_all: bool = False  # shared memory for every message, not only those above zenoh's 3 KiB threshold
     extra: dict[str, str] = field(default_factory=dict)  # raw json5 inserts, key -> value text
@@ -78,6 +85,8 @@ class SessionConfig:
             raise ValueError("a client session needs at least one connect endpoint")
         if not 100 <= self.lease_ms <= 60_000:
             raise ValueError(f"lease_ms must be in [100, 60000], got {self.lease_ms}")
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ConfigError("a client certificate needs its key: set both SARL_ZENOH_TLS_CERT and SARL_ZENOH_TLS_KEY")
 
     @classmethod
     def from_env(cls, **overrides) -> SessionConfig:
@@ -96,6 +105,10 @@ class SessionConfig:
             kwargs["user"], kwargs["password"] = read_credentials(env["SARL_ZENOH_CREDENTIALS"])
         if env.get("SARL_ZENOH_TLS_CA"):
             kwargs["tls_ca"] = env["SARL_ZENOH_TLS_CA"]
+        if env.get("SARL_ZENOH_TLS_CERT"):
+            kwargs["tls_cert"] = check_client_certificate(env["SARL_ZENOH_TLS_CERT"])
+        if env.get("SARL_ZENOH_TLS_KEY"):
+            kwargs["tls_key"] = env["SARL_ZENOH_TLS_KEY"]
         if env.get("SARL_ZENOH_CONFIG"):
             kwargs["config_file"] = env["SARL_ZENOH_CONFIG"]
         if env.get("SARL_ZENOH_CONNECT_TIMEOUT_MS"):
@@ -103,7 +116,9 @@ class SessionConfig:
                 kwargs["connect_timeout_ms"] = int(env["SARL_ZENOH_CONNECT_TIMEOUT_MS"])
             except ValueError:
                 value = env["SARL_ZENOH_CONNECT_TIMEOUT_MS"]
-                raise ValueError(f"SARL_ZENOH_CONNECT_TIMEOUT_MS must be a whole number of ms, got {value!r}") from None
+                raise ConfigError(
+                    f"SARL_ZENOH_CONNECT_TIMEOUT_MS must be a whole number of ms, got {value!r}"
+                ) from None
         if env.get("SARL_ZENOH_SHM"):
             kwargs["shm_all"] = env["SARL_ZENOH_SHM"] == "1"
         kwargs.update({k: v for k, v in overrides.items() if v is not None})
@@ -111,15 +126,36 @@ class SessionConfig:
 
 
 def read_credentials(path: str | os.PathLike) -> tuple[str, str]:
-    """(user, password) from a file holding one line `user:password`; ValueError naming the file."""
+    """(user, password) from a file holding one line `user:password`; ConfigError naming the file."""
     try:
         text = Path(path).read_text().strip()
     except OSError as exc:
-        raise ValueError(f"SARL_ZENOH_CREDENTIALS: cannot read {path}: {exc.strerror}") from None
+        raise ConfigError(f"SARL_ZENOH_CREDENTIALS: cannot read {path}: {exc.strerror}") from None
     user, sep, password = text.partition(":")
     if not sep or not user or not password or "\n" in text:
-        raise ValueError(f"SARL_ZENOH_CREDENTIALS: {path} must hold one line user:password")
+        raise ConfigError(f"SARL_ZENOH_CREDENTIALS: {path} must hold one line user:password")
     return user, password
+
+
+def check_client_certificate(path: str | os.PathLike) -> str:
+    """`path`, if it holds a PEM certificate valid now; ConfigError naming the file and its dates otherwise
+    (the router would refuse it at the handshake with no reason given)."""
+    from cryptography import x509  # only sessions with a client certificate need it
+
+    try:
+        cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
+    except OSError as exc:
+        raise ConfigError(f"SARL_ZENOH_TLS_CERT: cannot read {path}: {exc.strerror}") from None
+    except ValueError:
+        raise ConfigError(f"SARL_ZENOH_TLS_CERT: {path} is not a PEM certificate") from None
+    now = datetime.datetime.now(datetime.UTC)
+    if now > cert.not_valid_after_utc:
+        when = cert.not_valid_after_utc.isoformat(timespec="seconds")
+        raise ConfigError(f"SARL_ZENOH_TLS_CERT: {path} expired on {when}: make new secrets with `sarl certs --mtls`")
+    if now < cert.not_valid_before_utc:
+        when = cert.not_valid_before_utc.isoformat(timespec="seconds")
+        raise ConfigError(f"SARL_ZENOH_TLS_CERT: {path} is not valid before {when} (is this host's clock right?)")
+    return str(path)
 
 
 TX_DATA_BATCHES = 16
@@ -150,6 +186,10 @@ def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(cfg.password or ""))
         if cfg.tls_ca is not None:
             c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(cfg.tls_ca))
+        if cfg.tls_cert is not None:  # zenoh sends a client certificate only with enable_mtls on
+            c.insert_json5("transport/link/tls/connect_certificate", json.dumps(cfg.tls_cert))
+            c.insert_json5("transport/link/tls/connect_private_key", json.dumps(cfg.tls_key))
+            c.insert_json5("transport/link/tls/enable_mtls", "true")
         for key, value in cfg.extra.items():
             c.insert_json5(key, value)
     except zenoh.ZError as exc:

@@ -129,14 +129,14 @@ def services_net():
 
 @pytest.fixture(scope="module")
 def secrets(tmp_path_factory):
-    """A secrets directory of `sarl certs` for every identity of the topology (the router's certificate
-    also names 10.213.0.1), made once per test module."""
+    """A secrets directory of `sarl certs --robots tb0,tb1` (the router's certificate also names
+    10.213.0.1), made once per test module."""
     from deploy.certs import make_material
     from deploy.secure import identities
     from schemas.topology import load_topology
 
     out = tmp_path_factory.mktemp("secure") / "secrets"
-    make_material(out, identities(load_topology()), hosts=("10.213.0.1",))
+    make_material(out, identities(load_topology(), ("tb0", "tb1")), hosts=("10.213.0.1",))
     return out
 
 

@@ -65,7 +65,7 @@ def _samples() -> dict[str, tuple[str, bytes]]:
         keys.agent_trajectory(ROBOT): ("pub", encode(traj)),
         keys.env_reset(ROBOT): ("query", encode(ResetRequest(robot=ROBOT, episode=1, seed=1))),
         keys.env_task(ROBOT): ("query", encode(TaskSpec(index=1, name="t", mu1=1.0, mu2=1.0))),
-        keys.WORLD_TASK: ("query", encode(TaskRequest(index=1, robot=ROBOT, apply=False))),
+        keys.world_task(ROBOT): ("query", encode(TaskRequest(index=1, robot=ROBOT, apply=False))),
         keys.LEARNER_CONTROL: ("query", encode(LearnerCommand(command="status"))),
         keys.learner_policy_query(1): ("query", b""),
     }

@@ -78,11 +78,12 @@ def remote_env(variant: Variant):
             from services.session import read_credentials
 
             secrets = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sarl-bench-"))) / "secrets"
-            make_material(secrets, identities(default_topology()))
+            topology = default_topology()
+            make_material(secrets, identities(topology, (ROBOT,)))
             profile = SecureProfile(secrets, (ep,))
-            router_settings = profile.router_settings(default_topology())
-            env_vars.update(profile.service_env("environment"))
-            user, password = read_credentials(profile.credentials("agent"))
+            router_settings = profile.router_settings(topology)
+            env_vars.update(profile.service_env(topology.spec("environment").identity(ROBOT)))
+            user, password = read_credentials(profile.credentials(topology.spec("agent").identity(ROBOT)))
             session = dataclasses.replace(session, user=user, password=password, tls_ca=str(profile.ca))
         router = open_session(SessionConfig(mode="router", connect=(), listen=(ep,), extra=router_settings))
         stack.callback(router.close)

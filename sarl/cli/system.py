@@ -27,6 +27,11 @@ def add_parsers(sub) -> None:
     where = "a name or address the router is reached by from other hosts (repeat; localhost is always in)"
     p.add_argument("--host", action="append", default=[], help=where)
     p.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity of the certificates (default: %(default)s)")
+    fleet = "the fleet: an agent, environment and teleop identity per robot (default: the topology's robots)"
+    p.add_argument("--robots", help=f"comma-separated robot ids, {fleet}")
+    p.add_argument(
+        "--mtls", action="store_true", help="a client certificate per identity too, which the router requires"
+    )
     p.set_defaults(func=certs)
 
     p = sub.add_parser("status", help="the live services, their restarts, drops by cause and counters")
@@ -118,11 +123,12 @@ def certs(args, parser) -> int:
     from deploy.secure import make_secrets
 
     try:
-        out, written = make_secrets(args.dir, tuple(args.host), args.days)
+        out, written = make_secrets(args.dir, tuple(args.host), args.days, comma_list(args.robots), args.mtls)
     except CertsError as exc:
         print(f"sarl: {exc}", file=sys.stderr)
         return 2
-    print(f"secrets in {out} (keep them there; copy ca.pem and one credentials/<identity> to each other host):")
+    cert = ", and its certs/<identity>.pem and .key" if args.mtls else ""
+    print(f"secrets in {out} (keep them there; copy ca.pem and one credentials/<identity>{cert} to each other host):")
     for path in written:
         print(f"  {path}")
     return 0

@@ -130,7 +130,7 @@ class AgentService:
         """Apply task `index` through world_control, asking again for `select_patience` s while it or the
         environment does not answer (a restart takes a second or two); a refusal is raised at once."""
         request = TaskRequest(index=index, robot=self.robot)
-        ask = lambda _left: self.rt.query(keys.WORLD_TASK, request, TaskSpec, 15.0)  # noqa: E731
+        ask = lambda _left: self.rt.query(keys.world_task(self.robot), request, TaskSpec, 15.0)  # noqa: E731
         warn = lambda exc: self.rt.log.warning("task %d: %s; asking again", index, exc)  # noqa: E731
         return ask_again(ask, self.select_patience, lambda: self.rt.stopping, self.rt.stop_event.wait, on_retry=warn)
 

@@ -1,7 +1,7 @@
 """`sarl record FILE`: any running system, recorded as MCAP with ROS 2 messages (docs/recordings.md).
 
 It listens to every robot's `sarl/<robot>/env/state` and `env/world` (the TaskSpec in effect, to draw its
-patches), and asks world_control for a task's TaskSpec (`sarl/world/task`, `apply: false`: described, not
+patches), and asks world_control for a task's TaskSpec (`sarl/<robot>/world/task`, `apply: false`: described, not
 applied) only when env/world has not told it yet; it publishes nothing. A StepResult that does not decode,
 is over its size limit or finds the queue full (a flood the recorder cannot keep up with) is counted and
 dropped. Each robot's episode end
@@ -93,7 +93,7 @@ class Recorder:
         if index not in self.tasks:
             self.tasks[index] = None
             try:
-                self.tasks[index] = query(self.session, keys.WORLD_TASK, TaskRequest(index=index, robot=robot,
+                self.tasks[index] = query(self.session, keys.world_task(robot), TaskRequest(index=index, robot=robot,
                                           apply=False), TaskSpec, TASK_TIMEOUT_S)  # fmt: skip
             except QueryError as exc:
                 if exc.code == "invalid":  # world_control's reply did not decode

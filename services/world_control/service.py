@@ -1,9 +1,9 @@
 """The world_control service: serves the task catalog and applies tasks to environments.
 
-Its keys are `world_control` in schemas/topology.toml. A TaskRequest(index i, robot r) is answered with the
-TaskSpec of task i after its dynamics were applied to environment r through that environment's task
-query (the paper's taskIndex flow). Unknown indices and unreachable environments are answered with an
-error reply naming the problem.
+Its keys are `world_control` in schemas/topology.toml. A TaskRequest(index i, robot r) on r's key
+`sarl/r/world/task` is answered with the TaskSpec of task i after its dynamics were applied to environment r
+through that environment's task query (the paper's taskIndex flow). Unknown indices, unreachable
+environments and a request whose robot is not its key's are answered with an error reply naming the problem.
 """
 
 from __future__ import annotations
@@ -23,11 +23,17 @@ class WorldControlService:
     def __init__(self, rt: ServiceRuntime, catalog: TaskCatalog, apply_timeout: float = 10.0):
         self.rt, self.catalog, self.apply_timeout = rt, catalog, apply_timeout
         self.jobs: queue.Queue = queue.Queue(maxsize=256)
-        rt.queryable(keys.WORLD_TASK, self._on_task)
+        rt.queryable(keys.WORLD_TASK_ALL, self._on_task)
 
     def _on_task(self, q) -> None:
         req = self.rt.decode_query(q, TaskRequest, "world/task")
         if req is None:
+            return
+        if str(q.key_expr) != keys.world_task(req.robot):
+            # the secure profile lets a robot's identity ask on its own key only: the key decides the robot
+            reason = f"a TaskRequest for robot {req.robot!r} on {q.key_expr}: ask on {keys.world_task(req.robot)}"
+            self.rt.count_drop("world/task", reason)
+            reply_error(q, "invalid", reason)
             return
 
         try:
@@ -53,7 +59,7 @@ class WorldControlService:
                 continue
             with self.rt.guard("TaskRequest", q):
                 try:
-                    reply_ok(q, keys.WORLD_TASK, self.handle(req))
+                    reply_ok(q, keys.world_task(req.robot), self.handle(req))
                 except ValueError as exc:  # no such task in the catalog
                     reply_error(q, "not_found", str(exc))
                 except QueryError as exc:  # the environment's answer, passed on with its code

@@ -108,12 +108,12 @@ def test_each_service_refuses_with_the_code_of_the_failure(services_net):
             assert tokens.wait(keys.alive(service, instance)), f"{service} never became ready"
         assert _code(session, keys.env_reset("tb9"), b"junk") == "invalid"
         assert _code(session, keys.LEARNER_CONTROL, msgpack.packb({"command": "swap"})) == "invalid"
-        assert _code(session, keys.WORLD_TASK, encode(TaskRequest(index=1001, robot="tb9"))) == "not_found"
+        assert _code(session, keys.world_task("tb9"), encode(TaskRequest(index=1001, robot="tb9"))) == "not_found"
         assert _code(session, keys.learner_policy("enac", 1), None) == "not_found"  # q-learning is active
         # world_control passes on the code of the environment it asked: nobody serves robot "nobody"
-        forwarded = "sarl/world/task: unavailable: sarl/nobody/env/task: no service answered"
+        forwarded = "sarl/nobody/world/task: unavailable: sarl/nobody/env/task: no service answered"
         with pytest.raises(QueryError, match=forwarded) as caught:
-            query(session, keys.WORLD_TASK, TaskRequest(index=1, robot="nobody"), TaskSpec)
+            query(session, keys.world_task("nobody"), TaskRequest(index=1, robot="nobody"), TaskSpec)
         assert caught.value.code == "unavailable" and caught.value.transient
         with pytest.raises(QueryError, match="checkpoint needs a --checkpoint-dir") as caught:
             query(session, keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus)

@@ -30,7 +30,7 @@ def test_world_control_serves_the_family_and_the_environment_applies_its_factors
     procs = [spawn(["environment", "--robot", "tb7"], port), spawn(world, port)]
     try:
         assert tokens.wait(keys.alive("environment", "tb7")) and tokens.wait(keys.alive("world_control", "0"))
-        spec = query(session, keys.WORLD_TASK, TaskRequest(index=7, robot="tb7"), TaskSpec, timeout=10)
+        spec = query(session, keys.world_task("tb7"), TaskRequest(index=7, robot="tb7"), TaskSpec, timeout=10)
         assert spec.name == "rescue-7" and len(spec.descriptor) == len(DESCRIPTOR_FIELDS)
         assert abs(spec.bearing_offset) >= 0.2 and spec.time_limit is not None  # a family task, factors and all
         r = query(session, keys.env_reset("tb7"), ResetRequest(robot="tb7", episode=1, seed=5), StepResult)
@@ -46,9 +46,9 @@ def test_world_control_serves_the_family_and_the_environment_applies_its_factors
         replies = list(session.get(keys.env_task("tb7"), payload=msgpack.packb(bad), timeout=10))
         err = error_reply(replies[0])
         assert err["code"] == "invalid" and "latency_steps" in err["text"] and "less than or equal to 3" in err["text"]
-        again = query(session, keys.WORLD_TASK, TaskRequest(index=8, robot="tb7"), TaskSpec, timeout=10)
+        again = query(session, keys.world_task("tb7"), TaskRequest(index=8, robot="tb7"), TaskSpec, timeout=10)
         assert again.name == "rescue-8"  # both still serve
-        worn = query(session, keys.WORLD_TASK, TaskRequest(index=6, robot="tb7"), TaskSpec, timeout=10)
+        worn = query(session, keys.world_task("tb7"), TaskRequest(index=6, robot="tb7"), TaskSpec, timeout=10)
         assert worn.name == "worn" and worn.wheel_gain_left == 0.6 and worn.descriptor[4] == 0.6
     finally:
         outputs = stop_all(procs)

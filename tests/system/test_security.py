@@ -9,6 +9,7 @@ the identity that may send it, so a test cannot pass because nothing gets throug
 from __future__ import annotations
 
 import io
+import re
 import subprocess
 import sys
 import threading
@@ -103,15 +104,18 @@ def network(request, secrets):
 
 def test_no_credentials_a_wrong_password_and_plain_tcp_cannot_connect(secrets, secure_router):
     port, _, _ = secure_router
-    with _as(secrets, "teleop", port):  # the control: the right password over TLS gets in
+    with _as(secrets, "teleop.tb0", port):  # the control: the right password over TLS gets in
         pass
     refused = {
         "no credentials": lambda: _as(secrets, None, port),
-        "wrong password": lambda: _as(secrets, "teleop", port, password="not-the-password"),
+        "wrong password": lambda: _as(secrets, "teleop.tb0", port, password="not-the-password"),
         "another identity's password": lambda: _as(
-            secrets, "learner", port, password=read_credentials(secrets / "credentials" / "teleop")[1]
+            secrets, "learner", port, password=read_credentials(secrets / "credentials" / "teleop.tb0")[1]
         ),
-        "plain tcp to the TLS port": lambda: _as(secrets, "teleop", port, endpoint=f"tcp/127.0.0.1:{port}"),
+        "another robot's password": lambda: _as(
+            secrets, "teleop.tb1", port, password=read_credentials(secrets / "credentials" / "teleop.tb0")[1]
+        ),
+        "plain tcp to the TLS port": lambda: _as(secrets, "teleop.tb0", port, endpoint=f"tcp/127.0.0.1:{port}"),
     }
     for what, attempt in refused.items():
         with pytest.raises(ConnectionError, match="refused this session's credentials or TLS certificate"):
@@ -122,8 +126,8 @@ def test_no_credentials_a_wrong_password_and_plain_tcp_cannot_connect(secrets, s
 def test_a_client_without_the_deployments_ca_does_not_trust_the_router(secrets, secure_router, tmp_path):
     port, _, _ = secure_router
     other = tmp_path / "other"
-    make_material(other, ["teleop"])
-    user, password = read_credentials(secrets / "credentials" / "teleop")
+    make_material(other, ["teleop.tb0"])
+    user, password = read_credentials(secrets / "credentials" / "teleop.tb0")
     cfg = SessionConfig(connect=(tls(port),), user=user, password=password, tls_ca=str(other / "ca.pem"))
     with pytest.raises(ConnectionError, match=r"no zenoh router answers.*TLS certificate"):
         open_session(cfg).close()
@@ -163,32 +167,34 @@ class _Received:
 @pytest.mark.parametrize(
     ("key", "subscriber", "publisher"),
     [
-        (keys.agent_trajectory("tb0"), "learner", "agent"),  # a forged trajectory, or a seq of 2**62
-        (keys.env_action("tb0"), "environment", "agent"),
-        (keys.learner_policy("reinforce", 1), "agent", "learner"),  # the policy a robot follows
-        (keys.learner_ack("tb0"), "agent", "learner"),
+        (keys.agent_trajectory("tb0"), "learner", "agent.tb0"),  # a forged trajectory, or a seq of 2**62
+        (keys.env_action("tb0"), "environment.tb0", "agent.tb0"),
+        (keys.learner_policy("reinforce", 1), "agent.tb0", "learner"),  # the policy a robot follows
+        (keys.learner_ack("tb0"), "agent.tb0", "learner"),
     ],
 )
 def test_an_authenticated_teleop_cannot_publish_what_is_not_cmd_vel(network, key, subscriber, publisher):
-    with (
-        network.connect(subscriber) as sink,
-        network.connect("teleop") as teleop,
-        network.connect(publisher) as rightful,
-    ):
-        received = _Received(sink, key)
-        assert received.until(b"genuine", lambda: rightful.put(key, b"genuine")), f"{publisher} cannot publish {key}"
-        teleop.put(key, b"forged")
-        rightful.put(key, b"after")
+    assert _forged_put_arrives(network, key, key, subscriber, "teleop.tb0", publisher) == (not network.secure)
+
+
+def _forged_put_arrives(network, key: str, subscribed: str, subscriber: str, sender: str, rightful: str) -> bool:
+    """Whether `sender`'s put on `key` reaches `subscriber` (subscribed to `subscribed`); the `rightful`
+    identity's puts before and after it are the control that anything gets through at all."""
+    with network.connect(subscriber) as sink, network.connect(sender) as other, network.connect(rightful) as own:
+        received = _Received(sink, subscribed)
+        assert received.until(b"genuine", lambda: own.put(key, b"genuine")), f"{rightful} cannot publish {key}"
+        other.put(key, b"forged")
+        own.put(key, b"after")
         assert received.wait(b"after", 10)
         # open: the forged put arrives (waited for as long as it takes); secure: it has not after 0.5 s more
-        assert received.wait(b"forged", 0.5 if network.secure else 10) == (not network.secure)
+        return received.wait(b"forged", 0.5 if network.secure else 10)
 
 
 def _forged_action_arrives(network, sender) -> bool:
     """Whether an Action that `sender`'s session publishes reaches the environment; the agent's genuine
     ones before and after it are the control that the environment hears at all."""
     action = keys.env_action("tb1")
-    with network.connect("environment") as env, network.connect("agent") as agent:
+    with network.connect("environment.tb1") as env, network.connect("agent.tb1") as agent:
         actions = _Received(env, action)
         assert actions.until(b"genuine", lambda: agent.put(action, b"genuine"))
         sender.put(action, b"forged")
@@ -213,19 +219,19 @@ def test_the_recorder_hears_every_robots_state_and_may_send_nothing(network):
     """`sarl record`'s identity: env/state of any robot reaches it; what it publishes reaches nobody and its
     queries reach no server (a task request could apply a task)."""
     state = keys.env_state("tb1")
-    with network.connect("recorder") as recorder, network.connect("environment") as env:
+    with network.connect("recorder") as recorder, network.connect("environment.tb1") as env:
         heard = _Received(recorder, state)
         assert heard.until(b"state", lambda: env.put(state, b"state")), "the recorder hears no StepResult"
         assert _forged_action_arrives(network, recorder) == (not network.secure)
-        answered = _query_answered(network, recorder, keys.WORLD_TASK, "world_control", "agent")
+        answered = _query_answered(network, recorder, keys.world_task("tb0"), "world_control", "agent.tb0")
         assert answered == (not network.secure)
 
 
 def test_the_viewer_hears_the_robots_and_the_learner_and_may_send_nothing(network):
     """`sarl view`'s identity: states, tasks, metrics and policies reach it; what it publishes reaches
     nobody and its queries reach no server."""
-    heard_keys = [(keys.env_state("tb1"), "environment"), (keys.env_world("tb1"), "environment"),
-                  (keys.agent_metrics("tb1"), "agent"), (keys.learner_policy("pg-ella", 3), "learner")]  # fmt: skip
+    heard_keys = [(keys.env_state("tb1"), "environment.tb1"), (keys.env_world("tb1"), "environment.tb1"),
+                  (keys.agent_metrics("tb1"), "agent.tb1"), (keys.learner_policy("pg-ella", 3), "learner")]  # fmt: skip
     with network.connect("viewer") as viewer:
         for key, publisher in heard_keys:
             with network.connect(publisher) as source:
@@ -238,7 +244,7 @@ def test_the_viewer_hears_the_robots_and_the_learner_and_may_send_nothing(networ
 
 def test_teleop_drives_the_robot_with_cmd_vel(secrets, secure_router):
     port, _, _ = secure_router
-    with _as(secrets, "environment", port) as env, _as(secrets, "teleop", port) as teleop:
+    with _as(secrets, "environment.tb0", port) as env, _as(secrets, "teleop.tb0", port) as teleop:
         received = _Received(env, keys.env_cmd_vel("tb0"))
         assert received.until(b"twist", lambda: teleop.put(keys.env_cmd_vel("tb0"), b"twist"))
 
@@ -251,15 +257,19 @@ def _replies(session, key: str, payload: bytes = b"") -> list:
     ("key", "server", "rightful"),
     [
         (keys.LEARNER_CONTROL, "learner", "operator"),  # swap, checkpoint
-        (keys.env_reset("tb0"), "environment", "agent"),  # reset the robot
-        (keys.WORLD_TASK, "world_control", "agent"),  # change the task
+        (keys.env_reset("tb0"), "environment.tb0", "agent.tb0"),  # reset the robot
+        (keys.world_task("tb0"), "world_control", "agent.tb0"),  # change the task
     ],
 )
 def test_only_the_identity_the_topology_names_sends_a_query(network, key, server, rightful):
     asked: list[bytes] = []
-    others = [
-        "teleop",
-        *(i for i in ("agent", "environment", "world_control", "operator") if i not in (server, rightful)),
+    others = [  # another robot's agent among them: it may not reset tb0 or change its task
+        "teleop.tb0",
+        *(
+            i
+            for i in ("agent.tb1", "agent.tb0", "environment.tb0", "world_control", "operator")
+            if i not in (server, rightful)
+        ),
     ]
     with network.connect(server) as serving:
 
@@ -281,7 +291,7 @@ def test_only_the_identity_the_topology_names_sends_a_query(network, key, server
 
 def test_a_forged_liveliness_token_from_another_identity_is_refused(network):
     forged, genuine = keys.alive("learner", "0"), keys.alive("teleop", "tb0")
-    with network.connect("teleop") as teleop:
+    with network.connect("teleop.tb0") as teleop:
         held = [teleop.liveliness().declare_token(forged), teleop.liveliness().declare_token(genuine)]
         with network.seen:
             assert network.seen.wait_for(lambda: genuine in network.tokens, timeout=10), network.tokens
@@ -297,11 +307,155 @@ def test_a_forged_liveliness_token_from_another_identity_is_refused(network):
 
 def test_the_admin_space_is_closed_to_every_identity(secrets, secure_router):
     port, _, _ = secure_router
-    for identity in ("teleop", "operator"):
+    for identity in ("teleop.tb0", "operator"):
         with _as(secrets, identity, port) as s:
             # a session answers about its own transports itself; nothing else may answer
             others = [r for r in _replies(s, "@/**") if str(r.replier_id.zid) != str(s.zid())]
             assert others == [], identity
+
+
+# ------------------------------------------------------------------ one robot's identity, another's keys
+
+
+@pytest.mark.parametrize(
+    ("key", "subscribed", "subscriber", "sender", "rightful"),
+    [  # subscribed: the key expression the real subscriber declares (the learner hears every robot)
+        (keys.agent_trajectory("tb1"), keys.AGENT_TRAJECTORY_ALL, "learner", "agent.tb0", "agent.tb1"),
+        (keys.agent_metrics("tb1"), keys.AGENT_METRICS_ALL, "operator", "agent.tb0", "agent.tb1"),
+        (keys.env_action("tb1"), keys.env_action("tb1"), "environment.tb1", "agent.tb0", "agent.tb1"),
+        # a receipt: tb1's agent would drop a trajectory the learner never had from its outbox
+        (keys.learner_ack("tb1"), keys.learner_ack("tb1"), "agent.tb1", "agent.tb0", "learner"),
+        (keys.env_cmd_vel("tb1"), keys.env_cmd_vel("tb1"), "environment.tb1", "teleop.tb0", "teleop.tb1"),
+    ],
+)
+def test_a_robots_identity_cannot_publish_for_another_robot(network, key, subscribed, subscriber, sender, rightful):
+    assert _forged_put_arrives(network, key, subscribed, subscriber, sender, rightful) == (not network.secure)
+
+
+def test_another_robots_environment_is_not_asked_for_a_reset(network):
+    """tb0's environment serving tb1's reset key: under the secure profile the router never routes tb1's
+    resets to it, while tb1's own environment answers them."""
+    key, reached_tb0 = keys.env_reset("tb1"), []
+
+    def ask(agent) -> set[bytes]:
+        return {r.ok.payload.to_bytes() for r in agent.get(key, target=zenoh.QueryTarget.ALL, timeout=1.5) if r.ok}
+
+    with network.connect("environment.tb1") as own, network.connect("environment.tb0") as other:
+        own.declare_queryable(key, lambda q: q.reply(key, b"tb1"))
+        other.declare_queryable(key, lambda q: (reached_tb0.append(1), q.reply(key, b"tb0")))
+        with network.connect("agent.tb1") as agent:
+            deadline, answered = time.monotonic() + (4 if network.secure else 10), set()
+            while answered != {b"tb1", b"tb0"} and time.monotonic() < deadline:
+                answered |= ask(agent)  # the secure profile: 4 s of tb1's resets, none reaching tb0
+    assert b"tb1" in answered, "tb1's environment answers nobody"
+    assert (b"tb0" in answered) == (bool(reached_tb0)) == (not network.secure), answered
+
+
+def test_every_rightful_message_gets_through_on_both_robots(secrets, secure_router):
+    """The controls of the refusals above, for each robot: its agent, environment and teleop reach what
+    the topology gives them on their own robot's keys, and world_control and the learner reach both."""
+    port, _, _ = secure_router
+
+    def heard(subscriber: str, publisher: str, key: str, subscribed: str | None = None) -> bool:
+        with _as(secrets, subscriber, port) as sink, _as(secrets, publisher, port) as source:
+            return _Received(sink, subscribed or key).until(b"ok", lambda: source.put(key, b"ok"))
+
+    def answered(server: str, asker: str, key: str, served: str | None = None) -> bool:
+        with _as(secrets, server, port) as serving, _as(secrets, asker, port) as asking:
+            serving.declare_queryable(served or key, lambda q: q.reply(key, b"ok"))
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                if _replies(asking, key):
+                    return True
+            return False
+
+    for robot in ("tb0", "tb1"):
+        agent, env, teleop = f"agent.{robot}", f"environment.{robot}", f"teleop.{robot}"
+        assert heard("learner", agent, keys.agent_trajectory(robot), keys.AGENT_TRAJECTORY_ALL), robot
+        assert heard("viewer", agent, keys.agent_metrics(robot), keys.AGENT_METRICS_ALL), robot
+        assert heard("recorder", env, keys.env_state(robot), keys.KEYS["env_state"].selector()), robot
+        assert heard(agent, "learner", keys.learner_ack(robot)), robot
+        assert heard(agent, "learner", keys.learner_policy("reinforce", 2)), robot
+        assert heard(agent, env, keys.env_state(robot)), robot
+        assert heard(env, agent, keys.env_action(robot)), robot
+        assert heard(env, teleop, keys.env_cmd_vel(robot)), robot
+        assert heard(teleop, env, keys.env_state(robot)), robot
+        assert answered(env, agent, keys.env_reset(robot)), robot
+        assert answered("world_control", agent, keys.world_task(robot), keys.WORLD_TASK_ALL), robot
+        assert answered(env, "world_control", keys.env_task(robot)), robot
+
+
+def test_a_service_under_another_robots_credentials_stops_in_one_line(secrets):
+    """`sarl teleop --robot tb1` with tb0's teleop credentials: refused before it connects, naming both."""
+    env = {**service_env(free_port()), "SARL_ZENOH_CREDENTIALS": str(secrets / "credentials" / "teleop.tb0")}
+    run = subprocess.run([sys.executable, "-m", "sarl.cli", "teleop", "--robot", "tb1", "--keys", "i"], cwd=ROOT,
+                         env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert run.returncode == 1 and "Traceback" not in run.stderr, run.stderr
+    assert "are those of 'teleop.tb0', but this teleop serves robot 'tb1'" in run.stderr, run.stderr
+    assert "credentials/teleop.tb1" in run.stderr
+
+
+def test_sarl_up_secure_refuses_a_robot_without_an_identity(secrets, tmp_path):
+    def up(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "sarl.cli", "up", "--secure", *argv], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+
+    run = up("--secrets", str(secrets), "--robots", "tb0,tb5")
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    assert "robot 'tb5' has no identity in" in run.stderr and "it holds robots tb0, tb1" in run.stderr, run.stderr
+    old = tmp_path / "old"
+    make_material(old, ["environment", "world_control", "learner", "agent", "teleop", "operator", "viewer"])
+    run = up("--secrets", str(old))  # made before identities were per robot
+    assert run.returncode == 2 and "robot 'tb0' has no identity" in run.stderr, run.stderr
+    assert "no per-robot identities" in run.stderr
+    run = up("--secrets", str(secrets), "--robots", "tb0,tb 1")
+    assert run.returncode == 2 and "robot id 'tb 1' does not match" in run.stderr, run.stderr
+
+
+# ----------------------------------------------------------------------------------- mutual TLS
+
+
+@pytest.fixture(scope="module")
+def mtls_secrets(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mtls") / "secrets"
+    make_material(out, identities(TOPOLOGY, ("tb0", "tb1")), mtls=True)
+    return out
+
+
+def _with_cert(secrets: Path, identity: str, port: int, cert_of: str | None):
+    """A session of `identity` (its password) showing `cert_of`'s client certificate (None: none)."""
+    user, password = read_credentials(secrets / "credentials" / identity)
+    cert = {} if cert_of is None else {"tls_cert": str(secrets / "certs" / f"{cert_of}.pem"),
+                                      "tls_key": str(secrets / "certs" / f"{cert_of}.key")}  # fmt: skip
+    cfg = SessionConfig(connect=(tls(port),), user=user, password=password, tls_ca=str(secrets / "ca.pem"), **cert)
+    return open_session(cfg)
+
+
+def test_mutual_tls_requires_each_identitys_own_certificate(mtls_secrets):
+    """`sarl certs --mtls`: the router requires a client certificate from the deployment's CA whose
+    name is the session's user: without one a session cannot connect, and with another identity's one
+    what it sends reaches nobody."""
+    profile = SecureProfile(mtls_secrets, (tls(free_port()),))
+    assert profile.mtls and "SARL_ZENOH_TLS_CERT" in profile.service_env("agent.tb1")
+    port = int(profile.listen[0].rsplit(":", 1)[1])
+    router = open_session(SessionConfig(mode="router", connect=(), listen=profile.listen,
+                                        extra=profile.router_settings(TOPOLOGY)))  # fmt: skip
+    key = keys.agent_trajectory("tb1")
+    try:
+        with pytest.raises(ConnectionError, match="refused this session's credentials or TLS certificate"):
+            _with_cert(mtls_secrets, "agent.tb1", port, None).close()
+        with (
+            _with_cert(mtls_secrets, "learner", port, "learner") as learner,
+            _with_cert(mtls_secrets, "agent.tb1", port, "agent.tb1") as own,
+            _with_cert(mtls_secrets, "agent.tb1", port, "teleop.tb1") as borrowed,  # a stolen password, alone
+        ):
+            received = _Received(learner, key)
+            assert received.until(b"genuine", lambda: own.put(key, b"genuine"))
+            borrowed.put(key, b"forged")
+            own.put(key, b"after")
+            assert received.wait(b"after", 10) and not received.wait(b"forged", 0.5), received.got
+    finally:
+        router.close()
 
 
 # ------------------------------------------------------------------------------------ secrets
@@ -314,14 +468,20 @@ def test_sarl_certs_makes_the_secrets_once_and_says_where(tmp_path):
         argv = [sys.executable, "-m", "sarl.cli", "certs", str(out), *extra]
         return subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
 
-    made = certs("--host", "robot.local")
+    made = certs("--host", "robot.local", "--robots", "tb0,tb1")
     assert made.returncode == 0, made.stderr
-    assert str(out / "credentials" / "teleop") in made.stdout
-    assert sorted(p.name for p in (out / "credentials").iterdir()) == sorted(identities(TOPOLOGY))
+    assert str(out / "credentials" / "teleop.tb1") in made.stdout
+    made_for = sorted(p.name for p in (out / "credentials").iterdir())
+    assert made_for == sorted(identities(TOPOLOGY, ("tb0", "tb1")))
+    assert {"agent.tb0", "agent.tb1", "environment.tb1", "teleop.tb0", "learner", "operator"} <= set(made_for)
     again = certs()
     assert again.returncode == 2 and "already exists" in again.stderr and "Traceback" not in again.stderr
     bad = certs("--days", "0")
     assert bad.returncode == 2 and "--days must be >= 1" in bad.stderr
+    out = tmp_path / "bad-robot"
+    bad = certs("--robots", "tb0,tb/1")
+    assert bad.returncode == 2 and "robot id 'tb/1' does not match the topology's robot_pattern" in bad.stderr
+    assert not out.exists()  # nothing written for a refused fleet
 
 
 # ----------------------------------------------------------------------------- checkpoint names
@@ -342,15 +502,18 @@ def test_sarl_up_secure_without_its_secrets_is_one_line_and_exit_2(tmp_path):
     assert "is missing: make the secrets with `sarl certs" in run.stderr
 
 
+@pytest.mark.timeout(360)
 def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_namespace(tmp_path):
-    """`sarl up --secure --no-learner` here, the learner in its own network namespace over TLS with its own
-    identity; the run completes, and the operator (and only it) checkpoints the learner by name."""
+    """`sarl up --secure --no-learner --robots tb0,tb1` here, each robot's services under that robot's
+    identities, the learner in its own network namespace over TLS with its own identity; both robots' runs
+    complete, and the operator (and only it) checkpoints the learner by name."""
     port, log = free_port(), io.StringIO()
     with Host() as host:
         secrets = tmp_path / "secrets"
-        make_material(secrets, identities(TOPOLOGY), hosts=(host.robot_ip,))
+        make_material(secrets, identities(TOPOLOGY, ("tb0", "tb1")), hosts=(host.robot_ip,))
         profile = SecureProfile(secrets, (tls(port), tls(port, host.robot_ip)))
         sup = Supervisor(
+            robots=("tb0", "tb1"),  # each robot's services under that robot's own identities
             skip=("learner",),
             out=log,
             extra_args={"agent": ["--episodes", "3", "--user-episodes", "1"]},
@@ -368,22 +531,22 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
             assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
             assert "secure profile" in log.getvalue()
             host.assert_apart(port)  # the learner that made the start possible is on another network stack
-            argv_view = ["view", "--connect", tls(port), "--nice", "0", "--episodes", "2"]  # (nice: a busy CI)
+            argv_view = ["view", "--connect", tls(port), "--nice", "0", "--episodes", "4"]  # (nice: a busy CI)
             view_env = {**env, **profile.service_env("viewer")}
             view = subprocess.Popen([sys.executable, "-m", "sarl.cli", *argv_view], stdout=subprocess.PIPE,
                                     env=view_env, stderr=subprocess.STDOUT, text=True)  # fmt: skip
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
-            runner.join(timeout=150)
+            runner.join(timeout=240)
             assert sup.finished("agent"), log.getvalue()[-3000:]
-            viewed = view.communicate(timeout=30)[0]  # the viewer identity drew the robot's episodes
-            assert view.returncode == 0 and "tb0: 2 episodes" in viewed, viewed
+            viewed = view.communicate(timeout=30)[0]  # the viewer identity drew the robots' episodes
+            assert view.returncode == 0 and re.search(r"tb[01]: [1-4] episodes", viewed), viewed
             with _as(secrets, "operator", port) as operator:
                 status = learner_status(operator, 15)
                 command = LearnerCommand(command="checkpoint", path="secure-run")
                 written = query(operator, keys.LEARNER_CONTROL, command, LearnerStatus, 30).checkpoint_path
                 # the operator laptop's teleop drives the robot, and `sarl status` sees every service
-                teleop_env = {**env, **profile.service_env("teleop")}
+                teleop_env = {**env, **profile.service_env("teleop.tb0")}
                 teleop = subprocess.run(
                     [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 10, "--connect", tls(port)],
                     env=teleop_env,
@@ -400,10 +563,11 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
                 view.communicate()
             sup.stop()
             rc, out = stop(learner)
-    assert status is not None and status.trajectories_consumed == 15 and "lost 0" in status.message, status
+    assert status is not None and status.trajectories_consumed == 30 and "lost 0" in status.message, status
     assert written == str(tmp_path / "learner" / "named" / "secure-run")
     assert (Path(written) / "reinforce.npz").is_file()
-    assert {"environment/tb0", "world_control/0", "learner/0"} <= set(alive) & set(answered), (alive, answered)
+    expected = {"environment/tb0", "environment/tb1", "world_control/0", "learner/0"}
+    assert expected <= set(alive) & set(answered), (alive, answered)
     assert answered["environment/tb0"].figures["commands_taken"] > 0, answered["environment/tb0"]
     assert rc == 0, out
     assert "--link" not in " ".join(" ".join(c.argv) for c in sup.children)  # no unauthenticated peer link

@@ -92,14 +92,20 @@ def test_world_control_applies_the_task_to_the_environment(services_net):
     world = spawn(["world_control"], port)
     try:
         assert tokens.wait(keys.alive("environment", "tb5")) and tokens.wait(keys.alive("world_control", "0"))
-        spec = query(session, keys.WORLD_TASK, TaskRequest(index=3, robot="tb5"), TaskSpec, timeout=10)
+        spec = query(session, keys.world_task("tb5"), TaskRequest(index=3, robot="tb5"), TaskSpec, timeout=10)
         assert (spec.index, spec.mu1, spec.mu2) == (3, 10.0, 0.1)
         first = query(session, keys.env_reset("tb5"), ResetRequest(robot="tb5", episode=0, seed=0), StepResult)
         assert first.task_index == 3  # the environment now runs task 3
         with pytest.raises(QueryError, match="task index must be in"):
-            query(session, keys.WORLD_TASK, TaskRequest(index=5000, robot="tb5"), TaskSpec, timeout=10)
+            query(session, keys.world_task("tb5"), TaskRequest(index=5000, robot="tb5"), TaskSpec, timeout=10)
         with pytest.raises(QueryError, match="no service answered"):
-            query(session, keys.WORLD_TASK, TaskRequest(index=2, robot="nobody"), TaskSpec, timeout=10)
+            query(session, keys.world_task("nobody"), TaskRequest(index=2, robot="nobody"), TaskSpec, timeout=10)
+        # the key names the robot (the secure profile grants a robot its own key): another robot's request
+        # on it is refused, and that robot's task is not changed
+        with pytest.raises(QueryError, match="for robot 'tb6' on sarl/tb5/world/task"):
+            query(session, keys.world_task("tb5"), TaskRequest(index=1, robot="tb6"), TaskSpec, timeout=10)
+        again = query(session, keys.env_reset("tb5"), ResetRequest(robot="tb5", episode=1, seed=0), StepResult)
+        assert again.task_index == 3
     finally:
         outputs = stop_all((world, env))
     assert all(rc == 0 for rc, _ in outputs), outputs

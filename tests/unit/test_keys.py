@@ -17,7 +17,7 @@ def test_contract_keys():
     assert keys.agent_trajectory("tb1") == "sarl/tb1/agent/trajectory"
     assert keys.agent_metrics("tb0") == "sarl/tb0/agent/metrics"
     assert keys.LEARNER_CONTROL == "sarl/learner/control"
-    assert keys.WORLD_TASK == "sarl/world/task"
+    assert keys.world_task("tb1") == "sarl/tb1/world/task" and keys.WORLD_TASK_ALL == "sarl/*/world/task"
     assert keys.learner_policy("pg-ella", 3) == "sarl/learner/policy/pg-ella/3"
     assert keys.learner_policy_query(3) == "sarl/learner/policy/*/3"
     assert keys.LEARNER_POLICY_ALL == "sarl/learner/policy/*/*"

@@ -12,7 +12,7 @@ import zenoh
 from deploy.certs import CertsError, make_material
 from deploy.secure import SecureError, SecureProfile, access_control, open_listen_warning
 from schemas import keys
-from schemas.topology import load_topology
+from schemas.topology import TOPOLOGY_PATH, load_topology
 from services.learner.persistence import CheckpointError, named_checkpoint
 from services.session import read_credentials
 
@@ -22,26 +22,106 @@ TOPOLOGY = load_topology()
 
 
 def test_the_access_control_grants_each_identity_only_its_part_of_the_topology():
-    acl = access_control(TOPOLOGY)
+    acl = access_control(TOPOLOGY, ("tb0", "tb1"))
     assert acl["enabled"] and acl["default_permission"] == "deny"
 
     def who(message: str, flow: str, key: str) -> set[str]:
         expr = zenoh.KeyExpr(key)
         return {
-            r["id"].split(".")[0]
+            r["id"].rsplit(".", 2)[0]  # `<identity>.<kind>.<n>`, the identity itself maybe `agent.tb0`
             for r in acl["rules"]
             if message in r["messages"]
             and flow in r["flows"]
             and any(zenoh.KeyExpr(k).intersects(expr) for k in r["key_exprs"])
         }
 
-    assert who("put", "ingress", keys.agent_trajectory("tb0")) == {"agent"}
+    assert who("put", "ingress", keys.agent_trajectory("tb0")) == {"agent.tb0"}
+    assert who("put", "ingress", keys.agent_trajectory("tb1")) == {"agent.tb1"}
     assert who("put", "ingress", keys.learner_policy("pg-ella", 3)) == {"learner"}
-    assert who("put", "ingress", keys.env_cmd_vel("tb0")) == {"teleop"}
+    assert who("put", "ingress", keys.learner_ack("tb1")) == {"learner"}
+    assert who("put", "ingress", keys.env_cmd_vel("tb0")) == {"teleop.tb0"}
     assert who("query", "ingress", keys.LEARNER_CONTROL) == {"operator"}
+    assert who("query", "ingress", keys.world_task("tb1")) == {"agent.tb1"}
+    assert who("query", "egress", keys.env_reset("tb1")) == {"environment.tb1"}  # whom tb1's reset reaches
+    assert who("put", "egress", keys.env_state("tb1")) >= {"agent.tb1", "teleop.tb1", "recorder", "viewer"}
+    assert "agent.tb0" not in who("put", "egress", keys.env_state("tb1"))
     assert who("liveliness_token", "ingress", keys.alive("learner", "0")) == {"learner"}
+    assert who("liveliness_token", "ingress", keys.alive("agent", "tb1")) == {"agent.tb1"}
     teleop = {tuple(r["messages"]) for r in acl["rules"] if r["id"].startswith("teleop.") and "ingress" in r["flows"]}
     assert ("put", "delete") in teleop and not any("query" in m or "declare_queryable" in m for m in teleop)
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    assert subjects["agent.tb1"] == {"id": "agent.tb1", "usernames": ["agent.tb1"]}
+    mtls = {s["id"]: s for s in access_control(TOPOLOGY, ("tb0",), mtls=True)["subjects"]}
+    assert mtls["agent.tb0"]["cert_common_names"] == ["agent.tb0"] and "agent.tb1" not in mtls
+
+
+def test_the_fleet_and_its_identities_come_from_the_topology_and_the_secrets(tmp_path):
+    assert TOPOLOGY.robots == ("tb0",)
+    assert TOPOLOGY.identities(("tb0", "tb1")).count("learner") == 1
+    assert {"agent.tb1", "environment.tb1", "teleop.tb1"} <= set(TOPOLOGY.identities(("tb0", "tb1")))
+    for bad, why in (("tb.1", "does not match"), ("", "does not match"), ("x" * 33, "does not match")):
+        with pytest.raises(ValueError, match=why):
+            TOPOLOGY.check_robots([bad])
+    with pytest.raises(ValueError, match="repeat"):
+        TOPOLOGY.check_robots(["tb0", "tb0"])
+    assert TOPOLOGY.identity_owner("agent.tb3")[1] == "tb3" and TOPOLOGY.identity_owner("agent") is None
+    assert TOPOLOGY.identity_owner("learner.tb0") is None and TOPOLOGY.identity_owner("nobody") is None
+    out = tmp_path / "fleet"
+    make_material(out, TOPOLOGY.identities(("tb0", "tb2")))
+    profile = SecureProfile(out, ("tls/127.0.0.1:7448",))
+    assert profile.fleet(TOPOLOGY) == ("tb0", "tb2") and not profile.mtls
+    profile.check_fleet(TOPOLOGY, ("tb2",))
+    with pytest.raises(SecureError, match=r"robot 'tb1' has no identity .*agent\.tb1.*it holds robots tb0, tb2"):
+        profile.check_fleet(TOPOLOGY, ("tb0", "tb1"))
+    strict = tmp_path / "strict.toml"
+    strict.write_text(Path(TOPOLOGY_PATH).read_text().replace('robot_pattern = "[A-Za-z0-9_-]{1,32}"',
+                                                               'robot_pattern = "tb[0-9]+"'))  # fmt: skip
+    assert load_topology(strict).robot_pattern == "tb[0-9]+"
+    with pytest.raises(ValueError, match="robot id 'rover' does not match the topology's robot_pattern 'tb"):
+        load_topology(strict).check_robots(["tb1", "rover"])
+    strict.write_text(Path(TOPOLOGY_PATH).read_text().replace('robots = ["tb0"]', 'robots = ["tb/0"]'))
+    with pytest.raises(ValueError, match=r"fleet\.robots: robot id 'tb/0'"):
+        load_topology(strict)
+
+
+def test_a_client_certificate_past_its_expiry_is_one_line_naming_it(tmp_path, monkeypatch):
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    from services.options import ConfigError
+    from services.session import SessionConfig
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "agent.tb0")])
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
+            .serial_number(1).not_valid_before(now - datetime.timedelta(days=10))
+            .not_valid_after(now - datetime.timedelta(days=1)).sign(key, hashes.SHA256()))  # fmt: skip
+    path = tmp_path / "agent.tb0.pem"
+    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    monkeypatch.setenv("SARL_ZENOH_TLS_CERT", str(path))
+    monkeypatch.setenv("SARL_ZENOH_TLS_KEY", str(tmp_path / "agent.tb0.key"))
+    with pytest.raises(ConfigError, match=rf"SARL_ZENOH_TLS_CERT: {path} expired on 20"):
+        SessionConfig.from_env()
+    path.write_text("not a certificate")
+    with pytest.raises(ConfigError, match="is not a PEM certificate"):
+        SessionConfig.from_env()
+    monkeypatch.delenv("SARL_ZENOH_TLS_KEY")
+    made = tmp_path / "made"
+    make_material(made, ["agent.tb0"], mtls=True)
+    monkeypatch.setenv("SARL_ZENOH_TLS_CERT", str(made / "certs" / "agent.tb0.pem"))
+    with pytest.raises(ConfigError, match="needs its key"):
+        SessionConfig.from_env()
+    monkeypatch.setenv("SARL_ZENOH_TLS_KEY", str(made / "certs" / "agent.tb0.key"))
+    assert SessionConfig.from_env().tls_cert.endswith("agent.tb0.pem")
+    for private in ("certs/agent.tb0.key", "credentials/agent.tb0"):
+        assert stat.S_IMODE((made / private).stat().st_mode) == 0o600, private
+    issued = x509.load_pem_x509_certificate((made / "certs" / "agent.tb0.pem").read_bytes())
+    assert issued.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "agent.tb0"
 
 
 def test_certs_writes_secrets_private_and_refuses_an_existing_directory(tmp_path):
