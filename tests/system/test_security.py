@@ -458,6 +458,20 @@ def test_mutual_tls_requires_each_identitys_own_certificate(mtls_secrets):
         router.close()
 
 
+def test_the_supervisor_starts_every_service_under_mutual_tls(mtls_secrets):
+    """`sarl up --secure` with `sarl certs --mtls` secrets: each child gets its own certificate, connects,
+    and announces itself (a child without one could not connect, and the start would time out)."""
+    log = io.StringIO()
+    profile = SecureProfile(mtls_secrets, (tls(free_port()),))
+    sup = Supervisor(robots=("tb0", "tb1"), skip=("agent",), out=log, secure=profile)
+    try:
+        sup.start()
+        assert "all services ready" in log.getvalue(), log.getvalue()
+        assert {keys.alive("environment", "tb1"), keys.alive("learner", "0")} <= sup.alive, sup.alive
+    finally:
+        sup.stop()
+
+
 # ------------------------------------------------------------------------------------ secrets
 
 
