@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import threading
 
+from schemas.topology import default_topology
 from services.session import SessionConfig, open_session
 
 
@@ -13,7 +14,8 @@ def serve_router(listen: tuple[str, ...]) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = open_session(SessionConfig(mode="router", connect=(), listen=listen))
+    limit = default_topology().max_receive_bytes()
+    session = open_session(SessionConfig(mode="router", connect=(), listen=listen, max_message_bytes=limit))
     print(f"sarl router: listening on {', '.join(listen)}; Ctrl-C stops it", flush=True)
     try:
         while not stop.wait(0.5):

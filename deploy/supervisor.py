@@ -194,7 +194,8 @@ class Supervisor:
 
     def start_router(self) -> None:
         extra = self.secure.router_settings(self.topology) if self.secure else {}
-        cfg = SessionConfig(mode="router", connect=(), listen=tuple(self.listen), extra=extra)
+        limit = self.topology.max_receive_bytes()  # what no service may be sent is dropped here already
+        cfg = SessionConfig(mode="router", connect=(), listen=tuple(self.listen), extra=extra, max_message_bytes=limit)
         self.router = open_session(cfg)
         self.router.liveliness().declare_subscriber(keys.ALIVE_ALL, self._on_liveliness, history=True)
         self.router.declare_queryable(keys.service_status("supervisor", "0"), self._on_status)

@@ -15,11 +15,13 @@ from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
 
+from schemas import messages
 from schemas.keys import KEYS
 
 TOPOLOGY_PATH = Path(__file__).with_name("topology.toml")
 KEY_KINDS = ("publishes", "subscribes", "queryables", "queries")
 IDENTITY_SEPARATOR = "."
+FRAMING_BYTES = 64 * 1024  # a message's key, encoding and zenoh's headers, beyond its payload
 _ROBOT_CHUNK = re.compile(r"[A-Za-z0-9_-]{1,32}")  # what a key chunk allows (schemas/keys.py)
 
 
@@ -61,6 +63,15 @@ class ServiceSpec:
             )
         out["watches"] = tuple(self._watched(w, robot) for w in self.watches)
         return out
+
+    def max_receive_bytes(self) -> int:
+        """The largest payload this service or client may be sent, bytes: the biggest `max_bytes` among the
+        messages it subscribes to, serves or is answered with, plus room for zenoh's framing. Its session
+        drops a bigger message before buffering it whole (`transport/link/rx/max_message_size`)."""
+        received = [KEYS[n].request for n in self.keys["subscribes"] + self.keys["queryables"]]
+        received += [KEYS[n].reply for n in self.keys["queries"]] + ["ErrorReply"]
+        models = [getattr(messages, name) for name in received if name]
+        return max(model.max_bytes for model in models) + FRAMING_BYTES
 
     def _watched(self, service: str, robot: str | None) -> str:
         """The liveliness tokens of `service` it follows: of its own robot only, when both are per robot."""
@@ -117,6 +128,10 @@ class Topology:
             known = ", ".join([*self.services, *self.clients])
             raise KeyError(f"{name!r} is not in the topology ({known})")
         return found
+
+    def max_receive_bytes(self) -> int:
+        """The largest message any service or client may be sent: the router's receive limit."""
+        return max(spec.max_receive_bytes() for spec in [*self.services.values(), *self.clients.values()])
 
     def start_order(self) -> list[str]:
         """Services with their dependencies first (a topological order); raises on a cycle."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import logging
 import os
 import signal
@@ -31,6 +32,7 @@ from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
 from schemas.topology import ServiceSpec, Topology, default_topology
+from services.memory import return_big_buffers
 from services.options import ConfigError
 from services.process_guard import Watchdog, die_with_supervisor, refuse_twin
 from services.queries import query, reply_error, reply_ok
@@ -103,8 +105,13 @@ class ServiceRuntime:
         topology: Topology | None = None,
     ):
         self.service, self.instance = service, instance
-        self.session_config = session or SessionConfig.from_env()  # ConfigError: bad credentials, certificate
+        return_big_buffers()  # a flood of big messages leaves no resident memory behind (services/memory.py)
         spec = (topology or default_topology()).spec(service)
+        cfg = session or SessionConfig.from_env()  # ConfigError: bad credentials, an expired certificate
+        # what it may be sent, from its keys' schemas: anything bigger is dropped by zenoh before it is buffered
+        self.session_config = dataclasses.replace(
+            cfg, max_message_bytes=cfg.max_message_bytes or spec.max_receive_bytes()
+        )
         check_identity(self.session_config.user, spec, instance)
         self.allowed = {kind: [zenoh.KeyExpr(k) for k in ks] for kind, ks in spec.allowed(instance).items()}
         self.log = logging.getLogger(f"sarl.{service}")

@@ -75,7 +75,8 @@ class SessionConfig:
     tls_cert: str | None = None  # this session's client certificate (mutual TLS, `sarl certs --mtls`)
     tls_key: str | None = None  # and its private key
     config_file: str | None = None
-    shm_all: bool = False  # shared memory for every message, not only those above zenoh's 3 KiB threshold
+    shm_all: bool = False  # shared memory for every message (off otherwise: see zenoh_config)
+    max_message_bytes: int | None = None  # a bigger message is dropped before it is buffered whole
     extra: dict[str, str] = field(default_factory=dict)  # raw json5 inserts, key -> value text
 
     def __post_init__(self) -> None:
@@ -181,6 +182,12 @@ def zenoh_config(cfg: SessionConfig) -> zenoh.Config:
         if cfg.shm_all:
             c.insert_json5("transport/shared_memory/enabled", "true")
             c.insert_json5("transport/shared_memory/transport_optimization/message_size_threshold", "1")
+        else:
+            # zenoh's default puts every message over 3 KiB through shared memory, where no receive limit
+            # applies: a local sender's 65 MiB payload landed whole in the receiver (docs/zenoh.md)
+            c.insert_json5("transport/shared_memory/enabled", "false")
+        if cfg.max_message_bytes is not None:
+            c.insert_json5("transport/link/rx/max_message_size", str(cfg.max_message_bytes))
         if cfg.user is not None:
             c.insert_json5("transport/auth/usrpwd/user", json.dumps(cfg.user))
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(cfg.password or ""))

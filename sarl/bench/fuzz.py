@@ -4,14 +4,19 @@ The supervisor starts the router, an environment, world_control and the learner 
 else moves); a client then sends `--count` payloads (40,000 by default), round-robin over every key those
 services take messages or queries on, each one of: random bytes, a msgpack map of random fields, a valid
 message of that key's type with one field broken, a valid message cut short, or 100 KiB of a valid-looking
-prefix. Queries are sent without waiting for their (error) replies, a few hundred in flight at most. The
-resident memory (VmRSS) of each service process is read after the first 1,000 payloads and at the end;
-target (issue 9): the end within 20 MiB of the first reading. Every service must still answer its status
-query afterwards.
+prefix. Then come `--large` rounds (40 by default) of two big ones: a valid-looking Trajectory of 100,000
+steps (8 MB, within its schema's limit; the learner takes it but does not learn from it), and, round-robin
+over the keys, a payload 1 MiB over its key's schema limit or an 8 MB msgpack array (two over 64 MiB
+first).
+Queries are sent without waiting for their (error) replies, a few hundred in flight at most. The resident
+memory (VmRSS) of each service process is read after the first 1,000 payloads, after the small ones and at
+the end; target (issue 9, issue 25): each reading within 20 MiB of the first. Every service must still
+answer its status query afterwards.
 """
 
 from __future__ import annotations
 
+import collections
 import io
 import threading
 import time
@@ -22,7 +27,7 @@ import zenoh
 
 from deploy.supervisor import Supervisor
 from sarl.bench.options import FuzzOptions
-from schemas import keys
+from schemas import keys, messages
 from schemas.codec import encode
 from schemas.messages import (
     Action,
@@ -89,21 +94,61 @@ def hostile(valid: bytes, rng: np.random.Generator) -> bytes:
     return valid + rng.bytes(100 * 1024)
 
 
-def _rss_mib(pid: int) -> float:
+MiB = 1024 * 1024
+
+
+def _model_of(key: str):
+    """The message model a key carries (what its subscriber or queryable decodes)."""
+    spec = next(k for k in keys.KEY_SPACE if zenoh.KeyExpr(k.selector()).intersects(zenoh.KeyExpr(key)))
+    return getattr(messages, spec.request, None)
+
+
+def large_payloads(targets: list[tuple[str, tuple[str, bytes]]], count: int, rng: np.random.Generator):
+    """(key, how, payload, kind) x 2 `count`: a long trajectory for the learner, then a big payload for the
+    next key in turn (module docstring)."""
+    h = 100_000
+    long = Trajectory(robot=ROBOT, episode=0, seq=1, task_index=1, states=rng.normal(size=(h + 1, 2)),
+                      discrete_states=np.zeros((h + 1, 4), dtype=np.int64), actions=rng.normal(size=(h, 2)),
+                      action_indices=np.full(h, -1), rewards=rng.normal(size=h), terminated=False,
+                      truncated=True, success=False)  # fmt: skip
+    array = msgpack.packb({"robot": ROBOT, "states": list(range(1_000_000))})  # 1e6 ints: ~5 MB, 8 MB in Python
+    trajectory = keys.agent_trajectory(ROBOT)
+    for i in range(count):
+        yield trajectory, "pub", encode(long.model_copy(update={"seq": 1 + i})), "8 MB trajectory"  # each new
+        key, (how, _) = targets[i % len(targets)]
+        model = _model_of(key)
+        limit = model.max_bytes if model is not None else 64 * 1024
+        if i < 2:
+            yield key, how, rng.bytes(65 * MiB), "over 64 MiB"
+        elif i % 2:
+            yield key, how, rng.bytes(limit + MiB), "over its limit"
+        else:
+            yield key, how, array, "8 MB array"
+
+
+def _rss_mib(pid: int, field: str = "VmRSS") -> float:
+    """Resident memory of a process, MiB (`VmHWM`: its peak so far)."""
     with open(f"/proc/{pid}/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for pid {pid}")
+    raise RuntimeError(f"no {field} for pid {pid}")
 
 
-def run(count: int = FuzzOptions.count, first: int = 1_000, seed: int = 0, in_flight: int = 200) -> dict:
+def run(
+    count: int = FuzzOptions.count,
+    large: int = FuzzOptions.large,
+    first: int = 1_000,
+    seed: int = 0,
+    in_flight: int = 200,
+) -> dict:
     port, log = free_port(), io.StringIO()
     sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{port}",), skip=("agent",), out=log)
     rng = np.random.default_rng(seed)
     targets = list(_samples().items())
     pending = threading.BoundedSemaphore(in_flight)
     rss: dict[str, dict[str, float]] = {}
+    kinds: collections.Counter[str] = collections.Counter()
     t0 = time.monotonic()
     try:
         sup.start()
@@ -114,27 +159,42 @@ def run(count: int = FuzzOptions.count, first: int = 1_000, seed: int = 0, in_fl
         def done(_reply=None) -> None:
             pending.release()
 
-        for i in range(count):
-            if i == first:
-                time.sleep(1.0)  # let the first 1,000 be handled before the first reading
-                rss["after_first"] = {s: _rss_mib(pids[s]) for s in SERVICES}
-            key, (how, valid) = targets[i % len(targets)]
-            payload = hostile(valid, rng)
+        def send(key: str, how: str, payload: bytes) -> None:
             if how == "pub":
                 publishers[key].put(payload)
             else:
                 pending.acquire()
                 session.get(key, handler=zenoh.handlers.Callback(lambda _r: None, done), payload=payload, timeout=5.0)
-        for _ in range(in_flight):  # every query answered (or timed out)
-            pending.acquire()
-        time.sleep(1.0)
+
+        def settle() -> None:
+            for _ in range(in_flight):  # every query answered (or timed out)
+                pending.acquire()
+            time.sleep(1.0)
+            for _ in range(in_flight):
+                pending.release()
+
+        for i in range(count):
+            if i == first:
+                time.sleep(1.0)  # let the first 1,000 be handled before the first reading
+                rss["after_first"] = {s: _rss_mib(pids[s]) for s in SERVICES}
+            key, (how, valid) = targets[i % len(targets)]
+            send(key, how, hostile(valid, rng))
+        settle()
+        rss["after_small"] = {s: _rss_mib(pids[s]) for s in SERVICES}
+        for key, how, payload, kind in large_payloads(targets, large, rng):
+            kinds[kind] += 1
+            send(key, how, payload)
+            time.sleep(0.05)  # a flood, not one burst that zenoh's drop policy would thin out before it lands
+        settle()
         rss["end"] = {s: _rss_mib(pids[s]) for s in SERVICES}
-        answering = {}
+        rss["peak"] = {s: _rss_mib(pids[s], "VmHWM") for s in SERVICES}
+        answering, causes = {}, {}
         for s in SERVICES:
             instance = ROBOT if s == "environment" else "0"
             try:
                 status = query(session, keys.service_status(s, instance), None, ServiceStatus, 5.0)
                 answering[s] = sum(status.dropped.values())
+                causes[s] = dict(status.dropped)
             except QueryError:
                 answering[s] = -1
         restarts = {c.name: c.restarts for c in sup.children}
@@ -142,20 +202,31 @@ def run(count: int = FuzzOptions.count, first: int = 1_000, seed: int = 0, in_fl
         sup.stop()
     return {
         "payloads": count,
+        "large": large,
         "seconds": time.monotonic() - t0,
         "rss_mib": rss,
-        "growth_mib": {s: rss["end"][s] - rss["after_first"][s] for s in SERVICES},
+        "growth_mib": {s: max(rss[r][s] for r in ("after_small", "end")) - rss["after_first"][s] for s in SERVICES},
         "drops_counted": answering,
+        "drops_by_cause": causes,
+        "refused_trajectories": causes.get("learner", {}).get("refused trajectory", 0),
+        "large_by_kind": dict(kinds),
         "restarts": restarts,
     }
 
 
 def report(f: dict) -> str:
-    lines = [f"fuzz: {f['payloads']} hostile payloads in {f['seconds']:.0f} s (resident memory, MiB)"]
+    big = ", ".join(f"{n} {kind}" for kind, n in f["large_by_kind"].items())
+    lines = [
+        f"fuzz: {f['payloads']} hostile payloads, then {2 * f['large']} big ones ({big}), in {f['seconds']:.0f} s",
+        f"  the learner refused (taken, receipted, not learned from) {f['refused_trajectories']} long trajectories",
+        "  resident memory, MiB:",
+    ]
     for s, growth in f["growth_mib"].items():
+        mib = f["rss_mib"]
         lines.append(
-            f"  {s:14s} after 1,000: {f['rss_mib']['after_first'][s]:.1f}  end: {f['rss_mib']['end'][s]:.1f}  "
-            f"growth {growth:+.1f} (target <= 20)  drops counted {f['drops_counted'][s]}  "
+            f"  {s:14s} after 1,000: {mib['after_first'][s]:.1f}  small: {mib['after_small'][s]:.1f}  "
+            f"big: {mib['end'][s]:.1f}  growth {growth:+.1f} (target <= 20)  peak {mib['peak'][s]:.0f}  "
+            f"drops {f['drops_counted'][s]}  "
             f"restarts {f['restarts'].get(s, 0)}"
         )
     return "\n".join(lines)

@@ -47,6 +47,7 @@ class FloodOptions:
 @dataclass(frozen=True)
 class FuzzOptions:
     count: int = option(40_000, "hostile payloads")
+    large: int = option(40, "big payloads after them: 8 MB trajectories, over each key's limit, two over 64 MiB")
 
 
 @dataclass(frozen=True)

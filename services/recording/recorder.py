@@ -21,6 +21,7 @@ from pathlib import Path
 from schemas import keys
 from schemas.codec import CodecError, decode
 from schemas.messages import StepResult, TaskRequest, TaskSpec
+from schemas.topology import default_topology
 from services.environment.config import EnvConfig
 from services.queries import QueryError, query
 from services.recording.mcap_file import McapRecording
@@ -148,7 +149,8 @@ def record(path: Path, connect: tuple[str, ...] | None = None, robots: tuple[str
            seconds: float | None = None, episodes: int | None = None, on_ready=None) -> RecordSummary:  # fmt: skip
     """Record the system at `connect` (default: $SARL_ZENOH_CONNECT or the local router) into `path` until
     `seconds` have passed, `episodes` episodes have ended, or Ctrl-C. `on_ready()` runs once it listens."""
-    cfg = SessionConfig.from_env(**({"connect": connect} if connect else {}))
+    limit = default_topology().spec("recorder").max_receive_bytes()
+    cfg = SessionConfig.from_env(max_message_bytes=limit, **({"connect": connect} if connect else {}))
     session = open_session(cfg)
     try:
         recorder = Recorder(session, path, robots)

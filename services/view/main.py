@@ -34,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from schemas.topology import default_topology
     from services.runtime import set_from_signal_handler
     from services.session import SessionConfig, open_session
     from services.view.rerun_sink import RerunSink, ViewUnavailable
@@ -53,7 +54,10 @@ def run(args) -> int:
         return 2
     connect = endpoints(args.connect)
     try:
-        session = open_session(SessionConfig.from_env(**({"connect": connect} if connect else {})))
+        limit = default_topology().spec("viewer").max_receive_bytes()
+        session = open_session(
+            SessionConfig.from_env(max_message_bytes=limit, **({"connect": connect} if connect else {}))
+        )
     except ConnectionError as exc:
         print(f"sarl: {exc}", file=sys.stderr)
         return 2

@@ -95,3 +95,23 @@ def test_bench_transport_view_section_runs_the_loop_with_a_live_view_listening()
     figures = view_cost(steps=60, rounds=2)
     assert 0.2 < figures["ratio"] < 5 and figures["steps_per_s_with_view"] > 0
     assert "bench: " in figures["view_summary_last_round"] and "dropped: none" in figures["view_summary_last_round"]
+
+
+def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
+    """Hostile payloads, then 8 MB trajectories, payloads over their key's limit and two over 64 MiB: no
+    service restarts or stops answering, each stays within 20 MiB of its size after the first payloads,
+    the learner receipts the long trajectories as refused, and the environment's peak shows that no 65 MiB
+    payload ever landed in it whole (its receive limit is its schemas' 1 MiB)."""
+    from sarl.bench import fuzz
+
+    figures = fuzz.run(count=1_500, large=10, first=500)
+    json.dumps(figures)
+    assert figures["restarts"] == {"environment": 0, "world_control": 0, "learner": 0}, figures
+    assert all(n > 0 for n in figures["drops_counted"].values()), figures  # each answered and counted
+    assert figures["large_by_kind"]["8 MB trajectory"] == 10 and figures["large_by_kind"]["over 64 MiB"] == 2
+    assert figures["refused_trajectories"] == 10, figures["drops_by_cause"]
+    for service, growth in figures["growth_mib"].items():
+        assert growth <= 20, (service, figures["rss_mib"])
+    rss = figures["rss_mib"]
+    assert rss["peak"]["environment"] < rss["after_first"]["environment"] + 40, rss
+    assert "big ones" in fuzz.report(figures)
