@@ -315,7 +315,7 @@ class Supervisor:
         for child in self.children:
             if child.done or child.proc is None:
                 continue
-            rc = child.proc.poll()
+            rc, hung = child.proc.poll(), False
             if rc is None:
                 if child.restart_at is not None or not self._hung(child, now):
                     continue
@@ -324,13 +324,13 @@ class Supervisor:
                     f"{child.name} lost its liveliness token {self.hung_after:.0f} s ago: hung, restarting",
                 )
                 self._kill(child)
-                rc = child.proc.poll()
+                rc, hung = child.proc.poll(), True
             if child.restart_at is not None:
                 if now >= child.restart_at:
                     child.restarts += 1
                     self._spawn(child)
                 continue
-            if rc == 0 and child.finishes:
+            if rc == 0 and child.finishes and not hung:  # a hung one that took its SIGTERM well is not done
                 child.done = True
                 self.say("supervisor", f"{child.name} finished")
                 continue

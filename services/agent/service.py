@@ -21,7 +21,7 @@ from services.agent.rollout import StopRequested, episode_metrics
 from services.agent.runner import AgentRunner, NoProgress, RunHooks, episode_start
 from services.agent.trajectory_recorder import TrajectoryRecorder
 from services.inbox import Inbox
-from services.queries import ask_again
+from services.queries import QueryError, ask_again
 from services.runtime import ServiceRuntime
 
 SERVICE = "agent"
@@ -132,7 +132,13 @@ class AgentService:
         request = TaskRequest(index=index, robot=self.robot)
         ask = lambda _left: self.rt.query(keys.world_task(self.robot), request, TaskSpec, 15.0)  # noqa: E731
         warn = lambda exc: self.rt.log.warning("task %d: %s; asking again", index, exc)  # noqa: E731
-        return ask_again(ask, self.select_patience, lambda: self.rt.stopping, self.rt.stop_event.wait, on_retry=warn)
+        try:
+            stopping = lambda: self.rt.stopping  # noqa: E731
+            return ask_again(ask, self.select_patience, stopping, self.rt.stop_event.wait, on_retry=warn)
+        except QueryError:
+            if self.rt.stopping:  # a stop while it asked (a SIGTERM to a stopped agent): a stop, not a failure
+                raise StopRequested(f"stopped while asking for task {index}") from None
+            raise
 
     # ----------------------------------------------------------------------------------- run
 

@@ -31,6 +31,24 @@ def _alive(pid: int) -> bool:
     return True
 
 
+class _Log(io.StringIO):
+    """The supervisor's output, and `wait_for(text)`: until a write holding it, or `timeout` s."""
+
+    def __init__(self):
+        super().__init__()
+        self.cond = threading.Condition()
+
+    def write(self, text: str) -> int:
+        with self.cond:
+            n = super().write(text)
+            self.cond.notify_all()
+            return n
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: text in self.getvalue(), timeout)
+
+
 def _supervisor(port, **kwargs) -> Supervisor:
     return Supervisor(listen=(endpoint(port),), out=kwargs.pop("out", io.StringIO()), **kwargs)
 
@@ -175,6 +193,30 @@ def test_hung_service_is_detected_by_its_lease_and_restarted():
     finally:
         sup.stop()
     assert "lost its liveliness token" in log.getvalue()
+
+
+def test_a_hung_agent_that_exits_cleanly_on_the_supervisors_sigterm_is_restarted_not_finished(tmp_path):
+    """Found by `sarl bench chaos`: an agent stopped (SIGSTOP) past the hang limit and resumed while the
+    supervisor's SIGTERM waited for it exits 0, as on any stop; the supervisor took that for the end of its
+    curriculum and the robot's run ended with most of it undone."""
+    port, log = free_port(), _Log()
+    extra = {"agent": ["--episodes", "50", "--state-dir", str(tmp_path / "agent")]}
+    sup = _supervisor(port, out=log, hung_after=1.0, startup_grace=1.0, grace=10.0, extra_args=extra)
+    try:
+        sup.start()
+        agent = next(c for c in sup.children if c.service == "agent")
+        stopped = agent.proc.pid
+        runner = _run_in_background(sup)
+        os.kill(stopped, signal.SIGSTOP)
+        assert log.wait_for("agent lost its liveliness token", 30), log.getvalue()
+        os.kill(stopped, signal.SIGCONT)  # within the SIGTERM's grace: it stops cleanly, exit 0
+        assert log.wait_for("agent exited with 0; restarting", 30), log.getvalue()
+        assert sup.wait_alive({keys.alive("agent", "tb0")}, 30) and agent.proc.pid != stopped
+        assert not sup.finished("agent") and "agent finished" not in log.getvalue()
+        sup.stop_event.set()
+        runner.join(timeout=30)
+    finally:
+        sup.stop()
 
 
 def _running(pid: int) -> bool:
