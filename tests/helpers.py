@@ -190,41 +190,31 @@ def sh(*args: str) -> subprocess.CompletedProcess:
 
 class Host:
     """A second host: a network namespace joined to this one by a veth pair (robot_ip here, learner_ip
-    there). Building one needs root and iproute2: without them the test is skipped, saying why; as root
-    (CI) a namespace that cannot be built fails the test. Nothing falls back to a second loopback address,
-    which would not cross a host."""
+    there; `sarl.netns.SecondHost`). Building one needs root and iproute2: without them the test is
+    skipped, saying why; as root (CI) a namespace that cannot be built fails the test. Nothing falls back
+    to a second loopback address, which would not cross a host."""
 
     def __init__(self):
-        tag = f"{os.getpid() % 10000}"
-        self.ns, self.veth_a, self.veth_b = f"sarl-lrn-{tag}", f"sla{tag}", f"slb{tag}"
+        from sarl.netns import SecondHost
+
         # a subnet of this pytest worker's own (gw0, gw1, ... of pytest-xdist), so that two workers' hosts
         # never share one; 10.213.0.x stays for the certificates' fixed address
         worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
-        octet = 20 + (worker % 8) * 25 + os.getpid() % 25
-        self.robot_ip, self.learner_ip = f"10.213.{octet}.1", f"10.213.{octet}.2"
-        self.netns = False
+        self.second = SecondHost(f"lrn{os.getpid() % 10000}", 20 + (worker % 8) * 25 + os.getpid() % 25)
+        self.ns, self.veth_a = self.second.ns, self.second.veth_here
+        self.robot_ip, self.learner_ip = self.second.here_ip, self.second.there_ip
 
     def __enter__(self) -> Host:
         import pytest
 
+        from sarl.netns import NamespaceError
+
         if os.geteuid() != 0 or not shutil.which("ip"):
             pytest.skip("a second host needs network namespaces: root and iproute2 (`ip`)")
-        steps = [
-            ("ip", "netns", "add", self.ns),
-            ("ip", "link", "add", self.veth_a, "type", "veth", "peer", "name", self.veth_b),
-            ("ip", "link", "set", self.veth_b, "netns", self.ns),
-            ("ip", "addr", "add", f"{self.robot_ip}/30", "dev", self.veth_a),
-            ("ip", "link", "set", self.veth_a, "up"),
-            ("ip", "-n", self.ns, "addr", "add", f"{self.learner_ip}/30", "dev", self.veth_b),
-            ("ip", "-n", self.ns, "link", "set", self.veth_b, "up"),
-            ("ip", "-n", self.ns, "link", "set", "lo", "up"),
-        ]
-        for step in steps:
-            done = sh(*step)
-            if done.returncode != 0:
-                self.__exit__()
-                raise AssertionError(f"cannot build the second host: {' '.join(step)}: {done.stderr.strip()}")
-        self.netns = True
+        try:
+            self.second.__enter__()
+        except NamespaceError as exc:
+            raise AssertionError(str(exc)) from None
         return self
 
     def reaches(self, ip: str, port: int) -> bool:
@@ -239,7 +229,7 @@ class Host:
         assert not self.reaches("127.0.0.1", port), "the other host shares this host's loopback"
 
     def command(self, argv: list[str]) -> list[str]:
-        return ["ip", "netns", "exec", self.ns, *argv] if self.netns else argv
+        return self.second.command(argv)
 
     def sarl(self, argv: list[str], env: dict[str, str]) -> subprocess.Popen:
         """`sarl ARGV` on this host (its own process group, output piped; `stop` it)."""
@@ -253,8 +243,7 @@ class Host:
         )
 
     def __exit__(self, *exc) -> None:
-        sh("ip", "link", "del", self.veth_a)
-        sh("ip", "netns", "del", self.ns)
+        self.second.__exit__()
 
 
 class Lines:

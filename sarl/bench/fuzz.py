@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import collections
 import io
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -126,6 +128,53 @@ def large_payloads(targets: list[tuple[str, tuple[str, bytes]]], count: int, rng
             yield key, how, array, "8 MB array"
 
 
+class Insider:
+    """`--as-identity`: the services under the secure profile (throw-away secrets for robot fz0), and the
+    payloads sent by a client authenticated as that identity, on the keys the topology lets it publish
+    or query (the router drops the rest, so only those reach a service)."""
+
+    def __init__(self, identity: str, port: int):
+        from deploy.certs import make_material
+        from deploy.secure import SecureProfile, identities
+        from schemas.topology import default_topology
+
+        topology = default_topology()
+        owner = topology.identity_owner(identity)
+        known = identities(topology, (ROBOT,))
+        if owner is None or identity not in known:
+            raise ValueError(f"--as-identity: unknown identity {identity!r} (one of {', '.join(known)})")
+        spec, robot = owner
+        self.identity, self.allowed = identity, spec.allowed(robot)
+        self._tmp = tempfile.TemporaryDirectory(prefix="sarl-fuzz-")
+        secrets = Path(self._tmp.name) / "secrets"
+        make_material(secrets, known)
+        self.endpoint = f"tls/127.0.0.1:{port}"
+        self.profile = SecureProfile(secrets, (self.endpoint,))
+        self._session = None
+
+    def mine(self, targets: list) -> list:
+        """The targets this identity may send on; ValueError when there is none."""
+        ok = {"pub": self.allowed["publishes"], "query": self.allowed["queries"]}
+        mine = [(key, (how, v)) for key, (how, v) in targets
+                if any(zenoh.KeyExpr(e).includes(zenoh.KeyExpr(key)) for e in ok[how])]  # fmt: skip
+        if not mine:
+            raise ValueError(f"--as-identity {self.identity}: it may send nothing the fuzzed services take")
+        return mine
+
+    def session(self):
+        from services.session import SessionConfig, open_session, read_credentials
+
+        user, password = read_credentials(self.profile.credentials(self.identity))
+        cfg = SessionConfig(connect=(self.endpoint,), user=user, password=password, tls_ca=str(self.profile.ca))
+        self._session = open_session(cfg)
+        return self._session
+
+    def close(self) -> None:
+        if self._session is not None:
+            self._session.close()
+        self._tmp.cleanup()
+
+
 def _rss_mib(pid: int, field: str = "VmRSS") -> float:
     """Resident memory of a process, MiB (`VmHWM`: its peak so far)."""
     with open(f"/proc/{pid}/status") as f:
@@ -138,21 +187,27 @@ def _rss_mib(pid: int, field: str = "VmRSS") -> float:
 def run(
     count: int = FuzzOptions.count,
     large: int = FuzzOptions.large,
+    as_identity: str | None = FuzzOptions.as_identity,
     first: int = 1_000,
     seed: int = 0,
     in_flight: int = 200,
 ) -> dict:
     port, log = free_port(), io.StringIO()
-    sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{port}",), skip=("agent",), out=log)
     rng = np.random.default_rng(seed)
     targets = list(_samples().items())
+    insider = Insider(as_identity, port) if as_identity else None
+    if insider is not None:
+        targets = insider.mine(targets)
+    listen = (insider.endpoint,) if insider else (f"tcp/127.0.0.1:{port}",)
+    sup = Supervisor(robots=(ROBOT,), listen=listen, skip=("agent",), out=log,
+                     secure=insider.profile if insider else None)  # fmt: skip
     pending = threading.BoundedSemaphore(in_flight)
     rss: dict[str, dict[str, float]] = {}
     kinds: collections.Counter[str] = collections.Counter()
     t0 = time.monotonic()
     try:
         sup.start()
-        session = sup.router
+        session = insider.session() if insider else sup.router  # who sends; the router's own session reads
         pids = {c.service: c.proc.pid for c in sup.children}
         publishers = {key: session.declare_publisher(key) for key, (how, _) in targets if how == "pub"}
 
@@ -182,6 +237,8 @@ def run(
         settle()
         rss["after_small"] = {s: _rss_mib(pids[s]) for s in SERVICES}
         for key, how, payload, kind in large_payloads(targets, large, rng):
+            if how == "pub" and key not in publishers:
+                continue  # an insider that may not publish trajectories
             kinds[kind] += 1
             send(key, how, payload)
             time.sleep(0.05)  # a flood, not one burst that zenoh's drop policy would thin out before it lands
@@ -192,15 +249,19 @@ def run(
         for s in SERVICES:
             instance = ROBOT if s == "environment" else "0"
             try:
-                status = query(session, keys.service_status(s, instance), None, ServiceStatus, 5.0)
+                status = query(sup.router, keys.service_status(s, instance), None, ServiceStatus, 5.0)
                 answering[s] = sum(status.dropped.values())
                 causes[s] = dict(status.dropped)
             except QueryError:
                 answering[s] = -1
         restarts = {c.name: c.restarts for c in sup.children}
     finally:
+        if insider is not None:
+            insider.close()
         sup.stop()
     return {
+        "as_identity": as_identity,
+        "keys": [key for key, _ in targets],
         "payloads": count,
         "large": large,
         "seconds": time.monotonic() - t0,
@@ -216,8 +277,10 @@ def run(
 
 def report(f: dict) -> str:
     big = ", ".join(f"{n} {kind}" for kind, n in f["large_by_kind"].items())
+    who = f" as {f['as_identity']} (secure profile) on {', '.join(f['keys'])}" if f["as_identity"] else ""
     lines = [
-        f"fuzz: {f['payloads']} hostile payloads, then {2 * f['large']} big ones ({big}), in {f['seconds']:.0f} s",
+        f"fuzz{who}: {f['payloads']} hostile payloads, then {sum(f['large_by_kind'].values())} big ones ({big}), "
+        f"in {f['seconds']:.0f} s",
         f"  the learner refused (taken, receipted, not learned from) {f['refused_trajectories']} long trajectories",
         "  resident memory, MiB:",
     ]

@@ -45,9 +45,24 @@ class FloodOptions:
 
 
 @dataclass(frozen=True)
+class ChaosOptions:
+    minutes: float = option(30.0, "minutes of faults (the undisturbed reference run comes first)")
+    seed: int = option(0, "seeds the fault schedule and the robots' curricula")
+    schedule: str | None = option(None, "a JSON list of faults ({at, kind, target, seconds}) instead of a seeded one")
+    out: str | None = option(None, "where the two runs keep their logs, states and curricula (default: a new temp dir)")
+
+    def __post_init__(self) -> None:
+        if not 0 < self.minutes <= 24 * 60:
+            raise ValueError(f"--minutes must be in (0, 1440], got {self.minutes}")
+
+
+@dataclass(frozen=True)
 class FuzzOptions:
     count: int = option(40_000, "hostile payloads")
     large: int = option(40, "big payloads after them: 8 MB trajectories, over each key's limit, two over 64 MiB")
+    as_identity: str | None = option(
+        None, "send as this identity under the secure profile (agent.fz0, teleop.fz0, operator, ...): an insider"
+    )
 
 
 @dataclass(frozen=True)
@@ -89,6 +104,7 @@ def arguments(options) -> dict:
 
 #: The options of each benchmark, by name.
 OPTIONS = {
+    "chaos": ChaosOptions,
     "cluster": ClusterOptions,
     "env": EnvOptions,
     "flood": FloodOptions,

@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import importlib
 import json
+import sys
 
 from services.options import add_options, from_namespace
 
 SUMMARIES = {
+    "chaos": "random overlapping faults through a two-robot run, then nothing lost and the same final state",
     "cluster": "episodes per second on Ray, one node and two, beside the local pool (needs the cluster extra)",
     "env": "control steps per second of the environment core, beside bare pybullet",
     "flood": "what a flooding client does to the environment's two loops",
@@ -42,6 +44,10 @@ def bench(args, parser) -> int:
     except ValueError as exc:
         args.usage.error(str(exc))
     module = importlib.import_module(f"sarl.bench.{args.bench}")
-    figures = module.run(**arguments(options))
+    try:
+        figures = module.run(**arguments(options))
+    except ValueError as exc:  # a bad input file the bench reads (a chaos schedule)
+        print(f"sarl: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(figures, indent=2, default=str) if args.json else module.report(figures))
-    return 0
+    return 1 if figures.get("holds") is False else 0  # a bench with pass/fail checks (chaos) fails the command

@@ -243,7 +243,7 @@ class LearnerCore:
         return self.status(f"checkpoint written to {root}", str(root))
 
     @classmethod
-    def restore(cls, path: str | Path, factories: dict | None = None) -> LearnerCore:
+    def restore(cls, path: str | Path, factories: dict | None = None, jump: bool = True) -> LearnerCore:
         """The core a checkpoint directory holds; algorithms it lacks are made from `factories` on a swap."""
         root = Path(path)
         try:
@@ -261,12 +261,20 @@ class LearnerCore:
         if core.active_name not in core.instances:
             raise ValueError(f"{root}: checkpoint of the active algorithm {core.active_name} is missing")
         core.version, core.consumed, core.per_robot = meta["version"], meta["consumed"], meta["per_robot"]
-        core.version += RESTORE_VERSION_GAP  # versions never go back (see RESTORE_VERSION_GAP)
+        if jump:
+            core.jump_versions()
         core.ledger, core.duplicates = SeqLedger.from_state(meta), meta["duplicates"]
         core.tasks_seen = set(meta["tasks_seen"])
         core.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
         core.stale = int(meta.get("stale", 0))
         return core
+
+    def jump_versions(self) -> None:
+        """Move the policy version past anything the previous process may have published since its
+        checkpoint (RESTORE_VERSION_GAP). After the journal's replay, not before: replayed, the journal's
+        trajectories meet the versions they were made under, as they did the first time; a jump before
+        would make every one after the replay's first update stale, and the state differ."""
+        self.version += RESTORE_VERSION_GAP
 
     def status(self, message: str = "", checkpoint_path: str | None = None) -> LearnerStatus:
         extra = (

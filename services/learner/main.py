@@ -54,11 +54,13 @@ def open_learner(opts: LearnerOptions) -> tuple[LearnerCore, Journal | None, str
     factories, directory = opts.factories(), opts.checkpoint_dir
     resume = opts.restore or (directory if directory and (directory / "hub.json").exists() else None)
     try:
-        core = LearnerCore.restore(resume, factories) if resume else LearnerCore(opts.algorithm, factories)
+        core = LearnerCore.restore(resume, factories, jump=False) if resume else LearnerCore(opts.algorithm, factories)
     except ValueError as exc:  # a corrupt or foreign checkpoint: no restart mends it
         raise ConfigError(f"cannot resume from {resume}: {exc}") from exc
     said = f"resumed from {resume}" if resume else ""
     if directory is None:
+        if resume:
+            core.jump_versions()
         return core, None, said
     journal = Journal(directory)
     if journal.log.torn:
@@ -72,6 +74,8 @@ def open_learner(opts: LearnerOptions) -> tuple[LearnerCore, Journal | None, str
         replayed = journal.replay(core.take)
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
+    if resume:
+        core.jump_versions()  # after the replay, which must meet the versions its trajectories were made under
     if replayed:
         said += f"; replayed {replayed} journaled trajectories"
     return core, journal, said.lstrip("; ")

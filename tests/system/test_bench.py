@@ -115,3 +115,18 @@ def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
     rss = figures["rss_mib"]
     assert rss["peak"]["environment"] < rss["after_first"]["environment"] + 40, rss
     assert "big ones" in fuzz.report(figures)
+
+
+def test_bench_fuzz_as_an_insider_sends_only_on_its_own_keys_and_crashes_nothing():
+    """`--as-identity agent.fz0`: under the secure profile, hostile payloads from the agent's own
+    credentials, on the keys the topology lets it publish or query; every service counts its drops and
+    stays up and within its memory bound."""
+    from sarl.bench import fuzz
+
+    figures = fuzz.run(count=800, large=3, as_identity="agent.fz0", first=300)
+    assert set(figures["keys"]) == {"sarl/fz0/env/action", "sarl/fz0/agent/trajectory", "sarl/fz0/env/reset",
+                                    "sarl/fz0/world/task", "sarl/learner/policy/*/1"}  # fmt: skip
+    assert figures["restarts"] == {"environment": 0, "world_control": 0, "learner": 0}, figures
+    assert all(n > 0 for n in figures["drops_counted"].values()), figures
+    assert figures["refused_trajectories"] == 3 and max(figures["growth_mib"].values()) <= 20, figures
+    assert "as agent.fz0 (secure profile)" in fuzz.report(figures)

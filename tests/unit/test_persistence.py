@@ -195,3 +195,39 @@ def test_a_checkpoint_from_before_descriptors_loads_and_learns_on_with_zero_shot
     core.checkpoint(tmp_path / "again")
     again = LearnerCore.restore(tmp_path / "again")
     assert np.array_equal(again.active.descriptors[9], np.array(m)) and again.consumed == 80
+
+
+def test_a_restarted_learner_replays_its_journal_under_the_versions_it_was_made_with(tmp_path):
+    """Found by `sarl bench chaos`: a learner restarted on its checkpoint directory jumped its policy
+    versions before replaying the journal, so every journaled trajectory after the replay's first update
+    looked stale (made under an older policy) and was not learned from; its state then differed from a
+    learner that never stopped. Now: the same state, nothing stale, and the versions jump after the replay."""
+    from services.learner.core import RESTORE_VERSION_GAP, LearnerCore
+    from services.learner.journal import Journal
+    from services.learner.main import LearnerOptions, open_learner
+    from tests.helpers import trajectory
+
+    opts = LearnerOptions(algorithm="reinforce", checkpoint_dir=tmp_path / "ck", set=("reinforce.batch_size=2",))
+
+    def episode(core: LearnerCore, seq: int):  # as a synchronous agent makes it: under the newest policy
+        return trajectory("tb0", seq, task=3, h=8).model_copy(update={"policy_version": core.published.get(3, 0)})
+
+    reference = LearnerCore("reinforce", opts.factories())
+    for seq in range(10):
+        reference.take(episode(reference, seq))
+    crashed, journal = LearnerCore("reinforce", opts.factories()), Journal(tmp_path / "ck")
+    for seq in range(7):
+        if seq == 2:
+            crashed.checkpoint(tmp_path / "ck")
+            journal.checkpointed()
+        crashed.take(episode(crashed, seq), journal)
+    journal.close()
+    restarted, journal, said = open_learner(opts)  # the checkpoint after 2, the journal's 5 replayed
+    assert "replayed 5 journaled trajectories" in said and restarted.stale == 0
+    assert restarted.version > crashed.version + RESTORE_VERSION_GAP // 2  # never reused afterwards
+    for seq in range(7, 10):
+        restarted.take(episode(restarted, seq), journal)
+    journal.close()
+    assert restarted.stale == 0 and restarted.consumed == reference.consumed == 10
+    np.testing.assert_array_equal(restarted.policy(3).theta, reference.policy(3).theta)
+    np.testing.assert_array_equal(restarted.policy(3).sigma, reference.policy(3).sigma)
