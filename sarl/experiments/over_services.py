@@ -136,7 +136,8 @@ def _run_supervised(job, curriculum: Curriculum, learner: list[str], world: list
             "learner": [*learner, "--checkpoint-dir", str(Path(tmp) / "learner")],
             "environment": ["--reward", job.reward],
             "world_control": world,
-            f"agent/{ROBOT}": ["--curriculum", str(path), "--sync"],
+            # a restarted agent (taken for hung on a busy host) resumes its run instead of starting it over
+            f"agent/{ROBOT}": ["--curriculum", str(path), "--sync", "--state-dir", str(Path(tmp) / "agent")],
         }
         sup = Supervisor(robots=(ROBOT,), listen=(f"tcp/127.0.0.1:{free_port()}",), out=log, extra_args=extra)
         try:
@@ -146,6 +147,10 @@ def _run_supervised(job, curriculum: Curriculum, learner: list[str], world: list
                 raise RuntimeError(f"{job.name}: {sup.failure}\n{log.getvalue()[-2000:]}")
         finally:
             sup.stop()
+    restarts = {c.name: c.restarts for c in sup.children if c.restarts}
+    if restarts:  # its metrics may hold an evaluation twice: the records would not be the chain's
+        lines = [ln for ln in log.getvalue().splitlines() if "restarting" in ln or "exited" in ln]
+        raise RuntimeError(f"{job.name}: restarted during the chain ({restarts}): " + " | ".join(lines[-5:]))
     return watcher.items
 
 
