@@ -47,10 +47,10 @@ from services.session import SessionConfig, free_port, open_session
 ROBOTS = ("tb0", "tb1")
 TASKS = {"tb0": (1, 2, 3, 4, 5), "tb1": (6, 7, 8, 9, 10)}
 TARGETS = ("environment/tb0", "environment/tb1", "world_control", "learner", "agent/tb0", "agent/tb1")
-#: training episodes per second per robot, undisturbed, on this 2-core host (5.6 measured while another
-#: job used both cores): the first guess at the curriculum's size, so that the undisturbed run takes about
-#: --minutes and the disturbed one (faults cost time) longer, and every fault lands; `run` corrects it once
-EPISODES_PER_S = 6.0
+#: training episodes per second per robot, undisturbed, on this 2-core host (4.5 measured idle, 2160
+#: episodes in 241 s): sizes the curriculum so that the undisturbed run takes about --minutes; the
+#: disturbed one takes as long or longer, so every fault lands. `run` sizes it again on a much faster host
+EPISODES_PER_S = 4.5
 CHECKPOINT_EVERY = 50
 MEMORY_MIB, SAMPLE_S, WARMUP_FRACTION = 20.0, 2.0, 0.2
 MARKER = chaos_faults.MARKER
@@ -129,7 +129,7 @@ def run(minutes: float = ChaosOptions.minutes, seed: int = ChaosOptions.seed, sc
     base = Path(out) if out else Path(tempfile.mkdtemp(prefix="sarl-chaos-"))
     with SecondHost(f"ch{os.getpid() % 10000}", 240 + os.getpid() % 10) as host:
         reference = _run(base / "reference", episodes, seed, [], host)
-        if reference["seconds"] < 0.8 * minutes * 60:  # a faster host than guessed: the faults need a longer run
+        if reference["seconds"] < 0.6 * minutes * 60:  # a much faster host: the faults need a longer run
             per_s = len(TASKS["tb0"]) * episodes / reference["seconds"]
             episodes = episodes_per_task(minutes, per_s)
             reference = _run(base / "reference-sized", episodes, seed, [], host)
