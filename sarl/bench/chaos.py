@@ -25,6 +25,7 @@ import os
 import re
 import sys
 import tempfile
+import textwrap
 import threading
 import time
 import uuid
@@ -141,7 +142,10 @@ def run(minutes: float = ChaosOptions.minutes, seed: int = ChaosOptions.seed, sc
 def _figures(minutes, seed, faults, planned, reference, chaos, base) -> dict:
     status, ref_status = chaos["status"], reference["status"]
     equal = _same_state(reference["state"], chaos["state"])
-    lost = int(re.search(r"lost (\d+)", status.message).group(1))
+    found = re.search(r"\blost (\d+)", status.message)  # LearnerStatus carries it in its message only
+    if found is None:
+        raise ValueError(f"the learner's status does not say how many it lost: {status.message!r}")
+    lost = int(found.group(1))
     watch = chaos["watch"]
     growth = watch["memory_growth_mib"]
     checks = {
@@ -192,20 +196,23 @@ def _same_state(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
 
 
 def report(f: dict) -> str:
+    """The figures, within 100 columns."""
     applied = ", ".join(f"{n} {kind}" for kind, n in sorted(f["faults_applied"].items()))
-    rec = f["recovery_s"]
+    rec, restarts = f["recovery_s"], ", ".join(f"{k} {v}" for k, v in f["restarts"].items() if v)
     lines = [
-        f"chaos: {f['minutes']:g} min of faults, seed {f['seed']}: {applied} ({f['overlapping']} overlapping, "
-        f"{f['faults_skipped']} skipped: the run had ended); {sum(f['planned'].values())} trajectories planned",
-        f"  runs: undisturbed {f['seconds']['reference']:.0f} s, with faults {f['seconds']['chaos']:.0f} s; "
-        f"restarts {sum(f['restarts'].values())} ({', '.join(f'{k} {v}' for k, v in f['restarts'].items() if v)})",
-        f"  recovery (until the learner takes the robot's trajectories again), s: median {rec['median']:.1f}, "
+        f"chaos: {f['minutes']:g} min of faults, seed {f['seed']}: {applied}",
+        f"  {f['overlapping']} overlapping, {f['faults_skipped']} skipped (the run had ended); "
+        f"{sum(f['planned'].values())} trajectories planned",
+        f"  runs: undisturbed {f['seconds']['reference']:.0f} s, with faults {f['seconds']['chaos']:.0f} s",
+        f"  restarts {sum(f['restarts'].values())}" + (f": {restarts}" if restarts else ""),
+        f"  recovery (the hit robot's trajectories taken again), s: median {rec['median']:.1f}, "
         f"max {rec['max']:.1f} over {rec['n']} faults",
     ]
     for name, c in f["checks"].items():
-        lines.append(f"  {'ok  ' if c['holds'] else 'FAIL'} {name}: {c['value']} (must be {c['must']})")
+        lines.append(f"  {'ok  ' if c['holds'] else 'FAIL'} {name}: {c['value']}")
+        lines.append(f"       must be {c['must']}")
     lines.append(f"  {'every check holds' if f['holds'] else 'a check failed'}; logs in {f['directory']}")
-    return "\n".join(lines)
+    return "\n".join(textwrap.fill(ln, 100, subsequent_indent="       ") for ln in lines)
 
 
 def to_json(f: dict) -> str:

@@ -80,7 +80,7 @@ def apply(faults: list[Fault], sup, learner: RestartedProcess, host, stop: Calla
     """Apply `faults` at their times from now until they are done or `stop()` holds (the run ended); every
     stop and cut is ended before this returns. One record per fault."""
     t0, applied, timers, cuts = time.monotonic(), [], [], [0]
-    lock, wake = threading.Lock(), threading.Event()
+    lock, pause = threading.Lock(), threading.Event()  # `pause` is never set: a wait that a stop cuts short
 
     def mend_link() -> None:
         with lock:
@@ -94,7 +94,7 @@ def apply(faults: list[Fault], sup, learner: RestartedProcess, host, stop: Calla
 
     for fault in faults:
         while time.monotonic() - t0 < fault.at and not stop():
-            wake.wait(min(0.2, max(0.0, fault.at - (time.monotonic() - t0))))
+            pause.wait(min(0.2, max(0.0, fault.at - (time.monotonic() - t0))))
         record = {**fault.__dict__, "applied": False, "at_s": round(time.monotonic() - t0, 2)}
         record["overlaps"] = any(a["applied"] and a["at"] + a["seconds"] > fault.at for a in applied)
         applied.append(record)
@@ -116,8 +116,7 @@ def apply(faults: list[Fault], sup, learner: RestartedProcess, host, stop: Calla
                 timers.append(threading.Timer(fault.seconds, resume, args=(pid,)))
         if fault.kind != "kill":
             timers[-1].start()
-        record["applied"], record["ended_at"] = True, time.monotonic()
-        record["ended_at"] += fault.seconds
+        record["applied"], record["ended_at"] = True, time.monotonic() + fault.seconds
     for timer in timers:
         timer.join()
     return applied

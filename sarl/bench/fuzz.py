@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import io
 import tempfile
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -276,6 +277,7 @@ def run(
 
 
 def report(f: dict) -> str:
+    """The figures, within 100 columns."""
     big = ", ".join(f"{n} {kind}" for kind, n in f["large_by_kind"].items())
     who = f" as {f['as_identity']} (secure profile) on {', '.join(f['keys'])}" if f["as_identity"] else ""
     lines = [
@@ -288,8 +290,10 @@ def report(f: dict) -> str:
         mib = f["rss_mib"]
         lines.append(
             f"  {s:14s} after 1,000: {mib['after_first'][s]:.1f}  small: {mib['after_small'][s]:.1f}  "
-            f"big: {mib['end'][s]:.1f}  growth {growth:+.1f} (target <= 20)  peak {mib['peak'][s]:.0f}  "
-            f"drops {f['drops_counted'][s]}  "
+            f"big: {mib['end'][s]:.1f}  peak {mib['peak'][s]:.0f}"
+        )
+        lines.append(
+            f"  {'':14s} growth {growth:+.1f} (target <= 20)  drops {f['drops_counted'][s]}  "
             f"restarts {f['restarts'].get(s, 0)}"
         )
-    return "\n".join(lines)
+    return "\n".join(textwrap.fill(ln, 100, subsequent_indent="    ") for ln in lines)

@@ -114,7 +114,8 @@ def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
         assert growth <= 20, (service, figures["rss_mib"])
     rss = figures["rss_mib"]
     assert rss["peak"]["environment"] < rss["after_first"]["environment"] + 40, rss
-    assert "big ones" in fuzz.report(figures)
+    text = fuzz.report(figures)
+    assert "big ones" in text and max(len(line) for line in text.splitlines()) <= 100, text
 
 
 def test_bench_fuzz_as_an_insider_sends_only_on_its_own_keys_and_crashes_nothing():
@@ -129,4 +130,5 @@ def test_bench_fuzz_as_an_insider_sends_only_on_its_own_keys_and_crashes_nothing
     assert figures["restarts"] == {"environment": 0, "world_control": 0, "learner": 0}, figures
     assert all(n > 0 for n in figures["drops_counted"].values()), figures
     assert figures["refused_trajectories"] == 3 and max(figures["growth_mib"].values()) <= 20, figures
-    assert "as agent.fz0 (secure profile)" in fuzz.report(figures)
+    text = fuzz.report(figures)
+    assert "as agent.fz0 (secure profile)" in text and max(len(line) for line in text.splitlines()) <= 100

@@ -68,3 +68,42 @@ def test_a_schedule_file_is_checked_naming_what_is_wrong(tmp_path):
         with pytest.raises(ScheduleError, match=why) as caught:
             load_schedule(path, TARGETS)
         assert str(path) in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_recovery_is_until_the_hit_robots_next_receipt_and_the_checks_follow_the_runs():
+    """The bench's arithmetic without a run: recovery per fault, the instance of a command line, and the
+    checks and report from two runs' figures (a state that differs by one bit fails its check)."""
+    import numpy as np
+
+    from sarl.bench import chaos
+    from sarl.bench.chaos_faults import _instance, add_recovery, recovery_figures
+    from schemas.messages import LearnerStatus
+
+    applied = [{"kind": "stop", "target": "agent/tb1", "applied": True, "ended_at": 10.0},
+               {"kind": "kill", "target": "learner", "applied": True, "ended_at": 20.0},
+               {"kind": "kill", "target": "agent/tb0", "applied": False}]  # fmt: skip
+    add_recovery(applied, {"tb0": [10.5, 21.0], "tb1": [9.0, 12.0, 23.5]})
+    assert [a.get("recovery_s") for a in applied] == [2.0, 3.5, None]  # the learner: both robots back
+    assert recovery_figures(applied) == {"n": 2, "median": 3.5, "max": 3.5}
+    assert _instance(["python", "-u", "-m", "services.agent", "--robot", "tb1", "--sync"]) == "agent/tb1"
+    assert _instance(["ip", "x", "python", "-m", "sarl.cli", "learner", "--connect", "tcp/x"]) == "learner"
+
+    meta = np.frombuffer(b'{"meta": {"order": [1, 6], "updates": {"1": 3}}}', dtype=np.uint8)
+    state = {"__meta__": meta, "theta/1": np.array([0.5, 1.0])}
+    planned = {"tb0": 5, "tb1": 5}
+    status = LearnerStatus(active="reinforce", trajectories_consumed=10, consumed_per_robot=planned,
+                           policy_version=3, message="duplicates dropped 0, lost 0, awaiting resend 0")  # fmt: skip
+    watch = {"memory_growth_mib": {"learner": 1.0}, "memory_mib": {}, "journal_max_bytes": 10,
+             "journal_bound_bytes": 100, "outbox_max_bytes": 10, "outbox_bound_bytes": 100, "disk_series": [],
+             "twin_samples": 0}  # fmt: skip
+    run = {"seconds": 60.0, "status": status, "state": state, "applied": applied, "left": [], "failure": None,
+           "watch": watch, "restarts": {"learner": 1, "agent/tb0": 0}}  # fmt: skip
+    reordered = np.frombuffer(b'{"meta": {"order": [6, 1], "updates": {"1": 3}}}', dtype=np.uint8)
+    same = chaos._figures(3, 0, [], planned, run, {**run, "state": {**state, "__meta__": reordered}}, "/tmp/x")
+    assert same["holds"], same["checks"]  # the order tasks were first seen in is no seed's
+    off = {**state, "theta/1": np.array([0.5, np.nextafter(1.0, 2.0)])}
+    differs = chaos._figures(3, 0, [], planned, run, {**run, "state": off}, "/tmp/x")
+    assert not differs["holds"] and not differs["checks"]["state equals the undisturbed run's"]["holds"]
+    text = chaos.report(differs)
+    assert "FAIL state equals" in text and "a check failed" in text
+    assert max(len(line) for line in text.splitlines()) <= 100, text
