@@ -9,6 +9,7 @@ world heading, both in degrees in [0, 360).
 
 from __future__ import annotations
 
+import hashlib
 import math
 from typing import Annotated, Any, ClassVar, Literal, get_args
 
@@ -44,10 +45,11 @@ TruncationReason = Literal["", "step_limit", "left_arena", "preempted"]
 Controller = Literal["agent", "teleop"]
 #: Why a query was not answered with its reply (`ErrorReply.code`), a closed set a client can act on:
 #: busy and unavailable are worth asking again (the server's inbox is full; nobody answered in time, or a
-#: service the server forwards to did not); teleop_holds means wait until teleop lets go of the robot; the
+#: service the server forwards to did not); teleop_holds means wait until teleop lets go of the robot;
+#: wrong_task means apply the episode's task again (the environment runs another), then reset; the
 #: others are final for this request (invalid: malformed or out of bounds; not_found: no such task or
 #: policy; refused: valid, but not in this state; internal: the server failed on it).
-ErrorCode = Literal["busy", "unavailable", "teleop_holds", "invalid", "not_found", "refused", "internal"]
+ErrorCode = Literal["busy", "unavailable", "teleop_holds", "wrong_task", "invalid", "not_found", "refused", "internal"]
 ERROR_CODES: tuple[str, ...] = get_args(ErrorCode)
 
 
@@ -147,6 +149,13 @@ class ResetRequest(Message):
     start: Pose2D | None = Field(None, description="fixed start pose instead of a random draw")
     target: Point2D | None = Field(None, description="fixed target position instead of a random draw")
     max_steps: int | None = Field(None, ge=1, le=100_000, description="step limit override (control steps)")
+    task_digest: str = Field(
+        "",
+        max_length=64,
+        pattern=r"^[0-9a-f]*$",
+        description="TaskSpec.digest() of the task the episode is for: refused (`wrong_task`) if the environment "
+        "runs another (it restarted on its default, say); empty: whatever task it runs",
+    )
 
 
 class StepResult(Message):
@@ -286,6 +295,11 @@ class TaskSpec(Message):
         "the task's factors as one vector in the order of DESCRIPTOR_FIELDS (set by world_control; empty when "
         "unknown). The robot's policy never sees it"
     )
+
+    def digest(self) -> str:
+        """A fingerprint of every field (16 hex digits): two specs have one digest only if they are equal.
+        JSON keeps a float's shortest exact form, so a spec has one digest on either side of the wire."""
+        return hashlib.sha256(self.model_dump_json().encode()).hexdigest()[:16]
 
     @model_validator(mode="after")
     def _descriptor_length(self) -> TaskSpec:

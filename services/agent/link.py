@@ -28,6 +28,7 @@ class RemoteEnv:
     ):
         self.rt, self.robot, self.inbox = rt, robot, inbox
         self.step_timeout, self.reset_timeout = step_timeout, reset_timeout
+        self.task_digest = ""  # the task the agent applied last (TaskSpec.digest()): every reset names it
         self._action_pub = rt.publisher(keys.env_action(robot), express=True)
         inbox.subscribe(keys.env_state(robot), self._result)
 
@@ -37,7 +38,9 @@ class RemoteEnv:
     def reset(self, request: ResetRequest) -> StepResult:
         """Start the episode; while nobody answers (an environment restarting, its link coming back) ask
         again until `reset_timeout` s have passed, and while teleop holds the robot, until it lets go.
-        Raises ResetFailed."""
+        Raises ResetFailed, also when the environment runs another task than `task_digest` (`wrong_task`)."""
+        if self.task_digest and not request.task_digest:
+            request = request.model_copy(update={"task_digest": self.task_digest})
         told = []
 
         def teleop_holds(exc: QueryError) -> bool:

@@ -49,7 +49,7 @@ class AgentService:
         self._metrics_pub = rt.publisher(keys.agent_metrics(robot), congestion_control=block)
         trajectories = rt.publisher(keys.agent_trajectory(robot), congestion_control=block)
         self.delivery = Delivery(robot, outbox or Outbox(), trajectories.put, lambda: rt.stopping, rt.log)
-        env = RemoteEnv(rt, robot, inbox, step_timeout=step_timeout, reset_timeout=2 * step_timeout)
+        self.env = env = RemoteEnv(rt, robot, inbox, step_timeout=step_timeout, reset_timeout=2 * step_timeout)
         self.runner = AgentRunner(env, curriculum, self, self.select_task, robot, user, stop=lambda: rt.stopping,
                                   hooks=RunHooks(on_task=self._on_task, on_evaluation=self.publish_evaluation,
                                                  on_lost=lambda n, why: rt.log.warning(
@@ -128,13 +128,17 @@ class AgentService:
 
     def select_task(self, index: int) -> TaskSpec:
         """Apply task `index` through world_control, asking again for `select_patience` s while it or the
-        environment does not answer (a restart takes a second or two); a refusal is raised at once."""
+        environment does not answer (a restart takes a second or two); a refusal is raised at once. The
+        episodes' resets name the task applied, so an environment that restarts on its default since
+        refuses them and the runner applies the task again (docs/reliability.md)."""
         request = TaskRequest(index=index, robot=self.robot)
         ask = lambda _left: self.rt.query(keys.world_task(self.robot), request, TaskSpec, 15.0)  # noqa: E731
         warn = lambda exc: self.rt.log.warning("task %d: %s; asking again", index, exc)  # noqa: E731
         try:
             stopping = lambda: self.rt.stopping  # noqa: E731
-            return ask_again(ask, self.select_patience, stopping, self.rt.stop_event.wait, on_retry=warn)
+            spec = ask_again(ask, self.select_patience, stopping, self.rt.stop_event.wait, on_retry=warn)
+            self.env.task_digest = spec.digest()
+            return spec
         except QueryError:
             if self.rt.stopping:  # a stop while it asked (a SIGTERM to a stopped agent): a stop, not a failure
                 raise StopRequested(f"stopped while asking for task {index}") from None

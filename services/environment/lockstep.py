@@ -25,6 +25,22 @@ class ActionRefused(ValueError):
         self.reason = reason
 
 
+class WrongTask(Exception):
+    """A reset for an episode of another task than the one in force: the environment restarted on its
+    default since the task was applied, say. The agent applies its task again and retries."""
+
+
+def task_refusal(request: ResetRequest, task: TaskSpec) -> str | None:
+    """Why a reset must not start an episode on `task`, or None: it names the task it is for
+    (`task_digest`) and that is another task."""
+    if request.task_digest and request.task_digest != task.digest():
+        return (
+            f"reset refused: the environment runs task {task.name!r} ({task.digest()}), not the episode's "
+            f"({request.task_digest}): apply the episode's task first"
+        )
+    return None
+
+
 def lockstep_refusal(
     action_episode: int, action_step: int, episode: int, last_step: int | None, ended: bool
 ) -> str | None:
@@ -51,7 +67,11 @@ class LockstepEnv:
         return self.core.set_task(task)
 
     def reset(self, request: ResetRequest) -> StepResult:
-        """Start episode `request.episode`; ValueError/RuntimeError when the start cannot be placed."""
+        """Start episode `request.episode`; WrongTask for an episode of another task, ValueError/RuntimeError
+        when the start cannot be placed."""
+        refusal = task_refusal(request, self.core.task)
+        if refusal is not None:
+            raise WrongTask(refusal)
         start = None if request.start is None else (request.start.x, request.start.y, request.start.yaw)
         target = None if request.target is None else (request.target.x, request.target.y)
         outcome = self.core.reset(np.random.default_rng(request.seed), request.mode, start, target, request.max_steps)

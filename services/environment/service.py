@@ -19,7 +19,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
-from services.environment.lockstep import ActionRefused, LockstepEnv
+from services.environment.lockstep import ActionRefused, LockstepEnv, WrongTask
 from services.environment.realtime import RealtimeRobot, next_tick
 from services.environment.takeover import SharedRobot
 from services.inbox import Asked, Heard, Inbox, job_name
@@ -54,6 +54,8 @@ class EnvironmentService:
     def reset(self, request: ResetRequest, q: zenoh.Query) -> None:
         try:
             result = self.env.reset(request)
+        except WrongTask as exc:
+            return reply_error(q, "wrong_task", str(exc))
         except ValueError as exc:  # a start or target the arena cannot hold
             return reply_error(q, "invalid", f"reset failed: {exc}")
         except RuntimeError as exc:  # the simulation failed on it

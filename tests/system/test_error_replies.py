@@ -107,6 +107,8 @@ def test_each_service_refuses_with_the_code_of_the_failure(services_net):
         for service, instance in (("environment", "tb9"), ("world_control", "0"), ("learner", "0")):
             assert tokens.wait(keys.alive(service, instance)), f"{service} never became ready"
         assert _code(session, keys.env_reset("tb9"), b"junk") == "invalid"
+        other_task = encode(ResetRequest(robot="tb9", episode=1, seed=1, task_digest=paper_task(4).digest()))
+        assert _code(session, keys.env_reset("tb9"), other_task) == "wrong_task"  # it runs its default task
         assert _code(session, keys.LEARNER_CONTROL, msgpack.packb({"command": "swap"})) == "invalid"
         assert _code(session, keys.world_task("tb9"), encode(TaskRequest(index=1001, robot="tb9"))) == "not_found"
         assert _code(session, keys.learner_policy("enac", 1), None) == "not_found"  # q-learning is active

@@ -80,6 +80,45 @@ def test_an_environment_gone_for_good_makes_the_agent_exit_non_zero(services_net
     assert "episodes in a row lost" in out.text
 
 
+def test_an_environment_restarted_between_episodes_is_given_the_episodes_task_again(services_net, tmp_path):
+    """Under --sync the agent waits for the learner's policy before each episode. An environment restarted
+    in that wait comes up on its default task (1): the agent's next reset names task 3, is refused
+    (`wrong_task`), and the agent applies task 3 again, so no episode runs on the default."""
+    from schemas.messages import StepResult
+    from services.agent.curriculum import Curriculum, Stage
+
+    port, session, tokens = services_net
+    curriculum = tmp_path / "task3.json"
+    stage = Stage(tasks=(3,), episodes_per_task=3, policy="learned")
+    curriculum.write_text(Curriculum(stages=(stage,), default_algorithm="reinforce").model_dump_json())
+    states = Collector(session, keys.env_state("tb9"), StepResult)
+    trajectories = Collector(session, keys.agent_trajectory("tb9"), Trajectory)
+    started: list = []
+    learner = spawn(["learner", "--algorithm", "reinforce"], port)
+    started.append(learner)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        _env_and_world(port, tokens, "tb9", started)
+        world = Lines(started[2])
+        learner.send_signal(signal.SIGSTOP)  # the agent's first episode now waits for its policy
+        agent = _agent(port, "tb9", 3, "--sync", "--curriculum", str(curriculum))
+        started.append(agent)
+        out = Lines(agent)
+        assert world.wait("task 3 applied to tb9", timeout=60), out.text
+        started[1].kill()
+        started[1].wait(timeout=10)
+        assert tokens.wait(keys.alive("environment", "tb9"), present=False, timeout=15)
+        started[1] = spawn(["environment", "--robot", "tb9"], port)  # up on task 1
+        assert tokens.wait(keys.alive("environment", "tb9"))
+        learner.send_signal(signal.SIGCONT)
+        assert agent.wait(timeout=120) == 0, out.text
+    finally:
+        learner.send_signal(signal.SIGCONT)
+        _kill_all(*started)
+    assert states.items and {s.task_index for s in states.items} == {3}, "an episode ran on another task"
+    assert "wrong_task" in out.text and len(trajectories.items) == 3, out.text
+
+
 def test_a_killed_agent_resumes_its_run_and_the_learner_counts_each_episode_once(services_net, tmp_path):
     from schemas.messages import LearnerCommand, LearnerStatus
     from services.queries import query

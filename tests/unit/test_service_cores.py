@@ -10,11 +10,11 @@ import pytest
 
 from deploy.supervisor import RestartPolicy
 from schemas.keys import KEYS
-from schemas.messages import Action, Demonstration, ResetRequest, Twist, Vector3
+from schemas.messages import Action, Demonstration, ResetRequest, TaskSpec, Twist, Vector3
 from schemas.topology import load_topology
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy, lifelong_paper_curriculum
 from services.demonstrations import user_policies
-from services.environment.lockstep import ActionRefused, lockstep_refusal
+from services.environment.lockstep import ActionRefused, WrongTask, lockstep_refusal
 from services.environment.realtime import CommandLatch, next_tick
 from services.learner import core as core_module
 from services.learner import exactly_once
@@ -59,6 +59,24 @@ def test_lockstep_env_answers_messages_and_refuses_stale_actions(env):
         env.step(Action(episode=5, step=0, linear=1.0))
     assert refused.value.reason == "bad action"
     assert env.step(Action(episode=5, step=0, discrete=0)).step == 1
+
+
+def test_a_reset_for_another_tasks_episode_is_refused_naming_both(env):
+    from schemas.codec import decode, encode
+    from services.world_control.tasks import paper_task
+
+    applied, other = paper_task(3), paper_task(4)
+    env.set_task(applied)
+    assert decode(TaskSpec, encode(applied)).digest() == applied.digest()  # one digest on both sides of the wire
+    assert applied.model_copy(update={"mu2": applied.mu2 + 1e-12}).digest() != applied.digest()
+    for digest in (applied.digest(), ""):  # its own task, or no claim at all: the episode starts
+        assert env.reset(ResetRequest(episode=1, seed=1, task_digest=digest)).task_index == 3
+    named = rf"runs task 'paper-3 \(10,0.1\)' \({applied.digest()}\), not .*{other.digest()}"
+    with pytest.raises(WrongTask, match=named):
+        env.reset(ResetRequest(episode=2, seed=1, task_digest=other.digest()))
+    assert env.episode == 1, "a refused reset started an episode"
+    with pytest.raises(ValueError, match="task_digest"):
+        ResetRequest(episode=2, seed=1, task_digest="not hex")
 
 
 def test_learner_core_consumes_exactly_once_per_robot():
