@@ -542,6 +542,11 @@ class LearnerStatus(Message):
     carried_over: tuple[str, ...] = Field((), description="state kept across the last swap")
     checkpoint_path: str | None = None
     message: str = ""
+    # The exactly-once ledger's counts (docs/reliability.md, "Nothing lost"); 0 from a learner before them.
+    duplicates: int = Field(0, ge=0, le=MAX_COUNT, description="trajectories taken already, dropped")
+    lost: int = Field(0, ge=0, le=MAX_COUNT, description="sequence numbers given up: never to be learned from")
+    awaiting_resend: int = Field(0, ge=0, le=MAX_COUNT, description="sequence numbers missing below a taken one")
+    stale: int = Field(0, ge=0, le=MAX_COUNT, description="on-policy episodes of an older policy, not learned from")
 
 
 #: The most sequence numbers one TrajectoryAck lists.

@@ -22,7 +22,6 @@ from __future__ import annotations
 import collections
 import json
 import os
-import re
 import sys
 import tempfile
 import textwrap
@@ -142,10 +141,7 @@ def run(minutes: float = ChaosOptions.minutes, seed: int = ChaosOptions.seed, sc
 def _figures(minutes, seed, faults, planned, reference, chaos, base) -> dict:
     status, ref_status = chaos["status"], reference["status"]
     equal = _same_state(reference["state"], chaos["state"])
-    found = re.search(r"\blost (\d+)", status.message)  # LearnerStatus carries it in its message only
-    if found is None:
-        raise ValueError(f"the learner's status does not say how many it lost: {status.message!r}")
-    lost = int(found.group(1))
+    lost = status.lost
     watch = chaos["watch"]
     growth = watch["memory_growth_mib"]
     checks = {

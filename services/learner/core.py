@@ -291,4 +291,8 @@ class LearnerCore:
             carried_over=self.carried,
             checkpoint_path=checkpoint_path,
             message=f"{message}; {extra}" if message else extra,
+            duplicates=self.duplicates,
+            lost=self.lost,
+            awaiting_resend=self.missing(),
+            stale=self.stale,
         )

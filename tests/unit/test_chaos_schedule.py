@@ -92,7 +92,7 @@ def test_recovery_is_until_the_hit_robots_next_receipt_and_the_checks_follow_the
     state = {"__meta__": meta, "theta/1": np.array([0.5, 1.0])}
     planned = {"tb0": 5, "tb1": 5}
     status = LearnerStatus(active="reinforce", trajectories_consumed=10, consumed_per_robot=planned,
-                           policy_version=3, message="duplicates dropped 0, lost 0, awaiting resend 0")  # fmt: skip
+                           policy_version=3, duplicates=4)  # fmt: skip
     watch = {"memory_growth_mib": {"learner": 1.0}, "memory_mib": {}, "journal_max_bytes": 10,
              "journal_bound_bytes": 100, "outbox_max_bytes": 10, "outbox_bound_bytes": 100, "disk_series": [],
              "twin_samples": 0}  # fmt: skip
@@ -106,4 +106,6 @@ def test_recovery_is_until_the_hit_robots_next_receipt_and_the_checks_follow_the
     assert not differs["holds"] and not differs["checks"]["state equals the undisturbed run's"]["holds"]
     text = chaos.report(differs)
     assert "FAIL state equals" in text and "a check failed" in text
+    one_lost = {**run, "status": status.model_copy(update={"lost": 1})}
+    assert not chaos._figures(3, 0, [], planned, run, one_lost, "/tmp/x")["checks"]["lost"]["holds"]
     assert max(len(line) for line in text.splitlines()) <= 100, text

@@ -88,6 +88,7 @@ def test_learner_core_consumes_exactly_once_per_robot():
     assert s.trajectories_consumed == 5 and s.consumed_per_robot == {"tb0": 4, "tb1": 1}
     assert core.duplicates == 2 and core.lost == 0 and core.missing() == 2  # 3 and 4 may still be resent
     assert "duplicates dropped 2, lost 0, awaiting resend 2" in s.message
+    assert (s.duplicates, s.lost, s.awaiting_resend) == (2, 0, 2)  # the same counts as fields
     ack = core.receipt(trajectory("tb0", 5))
     assert (ack.robot, ack.run, ack.applied_through, ack.seqs) == ("tb0", "", 3, (5,))
     for seq in (4, 3, 5, 4):  # the resends fill the gap, in any order, each once
@@ -112,7 +113,7 @@ def test_learner_core_gives_a_gap_up_as_lost_only_past_its_bound(monkeypatch, tm
     restored.consume(trajectory("tb0", 3))
     assert restored.duplicates == 1 and restored.missing() == 1
     restored.consume(trajectory("tb0", 5))  # a fourth above the gap: 1 is given up
-    assert restored.lost == 1 and restored.missing() == 0
+    assert restored.lost == 1 and restored.missing() == 0 and restored.status().lost == 1
     assert restored.receipt(trajectory("tb0", 5)).applied_through == 6
     restored.consume(trajectory("tb0", 1))
     assert restored.duplicates == 2  # a gap given up is not learned from later
