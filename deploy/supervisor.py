@@ -101,7 +101,7 @@ class Supervisor:
         robots: tuple[str, ...] = (keys.DEFAULT_ROBOT,),
         topology: Topology | None = None,
         listen: tuple[str, ...] | None = None,
-        skip: tuple[str, ...] = (),
+        skip: tuple[str, ...] = (),  # services, or instances ("agent/tb1")
         extra_args: dict[str, list[str]] | None = None,  # by service, or by "service/robot"
         env: dict[str, str] | None = None,
         out: TextIO | None = None,
@@ -149,6 +149,8 @@ class Supervisor:
                 continue
             spec = self.topology.services[name]
             for robot in robots if spec.per_robot else ("0",):
+                if f"{name}/{robot}" in self.skip:
+                    continue
                 argv = spec.argv(robot) + self.extra_args.get(name, []) + self.extra_args.get(f"{name}/{robot}", [])
                 if spec.peer_link and link == "peer":
                     argv += ["--link", "peer"]

@@ -1,17 +1,18 @@
 """`sarl bench fuzz`: every service's memory under a long stream of hostile payloads.
 
-The supervisor starts the router, an environment, world_control and the learner (no agent, so nothing
-else moves); a client then sends `--count` payloads (40,000 by default), round-robin over every key those
-services take messages or queries on, each one of: random bytes, a msgpack map of random fields, a valid
-message of that key's type with one field broken, a valid message cut short, or 100 KiB of a valid-looking
-prefix. Then come `--large` rounds (40 by default) of two big ones: a valid-looking Trajectory of 100,000
-steps (8 MB, within its schema's limit; the learner takes it but does not learn from it), and, round-robin
-over the keys, a payload 1 MiB over its key's schema limit or an 8 MB msgpack array (two over 64 MiB
-first).
-Queries are sent without waiting for their (error) replies, a few hundred in flight at most. The resident
-memory (VmRSS) of each service process is read after the first 1,000 payloads, after the small ones and at
-the end; target (issue 9, issue 25): each reading within 20 MiB of the first. Every service must still
-answer its status query afterwards.
+The supervisor starts the router, world_control, the learner, a lockstep environment and an agent for
+robot fz0, and a real-time environment for robot fz1. The agent runs one short curriculum first and then
+idles (`--wait`), so nothing else moves while the services are measured. A client then sends `--count`
+payloads (40,000 by default), round-robin over every key those services take messages or queries on (the
+agent's: the environment's states, the learner's policies and receipts), each one of: random bytes, a
+msgpack map of random fields, a valid message of that key's type with one field broken, a valid message
+cut short, or 100 KiB of a valid-looking prefix. Then come `--large` rounds (40 by default) of two big
+ones: a valid-looking Trajectory of 100,000 steps (8 MB, within its schema's limit; the learner takes it
+but does not learn from it), and, round-robin over the keys, a payload 1 MiB over its key's schema limit
+or an 8 MB msgpack array (two over 64 MiB first). Queries are sent without waiting for their (error)
+replies, a few hundred in flight at most. The resident memory (VmRSS) of each service process is read
+after the first 1,000 payloads, after the small ones and at the end; target (issue 9, issue 25): each
+reading within 20 MiB of the first. Every service must still answer its status query afterwards.
 """
 
 from __future__ import annotations
@@ -40,18 +41,45 @@ from schemas.messages import (
     TaskRequest,
     TaskSpec,
     Trajectory,
+    TrajectoryAck,
     Twist,
     Vector3,
 )
 from services.queries import QueryError, query
 from services.session import free_port
 
-ROBOT = "fz0"
-SERVICES = ("environment", "world_control", "learner")
+ROBOT, REALTIME_ROBOT = "fz0", "fz1"
+#: The service instances measured, as the supervisor names them.
+SERVICES = (f"environment/{ROBOT}", f"environment/{REALTIME_ROBOT}", "world_control", "learner", f"agent/{ROBOT}")
 
 
-def _samples() -> dict[str, tuple[str, bytes]]:
-    """Per target key: (pub or query, a valid payload of its type) to break."""
+def _service_args() -> tuple[tuple[str, ...], dict[str, list[str]]]:
+    """The supervisor's skip and extra arguments: fz1's environment in real time and no agent for it; fz0's
+    agent on one episode per paper task, then alive and idle."""
+    extra = {f"environment/{REALTIME_ROBOT}": ["--mode", "realtime"],
+             f"agent/{ROBOT}": ["--episodes", "1", "--user-episodes", "0", "--wait"]}  # fmt: skip
+    return (f"agent/{REALTIME_ROBOT}",), extra
+
+
+def _step_result() -> bytes:
+    """A real StepResult of robot fz0 (an in-process reset), as the agent would hear it."""
+    from services.environment.config import EnvConfig
+    from services.environment.core import RescueEnvCore
+    from services.environment.lockstep import LockstepEnv
+    from services.world_control.tasks import paper_task
+
+    env = LockstepEnv(RescueEnvCore(EnvConfig(), paper_task(1)), ROBOT)
+    try:
+        return encode(env.reset(ResetRequest(robot=ROBOT, episode=0, seed=1)))
+    finally:
+        env.core.close()
+
+
+def _samples() -> dict[str, tuple[str, bytes, str]]:
+    """Per target key: (pub or query, a valid payload of its type to break, the instance that takes it)."""
+    from services.learner.core import LearnerCore
+
+    env, realtime, agent = f"environment/{ROBOT}", f"environment/{REALTIME_ROBOT}", f"agent/{ROBOT}"
     h = 3
     traj = Trajectory(
         robot=ROBOT,
@@ -67,15 +95,26 @@ def _samples() -> dict[str, tuple[str, bytes]]:
         truncated=True,
         success=False,
     )
+    twist = encode(Twist(linear=Vector3(x=0.1), angular=Vector3()))
+    action = encode(Action(robot=ROBOT, episode=0, step=0, linear=0.1, angular=0.0))
+    realtime_reset = encode(ResetRequest(robot=REALTIME_ROBOT, episode=1, seed=1))
+    task = encode(TaskSpec(index=1, name="t", mu1=1.0, mu2=1.0))
+    ack = TrajectoryAck(robot=ROBOT, run="fuzz", applied_through=3, seqs=(5,))
     return {
-        keys.env_action(ROBOT): ("pub", encode(Action(robot=ROBOT, episode=0, step=0, linear=0.1, angular=0.0))),
-        keys.env_cmd_vel(ROBOT): ("pub", encode(Twist(linear=Vector3(x=0.1), angular=Vector3()))),
-        keys.agent_trajectory(ROBOT): ("pub", encode(traj)),
-        keys.env_reset(ROBOT): ("query", encode(ResetRequest(robot=ROBOT, episode=1, seed=1))),
-        keys.env_task(ROBOT): ("query", encode(TaskSpec(index=1, name="t", mu1=1.0, mu2=1.0))),
-        keys.world_task(ROBOT): ("query", encode(TaskRequest(index=1, robot=ROBOT, apply=False))),
-        keys.LEARNER_CONTROL: ("query", encode(LearnerCommand(command="status"))),
-        keys.learner_policy_query(1): ("query", b""),
+        keys.env_action(ROBOT): ("pub", action, env),
+        keys.env_cmd_vel(ROBOT): ("pub", twist, env),
+        keys.agent_trajectory(ROBOT): ("pub", encode(traj), "learner"),
+        keys.env_reset(ROBOT): ("query", encode(ResetRequest(robot=ROBOT, episode=1, seed=1)), env),
+        keys.env_task(ROBOT): ("query", task, env),
+        keys.world_task(ROBOT): ("query", encode(TaskRequest(index=1, robot=ROBOT, apply=False)), "world_control"),
+        keys.LEARNER_CONTROL: ("query", encode(LearnerCommand(command="status")), "learner"),
+        keys.learner_policy_query(1): ("query", b"", "learner"),
+        keys.env_state(ROBOT): ("pub", _step_result(), agent),
+        keys.learner_policy("reinforce", 1): ("pub", encode(LearnerCore("reinforce").policy(1)), agent),
+        keys.learner_ack(ROBOT): ("pub", encode(ack), agent),
+        keys.env_cmd_vel(REALTIME_ROBOT): ("pub", twist, realtime),
+        keys.env_reset(REALTIME_ROBOT): ("query", realtime_reset, realtime),
+        keys.env_task(REALTIME_ROBOT): ("query", task, realtime),
     }
 
 
@@ -118,7 +157,7 @@ def large_payloads(targets: list[tuple[str, tuple[str, bytes]]], count: int, rng
     trajectory = keys.agent_trajectory(ROBOT)
     for i in range(count):
         yield trajectory, "pub", encode(long.model_copy(update={"seq": 1 + i})), "8 MB trajectory"  # each new
-        key, (how, _) = targets[i % len(targets)]
+        key, (how, _, _) = targets[i % len(targets)]
         model = _model_of(key)
         limit = model.max_bytes if model is not None else 64 * 1024
         if i < 2:
@@ -141,7 +180,7 @@ class Insider:
 
         topology = default_topology()
         owner = topology.identity_owner(identity)
-        known = identities(topology, (ROBOT,))
+        known = identities(topology, (ROBOT, REALTIME_ROBOT))
         if owner is None or identity not in known:
             raise ValueError(f"--as-identity: unknown identity {identity!r} (one of {', '.join(known)})")
         spec, robot = owner
@@ -156,7 +195,7 @@ class Insider:
     def mine(self, targets: list) -> list:
         """The targets this identity may send on; ValueError when there is none."""
         ok = {"pub": self.allowed["publishes"], "query": self.allowed["queries"]}
-        mine = [(key, (how, v)) for key, (how, v) in targets
+        mine = [(key, (how, v, who)) for key, (how, v, who) in targets
                 if any(zenoh.KeyExpr(e).includes(zenoh.KeyExpr(key)) for e in ok[how])]  # fmt: skip
         if not mine:
             raise ValueError(f"--as-identity {self.identity}: it may send nothing the fuzzed services take")
@@ -174,6 +213,15 @@ class Insider:
         if self._session is not None:
             self._session.close()
         self._tmp.cleanup()
+
+
+def _wait_for(log: io.StringIO, text: str, timeout: float) -> None:
+    """Until the supervisor's log holds `text`; RuntimeError naming it after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while text not in log.getvalue():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"fuzz: no {text!r} in the services' output within {timeout:.0f} s")
+        time.sleep(0.2)
 
 
 def _rss_mib(pid: int, field: str = "VmRSS") -> float:
@@ -200,7 +248,8 @@ def run(
     if insider is not None:
         targets = insider.mine(targets)
     listen = (insider.endpoint,) if insider else (f"tcp/127.0.0.1:{port}",)
-    sup = Supervisor(robots=(ROBOT,), listen=listen, skip=("agent",), out=log,
+    skip, extra = _service_args()
+    sup = Supervisor(robots=(ROBOT, REALTIME_ROBOT), listen=listen, skip=skip, extra_args=extra, out=log,
                      secure=insider.profile if insider else None)  # fmt: skip
     pending = threading.BoundedSemaphore(in_flight)
     rss: dict[str, dict[str, float]] = {}
@@ -209,8 +258,9 @@ def run(
     try:
         sup.start()
         session = insider.session() if insider else sup.router  # who sends; the router's own session reads
-        pids = {c.service: c.proc.pid for c in sup.children}
-        publishers = {key: session.declare_publisher(key) for key, (how, _) in targets if how == "pub"}
+        pids = {c.name: c.proc.pid for c in sup.children}
+        _wait_for(log, "curriculum done", 120.0)  # the agent idles from here on
+        publishers = {key: session.declare_publisher(key) for key, (how, _, _) in targets if how == "pub"}
 
         def done(_reply=None) -> None:
             pending.release()
@@ -233,7 +283,7 @@ def run(
             if i == first:
                 time.sleep(1.0)  # let the first 1,000 be handled before the first reading
                 rss["after_first"] = {s: _rss_mib(pids[s]) for s in SERVICES}
-            key, (how, valid) = targets[i % len(targets)]
+            key, (how, valid, _) = targets[i % len(targets)]
             send(key, how, hostile(valid, rng))
         settle()
         rss["after_small"] = {s: _rss_mib(pids[s]) for s in SERVICES}
@@ -248,9 +298,9 @@ def run(
         rss["peak"] = {s: _rss_mib(pids[s], "VmHWM") for s in SERVICES}
         answering, causes = {}, {}
         for s in SERVICES:
-            instance = ROBOT if s == "environment" else "0"
+            service, _, instance = s.partition("/")
             try:
-                status = query(sup.router, keys.service_status(s, instance), None, ServiceStatus, 5.0)
+                status = query(sup.router, keys.service_status(service, instance or "0"), None, ServiceStatus, 5.0)
                 answering[s] = sum(status.dropped.values())
                 causes[s] = dict(status.dropped)
             except QueryError:
@@ -263,6 +313,7 @@ def run(
     return {
         "as_identity": as_identity,
         "keys": [key for key, _ in targets],
+        "reached": sorted({who for _, (_, _, who) in targets}),
         "payloads": count,
         "large": large,
         "seconds": time.monotonic() - t0,
@@ -289,11 +340,11 @@ def report(f: dict) -> str:
     for s, growth in f["growth_mib"].items():
         mib = f["rss_mib"]
         lines.append(
-            f"  {s:14s} after 1,000: {mib['after_first'][s]:.1f}  small: {mib['after_small'][s]:.1f}  "
+            f"  {s:15s} after 1,000: {mib['after_first'][s]:.1f}  small: {mib['after_small'][s]:.1f}  "
             f"big: {mib['end'][s]:.1f}  peak {mib['peak'][s]:.0f}"
         )
         lines.append(
-            f"  {'':14s} growth {growth:+.1f} (target <= 20)  drops {f['drops_counted'][s]}  "
+            f"  {'':15s} growth {growth:+.1f} (target <= 20)  drops {f['drops_counted'][s]}  "
             f"restarts {f['restarts'].get(s, 0)}"
         )
     return "\n".join(textwrap.fill(ln, 100, subsequent_indent="    ") for ln in lines)

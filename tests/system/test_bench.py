@@ -106,14 +106,16 @@ def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
 
     figures = fuzz.run(count=1_500, large=10, first=500)
     json.dumps(figures)
-    assert figures["restarts"] == {"environment": 0, "world_control": 0, "learner": 0}, figures
+    assert figures["restarts"] == dict.fromkeys(fuzz.SERVICES, 0), figures
+    assert figures["reached"] == sorted(fuzz.SERVICES)  # the real-time environment and the agent too
     assert all(n > 0 for n in figures["drops_counted"].values()), figures  # each answered and counted
     assert figures["large_by_kind"]["8 MB trajectory"] == 10 and figures["large_by_kind"]["over 64 MiB"] == 2
     assert figures["refused_trajectories"] == 10, figures["drops_by_cause"]
     for service, growth in figures["growth_mib"].items():
         assert growth <= 20, (service, figures["rss_mib"])
     rss = figures["rss_mib"]
-    assert rss["peak"]["environment"] < rss["after_first"]["environment"] + 40, rss
+    for env in ("environment/fz0", "environment/fz1"):
+        assert rss["peak"][env] < rss["after_first"][env] + 40, rss
     text = fuzz.report(figures)
     assert "big ones" in text and max(len(line) for line in text.splitlines()) <= 100, text
 
@@ -127,8 +129,9 @@ def test_bench_fuzz_as_an_insider_sends_only_on_its_own_keys_and_crashes_nothing
     figures = fuzz.run(count=800, large=3, as_identity="agent.fz0", first=300)
     assert set(figures["keys"]) == {"sarl/fz0/env/action", "sarl/fz0/agent/trajectory", "sarl/fz0/env/reset",
                                     "sarl/fz0/world/task", "sarl/learner/policy/*/1"}  # fmt: skip
-    assert figures["restarts"] == {"environment": 0, "world_control": 0, "learner": 0}, figures
-    assert all(n > 0 for n in figures["drops_counted"].values()), figures
+    assert figures["reached"] == ["environment/fz0", "learner", "world_control"]  # not fz1's, not an agent's
+    assert set(figures["restarts"].values()) == {0}, figures
+    assert all(figures["drops_counted"][s] > 0 for s in figures["reached"]), figures
     assert figures["refused_trajectories"] == 3 and max(figures["growth_mib"].values()) <= 20, figures
     text = fuzz.report(figures)
     assert "as agent.fz0 (secure profile)" in text and max(len(line) for line in text.splitlines()) <= 100
