@@ -153,10 +153,23 @@ class Inbox:
 
     # ------------------------------------------------------------------------------ sources
 
-    def subscribe(self, key: str, wrap: Callable[[zenoh.Sample], Any], ring: int | None = None, fifo: int = 256):
-        """Take samples of `key`; in channel mode `ring=N` keeps only the newest N (streams where only the
-        latest counts; each one pushed out unseen is counted as superseded) and `fifo` bounds the channel
-        (a full one holds zenoh's receive back rather than drop)."""
+    def subscribe(
+        self,
+        key: str,
+        wrap: Callable[[zenoh.Sample], Any],
+        ring: int | None = None,
+        fifo: int = 256,
+        newest: int | None = None,
+    ):
+        """Take samples of `key`. In channel mode `fifo` bounds the channel: a full one holds zenoh's receive
+        back rather than drop, which stalls every key of the session until the main thread pulls. So a
+        stream that may come while the main thread pulls nothing takes `ring=N` (the newest N, each pushed
+        out unseen counted as superseded, through a callback on zenoh's receive thread) or `newest=N`
+        (zenoh's own ring channel, pulled like a fifo; pushed out unseen, uncounted)."""
+        if newest and self.receive == "channel":
+            entity = self.rt.subscribe(key, zenoh.handlers.RingChannel(newest))
+            self._sources.append((entity, wrap))
+            return entity
         if self.receive == "direct":
             return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put((wrap, s), None), indirect=False))
         if self.receive == "callback":

@@ -13,6 +13,10 @@ from services.inbox import Inbox
 from services.queries import QueryError, ask_again
 from services.runtime import ServiceRuntime
 
+#: StepResults the agent holds unpulled; older ones are pushed out (only its own step's result counts, and
+#: in lockstep at most two wait at once). Few, as each may be as big as the agent's receive limit (4 MiB).
+STATES_HELD = 4
+
 
 class StepTimeout(EpisodeLost):
     """The environment did not answer an action in time (killed, hung, or the episode was reset)."""
@@ -30,7 +34,9 @@ class RemoteEnv:
         self.step_timeout, self.reset_timeout = step_timeout, reset_timeout
         self.task_digest = ""  # the task the agent applied last (TaskSpec.digest()): every reset names it
         self._action_pub = rt.publisher(keys.env_action(robot), express=True)
-        inbox.subscribe(keys.env_state(robot), self._result)
+        # the newest only: states come while the agent pulls none (teleop drives, the agent waits for the
+        # learner), and a full fifo would hold back the session's every key, receipts and replies with it
+        inbox.subscribe(keys.env_state(robot), self._result, newest=STATES_HELD)
 
     def _result(self, sample) -> StepResult | None:
         return self.rt.decode_or_drop(StepResult, sample.payload, "env/state")

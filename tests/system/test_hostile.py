@@ -5,6 +5,7 @@ counted as a drop (publications), and afterwards the service must still serve a 
 from __future__ import annotations
 
 import signal
+import time
 
 import msgpack
 import numpy as np
@@ -185,3 +186,29 @@ def test_agent_drops_each_unusable_policy_and_finishes_its_run(services_net):
     assert "unusable" in agent_out and "learner/policy" in agent_out, agent_out
     assert "dropped a message on learner/ack" in agent_out, agent_out
     assert "Traceback" not in agent_out, agent_out
+
+
+def test_an_agent_that_pulls_no_states_still_hears_its_receipts_and_answers(services_net):
+    """States flooding an agent that takes none (its curriculum done, `--wait`; the same while teleop
+    drives or the learner is awaited) are pushed out, not queued until zenoh's receive stalls: afterwards
+    the agent still counts a malformed receipt and answers its status query."""
+    from schemas.messages import ServiceStatus
+    from tests.helpers import Lines
+
+    port, session, tokens = services_net
+    started = [spawn(["environment", "--robot", "tb6"], port), spawn(["world_control"], port)]
+    try:
+        assert tokens.wait(keys.alive("environment", "tb6")) and tokens.wait(keys.alive("world_control", "0"))
+        started.append(spawn(["agent", "--robot", "tb6", "--episodes", "1", "--user-episodes", "0", "--wait"], port))
+        out = Lines(started[-1])
+        assert out.wait("curriculum done", timeout=90), out.text
+        for i in range(2_000):  # far more than any channel holds
+            session.put(keys.env_state("tb6"), b"\x93not a state %d" % i)
+        session.put(keys.learner_ack("tb6"), b"\x93not a receipt")
+        status_key = keys.service_status("agent", "tb6")
+        deadline = time.monotonic() + 20
+        while (status := query(session, status_key, None, ServiceStatus, 5.0)).dropped.get("learner/ack", 0) < 1:
+            assert time.monotonic() < deadline, status
+            time.sleep(0.1)
+    finally:
+        stop_all(started)
