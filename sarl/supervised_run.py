@@ -83,9 +83,10 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
             # into the learner's --checkpoint-dir (a query names no path)
             status = rt.query(keys.LEARNER_CONTROL, LearnerCommand(command="checkpoint"), LearnerStatus, 30.0)
     finally:
+        # the view first, while the router still carries what a view behind a loaded host has not had yet
+        drawn = drawing.finish() if drawing is not None else None
         sup.stop()
         recorded = recorder.finish()
-        drawn = drawing.finish() if drawing is not None else None
         notes = [recorded.text()] * bool(recorded) + [drawn] * bool(drawn) + [no_view] * bool(no_view)
         (out / log_name).write_text(log.getvalue() + "".join(f"{n}\n" for n in notes))
     return SystemRun(list(watcher.items), status, interrupted)
