@@ -25,7 +25,7 @@ from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
 from services.agent.evaluation import evaluation_seeds
 from services.agent.progress import Progress
-from services.agent.rollout import Env, EpisodeLost, EpisodeTag, Preempted, rollout
+from services.agent.rollout import Env, EpisodeLost, EpisodeTag, Preempted, StopRequested, rollout
 
 
 def new_run_id() -> str:
@@ -161,6 +161,8 @@ class AgentRunner:
                 if self.hooks.on_lost is not None:
                     self.hooks.on_lost(self.episode, exc)
                 self.episode += 1
+                if self.stop is not None and self.stop():  # lost to a stop (a SIGTERM): a stop, not a failure
+                    raise StopRequested(f"stopped after episode {self.episode - 1} was lost") from exc
                 if isinstance(exc, Preempted):  # the environment answers: not a sign that it is gone
                     continue
                 failures += 1
@@ -170,6 +172,8 @@ class AgentRunner:
     def _reapply(self, task: int) -> None:
         try:
             self.select_task(task)
+        except StopRequested:
+            raise
         except Exception as exc:  # any failure here is the next attempt's to report
             if self.hooks.on_lost is not None:
                 self.hooks.on_lost(self.episode, EpisodeLost(f"task {task} not applied again: {exc}"))

@@ -177,3 +177,50 @@ def test_an_episode_run_again_after_a_loss_draws_and_does_what_the_undisturbed_r
         assert a.seq == b.seq and a.task_index == b.task_index == 3
         np.testing.assert_array_equal(a.states, b.states)
         np.testing.assert_array_equal(a.actions, b.actions)
+
+
+class LostWhileStopping:
+    """An environment whose every reset fails, as when its agent was resumed from SIGSTOP with a SIGTERM
+    waiting: its session has no router yet. The stop comes during the `stop_at`-th reset (never if 0)."""
+
+    def __init__(self, stopping: list, stop_at: int = 0):
+        self.stopping, self.stop_at, self.resets = stopping, stop_at, 0
+
+    def reset(self, request):
+        from services.agent.rollout import EpisodeLost
+
+        self.resets += 1
+        if self.resets == self.stop_at:
+            self.stopping.append(True)
+        raise EpisodeLost("no service answered")
+
+
+def test_an_episode_lost_while_the_agent_stops_is_a_stop_not_a_failure(env):
+    """Found in CI: a stop that came while resets failed was not seen, the task was applied again (which
+    raised "stopped while asking" and was taken for one more loss), and after five the agent exited
+    "not answering" (status 3) instead of stopping cleanly."""
+    from services.agent.curriculum import Curriculum, Stage
+    from services.agent.rollout import StopRequested
+    from services.agent.runner import AgentRunner, InProcessLearner, NoProgress
+
+    curriculum = Curriculum(stages=(Stage(tasks=(3,), episodes_per_task=2, policy="user"),))
+    stopping: list = []
+
+    def select(i):
+        if stopping:
+            raise StopRequested(f"stopped while asking for task {i}")
+        return env.set_task(paper_task(i))
+
+    def runner(stop_at: int) -> AgentRunner:
+        lost = LostWhileStopping(stopping, stop_at)
+        return AgentRunner(lost, curriculum, InProcessLearner(), select, stop=lambda: bool(stopping))
+
+    with pytest.raises(NoProgress):  # no stop: five lost in a row are a failure
+        runner(0).run()
+    stopped = runner(2)
+    with pytest.raises(StopRequested):  # the stop came with the second loss: it ends the run there
+        stopped.run()
+    assert stopped.lost == 2
+    stopped.stop = lambda: False  # a stop seen only by the task's query is a stop too
+    with pytest.raises(StopRequested):
+        stopped._reapply(3)
