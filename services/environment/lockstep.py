@@ -33,9 +33,10 @@ class WrongTask(Exception):
 def task_refusal(request: ResetRequest, task: TaskSpec) -> str | None:
     """Why a reset must not start an episode on `task`, or None: it names the task it is for
     (`task_digest`) and that is another task."""
-    if request.task_digest and request.task_digest != task.digest():
+    running = task.digest() if request.task_digest else ""
+    if running != request.task_digest:
         return (
-            f"reset refused: the environment runs task {task.name!r} ({task.digest()}), not the episode's "
+            f"reset refused: the environment runs task {task.name!r} ({running}), not the episode's "
             f"({request.task_digest}): apply the episode's task first"
         )
     return None
