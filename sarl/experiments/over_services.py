@@ -12,7 +12,8 @@ shape (`chains.run_chain`) and `lifelong.analyze` reads either.
 Differences from the in-process chain, by construction: the agent draws each training episode from
 (curriculum seed, robot, episode index) rather than one generator per chain, so the runs are statistically,
 not bitwise, the same; evaluation returns are under the environment's (training) reward, success is the
-same test; the agent also evaluates θ_u at each stage (ignored here).
+same test; the agent also evaluates θ_u at each stage of a friction chain (ignored here; a family chain's
+curriculum leaves it out).
 
 A chain of the family study (`family_chains.FamilyChainJob`, `lifelong --family rescue --over-services`)
 runs the same way with world_control serving the rescue family, so every task and trajectory carries its
@@ -80,9 +81,11 @@ def family_learner_args(job: family_chains.FamilyChainJob) -> list[str]:
 def family_curriculum(job: family_chains.FamilyChainJob) -> Curriculum:
     """Each task's stages of `eval_every` trajectories, then one stage over every task whose start
     evaluation is the task's Final."""
-    stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, policy="learned", evaluate=job.n_eval)
+    # θ_u's evaluations are not part of the study's record (a quarter of its episodes, and long ones)
+    stage = dict(policy="learned", evaluate=job.n_eval, evaluate_user=False)
+    stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, **stage)
               for t in job.tasks for _ in range(job.budget // job.eval_every)]  # fmt: skip
-    stages.append(Stage(tasks=job.tasks, episodes_per_task=1, policy="learned", evaluate=job.n_eval))
+    stages.append(Stage(tasks=job.tasks, episodes_per_task=1, **stage))
     algorithm = job.method if job.method in family_chains.LIFELONG else job.base
     return Curriculum(stages=tuple(stages), default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
 

@@ -46,6 +46,9 @@ class Stage(BaseModel):
     evaluate: int = Field(
         0, ge=0, le=1000, description="evaluation starts run deterministically at each task's start and end"
     )
+    evaluate_user: bool = Field(
+        True, description="with `evaluate`, θ_u too on the same starts when the task does not start from it"
+    )
 
 
 class Curriculum(BaseModel):
@@ -63,7 +66,7 @@ class Curriculum(BaseModel):
     @property
     def most_evaluation_episodes(self) -> int:
         """An upper bound on evaluation episodes: θ_u, start and end on every evaluated task."""
-        return sum(3 * len(s.tasks) * s.evaluate for s in self.stages)
+        return sum((2 + s.evaluate_user) * len(s.tasks) * s.evaluate for s in self.stages)
 
 
 #: The default curriculum's episodes per task, and how many of them follow π_u first.

@@ -214,7 +214,7 @@ class AgentRunner:
 
     def _evaluate_user(self, task: int, stage: Stage) -> None:
         """θ_u's evaluation beside the task's, when the task does not start from θ_u anyway (PG only)."""
-        if self.curriculum.default_algorithm == "q-learning":
+        if self.curriculum.default_algorithm == "q-learning" or not stage.evaluate_user:
             return
         _, source = choose_policy(self.learner.policy(task), stage, 0, self.curriculum.default_algorithm, self.user)
         if source != "user":

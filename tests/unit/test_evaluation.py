@@ -135,6 +135,32 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
     assert not set(first_states) & {tuple(np.round(t.states[0], 9)) for t in consumed}  # training never has them
 
 
+def test_a_stage_without_evaluate_user_evaluates_no_user_policy_and_its_bound_says_so(env):
+    """`evaluate_user=False` (the family chains over the services): the task that does not start from θ_u
+    is evaluated at its start and end only, and the curriculum's bound on evaluation episodes drops θ_u's."""
+    from services.agent.curriculum import Curriculum, Stage
+    from services.agent.runner import AgentRunner, InProcessLearner, RunHooks
+    from services.learner.enac import ENAC
+    from services.learner.gaussian_pg import PGConfig
+
+    learner = ENAC(PGConfig(batch_size=2))
+    learner.tasks.policy(3).theta = controller_theta(0.1, 4.0)
+    stage = Stage(tasks=(3,), episodes_per_task=2, policy="learned", evaluate=2, evaluate_user=False)
+    curriculum = Curriculum(stages=(stage,), default_algorithm="enac")
+    assert curriculum.most_evaluation_episodes == 4
+    assert Curriculum(stages=(stage.model_copy(update={"evaluate_user": True}),)).most_evaluation_episodes == 6
+    phases = []
+    runner = AgentRunner(
+        env,
+        curriculum,
+        InProcessLearner(learner, keep=True),
+        lambda i: env.set_task(paper_task(i)),
+        hooks=RunHooks(on_evaluation=lambda t, phase: phases.append((phase, t.policy_source))),
+    )
+    assert runner.run() == 2 + 2 * 2
+    assert phases == [("start", "learned")] * 2 + [("end", "learned")] * 2
+
+
 class LosesOneEpisode:
     """The lockstep environment, except that the `lose_at`-th reset is followed by a lost episode and a
     restart on task 1 (what a killed environment does)."""
