@@ -16,6 +16,7 @@ PG-ELLA's zero-shot off.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -83,11 +84,14 @@ def family_report(path: Path = FAMILY_REPORT) -> tuple[dict[int, list], list]:
 
 
 def task_orders(profile: Profile) -> list[tuple[int, ...]]:
-    """Per seed, the study's tasks in the order its chains meet them."""
+    """Per seed, the study's tasks in the order its chains meet them. The order of all the profile's tasks is
+    drawn first and then cut, so `--tasks N` chains are the first N tasks of the full study's (as in the
+    friction study, docs/experiments.md)."""
     stars, _ = family_report()
-    tasks = sorted(stars)[: settings(profile)["tasks"]]
+    tasks = sorted(stars)[: settings(replace(profile, tasks=None))["tasks"]]
     permutation = lambda seed: np.random.default_rng(seed).permutation(len(tasks))  # noqa: E731
-    return [tuple(tasks[i] for i in permutation(seed)) for seed in range(profile.seeds)]
+    n = settings(profile)["tasks"]
+    return [tuple(tasks[i] for i in permutation(seed))[:n] for seed in range(profile.seeds)]
 
 
 def jobs(profile: Profile) -> list[FamilyChainJob]:

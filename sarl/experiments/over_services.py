@@ -81,11 +81,12 @@ def family_learner_args(job: family_chains.FamilyChainJob) -> list[str]:
 def family_curriculum(job: family_chains.FamilyChainJob) -> Curriculum:
     """Each task's stages of `eval_every` trajectories, then one stage over every task whose start
     evaluation is the task's Final."""
-    # θ_u's evaluations are not part of the study's record (a quarter of its episodes, and long ones)
-    stage = dict(policy="learned", evaluate=job.n_eval, evaluate_user=False)
-    stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, **stage)
-              for t in job.tasks for _ in range(job.budget // job.eval_every)]  # fmt: skip
-    stages.append(Stage(tasks=job.tasks, episodes_per_task=1, **stage))
+    # Only what the record reads is evaluated: each stage's start, the task's end, and not θ_u (these
+    # leave out 45% of the episodes, long ones among them)
+    n, stage = job.budget // job.eval_every, dict(policy="learned", evaluate=job.n_eval, evaluate_user=False)
+    stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, evaluate_end=k == n - 1, **stage)
+              for t in job.tasks for k in range(n)]  # fmt: skip
+    stages.append(Stage(tasks=job.tasks, episodes_per_task=1, evaluate_end=False, **stage))
     algorithm = job.method if job.method in family_chains.LIFELONG else job.base
     return Curriculum(stages=tuple(stages), default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
 
@@ -182,16 +183,18 @@ def records_from_metrics(job, metrics: list, final_stage: bool = False) -> list[
     for m in metrics:
         if m.evaluation in ("start", "end") and m.robot == ROBOT:
             stages = evaluations.setdefault(m.task_index, [])
-            if m.evaluation == "start" and (not stages or len(stages[-1]) >= 2 * job.n_eval):
-                stages.append([])
+            started = sum(e.evaluation == "start" for e in stages[-1]) if stages else job.n_eval
+            if m.evaluation == "start" and started >= job.n_eval:
+                stages.append([])  # a stage's start evaluations, then its end's if it has them
             stages[-1].append(m)
     records, trained = [], job.budget // job.eval_every
     for position, task in enumerate(job.tasks):
         index = task.index if isinstance(task, TaskSpec) else task
         name = task.name if isinstance(task, TaskSpec) else family_chains.family_task(task).name
         stages = evaluations.get(index, [])
-        if len(stages) != trained + final_stage:
-            raise RuntimeError(f"{job.name}: task {index} has {len(stages)} evaluated stages")
+        if len(stages) != trained + final_stage or len(stages[trained - 1]) != 2 * job.n_eval:
+            raise RuntimeError(f"{job.name}: task {index} has {len(stages)} evaluated stages, the last trained "
+                               f"one with {len(stages[trained - 1]) if stages else 0} evaluations")  # fmt: skip
         points = [stage[: job.n_eval] for stage in stages[:trained]] + [stages[trained - 1][job.n_eval :]]
         at = list(range(0, job.budget + 1, job.eval_every))
         record = {"position": position, "task": index, "name": name, "at": at,

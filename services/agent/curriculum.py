@@ -49,6 +49,7 @@ class Stage(BaseModel):
     evaluate_user: bool = Field(
         True, description="with `evaluate`, θ_u too on the same starts when the task does not start from it"
     )
+    evaluate_end: bool = Field(True, description="with `evaluate`, the task's end too (False: its start only)")
 
 
 class Curriculum(BaseModel):
@@ -65,8 +66,9 @@ class Curriculum(BaseModel):
 
     @property
     def most_evaluation_episodes(self) -> int:
-        """An upper bound on evaluation episodes: θ_u, start and end on every evaluated task."""
-        return sum((2 + s.evaluate_user) * len(s.tasks) * s.evaluate for s in self.stages)
+        """An upper bound on evaluation episodes: θ_u, start and end (where the stage has them) on every
+        evaluated task."""
+        return sum((1 + s.evaluate_user + s.evaluate_end) * len(s.tasks) * s.evaluate for s in self.stages)
 
 
 #: The default curriculum's episodes per task, and how many of them follow π_u first.

@@ -228,7 +228,7 @@ class AgentRunner:
             units.append(lambda: self._evaluate_user(task, stage))
             units.append(lambda: self.evaluate(task, stage, "start"))
         units += [lambda k=k: self.run_episode(task, stage, k) for k in range(stage.episodes_per_task)]
-        if stage.evaluate:
+        if stage.evaluate and stage.evaluate_end:
             units.append(lambda: self.evaluate(task, stage, "end"))
         return units
 

@@ -135,9 +135,10 @@ def test_the_agent_evaluates_each_task_at_start_and_end_and_never_trains_on_it(e
     assert not set(first_states) & {tuple(np.round(t.states[0], 9)) for t in consumed}  # training never has them
 
 
-def test_a_stage_without_evaluate_user_evaluates_no_user_policy_and_its_bound_says_so(env):
+def test_a_stage_evaluates_user_and_end_only_when_asked_and_its_bound_says_so(env):
     """`evaluate_user=False` (the family chains over the services): the task that does not start from θ_u
-    is evaluated at its start and end only, and the curriculum's bound on evaluation episodes drops θ_u's."""
+    is evaluated at its start and end only; with `evaluate_end=False` too, at its start only. The
+    curriculum's bound on evaluation episodes counts what runs."""
     from services.agent.curriculum import Curriculum, Stage
     from services.agent.runner import AgentRunner, InProcessLearner, RunHooks
     from services.learner.enac import ENAC
@@ -159,6 +160,18 @@ def test_a_stage_without_evaluate_user_evaluates_no_user_policy_and_its_bound_sa
     )
     assert runner.run() == 2 + 2 * 2
     assert phases == [("start", "learned")] * 2 + [("end", "learned")] * 2
+
+    phases.clear()
+    start_only = Curriculum(stages=(stage.model_copy(update={"evaluate_end": False}),), default_algorithm="enac")
+    assert start_only.most_evaluation_episodes == 2
+    runner = AgentRunner(
+        env,
+        start_only,
+        InProcessLearner(learner, keep=True),
+        lambda i: env.set_task(paper_task(i)),
+        hooks=RunHooks(on_evaluation=lambda t, phase: phases.append((phase, t.policy_source))),
+    )
+    assert runner.run() == 2 + 2 and phases == [("start", "learned")] * 2
 
 
 class LosesOneEpisode:

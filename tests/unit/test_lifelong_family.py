@@ -1,5 +1,6 @@
 """The family study's analysis without a simulator run: its figures from chain records, the forward
-transfer, the targets' verdicts, and a family report that is missing or from other draws named."""
+transfer, the targets' verdicts, a family report that is missing or from other draws named, and the task
+orders of a shorter study."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 
 from sarl.experiments import lifelong_family as lf
 from sarl.experiments.family_chains import family_task
-from sarl.experiments.runner import ExperimentError
+from sarl.experiments.runner import ExperimentError, Profile
 
 
 def _record(task: int, curve: list[float], update: float | None = None) -> dict:
@@ -83,3 +84,13 @@ def test_a_family_report_that_is_missing_or_from_other_draws_is_named(tmp_path):
     path.write_text(json.dumps(report))
     with pytest.raises(ExperimentError, match="task 6 was tuned on another draw"):
         lf.family_report(path)
+
+
+def test_a_shorter_study_is_the_full_studys_first_tasks():
+    """`--tasks N`: each seed's order of all the study's tasks, cut after N (not N tasks drawn anew), so a
+    5-task run's chains are the beginning of the full study's, as in the friction study."""
+    full, short = lf.task_orders(Profile(5)), lf.task_orders(Profile(5, tasks=5))
+    assert len(full[0]) == 30 and [len(o) for o in short] == [5] * 5
+    assert [o[:5] for o in full] == short
+    assert len({o[0] for o in short}) > 1  # the orders differ
+    assert lf.task_orders(Profile(2, quick=True)) == lf.task_orders(Profile(2, quick=True, tasks=3))
