@@ -99,8 +99,10 @@ def jobs(profile: Profile) -> list[FamilyChainJob]:
     orders = task_orders(profile)
     common = {"budget": s["budget"], "eval_every": s["eval_every"], "n_eval": s["n_eval"], "k": s["k"], "pg": s["pg"]}
     as_tuple = lambda theta: tuple(map(tuple, theta))  # noqa: E731 (hashable, for the job's identity)
-    out = [FamilyChainJob("oracle", "reinforce", 0, orders[0], **common,
-                          oracle=tuple(as_tuple(stars[t]) for t in orders[0]))]  # fmt: skip
+    # The oracle is evaluated, not trained, so one chain over every task any order meets serves all seeds
+    # (the full study's orders are permutations of one set: that chain is seed 0's order)
+    every = tuple(dict.fromkeys(t for order in orders for t in order))
+    out = [FamilyChainJob("oracle", "reinforce", 0, every, **common, oracle=tuple(as_tuple(stars[t]) for t in every))]
     methods = FAMILY_METHODS if profile.over_services else MAIN  # the others set starts from outside the learner
 
     def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> FamilyChainJob:

@@ -4,6 +4,7 @@ one-line errors, and an interrupted run that keeps its episodes and resumes to t
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
 import json
 import os
@@ -355,7 +356,9 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
 def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start():
     """LPG-FTW on three family tasks through `sarl up --family rescue --sync`: every task's curve and its
     Final (the curriculum's last stage) come from the agent's metrics; the first task starts at θ_u on the
-    same held-out starts as in process, so that evaluation is equal; the learner ran on the rich features."""
+    same held-out starts as in process, so that evaluation is equal; the learner ran on the rich features.
+    In process, the chain's first two tasks are those of a chain of only them (what `sarl compare` of a
+    shorter run beside a longer one relies on)."""
     from sarl.experiments.family_chains import FamilyChainJob, run_family_chain
     from sarl.experiments.lifelong_family import task_figures
     from sarl.experiments.over_services import family_learner_args, run_family_chain_over_services
@@ -367,6 +370,8 @@ def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_f
     assert "lpg-ftw.base=pgpe" in args
     over = run_family_chain_over_services(job)
     local = run_family_chain(job)
+    shorter = run_family_chain(dataclasses.replace(job, tasks=(7, 8), over_services=False))
+    assert shorter["tasks"] == local["tasks"][:2]  # a chain's first tasks do not depend on the later ones
     assert [t["task"] for t in over["tasks"]] == [7, 8, 9] and [t["task"] for t in over["final"]] == [7, 8, 9]
     assert all(len(t["curve"]) == 3 and t["curve"][0]["episodes"] == 2 for t in over["tasks"])
     first, twin = over["tasks"][0]["curve"][0], local["tasks"][0]["curve"][0]

@@ -9,6 +9,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sarl.experiments import NAMES, runner, stats
@@ -111,3 +112,38 @@ def test_compare_counts_the_interval_pairs_that_overlap(tmp_path):
     assert compare(a, none).endswith("0 of 2 interval pairs overlap.\n")
     with pytest.raises(CompareError, match="no readable results"):
         compare(a, tmp_path)
+
+
+def test_compare_a_shorter_family_run_with_the_longer_ones_first_tasks(tmp_path):
+    """The full family study (results/lifelong-family) beside a 5-task run of it: its figures are
+    recomputed over each order's first 5 tasks, Final (after all 30 there) and, beside a run over the
+    services, Update are left out, and a run of other orders is refused."""
+    from sarl.experiments.compare import CompareError, compare, first_tasks
+
+    full = Path(__file__).parents[2] / "results" / "lifelong-family"
+    figures = json.loads((full / "results.json").read_text())
+    cut = first_tasks(full, figures, 5)
+    assert cut["orders"] == [o[:5] for o in figures["orders"]] and cut["tasks"] == figures["orders"][0][:5]
+    by_seed = {}
+    for path in (full / "jobs").glob("*.json"):
+        chain = json.loads(path.read_text())
+        if chain["job"]["method"] == "scratch" and not chain["job"]["variant"]:
+            by_seed[chain["job"]["seed"]] = np.mean([r["curve"][0]["success_rate"] for r in chain["tasks"][:5]])
+    expected = np.mean([by_seed[s] for s in sorted(by_seed)])
+    assert cut["summary"]["scratch/pgpe"]["start"]["mean"] == pytest.approx(expected)
+    assert cut["summary"]["scratch/pgpe"]["start"]["mean"] != figures["summary"]["scratch/pgpe"]["start"]["mean"]
+
+    short = tmp_path / "short"
+    short.mkdir()
+    over = {**cut, "profile": {**cut["profile"], "over_services": True, "tasks": 5}}
+    (short / "results.json").write_text(json.dumps(over))
+    text = compare(full, short)
+    assert "first 5 tasks of each order" in text and "Update left out" in text
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "figure" not in line]
+    assert rows and not [r for r in rows if "| final |" in r or "| update |" in r]
+    assert text.endswith(f"{len(rows)} of {len(rows)} interval pairs overlap.\n")  # the same chains
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "results.json").write_text(json.dumps({**over, "orders": [o[::-1] for o in over["orders"]]}))
+    with pytest.raises(CompareError, match="do not begin with"):
+        compare(full, other)

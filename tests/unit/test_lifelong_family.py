@@ -88,9 +88,13 @@ def test_a_family_report_that_is_missing_or_from_other_draws_is_named(tmp_path):
 
 def test_a_shorter_study_is_the_full_studys_first_tasks():
     """`--tasks N`: each seed's order of all the study's tasks, cut after N (not N tasks drawn anew), so a
-    5-task run's chains are the beginning of the full study's, as in the friction study."""
+    5-task run's chains are the beginning of the full study's, as in the friction study; the oracle's one
+    chain covers every task the orders meet."""
     full, short = lf.task_orders(Profile(5)), lf.task_orders(Profile(5, tasks=5))
     assert len(full[0]) == 30 and [len(o) for o in short] == [5] * 5
     assert [o[:5] for o in full] == short
     assert len({o[0] for o in short}) > 1  # the orders differ
     assert lf.task_orders(Profile(2, quick=True)) == lf.task_orders(Profile(2, quick=True, tasks=3))
+    oracle = lf.jobs(Profile(5, tasks=5))[0]  # evaluated, not trained: one chain over every task met
+    assert oracle.method == "oracle" and set(oracle.tasks) == {t for o in short for t in o}
+    assert lf.jobs(Profile(5))[0].tasks == full[0]  # the full study's oracle chain, as it ran
