@@ -47,10 +47,12 @@ from services.session import SessionConfig, free_port, open_session
 ROBOTS = ("tb0", "tb1")
 TASKS = {"tb0": (1, 2, 3, 4, 5), "tb1": (6, 7, 8, 9, 10)}
 TARGETS = ("environment/tb0", "environment/tb1", "world_control", "learner", "agent/tb0", "agent/tb1")
-#: training episodes per second per robot, undisturbed, on this 2-core host (4.5 measured idle, 2160
-#: episodes in 241 s): sizes the curriculum so that the undisturbed run takes about --minutes; the
-#: disturbed one takes as long or longer, so every fault lands. `run` sizes it again on a much faster host
-EPISODES_PER_S = 4.5
+#: training episodes per second per robot, undisturbed, on this 2-core host (9.0 measured idle: 17,485 a
+#: robot in 1,950 s, results/chaos/30min-seed1.txt; 4.5 before the step got cheaper, which made every run's
+#: reference too short, so it ran twice): sizes the curriculum so that the undisturbed run takes about
+#: --minutes; the disturbed one takes as long or longer, so every fault lands. `run` sizes it again on a
+#: much faster host
+EPISODES_PER_S = 9.0
 CHECKPOINT_EVERY = 50
 MEMORY_MIB, SAMPLE_S, WARMUP_FRACTION = 20.0, 2.0, 0.2
 MARKER = chaos_faults.MARKER

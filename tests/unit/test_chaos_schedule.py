@@ -109,3 +109,15 @@ def test_recovery_is_until_the_hit_robots_next_receipt_and_the_checks_follow_the
     one_lost = {**run, "status": status.model_copy(update={"lost": 1})}
     assert not chaos._figures(3, 0, [], planned, run, one_lost, "/tmp/x")["checks"]["lost"]["holds"]
     assert max(len(line) for line in text.splitlines()) <= 100, text
+
+
+def test_the_curriculum_is_sized_so_that_the_recorded_runs_need_no_second_reference():
+    """At the rates the recorded runs measured (results/chaos: 8.97 episodes/s a robot over 30 minutes,
+    8.2 over 10, 8.9 in .ci/run's 3), the undisturbed run lasts between 0.6 and 1.3 times the length asked
+    for: not so short that `run` sizes it again, not so long that CI waits."""
+    from sarl.bench.chaos import TASKS, episodes_per_task
+
+    for minutes, rate in ((3, 8.9), (10, 8.2), (30, 8.97)):
+        seconds = len(TASKS["tb0"]) * episodes_per_task(minutes) / rate
+        assert 0.6 * minutes * 60 <= seconds <= 1.3 * minutes * 60, (minutes, seconds)
+    assert episodes_per_task(30, 4.5) == round(30 * 60 * 4.5 / 5)  # a measured rate is taken as given
