@@ -24,6 +24,7 @@ L-update moves it (what the study's Final measures).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass, field
 from typing import ClassVar
 
@@ -384,12 +385,28 @@ class LPGFTWLearner:
         met = task in self.codes or task in self.starts or task in self.descriptors or task in self.sessions
         if not self.config.zero_shot or met or len(self.column) < self.config.k:  # (a met task's own start
             return self.policy_params(task, version)  # holds: its descriptor, and PGPE's twin to run next)
-        pg = self.config.pg
-        theta = to_theta(self.basis.L @ self._zero_shot_code(m))
+        pg, folded = self.config.pg, self._folded()  # the start the task's first trajectory will give it
+        theta = to_theta(folded.basis.L @ folded._zero_shot_code(m))
         policy = GaussianLinearPolicy(theta, np.array(pg.sigma_init), features=pg.features)
         if self.config.base == "pgpe":  # a basis task to be: its search is in the span of L
-            policy = exploring(policy, pg.parameter_sigma, None, self._code_directions())
+            policy = exploring(policy, pg.parameter_sigma, None, folded._code_directions())
         return gaussian_params(self.name, task, version, policy)
+
+    def _folded(self) -> LPGFTWLearner:
+        """This learner with every task trained since its last fold folded (self unchanged): what a new
+        task's start is made from. In a stream a task is folded at the first learned episode of another
+        (`consume`), so a query for a task never met comes while the last one still waits; answering from
+        the learner as it is would start the new task without the last one's knowledge, and not from the
+        start its first trajectory then gives it."""
+        if not self.pending:
+            return self
+        folded = copy.copy(self)  # what end_task changes, copied; what it only reads, shared
+        folded.basis, folded.pending, folded.column = copy.deepcopy(self.basis), set(self.pending), dict(self.column)
+        folded.codes = {t: s.copy() for t, s in self.codes.items()}
+        folded.residuals = {t: np.copy(r) for t, r in self.residuals.items()}
+        for task in sorted(self.pending):
+            folded.end_task(task)
+        return folded
 
     def buffered_steps(self) -> int:
         return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)

@@ -297,6 +297,37 @@ def test_a_task_never_met_starts_from_its_descriptor_and_the_start_is_kept_with_
         learner.zero_shot_params(6, 0, (1.0, 2.0))
 
 
+def test_a_new_tasks_zero_shot_start_sees_the_last_task_though_a_stream_folds_it_later():
+    """In a stream the last task is folded at the first learned episode of another, after the new task's
+    start was asked for: the answer is the one the learner gives once the last task is folded (as the
+    experiments' explicit end of task leaves it), the learner unchanged by it, and it is the start the new
+    task's first trajectory then gives it. Without the fold, the answer would miss the last task."""
+    from schemas.messages import DESCRIPTOR_FIELDS
+
+    def trained(end_last: bool) -> LPGFTWLearner:
+        rng = np.random.default_rng(11)
+        learner = LPGFTWLearner(LPGFTWConfig(k=2, pg=PG))
+        for task in (1, 2, 3, 4):
+            learner.descriptors[task] = rng.normal(size=len(DESCRIPTOR_FIELDS))
+            _run_task(learner, task, rng, end=task < 4 or end_last)
+        return learner
+
+    ended, streaming = trained(True), trained(False)
+    m = tuple(np.random.default_rng(12).normal(size=len(DESCRIPTOR_FIELDS)))
+    assert streaming.pending == {4} and ended.pending == set()
+    before = streaming.state_dict()
+    asked = streaming.zero_shot_params(5, 0, m)
+    np.testing.assert_allclose(asked.theta, ended.zero_shot_params(5, 0, m).theta, rtol=1e-12, atol=1e-12)
+    after = streaming.state_dict()  # a query records nothing, the pending fold included
+    assert before[0] == after[0] and all(np.array_equal(before[1][k], after[1][k]) for k in before[1])
+    unfolded = to_theta(streaming.basis.L @ streaming._zero_shot_code(np.asarray(m)))
+    assert not np.allclose(asked.theta, unfolded)  # what the learner as it stands would have said
+    streaming.end_task(4)  # what the new task's first learned trajectory does, and then its start
+    streaming.descriptors[5] = np.asarray(m)
+    streaming._meet(5)
+    np.testing.assert_allclose(streaming.theta(5), asked.theta, rtol=1e-12, atol=1e-12)
+
+
 def test_the_learner_core_answers_a_policy_query_with_a_descriptor_from_the_active_learners_dictionary():
     """The wire's path: trajectories carry their task's descriptor, a query for a task never met carries
     its own; LPG-FTW answers from it, a learner without zero-shot answers as without one."""
