@@ -81,8 +81,8 @@ def family_learner_args(job: family_chains.FamilyChainJob) -> list[str]:
 def family_curriculum(job: family_chains.FamilyChainJob) -> Curriculum:
     """Each task's stages of `eval_every` trajectories, then one stage over every task whose start
     evaluation is the task's Final."""
-    # Only what the record reads is evaluated: each stage's start, the task's end, and not θ_u (these
-    # leave out 45% of the episodes, long ones among them)
+    # Only what the record reads is evaluated: each stage's start, the task's end, and not θ_u (121 episodes
+    # a task where there were 221 with eval_every 20 of a budget of 40 and 20 starts)
     n, stage = job.budget // job.eval_every, dict(policy="learned", evaluate=job.n_eval, evaluate_user=False)
     stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, evaluate_end=k == n - 1, **stage)
               for t in job.tasks for k in range(n)]  # fmt: skip

@@ -400,10 +400,7 @@ class LPGFTWLearner:
         start its first trajectory then gives it."""
         if not self.pending:
             return self
-        folded = copy.copy(self)  # what end_task changes, copied; what it only reads, shared
-        folded.basis, folded.pending, folded.column = copy.deepcopy(self.basis), set(self.pending), dict(self.column)
-        folded.codes = {t: s.copy() for t, s in self.codes.items()}
-        folded.residuals = {t: np.copy(r) for t, r in self.residuals.items()}
+        folded = copy.deepcopy(self)  # a few ms once per new task's query; nothing end_task does reaches self
         for task in sorted(self.pending):
             folded.end_task(task)
         return folded

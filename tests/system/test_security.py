@@ -30,7 +30,7 @@ from schemas.topology import load_topology
 from services.queries import query
 from services.session import SessionConfig, open_session, read_credentials
 from services.view.main import READY
-from tests.helpers import Host, error_text, free_port, learner_status, service_env, stop, tls, wait_until
+from tests.helpers import Host, Lines, error_text, free_port, learner_status, service_env, stop, tls, wait_until
 
 pytestmark = pytest.mark.timeout(240)
 ROOT = Path(__file__).resolve().parents[2]
@@ -517,15 +517,6 @@ def test_sarl_up_secure_without_its_secrets_is_one_line_and_exit_2(tmp_path):
     assert "is missing: make the secrets with `sarl certs" in run.stderr
 
 
-def _read_until(proc: subprocess.Popen, lines: list[str], marker: str, seen: threading.Event) -> None:
-    """Every line of `proc`'s output into `lines`; `seen` set at the `marker` line (and at its end)."""
-    for line in proc.stdout:
-        lines.append(line)
-        if line.strip() == marker:
-            seen.set()
-    seen.set()
-
-
 @pytest.mark.timeout(360)
 def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_namespace(tmp_path):
     """`sarl up --secure --no-learner --robots tb0,tb1` here, each robot's services under that robot's
@@ -559,17 +550,14 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
             view_env = {**env, **profile.service_env("viewer")}
             view = subprocess.Popen([sys.executable, "-m", "sarl.cli", *argv_view], stdout=subprocess.PIPE,
                                     env=view_env, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-            viewed, ready = [], threading.Event()  # the view subscribed before the robots drive (a busy host)
-            reader = threading.Thread(target=_read_until, args=(view, viewed, READY, ready), daemon=True)
-            reader.start()
-            assert ready.wait(60) and view.poll() is None, "".join(viewed)
+            viewed = Lines(view)  # the view subscribed before the robots drive (on a busy host it may not be)
+            assert viewed.wait(READY, timeout=60) and view.poll() is None, viewed.text
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             runner.join(timeout=240)
             assert sup.finished("agent"), log.getvalue()[-3000:]
             view.wait(timeout=30)  # the viewer identity drew the robots' episodes
-            reader.join(5)
-            assert view.returncode == 0 and re.search(r"tb[01]: [1-4] episodes", "".join(viewed)), "".join(viewed)
+            assert view.returncode == 0 and re.search(r"tb[01]: [1-4] episodes", viewed.text), viewed.text
             with _as(secrets, "operator", port) as operator:
                 status = learner_status(operator, 15)
                 command = LearnerCommand(command="checkpoint", path="secure-run")

@@ -150,28 +150,23 @@ def test_a_stage_evaluates_user_and_end_only_when_asked_and_its_bound_says_so(en
     curriculum = Curriculum(stages=(stage,), default_algorithm="enac")
     assert curriculum.most_evaluation_episodes == 4
     assert Curriculum(stages=(stage.model_copy(update={"evaluate_user": True}),)).most_evaluation_episodes == 6
-    phases = []
-    runner = AgentRunner(
-        env,
-        curriculum,
-        InProcessLearner(learner, keep=True),
-        lambda i: env.set_task(paper_task(i)),
-        hooks=RunHooks(on_evaluation=lambda t, phase: phases.append((phase, t.policy_source))),
-    )
-    assert runner.run() == 2 + 2 * 2
-    assert phases == [("start", "learned")] * 2 + [("end", "learned")] * 2
 
-    phases.clear()
+    def run(curriculum: Curriculum) -> tuple[int, list]:
+        """The curriculum's episodes, and its evaluations' (phase, policy source)."""
+        phases = []
+        runner = AgentRunner(
+            env,
+            curriculum,
+            InProcessLearner(learner, keep=True),
+            lambda i: env.set_task(paper_task(i)),
+            hooks=RunHooks(on_evaluation=lambda t, phase: phases.append((phase, t.policy_source))),
+        )
+        return runner.run(), phases
+
+    assert run(curriculum) == (2 + 2 * 2, [("start", "learned")] * 2 + [("end", "learned")] * 2)
     start_only = Curriculum(stages=(stage.model_copy(update={"evaluate_end": False}),), default_algorithm="enac")
     assert start_only.most_evaluation_episodes == 2
-    runner = AgentRunner(
-        env,
-        start_only,
-        InProcessLearner(learner, keep=True),
-        lambda i: env.set_task(paper_task(i)),
-        hooks=RunHooks(on_evaluation=lambda t, phase: phases.append((phase, t.policy_source))),
-    )
-    assert runner.run() == 2 + 2 and phases == [("start", "learned")] * 2
+    assert run(start_only) == (2 + 2, [("start", "learned")] * 2)
 
 
 class LosesOneEpisode:
