@@ -29,8 +29,8 @@ from schemas.messages import LearnerCommand, LearnerStatus
 from schemas.topology import load_topology
 from services.queries import query
 from services.session import SessionConfig, open_session, read_credentials
-from services.view.main import READY
-from tests.helpers import Host, Lines, error_text, free_port, learner_status, service_env, stop, tls, wait_until
+from services.view.process import ViewProcess
+from tests.helpers import Host, error_text, free_port, learner_status, service_env, stop, tls, wait_until
 
 pytestmark = pytest.mark.timeout(240)
 ROOT = Path(__file__).resolve().parents[2]
@@ -535,29 +535,29 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
             remote_timeout=60,
             secure=profile,
         )
-        starter = threading.Thread(target=sup.start, daemon=True)
+        base_env = {k: v for k, v in service_env(port).items() if not k.startswith("SARL_ZENOH")}
+        env = {**base_env, **profile.service_env("learner")}
+        # the view under the viewer identity, up once the router is and before any robot drives (the agents
+        # run as soon as they start: a view started after them on a busy host heard nothing)
+        view = ViewProcess()
+        up_first = lambda _: view.start(tls(port), {**base_env, **profile.service_env("viewer")})  # noqa: E731
+        starter = threading.Thread(target=sup.start, kwargs={"on_router": up_first}, daemon=True)
         starter.start()
-        env = {k: v for k, v in service_env(port).items() if not k.startswith("SARL_ZENOH")}
-        env.update(profile.service_env("learner"))
         argv = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "learner")]
-        learner, view = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env), None
+        learner = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env)
         try:
-            starter.join(timeout=90)
+            starter.join(timeout=150)
             assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
             assert "secure profile" in log.getvalue()
             host.assert_apart(port)  # the learner that made the start possible is on another network stack
-            argv_view = ["view", "--connect", tls(port), "--nice", "0", "--episodes", "4"]  # (nice: a busy CI)
-            view_env = {**env, **profile.service_env("viewer")}
-            view = subprocess.Popen([sys.executable, "-m", "sarl.cli", *argv_view], stdout=subprocess.PIPE,
-                                    env=view_env, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-            viewed = Lines(view)  # the view subscribed before the robots drive (on a busy host it may not be)
-            assert viewed.wait(READY, timeout=60) and view.poll() is None, viewed.text
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
             runner.start()
             runner.join(timeout=240)
             assert sup.finished("agent"), log.getvalue()[-3000:]
-            view.wait(timeout=30)  # the viewer identity drew the robots' episodes
-            assert view.returncode == 0 and re.search(r"tb[01]: [1-4] episodes", viewed.text), viewed.text
+            viewed = view.finish()  # the viewer identity drew the robots' episodes
+            drawn = {robot: int(n) for robot, n in re.findall(r"(tb[01]): (\d+) episodes", viewed or "")}
+            assert view.proc.returncode == 0 and drawn.keys() == {"tb0", "tb1"}, view.lines  # 15 episodes each ran
+            assert all(1 <= n <= 15 for n in drawn.values()), view.lines
             with _as(secrets, "operator", port) as operator:
                 status = learner_status(operator, 15)
                 command = LearnerCommand(command="checkpoint", path="secure-run")
@@ -575,9 +575,7 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
                 alive, statuses = gather(operator, 2.0)
             answered = {f"{st.service}/{st.instance}": st for st in statuses}
         finally:
-            if view is not None and view.poll() is None:
-                view.kill()
-                view.wait()
+            view.finish()
             sup.stop()
             rc, out = stop(learner)
     assert status is not None and status.trajectories_consumed == 30 and "lost 0" in status.message, status
