@@ -135,6 +135,23 @@ def learner_status(session: zenoh.Session, consumed: int, timeout: float = 10.0)
         time.sleep(0.1)
 
 
+def service_drops(
+    session: zenoh.Session, service: str, instance: str, where: str, at_least: int, timeout: float = 20.0
+):
+    """The service's ServiceStatus once it has counted `at_least` drops under `where`, or the last one seen
+    when `timeout` s pass first (polling its count: a drop publishes no event)."""
+    from schemas import keys
+    from schemas.messages import ServiceStatus
+    from services.queries import query
+
+    deadline = time.monotonic() + timeout
+    while True:
+        status = query(session, keys.service_status(service, instance), None, ServiceStatus, 5.0)
+        if status.dropped.get(where, 0) >= at_least or time.monotonic() > deadline:
+            return status
+        time.sleep(0.1)
+
+
 class Tokens:
     """Watches sarl/alive/** on a session; `wait(key)` blocks until the token is there."""
 

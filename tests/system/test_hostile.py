@@ -5,7 +5,6 @@ counted as a drop (publications), and afterwards the service must still serve a 
 from __future__ import annotations
 
 import signal
-import time
 
 import msgpack
 import numpy as np
@@ -192,8 +191,7 @@ def test_an_agent_that_pulls_no_states_still_hears_its_receipts_and_answers(serv
     """States flooding an agent that takes none (its curriculum done, `--wait`; the same while teleop
     drives or the learner is awaited) are pushed out, not queued until zenoh's receive stalls: afterwards
     the agent still counts a malformed receipt and answers its status query."""
-    from schemas.messages import ServiceStatus
-    from tests.helpers import Lines
+    from tests.helpers import Lines, service_drops
 
     port, session, tokens = services_net
     started = [spawn(["environment", "--robot", "tb6"], port), spawn(["world_control"], port)]
@@ -205,10 +203,7 @@ def test_an_agent_that_pulls_no_states_still_hears_its_receipts_and_answers(serv
         for i in range(2_000):  # far more than any channel holds
             session.put(keys.env_state("tb6"), b"\x93not a state %d" % i)
         session.put(keys.learner_ack("tb6"), b"\x93not a receipt")
-        status_key = keys.service_status("agent", "tb6")
-        deadline = time.monotonic() + 20
-        while (status := query(session, status_key, None, ServiceStatus, 5.0)).dropped.get("learner/ack", 0) < 1:
-            assert time.monotonic() < deadline, status
-            time.sleep(0.1)
+        status = service_drops(session, "agent", "tb6", "learner/ack", 1)
+        assert status.dropped.get("learner/ack", 0) >= 1, status
     finally:
         stop_all(started)

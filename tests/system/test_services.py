@@ -14,7 +14,7 @@ from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskRequest, TaskSpec, Twist, Vector3
 from services.demonstrations import load_demonstrations
 from services.queries import QueryError, query
-from tests.helpers import Collector, error_text, free_port, service_env, spawn, stop, stop_all
+from tests.helpers import Collector, error_text, free_port, service_drops, service_env, spawn, stop, stop_all
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -202,6 +202,9 @@ def test_learner_drops_malformed_input_and_keeps_serving(services_net):
         assert tokens.wait(keys.alive("learner", "0"))
         session.put(keys.agent_trajectory("tb0"), b"\x00\x01garbage")
         session.put(keys.agent_trajectory("tb0"), encode(TaskRequest(index=1)))  # valid msgpack, wrong message
+        # counted before the stop (queries go first, so on a busy host the two may still wait when it comes)
+        status = service_drops(session, "learner", "0", "agent/trajectory", 2)
+        assert status.dropped.get("agent/trajectory", 0) == 2, status
         with pytest.raises(QueryError, match="malformed LearnerCommand"):
             query(session, keys.LEARNER_CONTROL, TaskRequest(index=1), LearnerStatus)
         replies = list(session.get(keys.LEARNER_CONTROL, payload=b"\x81\xa7command\xa4swap", timeout=5))
