@@ -10,8 +10,11 @@ figures = json.loads(sys.stdin.read())
 limit = baseline["core_over_physics"] * (1 + baseline["allowed_regression"])
 ratio = figures["core_over_physics"]
 rest, rebuild = figures["rest_ms_per_step"], figures["rebuild_ms_per_episode"]
+passed = ratio <= limit
+verdict = "passed" if passed else "FAILED: the control step's cost over its physics regressed past the limit"
 print(
-    f"bench gate: a control step costs {ratio:.3f}x its physics (baseline {baseline['core_over_physics']}, "
-    f"limit {limit:.3f}; the rest {rest:.3f} ms a step, the rebuild {rebuild:.2f} ms an episode)"
+    f"bench gate {verdict}: a control step costs {ratio:.3f}x its physics (baseline "
+    f"{baseline['core_over_physics']}, limit {limit:.3f}; the rest {rest:.3f} ms a step, the rebuild "
+    f"{rebuild:.2f} ms an episode)"
 )
-sys.exit(0 if ratio <= limit else 1)
+sys.exit(0 if passed else 1)

@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -85,6 +86,7 @@ class Child:
     token_missing_since: float | None = None
     last_line: str = ""  # the newest line it wrote: what it said before an exit
     pump: threading.Thread | None = None  # reads its output
+    first_started: int | None = None  # its place in the order the children first started (`Supervisor.stop`)
 
 
 class SupervisorError(RuntimeError):
@@ -136,6 +138,7 @@ class Supervisor:
         self.signalled: int | None = None
         self.router = None
         self._spawner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="spawner")
+        self._starts = itertools.count()
         self._born = time.monotonic()
         self._env = {
             **os.environ,
@@ -259,6 +262,8 @@ class Supervisor:
             start_new_session=True,
         ).result()
         child.started_at, child.restart_at, child.token_missing_since = time.monotonic(), None, None
+        if child.first_started is None:
+            child.first_started = next(self._starts)
         child.pump = threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True)
         child.pump.start()
         self.say("supervisor", f"started {child.name} (pid {child.proc.pid})")
@@ -401,14 +406,24 @@ class Supervisor:
             pass
 
     def stop(self) -> None:
-        """Reverse start order: TERM, then KILL after the grace period; then close the router."""
+        """Reverse start order (`_stop_order`), one at a time: TERM, then KILL after the grace period; then
+        close the router."""
         self.stop_event.set()
-        for child in reversed(self.children):
+        for child in self._stop_order():
+            if child.proc is not None and child.proc.poll() is None:
+                self.say("supervisor", f"stopping {child.name} (pid {child.proc.pid})")
             self._kill(child)
         self._spawner.shutdown(wait=False)
         if self.router is not None:
             self.router.close()
             self.router = None
+
+    def _stop_order(self) -> list[Child]:
+        """The children in reverse of the order they first started (waves: a service after every one it
+        depends on), so each stops before what it needs; never-started ones (nothing to stop) last."""
+        started = [c for c in self.children if c.first_started is not None]
+        started.sort(key=lambda c: c.first_started, reverse=True)
+        return started + [c for c in self.children if c.first_started is None]
 
     def install_signal_handlers(self) -> None:
         """SIGINT/SIGTERM only set the stop event, from a helper thread: a handler that logged could

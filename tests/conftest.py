@@ -14,6 +14,9 @@ instance) carry `@pytest.mark.xdist_group(...)` and run on one worker, one after
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,19 @@ def recorded_durations() -> dict[str, float]:
         return {str(k): float(v) for k, v in json.loads(DURATIONS.read_text()).items()}
     except FileNotFoundError:
         return {}
+
+
+def pytest_configure(config) -> None:
+    """Each test session (each xdist worker) gets a run directory of its own for the peer links' sockets
+    (`services.session.peer_socket`), inherited by every service it starts, so that no test shares one with
+    a sarl running on the machine or with another session. Removed at the end."""
+    config._sarl_run_dir = tempfile.mkdtemp(prefix="sarl-test-")  # mode 0700, as peer_socket requires
+    os.environ["SARL_RUN_DIR"] = config._sarl_run_dir
+
+
+def pytest_unconfigure(config) -> None:
+    if run_dir := getattr(config, "_sarl_run_dir", None):
+        shutil.rmtree(run_dir, ignore_errors=True)
 
 
 def pytest_addoption(parser) -> None:

@@ -183,6 +183,7 @@ class Collector:
         from schemas.codec import decode
 
         self.items: list = []
+        self.times: list[float] = []  # time.monotonic() at each item's arrival
         self.cond = threading.Condition()
         self._decode = lambda data: decode(model, data)
         self.sub = session.declare_subscriber(key, self._on)
@@ -191,6 +192,7 @@ class Collector:
         item = self._decode(sample.payload.to_bytes())
         with self.cond:
             self.items.append(item)
+            self.times.append(time.monotonic())
             self.cond.notify_all()
 
     def wait(self, n: int, timeout: float = 30.0) -> bool:
@@ -201,6 +203,74 @@ class Collector:
         self.sub.undeclare()
 
 
+#: Set by .ci/run: a test that would skip for want of network namespaces (root, iproute2) or of an optional
+#: extra (rerun, ray) fails instead, so that CI never passes by skipping what it is meant to run.
+REQUIRE_NETNS, REQUIRE_EXTRAS = "SARL_REQUIRE_NETNS", "SARL_REQUIRE_EXTRAS"
+
+
+def _required(variable: str) -> bool:
+    return os.environ.get(variable, "") not in ("", "0")
+
+
+def skip_or_fail(reason: str, variable: str, module_level: bool = False):
+    """Skip with `reason`; where `variable` is set (.ci/run), fail with it instead."""
+    import pytest
+
+    if _required(variable):
+        pytest.fail(f"{reason}, and {variable} is set: this test may not skip", pytrace=False)
+    pytest.skip(reason, allow_module_level=module_level)
+
+
+def require_extra(module: str, extra: str, module_level: bool = True):
+    """Import an optional extra's module, or skip naming the extra (a failure under SARL_REQUIRE_EXTRAS)."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        skip_or_fail(f"the {extra} extra ({module}) is not installed: pip install -e '.[{extra}]'", REQUIRE_EXTRAS,
+                     module_level)  # fmt: skip
+
+
+def has_extra(module: str, extra: str) -> bool:
+    """True if an optional extra's module imports; False (with a warning that a check is left out) if not;
+    under SARL_REQUIRE_EXTRAS its absence fails the test."""
+    import importlib.util
+    import warnings
+
+    if importlib.util.find_spec(module) is not None:
+        return True
+    if _required(REQUIRE_EXTRAS):
+        import pytest
+
+        pytest.fail(f"the {extra} extra ({module}) is not installed, and {REQUIRE_EXTRAS} is set", pytrace=False)
+    warnings.warn(f"the {extra} extra ({module}) is not installed: its checks in this test are left out", stacklevel=2)
+    return False
+
+
+def netns_missing() -> str | None:
+    """Why this machine cannot build a second host (None when it can)."""
+    if os.geteuid() != 0 or not shutil.which("ip"):
+        return "a second host needs network namespaces: root and iproute2 (`ip`)"
+    return None
+
+
+@contextlib.contextmanager
+def second_host_or_none():
+    """A `Host` where namespaces can be built; None where they cannot (the test then runs its local half
+    only), except under SARL_REQUIRE_NETNS, where that fails."""
+    reason = netns_missing()
+    if reason is not None:
+        if _required(REQUIRE_NETNS):
+            import pytest
+
+            pytest.fail(f"{reason}, and {REQUIRE_NETNS} is set", pytrace=False)
+        yield None
+        return
+    with Host() as host:
+        yield host
+
+
 def sh(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(args, capture_output=True, text=True, timeout=30)
 
@@ -208,7 +278,8 @@ def sh(*args: str) -> subprocess.CompletedProcess:
 class Host:
     """A second host: a network namespace joined to this one by a veth pair (robot_ip here, learner_ip
     there; `sarl.netns.SecondHost`). Building one needs root and iproute2: without them the test is
-    skipped, saying why; as root (CI) a namespace that cannot be built fails the test. Nothing falls back
+    skipped, saying why (a failure under SARL_REQUIRE_NETNS, which .ci/run sets); as root a namespace that
+    cannot be built fails the test. Nothing falls back
     to a second loopback address, which would not cross a host."""
 
     def __init__(self):
@@ -222,12 +293,11 @@ class Host:
         self.robot_ip, self.learner_ip = self.second.here_ip, self.second.there_ip
 
     def __enter__(self) -> Host:
-        import pytest
-
         from sarl.netns import NamespaceError
 
-        if os.geteuid() != 0 or not shutil.which("ip"):
-            pytest.skip("a second host needs network namespaces: root and iproute2 (`ip`)")
+        reason = netns_missing()
+        if reason is not None:
+            skip_or_fail(reason, REQUIRE_NETNS)
         try:
             self.second.__enter__()
         except NamespaceError as exc:

@@ -1,4 +1,4 @@
-"""PG-ELLA on the real environment: after a few tasks, an unseen task starts clearly above θ = 0."""
+"""PG-ELLA on the real environment: after tasks that θ_u fails, an unseen such task starts far above θ_u."""
 
 from __future__ import annotations
 
@@ -6,36 +6,48 @@ import numpy as np
 
 from services.agent.curriculum import Curriculum, Stage
 from services.agent.evaluation import evaluate, evaluation_seeds
-from services.agent.rollout import EpisodeTag, rollout
 from services.agent.runner import AgentRunner, InProcessLearner
-from services.learner.pg_ella import PGELLALearner
-from services.policies import GaussianLinearPolicy
-from services.world_control.tasks import paper_task
+from services.environment.config import EnvConfig
+from services.environment.core import RescueEnvCore
+from services.environment.lockstep import LockstepEnv
+from services.learner.gaussian_pg import PGConfig
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
+from services.policies import THETA_USER, GaussianLinearPolicy
+from services.world_control.tasks import TaskCatalog
+
+#: Tasks of the skid family (catalog seed 0) where θ_u succeeds on 12-16% of the starts and a slower
+#: controller on 98-100% (results/transfer-headroom): three to learn, one held out (θ_u: 10% of 20 starts).
+SKID = TaskCatalog(seed=0, family="skid")
+TRAIN, HELD_OUT = (6, 10, 11), 25
 
 
-def test_warm_start_on_an_unseen_task_beats_theta_zero(env):
-    learner = PGELLALearner()
-    curriculum = Curriculum(
-        stages=(Stage(tasks=(1, 3, 4), episodes_per_task=50, policy="mix", user_episodes=10),),
-        default_algorithm="pg-ella",
-    )
-    runner = AgentRunner(env, curriculum, InProcessLearner(learner), lambda i: env.set_task(paper_task(i)))
-    runner.run()
-    assert learner.model.T == 3
-    L_before = learner.model.L.copy()
+def test_warm_start_on_an_unseen_task_beats_pi_u_by_30_points():
+    """PG-ELLA (PGPE base, from θ_u) learns the three tasks in 60 trajectories each; the held-out task's
+    warm start (its exploratory session, one antithetic pair run with the basis's mean policy, encoded
+    against L) then beats θ_u by ≥ 30 points on 20 evaluation starts. Seeds 0-2 of this curriculum all
+    reach 100% there against θ_u's 10% (measured when the test was written)."""
+    learner = PGELLALearner(PGELLAConfig(base="pgpe", k=2, pg=PGConfig(initial="user", batch_size=2)))
+    train_env = LockstepEnv(RescueEnvCore(EnvConfig(reward="exit"), SKID.get(TRAIN[0])), "tb0")
+    eval_env = LockstepEnv(RescueEnvCore(EnvConfig(), SKID.get(HELD_OUT)), "tb0")
+    try:
+        curriculum = Curriculum(
+            stages=(Stage(tasks=TRAIN, episodes_per_task=60, policy="learned"),),
+            default_algorithm="pg-ella",
+        )
+        AgentRunner(train_env, curriculum, InProcessLearner(learner), lambda i: train_env.set_task(SKID.get(i))).run()
+        assert sorted(learner.model.tasks) == list(TRAIN)
+        L_before = learner.model.L.copy()
 
-    env.set_task(paper_task(5))  # never seen: (0.2, 0.2)
-    explore = learner.acting_policy(5)
-    rng = np.random.default_rng(0)
-    batch = []
-    for i in range(20):
-        t = rollout(env, explore, rng, EpisodeTag(episode=i, task=5), seed=1000 + i)
-        batch.append((t.states, t.actions, t.rewards))
-    theta0 = learner.warm_start(batch)
-    assert np.array_equal(learner.model.L, L_before)  # encoding the new task did not touch L
+        warm_session = Curriculum(stages=(Stage(tasks=(HELD_OUT,), episodes_per_task=2, policy="learned"),),
+                                  default_algorithm="pg-ella")  # fmt: skip
+        AgentRunner(train_env, warm_session, InProcessLearner(learner), lambda i: train_env.set_task(SKID.get(i))).run()
+        assert np.array_equal(learner.model.L, L_before) and HELD_OUT not in learner.model.tasks  # only encoded
 
-    seeds = evaluation_seeds(20)
-    warm = evaluate(env, GaussianLinearPolicy(theta0), 5, seeds)
-    zero = evaluate(env, GaussianLinearPolicy(np.zeros((2, 2))), 5, seeds)
-    assert zero.success_rate == 0.0 and zero.mean_return == 0.0  # θ = 0 stands still: never reaches, never pays
-    assert warm.success_rate >= 0.8 and warm.mean_return > 50.0, warm
+        seeds = evaluation_seeds(20)
+        warm = evaluate(eval_env, learner.acting_policy(HELD_OUT).deterministic(), HELD_OUT, seeds)
+        pi_u = evaluate(eval_env, GaussianLinearPolicy(THETA_USER), HELD_OUT, seeds)
+        assert pi_u.success_rate <= 0.2, pi_u  # the held-out task is one θ_u fails
+        assert warm.success_rate >= pi_u.success_rate + 0.3, (warm, pi_u)
+    finally:
+        train_env.core.close()
+        eval_env.core.close()

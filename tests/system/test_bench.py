@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from sarl.bench import learner, transport
+from tests.helpers import require_extra
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -28,13 +29,17 @@ def test_bench_env_prints_one_json_object():
     # the split: physics alone is a part of the core's step, so the core costs at least about its physics
     assert figures["physics_steps_per_s"] > 0 and figures["core_over_physics"] > 0.5
     assert figures["rebuild_ms_per_episode"] > 0
-    gate = subprocess.run([sys.executable, ".ci/bench_gate.py"], input=out.stdout, capture_output=True, text=True,
-                          cwd=Path(__file__).resolve().parents[2], timeout=30)  # fmt: skip
-    assert gate.returncode in (0, 1) and "costs" in gate.stdout
-    worse = json.dumps({**figures, "core_over_physics": 9.0})  # a step nine times its physics: the gate fails
-    gate = subprocess.run([sys.executable, ".ci/bench_gate.py"], input=worse, capture_output=True, text=True,
-                          cwd=Path(__file__).resolve().parents[2], timeout=30)  # fmt: skip
-    assert gate.returncode == 1
+    root = Path(__file__).resolve().parents[2]
+    baseline = json.loads((root / ".ci" / "bench_env_baseline.json").read_text())["core_over_physics"]
+
+    def gate(ratio: float) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, ".ci/bench_gate.py"], capture_output=True, text=True, cwd=root,
+                              input=json.dumps({**figures, "core_over_physics": ratio}), timeout=30)  # fmt: skip
+
+    at_baseline = gate(baseline)  # figures equal to the baseline pass, and say so
+    assert at_baseline.returncode == 0 and at_baseline.stdout.startswith("bench gate passed:"), at_baseline
+    worse = gate(9.0)  # a step nine times its physics fails, with a line of its own
+    assert worse.returncode == 1 and worse.stdout.startswith("bench gate FAILED:"), worse
 
 
 def test_bench_record_times_the_codec_and_both_recording_writers():
@@ -89,7 +94,7 @@ def test_bench_cluster_measures_the_pool_one_node_and_two_on_the_same_episodes()
 
 
 def test_bench_transport_view_section_runs_the_loop_with_a_live_view_listening():
-    pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    require_extra("rerun", "view", module_level=False)
     from sarl.bench.view_cost import view_cost
 
     figures = view_cost(steps=60, rounds=2)
@@ -108,9 +113,11 @@ def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
     json.dumps(figures)
     assert figures["restarts"] == dict.fromkeys(fuzz.SERVICES, 0), figures
     assert figures["reached"] == sorted(fuzz.SERVICES)  # the real-time environment and the agent too
+    assert set(figures["drops_counted"]) == set(fuzz.SERVICES), figures
     assert all(n > 0 for n in figures["drops_counted"].values()), figures  # each answered and counted
     assert figures["large_by_kind"]["8 MB trajectory"] == 10 and figures["large_by_kind"]["over 64 MiB"] == 2
     assert figures["refused_trajectories"] == 10, figures["drops_by_cause"]
+    assert set(figures["growth_mib"]) == set(fuzz.SERVICES), figures
     for service, growth in figures["growth_mib"].items():
         assert growth <= 20, (service, figures["rss_mib"])
     rss = figures["rss_mib"]

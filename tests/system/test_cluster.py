@@ -15,7 +15,9 @@ from pathlib import Path
 
 import pytest
 
-ray = pytest.importorskip("ray", reason="the cluster extra (make test installs it)")
+from tests.helpers import require_extra
+
+ray = require_extra("ray", "cluster")
 from ray.cluster_utils import Cluster  # noqa: E402
 
 from sarl import cluster as sarl_cluster  # noqa: E402
@@ -62,11 +64,12 @@ def two_nodes(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ray")
     c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
                                                       "env_vars": _node_env(tmp / "head")})  # fmt: skip
-    worker = c.add_node(num_cpus=1, env_vars=_node_env(tmp / "worker"))
-    c.wait_for_nodes()
-    nodes = [c, worker, tmp / "worker"]
-    yield nodes
-    c.shutdown()
+    try:  # a worker that fails to join takes the head down with it
+        worker = c.add_node(num_cpus=1, env_vars=_node_env(tmp / "worker"))
+        c.wait_for_nodes()
+        yield [c, worker, tmp / "worker"]
+    finally:
+        c.shutdown()
 
 
 def _replace_worker(nodes: list) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 
 import pytest
@@ -18,7 +17,7 @@ from services.environment.config import EnvConfig
 from services.learner.core import LearnerCore
 from services.policies import THETA_USER, GaussianLinearPolicy, from_params
 from services.recording.mcap_file import read_messages
-from tests.helpers import endpoint, free_port, rrd_rows
+from tests.helpers import endpoint, free_port, has_extra, rrd_rows
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -54,7 +53,7 @@ def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
             for topic, _, m, _ in read_messages(out / name) if topic.endswith("/events")]  # fmt: skip
     recorded = sorted((e["robot"], e["episode"], e["steps"]) for e in ends if e["event"] == "episode_end")
     assert recorded == sorted((r["robot"], int(r["episode"]), int(r["steps"])) for r in rows)
-    if importlib.util.find_spec("rerun") is not None:  # run.rrd and run-unseen.rrd: a pose per StepResult
+    if has_extra("rerun", "view"):  # run.rrd and run-unseen.rrd: a pose per StepResult
         drawn = rrd_rows(out / "run.rrd") + rrd_rows(out / "run-unseen.rrd")
         for robot in ("tb0", "tb1", "tb2"):
             steps = sum(int(r["steps"]) + 1 for r in rows if r["robot"] == robot)

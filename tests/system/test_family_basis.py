@@ -32,8 +32,25 @@ def test_the_committed_expert_basis_is_what_sarl_basis_makes_and_starts_an_unsee
     assert committed.config == family_basis.expert_config()
     m = family_task(UNSEEN_TASK).descriptor
     zero_shot = committed.zero_shot_params(UNSEEN_TASK, 0, m)
-    expected = committed.zero_shot_theta(np.array(m)).reshape(2, -1)
+    expected = _ridge_zero_shot(committed, np.array(m))
     assert np.allclose(zero_shot.theta, expected) and not np.allclose(expected, family_basis.mean_theta(committed))
+
+
+def _ridge_zero_shot(learner, m: np.ndarray) -> np.ndarray:
+    """θ̃ = L s̃ (2, n) worked out here, apart from the learner's code: the ridge regression of the centred
+    codes on the standardized descriptors (docs/lifelong.md, "Zero-shot"), solved as an augmented least
+    squares problem."""
+    assert learner.config.zero_shot_map == "regression"
+    tasks = list(learner.model.tasks)
+    M = np.array([learner.descriptors[t] for t in tasks])
+    S = np.array([learner.model.tasks[t].s for t in tasks])
+    varies = M.std(axis=0) > 1e-9
+    Phi = (M[:, varies] - M[:, varies].mean(axis=0)) / M[:, varies].std(axis=0)
+    phi = (m[varies] - M[:, varies].mean(axis=0)) / M[:, varies].std(axis=0)
+    ridge = np.sqrt(learner.config.zero_shot_ridge) * np.eye(Phi.shape[1])
+    W = np.linalg.lstsq(np.vstack([Phi, ridge]), np.vstack([S - S.mean(axis=0), np.zeros((len(ridge), S.shape[1]))]),
+                        rcond=None)[0]  # fmt: skip
+    return (learner.model.L @ (S.mean(axis=0) + phi @ W)).reshape(2, -1)
 
 
 def test_sarl_basis_refuses_bad_arguments_in_one_line(tmp_path):

@@ -24,7 +24,7 @@ from schemas.messages import (
     TrajectoryAck,
 )
 from services.queries import QueryError, query
-from tests.helpers import Collector, error_text, spawn, stop, stop_all
+from tests.helpers import Collector, error_text, service_drops, spawn, stop, stop_all
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -132,6 +132,9 @@ def test_learner_refuses_each_hostile_query_and_trajectory_and_keeps_serving(ser
         for bad in ({"seq": 2**64 - 1}, {"task_index": 2**40}, {"episode": -1}, {"rewards": None}):
             session.put(keys.agent_trajectory("tb0"), _raw({**fields, **bad}))
         session.put(keys.agent_trajectory("tb0"), encode(Trajectory(**dict(good, mode="discrete"))))
+        # the four the schema refuses are counted (before the stop: queries go first), the discrete one is not
+        dropped = service_drops(session, "learner", "0", "agent/trajectory", 4)
+        assert dropped.dropped.get("agent/trajectory", 0) == 4, dropped
         with pytest.raises(QueryError, match="malformed LearnerCommand"):
             query(session, keys.LEARNER_CONTROL, None, LearnerStatus)
         status = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus)

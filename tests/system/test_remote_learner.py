@@ -61,8 +61,10 @@ def test_training_run_through_a_learner_on_another_host():
                 assert sup.finished("agent"), log.getvalue()[-2000:]
                 status = learner_status(session, 15)
         finally:
-            sup.stop()
-            rc, out = stop(learner)
+            try:
+                sup.stop()
+            finally:  # the namespaced learner is stopped even when the supervisor's stop raises
+                rc, out = stop(learner)
     assert status is not None and status.trajectories_consumed == 15, status
     assert status.active == "reinforce" and "lost 0" in status.message
     # the policies the agent ran came back from the remote learner

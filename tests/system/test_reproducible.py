@@ -167,8 +167,10 @@ def test_a_5_s_outage_of_the_link_to_the_remote_learner_changes_nothing(tmp_path
                 tokens.close()
                 states.undeclare()
         finally:
-            sup.stop()
-            rc, out = stop(learner)
+            try:
+                sup.stop()
+            finally:  # the namespaced learner is stopped even when the supervisor's stop raises
+                rc, out = stop(learner)
     assert rc == 0, out
     assert status.consumed_per_robot == {"tb0": PLANNED}, status
     assert "lost 0, awaiting resend 0, stale 0" in status.message, status

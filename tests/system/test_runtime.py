@@ -3,11 +3,14 @@ peer link, the signal-safe stop, and crash-safe writes."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import queue
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -172,11 +175,20 @@ def test_signals_never_deadlock_a_thread_waiting_on_the_stop_event():
         """
     )
     proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(ln.strip()) for ln in proc.stdout], daemon=True).start()
+
+    def next_line(what: str) -> str:  # each line within 10 s: a deadlocked child fails here, not at the timeout
+        try:
+            return lines.get(timeout=10)
+        except queue.Empty:
+            raise AssertionError(f"no line from the child within 10 s: {what}") from None
+
     try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        assert next_line("its start") == "ready"
         for i in range(300):
             proc.send_signal(signal.SIGTERM)
-            assert proc.stdout.readline().strip() == "ack", f"no answer to signal {i}"
+            assert next_line(f"signal {i}") == "ack", f"no answer to signal {i}"
         assert proc.wait(timeout=10) == 0
     finally:
         if proc.poll() is None:
@@ -185,8 +197,6 @@ def test_signals_never_deadlock_a_thread_waiting_on_the_stop_event():
 
 
 def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():
-    import threading
-
     from services.process_guard import Watchdog
 
     port = free_port()
@@ -198,13 +208,15 @@ def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():
         lost.append(reason)
         event.set()
 
-    with client(port) as session:
+    with client(port) as session, contextlib.ExitStack() as dogs:
         dog = Watchdog(session, os.getppid(), on_lost, grace=0.5, period=0.05).start()
+        dogs.callback(dog.close)
         assert not event.wait(0.5), f"stopped with its router still up: {lost}"
         router_session.close()
         assert event.wait(10), "the watchdog never noticed the router had gone"
         assert "no router" in lost[0]
-        dog.close()
         orphaned = threading.Event()
-        Watchdog(session, os.getpid(), lambda reason: orphaned.set(), period=0.05).start()  # not our parent
+        not_our_parent = os.getpid()
+        orphan_dog = Watchdog(session, not_our_parent, lambda reason: orphaned.set(), period=0.05).start()
+        dogs.callback(orphan_dog.close)
         assert orphaned.wait(5)

@@ -8,6 +8,7 @@ the identity that may send it, so a test cannot pass because nothing gets throug
 
 from __future__ import annotations
 
+import contextlib
 import io
 import re
 import subprocess
@@ -52,13 +53,13 @@ class Network:
     tokens it sees, and `connect(identity)`: a client session as that identity (the open profile has no
     identities: every client is anyone)."""
 
-    def __init__(self, secrets: Path, secure: bool):
+    def __init__(self, secrets: Path, secure: bool, extra: dict[str, str | None] | None = None):
         self.secrets, self.secure, self.port = secrets, secure, free_port()
         if secure:
             profile = SecureProfile(secrets, (tls(self.port),))
-            cfg = SessionConfig(
-                mode="router", connect=(), listen=profile.listen, extra=profile.router_settings(TOPOLOGY)
-            )
+            settings = {**profile.router_settings(TOPOLOGY), **(extra or {})}  # extra: a test's changes
+            settings = {k: v for k, v in settings.items() if v is not None}  # (None: that setting left out)
+            cfg = SessionConfig(mode="router", connect=(), listen=profile.listen, extra=settings)
         else:
             cfg = SessionConfig(mode="router", connect=(), listen=(f"tcp/127.0.0.1:{self.port}",))
         self.session = open_session(cfg)
@@ -306,13 +307,31 @@ def test_a_forged_liveliness_token_from_another_identity_is_refused(network):
         del held
 
 
-def test_the_admin_space_is_closed_to_every_identity(secrets, secure_router):
-    port, _, _ = secure_router
-    for identity in ("teleop.tb0", "operator"):
-        with _as(secrets, identity, port) as s:
-            # a session answers about its own transports itself; nothing else may answer
-            others = [r for r in _replies(s, "@/**") if str(r.replier_id.zid) != str(s.zid())]
-            assert others == [], identity
+ADMIN_ON, NO_ACL = {"adminspace/enabled": "true"}, {"access_control": None}
+
+
+@pytest.mark.parametrize(
+    ("router", "change", "answers"),
+    [
+        ("as sarl up --secure builds it", {}, False),
+        ("with its admin space on", ADMIN_ON, False),  # the access control alone keeps it closed
+        ("with its admin space on and no access control", {**ADMIN_ON, **NO_ACL}, True),  # the control
+    ],
+)
+def test_the_admin_space_is_closed_to_every_identity(secrets, router, change, answers):
+    """`@/**` from each identity over TLS: the secure router answers no one, and would not with its admin
+    space on either; with both of its closures undone it answers every one (the control: the query does
+    reach a router that answers, so the closed cases cannot pass by reaching nothing)."""
+    net = Network(secrets, secure=True, extra=change)
+    try:
+        for identity in ("teleop.tb0", "operator"):
+            with net.connect(identity) as s:
+                # a session answers about its own transports itself; only the router can answer beside it
+                others = [r for r in _replies(s, "@/**") if str(r.replier_id.zid) != str(s.zid())]
+                routers = {str(r.replier_id.zid) for r in others}
+                assert routers == ({str(net.session.zid())} if answers else set()), (router, identity, routers)
+    finally:
+        net.close()
 
 
 # ------------------------------------------------------------------ one robot's identity, another's keys
@@ -544,7 +563,7 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
         starter = threading.Thread(target=sup.start, kwargs={"on_router": up_first}, daemon=True)
         starter.start()
         argv = ["learner", "--algorithm", "reinforce", "--checkpoint-dir", str(tmp_path / "learner")]
-        learner = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env)
+        learner, outputs = host.sarl([*argv, "--connect", tls(port, host.robot_ip)], env), []
         try:
             starter.join(timeout=150)
             assert not starter.is_alive() and "all services ready" in log.getvalue(), log.getvalue()
@@ -575,9 +594,11 @@ def test_the_system_trains_under_the_secure_profile_with_the_learner_in_another_
                 alive, statuses = gather(operator, 2.0)
             answered = {f"{st.service}/{st.instance}": st for st in statuses}
         finally:
-            view.finish()
-            sup.stop()
-            rc, out = stop(learner)
+            with contextlib.ExitStack() as cleanup:  # each runs even when one before it raises
+                cleanup.callback(lambda: outputs.append(stop(learner)))  # (callbacks run last-in first)
+                cleanup.callback(sup.stop)
+                cleanup.callback(view.finish)
+    rc, out = outputs[0]
     assert status is not None and status.trajectories_consumed == 30 and "lost 0" in status.message, status
     assert written == str(tmp_path / "learner" / "named" / "secure-run")
     assert (Path(written) / "reinforce.npz").is_file()

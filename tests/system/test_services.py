@@ -8,6 +8,7 @@ import sys
 import time
 
 import pytest
+import zenoh
 
 from schemas import keys
 from schemas.codec import encode
@@ -74,12 +75,13 @@ def test_realtime_mode_latest_command_wins_and_stops_when_stale(services_net):
         moving = states.items[-1]
         assert moving.applied_linear == pytest.approx(0.5)
         n = len(states.items)
-        assert states.wait(n + 12, timeout=5)  # 1.2 s later, no command for 1.2 s
+        assert states.wait(n + 12, timeout=5)  # 12 states later (1.2 s on a 10 Hz clock), no command since
         late = states.items[-1]
         assert late.applied_linear == 0.0 and late.applied_angular == 0.0  # stale: zero velocity
         assert late.distance_driven > 0.3  # it did drive
-        rate = (len(states.items) - n) / 1.2
-        assert 6 < rate < 14  # a 10 Hz clock
+        # the clock, from the states' own arrival times: 12 intervals over the time they took
+        rate = 12 / (states.times[n + 11] - states.times[n - 1])
+        assert 8 < rate < 12.5, rate  # a 10 Hz clock
         pub.undeclare()
     finally:
         rc, out = stop(env)
@@ -380,7 +382,7 @@ def test_the_learner_answers_its_operator_between_two_trajectories_of_a_backlog(
     """2,000 trajectories queued at a PG-ELLA learner (its slowest consumer): a status query is answered
     while the backlog is still being worked off (issue 25, item 5: it used to wait behind all of it)."""
     from schemas.messages import LearnerCommand, LearnerStatus
-    from tests.helpers import trajectory
+    from tests.helpers import learner_status, trajectory
 
     port, session, tokens = services_net
     learner = spawn(["learner", "--algorithm", "pg-ella"], port)
@@ -388,12 +390,15 @@ def test_the_learner_answers_its_operator_between_two_trajectories_of_a_backlog(
         assert tokens.wait(keys.alive("learner", "0"))
         backlog = [trajectory("tb8", seq, task=1 + seq % 5, h=100, source="user") for seq in range(2000)]
         backlog = [encode(t.model_copy(update={"run": "r"})) for t in backlog]
-        for payload in backlog:
-            session.put(keys.agent_trajectory("tb8"), payload)
+        for payload in backlog:  # blocking, as the agent's publisher is: none dropped on the way out
+            session.put(keys.agent_trajectory("tb8"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
         asked = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 60.0)
         later = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 60.0)
         # answered mid-backlog, not after it: most of it is still to do, and the learner is at work on it
         assert asked.trajectories_consumed < 1000 and later.trajectories_consumed < 2000, (asked, later)
+        # and every put arrived: the learner works off the whole backlog, none dropped on the way
+        done = learner_status(session, 2000, timeout=120)
+        assert done.trajectories_consumed == 2000 and "awaiting resend 0" in done.message, done
     finally:
         rc, out = stop(learner)
     assert rc == 0, out

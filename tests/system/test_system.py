@@ -272,8 +272,10 @@ def test_sarl_up_stops_everything_on_sigterm():
         for pid in survivors:  # never leave them behind, even when the test fails
             os.killpg(pid, signal.SIGKILL)
     assert not survivors, "a service outlived the supervisor"
-    text = "".join(lines)
-    assert text.index("[agent        ] ") < text.rindex("[environment  ]")  # reverse order on the way down
+    # reverse start order on the way down: each service is stopped (and waited for) before the one it needs
+    started = [ln.split("started ")[1].split(" (pid")[0] for ln in lines if "] started " in ln]
+    stopped = [ln.split("stopping ")[1].split(" (pid")[0] for ln in lines if "] stopping " in ln]
+    assert len(started) == 4 and stopped == started[::-1], (started, stopped)
 
 
 def test_sarl_up_killed_leaves_no_orphans_and_a_new_one_starts_clean():
@@ -368,20 +370,21 @@ def test_an_agent_the_supervisor_restarts_resumes_its_run(tmp_path):
 
 def test_teleop_takes_the_robot_from_the_training_agent_and_hands_it_back():
     """Under the supervisor, mid-run, `sarl teleop` from another network namespace (where namespaces
-    work) drives: the environment gives teleop the robot at once (its StepResults say so), the agent
-    abandons the episode in progress and waits, and once teleop is silent it trains on; every planned
-    trajectory is sent once and none is a preempted one."""
-    from tests.helpers import Host
+    work; from this host where they do not) drives: the environment gives teleop the robot at once (its
+    StepResults say so), the agent abandons the episode in progress and waits, and once teleop is silent
+    it trains on; every planned trajectory is sent once and none is a preempted one."""
+    from tests.helpers import second_host_or_none
 
-    with Host() as host:
+    with second_host_or_none() as host:
         _teleop_takes_over(host)
 
 
 def _teleop_takes_over(host) -> None:
     port = free_port()
     log = io.StringIO()
+    here = endpoint(port) if host is None else endpoint(port, host.robot_ip)
     sup = Supervisor(
-        listen=tuple({endpoint(port), endpoint(port, host.robot_ip)}),
+        listen=tuple({endpoint(port), here}),
         out=log,
         extra_args={"agent": ["--episodes", "8", "--user-episodes", "0"]},
     )
@@ -396,15 +399,17 @@ def _teleop_takes_over(host) -> None:
             )
         )
         trajectories, states = seen
-        host.assert_apart(port)  # teleop below drives from another network stack
+        if host is not None:
+            host.assert_apart(port)  # teleop below drives from another network stack
         runner = _run_in_background(sup, until=lambda: sup.finished("agent"))
         assert trajectories.wait(3, timeout=60), log.getvalue()
         argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "i" * 15]
         # A takeover that lands between two episodes preempts none (the agent only waits), so teleop tries
         # again while the curriculum (40 episodes) runs, up to three times, until one lands mid-episode.
         for _ in range(3):
+            command = [*argv, "--connect", here]
             teleop = subprocess.run(
-                host.command([*argv, "--connect", endpoint(port, host.robot_ip)]),
+                command if host is None else host.command(command),
                 env=service_env(port),
                 capture_output=True,
                 text=True,
@@ -431,12 +436,13 @@ def _teleop_takes_over(host) -> None:
 def test_the_recording_profile_records_what_teleop_drives_and_sarl_up_trains_from_it(tmp_path):
     """`sarl up --teleop` (environment in real time, no agent), `sarl teleop --record` from this host and,
     where namespaces work, from another one; then `sarl up --demos` trains from the recording."""
-    from tests.helpers import Host, Lines
+    from tests.helpers import Lines, second_host_or_none
 
     port = free_port()
     record = tmp_path / "demos.msgpack"
-    with Host() as host:
-        listen = ",".join({endpoint(port), endpoint(port, host.robot_ip)})
+    with second_host_or_none() as host:
+        here = endpoint(port) if host is None else endpoint(port, host.robot_ip)
+        listen = ",".join({endpoint(port), here})
         up = subprocess.Popen(
             [sys.executable, "-m", "sarl.cli", "up", "--teleop", "--no-learner", "--listen", listen],
             env=service_env(port),
@@ -449,10 +455,11 @@ def test_the_recording_profile_records_what_teleop_drives_and_sarl_up_trains_fro
         try:
             assert lines.wait("all services ready", timeout=60), lines.text
             assert "started agent" not in lines.text
-            host.assert_apart(port)  # "there" below is another network stack
-            for where, name in (("here", "near"), ("there", "far")):
+            if host is not None:
+                host.assert_apart(port)  # "there" below is another network stack
+            for where, name in (("here", "near"), ("there", "far"))[: 1 if host is None else 2]:
                 argv = [sys.executable, "-m", "sarl.cli", "teleop", "--keys", "iiiiijjjiiik", "--record"]
-                argv += [str(tmp_path / f"{name}.msgpack"), "--connect", endpoint(port, host.robot_ip)]
+                argv += [str(tmp_path / f"{name}.msgpack"), "--connect", here]
                 teleop = subprocess.run(
                     host.command(argv) if where == "there" else argv,
                     env=service_env(port),
@@ -467,8 +474,11 @@ def test_the_recording_profile_records_what_teleop_drives_and_sarl_up_trains_fro
         assert rc == 0, out
     from services.demonstrations import load_demonstrations
 
-    near, far = load_demonstrations(tmp_path / "near.msgpack"), load_demonstrations(tmp_path / "far.msgpack")
-    assert len(near) == 1 and 0 in near[0].action_indices and len(far) == 1 and 1 in far[0].action_indices
+    near = load_demonstrations(tmp_path / "near.msgpack")
+    assert len(near) == 1 and 0 in near[0].action_indices
+    if host is not None:
+        far = load_demonstrations(tmp_path / "far.msgpack")
+        assert len(far) == 1 and 1 in far[0].action_indices
     (tmp_path / "near.msgpack").rename(record)
     log = io.StringIO()
     agent = ["--episodes", "2", "--user-episodes", "1", "--demos", str(record)]

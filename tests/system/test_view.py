@@ -25,11 +25,23 @@ from schemas.codec import encode
 from schemas.messages import EpisodeMetrics, StepResult
 from services.view.rerun_sink import INSTALL_HINT
 from services.view.scene import DRIVER_COLOURS
-from tests.helpers import Collector, Lines, client, endpoint, free_port, observation, router, rrd_rows, spawn, stop
+from tests.helpers import (
+    Collector,
+    Lines,
+    client,
+    endpoint,
+    free_port,
+    observation,
+    require_extra,
+    router,
+    rrd_rows,
+    spawn,
+    stop,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 PATH_PIXELS = 150  # of the agent's colour in a 1280x800 screenshot: a path, not the robot's arrow alone
-rerun = pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+rerun = require_extra("rerun", "view")
 
 
 def rrd_values(path: Path, entity: str) -> list[float]:

@@ -3,6 +3,8 @@ digest of the wire schemas that follows every message model."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 import sarl
@@ -13,7 +15,7 @@ from schemas import messages
 def test_the_identity_is_the_version_and_a_stable_digest_of_every_message_schema():
     first = cluster.identity()
     assert first == {"version": sarl.__version__, "schemas": cluster.schema_digest()} == cluster.identity()
-    assert len(first["schemas"]) == 16 and int(first["schemas"], 16) >= 0
+    assert re.fullmatch("[0-9a-f]{16}", first["schemas"]), first  # 16 hex digits of a digest
 
 
 def test_the_digest_changes_when_a_message_schema_does(monkeypatch):

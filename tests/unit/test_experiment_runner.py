@@ -76,6 +76,7 @@ def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_
     moves each result and its episodes to the job's new index and runs only the new job."""
     out = tmp_path / "toy"
     runner.run(_toy((1, 2, 3)), runner.Profile(seeds=1), out, workers=1)
+    first = {r["square"]: r["seconds"] for r in (json.loads(p.read_text()) for p in (out / "jobs").iterdir())}
     for path in (out / "jobs").iterdir():  # mark each finished result: a job run again would lose its mark
         result = json.loads(path.read_text())
         path.write_text(json.dumps({**result, "mark": result["square"]}))
@@ -83,7 +84,9 @@ def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_
     assert figures["squares"] == [9, 49, 1, 4]
     results = [json.loads((out / "jobs" / f"{i:04d}.json").read_text()) for i in range(4)]
     assert [r.get("mark") for r in results] == [9, None, 1, 4]  # moved, not run again; the new one ran
-    assert all(r["seconds"] >= 0 for r in results)  # each job's own wall time
+    # each job's own wall time: a moved job keeps the one it was measured with, the new one has its own
+    assert [r["seconds"] for r in results if r.get("mark")] == [first[9], first[1], first[4]]
+    assert results[1]["seconds"] > 0 and results[1]["seconds"] not in first.values()
     assert [(out / "episodes" / f"{i:04d}.csv").read_text() for i in range(4)] == ["3\n", "7\n", "1\n", "2\n"]
     assert sorted(p.name for p in (out / "jobs").iterdir()) == [f"{i:04d}.json" for i in range(4)]
 

@@ -118,7 +118,8 @@ def test_pg_ella_starts_a_described_new_task_from_its_descriptor_and_steps_from_
     asked = core.policy(9, m[9])
     assert not np.allclose(asked.theta, core.policy(9).theta)  # off the basis's mean policy
     after = learner.state_dict()
-    assert before[0] == after[0] and all(np.array_equal(before[1][k], after[1][k]) for k in before[1])
+    assert before[0] == after[0] and before[1].keys() == after[1].keys()
+    assert all(np.array_equal(before[1][k], after[1][k]) for k in before[1])
     off, off_seq = runs[False]
     assert off.policy(9, m[9]) == off.policy(9)
     for n in range(3):  # task 9's first session, run with the policy the query gave
@@ -132,4 +133,4 @@ def test_pg_ella_starts_a_described_new_task_from_its_descriptor_and_steps_from_
             core.consume(_described(1 + seq // 6, seq, None))
     a, b = plain.active.state_dict(), quiet.active.state_dict()
     assert {k: v for k, v in a[0].items() if k != "config"} == {k: v for k, v in b[0].items() if k != "config"}
-    assert all(np.array_equal(a[1][k], b[1][k]) for k in a[1])
+    assert a[1].keys() == b[1].keys() and all(np.array_equal(a[1][k], b[1][k]) for k in a[1])
