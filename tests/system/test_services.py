@@ -397,7 +397,7 @@ def test_the_learner_answers_its_operator_between_two_trajectories_of_a_backlog(
         # answered mid-backlog, not after it: most of it is still to do, and the learner is at work on it
         assert asked.trajectories_consumed < 1000 and later.trajectories_consumed < 2000, (asked, later)
         # and every put arrived: the learner works off the whole backlog, none dropped on the way
-        done = learner_status(session, 2000, timeout=120)
+        done = learner_status(session, 2000, timeout=60)  # (3 s here when nothing else runs)
         assert done.trajectories_consumed == 2000 and "awaiting resend 0" in done.message, done
     finally:
         rc, out = stop(learner)

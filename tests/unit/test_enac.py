@@ -156,3 +156,24 @@ def test_start_state_baseline_removes_what_the_start_explains():
     g_start, _ = reinforce.gradient(policy, batch, 1.0, start_baseline=True)
     g_plain, _ = reinforce.gradient(policy, batch, 1.0, start_baseline=False)
     assert np.abs(g_start).max() < 1e-9 * np.abs(g_plain).max()
+
+
+@pytest.mark.parametrize("update", [enac.update, reinforce.update], ids=["enac", "reinforce"])
+@pytest.mark.parametrize("step_rule", ["kl", "fixed"])
+def test_a_step_moves_theta_toward_the_actions_that_pay(update, step_rule):
+    """Rewards that pay for acting like θ* (−‖a − θ* φ(s)‖² a step): every step, under either rule, brings θ
+    closer to θ*, where the expected reward is highest (the sign of the update, which no other test here
+    pins down: a step that moved away would pass the scale and shape tests above)."""
+    rng = np.random.default_rng(3)
+    target = np.array([[0.2, 0.0], [0.0, 3.0]])  # mirror-symmetric, as the updates keep θ by default
+    policy = GaussianLinearPolicy(np.array([[0.5, 0.0], [0.0, 2.0]]), np.array([0.15, 0.3]))
+    config = PGConfig(step_rule=step_rule, epsilon=0.05, alpha=(1e-3, 1e-3), learn_sigma=False)
+
+    def pays(states: np.ndarray, actions: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        return -np.sum((actions - phi(states[: len(actions)]) @ theta.T) ** 2, axis=1)
+
+    for _ in range(3):
+        batch = [(s, a, pays(s, a, target)) for s, a, _ in _batch(rng, policy, n=40)]
+        stepped = update(policy, batch, config)
+        assert np.linalg.norm(stepped.theta - target) < np.linalg.norm(policy.theta - target), stepped.theta
+        policy = stepped
