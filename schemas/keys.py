@@ -275,6 +275,11 @@ def learner_policy_query(task_index: int) -> str:
     return KEYS["learner_policy"].selector(task=task_index)
 
 
+def robot_of_trajectory_key(key: str) -> str:
+    """The robot whose agent published on a trajectory key; ValueError for another key."""
+    return _chunk(KEYS["agent_trajectory"].parse(key)["robot"], "robot")
+
+
 def parse_policy_key(key: str) -> tuple[str | None, int]:
     """(algorithm or None for a ``*`` wildcard, task index) of a policy key or query; ValueError otherwise."""
     parts = KEYS["learner_policy"].parse(key)

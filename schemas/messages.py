@@ -26,6 +26,9 @@ ANGLE_BINS = 30
 MAX_COUNT = 2**63 - 1
 #: The largest task index: a key carries it as at most 10 ASCII digits (schemas/keys.py).
 MAX_TASK_INDEX = 2**31 - 1
+#: The longest episode an environment can be told to run (`EnvConfig.max_steps`), control steps: the
+#: learner's default limit on what it learns from (`sarl learner --max-steps`).
+MAX_EPISODE_STEPS = 100_000
 
 RobotId = Annotated[
     str,
@@ -351,7 +354,7 @@ class Trajectory(Message):
     | readings         | (H+1, 5) | odom v, odom ω, previous v_l, previous v_ω, target visible (optional) |
     """
 
-    max_bytes: ClassVar[int] = 16 * 1024 * 1024  # 100,000 steps at 80 bytes, and room
+    max_bytes: ClassVar[int] = 16 * 1024 * 1024  # MAX_EPISODE_STEPS steps at 80 bytes, and room
 
     robot: RobotId = "tb0"
     episode: int = Field(ge=0, le=MAX_COUNT, description="episode number on this robot")
@@ -558,7 +561,9 @@ class TrajectoryAck(Message):
     `applied_through` and each of `seqs` is taken, applied (durably, when the learner has a checkpoint
     directory) or refused for good, so the agent may forget them. Sent for every trajectory taken,
     duplicates included, so that a lost receipt is made good by the agent's resend (docs/reliability.md,
-    "Nothing lost")."""
+    "Nothing lost"). With `busy`, the learner took nothing: the trajectories it holds waiting already
+    reach its byte cap, so it refused some of this robot's unread (run "", nothing acknowledged); the agent
+    keeps them and backs its resends off."""
 
     robot: RobotId = "tb0"
     run: str = Field(max_length=64, description="the agent run (Trajectory.run) the receipt is for")
@@ -566,6 +571,7 @@ class TrajectoryAck(Message):
     seqs: tuple[Annotated[int, Field(ge=0, le=MAX_COUNT)], ...] = Field(
         (), max_length=MAX_ACKED, description="taken seqs at or above applied_through"
     )
+    busy: bool = Field(False, description="nothing taken: the learner refused trajectories unread; resend later")
 
 
 class ServiceStatus(Message):

@@ -31,6 +31,7 @@ import contextlib
 import ctypes
 import os
 import queue
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -148,6 +149,8 @@ class Inbox:
         self._asked: collections.deque = collections.deque()
         self._asked_limit = capacity or ASKED_LIMIT  # a bounded inbox bounds its queries alike
         self._typical_wait = 0.0  # running average of how long a channel wait took until a job, s
+        self._held_bytes = 0  # payload bytes queued by byte-capped subscriptions (`subscribe(max_bytes=...)`)
+        self._bytes_lock = threading.Lock()
         if receive == "channel":
             tighten_timer_slack()  # the thread that will poll is the one building the inbox
 
@@ -160,18 +163,32 @@ class Inbox:
         ring: int | None = None,
         fifo: int = 256,
         newest: int | None = None,
+        max_bytes: int | None = None,
+        refuse: Callable[[zenoh.Sample], None] | None = None,
     ):
         """Take samples of `key`. In channel mode `fifo` bounds the channel: a full one holds zenoh's receive
         back rather than drop, which stalls every key of the session until the main thread pulls. So a
         stream that may come while the main thread pulls nothing takes `ring=N` (the newest N, each pushed
         out unseen counted as superseded, through a callback on zenoh's receive thread) or `newest=N`
-        (zenoh's own ring channel, pulled like a fifo; pushed out unseen, uncounted)."""
+        (zenoh's own ring channel, pulled like a fifo; pushed out unseen, uncounted).
+
+        `max_bytes` (direct mode): the payload bytes of this key's samples waiting to be taken are capped. A
+        sample that would take them past the cap (when any wait: one alone is always taken) is counted as a
+        drop under "over the byte cap" and handed to `refuse(sample)` on zenoh's receive thread, which must be
+        light (the learner notes whom to tell it is busy)."""
+        if max_bytes is not None:
+            if self.receive != "direct":
+                raise ValueError(f"a byte cap needs the direct receive mode, not {self.receive!r}")
+            over = refuse or (lambda _sample: None)
+            return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put_capped(wrap, s, max_bytes, over),
+                                                                  indirect=False))  # fmt: skip
         if newest and self.receive == "channel":
             entity = self.rt.subscribe(key, zenoh.handlers.RingChannel(newest))
             self._sources.append((entity, wrap))
             return entity
         if self.receive == "direct":
-            return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put((wrap, s), None), indirect=False))
+            put = lambda s: self._put((wrap, s, 0), None)  # noqa: E731
+            return self.rt.subscribe(key, zenoh.handlers.Callback(put, indirect=False))
         if self.receive == "callback":
             return self.rt.subscribe(key, lambda s: self._put(wrap(s), None))
         if ring:
@@ -187,14 +204,23 @@ class Inbox:
     def serve(self, key: str, wrap: Callable[[zenoh.Query], Any], fifo: int = 64):
         """Answer queries on `key`; `wrap` must answer malformed ones itself (ServiceRuntime.decode_query)."""
         if self.receive == "direct":
-            return self.rt.queryable(key, zenoh.handlers.Callback(lambda q: self._put((wrap, q), q), indirect=False))
+            return self.rt.queryable(key, zenoh.handlers.Callback(lambda q: self._put((wrap, q, 0), q), indirect=False))
         if self.receive == "callback":
             return self.rt.queryable(key, lambda q: self._put(wrap(q), q))
         entity = self.rt.queryable(key, zenoh.handlers.FifoChannel(fifo))
         self._sources.insert(0, (entity, wrap))  # queries before messages, as in the other modes
         return entity
 
-    def subscribe_messages(self, key: str, model: type, where: str, ring: int | None = None, fifo: int = 256):
+    def subscribe_messages(
+        self,
+        key: str,
+        model: type,
+        where: str,
+        ring: int | None = None,
+        fifo: int = 256,
+        max_bytes: int | None = None,
+        refuse: Callable[[zenoh.Sample], None] | None = None,
+    ):
         """`subscribe` with each sample decoded as `model` into a `Heard` (a malformed one counted under
         `where` and dropped)."""
 
@@ -202,7 +228,7 @@ class Inbox:
             message = self.rt.decode_or_drop(model, sample.payload, where)
             return None if message is None else Heard(message, time.monotonic())
 
-        return self.subscribe(key, heard, ring=ring, fifo=fifo)
+        return self.subscribe(key, heard, ring=ring, fifo=fifo, max_bytes=max_bytes, refuse=refuse)
 
     def serve_messages(self, key: str, model: type, where: str, fifo: int = 64):
         """`serve` with each query's payload decoded as `model` into an `Asked` (a malformed one counted
@@ -213,6 +239,24 @@ class Inbox:
             return None if request is None else Asked(request, q)
 
         return self.serve(key, asked, fifo=fifo)
+
+    def _put_capped(self, wrap, sample: zenoh.Sample, max_bytes: int, refuse) -> None:
+        size = len(sample.payload)
+        with self._bytes_lock:
+            over = self._held_bytes > 0 and self._held_bytes + size > max_bytes
+            if not over:
+                self._held_bytes += size
+        if over:
+            why = f"a {size}-byte message refused: {self._held_bytes} bytes wait, the cap is {max_bytes} (busy)"
+            self.rt.count_drop("over the byte cap", why)
+            refuse(sample)
+            return
+        self._put((wrap, sample, size), None)
+
+    @property
+    def held_bytes(self) -> int:
+        """Payload bytes that byte-capped subscriptions hold, waiting to be taken."""
+        return self._held_bytes
 
     def _put(self, item: Any, q: zenoh.Query | None) -> None:
         if item is None:
@@ -246,8 +290,13 @@ class Inbox:
                 return None
             if self.receive == "callback":
                 return item
-            wrap, raw = item
-            job = wrap(raw)
+            wrap, raw, size = item
+            try:
+                job = wrap(raw)
+            finally:
+                if size:
+                    with self._bytes_lock:
+                        self._held_bytes -= size
             if job is not None:
                 return job
 

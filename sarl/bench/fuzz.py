@@ -7,12 +7,18 @@ payloads (40,000 by default), round-robin over every key those services take mes
 agent's: the environment's states, the learner's policies and receipts), each one of: random bytes, a
 msgpack map of random fields, a valid message of that key's type with one field broken, a valid message
 cut short, or 100 KiB of a valid-looking prefix. Then come `--large` rounds (40 by default) of two big
-ones: a valid-looking Trajectory of 100,000 steps (8 MB, within its schema's limit; the learner takes it
-but does not learn from it), and, round-robin over the keys, a payload 1 MiB over its key's schema limit
-or an 8 MB msgpack array (two over 64 MiB first). Queries are sent without waiting for their (error)
-replies, a few hundred in flight at most. The resident memory (VmRSS) of each service process is read
-after the first 1,000 payloads, after the small ones and at the end; target (issue 9, issue 25): each
-reading within 20 MiB of the first. Every service must still answer its status query afterwards.
+ones: a valid-looking Trajectory one step longer than the learner learns from (MAX_EPISODE_STEPS + 1, 8 MB,
+within its schema's limit; the learner takes it and receipts it refused), and, round-robin over the keys,
+a payload 1 MiB over its key's schema limit or an 8 MB msgpack array (two over 64 MiB first). Queries are
+sent without waiting for their (error) replies, a few hundred in flight at most. The resident memory
+(VmRSS) of each service process is read after the first 1,000 payloads, after the small ones and after
+the big ones; target (issue 9, issue 25): each reading within 20 MiB of the first.
+
+Last, `--long` (40) *valid* trajectories of the longest episode (MAX_EPISODE_STEPS steps, 8 MB each), each
+on a task of its own, sent as fast as an agent's blocking publisher goes: the learner (which journals, as
+under `sarl up`) learns from what its bounds admit and refuses the rest unread, busy, past its byte cap
+(`sarl learner --max-held-mib`); target (issue 37): its memory within 50 MiB of the first reading. Every
+service must still answer its status query afterwards.
 """
 
 from __future__ import annotations
@@ -34,8 +40,10 @@ from sarl.bench.options import FuzzOptions
 from schemas import keys, messages
 from schemas.codec import encode
 from schemas.messages import (
+    MAX_EPISODE_STEPS,
     Action,
     LearnerCommand,
+    LearnerStatus,
     ResetRequest,
     ServiceStatus,
     TaskRequest,
@@ -145,14 +153,19 @@ def _model_of(key: str):
     return getattr(messages, spec.request, None)
 
 
-def large_payloads(targets: list[tuple[str, tuple[str, bytes]]], count: int, rng: np.random.Generator):
-    """(key, how, payload, kind) x 2 `count`: a long trajectory for the learner, then a big payload for the
-    next key in turn (module docstring)."""
-    h = 100_000
-    long = Trajectory(robot=ROBOT, episode=0, seq=1, task_index=1, states=rng.normal(size=(h + 1, 2)),
+def long_trajectory(h: int, task: int, seq: int, rng: np.random.Generator) -> Trajectory:
+    """A valid trajectory of `h` steps (8 MB at MAX_EPISODE_STEPS), seq `seq` of robot fz0 on `task`."""
+    return Trajectory(robot=ROBOT, episode=seq, seq=seq, task_index=task,
+                      states=np.column_stack([rng.uniform(0.5, 3.0, h + 1), rng.uniform(-60.0, 60.0, h + 1)]),
                       discrete_states=np.zeros((h + 1, 4), dtype=np.int64), actions=rng.normal(size=(h, 2)),
                       action_indices=np.full(h, -1), rewards=rng.normal(size=h), terminated=False,
                       truncated=True, success=False)  # fmt: skip
+
+
+def large_payloads(targets: list[tuple[str, tuple[str, bytes]]], count: int, rng: np.random.Generator):
+    """(key, how, payload, kind) x 2 `count`: a too-long trajectory for the learner, then a big payload for
+    the next key in turn (module docstring)."""
+    long = long_trajectory(MAX_EPISODE_STEPS + 1, 1, 1, rng)
     array = msgpack.packb({"robot": ROBOT, "states": list(range(1_000_000))})  # 1e6 ints: ~5 MB, 8 MB in Python
     trajectory = keys.agent_trajectory(ROBOT)
     for i in range(count):
@@ -236,6 +249,7 @@ def _rss_mib(pid: int, field: str = "VmRSS") -> float:
 def run(
     count: int = FuzzOptions.count,
     large: int = FuzzOptions.large,
+    long: int = FuzzOptions.long,
     as_identity: str | None = FuzzOptions.as_identity,
     first: int = 1_000,
     seed: int = 0,
@@ -249,6 +263,8 @@ def run(
         targets = insider.mine(targets)
     listen = (insider.endpoint,) if insider else (f"tcp/127.0.0.1:{port}",)
     skip, extra = _service_args()
+    state = tempfile.TemporaryDirectory(prefix="sarl-fuzz-")  # the learner journals there, as under sarl up
+    extra["learner"] = ["--checkpoint-dir", str(Path(state.name) / "learner")]
     sup = Supervisor(robots=(ROBOT, REALTIME_ROBOT), listen=listen, skip=skip, extra_args=extra, out=log,
                      secure=insider.profile if insider else None)  # fmt: skip
     pending = threading.BoundedSemaphore(in_flight)
@@ -296,6 +312,10 @@ def run(
         settle()
         rss["end"] = {s: _rss_mib(pids[s]) for s in SERVICES}
         rss["peak"] = {s: _rss_mib(pids[s], "VmHWM") for s in SERVICES}
+        learner_drops = query(sup.router, keys.service_status("learner", "0"), None, ServiceStatus, 5.0).dropped
+        if keys.agent_trajectory(ROBOT) in publishers and long:
+            rss["after_long"] = _valid_long(session, sup.router, long, rng) | {"before": rss["end"]["learner"]}
+            rss["after_long"]["learner"] = _rss_mib(pids["learner"])
         answering, causes = {}, {}
         for s in SERVICES:
             service, _, instance = s.partition("/")
@@ -310,6 +330,8 @@ def run(
         if insider is not None:
             insider.close()
         sup.stop()
+        state.cleanup()
+    after_long = rss.get("after_long", {})
     return {
         "as_identity": as_identity,
         "keys": [key for key, _ in targets],
@@ -321,10 +343,39 @@ def run(
         "growth_mib": {s: max(rss[r][s] for r in ("after_small", "end")) - rss["after_first"][s] for s in SERVICES},
         "drops_counted": answering,
         "drops_by_cause": causes,
-        "refused_trajectories": causes.get("learner", {}).get("refused trajectory", 0),
+        # the too-long ones, before the valid long ones: taken and receipted refused, or refused unread (busy)
+        "refused_trajectories": learner_drops.get("refused trajectory", 0),
+        "busy_before_long": learner_drops.get("over the byte cap", 0),
+        "long": {
+            "sent": long if after_long else 0,
+            "taken": after_long.get("taken", 0),
+            "refused_busy": causes.get("learner", {}).get("over the byte cap", 0)
+            - learner_drops.get("over the byte cap", 0),
+            "refused_bounds": causes.get("learner", {}).get("refused trajectory", 0)
+            - learner_drops.get("refused trajectory", 0),
+            "learner_growth_mib": after_long["learner"] - rss["after_first"]["learner"] if after_long else None,
+        },
         "large_by_kind": dict(kinds),
         "restarts": restarts,
     }
+
+
+def _valid_long(session, reader, n: int, rng: np.random.Generator) -> dict:
+    """Send `n` valid trajectories of MAX_EPISODE_STEPS steps, each on a task of its own, blocking as an
+    agent's publisher does; wait until the learner has worked them off. {"taken": how many it took}."""
+    before = query(reader, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 30.0)
+    put = session.declare_publisher(keys.agent_trajectory(ROBOT), congestion_control=zenoh.CongestionControl.BLOCK)
+    for i in range(n):
+        put.put(encode(long_trajectory(MAX_EPISODE_STEPS, 10_000 + i, 1_000_000 + i, rng)))
+    put.undeclare()
+    deadline, last = time.monotonic() + 120.0, -1
+    while time.monotonic() < deadline:  # settled: two status readings 2 s apart that agree
+        status = query(reader, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 30.0)
+        if status.trajectories_consumed == last:
+            break
+        last = status.trajectories_consumed
+        time.sleep(2.0)
+    return {"taken": last - before.trajectories_consumed}
 
 
 def report(f: dict) -> str:
@@ -334,7 +385,8 @@ def report(f: dict) -> str:
     lines = [
         f"fuzz{who}: {f['payloads']} hostile payloads, then {sum(f['large_by_kind'].values())} big ones ({big}), "
         f"in {f['seconds']:.0f} s",
-        f"  the learner refused (taken, receipted, not learned from) {f['refused_trajectories']} long trajectories",
+        f"  the learner refused {f['refused_trajectories']} too-long trajectories (taken, receipted, not learned "
+        f"from) and {f['busy_before_long']} unread (busy)",
         "  resident memory, MiB:",
     ]
     for s, growth in f["growth_mib"].items():
@@ -346,5 +398,12 @@ def report(f: dict) -> str:
         lines.append(
             f"  {'':15s} growth {growth:+.1f} (target <= 20)  drops {f['drops_counted'][s]}  "
             f"restarts {f['restarts'].get(s, 0)}"
+        )
+    if (long := f["long"])["sent"]:
+        lines.append(
+            f"  {long['sent']} valid trajectories of {MAX_EPISODE_STEPS:,} steps on tasks of their own: the learner "
+            f"took {long['taken']}, refused {long['refused_bounds']} over its bounds and {long['refused_busy']} unread "
+            f"(busy, past its byte cap); its memory "
+            f"{long['learner_growth_mib']:+.1f} MiB over the first reading (target <= 50)"
         )
     return "\n".join(textwrap.fill(ln, 100, subsequent_indent="    ") for ln in lines)

@@ -60,6 +60,7 @@ class ChaosOptions:
 class FuzzOptions:
     count: int = option(40_000, "hostile payloads")
     large: int = option(40, "big payloads after them: 8 MB trajectories, over each key's limit, two over 64 MiB")
+    long: int = option(40, "valid trajectories of the longest episode last, each on a task of its own (8 MB each)")
     as_identity: str | None = option(
         None, "send as this identity under the secure profile (agent.fz0, teleop.fz0, operator, ...): an insider"
     )

@@ -33,6 +33,7 @@ class Delivery:
         self.robot, self.outbox, self.put, self.stopping = robot, outbox, put, stopping
         self.log = log or logging.getLogger("sarl.agent")
         self.learner_alive = False
+        self.busy = 0  # busy receipts heard
 
     def send(self, traj: Trajectory) -> bytes:
         """Keep `traj` (on disk first, with a state directory), then send it; returns its payload. While
@@ -49,6 +50,11 @@ class Delivery:
         """Forget what a receipt covers; the reason to drop it instead (another robot's), if any."""
         if ack.robot != self.robot:
             return f"a receipt for robot {ack.robot} on {self.robot}'s key"
+        if ack.busy:
+            pending = self.outbox.back_off(time.monotonic())
+            self.busy += 1
+            self.log.warning("the learner is busy (it refused trajectories unread): %d kept, resent later", pending)
+            return None
         self.outbox.acknowledge(ack)
         return None
 

@@ -7,7 +7,8 @@ log holds two kinds of msgpack record, ``["sent", run, seq, payload]`` and ``["t
 seqs]``; it is rewritten with only what is still pending when the receipts outnumber it.
 
 A pending trajectory is resent `resend_after` s after it was sent, then at doubling intervals up to
-`max_backoff` s, and at once when the learner (re)appears (`resend_all`). The learner applies each seq of
+`max_backoff` s, and at once when the learner (re)appears (`resend_all`); a busy receipt from the learner
+(it refused some unread) doubles every interval (`back_off`). The learner applies each seq of
 a run once, so a resend of one it already took costs a duplicate count, nothing more. The outbox holds at
 most `limit` trajectories: `wait_for_room` holds the agent back while the learner is away that long.
 """
@@ -107,6 +108,15 @@ class Outbox:
                     out.append(p.payload)
             self.resent += len(out)
             return out
+
+    def back_off(self, now: float) -> int:
+        """The learner is busy (it refused trajectories unread): every pending one waits at least twice its
+        last interval before its next resend (up to `max_backoff`). Returns how many are pending."""
+        with self._lock:
+            for p in self.pending.values():
+                p.interval = min(2 * p.interval, self.max_backoff)
+                p.due = max(p.due, now + p.interval)
+            return len(self.pending)
 
     def resend_all(self) -> None:
         """Make every pending trajectory due now (the learner has just appeared)."""

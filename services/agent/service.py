@@ -60,7 +60,8 @@ class AgentService:
         threading.Thread(target=self._resend_loop, name="resend", daemon=True).start()
         rt.figures = lambda: {"episodes": self.runner.episode, "trajectories_sent": self.runner.seq,
                               "episodes_abandoned": self.runner.lost, "resent": self.delivery.outbox.resent,
-                              "awaiting_receipt": len(self.delivery.outbox.pending)}  # fmt: skip
+                              "awaiting_receipt": len(self.delivery.outbox.pending),
+                              "learner_busy": self.delivery.busy}  # fmt: skip
 
     # ---------------------------------------------------------- callbacks: decode, hand on
 

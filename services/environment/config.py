@@ -7,7 +7,7 @@ from typing import Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from schemas.messages import ACTION_LIMIT
+from schemas.messages import ACTION_LIMIT, MAX_EPISODE_STEPS
 
 Reward = Literal["paper", "progress", "exit"]
 REWARD_OPTIONS: tuple[str, ...] = get_args(Reward)
@@ -28,8 +28,8 @@ class EnvConfig(BaseModel):
 
     physics_hz: int = Field(240, ge=10, le=10_000, description="physics rate, Hz (pybullet fixed time step)")
     control_hz: int = Field(10, ge=1, le=1_000, description="control rate, Hz; physics_hz must be a multiple")
-    max_steps: int = Field(200, ge=1, le=100_000, description="continuous-mode step limit (control steps)")
-    max_discrete_steps: int = Field(100, ge=1, le=100_000, description="discrete-mode limit (decisions)")
+    max_steps: int = Field(200, ge=1, le=MAX_EPISODE_STEPS, description="continuous-mode step limit (control steps)")
+    max_discrete_steps: int = Field(100, ge=1, le=MAX_EPISODE_STEPS, description="discrete-mode limit (decisions)")
     start_distance: tuple[float, float] = Field((1.5, 3.0), description="start distance to target range, m")
     target_margin: float = Field(0.5, ge=0.0, description="minimum distance of start and target to the edge, m")
     motor_force: float = Field(10.0, gt=0.0, le=1000.0, description="wheel motor torque limit, N·m")

@@ -23,22 +23,22 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.messages import LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
+from schemas.messages import MAX_EPISODE_STEPS, LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
 from services.files import atomic_write
 from services.learner import algorithms
 from services.learner.algorithms import Learner, carry_over
 from services.learner.exactly_once import SeqLedger, stream_of
 from services.learner.journal import Journal
 
-#: Bounds on what one client can make the learner hold (docs/reliability.md): tasks with state, agent runs
-#: with a sequence count, and the length of an episode it learns from (the training step limit is 200; a
-#: real-time drive can reach 100,000 steps, which no learner here learns from).
+#: Bounds on what one client can make the learner hold (docs/reliability.md): tasks with state and agent runs
+#: with a sequence count. The length of an episode it learns from is the core's `max_steps` (`sarl learner
+#: --max-steps`), by default the longest an environment can run (MAX_EPISODE_STEPS).
 MAX_TASKS = 1024
 MAX_STREAMS = 4096
-MAX_LEARNED_STEPS = 10_000
 #: Steps a learner may hold in batches not yet full, summed over tasks: each task's batch is bounded, but
-#: 1,024 tasks times a batch of 10,000-step episodes is not (200,000 is ten steady robots' worth).
-MAX_BUFFERED_STEPS = 500_000
+#: 1,024 tasks times a batch of long episodes is not. 200,000 is ten steady robots' worth (a batch of ten
+#: 200-step episodes on each of ten tasks) and two of the longest episodes; about 14 MB.
+MAX_BUFFERED_STEPS = 200_000
 
 #: How far a restored learner's policy version jumps past its checkpoint's: it may have published since
 #: that checkpoint (one version per changed task, at most one per trajectory, 1,024 at a swap), and the
@@ -81,8 +81,10 @@ _HUB_FIELDS = {
 
 
 class LearnerCore:
-    def __init__(self, active: str = "pg-ella", factories: dict | None = None):
-        self.factories = factories or {}
+    def __init__(self, active: str = "pg-ella", factories: dict | None = None, max_steps: int = MAX_EPISODE_STEPS):
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {max_steps}")
+        self.factories, self.max_steps = factories or {}, max_steps
         self.instances: dict[str, Learner] = {}
         self.active_name = ""
         self._activate(active)
@@ -163,8 +165,9 @@ class LearnerCore:
             return []
         self.ledger.mark(traj)
         steps = len(traj.rewards)
-        if steps > MAX_LEARNED_STEPS:  # taken (so not resent, not lost) but not learned from
-            raise TrajectoryRefused(f"an episode of {steps} steps, over the {MAX_LEARNED_STEPS} learned from")
+        if steps > self.max_steps:  # taken (so not resent, not lost) but not learned from
+            raise TrajectoryRefused(f"an episode of {steps} steps, over the learner's limit of {self.max_steps} "
+                                    "(sarl learner --max-steps)")  # fmt: skip
         held = getattr(self.active, "buffered_steps", lambda: 0)()  # user episodes are cloned, not held
         if traj.policy_source != "user" and held + steps > MAX_BUFFERED_STEPS:
             bound = MAX_BUFFERED_STEPS
@@ -243,7 +246,8 @@ class LearnerCore:
         return self.status(f"checkpoint written to {root}", str(root))
 
     @classmethod
-    def restore(cls, path: str | Path, factories: dict | None = None, jump: bool = True) -> LearnerCore:
+    def restore(cls, path: str | Path, factories: dict | None = None, jump: bool = True,
+                max_steps: int = MAX_EPISODE_STEPS) -> LearnerCore:  # fmt: skip
         """The core a checkpoint directory holds; algorithms it lacks are made from `factories` on a swap."""
         root = Path(path)
         try:
@@ -255,7 +259,7 @@ class LearnerCore:
         for name, kind in _HUB_FIELDS.items():
             if not isinstance(meta.get(name), kind):
                 raise ValueError(f"{root}/hub.json: field {name!r} is missing or not a {kind.__name__}")
-        core = cls(meta["active"], factories)
+        core = cls(meta["active"], factories, max_steps)
         core.instances = {p.stem: algorithms.load(p) for p in sorted(root.glob("*.npz"))}
         core.active_name = meta["active"]
         if core.active_name not in core.instances:

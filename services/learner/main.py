@@ -6,10 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from schemas.messages import ALGORITHM_NAMES
+from schemas.messages import ALGORITHM_NAMES, MAX_EPISODE_STEPS
 from services.learner.core import LearnerCore
 from services.learner.journal import Journal
-from services.learner.service import SERVICE, LearnerService
+from services.learner.service import MAX_HELD_BYTES, SERVICE, LearnerService
 from services.learner.settings import learner_factories
 from services.options import ConfigError, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
@@ -31,6 +31,14 @@ class LearnerOptions:
         "on exit; every trajectory taken in between is journaled there (journal.py)",
     )
     checkpoint_every: int = option(100, "trajectories between checkpoints")
+    max_steps: int = option(
+        MAX_EPISODE_STEPS, "the longest trajectory learned from, steps; a longer one is receipted as refused"
+    )
+    max_held_mib: float = option(
+        MAX_HELD_BYTES / 2**20,
+        "MiB of trajectories received and not yet taken the learner holds; past it new ones are refused "
+        "unread and their agent told it is busy (it resends them later)",
+    )
     restore: Path | None = option(None, "start from a checkpoint directory")
     config: Path | None = option(None, "TOML file of hyper-parameters, a table per algorithm (learner/settings.py)")
     set: list[str] = option(
@@ -45,6 +53,9 @@ class LearnerOptions:
         return learner_factories(self.config, tuple(self.set))
 
     def __post_init__(self) -> None:
+        if self.max_steps < 1 or not self.max_held_mib > 0:
+            raise ConfigError(f"--max-steps must be >= 1 and --max-held-mib > 0, got {self.max_steps} and "
+                              f"{self.max_held_mib}")  # fmt: skip
         self.factories()  # a bad file or --set fails before anything starts
 
 
@@ -54,7 +65,8 @@ def open_learner(opts: LearnerOptions) -> tuple[LearnerCore, Journal | None, str
     factories, directory = opts.factories(), opts.checkpoint_dir
     resume = opts.restore or (directory if directory and (directory / "hub.json").exists() else None)
     try:
-        core = LearnerCore.restore(resume, factories, jump=False) if resume else LearnerCore(opts.algorithm, factories)
+        core = (LearnerCore.restore(resume, factories, jump=False, max_steps=opts.max_steps) if resume
+                else LearnerCore(opts.algorithm, factories, opts.max_steps))  # fmt: skip
     except ValueError as exc:  # a corrupt or foreign checkpoint: no restart mends it
         raise ConfigError(f"cannot resume from {resume}: {exc}") from exc
     said = f"resumed from {resume}" if resume else ""
@@ -87,7 +99,8 @@ def run(opts: LearnerOptions) -> int:
     with ServiceRuntime(SERVICE, "0", SessionConfig.from_env(connect=endpoints(opts.connect))) as rt:
         if resumed:
             rt.log.info("%s: %s", resumed, core.status().message)
-        service = LearnerService(rt, core, opts.checkpoint_dir, opts.checkpoint_every, journal)
+        service = LearnerService(rt, core, opts.checkpoint_dir, opts.checkpoint_every, journal,
+                                 int(opts.max_held_mib * 2**20))  # fmt: skip
         try:
             service.run()
         finally:

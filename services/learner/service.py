@@ -7,13 +7,14 @@ applied twice. The rules (exactly-once, swap, checkpoint) are in `core.py`; this
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from schemas import keys
-from schemas.messages import LearnerCommand, LearnerStatus, PolicyParams, PolicyQuery, Trajectory
+from schemas.messages import LearnerCommand, LearnerStatus, PolicyParams, PolicyQuery, Trajectory, TrajectoryAck
 from services.inbox import Asked, Heard, Inbox, job_name
 from services.learner.core import LearnerCore
 from services.learner.journal import Journal
@@ -22,6 +23,10 @@ from services.queries import reply_error, reply_ok
 from services.runtime import ServiceRuntime
 
 SERVICE = "learner"
+#: The payload bytes of trajectories received and not yet taken that the learner holds (`sarl learner
+#: --max-held-mib`): one of the longest (8 MB) and room for a second; a backlog of ordinary ones (10-20 kB
+#: each) fits a thousand. Past it a trajectory is refused unread and its robot told the learner is busy.
+MAX_HELD_BYTES = 16 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -41,14 +46,18 @@ class LearnerService:
         checkpoint_dir: Path | None = None,
         checkpoint_every: int = 100,
         journal: Journal | None = None,
+        max_held_bytes: int = MAX_HELD_BYTES,
     ):
         self.rt, self.core, self.checkpoint_dir, self.journal = rt, core, checkpoint_dir, journal
         self.checkpoint_every = checkpoint_every
         self.receipts = 0  # TrajectoryAcks sent
-        # callbacks only enqueue, unbounded: an agent's backlog after an outage is taken whole, and decoded
-        # here one at a time, so a query behind it is not held up by its decoding; queries go first
+        self.owed_busy: set[str] = set()  # robots whose trajectories were refused unread, to be told so
+        # callbacks only enqueue, unbounded in number: an agent's backlog after an outage is taken whole, and
+        # decoded here one at a time, so a query behind it is not held up by its decoding; queries go first.
+        # What the trajectories waiting may hold is capped in bytes: past it they are refused unread (busy)
         self.inbox = Inbox(rt, "direct", capacity=0)
-        self.inbox.subscribe_messages(keys.AGENT_TRAJECTORY_ALL, Trajectory, "agent/trajectory")
+        self.inbox.subscribe_messages(keys.AGENT_TRAJECTORY_ALL, Trajectory, "agent/trajectory",
+                                      max_bytes=max_held_bytes, refuse=self._refused_unread)  # fmt: skip
         self.inbox.serve_messages(keys.LEARNER_CONTROL, LearnerCommand, "learner/control")
         self.inbox.serve(keys.LEARNER_POLICY_ALL, self._policy_ask)
         rt.figures = lambda: {"consumed": core.consumed, "duplicates": core.duplicates, "lost": core.lost,
@@ -67,6 +76,17 @@ class LearnerService:
         query = self.rt.decode_query(q, PolicyQuery, "learner/policy query")
         return None if query is None else Asked(PolicyAsk(algorithm, task, query.descriptor), q)
 
+    def _refused_unread(self, sample: zenoh.Sample) -> None:
+        """On zenoh's receive thread: note whom to tell it is busy (a set: a flood costs one notice)."""
+        with contextlib.suppress(ValueError):  # (a key the subscription matched is a trajectory key)
+            self.owed_busy.add(keys.robot_of_trajectory_key(str(sample.key_expr)))
+
+    def _tell_busy(self) -> None:
+        """A busy receipt to each robot whose trajectories were refused unread: it keeps them, resends later."""
+        while self.owed_busy:
+            robot = self.owed_busy.pop()
+            self.rt.put(keys.learner_ack(robot), TrajectoryAck(robot=robot, run="", applied_through=0, busy=True))
+
     def run(self) -> None:
         self.rt.announce()
         while not self.rt.stopping:
@@ -74,6 +94,7 @@ class LearnerService:
             if job is not None:
                 with self.rt.guard(job_name(job), getattr(job, "query", None)):
                     self._work(job)
+            self._tell_busy()
 
     def _work(self, job: Heard | Asked) -> None:
         match job:

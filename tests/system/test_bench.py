@@ -105,24 +105,30 @@ def test_bench_transport_view_section_runs_the_loop_with_a_live_view_listening()
 def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
     """Hostile payloads, then 8 MB trajectories, payloads over their key's limit and two over 64 MiB: no
     service restarts or stops answering, each stays within 20 MiB of its size after the first payloads,
-    the learner receipts the long trajectories as refused, and the environment's peak shows that no 65 MiB
-    payload ever landed in it whole (its receive limit is its schemas' 1 MiB)."""
+    the learner receipts the too-long trajectories as refused, and the environment's peak shows that no
+    65 MiB payload ever landed in it whole (its receive limit is its schemas' 1 MiB). Then 30 valid
+    trajectories of the longest episode on tasks of their own: the learner takes some, refuses the rest
+    unread (busy), and stays within 50 MiB."""
     from sarl.bench import fuzz
 
-    figures = fuzz.run(count=1_500, large=10, first=500)
+    figures = fuzz.run(count=1_500, large=10, long=30, first=500)
     json.dumps(figures)
     assert figures["restarts"] == dict.fromkeys(fuzz.SERVICES, 0), figures
     assert figures["reached"] == sorted(fuzz.SERVICES)  # the real-time environment and the agent too
     assert set(figures["drops_counted"]) == set(fuzz.SERVICES), figures
     assert all(n > 0 for n in figures["drops_counted"].values()), figures  # each answered and counted
     assert figures["large_by_kind"]["8 MB trajectory"] == 10 and figures["large_by_kind"]["over 64 MiB"] == 2
-    assert figures["refused_trajectories"] == 10, figures["drops_by_cause"]
+    assert figures["refused_trajectories"] + figures["busy_before_long"] == 10, figures["drops_by_cause"]
+    assert figures["refused_trajectories"] >= 1, figures["drops_by_cause"]
     assert set(figures["growth_mib"]) == set(fuzz.SERVICES), figures
     for service, growth in figures["growth_mib"].items():
         assert growth <= 20, (service, figures["rss_mib"])
     rss = figures["rss_mib"]
     for env in ("environment/fz0", "environment/fz1"):
         assert rss["peak"][env] < rss["after_first"][env] + 40, rss
+    long = figures["long"]
+    assert long["sent"] == 30 and long["taken"] >= 1 and long["refused_busy"] >= 1, long
+    assert long["learner_growth_mib"] <= 50, (long, rss)
     text = fuzz.report(figures)
     assert "big ones" in text and max(len(line) for line in text.splitlines()) <= 100, text
 
@@ -139,6 +145,7 @@ def test_bench_fuzz_as_an_insider_sends_only_on_its_own_keys_and_crashes_nothing
     assert figures["reached"] == ["environment/fz0", "learner", "world_control"]  # not fz1's, not an agent's
     assert set(figures["restarts"].values()) == {0}, figures
     assert all(figures["drops_counted"][s] > 0 for s in figures["reached"]), figures
-    assert figures["refused_trajectories"] == 3 and max(figures["growth_mib"].values()) <= 20, figures
+    assert figures["refused_trajectories"] + figures["busy_before_long"] == 3, figures
+    assert max(figures["growth_mib"].values()) <= 20, figures
     text = fuzz.report(figures)
     assert "as agent.fz0 (secure profile)" in text and max(len(line) for line in text.splitlines()) <= 100

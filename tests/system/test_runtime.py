@@ -220,3 +220,29 @@ def test_watchdog_stops_a_service_whose_supervisor_or_router_is_gone():
         orphan_dog = Watchdog(session, not_our_parent, lambda reason: orphaned.set(), period=0.05).start()
         dogs.callback(orphan_dog.close)
         assert orphaned.wait(5)
+
+
+def test_a_byte_capped_subscription_refuses_past_its_cap_and_frees_what_it_hands_out(net):
+    """Payloads waiting on a capped key never hold more than the cap (one alone is always let in): the rest
+    are counted and handed to `refuse`; once taken, their bytes are free again."""
+    from services.inbox import Inbox
+
+    with (
+        ServiceRuntime("learner", "0", SessionConfig(connect=(endpoint(net),)), handle_signals=False) as rt,
+        client(net) as other,
+    ):
+        inbox, refused = Inbox(rt, "direct", capacity=0), []
+        inbox.subscribe(keys.agent_trajectory("tb5"), lambda s: s.payload.to_bytes(), max_bytes=2500,
+                        refuse=lambda s: refused.append(len(s.payload)))  # fmt: skip
+        _until_subscribed(other, keys.agent_trajectory("tb5"), b"p", inbox)
+        block = zenoh.CongestionControl.BLOCK
+        for size in (1000, 1000, 1000, 3000):  # the third would make 3000 waiting: refused; the big one too
+            other.put(keys.agent_trajectory("tb5"), bytes(size), congestion_control=block)
+        deadline = time.monotonic() + 10
+        while len(refused) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)  # polling the callback's list, with a deadline
+        assert refused == [1000, 3000] and inbox.held_bytes == 2000 and rt.dropped["over the byte cap"] == 2
+        assert [len(inbox.next(timeout=5)) for _ in range(2)] == [1000, 1000] and inbox.held_bytes == 0
+        other.put(keys.agent_trajectory("tb5"), bytes(3000), congestion_control=block)  # alone: let in
+        assert len(inbox.next(timeout=5)) == 3000 and inbox.held_bytes == 0
+        rt.stop()

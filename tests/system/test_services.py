@@ -402,3 +402,32 @@ def test_the_learner_answers_its_operator_between_two_trajectories_of_a_backlog(
     finally:
         rc, out = stop(learner)
     assert rc == 0, out
+
+
+def test_the_learner_refuses_unread_past_its_byte_cap_and_tells_the_robot_it_is_busy(services_net, tmp_path):
+    """A journaling learner with a 1 MiB cap on what waits: a blocking burst of 0.8 MB trajectories is taken
+    one or two at a time, the rest refused unread (counted), and robot tb8 hears a busy receipt; the
+    trajectories it took are receipted as usual."""
+    from schemas.messages import TrajectoryAck
+    from tests.helpers import trajectory, wait_until
+
+    port, session, tokens = services_net
+    learner = spawn(["learner", "--algorithm", "reinforce", "--max-held-mib", "1", "--checkpoint-dir",
+                     str(tmp_path / "learner")], port)  # fmt: skip
+    acks = Collector(session, keys.learner_ack("tb8"), TrajectoryAck)
+    try:
+        assert tokens.wait(keys.alive("learner", "0"))
+        block = zenoh.CongestionControl.BLOCK
+        for seq in range(20):
+            big = trajectory("tb8", seq, h=10_000).model_copy(update={"run": "r"})  # 0.8 MB each
+            session.put(keys.agent_trajectory("tb8"), encode(big), congestion_control=block)
+        status = service_drops(session, "learner", "0", "over the byte cap", 1)
+        with acks.cond:  # the notice goes out from the learner's main thread, after the job at hand
+            wait_until(acks.cond, lambda: any(a.busy for a in acks.items), 20)
+        busy = [a for a in acks.items if a.busy]
+        assert status.dropped["over the byte cap"] >= 1 and busy, (status, acks.items)
+        assert all(a.run == "" and a.applied_through == 0 and not a.seqs for a in busy)
+        assert any(a.run == "r" and not a.busy for a in acks.items)  # what it took is receipted as ever
+    finally:
+        rc, out = stop(learner)
+    assert rc == 0, out

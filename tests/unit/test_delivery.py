@@ -109,15 +109,30 @@ def test_outbox_compacts_its_log_and_holds_the_agent_back_when_full(tmp_path):
     assert sorted(Outbox(tmp_path / "out.log").pending) == [("r", 199)]
 
 
-def test_take_journals_and_receipts_a_refused_trajectory_and_a_duplicate(tmp_path, monkeypatch):
-    from services.learner import core as core_module
-
-    monkeypatch.setattr(core_module, "MAX_LEARNED_STEPS", 3)
-    core, journal = LearnerCore("reinforce"), Journal(tmp_path)
+def test_take_journals_and_receipts_a_refused_trajectory_and_a_duplicate(tmp_path):
+    core, journal = LearnerCore("reinforce", max_steps=3), Journal(tmp_path)
     long = core.take(_traj("tb0", 0, h=5), journal)
-    assert long.new and long.drop == "refused trajectory" and "over the 3 learned from" in long.reason
+    assert long.new and long.drop == "refused trajectory" and "over the learner's limit of 3" in long.reason
     assert long.receipt.applied_through == 1  # taken, so the agent forgets it
     again = core.take(_traj("tb0", 0, h=5), journal)
     assert not again.new and again.drop == "" and core.duplicates == 1
     journal.close()
     assert len(RecordLog(tmp_path / JOURNAL_NAME).records) == 1  # journaled once, as taken once
+
+
+def test_a_busy_receipt_keeps_every_trajectory_and_backs_the_resends_off():
+    """The learner refused trajectories unread (its byte cap): the agent forgets nothing, resends nothing
+    until twice the interval has passed, and counts the notice."""
+    from services.agent.delivery import Delivery
+
+    sent: list[bytes] = []
+    delivery = Delivery("tb0", Outbox(resend_after=2.0, max_backoff=30.0), sent.append)
+    delivery.learner_alive = True
+    for seq in range(3):
+        delivery.send(_traj("tb0", seq).model_copy(update={"run": "r"}))
+    now = next(iter(delivery.outbox.pending.values())).due - 2.0  # (when they were sent)
+    assert delivery.receipt(TrajectoryAck(robot="tb0", run="", applied_through=0, busy=True)) is None
+    assert len(delivery.outbox.pending) == 3 and delivery.busy == 1
+    assert delivery.resend_due(now + 3.9) == 0  # not at the first interval (2 s), nor before twice it
+    assert delivery.resend_due(now + 4.5) == 3
+    assert len(sent) == 6

@@ -10,7 +10,7 @@ import pytest
 
 from deploy.supervisor import RestartPolicy
 from schemas.keys import KEYS
-from schemas.messages import Action, Demonstration, ResetRequest, TaskSpec, Twist, Vector3
+from schemas.messages import MAX_EPISODE_STEPS, Action, Demonstration, ResetRequest, TaskSpec, Twist, Vector3
 from schemas.topology import load_topology
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy, lifelong_paper_curriculum
 from services.demonstrations import user_policies
@@ -259,7 +259,7 @@ def test_demonstrations_drive_both_user_policies():
 def test_learner_core_bounds_what_a_client_can_make_it_hold(monkeypatch):
     monkeypatch.setattr(core_module, "MAX_TASKS", 3)
     monkeypatch.setattr(core_module, "MAX_STREAMS", 2)
-    core = LearnerCore("reinforce")
+    core = LearnerCore("reinforce", max_steps=50)
     for task in (1, 2, 3):
         core.consume(trajectory("tb0", task - 1, task=task))
     with pytest.raises(core_module.TrajectoryRefused, match="new task 4 beyond the bound of 3"):
@@ -268,11 +268,12 @@ def test_learner_core_bounds_what_a_client_can_make_it_hold(monkeypatch):
     core.consume(trajectory("tb1", 0))
     with pytest.raises(core_module.TrajectoryRefused, match="new agent run tb2/ beyond the bound of 2"):
         core.consume(trajectory("tb2", 0))
-    long = trajectory("tb0", 4, h=core_module.MAX_LEARNED_STEPS + 1)
-    with pytest.raises(core_module.TrajectoryRefused, match="over the 10000 learned from"):
-        core.consume(long)
-    core.consume(trajectory("tb0", 5))
-    assert core.lost == 0 and core.consumed == 6  # the refused long episode is not counted as lost
+    core.consume(trajectory("tb0", 4, h=50, task=2))  # at the learner's step limit: learned from
+    with pytest.raises(core_module.TrajectoryRefused, match=r"51 steps, over the learner's limit of 50 \(sarl"):
+        core.consume(trajectory("tb0", 5, h=51))
+    assert LearnerCore("reinforce").max_steps == MAX_EPISODE_STEPS  # by default the longest an environment runs
+    core.consume(trajectory("tb0", 6))
+    assert core.lost == 0 and core.consumed == 7  # the refused long episode is not counted as lost
 
 
 @pytest.mark.parametrize("algorithm", ["reinforce", "pg-ella"])
