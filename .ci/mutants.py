@@ -117,8 +117,13 @@ MUTANTS = (
 
 
 def scratch_copy(into: Path) -> None:
-    """The tracked files of the working tree (as they are now) under `into`."""
-    files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout.split(b"\0")
+    """The files of the working tree that git tracks or would (as they are now) under `into`."""
+    files = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        check=True,
+    ).stdout.split(b"\0")
     for name in filter(None, files):
         source, target = ROOT / name.decode(), into / name.decode()
         if source.is_file():

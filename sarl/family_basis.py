@@ -29,8 +29,8 @@ from services.environment.config import EnvConfig
 from services.features import RICH
 from services.learner.core import LearnerCore
 from services.learner.gaussian_pg import PGConfig
-from services.learner.pg_ella import PGELLAConfig, PGELLALearner, to_vec
-from services.learner.pg_ella_basis import gaussian_hessian
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
+from services.learner.pg_ella_basis import gaussian_hessian, to_vec
 from services.learner.pgpe import PGPE
 from services.policies import GaussianLinearPolicy
 

@@ -29,7 +29,7 @@ from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv
 from services.learner import algorithms
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
 from services.learner.q_learning import QConfig, QLearning
 from services.policies import THETA_USER, Command, DemonstrationPolicy, GaussianLinearPolicy, from_params

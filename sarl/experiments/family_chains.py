@@ -34,7 +34,8 @@ from services.features import RICH
 from services.learner import algorithms
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner
+from services.learner.lpg_ftw import LPGFTWLearner
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.learner.pgpe import PGPE
 from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params

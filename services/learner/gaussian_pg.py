@@ -26,6 +26,8 @@ Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (inputs (H+1, n_input
 #: robot's inertia, so a small σ leaves the likelihood-ratio gradient weak (docs/learning.md, "Exploration").
 PG_SIGMA = (0.3, 0.5)
 INITIAL_POLICIES = ("zero", "user")
+#: The single-task learners a lifelong learner (PG-ELLA, LPG-FTW) takes its steps with.
+LIFELONG_BASES = ("reinforce", "enac", "pgpe")
 TRANSFERS = ("none", "previous", "mean")
 
 

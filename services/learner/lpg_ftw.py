@@ -25,7 +25,6 @@ L-update moves it (what the study's Final measures).
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -33,121 +32,38 @@ import numpy as np
 from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
-from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
-from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
-from services.learner.lpg_ftw_basis import FTWBasis, basis_step, expansion, soft, weighted_code
-from services.learner.pg_ella import BASE_LEARNERS, BASES, to_theta, to_vec
-from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
+from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor, code_for
+from services.learner.gaussian_pg import Batch, adoptable_theta
+from services.learner.lifelong_pg import BASE_LEARNERS, LifelongPGLearner
+from services.learner.lpg_ftw_basis import FTWBasis, LPGFTWConfig, basis_step, expansion, soft, weighted_code
+from services.learner.pg_ella_basis import to_theta, to_vec
+from services.learner.pgpe import exploring, search_size, theta_basis, theta_step
 from services.learner.reinforce import discounted_return
-from services.policies import (
-    THETA_USER,
-    CloningStats,
-    GaussianLinearPolicy,
-    ParameterExploringPolicy,
-    gaussian_params,
-    with_latent,
-)
+from services.policies import THETA_USER, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params, with_latent
 
 #: With base = pgpe, a task is folded in from its last this many episodes (10 twins of the last sessions).
 FOLD_EPISODES = 10
-#: How a folded task weighs in the zero-shot map (`LPGFTWConfig.zero_shot_weights`), and over how many of
-#: its last learned episodes its success rate is taken.
-ZERO_SHOT_WEIGHTS = ("equal", "success")
+#: Over how many of a task's last learned episodes its success rate is taken (`zero_shot_weights`).
 RECENT = 10
 
 
-@dataclass(frozen=True)
-class LPGFTWConfig:
-    """k: columns of L (one per first task); mu: L1 weight on s; lam: ridge on L; base: the base learner;
-    pg: its settings (its batch_size is the session size); gradient_term: keep g in the L-update (eq. F4;
-    without it, PG-ELLA's update with α = θ); normalize_hessian: scale each task's H (and g) to
-    trace/d = 1; update_tasks: after this many tasks L is frozen (None: never); zero_shot: start a later task
-    from its descriptor when it has one (descriptors.py); zero_shot_map: how the code comes from the
-    descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the dictionary's L1 weight;
-    zero_shot_weights: ``equal``, or ``success``: each folded task weighs in the zero-shot map (and the
-    mean code) by the success rate of its last `RECENT` learned episodes, so a task whose search failed
-    does not pull a new task's start toward a code that solved nothing;
-    outside_sigma: with base = pgpe, a basis task also perturbs θ outside L's span, at this fraction of σ_p:
-    its code's step ignores those directions, but its L-update sees them, so L can turn toward what the
-    first k tasks did not span (0: the search stays in the span, and so does L);
-    residual: with outside_sigma, a basis task also steps those directions, into its own residual r⁽ᵗ⁾
-    outside L's span: θ⁽ᵗ⁾ = L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eq. F6). Its fold sees the whole θ it trained, and then r⁽ᵗ⁾ is
-    what the new L leaves over, so the task keeps its trained policy (docs/lifelong.md, "The residual")."""
-
-    k: int = 3
-    mu: float = 1e-5
-    lam: float = 1e-5
-    base: str = "reinforce"
-    pg: PGConfig = field(default_factory=PGConfig)
-    gradient_term: bool = True
-    normalize_hessian: bool = True
-    update_tasks: int | None = None
-    zero_shot: bool = True
-    zero_shot_map: str = "regression"
-    zero_shot_ridge: float = 1.0
-    zero_shot_mu: float = 1e-3
-    zero_shot_weights: str = "equal"
-    outside_sigma: float = 0.0
-    residual: bool = False
-
-    def __post_init__(self) -> None:
-        if self.base not in BASES:
-            raise ValueError(f"base learner must be one of {', '.join(BASES)}, got {self.base!r}")
-        if self.k < 1 or self.mu < 0 or self.lam <= 0:
-            raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
-        check_map(self.zero_shot_map, "zero_shot_map")
-        if self.zero_shot_weights not in ZERO_SHOT_WEIGHTS:
-            raise ValueError(f"zero_shot_weights must be one of {', '.join(ZERO_SHOT_WEIGHTS)}, "
-                             f"got {self.zero_shot_weights!r}")  # fmt: skip
-        if not 0.0 <= self.outside_sigma <= 1.0:
-            raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
-        if self.residual and (self.base != "pgpe" or self.outside_sigma == 0.0):
-            raise ValueError("residual needs base = pgpe and outside_sigma > 0 (its search outside L's span)")
-        if self.update_tasks is not None and self.update_tasks < self.k:
-            raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
-
-    @classmethod
-    def from_dict(cls, values: dict) -> LPGFTWConfig:
-        values = dict(values)
-        pg = PGConfig.from_dict(values.pop("pg", {}))
-        known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
-                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "zero_shot_weights",
-                 "outside_sigma", "residual"}  # fmt: skip
-        if set(values) - known:
-            raise ValueError(
-                f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
-            )
-        return cls(pg=pg, **values)
-
-
-class LPGFTWLearner:
+class LPGFTWLearner(LifelongPGLearner):
     name: ClassVar[str] = "lpg-ftw"
-    on_policy: ClassVar[bool] = True
 
     def __init__(self, config: LPGFTWConfig | None = None):
-        self.config = config or LPGFTWConfig()
+        super().__init__(config or LPGFTWConfig())
         self.basis = FTWBasis(N_ACTIONS * self.config.pg.feature_map.n, self.config.k, self.config.lam)
         self.column: dict[int, int] = {}  # the first k tasks: their column of L
         self.direct: dict[int, np.ndarray] = {}  # a column task's θ (d,) as trained
         self.codes: dict[int, np.ndarray] = {}  # s⁽ᵗ⁾ (k,) of every task met
         self.residuals: dict[int, np.ndarray] = {}  # r⁽ᵗ⁾ (d,) of a basis task (`residual`)
-        self.sigma: dict[int, np.ndarray] = {}
         self.starts: dict[int, np.ndarray] = {}  # θ (d,) adopted for a task not met yet
-        self.sessions: dict[int, Batch] = {}
         self.last: dict[int, Batch] = {}  # each task's last session: the data of its fold
         self.pending: set[int] = set()  # trained since their last fold
         self.current: int | None = None  # the task of the last learned trajectory
-        self.user_data: dict[int, CloningStats] = {}
-        self.updates: dict[int, int] = {}
-        self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
-        self.perturbations = Perturbations.of(self.config.pg)  # base = pgpe: each session's z
         self.outcomes: dict[int, list[bool]] = {}  # the last RECENT learned episodes' successes, per task
 
     # --------------------------------------------------------------------------------- policies
-
-    @property
-    def feature_map(self):
-        return self.config.pg.feature_map
 
     @property
     def basis_shape(self) -> tuple[int, int]:
@@ -268,33 +184,8 @@ class LPGFTWLearner:
 
     # -------------------------------------------------------------------------------- sessions
 
-    def observe(
-        self,
-        task: int,
-        inputs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        from_user: bool = False,
-        noise: np.ndarray | None = None,
-    ) -> bool:
-        """Take one episode (the policy's inputs (H+1, n_inputs); with base = pgpe its z); True when the
-        task's published policy changed."""
-        pg = self.config.pg
-        if from_user:
-            stats = self.user_data.setdefault(task, CloningStats(pg.features))
-            stats.add(inputs[: len(rewards)], actions)
-            self._set_theta(task, to_vec(stats.theta()))
-            self.perturbations.reset(task)
-            return True
-        if self.config.base == "pgpe":
-            self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), self._search_size(task))
-        session = self.sessions.setdefault(task, [])
-        session.append((inputs, actions, rewards))
-        if len(session) < pg.batch_size:
-            return self.config.base == "pgpe"  # the next episode runs the twin
-        self.sessions[task] = []
-        self._session(task, session)
-        return True
+    def _clone(self, task: int, alpha: np.ndarray) -> None:
+        self._set_theta(task, alpha)
 
     def _session(self, task: int, batch: Batch) -> None:
         self._meet(task)
@@ -360,19 +251,17 @@ class LPGFTWLearner:
 
     # ------------------------------------------------------------------ the learner interface
 
-    def consume(self, trajectory: Trajectory) -> list[int]:
-        if trajectory.task_descriptor and trajectory.task_index not in self.descriptors:
-            self.descriptors[trajectory.task_index] = checked_descriptor(trajectory.task_descriptor, DESCRIPTOR_LENGTH)
+    def _before_learned(self, trajectory: Trajectory) -> list[int]:
+        """Its success joins the task's recent outcomes; a learned episode of another task than the last
+        one's means that task is done: it is folded in (eqs. F3-F5)."""
+        recent = self.outcomes.setdefault(trajectory.task_index, [])
+        recent.append(bool(trajectory.success))
+        del recent[:-RECENT]
         changed = []
-        if trajectory.mode == "continuous" and trajectory.policy_source == "learned":
-            recent = self.outcomes.setdefault(trajectory.task_index, [])
-            recent.append(bool(trajectory.success))
-            del recent[:-RECENT]
-            if self.current is not None and trajectory.task_index != self.current:
-                changed = self.end_task(self.current)  # a learned episode of another task: the last one is done
-            self.current = trajectory.task_index
-        pgpe = self.config.base == "pgpe"
-        return sorted(set(changed) | set(consume_continuous(self.observe, trajectory, self.feature_map, pgpe)))
+        if self.current is not None and trajectory.task_index != self.current:
+            changed = self.end_task(self.current)
+        self.current = trajectory.task_index
+        return changed
 
     def policy_params(self, task: int, version: int) -> PolicyParams:
         params = gaussian_params(self.name, task, version, self.published_policy(task))
@@ -405,9 +294,6 @@ class LPGFTWLearner:
             folded.end_task(task)
         return folded
 
-    def buffered_steps(self) -> int:
-        return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)
-
     def known_tasks(self) -> list[int]:
         return sorted(set(self.codes) | set(self.starts))
 
@@ -426,29 +312,20 @@ class LPGFTWLearner:
         return True
 
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
-        b = self.basis
-        arrays = {
+        b, (meta, arrays) = self.basis, self._shared_state()
+        arrays.update({
             "L": b.L, "A": b.A, "b": b.b,
             **ps.pack_task_arrays("term_s", {t: v[0] for t, v in b.terms.items()}),
             **ps.pack_task_arrays("term_hessian", {t: v[1] for t, v in b.terms.items()}),
             **ps.pack_task_arrays("term_target", {t: v[2] for t, v in b.terms.items()}),
             **ps.pack_task_arrays("direct", self.direct), **ps.pack_task_arrays("code", self.codes),
-            **ps.pack_task_arrays("residual", self.residuals),
-            **ps.pack_task_arrays("sigma", self.sigma), **ps.pack_task_arrays("start", self.starts),
-            **ps.pack_episode_lists("session", self.sessions), **ps.pack_episode_lists("last", self.last),
-            **ps.pack_cloning(self.user_data), **ps.pack_task_arrays("descriptor", self.descriptors),
-            **self.perturbations.state("pgpe"),
+            **ps.pack_task_arrays("residual", self.residuals), **ps.pack_task_arrays("start", self.starts),
+            **ps.pack_episode_lists("last", self.last),
             **ps.pack_task_arrays("outcomes", {t: np.array(v, bool) for t, v in self.outcomes.items()}),
-        }  # fmt: skip
-        meta = {
-            "config": asdict(self.config),
-            "column": {str(t): j for t, j in self.column.items()},
-            "term_order": list(b.terms),
-            "code_order": list(self.codes),
-            "pending": sorted(self.pending),
-            "current": self.current,
-            "updates": {str(t): n for t, n in self.updates.items()},
-        }
+        })  # fmt: skip
+        column = {str(t): j for t, j in self.column.items()}
+        meta.update({"column": column, "term_order": list(b.terms), "code_order": list(self.codes),
+                     "pending": sorted(self.pending), "current": self.current})  # fmt: skip
         return meta, arrays
 
     @classmethod
@@ -462,16 +339,11 @@ class LPGFTWLearner:
         b.terms = {t: (s[t], h[t], target[t]) for t in meta["term_order"]}
         codes = ps.unpack_task_arrays("code", arrays)
         learner.codes = {t: codes[t] for t in meta["code_order"]}
+        learner._restore_shared(meta, arrays)
         learner.residuals = ps.unpack_task_arrays("residual", arrays)
         learner.column = {int(t): j for t, j in meta["column"].items()}
-        learner.direct, learner.sigma = ps.unpack_task_arrays("direct", arrays), ps.unpack_task_arrays("sigma", arrays)
-        learner.starts = ps.unpack_task_arrays("start", arrays)
-        learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
+        learner.direct, learner.starts = ps.unpack_task_arrays("direct", arrays), ps.unpack_task_arrays("start", arrays)
         learner.last = ps.unpack_episode_lists("last", arrays, 3)
-        learner.user_data = ps.unpack_cloning(arrays, learner.config.pg.features)
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
-        learner.updates = {int(t): n for t, n in meta["updates"].items()}
-        learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)
-        learner.perturbations = Perturbations.of(learner.config.pg, arrays)
         learner.outcomes = {t: a.tolist() for t, a in ps.unpack_task_arrays("outcomes", arrays).items()}
         return learner

@@ -40,19 +40,83 @@ With a residual (`LPGFTWConfig.residual`, docs/lifelong.md, "LPG-FTW's residual"
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.learner.descriptors import check_map
 from services.learner.enac import compatible_regression
-from services.learner.gaussian_pg import Batch, PGConfig
-from services.learner.pg_ella import to_theta
-from services.learner.pg_ella_basis import gaussian_hessian, mat, reward_weights, vec
+from services.learner.gaussian_pg import LIFELONG_BASES, Batch, PGConfig
+from services.learner.pg_ella_basis import gaussian_hessian, mat, reward_weights, to_theta, vec
 from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
 from services.learner.step_size import step_scale
 
-if TYPE_CHECKING:
-    from services.learner.lpg_ftw import LPGFTWConfig
+#: How a folded task weighs in the zero-shot map (`LPGFTWConfig.zero_shot_weights`).
+ZERO_SHOT_WEIGHTS = ("equal", "success")
+
+
+@dataclass(frozen=True)
+class LPGFTWConfig:
+    """k: columns of L (one per first task); mu: L1 weight on s; lam: ridge on L; base: the base learner;
+    pg: its settings (its batch_size is the session size); gradient_term: keep g in the L-update (eq. F4;
+    without it, PG-ELLA's update with α = θ); normalize_hessian: scale each task's H (and g) to
+    trace/d = 1; update_tasks: after this many tasks L is frozen (None: never); zero_shot: start a later task
+    from its descriptor when it has one (descriptors.py); zero_shot_map: how the code comes from the
+    descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the dictionary's L1 weight;
+    zero_shot_weights: ``equal``, or ``success``: each folded task weighs in the zero-shot map (and the
+    mean code) by the success rate of its last 10 learned episodes (`lpg_ftw.RECENT`), so a task whose search failed
+    does not pull a new task's start toward a code that solved nothing;
+    outside_sigma: with base = pgpe, a basis task also perturbs θ outside L's span, at this fraction of σ_p:
+    its code's step ignores those directions, but its L-update sees them, so L can turn toward what the
+    first k tasks did not span (0: the search stays in the span, and so does L);
+    residual: with outside_sigma, a basis task also steps those directions, into its own residual r⁽ᵗ⁾
+    outside L's span: θ⁽ᵗ⁾ = L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eq. F6). Its fold sees the whole θ it trained, and then r⁽ᵗ⁾ is
+    what the new L leaves over, so the task keeps its trained policy (docs/lifelong.md, "The residual")."""
+
+    k: int = 3
+    mu: float = 1e-5
+    lam: float = 1e-5
+    base: str = "reinforce"
+    pg: PGConfig = field(default_factory=PGConfig)
+    gradient_term: bool = True
+    normalize_hessian: bool = True
+    update_tasks: int | None = None
+    zero_shot: bool = True
+    zero_shot_map: str = "regression"
+    zero_shot_ridge: float = 1.0
+    zero_shot_mu: float = 1e-3
+    zero_shot_weights: str = "equal"
+    outside_sigma: float = 0.0
+    residual: bool = False
+
+    def __post_init__(self) -> None:
+        if self.base not in LIFELONG_BASES:
+            raise ValueError(f"base learner must be one of {', '.join(LIFELONG_BASES)}, got {self.base!r}")
+        if self.k < 1 or self.mu < 0 or self.lam <= 0:
+            raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
+        check_map(self.zero_shot_map, "zero_shot_map")
+        if self.zero_shot_weights not in ZERO_SHOT_WEIGHTS:
+            raise ValueError(f"zero_shot_weights must be one of {', '.join(ZERO_SHOT_WEIGHTS)}, "
+                             f"got {self.zero_shot_weights!r}")  # fmt: skip
+        if not 0.0 <= self.outside_sigma <= 1.0:
+            raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
+        if self.residual and (self.base != "pgpe" or self.outside_sigma == 0.0):
+            raise ValueError("residual needs base = pgpe and outside_sigma > 0 (its search outside L's span)")
+        if self.update_tasks is not None and self.update_tasks < self.k:
+            raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> LPGFTWConfig:
+        values = dict(values)
+        pg = PGConfig.from_dict(values.pop("pg", {}))
+        known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
+                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "zero_shot_weights",
+                 "outside_sigma", "residual"}  # fmt: skip
+        if set(values) - known:
+            raise ValueError(
+                f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
+            )
+        return cls(pg=pg, **values)
 
 
 def soft(x: np.ndarray, t: float) -> np.ndarray:

@@ -20,45 +20,21 @@ or with a policy query (`zero_shot_params`, which records nothing). Without them
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
 
-from schemas.messages import PolicyParams, Trajectory
+from schemas.messages import PolicyParams
 from services.features import N_ACTIONS
-from services.learner import enac, reinforce
 from services.learner import persistence as ps
 from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
-from services.learner.gaussian_pg import Batch, PGConfig, adoptable_theta, consume_continuous
-from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian
-from services.learner.pgpe import Perturbations, exploring, search_size, theta_basis, theta_step
+from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig, adoptable_theta
+from services.learner.lifelong_pg import BASE_LEARNERS, LifelongPGLearner
+from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian, to_theta, to_vec
+from services.learner.pgpe import exploring, search_size, theta_basis, theta_step
 from services.learner.reinforce import discounted_return
-from services.policies import (
-    THETA_USER,
-    CloningStats,
-    GaussianLinearPolicy,
-    ParameterExploringPolicy,
-    gaussian_params,
-    with_latent,
-)
-
-
-def to_vec(theta: np.ndarray) -> np.ndarray:
-    """θ (2, n) -> α (d,), action-major (all of v_l's weights first)."""
-    return np.asarray(theta, dtype=np.float64).reshape(-1)
-
-
-def to_theta(alpha: np.ndarray) -> np.ndarray:
-    """α (d,) -> θ (2, d / 2)."""
-    return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, -1)
-
-
-#: PG-ELLA's action-noise base learners: the single-task step that gives α⁽ᵗ⁾ from a session.
-BASE_LEARNERS = {"reinforce": reinforce.update, "enac": enac.update}
-#: Every base learner: those, and PGPE (pgpe.py), whose step needs each episode's z as well.
-BASES = (*BASE_LEARNERS, "pgpe")
-
+from services.policies import THETA_USER, GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params, with_latent
 
 #: How a new task's exploratory session becomes its start (`PGELLALearner._warm_start_code`).
 WARM_STARTS = ("step", "spread")
@@ -94,8 +70,8 @@ class PGELLAConfig:
     zero_shot_mu: float = 1e-3
 
     def __post_init__(self) -> None:
-        if self.base not in BASES:
-            raise ValueError(f"base learner must be one of {', '.join(BASES)}, got {self.base!r}")
+        if self.base not in LIFELONG_BASES:
+            raise ValueError(f"base learner must be one of {', '.join(LIFELONG_BASES)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         if self.warm_start not in WARM_STARTS:
@@ -119,30 +95,19 @@ class PGELLAConfig:
         return cls(pg=pg, **values)
 
 
-class PGELLALearner:
+class PGELLALearner(LifelongPGLearner):
     name: ClassVar[str] = "pg-ella"
-    on_policy: ClassVar[bool] = True  # its base learners' steps are on-policy (core.py)
 
     def __init__(self, config: PGELLAConfig | None = None):
-        self.config = config or PGELLAConfig()
+        super().__init__(config or PGELLAConfig())
         c, fmap = self.config, self.config.pg.feature_map
         mask = fmap.mirror_mask.reshape(-1) if c.pg.mirror else None  # (PGConfig refuses a mirror without one)
         self.model = PGELLA(N_ACTIONS * fmap.n, c.k, c.mu, c.lam, c.seeding, mask)
         self.encoded: dict[int, np.ndarray] = {}  # codes of tasks met after L froze (observe_tasks)
         self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
-        self.sigma: dict[int, np.ndarray] = {}
-        self.sessions: dict[int, Batch] = {}
-        self.user_data: dict[int, CloningStats] = {}
         self.warm_started: set[int] = set()
-        self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
-        self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
-        self.perturbations = Perturbations.of(c.pg)  # base = pgpe: each session's z
 
     # --------------------------------------------------------------------------------- policies
-
-    @property
-    def feature_map(self):
-        return self.config.pg.feature_map
 
     @property
     def basis_shape(self) -> tuple[int, int]:
@@ -205,34 +170,12 @@ class PGELLALearner:
 
     # -------------------------------------------------------------------------------- sessions
 
-    def observe(
-        self,
-        task: int,
-        inputs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        from_user: bool = False,
-        noise: np.ndarray | None = None,
-    ) -> bool:
-        """Take one episode (the policy's inputs (H+1, n_inputs); with base = pgpe its z); True when the
-        published policy changed."""
-        pg = self.config.pg
-        if from_user:
-            stats = self.user_data.setdefault(task, CloningStats(pg.features))
-            stats.add(inputs[: len(rewards)], actions)
-            self.alpha[task] = to_vec(stats.theta())
-            self.warm_started.add(task)  # the user policy is its start
-            self.perturbations.reset(task)
-            return True
-        if self.config.base == "pgpe":
-            self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), search_size(pg))
-        session = self.sessions.setdefault(task, [])
-        session.append((inputs, actions, rewards))
-        if len(session) < pg.batch_size:
-            return self.config.base == "pgpe"  # the next episode runs the twin
-        self.sessions[task] = []
-        self._session(task, session)
-        return True
+    def _clone(self, task: int, alpha: np.ndarray) -> None:
+        self.alpha[task] = alpha
+        self.warm_started.add(task)  # the user policy is its start
+
+    def _search_size(self, task: int) -> int:
+        return search_size(self.config.pg)
 
     def _step(
         self, policy: GaussianLinearPolicy, batch: list, k: int = 0, task: int | None = None
@@ -292,11 +235,6 @@ class PGELLALearner:
 
     # ------------------------------------------------------------------ the learner interface
 
-    def consume(self, trajectory: Trajectory) -> list[int]:
-        if trajectory.task_descriptor and trajectory.task_index not in self.descriptors:
-            self.descriptors[trajectory.task_index] = checked_descriptor(trajectory.task_descriptor, DESCRIPTOR_LENGTH)
-        return consume_continuous(self.observe, trajectory, self.config.pg.feature_map, self.config.base == "pgpe")
-
     def policy_params(self, task: int, version: int) -> PolicyParams:
         params = gaussian_params(self.name, task, version, self.published_policy(task))
         return with_latent(params, self.model.L, self.model.tasks[task].s if task in self.model.tasks
@@ -316,10 +254,6 @@ class PGELLALearner:
             policy = exploring(policy, pg.parameter_sigma, None, theta_basis(pg))
         return gaussian_params(self.name, task, version, policy)
 
-    def buffered_steps(self) -> int:
-        """Steps held in sessions not yet stepped on, over every task (the core bounds it)."""
-        return sum(len(rewards) for session in self.sessions.values() for _, _, rewards in session)
-
     def known_tasks(self) -> list[int]:
         return sorted(set(self.alpha) | set(self.model.tasks))
 
@@ -337,8 +271,8 @@ class PGELLALearner:
         return True
 
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
-        m = self.model
-        arrays = {
+        m, (meta, arrays) = self.model, self._shared_state()
+        arrays.update({
             "L": m.L,
             "A": m.A,
             "b": m.b,
@@ -346,19 +280,9 @@ class PGELLALearner:
             **ps.pack_task_arrays("model_hessian", {t: v.hessian for t, v in m.tasks.items()}),
             **ps.pack_task_arrays("model_s", {t: v.s for t, v in m.tasks.items()}),
             **ps.pack_task_arrays("alpha", self.alpha),
-            **ps.pack_task_arrays("sigma", self.sigma),
             **ps.pack_task_arrays("encoded", self.encoded),
-            **ps.pack_episode_lists("session", self.sessions),
-            **ps.pack_cloning(self.user_data),
-            **ps.pack_task_arrays("descriptor", self.descriptors),
-            **self.perturbations.state("pgpe"),
-        }
-        meta = {
-            "config": asdict(self.config),
-            "warm_started": sorted(self.warm_started),
-            "model_order": list(m.tasks),
-            "updates": {str(t): n for t, n in self.updates.items()},
-        }
+        })  # fmt: skip
+        meta.update({"warm_started": sorted(self.warm_started), "model_order": list(m.tasks)})
         return meta, arrays
 
     @classmethod
@@ -371,12 +295,10 @@ class PGELLALearner:
         alphas = ps.unpack_task_arrays("model_alpha", arrays)
         hessians, codes = ps.unpack_task_arrays("model_hessian", arrays), ps.unpack_task_arrays("model_s", arrays)
         m.tasks = {t: TaskModel(alphas[t], hessians[t], codes[t]) for t in meta["model_order"]}
-        learner.alpha, learner.sigma = ps.unpack_task_arrays("alpha", arrays), ps.unpack_task_arrays("sigma", arrays)
-        learner.encoded = ps.unpack_task_arrays("encoded", arrays)
-        learner.sessions = ps.unpack_episode_lists("session", arrays, 3)
-        learner.user_data = ps.unpack_cloning(arrays, learner.config.pg.features)
+        learner._restore_shared(meta, arrays)
+        learner.alpha, learner.encoded = (
+            ps.unpack_task_arrays("alpha", arrays),
+            ps.unpack_task_arrays("encoded", arrays),
+        )
         learner.warm_started = set(meta["warm_started"])
-        learner.updates = {int(t): n for t, n in meta["updates"].items()}
-        learner.descriptors = ps.unpack_task_arrays("descriptor", arrays)  # none in a checkpoint from before them
-        learner.perturbations = Perturbations.of(learner.config.pg, arrays)
         return learner

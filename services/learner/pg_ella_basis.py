@@ -32,6 +32,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.features import N_ACTIONS
+
+
+def to_vec(theta: np.ndarray) -> np.ndarray:
+    """θ (2, n) -> α (d,), action-major (all of v_l's weights first)."""
+    return np.asarray(theta, dtype=np.float64).reshape(-1)
+
+
+def to_theta(alpha: np.ndarray) -> np.ndarray:
+    """α (d,) -> θ (2, d / 2)."""
+    return np.asarray(alpha, dtype=np.float64).reshape(N_ACTIONS, -1)
+
 
 def vec(M: np.ndarray) -> np.ndarray:
     """Column-stacking vec (Fortran order)."""

@@ -34,7 +34,7 @@ from typing import Any
 from schemas.messages import ALGORITHM_NAMES
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
 from services.learner.pgpe import PGPE
 from services.learner.q_learning import QConfig

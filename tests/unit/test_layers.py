@@ -22,13 +22,6 @@ def _modules() -> dict[str, Path]:
     return found
 
 
-def _is_type_checking(node: ast.If) -> bool:
-    test = node.test
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
-    )
-
-
 def _imported(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
     """The modules of sarl that module `name` imports, with the packages their import runs first."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -47,10 +40,8 @@ def _imported(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
                 out.add(prefix)
 
     def visit(node: ast.AST) -> None:
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and _is_type_checking(child):
-                continue
-            if isinstance(child, ast.Import):
+        for child in ast.iter_child_nodes(node):  # an import under `if TYPE_CHECKING:` counts too: a cycle is
+            if isinstance(child, ast.Import):  # one for whoever reads the code, run or not
                 for alias in child.names:
                     add(alias.name)
             elif isinstance(child, ast.ImportFrom):
@@ -78,6 +69,14 @@ def test_the_walk_sees_the_imports_it_must(graph):
     assert "schemas.topology" in graph["services.runtime"]
     assert "deploy.supervisor" in graph["sarl.supervised_run"] and "sarl.supervised_run" in graph["sarl.demo"]
     assert len(graph) > 100
+
+
+def test_the_lifelong_models_import_no_session_loop(graph):
+    """The models (PG-ELLA's and LPG-FTW's bases, the zero-shot map) sit below the session loops that feed
+    them: they import neither loop nor the base the loops share."""
+    loops = {"services.learner.pg_ella", "services.learner.lpg_ftw", "services.learner.lifelong_pg"}
+    for model in ("services.learner.pg_ella_basis", "services.learner.lpg_ftw_basis", "services.learner.descriptors"):
+        assert not graph[model] & loops, (model, graph[model] & loops)
 
 
 def test_no_module_imports_a_higher_layer(graph):

@@ -9,10 +9,10 @@ import pytest
 
 from services.learner import algorithms, enac, reinforce
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner
-from services.learner.lpg_ftw_basis import FTWBasis, basis_step, expansion, surrogate_gradient
-from services.learner.pg_ella import PGELLAConfig, to_theta, to_vec
-from services.learner.pg_ella_basis import gaussian_hessian
+from services.learner.lpg_ftw import LPGFTWLearner
+from services.learner.lpg_ftw_basis import FTWBasis, LPGFTWConfig, basis_step, expansion, surrogate_gradient
+from services.learner.pg_ella import PGELLAConfig
+from services.learner.pg_ella_basis import gaussian_hessian, to_theta, to_vec
 from services.policies import GaussianLinearPolicy, phi
 
 PG = PGConfig(mirror=False, batch_size=5, epsilon=0.05)

@@ -11,7 +11,7 @@ import pytest
 from schemas.messages import Trajectory
 from services.learner import algorithms, persistence
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
 from services.learner.pgpe import search_size
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from services.learner.gaussian_pg import PGConfig
-from services.learner.pg_ella import PGELLAConfig, PGELLALearner, to_vec
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
+from services.learner.pg_ella_basis import to_vec
 
 
 def _episodes(rng, theta: np.ndarray, n: int, good: np.ndarray):

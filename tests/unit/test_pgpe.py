@@ -19,7 +19,8 @@ from services.features import RICH
 from services.learner import algorithms
 from services.learner.core import LEARNING_ERRORS
 from services.learner.gaussian_pg import PGConfig
-from services.learner.lpg_ftw import LPGFTWConfig, LPGFTWLearner
+from services.learner.lpg_ftw import LPGFTWLearner
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.learner.pgpe import PGPE, Perturbations, direction, search_size
 from services.policies import ParameterExploringPolicy, from_params
