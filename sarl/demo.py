@@ -61,7 +61,7 @@ class DemoPlan:
     """How long the demo runs: training episodes per task and evaluation starts per evaluation."""
 
     from_user: int = 20  # tasks 1 and 2: 10 following π_u, then learned
-    skid: int = 250  # task 3: sarl bench learn takes REINFORCE past 90% by 100-200 trajectories in 3 seeds of 5
+    skid: int = 250  # task 3: sarl bench learning takes REINFORCE past 90% by 100-200 trajectories in 3 seeds of 5
     others: int = 20  # tasks 4 and 5
     evaluate: int = 50
     user_episodes: int = 10

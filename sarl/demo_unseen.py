@@ -2,7 +2,7 @@
 
 After the paper part, a second system (router, the services, one robot, tb2) runs the rescue family
 (`world_control --family rescue`). Its learner is PG-ELLA restored from the expert basis
-(`results/family-basis`, `sarl/family_basis.py`: fit to the 40 tasks the family report tuned), and tb2's
+(`results/family-basis`, `sarl/expert_basis.py`: fit to the 40 tasks the family report tuned), and tb2's
 curriculum is one family task that is not among them: rescue-47 (index 47 of the catalog with seed 0: the
 left wheel at 48% of its speed, the bearing reading 0.59 rad off, a step of latency, a 1.6 kg payload,
 noisy readings that drop out, 186 steps to arrive). The agent asks for the task's policy with its
@@ -23,8 +23,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from sarl.experiments.family_chains import family_task
-from sarl.family_basis import EXPERT_BASIS, mean_theta
-from sarl.learning import make_env
+from sarl.expert_basis import EXPERT_BASIS, mean_theta
+from sarl.in_process import make_env
 from sarl.supervised_run import SystemRun, run_system
 from services.agent.curriculum import Curriculum, Stage
 from services.agent.evaluation import evaluate, evaluation_seeds

@@ -1,4 +1,4 @@
-"""The one process pool of sarl's in-process runs (`sarl bench learn`) and experiments (`sarl experiment`).
+"""The one process pool of sarl's in-process runs (`sarl bench learning`) and experiments (`sarl experiment`).
 
 pybullet and numpy do not scale over threads in one process (docs/transport.md), so independent jobs run
 in worker processes, one per core by default. A worker ignores Ctrl-C: the parent takes it, terminates the

@@ -1,4 +1,4 @@
-"""Load and check `deploy/topology.toml`: the services, their commands, dependencies and keys.
+"""Load and check `schemas/topology.toml`: the services, their commands, dependencies and keys.
 
 A service's keys are names of `schemas.keys.KEY_SPACE` entries; `ServiceSpec.allowed(robot)` turns them
 into key expressions (the robot placeholder bound for a per-robot service, and in what it serves its own
@@ -230,5 +230,5 @@ def load_topology(path: Path = TOPOLOGY_PATH) -> Topology:
 
 @cache
 def default_topology() -> Topology:
-    """`deploy/topology.toml`, loaded once per process."""
+    """`schemas/topology.toml`, loaded once per process."""
     return load_topology()

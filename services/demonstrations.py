@@ -14,7 +14,7 @@ import numpy as np
 
 from schemas.codec import CodecError, decode_many, encode_many
 from schemas.messages import Demonstration
-from services.files import atomic_write
+from services.atomic_files import atomic_write
 from services.policies import DemonstrationPolicy, clone_theta
 
 

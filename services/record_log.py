@@ -15,7 +15,7 @@ import zlib
 from collections.abc import Iterable
 from pathlib import Path
 
-from services.files import atomic_write
+from services.atomic_files import atomic_write
 
 _HEADER = struct.Struct("<II")
 #: The largest record read back: a Trajectory's own wire limit (16 MiB) and room.

@@ -32,7 +32,7 @@ from schemas import keys
 from schemas.codec import CodecError, decode, encode
 from schemas.messages import Message, ServiceStatus
 from schemas.topology import ServiceSpec, Topology, default_topology
-from services.memory import return_big_buffers
+from services.malloc_tuning import return_big_buffers
 from services.options import ConfigError
 from services.process_guard import Watchdog, die_with_supervisor, refuse_twin
 from services.queries import query, reply_error, reply_ok
@@ -105,7 +105,7 @@ class ServiceRuntime:
         topology: Topology | None = None,
     ):
         self.service, self.instance = service, instance
-        return_big_buffers()  # a flood of big messages leaves no resident memory behind (services/memory.py)
+        return_big_buffers()  # a flood of big messages leaves no resident memory behind (services/malloc_tuning.py)
         spec = (topology or default_topology()).spec(service)
         cfg = session or SessionConfig.from_env()  # ConfigError: bad credentials, an expired certificate
         # what it may be sent, from its keys' schemas: anything bigger is dropped by zenoh before it is buffered

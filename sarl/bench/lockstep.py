@@ -17,7 +17,7 @@ import numpy as np
 
 from sarl.bench.timing import rate
 from schemas import keys
-from services.agent.link import RemoteEnv
+from services.agent.remote_env import RemoteEnv
 from services.agent.rollout import Env, EpisodeTag, rollout
 from services.inbox import PACES, Inbox, Wait
 from services.policies import SIGMA_DEFAULT, THETA_USER, GaussianLinearPolicy

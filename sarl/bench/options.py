@@ -67,7 +67,7 @@ class FuzzOptions:
 
 
 @dataclass(frozen=True)
-class LearnOptions:
+class LearningOptions:
     sections: str = option("pg,stretch,headroom,q,pg-ella", "comma-separated sections")
     seeds: int = option(5, "seeds per learning figure")
     workers: int | None = option(None, "worker processes (default: one per core)")
@@ -88,7 +88,7 @@ class RecordOptions:
 
 
 @dataclass(frozen=True)
-class LearnerOptions:
+class LearnerLoadOptions:
     count: int = option(2000, "trajectories replayed per algorithm")
 
 
@@ -110,8 +110,8 @@ OPTIONS = {
     "env": EnvOptions,
     "flood": FloodOptions,
     "fuzz": FuzzOptions,
-    "learn": LearnOptions,
-    "learner": LearnerOptions,
+    "learning": LearningOptions,
+    "learner-load": LearnerLoadOptions,
     "ppo": PPOOptions,
     "record": RecordOptions,
     "transport": TransportOptions,

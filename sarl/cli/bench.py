@@ -1,5 +1,5 @@
 """`sarl bench NAME`: the benchmarks (not tests). Each has its options in `sarl/bench/options.py` (flags
-and defaults, light to import), a module `sarl/bench/NAME.py` with `run(**options)` returning a dict of
+and defaults, light to import), a module `sarl/bench/NAME.py` (`-` as `_`) with `run(**options)` returning a dict of
 figures and `report(figures)`; `--json` prints the figures instead of the report."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ SUMMARIES = {
     "env": "control steps per second of the environment core, beside bare pybullet",
     "flood": "what a flooding client does to the environment's two loops",
     "fuzz": "every service's memory under a long stream of hostile payloads",
-    "learn": "the learners in process, each figure on held-out evaluation starts beside the baselines",
-    "learner": "trajectories per second a learner service takes, beside its core alone",
+    "learning": "the learners in process, each figure on held-out evaluation starts beside the baselines",
+    "learner-load": "trajectories per second a learner service takes, beside its core alone",
     "ppo": "Stable-Baselines3's PPO on the Gymnasium environment (needs the rl extra)",
     "record": "the wire codec and a ROS 2 recording, per control step, in one process",
     "transport": "the lockstep loop over zenoh beside the in-process loop",
@@ -43,7 +43,7 @@ def bench(args, parser) -> int:
         options = from_namespace(args.options, args)
     except ValueError as exc:
         args.usage.error(str(exc))
-    module = importlib.import_module(f"sarl.bench.{args.bench}")
+    module = importlib.import_module(f"sarl.bench.{args.bench.replace('-', '_')}")
     try:
         figures = module.run(**arguments(options))
     except ValueError as exc:  # a bad input file the bench reads (a chaos schedule)

@@ -79,15 +79,15 @@ def replay(args, parser) -> int:
 
 
 def basis(args, parser) -> int:
-    from sarl import family_basis
+    from sarl import expert_basis
     from sarl.experiments.runner import ExperimentError
 
     if args.k < 1 or args.episodes < 1:
         return _fail(f"--k and --episodes must be >= 1, got {args.k} and {args.episodes}")
     try:
-        learner = family_basis.build(k=args.k, episodes=args.episodes, seed=args.seed)
+        learner = expert_basis.build(k=args.k, episodes=args.episodes, seed=args.seed)
     except ExperimentError as exc:
         return _fail(str(exc))
-    out = family_basis.write(Path(args.out) if args.out else family_basis.EXPERT_BASIS, learner)
+    out = expert_basis.write(Path(args.out) if args.out else expert_basis.EXPERT_BASIS, learner)
     print(f"{out}: PG-ELLA (k = {args.k}) fit to {learner.model.T} tasks of the family report")
     return 0

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from sarl.experiments.episode_log import EpisodeLog
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from schemas.messages import TaskSpec
 from services.agent.evaluation import Evaluation, evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout

@@ -25,8 +25,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from sarl.experiments.episode_log import EpisodeLog
-from sarl.experiments.family import descriptor_regression
-from sarl.learning import make_env
+from sarl.experiments.family_headroom import descriptor_regression
+from sarl.in_process import make_env
 from services.agent.evaluation import Evaluation, evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig

@@ -19,7 +19,7 @@ import numpy as np
 from sarl.experiments import stats
 from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from services.agent.curriculum import Curriculum, Stage, UserPolicies
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout

@@ -22,7 +22,7 @@ import numpy as np
 from sarl.experiments import stats
 from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
-from sarl.learning import make_env, q_training
+from sarl.in_process import make_env, q_training
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.policies import RandomPolicy, from_params
 from services.world_control.tasks import paper_task

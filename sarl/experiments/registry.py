@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sarl.experiments import NAMES, family, headroom, lifelong, pg_tables, q_figures, zero_shot
+from sarl.experiments import NAMES, family_headroom, lifelong, pg_tables, q_figures, transfer_headroom, zero_shot
 from sarl.experiments.runner import Experiment
 
 
@@ -13,8 +13,8 @@ def registry() -> dict[str, Experiment]:
         q_figures.STATE_SIZE,
         pg_tables.LEARNING_RATES,
         pg_tables.VS_USER,
-        headroom.HEADROOM,
-        family.EXPERIMENT,
+        transfer_headroom.HEADROOM,
+        family_headroom.EXPERIMENT,
         zero_shot.EXPERIMENT,
         lifelong.EXPERIMENT,
     )

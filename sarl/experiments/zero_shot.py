@@ -19,11 +19,11 @@ import numpy as np
 
 from sarl.experiments import stats
 from sarl.experiments.episode_log import EpisodeLog
-from sarl.experiments.family import descriptor_regression
 from sarl.experiments.family_chains import family_task
+from sarl.experiments.family_headroom import descriptor_regression
 from sarl.experiments.lifelong_family import FAMILY_REPORT, family_report
 from sarl.experiments.runner import Experiment, Profile
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.features import RICH
 from services.learner.descriptors import ZERO_SHOT_MAPS, zero_shot_code

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.agent.curriculum import Curriculum
-from services.files import atomic_write
+from services.atomic_files import atomic_write
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ from schemas.codec import encode
 from schemas.messages import PolicyParams, PolicyQuery, TaskRequest, TaskSpec, Trajectory, TrajectoryAck
 from services.agent.curriculum import Curriculum, UserPolicies
 from services.agent.delivery import RESEND_PERIOD, Delivery
-from services.agent.link import RemoteEnv
 from services.agent.outbox import Outbox
 from services.agent.policy_cache import PolicyCache
+from services.agent.remote_env import RemoteEnv
 from services.agent.rollout import StopRequested, episode_metrics
 from services.agent.runner import AgentRunner, NoProgress, RunHooks, episode_start
 from services.agent.trajectory_recorder import TrajectoryRecorder

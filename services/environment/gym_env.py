@@ -1,4 +1,5 @@
-"""Gymnasium front-ends of the environment core: `TurtleBotRescue-v0` and `TurtleBotRescueDiscrete-v0`.
+"""Gymnasium front-ends of the environment core: `TurtleBotRescue-v0`, `TurtleBotRescueDiscrete-v0` and
+`TurtleBotRescueFamily-v0`.
 
 ## TurtleBotRescue-v0 (continuous, the paper's PG setting)
 

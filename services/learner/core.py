@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.messages import MAX_EPISODE_STEPS, LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
-from services.files import atomic_write
+from services.atomic_files import atomic_write
 from services.learner import algorithms
 from services.learner.algorithms import Learner, carry_over
 from services.learner.exactly_once import SeqLedger, stream_of

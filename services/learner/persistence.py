@@ -4,7 +4,7 @@ File format: an uncompressed ``.npz`` (a zip of ``.npy`` arrays, no pickles) wit
 ``__meta__``: UTF-8 JSON holding the format version, the learner kind, its scalar state and the SHA-256
 of every array (name, dtype, shape, bytes). Loading checks all of it; a corrupt, truncated or
 mismatched file raises `CheckpointError` naming the problem. Saving goes through
-`services.files.atomic_write`, so an interrupted save leaves the previous checkpoint intact.
+`services.atomic_files.atomic_write`, so an interrupted save leaves the previous checkpoint intact.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from services.files import atomic_write
+from services.atomic_files import atomic_write
 from services.policies import CloningStats
 
 FORMAT = "sarl-learner-checkpoint"

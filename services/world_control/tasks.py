@@ -39,7 +39,7 @@ import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from schemas.messages import Obstacle, TaskSpec, TerrainPatch
-from services.world_control.family import TERRAIN_FRICTION, sample_rescue_task, with_descriptor
+from services.world_control.rescue_family import TERRAIN_FRICTION, sample_rescue_task, with_descriptor
 
 PAPER_FRICTIONS: dict[int, tuple[float, float]] = {
     1: (100.0, 50.0),

@@ -1,4 +1,4 @@
-"""The in-process learning harness behind `sarl bench learn`: the learner's own policy drives every
+"""The in-process learning harness behind `sarl bench learning`: the learner's own policy drives every
 training episode, evaluations fall where the job says, and a wrong learner is refused."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sarl.learning import LearnJob, learn, make_learner
+from sarl.in_process import LearnJob, learn, make_learner
 from services.policies import THETA_USER
 from services.world_control.tasks import paper_task
 
@@ -25,7 +25,7 @@ def test_a_job_trains_through_consume_and_evaluates_on_schedule():
 def test_a_job_learns_the_skidding_task_from_pi_u():
     """REINFORCE from θ_u on task 3, (10, 0.1), where π_u skids out: 60 trajectories take seed 0 from π_u's
     10% to all of 10 held-out evaluation starts (one seed of a seeded run: how often over seeds is
-    `sarl bench learn`'s figure; seeds 1 and 2 of this budget stay near π_u)."""
+    `sarl bench learning`'s figure; seeds 1 and 2 of this budget stay near π_u)."""
     job = LearnJob("reinforce", paper_task(3), seed=0, budget=60, eval_every=30, n_eval=10, pg={"initial": "user"})
     result = learn(job)
     start, end = result.evaluations[0], result.evaluations[-1]

@@ -17,7 +17,7 @@ def test_the_paper_schedule_clones_pi_u_then_steps_theta_through_the_agent_loop(
     then every `batch_size` (10) learned episodes make one REINFORCE step. The episodes run through the
     agent's own loop and reach the learner through `consume`, as in the service; the θ they end at does
     better than θ_u on 20 held-out evaluation starts (deterministic policies; how far, over seeds and
-    budgets, `sarl bench learn` measures)."""
+    budgets, `sarl bench learning` measures)."""
     learner = Reinforce()
     curriculum = Curriculum(
         stages=(Stage(tasks=(3,), episodes_per_task=80, policy="mix", user_episodes=20),),

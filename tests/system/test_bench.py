@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from sarl.bench import learner, transport
+from sarl.bench import learner_load, transport
 from tests.helpers import require_extra
 
 pytestmark = pytest.mark.timeout(240)
@@ -58,7 +58,7 @@ def test_bench_record_times_the_codec_and_both_recording_writers():
 
 
 def test_bench_learner_replays_trajectories_at_a_learner_service():
-    figures = learner.run(count=60, recorded=2)  # 12 per task: past one PG batch of 10
+    figures = learner_load.run(count=60, recorded=2)  # 12 per task: past one PG batch of 10
     json.dumps(figures)
     assert set(figures["algorithms"]) == {"q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw", "pgpe"}
     for a in figures["algorithms"].values():
@@ -66,7 +66,7 @@ def test_bench_learner_replays_trajectories_at_a_learner_service():
         assert a["payload_bytes"] > 200 * 16  # 200-step trajectories
         assert a["in_process_stale"] == 0  # every replayed trajectory was learned from, none skipped
         assert a["status_queries"] >= 1 and 0 < a["status_p50_s"] <= a["status_p99_s"] <= a["status_max_s"]
-    report = learner.report(figures)
+    report = learner_load.report(figures)
     assert "status while it works" in report and max(len(line) for line in report.splitlines()[2:]) <= 100
 
 

@@ -10,8 +10,8 @@ import pytest
 from sarl.demo import DemoPlan, run_demo
 from sarl.demo_unseen import UNSEEN_TASK
 from sarl.experiments.family_chains import family_task
-from sarl.family_basis import EXPERT_BASIS
-from sarl.learning import make_env
+from sarl.expert_basis import EXPERT_BASIS
+from sarl.in_process import make_env
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.environment.config import EnvConfig
 from services.learner.core import LearnerCore

@@ -20,7 +20,7 @@ from schemas.messages import (
     TaskRequest,
     TaskSpec,
 )
-from services.agent.link import RemoteEnv
+from services.agent.remote_env import RemoteEnv
 from services.environment.config import EnvConfig
 from services.environment.core import RescueEnvCore
 from services.environment.lockstep import LockstepEnv

@@ -11,7 +11,7 @@ import pytest
 from schemas.messages import Action, ResetRequest, TaskSpec
 from services.environment.factors import Actuators, Sensors
 from services.environment.lockstep import LockstepEnv
-from services.world_control.family import descriptor
+from services.world_control.rescue_family import descriptor
 from services.world_control.tasks import paper_task
 
 GRIP = paper_task(1)

@@ -23,7 +23,7 @@ import numpy as np
 
 from sarl.experiments.family_chains import FamilyChainJob, family_task, run_family_chain
 from sarl.experiments.lifelong_family import family_report
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.features import RICH

@@ -11,7 +11,7 @@ import pytest
 from pydantic import ValidationError
 
 from sarl.experiments.family_chains import family_task
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from schemas.codec import decode, encode
 from schemas.messages import PolicyParams, Trajectory
 from services.agent.rollout import EpisodeTag, rollout

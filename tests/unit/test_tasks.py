@@ -12,7 +12,7 @@ from pydantic import ValidationError
 
 from schemas.messages import Obstacle, TaskSpec, TerrainPatch
 from services.world_control import friction, tasks
-from services.world_control.family import with_descriptor
+from services.world_control.rescue_family import with_descriptor
 
 
 def test_paper_tasks_by_index():

@@ -1,10 +1,10 @@
-"""Crash-safe writes (services/files.py): a whole file or none, never through a planted link."""
+"""Crash-safe writes (services/atomic_files.py): a whole file or none, never through a planted link."""
 
 from __future__ import annotations
 
 import pytest
 
-from services.files import atomic_write
+from services.atomic_files import atomic_write
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -1,4 +1,4 @@
-"""`sarl bench learner`: how many robots one learner service can serve.
+"""`sarl bench learner-load`: how many robots one learner service can serve.
 
 Recorded 200-step trajectories (continuous for the PG learners, discrete for Q-learning; recorded once,
 in process, from a wandering policy that never reaches the target, so every one is full length) are
@@ -25,7 +25,7 @@ import time
 import numpy as np
 import zenoh
 
-from sarl.bench.options import LearnerOptions
+from sarl.bench.options import LearnerLoadOptions
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import ALGORITHM_NAMES, LearnerCommand, LearnerStatus, Trajectory
@@ -151,7 +151,7 @@ def over_zenoh(algorithm: str, payloads: list[bytes], timeout: float = 300.0) ->
         router.close()
 
 
-def run(count: int = LearnerOptions.count, recorded: int = 40) -> dict:
+def run(count: int = LearnerLoadOptions.count, recorded: int = 40) -> dict:
     """Every figure of the benchmark, as a JSON-ready dict."""
     recordings = {"continuous": record(recorded, "continuous"), "discrete": record(recorded, "discrete", seed=1)}
     out: dict = {"trajectories": count, "episode_steps": EPISODE_STEPS, "tasks": TASKS, "algorithms": {}}
@@ -180,7 +180,7 @@ def run(count: int = LearnerOptions.count, recorded: int = 40) -> dict:
 
 def report(f: dict) -> str:
     lines = [
-        f"sarl bench learner: {f['trajectories']} recorded {f['episode_steps']}-step trajectories replayed at one "
+        f"sarl bench learner-load: {f['trajectories']} recorded {f['episode_steps']}-step trajectories replayed at one "
         f"learner service ({f['tasks']} tasks in turn)",
         "  algorithm     traj/s   robots at 10 Hz   payload   in process: decode + consume ms (traj/s)",
     ]

@@ -25,15 +25,15 @@ import numpy as np
 
 from sarl.experiments import stats
 from sarl.experiments.episode_log import EpisodeLog
-from sarl.experiments.family_report import plots, report
+from sarl.experiments.family_headroom_report import plots, report
 from sarl.experiments.runner import Experiment, Profile
 from sarl.experiments.tuning import SearchBudget, structured_theta, tune
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from sarl.workers import default_workers, run_jobs
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.features import RICH
 from services.policies import GaussianLinearPolicy, user_theta
-from services.world_control.family import descriptor
+from services.world_control.rescue_family import descriptor
 from services.world_control.tasks import TaskCatalog
 
 FAMILY, CATALOG_SEED, FIRST = "rescue", 0, 6

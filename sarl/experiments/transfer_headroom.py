@@ -1,5 +1,5 @@
 """`sarl experiment transfer-headroom`: θ_u, the per-task tuned controller and the mean of the tuned θ on
-sampled `skid` tasks (`sarl.learning.headroom`; docs/experiments.md). The mean tuned θ is naive transfer's
+sampled `skid` tasks (`sarl.in_process.headroom`; docs/experiments.md). The mean tuned θ is naive transfer's
 best case: what one controller for the whole family achieves."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 from sarl.experiments import stats
 from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.runner import Experiment, Profile
-from sarl.learning import HeadroomJob, headroom, make_env
+from sarl.in_process import HeadroomJob, headroom, make_env
 from sarl.workers import run_jobs
 from services.agent.evaluation import evaluate, evaluation_seeds
 from services.policies import GaussianLinearPolicy

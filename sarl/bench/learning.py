@@ -1,4 +1,4 @@
-"""`sarl bench learn`: the learners in process, every figure the deterministic policy on 50 held-out
+"""`sarl bench learning`: the learners in process, every figure the deterministic policy on 50 held-out
 evaluation starts per task, beside π_u, a random policy and (where a claim needs one) the tuned controller
 (docs/learning.md). Sections (`--sections`, all by default):
 
@@ -16,7 +16,7 @@ evaluation starts per task, beside π_u, a random policy and (where a claim need
 - ``pg-ella``: `observe` time at T = 10, 100, 1,000 and the memory it holds at T = 1,000.
 
 Every run is the agent's rollout of the learner's published policy and the learner's `consume`
-(`sarl/learning.py`), spread over `--workers` processes.
+(`sarl/in_process.py`), spread over `--workers` processes.
 """
 
 from __future__ import annotations
@@ -26,16 +26,16 @@ from dataclasses import asdict
 
 import numpy as np
 
-from sarl.bench.options import LearnOptions
+from sarl.bench.options import LearningOptions
 from sarl.bench.timing import median
-from sarl.learning import HeadroomJob, LearnJob, headroom, learn, make_env, q_training
+from sarl.in_process import HeadroomJob, LearnJob, headroom, learn, make_env, q_training
 from sarl.workers import run_jobs
 from services.agent.evaluation import baselines, evaluate, evaluation_seeds
 from services.learner.pg_ella_basis import PGELLA
 from services.policies import GaussianLinearPolicy, RandomPolicy, from_params
 from services.world_control.tasks import TaskCatalog, paper_task
 
-SECTIONS = tuple(LearnOptions.sections.split(","))
+SECTIONS = tuple(LearningOptions.sections.split(","))
 PG_BUDGET, PG_EVAL_EVERY = 300, 100
 
 
@@ -226,7 +226,7 @@ def pg_ella_timing(d: int = 6, k: int = 3, checkpoints=(10, 100, 1000), repeats:
     }
 
 
-def run(sections: tuple[str, ...] = SECTIONS, seeds: int = LearnOptions.seeds, workers: int | None = None) -> dict:
+def run(sections: tuple[str, ...] = SECTIONS, seeds: int = LearningOptions.seeds, workers: int | None = None) -> dict:
     """Every figure of the chosen sections, as a JSON-ready dict."""
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
@@ -252,7 +252,7 @@ def _pct(x: float) -> str:
 
 
 def report(f: dict) -> str:
-    lines = ["sarl bench learn: deterministic policies on 50 held-out evaluation starts per task"]
+    lines = ["sarl bench learning: deterministic policies on 50 held-out evaluation starts per task"]
     if "pg" in f:
         b3, b1 = f["pg"]["baselines"]["3"], f["pg"]["baselines"]["1"]
         lines.append(

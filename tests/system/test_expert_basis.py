@@ -1,4 +1,4 @@
-"""The expert basis (sarl/family_basis.py): the committed `results/family-basis` is what `sarl basis` makes
+"""The expert basis (sarl/expert_basis.py): the committed `results/family-basis` is what `sarl basis` makes
 (to the last bits LAPACK leaves to its build: numpy 2.4.6 here differs from the recording's by 1e-13 in L),
 it holds the report's 40 tasks with their descriptors, and it starts a task it never met from
 that task's descriptor; bad arguments are one line."""
@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from sarl import family_basis
+from sarl import expert_basis
 from sarl.demo_unseen import UNSEEN_TASK
 from sarl.experiments.family_chains import family_task
 from sarl.experiments.lifelong_family import family_report
@@ -21,19 +21,19 @@ pytestmark = pytest.mark.timeout(300)
 
 
 def test_the_committed_expert_basis_is_what_sarl_basis_makes_and_starts_an_unseen_task_from_its_descriptor():
-    committed = LearnerCore.restore(family_basis.EXPERT_BASIS).instances["pg-ella"]
-    fresh = family_basis.build()
+    committed = LearnerCore.restore(expert_basis.EXPERT_BASIS).instances["pg-ella"]
+    fresh = expert_basis.build()
     stars, _ = family_report()
     assert sorted(committed.model.tasks) == sorted(stars) and UNSEEN_TASK not in stars
     assert np.allclose(committed.model.L, fresh.model.L, rtol=1e-9, atol=1e-11)  # the episodes: bit for bit
     for t in stars:
         assert np.allclose(committed.model.tasks[t].s, fresh.model.tasks[t].s, rtol=1e-9, atol=1e-10)
         assert np.array_equal(committed.descriptors[t], family_task(t).descriptor)
-    assert committed.config == family_basis.expert_config()
+    assert committed.config == expert_basis.expert_config()
     m = family_task(UNSEEN_TASK).descriptor
     zero_shot = committed.zero_shot_params(UNSEEN_TASK, 0, m)
     expected = _ridge_zero_shot(committed, np.array(m))
-    assert np.allclose(zero_shot.theta, expected) and not np.allclose(expected, family_basis.mean_theta(committed))
+    assert np.allclose(zero_shot.theta, expected) and not np.allclose(expected, expert_basis.mean_theta(committed))
 
 
 def _ridge_zero_shot(learner, m: np.ndarray) -> np.ndarray:

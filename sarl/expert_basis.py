@@ -23,7 +23,7 @@ import numpy as np
 
 from sarl.experiments.family_chains import family_task
 from sarl.experiments.lifelong_family import FAMILY_REPORT, family_report
-from sarl.learning import make_env
+from sarl.in_process import make_env
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.features import RICH
