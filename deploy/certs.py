@@ -30,6 +30,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from schemas.errors import SarlError
+
 LOCAL_NAMES = ("localhost", "127.0.0.1", "::1")
 CA_FILE, ROUTER_CERT, ROUTER_KEY, USERS_FILE, CREDENTIALS_DIR, CLIENT_CERTS_DIR = (
     "ca.pem",
@@ -45,7 +47,7 @@ CA_FILE, ROUTER_CERT, ROUTER_KEY, USERS_FILE, CREDENTIALS_DIR, CLIENT_CERTS_DIR 
 DEFAULT_DAYS = 90
 
 
-class CertsError(ValueError):
+class CertsError(SarlError, ValueError):
     """A request `sarl certs` cannot satisfy (existing directory, bad host name): one line, exit 2."""
 
 

@@ -42,13 +42,14 @@ from deploy.certs import (
     client_certificate_files,
     make_material,
 )
+from schemas.errors import SarlError
 from schemas.keys import KEYS
 from schemas.topology import ServiceSpec, Topology, load_topology
 
 PROFILE_PATH = Path(__file__).with_name("secure") / "profile.toml"
 
 
-class SecureError(ValueError):
+class SecureError(SarlError, ValueError):
     """A secure profile that cannot be used (missing secret, plain endpoint): fails fast, naming it."""
 
 

@@ -35,6 +35,7 @@ import zenoh
 
 from deploy.secure import SecureProfile
 from schemas import keys
+from schemas.errors import SarlError
 from schemas.messages import ServiceStatus
 from schemas.topology import Topology, load_topology
 from services.inbox import choose_pace
@@ -89,7 +90,7 @@ class Child:
     first_started: int | None = None  # its place in the order the children first started (`Supervisor.stop`)
 
 
-class SupervisorError(RuntimeError):
+class SupervisorError(SarlError, RuntimeError):
     pass
 
 

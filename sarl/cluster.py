@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import sarl
+from schemas.errors import SarlError
 
 #: Ray retries a task whose worker or node died this many times (a job's own exception is not retried).
 NODE_RETRIES = 4
@@ -33,12 +34,12 @@ CONNECT_TIMEOUT_S, NODE_CHECK_TIMEOUT_S = 10.0, 60.0
 INSTALL_HINT = "Ray is not installed: pip install -e '.[cluster]' (on the head and on every node)"
 
 
-class ClusterError(Exception):
+class ClusterError(SarlError):
     """A cluster that cannot run the experiment (unreachable, not installed, another sarl version): the CLI
     prints it as one line and exits 2."""
 
 
-class JobFailed(Exception):
+class JobFailed(SarlError):
     """A job raised on the cluster: the message is the job's name and its traceback there."""
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.supervised_run import run_system
+from sarl.supervised_run import run_system, say
 from schemas.messages import EpisodeMetrics
 from services.agent.curriculum import Curriculum, Stage
 
@@ -175,18 +175,21 @@ def summary_figures(metrics: list[EpisodeMetrics]) -> dict[str, dict]:
 
 
 def summarize(figures: dict[str, dict], reward: str = "paper") -> str:
+    """The evaluation table, every line within 80 columns: per task its robot, where it started from, its
+    training episodes and three cells of success / mean return (θ_u, the task's start, its end)."""
     lines = [
-        f"evaluation: deterministic policy, 50 held-out starts per task; success / mean return ({reward} reward)",
-        "task  robot  starts from     episodes   θ_u             start           end",
+        "evaluation: deterministic policy, 50 held-out starts per task",
+        f"cells: success / mean return ({reward} reward)",
+        f"{'task':>4} {'robot':<5} {'starts from':<13} {'train':>6}  {'θ_u':<12}  {'start':<12}  end",
     ]
     for task, f in figures.items():
 
         def cell(x):
-            return "-" if x is None else f"{x['success']:4.0%} / {x['return']:6.1f}"
+            return "-" if x is None else f"{x['success']:4.0%} /{x['return']:6.1f}"
 
         lines.append(
-            f"{task:>4}  {f['robot']:<5}  {f['starts_from']:<14}  {f['training_episodes']:>8}   "
-            f"{cell(f['pi_u']):<14}  {cell(f['start']):<14}  {cell(f['end'])}"
+            f"{task:>4} {f['robot']:<5} {f['starts_from']:<13} {f['training_episodes']:>6}  "
+            f"{cell(f['pi_u']):<12}  {cell(f['start']):<12}  {cell(f['end'])}"
         )
     return "\n".join(lines)
 
@@ -254,13 +257,12 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
         "learner": status.message,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    console.print(text)
+    say(console, text)
     if verdict:
-        console.print(
+        say(console,
             f"task {verdict['task']}, never seen: its zero-shot start is {verdict['start_minus_pi_u']:+.0%} against "
             f"θ_u and {verdict['start_minus_mean_theta']:+.0%} against the basis's mean θ on the same starts; it ends "
-            f"at {verdict['end']:.0%}"
-        )
-    console.print(footer)
+            f"at {verdict['end']:.0%}")  # fmt: skip
+    say(console, footer)
     files = "metrics.csv, run.mcap, run.rrd, learning_curve.png, checkpoint/, summary.txt, summary.json"
-    console.print(f"results: {out}/ ({files})")
+    say(console, f"results: {out}/ ({files})")

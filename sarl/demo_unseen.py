@@ -22,7 +22,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from sarl.experiments.family_chains import family_task
+from sarl.experiments.chains import family_task
 from sarl.expert_basis import EXPERT_BASIS, mean_theta
 from sarl.in_process import make_env
 from sarl.supervised_run import SystemRun, run_system

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.experiments.family_chains import family_task
+from sarl.experiments.chains import family_task
 from sarl.experiments.lifelong_family import FAMILY_REPORT, family_report
 from sarl.in_process import make_env
 from services.agent.rollout import EpisodeTag, rollout

@@ -11,8 +11,10 @@ import os
 import shutil
 import subprocess
 
+from schemas.errors import SarlError
 
-class NamespaceError(RuntimeError):
+
+class NamespaceError(SarlError, RuntimeError):
     """The second host cannot be built: no root, no `ip`, or a step that failed (named)."""
 
 

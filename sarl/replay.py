@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.errors import SarlError
 from schemas.messages import TaskSpec, Trajectory
 from services.agent.trajectory_recorder import read_records
 
 
-class ReplayError(Exception):
+class ReplayError(SarlError):
     """A run directory or episode that cannot be replayed: the CLI prints it as one line."""
 
 

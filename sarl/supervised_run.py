@@ -67,9 +67,9 @@ def run_system(out: Path, label: str, curricula: dict[str, Curriculum], extra: d
 
     try:
         cold = sup.start(on_router=on_router)
-        console.print(f"[bold]sarl demo[/], {label}: router and services up in {cold:.2f} s; results in {out}")
+        say(console, f"sarl demo, {label}: router and services up in {cold:.2f} s; results in {out}")
         if view:
-            console.print(serving)
+            say(console, serving)
         operator = SessionConfig(connect=(sup.connect_endpoint(),))
         with ServiceRuntime("operator", "0", operator, handle_signals=False) as rt:
             runner = threading.Thread(target=sup.run, kwargs={"until": lambda: sup.finished("agent")}, daemon=True)
@@ -102,6 +102,22 @@ def _view(rrd: Path, serve: bool):
         if serve:
             raise
         return None, f"{rrd.name} not written: {exc}"
+
+
+#: The widest line the demo prints: every terminal's, and rich's when output is not a terminal.
+COLUMNS = 80
+
+
+def say(console, text: str) -> None:
+    """Print `text` wrapped at COLUMNS between words (a path stays whole), a continued line indented: each
+    line is printed as it is, so rich never cuts a phrase where it would wrap it."""
+    import textwrap
+
+    for paragraph in str(text).splitlines() or [""]:
+        wrapped = textwrap.wrap(paragraph, COLUMNS, subsequent_indent="  ", break_long_words=False,
+                                break_on_hyphens=False)  # fmt: skip
+        for line in wrapped or [""]:
+            console.print(line, markup=False, highlight=False, soft_wrap=True)
 
 
 def _follow(runner: threading.Thread, watcher: MetricsWatcher, total: int, console) -> None:

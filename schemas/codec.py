@@ -18,6 +18,7 @@ import numpy as np
 import pydantic
 
 from schemas.arrays import DEFAULT_MAX_ELEMENTS
+from schemas.errors import SarlError
 from schemas.messages import Message
 
 #: Largest payload `decode` accepts, bytes.
@@ -29,7 +30,7 @@ _WIRE_DTYPES = {"<f8", "<f4", "<i8", "<i4", "|i1", "|u1", "|b1"}
 M = TypeVar("M", bound=Message)
 
 
-class CodecError(ValueError):
+class CodecError(SarlError, ValueError):
     """A payload could not be encoded or decoded into the requested message type."""
 
 

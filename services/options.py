@@ -27,10 +27,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from schemas.errors import SarlError
+
 T = TypeVar("T")
+#: The default of an option that has none: a positional argument that must be given.
+REQUIRED = dataclasses.MISSING
+#: The help of every command's --connect, written once.
+CONNECT_HELP = "zenoh router endpoint(s), comma-separated (default: SARL_ZENOH_CONNECT, else tcp/127.0.0.1:7447)"
 
 
-class ConfigError(ValueError):
+class ConfigError(SarlError, ValueError):
     """A bad configuration or file named on the command line (a curriculum, demonstrations, a learner
     config): `run_command` prints it as one line and exits 1, before anything starts."""
 
@@ -52,6 +58,11 @@ def option(
     if repeat:
         return dataclasses.field(default_factory=lambda: list(default or ()), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+def connect_option() -> Any:
+    """The --connect field of a command that reaches a router (`endpoints` splits it)."""
+    return option(None, CONNECT_HELP, metavar="ENDPOINTS")
 
 
 def flag(field: dataclasses.Field) -> str:

@@ -27,6 +27,7 @@ from typing import TypeVar
 import zenoh
 
 from schemas.codec import CodecError, decode, decode_map, encode
+from schemas.errors import SarlError
 from schemas.messages import ERROR_CODES, ErrorCode, ErrorReply, Message
 
 M = TypeVar("M", bound=Message)
@@ -39,7 +40,7 @@ NO_ANSWER = "no service answered (is it running?)"
 ZENOH_TIMEOUT = b"Timeout"
 
 
-class QueryError(RuntimeError):
+class QueryError(SarlError, RuntimeError):
     """A query that did not get its reply: `code` says why (an ErrorCode, an unknown code as sent, or ""
     for an error reply that was no ErrorReply), `text` says it for people, `key` is what was asked."""
 

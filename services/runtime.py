@@ -30,6 +30,7 @@ import zenoh
 
 from schemas import keys
 from schemas.codec import CodecError, decode, encode
+from schemas.errors import SarlError
 from schemas.messages import Message, ServiceStatus
 from schemas.topology import ServiceSpec, Topology, default_topology
 from services.malloc_tuning import return_big_buffers
@@ -91,7 +92,7 @@ def check_identity(user: str | None, spec: ServiceSpec, instance: str) -> None:
         )
 
 
-class UndeclaredKey(PermissionError):
+class UndeclaredKey(SarlError, PermissionError):
     """A service tried to use a key that schemas/topology.toml does not give it."""
 
 

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.errors import SarlError
+
 KINDS = ("kill", "stop", "cut")
 LINK = "learner-link"
 GAP_S, STOP_S, CUT_S = (10.0, 40.0), (3.0, 8.0), (2.0, 10.0)
@@ -28,7 +30,7 @@ OVERLAP, SAME_AGAIN = 0.25, 0.15
 AGAIN_S = (0.5, 2.0)
 
 
-class ScheduleError(ValueError):
+class ScheduleError(SarlError, ValueError):
     """A schedule that cannot run: an unknown kind or service, a bad time. One line, naming it."""
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import importlib
 
-from services.options import add_options, endpoints, from_namespace
+from services.options import CONNECT_HELP, add_options, endpoints, from_namespace
 
 #: The services, by command name: (module with `Options` and `run`, options class name, description).
 SERVICES = {
@@ -42,7 +42,7 @@ def add_parsers(sub) -> None:
                     q.add_argument("algorithm", choices=ALGORITHM_NAMES)
                 if action == "checkpoint":
                     q.add_argument("--name", help="a name for this checkpoint (letters, digits, . _ -), not a path")
-                q.add_argument("--connect", help="zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+                q.add_argument("--connect", metavar="ENDPOINTS", help=CONNECT_HELP)
                 q.add_argument("--timeout", type=float, default=10.0, help="s to wait for the answer (default: 10)")
                 q.set_defaults(func=control_learner)
 

@@ -4,72 +4,97 @@ as a whole."""
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 
-from services.options import add_options, comma_list, endpoints, from_namespace
+from deploy.certs import DEFAULT_DAYS
+from sarl.status import DEFAULT_TIMEOUT
+from services.options import REQUIRED, add_options, comma_list, connect_option, endpoints, from_namespace, option
+from services.session import DEFAULT_ENDPOINT
+
+
+@dataclass(frozen=True)
+class RouterOptions:
+    listen: str = option(DEFAULT_ENDPOINT, "endpoints, comma-separated")
+
+
+@dataclass(frozen=True)
+class CertsOptions:
+    dir: Path | None = option(None, "a new directory for them (default ~/.sarl/secure)", positional=True)
+    host: list[str] = option(
+        (), "a name or address the router is reached by from other hosts (repeat; localhost is always in)", repeat=True
+    )
+    days: int = option(DEFAULT_DAYS, "validity of the certificates")
+    robots: str | None = option(
+        None,
+        "comma-separated robot ids, the fleet: an agent, environment and teleop identity per robot (default: "
+        "the topology's robots)",
+    )
+    mtls: bool = option(False, "a client certificate per identity too, which the router requires")
+
+
+@dataclass(frozen=True)
+class StatusOptions:
+    connect: str | None = connect_option()
+    timeout: float = option(DEFAULT_TIMEOUT, "s to wait for the answers")
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    file: Path = option(REQUIRED, "the .mcap file to write", positional=True)
+    connect: str | None = connect_option()
+    robots: str | None = option(None, "only these robots, comma-separated (default: every robot heard)")
+    seconds: float | None = option(None, "stop after this long (default: at Ctrl-C)")
+    episodes: int | None = option(None, "stop once this many episodes have ended, all robots together")
+
+    def __post_init__(self) -> None:
+        if (self.episodes is not None and self.episodes < 1) or (self.seconds is not None and self.seconds <= 0):
+            raise ValueError("--episodes and --seconds must be positive")
+
+
+@dataclass(frozen=True)
+class BagOptions:
+    recording: Path = option(REQUIRED, "a .mcap file of sarl record or a run", positional=True)
+    bag: Path = option(REQUIRED, "the new bag directory (`ros2 bag play` it)", positional=True)
 
 
 def add_parsers(sub) -> None:
-    from deploy.certs import DEFAULT_DAYS
     from deploy.up import UpOptions
-    from sarl.status import DEFAULT_TIMEOUT
-    from services.session import DEFAULT_ENDPOINT
+    from services.view.main import ViewOptions
 
-    p = sub.add_parser("up", help="the supervisor: router plus every service, until stopped")
-    add_options(p, UpOptions)
-    p.set_defaults(func=up)
-
-    p = sub.add_parser("router", help="a bare zenoh router, for setups without the supervisor")
-    p.add_argument("--listen", default=DEFAULT_ENDPOINT, help="endpoints, comma-separated (default: %(default)s)")
-    p.set_defaults(func=router)
-
-    p = sub.add_parser("certs", help="make the secure profile's throw-away CA, router certificate and passwords")
-    p.add_argument("dir", nargs="?", help="a new directory for them (default ~/.sarl/secure)")
-    where = "a name or address the router is reached by from other hosts (repeat; localhost is always in)"
-    p.add_argument("--host", action="append", default=[], help=where)
-    p.add_argument("--days", type=int, default=DEFAULT_DAYS, help="validity of the certificates (default: %(default)s)")
-    fleet = "the fleet: an agent, environment and teleop identity per robot (default: the topology's robots)"
-    p.add_argument("--robots", help=f"comma-separated robot ids, {fleet}")
-    p.add_argument(
-        "--mtls", action="store_true", help="a client certificate per identity too, which the router requires"
+    commands = (
+        ("up", UpOptions, up, "the supervisor: router plus every service, until stopped"),
+        ("router", RouterOptions, router, "a bare zenoh router, for setups without the supervisor"),
+        ("certs", CertsOptions, certs, "make the secure profile's throw-away CA, router certificate and passwords"),
+        ("status", StatusOptions, status, "the live services, their restarts, drops by cause and counters"),
+        ("record", RecordOptions, record, "record a running system as MCAP with ROS 2 messages (docs/recordings.md)"),
+        ("view", ViewOptions, view, "the live view of a running system in rerun (the view extra; docs/view.md)"),
+        ("bag", BagOptions, bag, "a ROS 2 bag directory (metadata.yaml + the MCAP) from a recording"),
     )
-    p.set_defaults(func=certs)
-
-    p = sub.add_parser("status", help="the live services, their restarts, drops by cause and counters")
-    p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
-    p.add_argument(
-        "--timeout", type=float, default=DEFAULT_TIMEOUT, help="s to wait for the answers (default: %(default)s)"
-    )
-    p.set_defaults(func=status)
-
-    p = sub.add_parser("record", help="record a running system as MCAP with ROS 2 messages (docs/recordings.md)")
-    p.add_argument("file", help="the .mcap file to write")
-    p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
-    p.add_argument("--robots", help="only these robots, comma-separated (default: every robot heard)")
-    p.add_argument("--seconds", type=float, help="stop after this long (default: at Ctrl-C)")
-    p.add_argument("--episodes", type=int, help="stop once this many episodes have ended, all robots together")
-    p.set_defaults(func=record)
-
-    from services.view.main import add_arguments
-
-    p = sub.add_parser("view", help="the live view of a running system in rerun (the view extra; docs/view.md)")
-    add_arguments(p)
-    p.set_defaults(func=view)
-
-    p = sub.add_parser("bag", help="a ROS 2 bag directory (metadata.yaml + the MCAP) from a recording")
-    p.add_argument("recording", help="a .mcap file of sarl record or a run")
-    p.add_argument("bag", help="the new bag directory (`ros2 bag play` it)")
-    p.set_defaults(func=bag)
+    for name, options, func, text in commands:
+        p = sub.add_parser(name, help=text)
+        add_options(p, options)
+        p.set_defaults(func=_checked(func, options), usage=p)
 
 
-def record(args, parser) -> int:
-    from pathlib import Path
+def _checked(func, options):
+    """`func(opts)` on the parsed options; a bad value is one line and exit status 2."""
 
+    def run(args, parser) -> int:
+        try:
+            opts = from_namespace(options, args)
+        except ValueError as exc:
+            print(f"sarl: {exc}", file=sys.stderr)
+            return 2
+        return func(opts)
+
+    return run
+
+
+def record(args: RecordOptions) -> int:
     from services.recording.mcap_file import RecordingError
     from services.recording.recorder import record
 
-    if (args.episodes is not None and args.episodes < 1) or (args.seconds is not None and args.seconds <= 0):
-        print("sarl: --episodes and --seconds must be positive", file=sys.stderr)
-        return 2
     robots = comma_list(args.robots)
     try:
         ready = lambda: print(f"recording to {args.file} (Ctrl-C stops)", flush=True)  # noqa: E731
@@ -81,15 +106,13 @@ def record(args, parser) -> int:
     return 0
 
 
-def view(args, parser) -> int:
+def view(args) -> int:
     from services.view.main import run
 
     return run(args)
 
 
-def bag(args, parser) -> int:
-    from pathlib import Path
-
+def bag(args: BagOptions) -> int:
     from services.recording.mcap_file import RecordingError, write_bag
 
     try:
@@ -101,24 +124,19 @@ def bag(args, parser) -> int:
     return 0
 
 
-def up(args, parser) -> int:
-    from deploy.up import UpOptions, up
+def up(options) -> int:
+    from deploy.up import up as run_up
 
-    try:
-        options = from_namespace(UpOptions, args)
-    except ValueError as exc:
-        print(f"sarl: {exc}", file=sys.stderr)
-        return 2
-    return up(options)
+    return run_up(options)
 
 
-def router(args, parser) -> int:
+def router(args: RouterOptions) -> int:
     from deploy.router import serve_router
 
     return serve_router(endpoints(args.listen) or ())
 
 
-def certs(args, parser) -> int:
+def certs(args: CertsOptions) -> int:
     from deploy.certs import CertsError
     from deploy.secure import make_secrets
 
@@ -134,7 +152,7 @@ def certs(args, parser) -> int:
     return 0
 
 
-def status(args, parser) -> int:
+def status(args: StatusOptions) -> int:
     from sarl.status import main
 
     return main(endpoints(args.connect), args.timeout)

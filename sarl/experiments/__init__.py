@@ -13,4 +13,5 @@ NAMES = (
     "family",
     "zero-shot",
     "lifelong",
+    "lifelong-family",
 )

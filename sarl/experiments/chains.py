@@ -1,24 +1,38 @@
 """Lifelong chains: one learner meets a sequence of tasks, the way an agent of the services would.
 
-A chain is one (method, base learner, seed): the tasks in the seed's order, each trained for `budget`
-trajectories through the agent's `rollout` and the learner's `consume` (the services' path), its
-published policy evaluated deterministically every `eval_every` trajectories on held-out starts.
-Methods differ only in where a new task starts (docs/experiments.md, "Lifelong"):
+A chain is one (method, base learner, seed) of a study: the tasks in the seed's order, each trained for
+`budget` trajectories through the agent's `rollout` and the learner's `consume` (the services' path), the
+policy it publishes evaluated deterministically every `eval_every` trajectories on held-out starts. The two
+studies (`STUDIES`) run the same loop on their own tasks:
 
-- ``scratch``: θ_u on every task (the paper's protocol);
-- ``previous``: the previous task's final θ (naive transfer);
-- ``mean``: the mean of the final θ of every task so far (naive transfer's stronger form);
-- ``pg-ella``: PG-ELLA's warm start (the basis's mean policy runs the exploratory session, encoded
-  against L); θ_u on the first task, where there is no basis yet.
+- ``friction`` (`sarl experiment lifelong`): the paper's five tasks and sampled `skid` tasks, the paper's
+  features; no task carries a descriptor;
+- ``family`` (`sarl experiment lifelong-family`): tasks of the `rescue` family the family report tuned,
+  the rich features; every trajectory and policy query carries the task's descriptor (the zero-shot start).
 
-Every method then takes the same base-learner steps (REINFORCE or eNAC) with the same settings; σ starts
-afresh on every task, so only θ transfers. Chains are independent jobs of the lifelong experiment
-(`lifelong.run_lifelong_chain`, which sends an `over_services` one through `over_services.py` instead).
+Methods differ only in where a new task starts (docs/experiments.md, "Lifelong"; docs/lifelong.md):
+
+- ``scratch``: θ_u; ``zero``: θ = 0;
+- ``previous``, ``mean``: the previous task's final θ, the mean of the final θ so far (naive transfer, the
+  base learner's own `transfer` setting);
+- ``single-best``: the family report's single best θ; ``regression``: a ridge regression from the
+  descriptor to the final θ of the tasks met so far (both set from outside the learner, through `adopt`);
+- ``pg-ella``, ``lpg-ftw``: the lifelong learners (zero-shot from the descriptor where there is one);
+- ``oracle``: the family report's θ*_t of each task, evaluated and not trained (the reference of Start).
+
+Every method then takes the same base-learner steps with the same settings (`settings`: one typed
+`LearnerSettings`, made once). Per task the record holds the evaluation curve (Start at 0 trajectories,
+Tune at the last), Update (after the basis update: LPG-FTW's fold, PG-ELLA's θ = L s) where the learner
+has a model of the task, and after the last task Final (every task's policy as it then stands: L s_t under
+the final L for the lifelong learners; a single-task learner keeps each task's θ, so its Final is its Tune).
+A chain with `over_services` runs through `sarl up` instead (`over_services.run_lifelong_chain`, the same record).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -28,150 +42,274 @@ from schemas.messages import TaskSpec
 from services.agent.evaluation import Evaluation, evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
-from services.learner import algorithms
+from services.features import DEFAULT_FEATURES, RICH
 from services.learner.enac import ENAC
-from services.learner.gaussian_pg import PGConfig
+from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig
+from services.learner.lpg_ftw import LPGFTWLearner
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.learner.pg_ella_basis import effective_rank
-from services.policies import GaussianLinearPolicy, from_params
+from services.learner.pgpe import PGPE
+from services.learner.settings import LearnerSettings
+from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params
+from services.world_control.tasks import TaskCatalog
 
-METHODS = ("scratch", "previous", "mean", "pg-ella")
-BASES = ("reinforce", "enac")
+METHODS = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw", "oracle")
+LIFELONG = ("pg-ella", "lpg-ftw")
+#: The methods whose start is set from outside the learner (`_start`): they run in process only.
+OUTSIDE_STARTS = ("single-best", "regression")
 
 
-def base_config(base: str, transfer: str = "none") -> PGConfig:
-    """The base learner's default settings, starting a task without a transferred θ at θ_u, with the
-    learner's own naive transfer (`PGConfig.transfer`: what `sarl learner --set reinforce.transfer=...`
-    sets in the services)."""
-    defaults = ENAC.default_config if base == "enac" else PGConfig()
-    return PGConfig.from_dict({"initial": "user", "transfer": transfer}, defaults)
+@dataclass(frozen=True)
+class Study:
+    """A study's tasks (`family`'s catalog of seed `catalog_seed`), the features its policies use, whether
+    its trajectories carry their task's descriptor, and the stream its chains draw episodes from."""
+
+    family: str
+    catalog_seed: int
+    features: str
+    descriptors: bool
+    stream: int
+
+    def task(self, index: int) -> TaskSpec:
+        return _catalog(self.family, self.catalog_seed).get(index)
+
+
+@functools.cache
+def _catalog(family: str, seed: int) -> TaskCatalog:
+    return TaskCatalog(seed=seed, family=family)
+
+
+STUDIES = {
+    "friction": Study("skid", 0, DEFAULT_FEATURES, descriptors=False, stream=77),
+    "family": Study("rescue", 0, RICH.name, descriptors=True, stream=78),
+}
+
+
+def family_task(index: int) -> TaskSpec:
+    """Task `index` of the rescue catalog the family report tuned (with its descriptor)."""
+    return STUDIES["family"].task(index)
 
 
 @dataclass(frozen=True)
 class ChainJob:
-    """One lifelong chain. pg_ella: PGELLAConfig fields beyond k/base (e.g. warm_start, normalize_hessian);
-    log: a CSV path the chain appends one row per episode to (None: no log)."""
+    """One chain. tasks: task indices of the study's catalog, in the order met; learner: the lifelong
+    learner's settings beyond k and base (PGELLAConfig or LPGFTWConfig fields: observe_tasks, zero_shot,
+    ...); pg: PGConfig fields over the base learner's defaults; single_best: the family's single best θ
+    (2, n) (``single-best``); oracle: θ*_t per task of `tasks`, in order (``oracle``); log: a CSV path the
+    chain appends one row per episode to (None: no log)."""
 
     method: str
     base: str
     seed: int
-    tasks: tuple[TaskSpec, ...]
-    budget: int = 20
+    tasks: tuple[int, ...]
+    budget: int = 30
     eval_every: int = 10
-    n_eval: int = 10
+    n_eval: int = 20
     reward: str = "exit"
     k: int = 3
-    observe_tasks: int | None = None
-    pg_ella: dict = field(default_factory=dict)
+    learner: dict = field(default_factory=dict)
+    pg: dict = field(default_factory=dict)
+    single_best: tuple | None = None
+    oracle: tuple | None = None
     variant: str = ""
     over_services: bool = False
+    study: Literal["friction", "family"] = "family"
     log: str | None = None
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS or self.base not in BASES:
-            raise ValueError(f"method must be one of {METHODS} and base one of {BASES}")
+        if self.method not in METHODS or self.base not in LIFELONG_BASES:
+            raise ValueError(f"method must be one of {METHODS} and base one of {LIFELONG_BASES}")
+        if self.study not in STUDIES:
+            raise ValueError(f"study must be one of {', '.join(STUDIES)}, got {self.study!r}")
         if self.budget < self.eval_every or self.budget % self.eval_every:
             raise ValueError(f"budget ({self.budget}) must be a positive multiple of eval_every ({self.eval_every})")
+        if (self.method == "single-best") != (self.single_best is not None):
+            raise ValueError("single_best is the single-best method's θ, and only its")
+        if self.method == "oracle" and (self.oracle is None or len(self.oracle) != len(self.tasks)):
+            raise ValueError("the oracle needs θ*_t for each of its tasks")
 
     @property
     def name(self) -> str:
         return f"{self.method}/{self.base}{self.variant}/seed{self.seed}"
 
 
-def make_chain_learner(job: ChainJob):
+def pg_config(job: ChainJob) -> PGConfig:
+    """The base learner's settings: its defaults, the study's features (the family's without the mirror),
+    θ_u for a new task (θ = 0 for ``zero``), naive transfer for ``previous`` and ``mean``, then the job's own."""
+    defaults = {"enac": ENAC.default_config, "pgpe": PGPE.default_config}.get(job.base, PGConfig())
+    study = STUDIES[job.study]
+    own = {"initial": "zero" if job.method == "zero" else "user",
+           "transfer": job.method if job.method in ("previous", "mean") else "none"}  # fmt: skip
+    if study.features != DEFAULT_FEATURES:
+        own.update(features=study.features, mirror=False)
+    return PGConfig.from_dict({**own, **job.pg}, defaults)
+
+
+def settings(job: ChainJob) -> LearnerSettings:
+    """The chain's learner, as one typed object: in process it makes the learner, over the services it is the
+    learner's --config file."""
+    pg = pg_config(job)
     if job.method == "pg-ella":
-        config = PGELLAConfig(
-            k=job.k, base=job.base, pg=base_config(job.base), observe_tasks=job.observe_tasks, **job.pg_ella
-        )
-        return PGELLALearner(config)
-    transfer = job.method if job.method in ("previous", "mean") else "none"
-    return algorithms.make(job.base, config=base_config(job.base, transfer))
+        return LearnerSettings("pg-ella", PGELLAConfig(k=job.k, base=job.base, pg=pg, **job.learner))
+    if job.method == "lpg-ftw":
+        return LearnerSettings("lpg-ftw", LPGFTWConfig(k=job.k, base=job.base, pg=pg, **job.learner))
+    return LearnerSettings(job.base, pg)
 
 
-def _published(learner, task: int):
-    return from_params(learner.policy_params(task, 0))
+def published(learner, task: int, descriptor: tuple[float, ...]) -> GaussianLinearPolicy | ParameterExploringPolicy:
+    """The policy an agent's query for `task`, carrying its descriptor, is answered with (LearnerCore.policy)."""
+    ask = getattr(learner, "zero_shot_params", None)
+    params = ask(task, 0, descriptor) if ask and descriptor else learner.policy_params(task, 0)
+    return from_params(params)
+
+
+def modelled_theta(learner, task: int) -> np.ndarray | None:
+    """A lifelong learner's θ of `task` as its basis has it (L s_t), None for the others or a task not coded."""
+    if isinstance(learner, LPGFTWLearner):
+        return learner.theta(task) if task in learner.codes else None
+    if isinstance(learner, PGELLALearner):
+        return learner.theta(task) if task in learner.modelled_tasks() else None
+    return None
+
+
+class _Chain:
+    """One chain's environments, evaluation starts, generator and log."""
+
+    def __init__(self, job: ChainJob):
+        self.job, self.study, self.seeds = job, STUDIES[job.study], evaluation_seeds(job.n_eval)
+        first = self.study.task(job.tasks[0])
+        self.train_env = make_env(first, EnvConfig(reward=job.reward))  # type: ignore[arg-type]
+        self.eval_env = make_env(first)  # evaluation: the paper's reward, success within the time limit
+        self.rng = np.random.default_rng(np.random.SeedSequence([job.seed, self.study.stream]))
+        self.log = EpisodeLog(job.log) if job.log else None
+        self.episode = 0
+
+    def descriptor(self, spec: TaskSpec) -> tuple[float, ...]:
+        return spec.descriptor if self.study.descriptors else ()
+
+    def evaluate(self, policy, task: int, n: int, position: int, curve: bool = True) -> Evaluation:
+        """The deterministic policy (a published policy, or θ on the study's features) on the starts; a point
+        of the task's curve goes to the episode log (Update and Final do not: a chain over the services
+        logs its curves alone, and the log's rows at a task's last count are its Tune's)."""
+        if isinstance(policy, GaussianLinearPolicy | ParameterExploringPolicy):
+            policy = policy.deterministic()  # (evaluate runs the mean either way)
+        else:
+            policy = GaussianLinearPolicy(np.asarray(policy), features=self.study.features)
+        e = evaluate(self.eval_env, policy, task, self.seeds)
+        if self.log and curve:
+            self.log.evaluation(self.job.name, self.job.method, self.job.seed, task, n, e, position)
+        return e
+
+    def train(self, learner, spec: TaskSpec, n: int, position: int) -> None:
+        """One learned trajectory of the task's published policy (carrying its descriptor) into `consume`."""
+        tag = EpisodeTag(episode=self.episode, seq=self.episode, task=spec.index, source="learned",
+                         version=self.episode)  # fmt: skip
+        descriptor = self.descriptor(spec)
+        policy = published(learner, spec.index, descriptor)
+        trajectory = rollout(self.train_env, policy, self.rng, tag, int(self.rng.integers(2**62)))
+        learner.consume(trajectory.model_copy(update={"task_descriptor": descriptor}) if descriptor else trajectory)
+        if self.log:
+            self.log.training(self.job.name, self.job.method, self.job.seed, spec.index, n, trajectory, position)
+        self.episode += 1
+
+    def close(self) -> None:
+        self.train_env.core.close()
+        self.eval_env.core.close()
+        if self.log:
+            self.log.close()
+
+
+def _start(learner, job: ChainJob, spec: TaskSpec, tuned: dict[int, tuple]) -> None:
+    """Give the task the start of a method that sets it from outside the learner (through `adopt`)."""
+    from sarl.experiments.family_headroom import descriptor_regression
+
+    if job.method == "single-best":
+        theta = np.array(job.single_best)
+    elif job.method == "regression" and len(tuned) >= 2:
+        known = list(tuned.values())
+        predict = descriptor_regression(np.array([m for m, _ in known]), np.array([th for _, th in known]))
+        theta = predict(np.array(spec.descriptor))
+    else:
+        return
+    sigma, features = np.array(learner.config.sigma_init), learner.config.features
+    learner.adopt(gaussian_params(learner.name, spec.index, 0, GaussianLinearPolicy(theta, sigma, features=features)))
 
 
 def run_chain(job: ChainJob) -> dict:
-    """Train the chain; returns {job, tasks: [per-task record], reverse: PG-ELLA's re-evaluation}.
-
-    A task's record: position, task, name, curve (evaluations at `at`), theta (final published θ), and for
-    PG-ELLA model (its Evaluation of θ = L s when the task ended) and model_theta.
-    """
-    learner = make_chain_learner(job)
-    seeds = evaluation_seeds(job.n_eval)
-    log = EpisodeLog(job.log) if job.log else None
-    train_env = make_env(job.tasks[0], EnvConfig(reward=job.reward))  # type: ignore[arg-type]
-    eval_env = make_env(job.tasks[0])  # evaluation is always under the paper's reward
-    rng = np.random.default_rng(np.random.SeedSequence([job.seed, 77]))
-    records, episode = [], 0
+    """Train the chain; returns {job, tasks: [per-task record], final: [per-task Final, in chain order]}, and
+    for a lifelong learner `basis` (its final L, singular values, effective rank)."""
+    chain = _Chain(job)
     try:
-        for position, task in enumerate(job.tasks):
-            train_env.set_task(task)
-            eval_env.set_task(task)
-            curve, at = [], []
+        if job.method == "oracle":
+            return _oracle(job, chain)
+        learner, records, tuned = settings(job).make(), [], {}
+        for position, index in enumerate(job.tasks):
+            spec = chain.study.task(index)
+            chain.train_env.set_task(spec)
+            chain.eval_env.set_task(spec)
+            _start(learner, job, spec, tuned)
+            descriptor = chain.descriptor(spec)
+            curve, at, start = [], [], published(learner, index, descriptor)
             for n in range(job.budget + 1):
                 if n % job.eval_every == 0:
-                    e = evaluate(eval_env, _published(learner, task.index), task.index, seeds)
-                    curve.append(e)
+                    policy = start if n == 0 else published(learner, index, descriptor)
+                    curve.append(chain.evaluate(policy, index, n, position))
                     at.append(n)
-                    if log:
-                        log.evaluation(job.name, job.method, job.seed, task.index, n, e, position)
-                if n == job.budget:
-                    break
-                tag = EpisodeTag(episode=episode, seq=episode, task=task.index, source="learned", version=episode)
-                trajectory = rollout(train_env, _published(learner, task.index), rng, tag, int(rng.integers(2**62)))
-                learner.consume(trajectory)
-                if log:
-                    log.training(job.name, job.method, job.seed, task.index, n, trajectory, position)
-                episode += 1
-            theta = np.array(_published(learner, task.index).theta)
-            record = {
-                "position": position,
-                "task": task.index,
-                "name": task.name,
-                "at": at,
-                "curve": [asdict(e) for e in curve],
-                "theta": theta.tolist(),
-            }
-            if job.method == "pg-ella" and task.index in learner.modelled_tasks():
-                model_theta = learner.theta(task.index)
-                record["model_theta"] = model_theta.tolist()
-                record["model"] = asdict(evaluate(eval_env, GaussianLinearPolicy(model_theta), task.index, seeds))
+                if n < job.budget:
+                    chain.train(learner, spec, n, position)
+            theta = np.array(published(learner, index, descriptor).theta)
+            tuned[index] = (spec.descriptor, theta)
+            record = {"position": position, "task": index, "name": spec.name, "at": at,
+                      "curve": [asdict(e) for e in curve], "start_theta": np.asarray(start.theta).tolist(),
+                      "theta": theta.tolist()}  # fmt: skip
+            if isinstance(learner, LPGFTWLearner):
+                learner.end_task(index)
+            model = modelled_theta(learner, index)
+            if model is not None:
+                record["update"] = asdict(chain.evaluate(model, index, job.budget, position, curve=False))
+                record["update_theta"] = np.asarray(model).tolist()
             records.append(record)
-        out = {"job": job_dict(job), "tasks": records, "reverse": []}
-        if job.method == "pg-ella":
-            out["reverse"] = _reevaluate(learner, job, eval_env, seeds)
-            L = learner.model.L
-            out["basis"] = {
-                "L": L.tolist(),
-                "singular_values": np.linalg.svd(L, compute_uv=False).tolist(),
-                "effective_rank": effective_rank(L),
-            }
+        out = {"job": job_dict(job), "tasks": records, "final": _final(learner, job, chain, records)}
+        if job.method in LIFELONG:
+            L = learner.model.L if isinstance(learner, PGELLALearner) else learner.basis.L
+            out["basis"] = {"L": L.tolist(), "singular_values": np.linalg.svd(L, compute_uv=False).tolist(),
+                            "effective_rank": effective_rank(L)}  # fmt: skip
         return out
     finally:
-        train_env.core.close()
-        eval_env.core.close()
-        if log:
-            log.close()
+        chain.close()
 
 
-def _reevaluate(learner: PGELLALearner, job: ChainJob, env, seeds: list[int]) -> list[dict]:
-    """Every observed task's θ = L s under the final L (reverse transfer), in chain order."""
+def _final(learner, job: ChainJob, chain: _Chain, records: list[dict]) -> list[dict]:
+    """Every task's policy after the last task: the lifelong learners' L s_t re-evaluated, the others' Tune."""
     out = []
-    for position, task in enumerate(job.tasks):
-        if task.index not in learner.modelled_tasks():
+    for r in records:
+        model = modelled_theta(learner, r["task"])
+        if job.method not in LIFELONG or model is None:
+            out.append({"task": r["task"], **r["curve"][-1]})
             continue
-        env.set_task(task)
-        theta = learner.theta(task.index)
-        e: Evaluation = evaluate(env, GaussianLinearPolicy(theta), task.index, seeds)
-        out.append({"position": position, "task": task.index, "theta": theta.tolist(), **asdict(e)})
+        chain.eval_env.set_task(chain.study.task(r["task"]))
+        e = chain.evaluate(model, r["task"], job.budget, r["position"], curve=False)
+        out.append({"task": r["task"], "theta": np.asarray(model).tolist(), **asdict(e)})
     return out
 
 
+def _oracle(job: ChainJob, chain: _Chain) -> dict:
+    """θ*_t on each task's evaluation starts: every figure of the record is that one evaluation."""
+    records = []
+    for position, (index, theta) in enumerate(zip(job.tasks, job.oracle, strict=True)):
+        spec = chain.study.task(index)
+        chain.eval_env.set_task(spec)
+        e = asdict(chain.evaluate(np.array(theta), index, 0, position))
+        records.append({"position": position, "task": index, "name": spec.name, "at": [0, job.budget],
+                        "curve": [e, e], "theta": theta, "update": e})  # fmt: skip
+    return {"job": job_dict(job), "tasks": records, "final": [{"task": r["task"], **r["update"]} for r in records]}
+
+
 def job_dict(job: ChainJob) -> dict:
-    """The job as JSON (its tasks by index), with its name."""
+    """The job as JSON, with its name (the oracle's and the single best θ left out)."""
     d = asdict(job)
-    d["tasks"] = [t.index for t in job.tasks]
     d["name"] = job.name
+    d.pop("single_best")
+    d.pop("oracle")
     return d

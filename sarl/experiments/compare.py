@@ -19,9 +19,10 @@ import json
 from pathlib import Path
 
 from sarl.experiments import stats
+from schemas.errors import SarlError
 
 
-class CompareError(ValueError):
+class CompareError(SarlError, ValueError):
     """Runs that cannot be compared: one line, exit 2."""
 
 
@@ -31,8 +32,8 @@ def _load(run: Path) -> dict:
         figures = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise CompareError(f"{path}: no readable results ({exc})") from None
-    if figures.get("experiment") != "lifelong":
-        raise CompareError(f"{path} holds {figures.get('experiment')!r}, not a lifelong run")
+    if figures.get("experiment") not in ("lifelong", "lifelong-family"):
+        raise CompareError(f"{path} holds {figures.get('experiment')!r}, not a run of a lifelong study")
     return figures
 
 
@@ -42,7 +43,7 @@ def _overlap(a: dict, b: dict) -> bool:
 
 def _figures(entry: dict) -> dict[str, dict]:
     """A method's or difference's success intervals by figure: the friction study keeps them under
-    `success_rate`, the family study (`--family`) at the top, beside its other intervals."""
+    `success_rate`, the family study (lifelong-family) at the top, beside its other intervals."""
     inner = entry.get("success_rate", entry)
     return {k: v for k, v in inner.items() if isinstance(v, dict) and "low" in v}
 
@@ -82,13 +83,16 @@ def first_tasks(run: Path, figures: dict, n: int) -> dict:
     if not chains:
         raise CompareError(f"{run}/jobs holds no chains to recompute its first {n} tasks from")
     p = figures["profile"]
-    profile = Profile(seeds=p["seeds"], quick=p["quick"], tasks=n, family=p["family"])
+    profile = Profile(seeds=p["seeds"], quick=p["quick"], tasks=n)
     return {**figures, **lifelong_family.analyze([cut(c) for c in chains], profile)}
 
 
 def aligned(run_a: Path, run_b: Path) -> tuple[dict, dict, frozenset[str], list[str]]:
     """Both runs' figures made comparable: (a, b, figures left out, notes saying why)."""
     a, b = _load(run_a), _load(run_b)
+    if a["experiment"] != b["experiment"]:
+        raise CompareError(f"{run_a} is a {a['experiment']} run and {run_b} a {b['experiment']} one: compare runs "
+                           "of the same study")  # fmt: skip
     left_out, notes = set(), []
     orders_a, orders_b = a.get("orders"), b.get("orders")
     if orders_a and orders_b and len(orders_a[0]) != len(orders_b[0]):

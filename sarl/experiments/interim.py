@@ -1,4 +1,4 @@
-"""`sarl experiment lifelong --family rescue --out DIR --interim`: the figures of a study's finished chains
+"""`sarl experiment lifelong-family --out DIR --interim`: the figures of a study's finished chains
 while it is still running or cut off between sessions (docs/lifelong.md, "The study on the family").
 
 Per method and chain variant: the mean over each finished chain's tasks of Start, Tune, Update, Final and

@@ -13,6 +13,7 @@ from sarl.experiments import NAMES
 from services.options import option
 
 QUICK_SEEDS = 2
+LIFELONG_STUDIES = ("lifelong", "lifelong-family")
 
 
 @dataclass(frozen=True)
@@ -26,14 +27,14 @@ class ExperimentOptions:
     out: Path | None = option(None, "results directory (default experiments/<name>-<time>; must not exist)")
     resume: bool = option(False, "finish an interrupted run in --out")
     over_services: bool = option(
-        False, "lifelong: run every chain through sarl up (router, services, one agent) instead of in process"
+        False, "lifelong, lifelong-family: run every chain through sarl up (router, services, an agent), not in process"
     )
     tasks: int | None = option(
-        None, "lifelong: only the first N tasks of each seed's order (default: all 35); family: N sampled tasks (40)"
+        None,
+        "lifelong, lifelong-family: only the first N tasks of each seed's order (default: all: 35, 30); family: N "
+        "sampled tasks (40)",
     )
-    family: str | None = option(
-        None, "lifelong: the study on a task family (rescue) instead of the friction tasks (docs/lifelong.md)"
-    )
+    family: str | None = option(None, "gone: the study on the rescue family is `sarl experiment lifelong-family`")
     interim: bool = option(False, "print the figures of the finished chains in --out and exit (a study under way)")
     ray: str | None = option(
         None,
@@ -50,14 +51,13 @@ class ExperimentOptions:
             raise ValueError(f"--seeds must be >= 1, got {self.seeds}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
-        if self.over_services and self.name != "lifelong":
-            raise ValueError("--over-services applies to the lifelong experiment only")
-        if self.tasks is not None and self.name not in ("lifelong", "family"):
-            raise ValueError("--tasks applies to the lifelong and family experiments only")
-        if self.family is not None and self.name != "lifelong":
-            raise ValueError("--family applies to the lifelong experiment only")
-        if self.family is not None and self.family != "rescue":
-            raise ValueError(f"--family: the lifelong study knows the rescue family, got {self.family!r}")
+        if self.family is not None:
+            raise ValueError("--family is gone: the study on the rescue family is its own experiment, `sarl "
+                             "experiment lifelong-family` (its results resume and compare as before)")  # fmt: skip
+        if self.over_services and self.name not in LIFELONG_STUDIES:
+            raise ValueError("--over-services applies to the lifelong and lifelong-family experiments only")
+        if self.tasks is not None and self.name not in (*LIFELONG_STUDIES, "family"):
+            raise ValueError("--tasks applies to the lifelong, lifelong-family and family experiments only")
         if self.ray is not None and self.over_services:
             raise ValueError("--ray runs in-process chains; --over-services runs them through sarl up on this host")
         if self.tasks is not None and self.tasks < 1:
@@ -75,7 +75,6 @@ class ExperimentOptions:
         again = f"sarl experiment {self.name} --out {base} --resume" + (" --quick" if self.quick else "")
         again += f" --seeds {self.seeds}" if self.seeds else ""
         again += " --over-services" if self.over_services else ""
-        again += f" --family {self.family}" if self.family else ""
         again += (" --ray" + ("" if self.ray == "local" else f" {self.ray}")) if self.ray else ""
         return again + (f" --tasks {self.tasks}" if self.tasks else "")
 
@@ -108,7 +107,7 @@ def launch(opts: ExperimentOptions) -> int:
         out = base / name if opts.name == "all" else base
         # `all --resume` resumes what had started and starts the rest
         resume = opts.resume and (opts.name != "all" or (out / "experiment.json").exists())
-        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks, opts.family)
+        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks)
         try:
             figures = _with_progress(name, partial(run, experiment, profile, out, opts.workers, resume, ray=opts.ray))
         except (ExperimentError, ClusterError) as exc:

@@ -2,7 +2,8 @@
 numbers of trajectories (docs/experiments.md, "Lifelong").
 
 Tasks: the five paper tasks and 30 sampled tasks of the `skid` family (catalog seed 0), met in a random
-order per seed. Every method × base learner runs one chain per seed (`chains.py`). Figures per task:
+order per seed. Every method × base learner runs one chain per seed (`chains.py`, study ``friction``; the
+study on the rescue family is `sarl experiment lifelong-family`, lifelong_family.py). Figures per task:
 start (0 trajectories), jumpstart (the first evaluation after the first `eval_every` trajectories), AUC
 (the trapezoid mean of the evaluation curve over the budget) and final, as success rate and return. Averages
 are per-seed means over tasks, with 95% t-intervals over seeds; PG-ELLA's differences to each baseline are
@@ -16,24 +17,25 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.experiments import lifelong_family, lifelong_family_report, stats
-from sarl.experiments.chains import BASES, METHODS, ChainJob, run_chain
-from sarl.experiments.family_chains import FamilyChainJob, run_family_chain
-from sarl.experiments.over_services import run_chain_over_services, run_family_chain_over_services
+from sarl.experiments import stats
+from sarl.experiments.chains import ChainJob
+from sarl.experiments.over_services import run_lifelong_chain
 from sarl.experiments.runner import Experiment, Profile
-from services.world_control.tasks import TaskCatalog
 
+#: The friction study's methods and base learners (chains.py has every method of both studies).
+METHODS = ("scratch", "previous", "mean", "pg-ella")
+BASES = ("reinforce", "enac")
 #: (label, ChainJob changes) of the PG-ELLA ablations; "" is the reference (k = 3, the defaults).
 ABLATIONS = (
     ("k=1", {"k": 1}),
     ("k=2", {"k": 2}),
     ("k=4", {"k": 4}),
-    ("observe 2", {"observe_tasks": 2}),
-    ("observe 5", {"observe_tasks": 5}),
-    ("warm start spread", {"pg_ella": {"warm_start": "spread"}}),
-    ("seeding residual", {"pg_ella": {"seeding": "residual"}}),
-    ("Γ not normalized", {"pg_ella": {"normalize_hessian": False}}),
-    ("spread + residual", {"pg_ella": {"warm_start": "spread", "seeding": "residual"}}),
+    ("observe 2", {"learner": {"observe_tasks": 2}}),
+    ("observe 5", {"learner": {"observe_tasks": 5}}),
+    ("warm start spread", {"learner": {"warm_start": "spread"}}),
+    ("seeding residual", {"learner": {"seeding": "residual"}}),
+    ("Γ not normalized", {"learner": {"normalize_hessian": False}}),
+    ("spread + residual", {"learner": {"warm_start": "spread", "seeding": "residual"}}),
 )
 QUANTITIES = ("success_rate", "mean_return")
 FIGURES = ("start", "jumpstart", "auc", "final")
@@ -68,14 +70,11 @@ def _profile_settings(profile: Profile) -> dict:
     }
 
 
-def task_orders(profile: Profile) -> list[tuple]:
-    """Per seed, the tasks in the order the chains meet them (paper tasks 1-5 first in the catalog)."""
+def task_orders(profile: Profile) -> list[tuple[int, ...]]:
+    """Per seed, the task indices in the order the chains meet them (paper tasks 1-5 first in the `skid`
+    catalog of seed 0, chains.STUDIES)."""
     s = _settings(profile)
-    catalog = TaskCatalog(seed=0, family="skid")
-    if profile.quick:
-        tasks = [catalog.get(1), catalog.get(3), catalog.get(6)]
-    else:
-        tasks = [catalog.get(i) for i in range(1, 6 + s["sampled"])]
+    tasks = [1, 3, 6] if profile.quick else list(range(1, 6 + s["sampled"]))
     # the order of all the tasks, cut after it is drawn: `--tasks N` chains are the first N tasks of the full ones
     orders = [
         tuple(tasks[i] for i in np.random.default_rng(seed).permutation(len(tasks))) for seed in range(profile.seeds)
@@ -91,6 +90,7 @@ def jobs(profile: Profile) -> list[ChainJob]:
         "eval_every": s["eval_every"],
         "n_eval": s["n_eval"],
         "over_services": profile.over_services,
+        "study": "friction",
     }
     out = [
         ChainJob(method, base, seed, orders[seed], **common)
@@ -151,11 +151,12 @@ def _diff_by_task(a: dict, b: dict, quantity: str, figure: str) -> dict[int, dic
 
 
 def _reverse(chains: list[dict]) -> dict:
-    """PG-ELLA's θ = L s re-evaluated after the last task against its figure when its task ended."""
+    """PG-ELLA's θ = L s re-evaluated after the last task (Final) against its figure when its task ended
+    (Update)."""
     by_seed: dict[str, list[float]] = {"success_rate": [], "mean_return": [], "forgetting": []}
     for r in chains:
-        ended = {t["task"]: t["model"] for t in r["tasks"] if "model" in t}
-        later = [x for x in r["reverse"] if x["task"] in ended]
+        ended = {t["task"]: t["update"] for t in r["tasks"] if "update" in t}
+        later = [x for x in r["final"] if x["task"] in ended and "theta" in x]
         if not later:
             continue
         ds = [x["success_rate"] - ended[x["task"]]["success_rate"] for x in later]
@@ -192,7 +193,7 @@ def analyze(results: list[dict], profile: Profile) -> dict:
         }
         for base in BASES
     }
-    task_means = {label: _task_means(chains) for label, chains in main.items()}
+    task_means = {label: stats.task_means(_figures_by_task(chains)) for label, chains in main.items()}
     reference = main["pg-ella/reinforce"]
     ablations = {}
     for label, _ in ABLATIONS[: s["ablations"]]:
@@ -212,7 +213,7 @@ def analyze(results: list[dict], profile: Profile) -> dict:
     }
     return {
         "settings": s,
-        "tasks": [t.index for t in task_orders(profile)[0]],
+        "tasks": list(task_orders(profile)[0]),
         "summary": summary,
         "comparisons": comparisons,
         "per_task_jumpstart_vs_mean": per_task_vs_mean,
@@ -226,13 +227,9 @@ def analyze(results: list[dict], profile: Profile) -> dict:
     }
 
 
-def _task_means(chains: dict[int, list[dict]]) -> dict[str, dict]:
-    """Per task index, each figure's mean success over seeds."""
-    values: dict[int, list[dict]] = {}
-    for seed in chains:
-        for t in chains[seed]:
-            values.setdefault(t["task"], []).append(per_task(t, "success_rate"))
-    return {str(k): {f: float(np.mean([v[f] for v in vs])) for f in FIGURES} for k, vs in sorted(values.items())}
+def _figures_by_task(chains: dict[int, list[dict]]) -> dict[int, dict[int, dict[str, float]]]:
+    """seed -> task -> each figure's success rate."""
+    return {seed: {t["task"]: per_task(t, "success_rate") for t in records} for seed, records in chains.items()}
 
 
 # ------------------------------------------------------------------------------------- report
@@ -365,33 +362,13 @@ def plots(f: dict, results: list[dict], out: Path) -> list[str]:
     return ["jumpstart_by_position.png", "pg_ella_differences.png"]
 
 
-def run_lifelong_chain(job) -> dict:
-    """One chain in process (`chains.run_chain`; a family chain: `family_chains.run_family_chain`), or
-    through `sarl up` when the job says `over_services`."""
-    if isinstance(job, FamilyChainJob):
-        return run_family_chain_over_services(job) if job.over_services else run_family_chain(job)
-    return run_chain_over_services(job) if job.over_services else run_chain(job)
-
-
-def _by_family(friction, family):
-    """`friction` for the friction study, `family` for `--family` (told by the profile, or the figures)."""
-
-    def pick(*args):
-        profile = next((a for a in args if isinstance(a, Profile)), None)
-        on_family = profile.family if profile is not None else args[0].get("family")  # (report, plots: figures)
-        return (family if on_family else friction)(*args)
-
-    return pick
-
-
 EXPERIMENT = Experiment(
     name="lifelong",
-    summary="PG-ELLA against scratch and naive transfer over 35 tasks (--family rescue: LPG-FTW, zero-shot, "
-    "every simple start over 30 family tasks)",
+    summary="PG-ELLA against scratch and naive transfer over 35 friction tasks (the rescue family: lifelong-family)",
     default_seeds=5,
-    jobs=_by_family(jobs, lifelong_family.jobs),
+    jobs=jobs,
     run_job=run_lifelong_chain,
-    analyze=_by_family(analyze, lifelong_family.analyze),
-    report=_by_family(report, lifelong_family_report.report),
-    plots=_by_family(plots, lifelong_family_report.plots),
+    analyze=analyze,
+    report=report,
+    plots=plots,
 )

@@ -1,8 +1,8 @@
-"""`sarl experiment lifelong --family rescue`: the lifelong learners against every simple start on the rescue
-family, at equal trajectories per task (docs/lifelong.md, "The study on the family").
+"""`sarl experiment lifelong-family`: the lifelong learners against every simple start on the rescue family,
+at equal trajectories per task (docs/lifelong.md, "The study on the family").
 
 Tasks: the first `tasks` tasks the family report tuned (`results/family`), met in a random order per seed.
-Every method of `family_chains.py` runs one chain per seed and base learner; the oracle (the report's θ*_t)
+Every method of `chains.py` runs one chain per seed and base learner (study ``family``); the oracle (the report's θ*_t)
 is evaluated once, since it does not depend on the order. Figures per task, as LPG-FTW's paper reports
 them: Start (before any trajectory of the task), Tune (after its `budget` trajectories), Update (after the
 basis update; the single-task learners' Tune), Final (after the last task), AUC (the trapezoid mean of the
@@ -22,8 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.family_chains import FamilyChainJob, family_task
-from sarl.experiments.over_services import FAMILY_METHODS
+from sarl.experiments.chains import OUTSIDE_STARTS, ChainJob, family_task
 from sarl.experiments.runner import ExperimentError, Profile
 from schemas.messages import TaskSpec
 
@@ -34,7 +33,7 @@ NAIVE = ("previous", "mean", "single-best")
 FIGURES = ("start", "tune", "update", "final", "auc")
 #: LPG-FTW's settings in the study, beyond k and base (docs/lifelong.md, "The residual").
 LPG_FTW: dict = {}
-#: (label, method, FamilyChainJob changes) of the ablations; the reference is the method with the study's
+#: (label, method, ChainJob changes) of the ablations; the reference is the method with the study's
 #: settings (for lpg-ftw, `LPG_FTW`, which a change's `learner` entries override).
 ABLATIONS = (
     ("k=1", "lpg-ftw", {"k": 1}),
@@ -94,7 +93,7 @@ def task_orders(profile: Profile) -> list[tuple[int, ...]]:
     return [tuple(tasks[i] for i in permutation(seed))[:n] for seed in range(profile.seeds)]
 
 
-def jobs(profile: Profile) -> list[FamilyChainJob]:
+def jobs(profile: Profile) -> list[ChainJob]:
     s, (stars, best) = settings(profile), family_report()
     orders = task_orders(profile)
     common = {"budget": s["budget"], "eval_every": s["eval_every"], "n_eval": s["n_eval"], "k": s["k"], "pg": s["pg"]}
@@ -102,14 +101,15 @@ def jobs(profile: Profile) -> list[FamilyChainJob]:
     # The oracle is evaluated, not trained, so one chain over every task any order meets serves all seeds
     # (the full study's orders are permutations of one set: that chain is seed 0's order)
     every = tuple(dict.fromkeys(t for order in orders for t in order))
-    out = [FamilyChainJob("oracle", "reinforce", 0, every, **common, oracle=tuple(as_tuple(stars[t]) for t in every))]
-    methods = FAMILY_METHODS if profile.over_services else MAIN  # the others set starts from outside the learner
+    out = [ChainJob("oracle", "reinforce", 0, every, **common, oracle=tuple(as_tuple(stars[t]) for t in every))]
+    # over the services, only the methods a learner runs as its own settings (the others set starts from outside)
+    methods = [m for m in MAIN if not (profile.over_services and m in OUTSIDE_STARTS)]
 
-    def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> FamilyChainJob:
+    def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> ChainJob:
         extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
         learner = {**s["lpg_ftw"], **change.get("learner", {})} if method == "lpg-ftw" else change.get("learner", {})
-        return FamilyChainJob(method, base, seed, tasks, **{**common, **change, "learner": learner}, **extra,
-                              variant=variant, over_services=profile.over_services)  # fmt: skip
+        return ChainJob(method, base, seed, tasks, **{**common, **change, "learner": learner}, **extra,
+                        variant=variant, over_services=profile.over_services, study="family")  # fmt: skip
 
     ablations = [] if profile.over_services else [a for a in ABLATIONS if a[0] in s["ablations"]]
     # Seed by seed (a run cut short has every method on its first seeds), LPG-FTW's chains last: the
@@ -190,13 +190,13 @@ def analyze(results: list[dict], profile: Profile) -> dict:
             comparisons[f"{lifelong} - {other}"] = _paired(chains[lifelong], chains[other], orders)
     figures = {
         "settings": s,
-        "family": profile.family,
+        "family": "rescue",
         "tasks": list(orders[0]),
         "orders": [list(o) for o in orders],
         "summary": summary,
         "comparisons": comparisons,
         "ablations": _ablations(results, s, orders),
-        "task_means": {label: _task_means(c) for label, c in chains.items()},
+        "task_means": {label: stats.task_means(c) for label, c in chains.items()},
     }
     figures["targets"] = targets(figures)
     return figures
@@ -207,11 +207,6 @@ def _paired(a: dict, b: dict, orders: list[tuple]) -> dict:
     seeds = sorted(set(a) & set(b))
     a, b = {x: a[x] for x in seeds}, {x: b[x] for x in seeds}
     return {f: stats.paired(_seed_means(a, f, orders), _seed_means(b, f, orders)) for f in FIGURES}
-
-
-def _task_means(chains: dict[int, dict[int, dict]]) -> dict[str, dict]:
-    tasks = sorted({t for c in chains.values() for t in c})
-    return {str(t): {f: float(np.mean([c[t][f] for c in chains.values() if t in c])) for f in FIGURES} for t in tasks}
 
 
 def _ablations(results: list[dict], s: dict, orders: list[tuple]) -> dict:

@@ -1,26 +1,28 @@
-"""`sarl experiment lifelong --over-services`: each chain through the real system (docs/experiments.md,
-"Over the services").
+"""`sarl experiment lifelong|lifelong-family --over-services`: each chain through the real system
+(docs/experiments.md, "Over the services").
 
 One chain is one `sarl up` (the supervisor: a zenoh router, environment, world_control, learner, and one
-agent for robot tb0) on a free loopback port, in synchronous mode. The learner runs the chain's method as
-its own options (`--set reinforce.transfer=previous`, PG-ELLA with `pg.initial=user`, ...), the
-environment trains under the chain's reward, and the agent's curriculum gives each task two stages of
-`eval_every` trajectories, each evaluated at its start and end on the same held-out starts as in process.
-The record of a task is built from the agent's published EpisodeMetrics, so it has the in-process record's
-shape (`chains.run_chain`) and `lifelong.analyze` reads either.
+agent for robot tb0) on a free loopback port, in synchronous mode. The learner runs the chain's settings,
+the very `LearnerSettings` an in-process chain makes its learner from (`chains.settings`), handed to it as
+its `--config` file; the environment trains under the chain's reward, and the agent's curriculum gives
+each task stages of `eval_every` trajectories, each evaluated at its start (and the task's last at its end)
+on the same held-out starts as in process. The record of a task is built from the agent's published
+EpisodeMetrics, so it has the in-process record's shape (`chains.run_chain`) and the analyses read either.
 
 Differences from the in-process chain, by construction: the agent draws each training episode from
 (curriculum seed, robot, episode index) rather than one generator per chain, so the runs are statistically,
 not bitwise, the same; evaluation returns are under the environment's (training) reward, success is the
-same test; the agent also evaluates θ_u at each stage of a friction chain (ignored here; a family chain's
-curriculum leaves it out).
+same test. Update, which falls between two tasks, is not measured (its figure is Tune's).
 
-A chain of the family study (`family_chains.FamilyChainJob`, `lifelong --family rescue --over-services`)
-runs the same way with world_control serving the rescue family, so every task and trajectory carries its
-descriptor over the wire and the agent's policy query for a new task asks with it (the zero-shot start).
-Its methods are the learner's own options (scratch, zero, previous, mean, pg-ella, lpg-ftw); a last stage
-evaluates every task again (its Final) before one more trajectory of it. Update, which falls between two
-tasks, is not measured over the services (its figure is Tune's).
+- A chain of the friction study evaluates every stage at its start and end and θ_u beside (its
+  curriculum as the study was first run over the services); its Final is each task's Tune.
+- A chain of the family study runs with world_control serving the rescue family, so every task and
+  trajectory carries its descriptor over the wire and the agent's policy query for a new task asks with
+  it (the zero-shot start). Only what its record reads is evaluated: each stage's start and the task's end,
+  and a last stage evaluates every task again (its Final) before one more trajectory of it.
+
+Only the methods a learner runs as its own settings run over the services: not those whose start is set
+from outside the learner (`chains.OUTSIDE_STARTS`), nor the oracle, which is not trained.
 """
 
 from __future__ import annotations
@@ -31,103 +33,61 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.experiments import family_chains
-from sarl.experiments.chains import ChainJob, job_dict
-from schemas.messages import TaskSpec
+from sarl.experiments.chains import LIFELONG, OUTSIDE_STARTS, STUDIES, ChainJob, job_dict, run_chain, settings
 from services.agent.curriculum import Curriculum, Stage
-from services.learner.enac import ENAC
 from services.session import free_port
 
 ROBOT = "tb0"
 
 
-def learner_args(job: ChainJob) -> list[str]:
-    """The learner's command line for the chain's method and base learner."""
-    if job.method == "pg-ella":
-        sets = [f"pg-ella.base={job.base}", "pg-ella.pg.initial=user", f"pg-ella.k={job.k}"]
-        if job.base == "enac":
-            sets.append(f"pg-ella.pg.batch_size={ENAC.default_config.batch_size}")
-        if job.observe_tasks is not None:
-            sets.append(f"pg-ella.observe_tasks={job.observe_tasks}")
-        sets += [f"pg-ella.{k}={_toml(v)}" for k, v in job.pg_ella.items()]
-        algorithm = "pg-ella"
-    else:
-        transfer = job.method if job.method in ("previous", "mean") else "none"
-        sets, algorithm = [f"{job.base}.initial=user", f"{job.base}.transfer={transfer}"], job.base
-    return ["--algorithm", algorithm, *[arg for s in sets for arg in ("--set", s)]]
+def run_lifelong_chain(job: ChainJob) -> dict:
+    """The lifelong studies' job: one chain in process (`chains.run_chain`), or through `sarl up` when the
+    job says `over_services`."""
+    return run_chain_over_services(job) if job.over_services else run_chain(job)
 
 
-#: The family study's methods that are a learner's own options, and so run over the services.
-FAMILY_METHODS = ("scratch", "zero", "previous", "mean", "pg-ella", "lpg-ftw")
-
-
-def family_learner_args(job: family_chains.FamilyChainJob) -> list[str]:
-    """The learner's command line for a family chain: its method's learner on the rich features."""
-    if job.method not in FAMILY_METHODS:
+def learner_config(job: ChainJob, directory: Path) -> list[str]:
+    """The learner's arguments for the chain: its algorithm and `--config` file, written in `directory`."""
+    if job.method in OUTSIDE_STARTS or job.method == "oracle":
         raise ValueError(f"{job.method} sets its starts from outside the learner: it runs in process only")
-    pg = family_chains.pg_config(job)
-    own = {"features": pg.features, "mirror": False, "initial": pg.initial, "transfer": pg.transfer,
-           "batch_size": pg.batch_size, **job.pg}  # fmt: skip
-    if job.method in family_chains.LIFELONG:
-        sets = [f"{job.method}.base={job.base}", f"{job.method}.k={job.k}"]
-        sets += [f"{job.method}.{k}={_toml(v)}" for k, v in job.learner.items()]
-        sets += [f"{job.method}.pg.{k}={_toml(v)}" for k, v in own.items()]
-        algorithm = job.method
+    chain = settings(job)
+    path = directory / "learner.toml"
+    path.write_text(chain.to_toml())
+    return ["--algorithm", chain.algorithm, "--config", str(path)]
+
+
+def curriculum(job: ChainJob) -> Curriculum:
+    """The agent's curriculum: each task's stages of `eval_every` trajectories (module docstring)."""
+    n = job.budget // job.eval_every
+    algorithm = job.method if job.method in LIFELONG else job.base
+    if job.study == "friction":
+        stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, policy="learned", evaluate=job.n_eval)
+                  for t in job.tasks for _ in range(n)]  # fmt: skip
     else:
-        sets, algorithm = [f"{job.base}.{k}={_toml(v)}" for k, v in own.items()], job.base
-    return ["--algorithm", algorithm, *[arg for s in sets for arg in ("--set", s)]]
-
-
-def family_curriculum(job: family_chains.FamilyChainJob) -> Curriculum:
-    """Each task's stages of `eval_every` trajectories, then one stage over every task whose start
-    evaluation is the task's Final."""
-    # Only what the record reads is evaluated: each stage's start, the task's end, and not θ_u (121 episodes
-    # a task where there were 221 with eval_every 20 of a budget of 40 and 20 starts)
-    n, stage = job.budget // job.eval_every, dict(policy="learned", evaluate=job.n_eval, evaluate_user=False)
-    stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, evaluate_end=k == n - 1, **stage)
-              for t in job.tasks for k in range(n)]  # fmt: skip
-    stages.append(Stage(tasks=job.tasks, episodes_per_task=1, evaluate_end=False, **stage))
-    algorithm = job.method if job.method in family_chains.LIFELONG else job.base
+        # Only what the record reads is evaluated: each stage's start, the task's end, and not θ_u (121 episodes
+        # a task where there were 221 with eval_every 20 of a budget of 40 and 20 starts)
+        stage = dict(policy="learned", evaluate=job.n_eval, evaluate_user=False)
+        stages = [Stage(tasks=(t,), episodes_per_task=job.eval_every, evaluate_end=k == n - 1, **stage)
+                  for t in job.tasks for k in range(n)]  # fmt: skip
+        stages.append(Stage(tasks=job.tasks, episodes_per_task=1, evaluate_end=False, **stage))
     return Curriculum(stages=tuple(stages), default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
 
 
-def _toml(value) -> str:
-    return str(value).lower() if isinstance(value, bool) else str(value)
-
-
-def chain_curriculum(job: ChainJob) -> Curriculum:
-    stages = tuple(
-        Stage(tasks=(task.index,), episodes_per_task=job.eval_every, policy="learned", evaluate=job.n_eval)
-        for task in job.tasks
-        for _ in range(job.budget // job.eval_every)
-    )
-    algorithm = "pg-ella" if job.method == "pg-ella" else job.base
-    return Curriculum(stages=stages, default_algorithm=algorithm, seed=job.seed)  # type: ignore[arg-type]
-
-
 def run_chain_over_services(job: ChainJob) -> dict:
-    """The chain through `sarl up`; returns the record `chains.run_chain` returns (without PG-ELLA's
-    model re-evaluations, which need the learner's internals)."""
-    metrics = _run_supervised(job, chain_curriculum(job), learner_args(job), [])
-    records = records_from_metrics(job, metrics)
+    """The chain through `sarl up`; returns the record `chains.run_chain` returns, with Update and (for the
+    friction study) Final equal to Tune (module docstring)."""
+    family = job.study == "family"
+    study = STUDIES[job.study]
+    world = ["--family", study.family, "--seed", str(study.catalog_seed)] if family else []
+    metrics = _run_supervised(job, curriculum(job), world)
+    records = records_from_metrics(job, metrics, final_stage=family)
+    finals = [{"task": r["task"], **(r.pop("final") if family else r["curve"][-1])} for r in records]
     if job.log:
         _log_episodes(job, metrics, records)
-    return {"job": job_dict(job), "tasks": records, "reverse": []}
+    return {"job": job_dict(job), "tasks": records, "final": finals}
 
 
-def run_family_chain_over_services(job: family_chains.FamilyChainJob) -> dict:
-    """A family chain through `sarl up --family rescue`; the record `family_chains.run_family_chain`
-    returns, with Update = Tune (see the module docstring)."""
-    world = ["--family", family_chains.FAMILY, "--seed", str(family_chains.CATALOG_SEED)]
-    metrics = _run_supervised(job, family_curriculum(job), family_learner_args(job), world)
-    records = records_from_metrics(job, metrics, final_stage=True)
-    finals = [{"task": r["task"], **r.pop("final")} for r in records]
-    if job.log:
-        _log_episodes(job, metrics, records)
-    return {"job": family_chains.job_dict(job), "tasks": records, "final": finals}
-
-
-def _run_supervised(job, curriculum: Curriculum, learner: list[str], world: list[str]) -> list:
+def _run_supervised(job: ChainJob, curriculum: Curriculum, world: list[str]) -> list:
     """Run `curriculum` through one supervised system; the agent's EpisodeMetrics."""
     from deploy.supervisor import Supervisor
     from sarl.metrics_watcher import MetricsWatcher
@@ -137,7 +97,7 @@ def _run_supervised(job, curriculum: Curriculum, learner: list[str], world: list
         path = Path(tmp) / "curriculum.json"
         path.write_text(curriculum.model_dump_json())
         extra = {
-            "learner": [*learner, "--checkpoint-dir", str(Path(tmp) / "learner")],
+            "learner": [*learner_config(job, Path(tmp)), "--checkpoint-dir", str(Path(tmp) / "learner")],
             "environment": ["--reward", job.reward],
             "world_control": world,
             # a restarted agent (taken for hung on a busy host) resumes its run instead of starting it over
@@ -178,7 +138,7 @@ def _log_episodes(job: ChainJob, metrics: list, records: list[dict]) -> None:
 def records_from_metrics(job, metrics: list, final_stage: bool = False) -> list[dict]:
     """Per task, the evaluation curve at 0, eval_every, ..., budget trajectories from the agent's metrics:
     each stage's `start` evaluation, and the last stage's `end`; with `final_stage`, the curriculum's last
-    stage (`family_curriculum`) gives the task's `final` too."""
+    stage (a family chain's, `curriculum`) gives the task's `final` too."""
     evaluations: dict[int, list[list]] = {}
     for m in metrics:
         if m.evaluation in ("start", "end") and m.robot == ROBOT:
@@ -188,9 +148,8 @@ def records_from_metrics(job, metrics: list, final_stage: bool = False) -> list[
                 stages.append([])  # a stage's start evaluations, then its end's if it has them
             stages[-1].append(m)
     records, trained = [], job.budget // job.eval_every
-    for position, task in enumerate(job.tasks):
-        index = task.index if isinstance(task, TaskSpec) else task
-        name = task.name if isinstance(task, TaskSpec) else family_chains.family_task(task).name
+    for position, index in enumerate(job.tasks):
+        name = STUDIES[job.study].task(index).name
         stages = evaluations.get(index, [])
         if len(stages) != trained + final_stage or len(stages[trained - 1]) != 2 * job.n_eval:
             raise RuntimeError(f"{job.name}: task {index} has {len(stages)} evaluated stages, the last trained "

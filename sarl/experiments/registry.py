@@ -2,8 +2,33 @@
 
 from __future__ import annotations
 
-from sarl.experiments import NAMES, family_headroom, lifelong, pg_tables, q_figures, transfer_headroom, zero_shot
+from sarl.experiments import (
+    NAMES,
+    family_headroom,
+    lifelong,
+    lifelong_family,
+    lifelong_family_report,
+    pg_tables,
+    q_figures,
+    transfer_headroom,
+    zero_shot,
+)
+from sarl.experiments.over_services import run_lifelong_chain
 from sarl.experiments.runner import Experiment
+
+#: The study on the rescue family: its jobs and analysis (lifelong_family.py), its report and plots
+#: (lifelong_family_report.py, which reads the analysis), its chains those of chains.py.
+LIFELONG_FAMILY = Experiment(
+    name="lifelong-family",
+    summary="LPG-FTW and PG-ELLA against every simple start (scratch, θ = 0, naive transfer, the single best θ, "
+    "a descriptor regression) and the oracle on 30 tasks of the rescue family",
+    default_seeds=5,
+    jobs=lifelong_family.jobs,
+    run_job=run_lifelong_chain,
+    analyze=lifelong_family.analyze,
+    report=lifelong_family_report.report,
+    plots=lifelong_family_report.plots,
+)
 
 
 def registry() -> dict[str, Experiment]:
@@ -17,6 +42,7 @@ def registry() -> dict[str, Experiment]:
         family_headroom.EXPERIMENT,
         zero_shot.EXPERIMENT,
         lifelong.EXPERIMENT,
+        LIFELONG_FAMILY,
     )
     found = {e.name: e for e in experiments}
     if tuple(found) != NAMES:

@@ -5,7 +5,8 @@ function that runs one (in a worker), and the analysis of all their results. The
 
 - ``experiment.json``: name, seeds, profile (so `--resume` knows what it resumes);
 - ``episodes/NNNN.csv`` while running, one per job, flushed per episode; ``episodes.csv``: all of them;
-- ``jobs/NNNN.json``: a finished job's result with the job's identity (the unit `--resume` skips). A
+- ``jobs/NNNN.json``: a finished job's result with the job's identity (`job_id`: its fields that differ
+  from their defaults; the unit `--resume` skips). A
   resume finds each job's result by that identity, wherever the job now stands in the list (an
   experiment whose jobs were reordered or added to keeps every finished one); a file no job claims is
   stale and its job runs again;
@@ -24,7 +25,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import MISSING, dataclass, fields, is_dataclass, replace
 from datetime import UTC, datetime
 from functools import partial
 from pathlib import Path
@@ -32,24 +33,23 @@ from typing import Any
 
 from sarl.experiments.episode_log import merge
 from sarl.workers import run_each
+from schemas.errors import SarlError
 
 
-class ExperimentError(Exception):
+class ExperimentError(SarlError):
     """A bad request (name, seeds, directory): the CLI prints it as one line and exits 2."""
 
 
 @dataclass(frozen=True)
 class Profile:
     """seeds: independent repetitions; quick: the small CI profile (under 2 minutes); over_services: run
-    through the real services where the experiment can (lifelong); tasks: only the first N tasks of each
-    task sequence (lifelong), None for all; family: the lifelong study on that task family (None: the
-    friction tasks)."""
+    through the real services where the experiment can (the lifelong studies); tasks: only the first N
+    tasks of each task sequence (the lifelong studies; family: N sampled tasks), None for all."""
 
     seeds: int
     quick: bool = False
     over_services: bool = False
     tasks: int | None = None
-    family: str | None = None
 
 
 @dataclass(frozen=True)
@@ -70,8 +70,6 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
         meta["over_services"] = True
     if profile.tasks is not None:
         meta["tasks"] = profile.tasks
-    if profile.family is not None:
-        meta["family"] = profile.family
     marker = out / "experiment.json"
     if resume:
         if not marker.exists():
@@ -148,7 +146,6 @@ def _run(experiment: Experiment, profile: Profile, out: Path, workers: int, resu
         "quick": profile.quick,
         "over_services": profile.over_services,
         "tasks": profile.tasks,
-        "family": profile.family,
         "workers": workers,
     }
     figures["seconds_this_run"] = time.perf_counter() - t0
@@ -161,8 +158,30 @@ def _run(experiment: Experiment, profile: Profile, out: Path, workers: int, resu
 
 
 def job_id(job: Any) -> str:
-    """A job's identity: a digest of everything that defines it except where it logs."""
-    return hashlib.sha256(repr(replace(job, log=None)).encode()).hexdigest()[:16]
+    """A job's identity: a digest of every field that defines it (not where it logs) and differs from its
+    default, nested dataclasses alike. A field added later with a default that keeps the old behaviour
+    leaves every finished job standing; a changed value or default makes the job another."""
+    canonical = json.dumps(_defining(replace(job, log=None)), sort_keys=True, default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def _defining(value: Any) -> Any:
+    """`value` as JSON-able data, a dataclass as its fields that differ from their defaults."""
+    if is_dataclass(value) and not isinstance(value, type):
+        out = {}
+        for f in fields(value):
+            v = getattr(value, f.name)
+            default = f.default_factory() if f.default_factory is not MISSING else f.default
+            if default is MISSING or v != default:
+                out[f.name] = _defining(v)
+        return out
+    if isinstance(value, dict):
+        return {str(k): _defining(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [_defining(v) for v in value]
+    if hasattr(value, "model_dump"):  # a pydantic message (a TaskSpec)
+        return value.model_dump(mode="json")
+    return value
 
 
 def _relocate(out: Path, jobs: list) -> None:

@@ -91,3 +91,11 @@ def moving_average(x: Sequence[float], window: int) -> np.ndarray:
     idx = np.arange(1, len(x) + 1)
     lo = np.maximum(0, idx - window)
     return (c[idx] - c[lo]) / (idx - lo)
+
+
+def task_means(chains: dict[int, dict[int, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Per task index (as a string, for JSON), each figure's mean over the seeds whose chain met the task;
+    `chains` is seed -> task -> figure -> value (both lifelong studies' per-task figures)."""
+    tasks = sorted({t for c in chains.values() for t in c})
+    figures = {f: None for c in chains.values() for fs in c.values() for f in fs}
+    return {str(t): {f: float(np.mean([c[t][f] for c in chains.values() if t in c])) for f in figures} for t in tasks}

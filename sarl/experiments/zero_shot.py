@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
+from sarl.experiments.chains import family_task
 from sarl.experiments.episode_log import EpisodeLog
-from sarl.experiments.family_chains import family_task
 from sarl.experiments.family_headroom import descriptor_regression
 from sarl.experiments.lifelong_family import FAMILY_REPORT, family_report
 from sarl.experiments.runner import Experiment, Profile

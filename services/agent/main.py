@@ -14,7 +14,7 @@ from services.agent.progress import ProgressFile
 from services.agent.service import SERVICE, AgentService
 from services.agent.trajectory_recorder import TrajectoryRecorder
 from services.inbox import PACES, RECEIVE_MODES, Inbox
-from services.options import endpoints, option, parse_options
+from services.options import connect_option, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
@@ -22,9 +22,7 @@ from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 @dataclass(frozen=True)
 class AgentOptions:
     robot: str = option(DEFAULT_ROBOT, "the robot's id (its keys are sarl/<robot>/...)")
-    connect: str | None = option(
-        None, "zenoh endpoint(s), comma-separated (default: SARL_ZENOH_CONNECT, else tcp/127.0.0.1:7447)"
-    )
+    connect: str | None = connect_option()
     curriculum: Path | None = option(
         None, "curriculum JSON (services/agent/curriculum.py; default: the five paper tasks)"
     )

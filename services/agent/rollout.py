@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from schemas.errors import SarlError
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import (
     READING_FIELDS,
@@ -35,7 +36,7 @@ class Env(Protocol):
     def step(self, action: Action) -> StepResult: ...
 
 
-class EpisodeLost(RuntimeError):
+class EpisodeLost(SarlError, RuntimeError):
     """The environment stopped answering mid-episode (killed, hung, or the episode reset under us): the
     episode cannot be completed and is abandoned, never sent as a trajectory."""
 
@@ -45,7 +46,7 @@ class Preempted(EpisodeLost):
     the episode is abandoned, and the next waits until control comes back."""
 
 
-class StopRequested(RuntimeError):
+class StopRequested(SarlError, RuntimeError):
     """The rollout was asked to stop before its episode ended."""
 
 

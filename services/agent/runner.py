@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from schemas.errors import SarlError
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
@@ -50,7 +51,7 @@ def episode_start(curriculum_seed: int, robot: str, index: int) -> tuple[np.rand
     return rng, int(rng.integers(2**62))
 
 
-class NoProgress(RuntimeError):
+class NoProgress(SarlError, RuntimeError):
     """Episode after episode was lost: the agent cannot make progress (its process should exit non-zero,
     so that a supervisor restarts it)."""
 

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from schemas.errors import SarlError
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec
 from services.environment.core import RescueEnvCore
 
 
-class ActionRefused(ValueError):
+class ActionRefused(SarlError, ValueError):
     """An Action that must not be applied. `reason` is the name of the counter it is dropped under."""
 
     def __init__(self, reason: str, detail: str = ""):
@@ -25,7 +26,7 @@ class ActionRefused(ValueError):
         self.reason = reason
 
 
-class WrongTask(Exception):
+class WrongTask(SarlError):
     """A reset for an episode of another task than the one in force: the environment restarted on its
     default since the task was applied, say. The agent applies its task again and retries."""
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from schemas.keys import DEFAULT_ROBOT
 from services.environment.config import REWARD_OPTIONS, EnvConfig
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
-from services.options import endpoints, option, parse_options
+from services.options import connect_option, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
@@ -21,7 +21,7 @@ class EnvironmentOptions:
     robot: str = option(DEFAULT_ROBOT, "the robot's id (its keys are sarl/<robot>/...)")
     mode: str = option("lockstep", "lockstep: step per Action (training); realtime: a control clock (teleop)",
                        choices=("lockstep", "realtime"))  # fmt: skip
-    connect: str | None = option(None, "zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+    connect: str | None = connect_option()
     physics_hz: int = option(_DEFAULTS.physics_hz, "physics steps per second")
     control_hz: int = option(_DEFAULTS.control_hz, "control steps per second (physics_hz a multiple of it)")
     reward: str = option(_DEFAULTS.reward, "continuous-mode reward option (docs/learning.md, 'Reward options')",

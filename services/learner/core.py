@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.errors import SarlError
 from schemas.messages import MAX_EPISODE_STEPS, LearnerStatus, PolicyParams, Trajectory, TrajectoryAck
 from services.atomic_files import atomic_write
 from services.learner import algorithms
@@ -46,7 +47,7 @@ MAX_BUFFERED_STEPS = 200_000
 RESTORE_VERSION_GAP = 2**24
 
 
-class TrajectoryRefused(ValueError):
+class TrajectoryRefused(SarlError, ValueError):
     """A trajectory the learner will not hold (over a bound); counted and dropped by the service."""
 
 

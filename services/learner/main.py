@@ -11,7 +11,7 @@ from services.learner.core import LearnerCore
 from services.learner.journal import Journal
 from services.learner.service import MAX_HELD_BYTES, SERVICE, LearnerService
 from services.learner.settings import learner_factories
-from services.options import ConfigError, endpoints, option, parse_options
+from services.options import ConfigError, connect_option, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import SessionConfig
 
@@ -24,7 +24,7 @@ CONTROL = (
 @dataclass(frozen=True)
 class LearnerOptions:
     algorithm: str = option("pg-ella", "the algorithm to start with (swap at run time)", choices=ALGORITHM_NAMES)
-    connect: str | None = option(None, "zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+    connect: str | None = connect_option()
     checkpoint_dir: Path | None = option(
         None,
         "checkpoint directory: resumed from if it holds one, written every --checkpoint-every trajectories and "

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.errors import SarlError
 from services.atomic_files import atomic_write
 from services.policies import CloningStats
 
@@ -27,7 +28,7 @@ FORMAT = "sarl-learner-checkpoint"
 VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(SarlError, ValueError):
     """A checkpoint could not be written or read back."""
 
 

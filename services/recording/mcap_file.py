@@ -11,6 +11,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+from schemas.errors import SarlError
 from services.recording.cdr import encoder
 from services.recording.ros2_frames import RosMessage
 from services.recording.ros2_msgs import definition
@@ -18,7 +19,7 @@ from services.recording.ros2_msgs import definition
 INSTALL_HINT = "recordings need mcap and mcap-ros2-support, sarl's own dependencies: pip install -e ."
 
 
-class RecordingError(RuntimeError):
+class RecordingError(SarlError, RuntimeError):
     """A recording cannot be written or read; the message names the file and what is wrong."""
 
 

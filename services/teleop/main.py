@@ -14,7 +14,7 @@ from pathlib import Path
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import Twist
 from services.demonstrations import load_demonstrations, save_demonstrations
-from services.options import endpoints, option, parse_options
+from services.options import connect_option, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import SessionConfig
 from services.teleop.demonstration_recorder import DemonstrationRecorder
@@ -25,7 +25,7 @@ from services.teleop.terminal import run_terminal
 @dataclass(frozen=True)
 class TeleopOptions:
     robot: str = option(DEFAULT_ROBOT, "the robot to drive")
-    connect: str | None = option(None, "router endpoint, e.g. tcp/192.0.2.10:7447 (default tcp/127.0.0.1:7447)")
+    connect: str | None = connect_option()
     keys: str | None = option(None, "scripted keys, one per tick (no terminal needed)")
     rate: float = option(10.0, "Twist rate, Hz")
     key_timeout: float = option(0.5, "stop after this long without a key, s")

@@ -8,41 +8,43 @@ file closed, the summary printed.
 
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
-from services.options import comma_list, endpoints
+from services.options import comma_list, connect_option, endpoints, option, parse_options
 
 READY = "(Ctrl-C stops)"  # the last line of the start: subscribed and serving
 VIEW_NICE = 10
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", help="router endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
-    p.add_argument("--robots", help="only these robots, comma-separated (default: every robot heard)")
-    p.add_argument("--web", action="store_true", help="serve rerun's web viewer too (open the URL it prints)")
-    p.add_argument("--web-port", type=int, default=0, help="the web viewer's port (default: a free one)")
-    p.add_argument("--port", type=int, default=0, help="the relay's port, for `rerun --connect` (default: a free one)")
-    p.add_argument("--bind", default="127.0.0.1", help="address to serve on (default: %(default)s)")
-    p.add_argument("--rrd", help="also write the view to this .rrd file (`rerun FILE` replays it)")
-    p.add_argument("--seconds", type=float, help="stop after this long (default: at Ctrl-C)")
-    p.add_argument("--episodes", type=int, help="stop once this many episodes have ended, all robots together")
-    p.add_argument("--nice", type=int, default=VIEW_NICE, help="scheduling niceness (default: %(default)s)")
+@dataclass(frozen=True)
+class ViewOptions:
+    connect: str | None = connect_option()
+    robots: str | None = option(None, "only these robots, comma-separated (default: every robot heard)")
+    web: bool = option(False, "serve rerun's web viewer too (open the URL it prints)")
+    web_port: int = option(0, "the web viewer's port (default: a free one)")
+    port: int = option(0, "the relay's port, for `rerun --connect` (default: a free one)")
+    bind: str = option("127.0.0.1", "address to serve on")
+    rrd: Path | None = option(None, "also write the view to this .rrd file (`rerun FILE` replays it)")
+    seconds: float | None = option(None, "stop after this long (default: at Ctrl-C)")
+    episodes: int | None = option(None, "stop once this many episodes have ended, all robots together")
+    nice: int = option(VIEW_NICE, "scheduling niceness")
+
+    def __post_init__(self) -> None:
+        if (self.episodes is not None and self.episodes < 1) or (self.seconds is not None and self.seconds <= 0):
+            raise ValueError("--episodes and --seconds must be positive")
 
 
-def run(args) -> int:
+def run(args: ViewOptions) -> int:
     from schemas.topology import default_topology
     from services.runtime import set_from_signal_handler
     from services.session import SessionConfig, open_session
     from services.view.rerun_sink import RerunSink, ViewUnavailable
     from services.view.viewer import Viewer
 
-    if (args.episodes is not None and args.episodes < 1) or (args.seconds is not None and args.seconds <= 0):
-        print("sarl: --episodes and --seconds must be positive", file=sys.stderr)
-        return 2
     if args.nice:
         os.nice(args.nice)  # before any thread starts: rerun's and zenoh's threads inherit it
     robots = comma_list(args.robots)
@@ -75,6 +77,4 @@ def run(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="sarl view", description=__doc__.splitlines()[0])
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return run(parse_options(ViewOptions, argv, "sarl view", __doc__.splitlines()[0]))

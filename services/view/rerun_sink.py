@@ -16,6 +16,7 @@ from urllib.parse import quote
 
 import numpy as np
 
+from schemas.errors import SarlError
 from services.session import free_port
 from services.view.scene import Log
 
@@ -26,7 +27,7 @@ COLUMN_S = 0.25  # s between sends of the columns: the live view lags the robots
 INSTALL_HINT = "the live view needs the view extra: pip install 'sarl[view]' (rerun-sdk>=0.47)"
 
 
-class ViewUnavailable(RuntimeError):
+class ViewUnavailable(SarlError, RuntimeError):
     """rerun-sdk is not installed, or a port or file the view needs cannot be had."""
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.options import ConfigError, endpoints, option, parse_options
+from services.options import ConfigError, connect_option, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import SessionConfig
 from services.world_control.service import SERVICE, WorldControlService
@@ -14,7 +14,7 @@ from services.world_control.tasks import ALL_FAMILIES, DEFAULT_FAMILY, LAYOUTS, 
 
 @dataclass(frozen=True)
 class WorldControlOptions:
-    connect: str | None = option(None, "zenoh endpoint(s), comma-separated (default tcp/127.0.0.1:7447)")
+    connect: str | None = connect_option()
     seed: int = option(0, "seed of the sampled task family")
     family: str = option(DEFAULT_FAMILY, "sampled task family (tasks.py)", choices=ALL_FAMILIES)
     terrain: str = option("none", "terrain layout", choices=TERRAINS)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
 from sarl.demo import DemoPlan, run_demo
 from sarl.demo_unseen import UNSEEN_TASK
-from sarl.experiments.family_chains import family_task
+from sarl.experiments.chains import family_task
 from sarl.expert_basis import EXPERT_BASIS
 from sarl.in_process import make_env
 from services.agent.evaluation import evaluate, evaluation_seeds
@@ -22,14 +23,17 @@ from tests.helpers import endpoint, free_port, has_extra, rrd_rows
 pytestmark = pytest.mark.timeout(240)
 
 
-def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path):
+def test_demo_writes_metrics_checkpoint_curve_and_evaluated_summary(tmp_path, monkeypatch, capsys):
     """Two robots, every task evaluated at start and end on held-out starts; the summary has each task's
     start, end and θ_u figures, and only training episodes reached the learner. Then the unseen family
     task on a third robot, started from the expert basis and its descriptor: its start is the zero-shot
     policy of the restored basis (before any of its trajectories), and its mean-θ baseline ran on the
     agent's evaluation starts (θ_u in process on those seeds gives the agent's θ_u figures exactly)."""
     plan = DemoPlan(from_user=2, skid=2, others=2, evaluate=2, user_episodes=1, unseen_episodes=2)
-    out = run_demo(tmp_path, plan, listen=(endpoint(free_port()),))
+    monkeypatch.chdir(tmp_path)  # results in runs/<timestamp>, as `make demo` has them
+    out = tmp_path / run_demo(Path("runs"), plan, listen=(endpoint(free_port()),))
+    printed = capsys.readouterr().out.splitlines()  # not a terminal: rich's 80 columns, and no line past them
+    assert any(line.startswith("task robot") for line in printed) and max(map(len, printed)) <= 80, printed
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     training = [r for r in rows if not r["evaluation"]]
     assert len(training) == 6 * 2 and {int(r["task_index"]) for r in training} == {1, 2, 3, 4, 5, UNSEEN_TASK}

@@ -50,7 +50,8 @@ EXPECTED_PLOTS = {
 }
 
 
-@pytest.mark.parametrize("name", NAMES)
+# every experiment but the study on the family, whose quick profile its own test below runs and checks further
+@pytest.mark.parametrize("name", [n for n in NAMES if n != "lifelong-family"])
 def test_quick_profile_writes_episodes_results_report_and_plots(name, tmp_path):
     out = tmp_path / name
     done = _sarl("experiment", name, "--quick", "--out", str(out))
@@ -173,8 +174,8 @@ def test_bad_requests_are_one_line_errors_without_a_traceback(tmp_path):
         (("experiment", "lifelong", "--seeds", "0"), "--seeds must be >= 1"),
         (("experiment", "pg-vs-user", "--quick", "--out", str(taken)), "already exists"),
         (("experiment", "pg-vs-user", "--resume"), "--resume needs --out"),
-        (("experiment", "family", "--family", "rescue"), "--family applies to the lifelong experiment only"),
-        (("experiment", "lifelong", "--family", "skid"), "knows the rescue family, got 'skid'"),
+        (("experiment", "lifelong", "--family", "rescue"), "its own experiment, `sarl experiment lifelong-family`"),
+        (("experiment", "family", "--over-services"), "the lifelong and lifelong-family experiments only"),
         (
             ("experiment", "pg-vs-user", "--quick", "--out", str(tmp_path / "none"), "--resume"),
             "no experiment to resume",
@@ -287,24 +288,29 @@ def test_lifelong_over_the_services_runs_every_chain_through_sarl_up_and_agrees_
     with pytest.raises(CompareError, match="no readable results"):
         compare(local, tmp_path)
     bad = _sarl("experiment", "pg-vs-user", "--over-services", "--quick")
-    assert bad.returncode == 2 and "lifelong experiment only" in bad.stderr
+    assert bad.returncode == 2 and "lifelong and lifelong-family experiments only" in bad.stderr
 
 
 def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_follow_from_its_episodes(tmp_path):
-    """`lifelong --family rescue --quick`: every method and the oracle, each figure of its summary recomputed
+    """`lifelong-family --quick`: every method and the oracle, each figure of its summary recomputed
     from episodes.csv (Start: evaluations at 0 trajectories; the oracle: the family report's θ*_t), the
     forward transfer from the per-task AUCs, the zero-shot start of LPG-FTW's third task (k = 1: two tasks
     folded) differs from the mean code's, and every target's verdict follows from its value."""
     from sarl.experiments.lifelong_family import MAIN, family_report, task_figures
 
     out = tmp_path / "fam"
-    done = _sarl("experiment", "lifelong", "--family", "rescue", "--quick", "--out", str(out))
+    done = _sarl("experiment", "lifelong-family", "--quick", "--out", str(out))
     assert done.returncode == 0, done.stderr[-3000:]
     f = json.loads((out / "results.json").read_text())
-    assert f["profile"]["family"] == "rescue" and f["plots"] == [
-        "start_and_auc_by_position.png",
-        "lpg_ftw_differences.png",
-    ]
+    assert (
+        f["experiment"] == "lifelong-family"
+        and f["family"] == "rescue"
+        and f["plots"]
+        == [
+            "start_and_auc_by_position.png",
+            "lpg_ftw_differences.png",
+        ]
+    )
     assert set(f["summary"]) == {f"{m}/pgpe" for m in MAIN} | {"oracle"}
     rows = [r for r in csv.DictReader((out / "episodes.csv").open()) if r["kind"] == "eval"]
     for label, figures in f["summary"].items():
@@ -343,7 +349,7 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
     report = (out / "report.md").read_text()
     assert "lpg-ftw start over the oracle's" in f["targets"] and "Targets" in report and "Real time" in report
     # --interim on the finished run: the same means as the report's, for every chain, from the job files alone
-    interim = _sarl("experiment", "lifelong", "--family", "rescue", "--quick", "--out", str(out), "--interim")
+    interim = _sarl("experiment", "lifelong-family", "--quick", "--out", str(out), "--interim")
     assert interim.returncode == 0, interim.stderr[-2000:]
     for label, figures in f["summary"].items():
         row = next(line for line in interim.stdout.splitlines() if line.startswith(f"| {label} |"))
@@ -353,24 +359,28 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
             assert float(cell.rstrip("%")) == pytest.approx(100 * figures[figure]["mean"], abs=0.051), (label, figure)
 
 
-def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start():
+def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start(tmp_path):
     """LPG-FTW on three family tasks through `sarl up --family rescue --sync`: every task's curve and its
     Final (the curriculum's last stage) come from the agent's metrics; the first task starts at θ_u on the
-    same held-out starts as in process, so that evaluation is equal; the learner ran on the rich features.
-    In process, the chain's first two tasks are those of a chain of only them (what `sarl compare` of a
-    shorter run beside a longer one relies on)."""
-    from sarl.experiments.family_chains import FamilyChainJob, run_family_chain
+    same held-out starts as in process, so that evaluation is equal; the learner ran the chain's settings,
+    handed to it as its --config file (the rich features, k = 1, PGPE). In process, the chain's first two
+    tasks are those of a chain of only them (what `sarl compare` of a shorter run beside a longer one
+    relies on)."""
+    from sarl.experiments.chains import ChainJob, run_chain, settings
     from sarl.experiments.lifelong_family import task_figures
-    from sarl.experiments.over_services import family_learner_args, run_family_chain_over_services
+    from sarl.experiments.over_services import learner_config, run_chain_over_services
+    from services.learner.settings import LearnerSettings
 
-    job = FamilyChainJob("lpg-ftw", "pgpe", 0, (7, 8, 9), budget=4, eval_every=2, n_eval=2, k=1,
-                         pg={"batch_size": 2}, over_services=True)  # fmt: skip
-    args = family_learner_args(job)
-    assert "lpg-ftw.pg.features=rich" in args and "lpg-ftw.pg.mirror=false" in args and "lpg-ftw.k=1" in args
-    assert "lpg-ftw.base=pgpe" in args
-    over = run_family_chain_over_services(job)
-    local = run_family_chain(job)
-    shorter = run_family_chain(dataclasses.replace(job, tasks=(7, 8), over_services=False))
+    job = ChainJob("lpg-ftw", "pgpe", 0, (7, 8, 9), budget=4, eval_every=2, n_eval=2, k=1, pg={"batch_size": 2},
+                   over_services=True, study="family")  # fmt: skip
+    args = learner_config(job, tmp_path)
+    assert args[:2] == ["--algorithm", "lpg-ftw"] and args[2] == "--config"
+    handed = LearnerSettings.from_file(Path(args[3]), "lpg-ftw")
+    assert handed == settings(job) and handed.config.pg.features == "rich" and not handed.config.pg.mirror
+    assert (handed.config.k, handed.config.base, handed.config.pg.batch_size) == (1, "pgpe", 2)
+    over = run_chain_over_services(job)
+    local = run_chain(job)
+    shorter = run_chain(dataclasses.replace(job, tasks=(7, 8), over_services=False))
     assert shorter["tasks"] == local["tasks"][:2]  # a chain's first tasks do not depend on the later ones
     assert [t["task"] for t in over["tasks"]] == [7, 8, 9] and [t["task"] for t in over["final"]] == [7, 8, 9]
     assert all(len(t["curve"]) == 3 and t["curve"][0]["episodes"] == 2 for t in over["tasks"])
@@ -379,4 +389,4 @@ def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_f
     assert not [t for t in over["tasks"] if "update" in t]  # not measured over the services: Tune stands for it
     assert set(task_figures(over)) == {7, 8, 9}
     with pytest.raises(ValueError, match="in process only"):
-        family_learner_args(FamilyChainJob("regression", "reinforce", 0, (7,), budget=2, eval_every=2))
+        learner_config(ChainJob("regression", "reinforce", 0, (7,), budget=2, eval_every=2), tmp_path)

@@ -13,7 +13,7 @@ import pytest
 
 from sarl import expert_basis
 from sarl.demo_unseen import UNSEEN_TASK
-from sarl.experiments.family_chains import family_task
+from sarl.experiments.chains import family_task
 from sarl.experiments.lifelong_family import family_report
 from services.learner.core import LearnerCore
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -150,3 +150,21 @@ def test_compare_a_shorter_family_run_with_the_longer_ones_first_tasks(tmp_path)
     (other / "results.json").write_text(json.dumps({**over, "orders": [o[::-1] for o in over["orders"]]}))
     with pytest.raises(CompareError, match="do not begin with"):
         compare(full, other)
+
+
+@dataclass(frozen=True)
+class _Grown:
+    """_Job as it would be once it gained a field whose default keeps the old behaviour."""
+
+    value: int
+    log: str | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def test_a_jobs_identity_is_its_fields_off_their_defaults_and_not_its_log():
+    """A job whose class gained a defaulted field keeps its identity (a study resumed on newer code keeps
+    its finished jobs); a changed value is another job; where it logs is not part of it."""
+    assert runner.job_id(_Job(3, log="a.csv")) == runner.job_id(_Job(3, log="b.csv"))
+    assert runner.job_id(_Grown(3)) == runner.job_id(_Job(3))
+    assert runner.job_id(_Grown(3, extra={"k": 1})) != runner.job_id(_Job(3))
+    assert runner.job_id(_Job(4)) != runner.job_id(_Job(3))

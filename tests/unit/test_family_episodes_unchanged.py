@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl.experiments.family_chains import FamilyChainJob, family_task, run_family_chain
+from sarl.experiments.chains import ChainJob, family_task, run_chain
 from sarl.experiments.lifelong_family import family_report
 from sarl.in_process import make_env
 from services.agent.rollout import EpisodeTag, rollout
@@ -39,8 +39,8 @@ def _episode_rows(t) -> np.ndarray:
     return np.column_stack([t.states, t.readings, actions, np.r_[np.nan, t.rewards]])
 
 
-def _chain_arrays(job: FamilyChainJob) -> np.ndarray:
-    r = run_family_chain(job)
+def _chain_arrays(job: ChainJob) -> np.ndarray:
+    r = run_chain(job)
     rows = []
     for t in r["tasks"]:
         rows.append([e["success_rate"] for e in t["curve"]] + [e["mean_return"] for e in t["curve"]])
@@ -74,7 +74,7 @@ def record() -> dict[str, np.ndarray]:
     finally:
         env.core.close()
     for method in ("scratch", "pg-ella"):
-        job = FamilyChainJob(method, "pgpe", 0, (13, 6), budget=4, eval_every=2, n_eval=2, k=1, pg={"batch_size": 2})
+        job = ChainJob(method, "pgpe", 0, (13, 6), budget=4, eval_every=2, n_eval=2, k=1, pg={"batch_size": 2})
         out[f"chain/{method}"] = _chain_arrays(job)
     return out
 

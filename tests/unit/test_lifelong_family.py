@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sarl.experiments import lifelong_family as lf
-from sarl.experiments.family_chains import family_task
+from sarl.experiments.chains import family_task
 from sarl.experiments.runner import ExperimentError, Profile
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from sarl.experiments.family_chains import family_task
+from sarl.experiments.chains import family_task
 from sarl.in_process import make_env
 from schemas.codec import decode, encode
 from schemas.messages import PolicyParams, Trajectory

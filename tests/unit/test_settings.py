@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from schemas.messages import PolicyParams
 from services.learner import algorithms
 from services.learner.core import LearnerCore
+from services.learner.enac import ENAC
 from services.learner.gaussian_pg import PGConfig, refusal
+from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig
-from services.learner.settings import learner_factories
+from services.learner.pgpe import PGPE
+from services.learner.q_learning import QConfig
+from services.learner.settings import LearnerSettings, learner_factories
 
 
 def test_file_and_overrides_reach_the_learners(tmp_path):
@@ -76,3 +82,31 @@ def test_a_policy_that_does_not_fit_is_refused_with_its_reason():
         "not carried, tasks [2]: q-learning policy of task 2 has no theta (a Q table does not carry over)"
     ]
     assert algorithms.carry_over(old, q) == ["not carried, tasks [3]: Q-learning takes no PG policy"]
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        LearnerSettings("reinforce", PGConfig(initial="user", transfer="previous")),
+        LearnerSettings("enac", dataclasses.replace(ENAC.default_config, epsilon=0.2, sigma_init=(0.25, 0.5))),
+        LearnerSettings("pgpe", dataclasses.replace(PGPE.default_config, features="rich", mirror=False)),
+        LearnerSettings("pg-ella", PGELLAConfig(base="pgpe", observe_tasks=4, pg=PGConfig(batch_size=2))),
+        LearnerSettings("lpg-ftw", LPGFTWConfig(k=2, update_tasks=5, zero_shot_weights="success")),
+        LearnerSettings("q-learning", QConfig(kind="3d", alpha=0.05)),
+    ],
+    ids=lambda s: s.algorithm,
+)
+def test_settings_written_as_the_learners_config_file_read_back_the_same(settings, tmp_path):
+    """One typed object, written once as the learner's --config TOML (what a chain over the services hands
+    its learner), reads back equal: every field, nested base-learner settings, tuples and None defaults."""
+    path = tmp_path / "learner.toml"
+    path.write_text(settings.to_toml())
+    assert LearnerSettings.from_file(path, settings.algorithm) == settings
+    assert type(settings.make()).__name__ == type(algorithms.make(settings.algorithm)).__name__
+
+
+def test_settings_refuse_a_config_of_another_algorithm_or_an_unknown_algorithm():
+    with pytest.raises(ValueError, match="pg-ella takes a PGELLAConfig, got a PGConfig"):
+        LearnerSettings("pg-ella", PGConfig())
+    with pytest.raises(ValueError, match="unknown algorithm 'ppo'"):
+        LearnerSettings("ppo", PGConfig())
