@@ -312,7 +312,7 @@ def run(
         settle()
         rss["end"] = {s: _rss_mib(pids[s]) for s in SERVICES}
         rss["peak"] = {s: _rss_mib(pids[s], "VmHWM") for s in SERVICES}
-        learner_drops = query(sup.router, keys.service_status("learner", "0"), None, ServiceStatus, 5.0).dropped
+        learner_drops = _learner_drops(sup.router, kinds["8 MB trajectory"])
         if keys.agent_trajectory(ROBOT) in publishers and long:
             rss["after_long"] = _valid_long(session, sup.router, long, rng) | {"before": rss["end"]["learner"]}
             rss["after_long"]["learner"] = _rss_mib(pids["learner"])
@@ -358,6 +358,20 @@ def run(
         "large_by_kind": dict(kinds),
         "restarts": restarts,
     }
+
+
+def _learner_drops(reader, too_long: int, timeout: float = 60.0) -> dict[str, int]:
+    """The learner's drops once it has accounted for the `too_long` trajectories sent (each refused after
+    it was read, or unread when busy), or as they stand after `timeout` s: it journals each before its
+    receipt, so the last may still be on its way to disk when the queries are all answered."""
+    deadline = time.monotonic() + timeout
+    while True:
+        dropped = query(reader, keys.service_status("learner", "0"), None, ServiceStatus, 5.0).dropped
+        if dropped.get("refused trajectory", 0) + dropped.get("over the byte cap", 0) >= too_long:
+            return dropped
+        if time.monotonic() > deadline:
+            return dropped
+        time.sleep(0.2)  # polling its count: a drop publishes no event
 
 
 def _valid_long(session, reader, n: int, rng: np.random.Generator) -> dict:

@@ -54,7 +54,7 @@ def _profile_settings(profile: Profile) -> dict:
             "sampled": 1,
             "budget": 10,
             "eval_every": 5,
-            "n_eval": 2,
+            "n_eval": 1,
             "ablation_tasks": 3,
             "ablations": 2,
             "ablation_seeds": profile.seeds,

@@ -49,7 +49,7 @@ ABLATIONS = (
 
 def settings(profile: Profile) -> dict:
     if profile.quick:
-        out = {"tasks": 3, "budget": 4, "eval_every": 2, "n_eval": 2, "k": 1, "pg": {"batch_size": 2},
+        out = {"tasks": 3, "budget": 4, "eval_every": 2, "n_eval": 1, "k": 1, "pg": {"batch_size": 2},
                "bases": ["pgpe"], "lpg_ftw": LPG_FTW, "ablation_tasks": 3, "ablations": ["zero-shot off"],
                "ablation_seeds": profile.seeds}  # fmt: skip
     else:  # PGPE: the one base learner that learns a family task's correction within the budget (docs/lifelong.md)

@@ -84,7 +84,7 @@ def convergence(evals: list[dict]) -> int | None:
 
 def _settings(profile: Profile) -> dict:
     if profile.quick:
-        return {"episodes": 40, "eval_every": 20, "n_eval": 2, "window": 10}
+        return {"episodes": 20, "eval_every": 10, "n_eval": 2, "window": 5}
     return {"episodes": 600, "eval_every": 100, "n_eval": 20, "window": 50}
 
 

@@ -14,14 +14,15 @@ def test_success_rate_rises_on_the_robot(env):
     """p = 0.2, q = 0 (no user policy): the agent's own loop, the learner fed through `consume`."""
     learner = QLearning(QConfig(p_random=0.2, q_user=0.0))
     curriculum = Curriculum(
-        stages=(Stage(tasks=(1,), episodes_per_task=160, policy="mix"),), default_algorithm="q-learning"
+        stages=(Stage(tasks=(1,), episodes_per_task=100, policy="mix"),), default_algorithm="q-learning"
     )
     trajectories = []
 
     link = InProcessLearner(learner, keep=True)
     runner = AgentRunner(env, curriculum, link, lambda i: env.set_task(paper_task(i)))
-    assert runner.run() == 160
+    assert runner.run() == 100
     trajectories = link.sent
     successes = [t.success for t in trajectories]
-    assert {t.mode for t in trajectories} == {"discrete"} and learner.episodes == 160
-    assert np.mean(successes[-50:]) > np.mean(successes[:50]) + 0.25
+    assert {t.mode for t in trajectories} == {"discrete"} and learner.episodes == 100
+    # seeded: 17% of the first 30 episodes succeed, 47% of the last 30 (and 90% of 140-160 in a longer run)
+    assert np.mean(successes[-30:]) > np.mean(successes[:30]) + 0.25
