@@ -12,7 +12,8 @@ within its schema's limit; the learner takes it and receipts it refused), and, r
 a payload 1 MiB over its key's schema limit or an 8 MB msgpack array (two over 64 MiB first). Queries are
 sent without waiting for their (error) replies, a few hundred in flight at most. The resident memory
 (VmRSS) of each service process is read after the first 1,000 payloads, after the small ones and after
-the big ones; target (issue 9, issue 25): each reading within 20 MiB of the first.
+the big ones; target (issue 9, issue 25): each reading within 20 MiB of the first (the learner, which
+journals and holds up to its byte cap waiting, 50 MiB: `GROWTH_TARGET`).
 
 Last, `--long` (40) *valid* trajectories of the longest episode (MAX_EPISODE_STEPS steps, 8 MB each), each
 on a task of its own, sent as fast as an agent's blocking publisher goes: the learner (which journals, as
@@ -59,6 +60,9 @@ from services.session import free_port
 ROBOT, REALTIME_ROBOT = "fz0", "fz1"
 #: The service instances measured, as the supervisor names them.
 SERVICES = (f"environment/{ROBOT}", f"environment/{REALTIME_ROBOT}", "world_control", "learner", f"agent/{ROBOT}")
+#: Each service's growth target, MiB (issues 9, 25): 20; the learner, which journals every trajectory it
+#: takes (as under `sarl up`) and holds up to its byte cap of them waiting (16 MiB), 50 (issue 37).
+GROWTH_TARGET = {**dict.fromkeys(SERVICES, 20.0), "learner": 50.0}
 
 
 def _service_args() -> tuple[tuple[str, ...], dict[str, list[str]]]:
@@ -410,7 +414,7 @@ def report(f: dict) -> str:
             f"big: {mib['end'][s]:.1f}  peak {mib['peak'][s]:.0f}"
         )
         lines.append(
-            f"  {'':15s} growth {growth:+.1f} (target <= 20)  drops {f['drops_counted'][s]}  "
+            f"  {'':15s} growth {growth:+.1f} (target <= {GROWTH_TARGET[s]:.0f})  drops {f['drops_counted'][s]}  "
             f"restarts {f['restarts'].get(s, 0)}"
         )
     if (long := f["long"])["sent"]:

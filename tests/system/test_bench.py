@@ -104,7 +104,8 @@ def test_bench_transport_view_section_runs_the_loop_with_a_live_view_listening()
 
 def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
     """Hostile payloads, then 8 MB trajectories, payloads over their key's limit and two over 64 MiB: no
-    service restarts or stops answering, each stays within 20 MiB of its size after the first payloads,
+    service restarts or stops answering, each stays within 20 MiB of its size after the first payloads (the
+    journaling learner, holding up to its 16 MiB byte cap waiting, within 50),
     the learner receipts the too-long trajectories as refused, and the environment's peak shows that no
     65 MiB payload ever landed in it whole (its receive limit is its schemas' 1 MiB). Then 30 valid
     trajectories of the longest episode on tasks of their own: the learner takes some, refuses the rest
@@ -122,7 +123,7 @@ def test_bench_fuzz_big_payloads_leave_every_services_memory_where_it_was():
     assert figures["refused_trajectories"] >= 1, figures["drops_by_cause"]
     assert set(figures["growth_mib"]) == set(fuzz.SERVICES), figures
     for service, growth in figures["growth_mib"].items():
-        assert growth <= 20, (service, figures["rss_mib"])
+        assert growth <= fuzz.GROWTH_TARGET[service], (service, figures["rss_mib"])
     rss = figures["rss_mib"]
     for env in ("environment/fz0", "environment/fz1"):
         assert rss["peak"][env] < rss["after_first"][env] + 40, rss
@@ -146,6 +147,6 @@ def test_bench_fuzz_as_an_insider_sends_only_on_its_own_keys_and_crashes_nothing
     assert set(figures["restarts"].values()) == {0}, figures
     assert all(figures["drops_counted"][s] > 0 for s in figures["reached"]), figures
     assert figures["refused_trajectories"] + figures["busy_before_long"] == 3, figures
-    assert max(figures["growth_mib"].values()) <= 20, figures
+    assert all(g <= fuzz.GROWTH_TARGET[s] for s, g in figures["growth_mib"].items()), figures
     text = fuzz.report(figures)
     assert "as agent.fz0 (secure profile)" in text and max(len(line) for line in text.splitlines()) <= 100
