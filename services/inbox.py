@@ -114,6 +114,28 @@ _ASKED = object()  # in `_queue`: a query waits in `_asked`
 ASKED_LIMIT = 1024  # queries waiting at once in an unbounded inbox; beyond, each is answered busy
 
 
+class ByteBudget:
+    """The bytes a byte-capped subscription's waiting samples hold (`Inbox.subscribe(max_bytes=...)`): `take`
+    admits a sample if nothing waits or it fits under `cap` (so one alone, however large, always goes
+    through), `give` returns its bytes once it is taken. Thread-safe: zenoh's receive thread takes, the
+    main thread gives."""
+
+    def __init__(self, cap: int):
+        self.cap, self.held = cap, 0
+        self._lock = threading.Lock()
+
+    def take(self, size: int) -> bool:
+        with self._lock:
+            if self.held > 0 and self.held + size > self.cap:
+                return False
+            self.held += size
+            return True
+
+    def give(self, size: int) -> None:
+        with self._lock:
+            self.held -= size
+
+
 class CountedRing:
     """The newest `size` samples of a subscription, filled on zenoh's receive thread (the callback only
     appends) and taken with `try_recv` like a zenoh channel; `counter[0]` counts the samples pushed out
@@ -149,8 +171,7 @@ class Inbox:
         self._asked: collections.deque = collections.deque()
         self._asked_limit = capacity or ASKED_LIMIT  # a bounded inbox bounds its queries alike
         self._typical_wait = 0.0  # running average of how long a channel wait took until a job, s
-        self._held_bytes = 0  # payload bytes queued by byte-capped subscriptions (`subscribe(max_bytes=...)`)
-        self._bytes_lock = threading.Lock()
+        self._budget: ByteBudget | None = None  # of a byte-capped subscription (`subscribe(max_bytes=...)`)
         if receive == "channel":
             tighten_timer_slack()  # the thread that will poll is the one building the inbox
 
@@ -179,8 +200,10 @@ class Inbox:
         if max_bytes is not None:
             if self.receive != "direct":
                 raise ValueError(f"a byte cap needs the direct receive mode, not {self.receive!r}")
-            over = refuse or (lambda _sample: None)
-            return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put_capped(wrap, s, max_bytes, over),
+            if self._budget is not None:
+                raise ValueError("an inbox holds one byte-capped subscription")
+            self._budget, over = ByteBudget(max_bytes), refuse or (lambda _sample: None)
+            return self.rt.subscribe(key, zenoh.handlers.Callback(lambda s: self._put_capped(wrap, s, over),
                                                                   indirect=False))  # fmt: skip
         if newest and self.receive == "channel":
             entity = self.rt.subscribe(key, zenoh.handlers.RingChannel(newest))
@@ -240,14 +263,11 @@ class Inbox:
 
         return self.serve(key, asked, fifo=fifo)
 
-    def _put_capped(self, wrap, sample: zenoh.Sample, max_bytes: int, refuse) -> None:
-        size = len(sample.payload)
-        with self._bytes_lock:
-            over = self._held_bytes > 0 and self._held_bytes + size > max_bytes
-            if not over:
-                self._held_bytes += size
-        if over:
-            why = f"a {size}-byte message refused: {self._held_bytes} bytes wait, the cap is {max_bytes} (busy)"
+    def _put_capped(self, wrap, sample: zenoh.Sample, refuse) -> None:
+        size, budget = len(sample.payload), self._budget
+        assert budget is not None
+        if not budget.take(size):
+            why = f"a {size}-byte message refused: {budget.held} bytes wait, the cap is {budget.cap} (busy)"
             self.rt.count_drop("over the byte cap", why)
             refuse(sample)
             return
@@ -255,8 +275,8 @@ class Inbox:
 
     @property
     def held_bytes(self) -> int:
-        """Payload bytes that byte-capped subscriptions hold, waiting to be taken."""
-        return self._held_bytes
+        """Payload bytes the byte-capped subscription holds, waiting to be taken."""
+        return self._budget.held if self._budget is not None else 0
 
     def _put(self, item: Any, q: zenoh.Query | None) -> None:
         if item is None:
@@ -294,9 +314,8 @@ class Inbox:
             try:
                 job = wrap(raw)
             finally:
-                if size:
-                    with self._bytes_lock:
-                        self._held_bytes -= size
+                if size and self._budget is not None:
+                    self._budget.give(size)
             if job is not None:
                 return job
 

@@ -37,6 +37,7 @@ from typing import Literal
 import numpy as np
 
 from sarl.experiments.episode_log import EpisodeLog
+from sarl.experiments.family_headroom import descriptor_regression
 from sarl.in_process import make_env
 from schemas.messages import TaskSpec
 from services.agent.evaluation import Evaluation, evaluate, evaluation_seeds
@@ -222,8 +223,6 @@ class _Chain:
 
 def _start(learner, job: ChainJob, spec: TaskSpec, tuned: dict[int, tuple]) -> None:
     """Give the task the start of a method that sets it from outside the learner (through `adopt`)."""
-    from sarl.experiments.family_headroom import descriptor_regression
-
     if job.method == "single-best":
         theta = np.array(job.single_best)
     elif job.method == "regression" and len(tuned) >= 2:

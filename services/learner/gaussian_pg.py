@@ -134,6 +134,18 @@ class PGConfig:
         return asdict(self)
 
 
+def lifelong_config_from_dict(cls: type, values: dict, what: str):
+    """A lifelong learner's config `cls` (its own fields and `pg`, the base learner's PGConfig) from JSON/TOML
+    values; an unknown key is a ValueError naming it and the known ones (`what`: the learner's name)."""
+    values = dict(values)
+    pg = PGConfig.from_dict(values.pop("pg", {}))
+    known = {f.name for f in fields(cls)} - {"pg"}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown {what} setting(s) {unknown}; known: {', '.join(sorted(known))}, pg")
+    return cls(pg=pg, **values)
+
+
 def refusal(params: PolicyParams, fmap: FeatureMap) -> str | None:
     """Why another learner's policy cannot start a task of ours (on `fmap`), or None if it fits."""
     if params.theta is None:

@@ -46,7 +46,7 @@ import numpy as np
 
 from services.learner.descriptors import check_map
 from services.learner.enac import compatible_regression
-from services.learner.gaussian_pg import LIFELONG_BASES, Batch, PGConfig
+from services.learner.gaussian_pg import LIFELONG_BASES, Batch, PGConfig, lifelong_config_from_dict
 from services.learner.pg_ella_basis import gaussian_hessian, mat, reward_weights, to_theta, vec
 from services.learner.reinforce import advantages, baselined_mean, discounted_return, score, start_features
 from services.learner.step_size import step_scale
@@ -107,16 +107,7 @@ class LPGFTWConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> LPGFTWConfig:
-        values = dict(values)
-        pg = PGConfig.from_dict(values.pop("pg", {}))
-        known = {"k", "mu", "lam", "base", "gradient_term", "normalize_hessian", "update_tasks", "zero_shot",
-                 "zero_shot_map", "zero_shot_ridge", "zero_shot_mu", "zero_shot_weights",
-                 "outside_sigma", "residual"}  # fmt: skip
-        if set(values) - known:
-            raise ValueError(
-                f"unknown LPG-FTW setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
-            )
-        return cls(pg=pg, **values)
+        return lifelong_config_from_dict(cls, values, "LPG-FTW")
 
 
 def soft(x: np.ndarray, t: float) -> np.ndarray:

@@ -29,7 +29,7 @@ from schemas.messages import PolicyParams
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
 from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
-from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig, adoptable_theta
+from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig, adoptable_theta, lifelong_config_from_dict
 from services.learner.lifelong_pg import BASE_LEARNERS, LifelongPGLearner
 from services.learner.pg_ella_basis import PGELLA, SEEDINGS, TaskModel, gaussian_hessian, to_theta, to_vec
 from services.learner.pgpe import exploring, search_size, theta_basis, theta_step
@@ -84,15 +84,7 @@ class PGELLAConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> PGELLAConfig:
-        values = dict(values)
-        pg = PGConfig.from_dict(values.pop("pg", {}))
-        known = {"k", "mu", "lam", "base", "warm_start", "normalize_hessian", "seeding", "observe_tasks",
-                 "zero_shot", "zero_shot_map", "zero_shot_ridge", "zero_shot_mu"}  # fmt: skip
-        if set(values) - known:
-            raise ValueError(
-                f"unknown PG-ELLA setting(s) {sorted(set(values) - known)}; known: {', '.join(sorted(known))}, pg"
-            )
-        return cls(pg=pg, **values)
+        return lifelong_config_from_dict(cls, values, "PG-ELLA")
 
 
 class PGELLALearner(LifelongPGLearner):

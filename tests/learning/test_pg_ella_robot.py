@@ -25,7 +25,9 @@ def test_warm_start_on_an_unseen_task_beats_pi_u_by_30_points():
     """PG-ELLA (PGPE base, from θ_u) learns the three tasks in 60 trajectories each; the held-out task's
     warm start (its exploratory session, one antithetic pair run with the basis's mean policy, encoded
     against L) then beats θ_u by ≥ 30 points on 20 evaluation starts. Seeds 0-2 of this curriculum all
-    reach 100% there against θ_u's 10% (measured when the test was written)."""
+    reach 100% there against θ_u's 10% (measured when the test was written). What this shows is that the
+    warm start carries the learned tasks' θ over, not that a basis beats naive transfer: the skid tasks
+    share one tuned controller (results/transfer-headroom: the mean tuned θ scores 99% on every task)."""
     learner = PGELLALearner(PGELLAConfig(base="pgpe", k=2, pg=PGConfig(initial="user", batch_size=2)))
     train_env = LockstepEnv(RescueEnvCore(EnvConfig(reward="exit"), SKID.get(TRAIN[0])), "tb0")
     eval_env = LockstepEnv(RescueEnvCore(EnvConfig(), SKID.get(HELD_OUT)), "tb0")

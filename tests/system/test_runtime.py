@@ -231,16 +231,19 @@ def test_a_byte_capped_subscription_refuses_past_its_cap_and_frees_what_it_hands
         ServiceRuntime("learner", "0", SessionConfig(connect=(endpoint(net),)), handle_signals=False) as rt,
         client(net) as other,
     ):
-        inbox, refused = Inbox(rt, "direct", capacity=0), []
-        inbox.subscribe(keys.agent_trajectory("tb5"), lambda s: s.payload.to_bytes(), max_bytes=2500,
-                        refuse=lambda s: refused.append(len(s.payload)))  # fmt: skip
+        inbox, refused, both = Inbox(rt, "direct", capacity=0), [], threading.Event()
+
+        def refuse(sample) -> None:
+            refused.append(len(sample.payload))
+            if len(refused) == 2:
+                both.set()
+
+        inbox.subscribe(keys.agent_trajectory("tb5"), lambda s: s.payload.to_bytes(), max_bytes=2500, refuse=refuse)
         _until_subscribed(other, keys.agent_trajectory("tb5"), b"p", inbox)
         block = zenoh.CongestionControl.BLOCK
         for size in (1000, 1000, 1000, 3000):  # the third would make 3000 waiting: refused; the big one too
             other.put(keys.agent_trajectory("tb5"), bytes(size), congestion_control=block)
-        deadline = time.monotonic() + 10
-        while len(refused) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)  # polling the callback's list, with a deadline
+        assert both.wait(10), refused
         assert refused == [1000, 3000] and inbox.held_bytes == 2000 and rt.dropped["over the byte cap"] == 2
         assert [len(inbox.next(timeout=5)) for _ in range(2)] == [1000, 1000] and inbox.held_bytes == 0
         other.put(keys.agent_trajectory("tb5"), bytes(3000), congestion_control=block)  # alone: let in

@@ -331,3 +331,15 @@ def test_progress_file_round_trips_and_refuses_what_it_cannot_use(tmp_path):
     )
     with pytest.raises(SystemExit, match=r"field\(s\) \['episode'\] of the wrong type"):
         saved.load()
+
+
+def test_a_byte_budget_admits_one_sample_alone_and_then_only_what_fits():
+    from services.inbox import ByteBudget
+
+    budget = ByteBudget(2500)
+    assert budget.take(3000)  # nothing waits: one alone goes through, however large
+    assert not budget.take(1)  # past the cap while it waits
+    budget.give(3000)
+    assert budget.take(1000) and budget.take(1500) and not budget.take(1)  # exactly at the cap, then full
+    budget.give(1000)
+    assert budget.take(1000) and budget.held == 2500
