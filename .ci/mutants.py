@@ -58,6 +58,12 @@ MUTANTS = (
         ("tests/unit/test_pgpe.py",),
     ),
     Mutant(
+        "cma-es: the worst candidates recombined instead of the best (eq. C1)",
+        (("services/learner/cma_es.py", "best = np.argsort(-returns, kind=\"stable\")",
+          "best = np.argsort(returns, kind=\"stable\")"),),
+        ("tests/unit/test_cma_es.py",),
+    ),
+    Mutant(
         "pg-ella: the base-learner step it takes into α reversed",
         (("services/learner/pg_ella.py", "return to_vec(stepped.theta), hessian, stepped.sigma",
           "return to_vec(2 * policy.theta - stepped.theta), hessian, stepped.sigma"),),

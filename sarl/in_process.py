@@ -122,10 +122,10 @@ class LearnResult:
 
 
 def make_learner(algorithm: str, pg: dict):
-    """A PG learner (REINFORCE, eNAC, PGPE, PG-ELLA or LPG-FTW) with the base-learner settings `pg` (PGConfig
+    """A PG learner (REINFORCE, eNAC, PGPE, CMA-ES, PG-ELLA or LPG-FTW) with the base-learner settings `pg` (PGConfig
     fields)."""
-    if algorithm not in ("reinforce", "enac", "pgpe", "pg-ella", "lpg-ftw"):
-        raise ValueError(f"a learning job runs a PG learner (reinforce, enac, pgpe, pg-ella, lpg-ftw), "
+    if algorithm not in ("reinforce", "enac", "pgpe", "cma-es", "pg-ella", "lpg-ftw"):
+        raise ValueError(f"a learning job runs a PG learner (reinforce, enac, pgpe, cma-es, pg-ella, lpg-ftw), "
                          f"got {algorithm!r}")  # fmt: skip
     if algorithm in ("pg-ella", "lpg-ftw"):
         lifelong = PGELLAConfig if algorithm == "pg-ella" else LPGFTWConfig

@@ -36,7 +36,7 @@ RobotId = Annotated[
     Field(description="robot id, a key-expression chunk: letters, digits, '_' or '-' (default 'tb0')"),
 ]
 #: The learners, by their wire name: the one definition every registry and CLI choice derives from.
-Algorithm = Literal["q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw", "pgpe"]
+Algorithm = Literal["q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw", "pgpe", "cma-es"]
 ALGORITHM_NAMES: tuple[str, ...] = get_args(Algorithm)
 EpisodeMode = Literal["continuous", "discrete"]
 PolicySource = Literal["learned", "user", "mix", "random", "teleop"]

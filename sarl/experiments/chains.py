@@ -40,7 +40,7 @@ from sarl.experiments.episode_log import EpisodeLog
 from sarl.experiments.family_headroom import descriptor_regression
 from sarl.in_process import make_env
 from schemas.messages import TaskSpec
-from services.agent.evaluation import Evaluation, evaluate, evaluation_seeds
+from services.agent.evaluation import Evaluation, check_seeds, evaluate, evaluation_seeds
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.features import DEFAULT_FEATURES, RICH
@@ -94,11 +94,14 @@ def family_task(index: int) -> TaskSpec:
 
 @dataclass(frozen=True)
 class ChainJob:
-    """One chain. tasks: task indices of the study's catalog, in the order met; learner: the lifelong
+    """One chain. tasks: task indices of the study's catalog, in the order met; budget: trajectories a task
+    (with `criterion`, the cap); learner: the lifelong
     learner's settings beyond k and base (PGELLAConfig or LPGFTWConfig fields: observe_tasks, zero_shot,
     ...); pg: PGConfig fields over the base learner's defaults; single_best: the family's single best θ
     (2, n) (``single-best``); oracle: θ*_t per task of `tasks`, in order (``oracle``); log: a CSV path the
-    chain appends one row per episode to (None: no log)."""
+    chain appends one row per episode to (None: no log); criterion: train a task to criterion (`_train_task`):
+    until its deterministic policy succeeds on at least this share of `n_check` check starts, checked at 0
+    trajectories and every `check_every` after (None: every task takes the whole budget)."""
 
     method: str
     base: str
@@ -117,6 +120,9 @@ class ChainJob:
     over_services: bool = False
     study: Literal["friction", "family"] = "family"
     log: str | None = None
+    criterion: float | None = None
+    check_every: int = 10
+    n_check: int = 10
 
     def __post_init__(self) -> None:
         if self.method not in METHODS or self.base not in LIFELONG_BASES:
@@ -129,6 +135,9 @@ class ChainJob:
             raise ValueError("single_best is the single-best method's θ, and only its")
         if self.method == "oracle" and (self.oracle is None or len(self.oracle) != len(self.tasks)):
             raise ValueError("the oracle needs θ*_t for each of its tasks")
+        if self.criterion is not None and not (0 < self.criterion <= 1 and self.check_every >= 1 and self.n_check >= 1):
+            raise ValueError(f"criterion must be in (0, 1] with check_every >= 1 and n_check >= 1, got "
+                             f"{self.criterion}, {self.check_every}, {self.n_check}")  # fmt: skip
 
     @property
     def name(self) -> str:
@@ -179,6 +188,8 @@ class _Chain:
 
     def __init__(self, job: ChainJob):
         self.job, self.study, self.seeds = job, STUDIES[job.study], evaluation_seeds(job.n_eval)
+        self.check_seeds = check_seeds(job.n_check)
+        self.check_episodes = 0
         first = self.study.task(job.tasks[0])
         self.train_env = make_env(first, EnvConfig(reward=job.reward))  # type: ignore[arg-type]
         self.eval_env = make_env(first)  # evaluation: the paper's reward, success within the time limit
@@ -201,6 +212,12 @@ class _Chain:
         if self.log and curve:
             self.log.evaluation(self.job.name, self.job.method, self.job.seed, task, n, e, position)
         return e
+
+    def check(self, policy, task: int) -> float:
+        """A train-to-criterion check: the published policy's success rate on the check starts (a stream no
+        report uses; counted apart from training trajectories and from the report's evaluations)."""
+        self.check_episodes += len(self.check_seeds)
+        return evaluate(self.eval_env, policy.deterministic(), task, self.check_seeds).success_rate
 
     def train(self, learner, spec: TaskSpec, n: int, position: int) -> None:
         """One learned trajectory of the task's published policy (carrying its descriptor) into `consume`."""
@@ -249,19 +266,12 @@ def run_chain(job: ChainJob) -> dict:
             chain.eval_env.set_task(spec)
             _start(learner, job, spec, tuned)
             descriptor = chain.descriptor(spec)
-            curve, at, start = [], [], published(learner, index, descriptor)
-            for n in range(job.budget + 1):
-                if n % job.eval_every == 0:
-                    policy = start if n == 0 else published(learner, index, descriptor)
-                    curve.append(chain.evaluate(policy, index, n, position))
-                    at.append(n)
-                if n < job.budget:
-                    chain.train(learner, spec, n, position)
+            start = published(learner, index, descriptor)
+            record = {"position": position, "task": index, "name": spec.name,
+                      **_train_task(chain, learner, spec, position, start)}  # fmt: skip
             theta = np.array(published(learner, index, descriptor).theta)
             tuned[index] = (spec.descriptor, theta)
-            record = {"position": position, "task": index, "name": spec.name, "at": at,
-                      "curve": [asdict(e) for e in curve], "start_theta": np.asarray(start.theta).tolist(),
-                      "theta": theta.tolist()}  # fmt: skip
+            record.update(start_theta=np.asarray(start.theta).tolist(), theta=theta.tolist())
             if isinstance(learner, LPGFTWLearner):
                 learner.end_task(index)
             model = modelled_theta(learner, index)
@@ -277,6 +287,42 @@ def run_chain(job: ChainJob) -> dict:
         return out
     finally:
         chain.close()
+
+
+def _train_task(chain: _Chain, learner, spec: TaskSpec, position: int, start) -> dict:
+    """Train one task: {at, curve} (the report's evaluations at 0, eval_every, ... trajectories), and with a
+    criterion {checks: [[n, success], ...], solved, trajectories, check_episodes}. A task that meets the
+    criterion stops there: its Tune is evaluated on the report's starts at that count (a lucky check does
+    not make it), and since its policy no longer changes, the rest of its curve up to the cap is that Tune."""
+    job, index, descriptor = chain.job, spec.index, chain.descriptor(spec)
+    curve, at, checks, n = [], [], [], 0
+    checked = chain.check_episodes
+    while True:
+        evaluated, checked_now = n % job.eval_every == 0, job.criterion is not None and n % job.check_every == 0
+        if evaluated or checked_now:
+            policy = start if n == 0 else published(learner, index, descriptor)
+        if evaluated:
+            curve.append(chain.evaluate(policy, index, n, position))
+            at.append(n)
+        if checked_now:
+            checks.append([n, chain.check(policy, index)])
+            if checks[-1][1] >= job.criterion:
+                break
+        if n == job.budget:
+            break
+        chain.train(learner, spec, n, position)
+        n += 1
+    if job.criterion is None:
+        return {"at": at, "curve": [asdict(e) for e in curve]}
+    if at[-1] != n:  # Tune at the count it stopped at, on the report's starts
+        curve.append(chain.evaluate(published(learner, index, descriptor), index, n, position))
+        at.append(n)
+    if n < job.budget:
+        curve.append(curve[-1])
+        at.append(job.budget)
+    solved = checks[-1][1] >= job.criterion
+    return {"at": at, "curve": [asdict(e) for e in curve], "checks": checks, "solved": solved, "trajectories": n,
+            "check_episodes": chain.check_episodes - checked}  # fmt: skip
 
 
 def _final(learner, job: ChainJob, chain: _Chain, records: list[dict]) -> list[dict]:

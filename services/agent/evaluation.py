@@ -20,11 +20,19 @@ from services.policies import THETA_USER, GaussianLinearPolicy, Policy, RandomPo
 EVALUATION_SEED = 2014
 #: Seed of the starts a tuned controller is chosen on: neither training's nor evaluation's.
 TUNING_SEED = 7
+#: Seed of the starts a train-to-criterion check runs on (`check_seeds`): neither training's, nor any report's
+#: evaluation starts, nor tuning's, so a task that stops on a lucky check is not scored on that luck.
+CHECK_SEED = 4242
 #: Evaluation starts per task of every learning figure.
 EVALUATION_STARTS = 50
 #: The tuned controller's grid: θ = [[k_d, 0], [0, k_ω]], i.e. v_l = k_d d cos ω, v_ω = k_ω ω.
 #: θ_u's (0.5, 2) is a grid point, so on its tuning starts the tuned controller is never worse than θ_u.
 TUNING_GRID: dict[str, tuple[float, ...]] = {"k_d": (0.1, 0.2, 0.35, 0.5), "k_omega": (2.0, 4.0, 7.0)}
+
+
+def check_seeds(n: int) -> list[int]:
+    """`n` episode seeds for a train-to-criterion check (the stream `CHECK_SEED`)."""
+    return evaluation_seeds(n, CHECK_SEED)
 
 
 def evaluation_seeds(n: int, seed: int = EVALUATION_SEED) -> list[int]:

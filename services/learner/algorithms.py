@@ -21,6 +21,7 @@ import numpy as np
 
 from schemas.messages import ALGORITHM_NAMES, PolicyParams, Trajectory
 from services.learner import persistence as ps
+from services.learner.cma_es import CMAES
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import refusal
 from services.learner.lpg_ftw import LPGFTWLearner
@@ -40,7 +41,8 @@ class Learner(Protocol):
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]: ...
 
 
-REGISTRY: dict[str, Any] = {cls.name: cls for cls in (QLearning, Reinforce, PGELLALearner, ENAC, LPGFTWLearner, PGPE)}
+_CLASSES = (QLearning, Reinforce, PGELLALearner, ENAC, LPGFTWLearner, PGPE, CMAES)
+REGISTRY: dict[str, Any] = {cls.name: cls for cls in _CLASSES}
 if tuple(REGISTRY) != ALGORITHM_NAMES:
     raise ImportError(f"learner registry {tuple(REGISTRY)} does not match the wire's {ALGORITHM_NAMES}")
 

@@ -52,6 +52,7 @@ class PGConfig:
     parameter_sigma, pgpe_alpha, return_window, return_floor, pgpe_alpha_sigma: PGPE's initial σ_p, α, the
     returns s_R is the std of, the least s_R in return units, and σ_p's rate (0: fixed) (`pgpe.py`, eqs.
     P1-P3; docs/lifelong.md, "PGPE").
+    cma_sigma, cma_population: CMA-ES's first step size σ₀ and population λ (0: its default) (`cma_es.py`).
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
@@ -82,6 +83,10 @@ class PGConfig:
     return_window: int = 20
     return_floor: float = 10.0
     pgpe_alpha_sigma: float = 0.1
+    # CMA-ES (cma_es.py): its first step size σ₀ (in θ's units; a generation's candidates are θ + σ A z) and
+    # its population λ (0: the tutorial's 4 + ⌊3 ln d⌋).
+    cma_sigma: float = 0.5
+    cma_population: int = 0
 
     def __post_init__(self) -> None:
         StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
@@ -103,6 +108,9 @@ class PGConfig:
         if not (self.return_floor >= 0 and self.pgpe_alpha_sigma >= 0):
             raise ValueError(f"need return_floor >= 0 and pgpe_alpha_sigma >= 0, got {self.return_floor}, "
                              f"{self.pgpe_alpha_sigma}")  # fmt: skip
+        if not (0 < self.cma_sigma <= 10 and (self.cma_population == 0 or self.cma_population >= 2)):
+            raise ValueError(f"need 0 < cma_sigma <= 10 and cma_population 0 (the default) or >= 2, got "
+                             f"{self.cma_sigma}, {self.cma_population}")  # fmt: skip
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
         if self.mirror and feature_map(self.features).mirror_mask is None:  # (an unknown name is refused here)

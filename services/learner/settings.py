@@ -9,6 +9,8 @@ A file has one table per algorithm, each optional (every key is a field of that 
     batch_size = 20
     [pgpe]                 # PGConfig too: parameter_sigma, pgpe_alpha, batch_size (2: one twin pair)
     parameter_sigma = 0.2
+    [cma-es]               # PGConfig too: cma_sigma (σ₀), cma_population (λ; 0 the default)
+    cma_sigma = 0.5
     [pg-ella]              # PGELLAConfig: k, mu, lam, base ("reinforce" | "enac" | "pgpe"), zero_shot
     base = "enac"
     [pg-ella.pg]           # the base learner's PGConfig
@@ -63,6 +65,7 @@ _BUILDERS = {
     "pg-ella": PGELLAConfig.from_dict,
     "lpg-ftw": LPGFTWConfig.from_dict,
     "pgpe": lambda values: PGConfig.from_dict(values, PGPE.default_config),
+    "cma-es": PGConfig.from_dict,
 }
 
 

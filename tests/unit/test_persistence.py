@@ -3,6 +3,7 @@ an interrupted save leaves the previous checkpoint intact."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,11 @@ def _fed(name, rng):
             _trajectory(rng, t, seq=i).model_copy(update={"parameter_noise": rng.normal(size=m)})
             for i, t in enumerate([1, 1, 1, 2, 1])
         ]
+    elif name == "cma-es":  # a generation of λ = 4 closed on task 1 and one in progress on tasks 1 and 2
+        algo = algorithms.make(name, config=PGConfig(cma_population=4))
+        m = search_size(replace(algo.config, mirror=False))
+        trajs = [_trajectory(rng, t, seq=i).model_copy(update={"parameter_noise": rng.normal(size=m)})
+                 for i, t in enumerate([1, 1, 2, 1, 1, 1, 2])]  # fmt: skip
     else:  # the lifelong learners: tasks 1, 2, 3, back to 1 (LPG-FTW folds at each switch)
         lifelong = LPGFTWConfig if name == "lpg-ftw" else PGELLAConfig
         algo = algorithms.make(name, config=lifelong(k=2, pg=PGConfig(batch_size=2)))

@@ -1,0 +1,265 @@
+"""CMA-ES, the covariance matrix adaptation evolution strategy (Hansen, "The CMA Evolution Strategy: A
+Tutorial", arXiv:1604.00772, 2016), as the maths of sarl's `cma-es` learner (docs/lifelong.md, "CMA-ES").
+Pure numpy; no wire, no learner state beyond one search's.
+
+| symbol | shape  | meaning                                                                       |
+|--------|--------|-------------------------------------------------------------------------------|
+| m      | (n,)   | the mean searched (vec θ)                                                     |
+| σ      | scalar | the step size                                                                  |
+| C      | (n, n) | the covariance of the search distribution, C = B D² Bᵀ                       |
+| A      | (n, n) | C's square root B D: a candidate is x = m + σ A z, z ~ N(0, I)               |
+| y_i    | (n,)   | candidate i's step (x_i − m)/σ = A z_i                                       |
+| p_σ    | (n,)   | the conjugate evolution path (step size)                                     |
+| p_c    | (n,)   | the evolution path (covariance)                                               |
+| λ, μ   | ints   | candidates a generation, and how many of the best recombine (μ = ⌊λ/2⌋)      |
+| w_i    | (μ,)   | the recombination weights, μ_eff = 1/Σ w_i²                                  |
+
+A generation ranks its λ candidates by return (the highest first) and then, with ⟨y⟩_w = Σ_{i≤μ} w_i y_{i:λ}:
+
+    m   ← m + c_m σ ⟨y⟩_w                                                          (eq. C1)
+    p_σ ← (1 − c_σ) p_σ + √(c_σ (2 − c_σ) μ_eff) C^{-1/2} ⟨y⟩_w                     (eq. C2)
+    σ   ← σ exp(c_σ/d_σ (‖p_σ‖ / E‖N(0, I)‖ − 1))                                   (eq. C3)
+    p_c ← (1 − c_c) p_c + h_σ √(c_c (2 − c_c) μ_eff) ⟨y⟩_w                          (eq. C4)
+    C   ← (1 + c₁ δ(h_σ) − c₁ − c_μ) C + c₁ p_c p_cᵀ + c_μ Σ_{i≤μ} w_i y_{i:λ} y_{i:λ}ᵀ   (eq. C5)
+
+with the tutorial's default constants (`Constants`), positive weights only (no active CMA), and
+δ(h_σ) = (1 − h_σ) c_c (2 − c_c). h_σ stalls p_c while ‖p_σ‖ is large, so that a fast rise of σ does not
+stretch C along the path as well. Why an evolution strategy here: eq. C3 lets σ grow while successive
+steps point the same way, so a task whose solution lies far from the start (the rescue family's bearing
+corrections, a bias of several units) is reached in a few dozen generations, where PGPE's σ_p, which grows
+by at most 1.5 a session and only after draws that paid, stays near its start.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import ClassVar
+
+import numpy as np
+
+from schemas.messages import PolicyParams, Trajectory
+from services.features import FeatureMap
+from services.learner import persistence as ps
+from services.learner.gaussian_pg import GaussianTasks, PGConfig, consume_continuous
+from services.learner.reinforce import discounted_return
+from services.policies import ParameterExploringPolicy, gaussian_params
+
+
+def default_population(n: int) -> int:
+    """λ = 4 + ⌊3 ln n⌋, the tutorial's default (12 for n = 20)."""
+    return 4 + int(3 * math.log(n))
+
+
+@dataclass(frozen=True)
+class Constants:
+    """The strategy's constants for dimension n and population λ (the tutorial's Table 1)."""
+
+    n: int
+    lam: int
+    weights: np.ndarray  # (μ,), positive, summing to 1
+    mu_eff: float
+    c_sigma: float
+    d_sigma: float
+    c_c: float
+    c_1: float
+    c_mu: float
+    c_m: float
+    chi_n: float  # E‖N(0, I_n)‖
+
+    @classmethod
+    def of(cls, n: int, lam: int) -> Constants:
+        if n < 1 or lam < 2:
+            raise ValueError(f"CMA-ES needs n >= 1 and a population of at least 2, got n={n}, λ={lam}")
+        mu = lam // 2
+        raw = math.log((lam + 1) / 2) - np.log(np.arange(1, mu + 1))
+        weights = raw / raw.sum()
+        mu_eff = float(1.0 / np.sum(weights**2))
+        c_sigma = (mu_eff + 2) / (n + mu_eff + 5)
+        d_sigma = 1 + 2 * max(0.0, math.sqrt((mu_eff - 1) / (n + 1)) - 1) + c_sigma
+        c_c = (4 + mu_eff / n) / (n + 4 + 2 * mu_eff / n)
+        c_1 = 2 / ((n + 1.3) ** 2 + mu_eff)
+        c_mu = min(1 - c_1, 2 * (mu_eff - 2 + 1 / mu_eff) / ((n + 2) ** 2 + mu_eff))
+        chi_n = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n**2))
+        return cls(n, lam, weights, mu_eff, c_sigma, d_sigma, c_c, c_1, c_mu, 1.0, chi_n)
+
+
+@dataclass(frozen=True)
+class Search:
+    """One search's state: m (n,), σ, C (n, n), p_σ, p_c (n,) and the generations taken."""
+
+    mean: np.ndarray
+    sigma: float
+    cov: np.ndarray
+    p_sigma: np.ndarray
+    p_c: np.ndarray
+    generation: int = 0
+
+    @classmethod
+    def start(cls, mean: np.ndarray, sigma: float) -> Search:
+        """A fresh search at `mean` (any shape: it is flattened) with C = I."""
+        m = np.asarray(mean, np.float64).reshape(-1)
+        if not (sigma > 0 and math.isfinite(sigma)):
+            raise ValueError(f"CMA-ES needs a positive finite σ, got {sigma}")
+        n = m.size
+        return cls(m.copy(), float(sigma), np.eye(n), np.zeros(n), np.zeros(n))
+
+    @property
+    def n(self) -> int:
+        return self.mean.size
+
+    def sqrt_cov(self) -> np.ndarray:
+        """A = B D, with A Aᵀ = C (the directions an agent's z is mapped through)."""
+        eigenvalues, B = np.linalg.eigh(self.cov)
+        return B * np.sqrt(np.maximum(eigenvalues, 0.0))
+
+    def inv_sqrt_cov(self) -> np.ndarray:
+        """C^{-1/2} = B D⁻¹ Bᵀ."""
+        eigenvalues, B = np.linalg.eigh(self.cov)
+        return (B / np.sqrt(np.maximum(eigenvalues, 1e-300))) @ B.T
+
+
+def update(search: Search, steps: np.ndarray, returns: np.ndarray, constants: Constants) -> Search:
+    """One generation: `steps` (λ, n) the candidates' y_i = (x_i − m)/σ, `returns` (λ,) their returns, higher
+    better. Returns the next search (eqs. C1-C5). ValueError when the shapes do not match the constants."""
+    steps, returns = np.asarray(steps, np.float64), np.asarray(returns, np.float64)
+    k = constants
+    if steps.shape != (k.lam, search.n) or returns.shape != (k.lam,):
+        raise ValueError(f"a generation is {k.lam} steps of {search.n} and their returns, got {steps.shape} "
+                         f"and {returns.shape}")  # fmt: skip
+    best = np.argsort(-returns, kind="stable")[: len(k.weights)]
+    y_w = k.weights @ steps[best]
+    mean = search.mean + k.c_m * search.sigma * y_w  # eq. C1
+    p_sigma = (1 - k.c_sigma) * search.p_sigma + math.sqrt(
+        k.c_sigma * (2 - k.c_sigma) * k.mu_eff
+    ) * search.inv_sqrt_cov() @ y_w  # eq. C2
+    norm = float(np.linalg.norm(p_sigma))
+    sigma = search.sigma * math.exp(k.c_sigma / k.d_sigma * (norm / k.chi_n - 1))  # eq. C3
+    g = search.generation + 1
+    h_sigma = norm / math.sqrt(1 - (1 - k.c_sigma) ** (2 * g)) < (1.4 + 2 / (search.n + 1)) * k.chi_n
+    p_c = (1 - k.c_c) * search.p_c + h_sigma * math.sqrt(k.c_c * (2 - k.c_c) * k.mu_eff) * y_w  # eq. C4
+    delta = (1 - h_sigma) * k.c_c * (2 - k.c_c)
+    rank_mu = (steps[best].T * k.weights) @ steps[best]
+    cov = (1 + k.c_1 * delta - k.c_1 - k.c_mu) * search.cov + k.c_1 * np.outer(p_c, p_c) + k.c_mu * rank_mu  # eq. C5
+    cov = (cov + cov.T) / 2  # keep it symmetric against rounding
+    return replace(search, mean=mean, sigma=sigma, cov=cov, p_sigma=p_sigma, p_c=p_c, generation=g)
+
+
+class Generation:
+    """Per task: the search and the steps y_i and returns R_i of the generation in progress."""
+
+    def __init__(self, search: Search):
+        self.search = search
+        self.root = search.sqrt_cov()  # A of this generation: what the agent's z went through
+        self.steps: list[np.ndarray] = []
+        self.returns: list[float] = []
+
+    def add(self, z: np.ndarray | None, ret: float) -> None:
+        """An episode at x = m + A z (z ~ N(0, σ² I), as the agent drew it; None: z = 0, the mean): its
+        y = A z / σ. ValueError when z does not have n entries."""
+        n = self.search.n
+        z = np.zeros(n) if z is None else np.asarray(z, np.float64)
+        if z.shape != (n,):
+            raise ValueError(f"parameter_noise has {z.size} entries, CMA-ES searches {n}")
+        self.steps.append(self.root @ z / self.search.sigma)
+        self.returns.append(float(ret))
+
+
+class CMAES:
+    """Single-task CMA-ES on vec θ: per task one search, started at the task's first θ (θ_u, or what
+    `initial`, `transfer`, cloning or an adoption gives it) with σ₀ = `cma_sigma`, stepped every λ learned
+    episodes (eqs. C1-C5). The published policy is the mean θ = m with the generation's σ and A on the
+    parameter-exploring wire (`ParameterExploringPolicy`: the agent runs m + A z, z ~ N(0, σ² I), and
+    sends z back)."""
+
+    name: ClassVar[str] = "cma-es"
+    on_policy: ClassVar[bool] = True  # a generation's candidates come from its own (m, σ, C) (core.py)
+    default_config: ClassVar[PGConfig] = PGConfig()
+
+    def __init__(self, config: PGConfig | None = None):
+        self.config = config or self.default_config
+        self.tasks = GaussianTasks(self.config)
+        self.generations: dict[int, Generation] = {}
+
+    @property
+    def feature_map(self) -> FeatureMap:
+        return self.config.feature_map
+
+    def constants(self) -> Constants:
+        n = self.tasks.initial_theta().size
+        return Constants.of(n, self.config.cma_population or default_population(n))
+
+    def generation(self, task: int) -> Generation:
+        """The task's generation in progress (a new search at the task's θ when it has none)."""
+        if task not in self.generations:
+            self.generations[task] = Generation(Search.start(self.tasks.policy(task).theta, self.config.cma_sigma))
+        return self.generations[task]
+
+    def observe(self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                from_user: bool = False, noise: np.ndarray | None = None) -> bool:  # fmt: skip
+        """Take one episode (with its z); True when the published policy changed (a generation's end, or a
+        user episode cloned into θ, which restarts the search there)."""
+        if from_user:
+            self.generations.pop(task, None)
+            return self.tasks.observe(task, (inputs, actions, rewards), True, lambda p, b: p)
+        generation, k = self.generation(task), self.constants()
+        generation.add(noise, discounted_return(rewards, self.config.gamma))
+        if len(generation.steps) < k.lam:
+            return False
+        search = update(generation.search, np.array(generation.steps), np.array(generation.returns), k)
+        policy = self.tasks.policy(task)
+        self.tasks.policies[task] = replace(policy, theta=search.mean.reshape(policy.theta.shape))
+        self.tasks.updates[task] = search.generation
+        self.generations[task] = Generation(search)
+        return True
+
+    def consume(self, trajectory: Trajectory) -> list[int]:
+        return consume_continuous(self.observe, trajectory, self.feature_map, pgpe=True)
+
+    def acting_policy(self, task: int) -> ParameterExploringPolicy:
+        generation = self.generation(task)
+        return ParameterExploringPolicy(self.tasks.policy(task), generation.search.sigma, generation.root)
+
+    def policy_params(self, task: int, version: int) -> PolicyParams:
+        return gaussian_params(self.name, task, version, self.acting_policy(task))
+
+    def known_tasks(self) -> list[int]:
+        return sorted(self.tasks.policies)
+
+    def buffered_steps(self) -> int:
+        return 0  # a generation holds each episode's y and return, not its steps
+
+    def adopt(self, params: PolicyParams) -> bool:
+        """Start a task from another PG learner's policy: a new search at its θ."""
+        self.generations.pop(params.task_index, None)
+        return self.tasks.adopt(params)
+
+    def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
+        meta, arrays = self.tasks.state_dict()
+        g = self.generations
+        meta["cma"] = {str(t): {"sigma": x.search.sigma, "generation": x.search.generation} for t, x in g.items()}
+        packed = {
+            **ps.pack_task_arrays("cma_mean", {t: x.search.mean for t, x in g.items()}),
+            **ps.pack_task_arrays("cma_cov", {t: x.search.cov for t, x in g.items()}),
+            **ps.pack_task_arrays("cma_p_sigma", {t: x.search.p_sigma for t, x in g.items()}),
+            **ps.pack_task_arrays("cma_p_c", {t: x.search.p_c for t, x in g.items()}),
+            **ps.pack_task_arrays("cma_steps", {t: np.array(x.steps).reshape(len(x.steps), -1) for t, x in g.items()}),
+            **ps.pack_task_arrays("cma_returns", {t: np.array(x.returns) for t, x in g.items()}),
+        }
+        return meta, {**arrays, **packed}
+
+    @classmethod
+    def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> CMAES:
+        learner = cls()
+        learner.tasks = GaussianTasks.from_state(meta, arrays)
+        learner.config = learner.tasks.config
+        part = {name: ps.unpack_task_arrays(f"cma_{name}", arrays) for name in
+                ("mean", "cov", "p_sigma", "p_c", "steps", "returns")}  # fmt: skip
+        for key, scalars in meta.get("cma", {}).items():
+            t = int(key)
+            search = Search(part["mean"][t], float(scalars["sigma"]), part["cov"][t], part["p_sigma"][t],
+                            part["p_c"][t], int(scalars["generation"]))  # fmt: skip
+            generation = Generation(search)
+            generation.steps, generation.returns = list(part["steps"][t]), part["returns"][t].tolist()
+            learner.generations[t] = generation
+        return learner

@@ -1,0 +1,132 @@
+"""CMA-ES (services/learner/cma_es.py): the strategy's generation (eqs. C1-C5) finds a known optimum far
+from its start, growing σ on the way; the learner runs it over the parameter-exploring wire (the agent's z
+through A, with A Aᵀ = C), steps once a generation, checkpoints mid-generation bit for bit, and refuses a z
+of the wrong length."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from schemas.codec import decode, encode
+from schemas.messages import PolicyParams, Trajectory
+from services.features import RICH
+from services.learner import algorithms
+from services.learner.cma_es import CMAES, Constants, Search, default_population, update
+from services.learner.gaussian_pg import PGConfig
+from services.policies import ParameterExploringPolicy, from_params
+
+RICH_PG = PGConfig(features=RICH.name, mirror=False, initial="zero", cma_sigma=0.5)
+
+
+def _episode(task: int, z: np.ndarray | None, ret: float, seq: int = 0, h: int = 3) -> Trajectory:
+    """A continuous learned episode whose return is `ret` (one reward), carrying z."""
+    return Trajectory(
+        episode=seq, seq=seq, task_index=task, states=np.ones((h + 1, 2)), discrete_states=np.zeros((h + 1, 4), int),
+        actions=np.zeros((h, 2)), action_indices=np.full(h, -1), rewards=np.r_[ret, np.zeros(h - 1)],
+        readings=np.zeros((h + 1, 5)), terminated=False, truncated=True, success=False, parameter_noise=z,
+    )  # fmt: skip
+
+
+def _minimize(target: np.ndarray, sigma0: float, generations: int, rng: np.random.Generator) -> list[Search]:
+    """The strategy alone on the return −‖x − target‖²; every generation's search."""
+    search = Search.start(np.zeros(target.size), sigma0)
+    k = Constants.of(target.size, default_population(target.size))
+    out = [search]
+    for _ in range(generations):
+        steps = search.sqrt_cov() @ rng.standard_normal((target.size, k.lam))
+        candidates = search.mean + search.sigma * steps.T
+        search = update(search, steps.T, -np.sum((candidates - target) ** 2, axis=1), k)
+        out.append(search)
+    return out
+
+
+def test_the_tutorials_constants():
+    k = Constants.of(20, default_population(20))
+    assert k.lam == 12 and len(k.weights) == 6 and np.isclose(k.weights.sum(), 1.0)
+    assert np.all(np.diff(k.weights) < 0)  # the better a candidate, the more it weighs
+    assert 3.0 < k.mu_eff < 4.0 and 0 < k.c_1 + k.c_mu < 1
+    with pytest.raises(ValueError, match="population of at least 2"):
+        Constants.of(20, 1)
+
+
+def test_a_far_optimum_is_reached_and_sigma_grows_toward_it():
+    """The bias a rescue task needs is several units from θ_u: σ₀ = 0.5 must grow to cross that distance."""
+    target = np.full(20, 3.0)
+    searches = _minimize(target, 0.5, 150, np.random.default_rng(0))
+    assert max(s.sigma for s in searches[:40]) > 2 * 0.5  # eq. C3 lengthens the steps while they agree
+    assert np.linalg.norm(searches[-1].mean - target) < 1e-2 * np.linalg.norm(target)
+    assert searches[-1].sigma < 0.05  # and shortens them at the optimum
+
+
+def test_the_covariance_learns_an_ill_conditioned_valley():
+    """On −Σ 10^(3i/(n−1)) x_i², C's eigenvalues spread out along the curvature (the smallest axis last)."""
+    n, rng = 6, np.random.default_rng(3)
+    scales = 10.0 ** (3 * np.arange(n) / (n - 1))
+    search, k = Search.start(np.ones(n), 0.5), Constants.of(n, default_population(n))
+    for _ in range(200):
+        steps = search.sqrt_cov() @ rng.standard_normal((n, k.lam))
+        x = search.mean + search.sigma * steps.T
+        search = update(search, steps.T, -(x**2) @ scales, k)
+    assert np.sum(search.mean**2 * scales) < 1e-6
+    variances = np.diag(search.cov)
+    assert variances[0] > 10 * variances[-1]  # more spread where the valley is flat
+
+
+def test_the_learner_steps_once_a_generation_over_the_wire_and_finds_the_optimum():
+    learner = algorithms.make("cma-es", config=RICH_PG)
+    lam = learner.constants().lam
+    target = np.random.default_rng(1).normal(size=(2, RICH.n))
+    rng, start = np.random.default_rng(2), np.linalg.norm(target)
+    for seq in range(60 * lam):
+        params = decode(PolicyParams, encode(learner.policy_params(4, seq)))
+        policy = from_params(params)
+        assert isinstance(policy, ParameterExploringPolicy)
+        g = learner.generations[4]
+        assert np.allclose(params.noise_basis @ params.noise_basis.T, g.search.cov)  # A Aᵀ = C
+        assert params.parameter_sigma == g.search.sigma
+        run, z = policy.draw(rng)
+        changed = learner.consume(_episode(4, z, -float(np.sum((run.theta - target) ** 2)), seq))
+        assert changed == ([4] if (seq + 1) % lam == 0 else [])  # the policy moves at a generation's end
+    end = np.linalg.norm(learner.tasks.policy(4).theta - target)
+    assert end < 0.05 * start, (start, end)
+    assert learner.tasks.updates[4] == 60
+
+
+def test_a_checkpoint_mid_generation_restores_bit_for_bit():
+    learner = algorithms.make("cma-es", config=RICH_PG)
+    rng = np.random.default_rng(5)
+    for seq in range(learner.constants().lam + 3):
+        run, z = from_params(learner.policy_params(2, seq)).draw(rng)
+        learner.consume(_episode(2, z, float(run.theta.sum()), seq))
+    again = CMAES.from_state(*learner.state_dict())
+    for a, b in ((learner, again), (again, learner)):
+        assert a.config == b.config and a.known_tasks() == b.known_tasks()
+    g, h = learner.generations[2], again.generations[2]
+    assert np.array_equal(g.search.cov, h.search.cov) and g.search.sigma == h.search.sigma
+    assert np.array_equal(np.array(g.steps), np.array(h.steps)) and g.returns == h.returns
+    # the same episodes after the restore take both to the same next generation
+    for seq in range(20, 20 + learner.constants().lam):
+        z = rng.normal(size=2 * RICH.n)
+        for x in (learner, again):
+            x.consume(_episode(2, z, float(z.sum()), seq))
+    assert np.array_equal(learner.tasks.policy(2).theta, again.tasks.policy(2).theta)
+
+
+def test_a_wrong_length_z_is_refused_naming_it_and_an_adoption_restarts_the_search():
+    learner = algorithms.make("cma-es", config=RICH_PG)
+    with pytest.raises(ValueError, match="3 entries, CMA-ES searches 20"):
+        learner.consume(_episode(1, np.zeros(3), 0.0))
+    theta = np.full((2, RICH.n), 0.25)
+    other = algorithms.make("reinforce", config=replace(RICH_PG, initial="user"))
+    for seq in range(3):  # a generation under way, then another learner's θ: a fresh search there
+        learner.consume(_episode(1, np.ones(2 * RICH.n), 1.0, seq))
+    assert learner.adopt(other.policy_params(1, 0).model_copy(update={"theta": theta}))
+    assert np.array_equal(from_params(learner.policy_params(1, 1)).theta, theta)
+    fresh = learner.generations[1]
+    assert np.array_equal(fresh.search.mean, theta.reshape(-1)) and fresh.steps == []
+    assert fresh.search.sigma == RICH_PG.cma_sigma and fresh.search.generation == 0
+    with pytest.raises(ValueError, match="cma_sigma"):
+        replace(RICH_PG, cma_sigma=0.0)

@@ -1,0 +1,35 @@
+"""Train to criterion (sarl/experiments/chains.py, `_train_task`): a task stops once its deterministic policy
+meets the criterion on the check starts (checked at 0 trajectories and every `check_every` after) or at the
+cap; checks are counted apart from training; Tune is evaluated on the report's starts at the count it
+stopped at, and the curve stays there up to the cap."""
+
+from __future__ import annotations
+
+import pytest
+
+from sarl.experiments.chains import ChainJob, run_chain
+from services.agent.evaluation import check_seeds, evaluation_seeds
+
+
+def test_check_starts_are_a_stream_of_their_own():
+    assert not set(check_seeds(10)) & set(evaluation_seeds(50)) and check_seeds(3) == check_seeds(3)
+
+
+def test_a_task_its_start_solves_stops_at_zero_and_one_it_cannot_runs_to_the_cap():
+    # rescue task 9: θ_u succeeds from every start (docs/lifelong.md); task 6: θ_u fails from every one
+    job = ChainJob("scratch", "pgpe", 0, (9, 6), budget=4, eval_every=2, n_eval=2, criterion=0.5, check_every=2,
+                   n_check=2)  # fmt: skip
+    solved, unsolved = run_chain(job)["tasks"]
+    assert solved["checks"] == [[0, 1.0]] and solved["solved"] and solved["trajectories"] == 0
+    assert solved["check_episodes"] == 2
+    assert solved["at"] == [0, 4] and solved["curve"][0] == solved["curve"][1]  # Tune held to the cap
+    assert [n for n, _ in unsolved["checks"]] == [0, 2, 4] and not unsolved["solved"]
+    assert unsolved["trajectories"] == 4 and unsolved["check_episodes"] == 6
+    assert unsolved["at"] == [0, 2, 4]
+
+
+def test_without_a_criterion_a_record_has_no_checks_and_a_bad_criterion_is_named():
+    record = run_chain(ChainJob("scratch", "pgpe", 0, (9,), budget=2, eval_every=2, n_eval=1))["tasks"][0]
+    assert "checks" not in record and record["at"] == [0, 2]
+    with pytest.raises(ValueError, match="criterion must be in"):
+        ChainJob("scratch", "pgpe", 0, (9,), budget=2, eval_every=2, criterion=1.5)
