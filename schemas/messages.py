@@ -41,8 +41,9 @@ ALGORITHM_NAMES: tuple[str, ...] = get_args(Algorithm)
 EpisodeMode = Literal["continuous", "discrete"]
 PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
 #: Which evaluation an episode belongs to: "" a training episode; "user" θ_u alone, "start" the policy a
-#: task starts from, "end" the policy it ends with, each run deterministically on the evaluation starts.
-EvaluationPhase = Literal["", "user", "start", "end"]
+#: task starts from, "end" the policy it ends with, each run deterministically on the evaluation starts;
+#: "check" a train-to-criterion check of the task's policy, on check starts of their own (`Stage.criterion`).
+EvaluationPhase = Literal["", "user", "start", "end", "check"]
 #: preempted: a higher-priority velocity source (teleop) took the robot over (services/environment/mux.py)
 TruncationReason = Literal["", "step_limit", "left_arena", "preempted"]
 Controller = Literal["agent", "teleop"]
@@ -611,7 +612,7 @@ class EpisodeMetrics(Message):
     final_omega_deg: float = Field(ge=-180.0, le=180.0, description="ω at the end, deg")
     distance_driven: float = Field(ge=0.0, description="path length, m")
     truncation_reason: TruncationReason = ""
-    evaluation: EvaluationPhase = Field("", description="'' training; else user, start or end (deterministic)")
+    evaluation: EvaluationPhase = Field("", description="'' training; else user, start, end or check (deterministic)")
 
 
 #: Every wire model, for `sarl schema` and tests.

@@ -1,6 +1,10 @@
 """The agent's curriculum and action choice, without a network.
 
-A curriculum is a list of stages; each runs `episodes_per_task` episodes on each of its tasks in order.
+A curriculum is a list of stages; each runs `episodes_per_task` episodes on each of its tasks in order. A
+stage with a `criterion` trains each task to criterion instead: its deterministic policy is checked on
+`check_starts` starts of their own (`evaluation.check_seeds`) before its first episode and every
+`check_every` after, and the task stops at the first check that succeeds on at least that share of them,
+or at `episodes_per_task` (the cap). Check episodes are evaluation episodes (phase "check"), never learned from.
 Which policy acts (`policy`):
 
 - ``learned``: the learner's latest policy for the task (PG: a ~ N(θ φ(s), σ²); Q: greedy);
@@ -50,6 +54,12 @@ class Stage(BaseModel):
         True, description="with `evaluate`, θ_u too on the same starts when the task does not start from it"
     )
     evaluate_end: bool = Field(True, description="with `evaluate`, the task's end too (False: its start only)")
+    criterion: float | None = Field(
+        None, gt=0.0, le=1.0, description="train each task to criterion: stop once the policy succeeds on this "
+        "share of the check starts (episodes_per_task is then the cap)"
+    )  # fmt: skip
+    check_every: int = Field(10, ge=1, le=1_000_000, description="with `criterion`: trajectories between checks")
+    check_starts: int = Field(10, ge=1, le=1000, description="with `criterion`: starts of each check")
 
 
 class Curriculum(BaseModel):
@@ -61,14 +71,18 @@ class Curriculum(BaseModel):
 
     @property
     def total_episodes(self) -> int:
-        """Training episodes (evaluation episodes not counted)."""
+        """Training episodes (evaluation episodes not counted; under a criterion, at most this many)."""
         return sum(len(s.tasks) * s.episodes_per_task for s in self.stages)
 
     @property
     def most_evaluation_episodes(self) -> int:
         """An upper bound on evaluation episodes: θ_u, start and end (where the stage has them) on every
-        evaluated task."""
-        return sum((1 + s.evaluate_user + s.evaluate_end) * len(s.tasks) * s.evaluate for s in self.stages)
+        evaluated task, and every check a stage with a criterion may run."""
+        def per_task(s: Stage) -> int:
+            checks = 0 if s.criterion is None else (s.episodes_per_task // s.check_every + 1) * s.check_starts
+            return (1 + s.evaluate_user + s.evaluate_end) * s.evaluate + checks
+
+        return sum(per_task(s) * len(s.tasks) for s in self.stages)
 
 
 #: The default curriculum's episodes per task, and how many of them follow π_u first.

@@ -17,12 +17,14 @@ from services.atomic_files import atomic_write
 @dataclass(frozen=True)
 class Progress:
     """run: the run id; episode, seq: the next episode and sequence numbers; units_done: curriculum
-    steps completed (`AgentRunner._units`)."""
+    steps completed (`AgentRunner._units`); task_solved: the task in progress met its stage's criterion, so
+    its remaining training steps are skipped (a file from before criteria has none: False)."""
 
     run: str
     episode: int
     seq: int
     units_done: int
+    task_solved: bool = False
 
 
 class ProgressFile:
@@ -40,13 +42,15 @@ class ProgressFile:
             return None
         try:
             data = json.loads(self.path.read_text())
-            fields = {f.name: data[f.name] for f in dataclasses.fields(Progress)}
+            fields = {f.name: data[f.name] for f in dataclasses.fields(Progress) if f.name in data or
+                      f.default is dataclasses.MISSING}  # fmt: skip
             fingerprint = data["curriculum"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise SystemExit(f"{self.path}: unreadable agent progress ({type(exc).__name__}: {exc})") from exc
         if fingerprint != self.fingerprint:
             raise SystemExit(f"{self.path}: saved for another curriculum; remove it or use another --state-dir")
-        wrong = [name for name, value in fields.items() if not isinstance(value, str if name == "run" else int)]
+        types = {"run": str, "task_solved": bool}
+        wrong = [name for name, value in fields.items() if not isinstance(value, types.get(name, int))]
         if wrong:
             raise SystemExit(f"{self.path}: field(s) {wrong} of the wrong type")
         return Progress(**fields)

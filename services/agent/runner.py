@@ -24,7 +24,7 @@ from schemas.errors import SarlError
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
-from services.agent.evaluation import evaluation_seeds
+from services.agent.evaluation import check_seeds, evaluation_seeds
 from services.agent.progress import Progress
 from services.agent.rollout import Env, EpisodeLost, EpisodeTag, Preempted, StopRequested, rollout
 
@@ -121,6 +121,7 @@ class AgentRunner:
         self.seq = 0
         self.lost = 0  # episodes abandoned because the environment stopped answering
         self.units_done = 0  # curriculum steps completed (`_units`)
+        self.task_solved = False  # the task in progress met its stage's criterion (`_check`)
 
     def run_episode(self, task: int, stage: Stage, episode_on_task: int) -> Trajectory:
         """One episode of the curriculum on `task` (already selected); emits and returns its trajectory."""
@@ -182,7 +183,8 @@ class AgentRunner:
     def evaluate(self, task: int, stage: Stage, phase: str) -> list[Trajectory]:
         """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
         task starts from (`start`), ends with (`end`) or of π_u (`user`), once from each of the first
-        `stage.evaluate` evaluation starts. Handed to `hooks.on_evaluation`, never to the learner."""
+        `stage.evaluate` evaluation starts; a `check` (train to criterion) runs the policy `end` would on the
+        stage's check starts. Handed to `hooks.on_evaluation`, never to the learner."""
         params = self.learner.evaluation_policy(task)
         if phase == "user":
             policy, source = self.user.gaussian(), "user"
@@ -192,7 +194,8 @@ class AgentRunner:
         deterministic, rng = policy.deterministic(), np.random.default_rng(0)
         out = []
         learned = params is not None and source != "user"
-        for seed in evaluation_seeds(stage.evaluate):
+        seeds = check_seeds(stage.check_starts) if phase == "check" else evaluation_seeds(stage.evaluate)
+        for seed in seeds:
 
             def one(seed: int = seed) -> Trajectory:
                 tag = EpisodeTag(
@@ -221,26 +224,46 @@ class AgentRunner:
         if source != "user":
             self.evaluate(task, stage, "user")
 
+    def _check(self, task: int, stage: Stage) -> None:
+        """A train-to-criterion check (skipped once the task is solved): the task is solved when its policy
+        succeeds on at least `stage.criterion` of the check starts."""
+        if not self.task_solved:
+            episodes = self.evaluate(task, stage, "check")
+            self.task_solved = sum(t.success for t in episodes) >= stage.criterion * len(episodes)
+
+    def _train(self, task: int, stage: Stage, k: int) -> None:
+        if not self.task_solved:
+            self.run_episode(task, stage, k)
+
     def _units(self, task: int, stage: Stage) -> list[Callable[[], object]]:
-        """The steps of one task's part of the curriculum, in order: evaluations and training episodes. The
-        count depends on the stage alone, so a resumed run can skip the ones already done."""
+        """The steps of one task's part of the curriculum, in order: evaluations, checks and training
+        episodes. The count depends on the stage alone, so a resumed run can skip the ones already done;
+        under a criterion, the checks and episodes after the task is solved do nothing."""
         units: list[Callable[[], object]] = []
         if stage.evaluate:
             units.append(lambda: self._evaluate_user(task, stage))
             units.append(lambda: self.evaluate(task, stage, "start"))
-        units += [lambda k=k: self.run_episode(task, stage, k) for k in range(stage.episodes_per_task)]
+        if stage.criterion is None:
+            units += [lambda k=k: self.run_episode(task, stage, k) for k in range(stage.episodes_per_task)]
+        else:
+            for k in range(stage.episodes_per_task + 1):
+                if k % stage.check_every == 0:
+                    units.append(lambda: self._check(task, stage))
+                if k < stage.episodes_per_task:
+                    units.append(lambda k=k: self._train(task, stage, k))
         if stage.evaluate and stage.evaluate_end:
             units.append(lambda: self.evaluate(task, stage, "end"))
         return units
 
     def progress(self) -> Progress:
-        return Progress(run=self.run_id, episode=self.episode, seq=self.seq, units_done=self.units_done)
+        return Progress(run=self.run_id, episode=self.episode, seq=self.seq, units_done=self.units_done,
+                        task_solved=self.task_solved)  # fmt: skip
 
     def resume(self, progress: Progress) -> None:
         """Continue a run where `progress` left it: the same run id and sequence numbers (so the learner's
         exactly-once count goes on), the same episode numbers and draws, the curriculum's next step."""
         self.run_id, self.episode, self.seq = progress.run, progress.episode, progress.seq
-        self.units_done = progress.units_done
+        self.units_done, self.task_solved = progress.units_done, progress.task_solved
 
     def run(self) -> int:
         """The whole curriculum (from `units_done` on, after a `resume`); returns the number of episodes done
@@ -255,6 +278,8 @@ class AgentRunner:
                 first += len(units)
                 if not todo:
                     continue
+                if todo[0][0] == first - len(units):  # the task's first step: nothing of it is solved yet
+                    self.task_solved = False
                 spec = self.select_task(task)
                 if self.hooks.on_task is not None:
                     self.hooks.on_task(task, spec)

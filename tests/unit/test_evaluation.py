@@ -258,3 +258,45 @@ def test_an_episode_lost_while_the_agent_stops_is_a_stop_not_a_failure(env):
     stopped.stop = lambda: False  # a stop seen only by the task's query is a stop too
     with pytest.raises(StopRequested):
         stopped._reapply(3)
+
+
+def test_a_stage_with_a_criterion_checks_on_starts_of_its_own_and_stops_a_solved_task(env):
+    """Train to criterion: checks before the first episode and every `check_every` after, on check starts (not
+    the evaluation starts); a task solved at its first check trains not at all, one never solved runs to the
+    cap; the end evaluation follows either way. A run resumed after the check that solved its task skips the
+    task's remaining episodes (Progress.task_solved)."""
+    from services.agent.curriculum import Curriculum, Stage
+    from services.agent.evaluation import check_seeds
+    from services.agent.progress import Progress
+    from services.agent.runner import AgentRunner, InProcessLearner, RunHooks
+    from services.learner.enac import ENAC
+    from services.learner.gaussian_pg import PGConfig
+
+    learner = ENAC(PGConfig(batch_size=2))
+    learner.tasks.policy(1).theta = controller_theta(0.5, 2.0)  # θ_u: it reaches task 1's target from anywhere
+    # task 2 starts at θ = 0, which never succeeds
+    stage = Stage(tasks=(1, 2), episodes_per_task=4, policy="learned", evaluate=1, evaluate_user=False,
+                  criterion=1.0, check_every=2, check_starts=2)  # fmt: skip
+    curriculum = Curriculum(stages=(stage,), default_algorithm="enac")
+    assert curriculum.total_episodes == 8 and curriculum.most_evaluation_episodes == 2 * (2 + 3 * 2)
+
+    def run(progress: Progress | None = None) -> tuple[list, list]:
+        evaluated, link = [], InProcessLearner(learner, keep=True)
+        hooks = RunHooks(on_evaluation=lambda t, p: evaluated.append((t.task_index, p, t)))
+        runner = AgentRunner(env, curriculum, link, lambda i: env.set_task(paper_task(i)), hooks=hooks)
+        if progress is not None:
+            runner.resume(progress)
+        runner.run()
+        return [(task, phase) for task, phase, _ in evaluated], evaluated, link.sent
+
+    phases, evaluated, sent = run()
+    checks_of_2 = [(2, "check")] * 2 * 3  # at 0, 2 and 4 trajectories, two starts each
+    assert phases == [(1, "start"), (1, "check"), (1, "check"), (1, "end"), (2, "start"), *checks_of_2, (2, "end")]
+    assert [t.task_index for t in sent] == [2, 2, 2, 2]  # task 1 solved at 0 trajectories: none of it trained
+    checks = {tuple(np.round(t.states[0], 9)) for _, p, t in evaluated if p == "check"}
+    ends = {tuple(np.round(t.states[0], 9)) for _, p, t in evaluated if p in ("start", "end")}
+    assert len(checks) == len(check_seeds(2)) == 2 and not checks & ends  # starts of their own, the same each time
+    # resumed just after task 2's first check, as if it had solved task 2: the rest of task 2 does nothing
+    # (a task's steps: θ_u's evaluation, its start, then check, 2 episodes, check, 2 episodes, check, its end)
+    phases, _, sent = run(Progress(run="r", episode=0, seq=0, units_done=10 + 3, task_solved=True))
+    assert phases == [(2, "end")] and sent == []
