@@ -280,7 +280,11 @@ def run(
         session = insider.session() if insider else sup.router  # who sends; the router's own session reads
         pids = {c.name: c.proc.pid for c in sup.children}
         _wait_for(log, "curriculum done", 120.0)  # the agent idles from here on
-        publishers = {key: session.declare_publisher(key) for key, (how, _, _) in targets if how == "pub"}
+        # the trajectory key blocks as an agent's publisher does: a too-long trajectory the sender's own transport
+        # dropped under load would never reach the learner's count (1 of 3 once, under make test)
+        control = {keys.agent_trajectory(ROBOT): zenoh.CongestionControl.BLOCK}
+        publishers = {key: session.declare_publisher(key, congestion_control=control.get(key, DROP))
+                      for key, (how, _, _) in targets if how == "pub"}  # fmt: skip
 
         def done(_reply=None) -> None:
             pending.release()
@@ -362,6 +366,9 @@ def run(
         "large_by_kind": dict(kinds),
         "restarts": restarts,
     }
+
+
+DROP = zenoh.CongestionControl.DROP  # (zenoh's default for a publisher)
 
 
 def _learner_drops(reader, too_long: int, timeout: float = 60.0) -> dict[str, int]:
