@@ -66,6 +66,16 @@ class FeatureMap:
         return theta
 
     @property
+    def controller_mask(self) -> np.ndarray:
+        """(2, n) bool: the weights of the paper's controller (v_l on d·cos ω, v_ω on ω, θ_u's) and each
+        action's constant where the map has one: the weights a correction of a constant fault moves first
+        (CMA-ES's first covariance, `cma_es.py`)."""
+        mask = self.embed(np.eye(N_ACTIONS)) != 0
+        if "1" in self.labels:
+            mask[:, self.labels.index("1")] = True
+        return mask
+
+    @property
     def mirror_mask(self) -> np.ndarray | None:
         """The weights a mirror-symmetric policy may use (docs/learning.md, "Mirror symmetry"), if the map
         has a symmetric form: v_l even in ω (from d cos ω), v_ω odd (from ω)."""

@@ -44,6 +44,7 @@ from services.agent.evaluation import Evaluation, check_seeds, evaluate, evaluat
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.features import DEFAULT_FEATURES, RICH
+from services.learner.cma_es import CMAES
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig
 from services.learner.lpg_ftw import LPGFTWLearner
@@ -55,6 +56,8 @@ from services.learner.settings import LearnerSettings
 from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params
 from services.world_control.tasks import TaskCatalog
 
+#: A chain's base learner: a lifelong learner's (LIFELONG_BASES), or for the single-task methods CMA-ES too.
+BASES = (*LIFELONG_BASES, "cma-es")
 METHODS = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw", "oracle")
 LIFELONG = ("pg-ella", "lpg-ftw")
 #: The methods whose start is set from outside the learner (`_start`): they run in process only.
@@ -125,8 +128,8 @@ class ChainJob:
     n_check: int = 10
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS or self.base not in LIFELONG_BASES:
-            raise ValueError(f"method must be one of {METHODS} and base one of {LIFELONG_BASES}")
+        if self.method not in METHODS or self.base not in BASES:
+            raise ValueError(f"method must be one of {METHODS} and base one of {BASES}")
         if self.study not in STUDIES:
             raise ValueError(f"study must be one of {', '.join(STUDIES)}, got {self.study!r}")
         if self.budget < self.eval_every or self.budget % self.eval_every:
@@ -147,7 +150,9 @@ class ChainJob:
 def pg_config(job: ChainJob) -> PGConfig:
     """The base learner's settings: its defaults, the study's features (the family's without the mirror),
     θ_u for a new task (θ = 0 for ``zero``), naive transfer for ``previous`` and ``mean``, then the job's own."""
-    defaults = {"enac": ENAC.default_config, "pgpe": PGPE.default_config}.get(job.base, PGConfig())
+    defaults = {"enac": ENAC.default_config, "pgpe": PGPE.default_config, "cma-es": CMAES.default_config}.get(
+        job.base, PGConfig()
+    )
     study = STUDIES[job.study]
     own = {"initial": "zero" if job.method == "zero" else "user",
            "transfer": job.method if job.method in ("previous", "mean") else "none"}  # fmt: skip

@@ -78,6 +78,7 @@ class Curriculum(BaseModel):
     def most_evaluation_episodes(self) -> int:
         """An upper bound on evaluation episodes: θ_u, start and end (where the stage has them) on every
         evaluated task, and every check a stage with a criterion may run."""
+
         def per_task(s: Stage) -> int:
             checks = 0 if s.criterion is None else (s.episodes_per_task // s.check_every + 1) * s.check_starts
             return (1 + s.evaluate_user + s.evaluate_end) * s.evaluate + checks

@@ -14,7 +14,11 @@ Pure numpy; no wire, no learner state beyond one search's.
 | λ, μ   | ints   | candidates a generation, and how many of the best recombine (μ = ⌊λ/2⌋)      |
 | w_i    | (μ,)   | the recombination weights, μ_eff = 1/Σ w_i²                                  |
 
-A generation ranks its λ candidates by return (the highest first) and then, with ⟨y⟩_w = Σ_{i≤μ} w_i y_{i:λ}:
+A search starts at the task's θ with σ₀ and a diagonal C₀: 1 along the weights of the paper's controller
+(v_l on d cos ω, v_ω on ω) and each action's constant, `cma_other_variance` along the rest        (eq. C0)
+(docs/lifelong.md, "CMA-ES": on the rescue family's hard kinds a search of all twenty weights at once drowned
+the constant correction the tasks need in the others' noise). A generation ranks its λ candidates by return
+(the highest first) and then, with ⟨y⟩_w = Σ_{i≤μ} w_i y_{i:λ}:
 
     m   ← m + c_m σ ⟨y⟩_w                                                          (eq. C1)
     p_σ ← (1 − c_σ) p_σ + √(c_σ (2 − c_σ) μ_eff) C^{-1/2} ⟨y⟩_w                     (eq. C2)
@@ -96,13 +100,14 @@ class Search:
     generation: int = 0
 
     @classmethod
-    def start(cls, mean: np.ndarray, sigma: float) -> Search:
-        """A fresh search at `mean` (any shape: it is flattened) with C = I."""
+    def start(cls, mean: np.ndarray, sigma: float, variances: np.ndarray | None = None) -> Search:
+        """A fresh search at `mean` (any shape: it is flattened) with C₀ = diag(`variances`) (None: I)."""
         m = np.asarray(mean, np.float64).reshape(-1)
         if not (sigma > 0 and math.isfinite(sigma)):
             raise ValueError(f"CMA-ES needs a positive finite σ, got {sigma}")
         n = m.size
-        return cls(m.copy(), float(sigma), np.eye(n), np.zeros(n), np.zeros(n))
+        cov = np.eye(n) if variances is None else np.diag(np.asarray(variances, np.float64).reshape(n))
+        return cls(m.copy(), float(sigma), cov, np.zeros(n), np.zeros(n))
 
     @property
     def n(self) -> int:
@@ -189,10 +194,17 @@ class CMAES:
         n = self.tasks.initial_theta().size
         return Constants.of(n, self.config.cma_population or default_population(n))
 
+    def first_variances(self) -> np.ndarray:
+        """C₀'s diagonal (2, n): 1 along the controller's weights and the constants, `cma_other_variance` along
+        the rest (eq. C0)."""
+        return np.where(self.feature_map.controller_mask, 1.0, self.config.cma_other_variance)
+
     def generation(self, task: int) -> Generation:
         """The task's generation in progress (a new search at the task's θ when it has none)."""
         if task not in self.generations:
-            self.generations[task] = Generation(Search.start(self.tasks.policy(task).theta, self.config.cma_sigma))
+            c = self.config
+            self.generations[task] = Generation(Search.start(self.tasks.policy(task).theta, c.cma_sigma,
+                                                             self.first_variances()))  # fmt: skip
         return self.generations[task]
 
     def observe(self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,

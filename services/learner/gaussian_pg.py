@@ -52,7 +52,9 @@ class PGConfig:
     parameter_sigma, pgpe_alpha, return_window, return_floor, pgpe_alpha_sigma: PGPE's initial σ_p, α, the
     returns s_R is the std of, the least s_R in return units, and σ_p's rate (0: fixed) (`pgpe.py`, eqs.
     P1-P3; docs/lifelong.md, "PGPE").
-    cma_sigma, cma_population: CMA-ES's first step size σ₀ and population λ (0: its default) (`cma_es.py`).
+    cma_sigma, cma_population: CMA-ES's first step size σ₀ and population λ (0: its default) (`cma_es.py`);
+    cma_other_variance: its first covariance C₀ along the weights outside `FeatureMap.controller_mask` (1
+    along those; 1 everywhere is the tutorial's C₀ = I).
     """
 
     step_rule: Literal["fixed", "kl"] = "kl"
@@ -87,6 +89,7 @@ class PGConfig:
     # its population λ (0: the tutorial's 4 + ⌊3 ln d⌋).
     cma_sigma: float = 0.5
     cma_population: int = 0
+    cma_other_variance: float = 1.0
 
     def __post_init__(self) -> None:
         StepRule(self.step_rule, tuple(self.alpha), self.epsilon)  # names the bad field
@@ -111,6 +114,8 @@ class PGConfig:
         if not (0 < self.cma_sigma <= 10 and (self.cma_population == 0 or self.cma_population >= 2)):
             raise ValueError(f"need 0 < cma_sigma <= 10 and cma_population 0 (the default) or >= 2, got "
                              f"{self.cma_sigma}, {self.cma_population}")  # fmt: skip
+        if not 0 < self.cma_other_variance <= 1:
+            raise ValueError(f"need 0 < cma_other_variance <= 1, got {self.cma_other_variance}")
         if self.alpha_sigma < 0 or self.max_step <= 0 or self.ridge < 0:
             raise ValueError("need alpha_sigma >= 0, max_step > 0 and ridge >= 0")
         if self.mirror and feature_map(self.features).mirror_mask is None:  # (an unknown name is refused here)

@@ -130,3 +130,13 @@ def test_a_wrong_length_z_is_refused_naming_it_and_an_adoption_restarts_the_sear
     assert fresh.search.sigma == RICH_PG.cma_sigma and fresh.search.generation == 0
     with pytest.raises(ValueError, match="cma_sigma"):
         replace(RICH_PG, cma_sigma=0.0)
+
+
+def test_the_first_covariance_favours_the_controllers_weights_and_the_constants():
+    learner = algorithms.make("cma-es", config=replace(RICH_PG, cma_other_variance=0.05))
+    params = learner.policy_params(3, 0)
+    expected = np.where(RICH.controller_mask, 1.0, 0.05).reshape(-1)
+    assert np.allclose(params.noise_basis @ params.noise_basis.T, np.diag(expected))
+    assert RICH.controller_mask.sum() == 4 and RICH.controller_mask[1, RICH.labels.index("ω")]
+    with pytest.raises(ValueError, match="cma_other_variance"):
+        replace(RICH_PG, cma_other_variance=0.0)
