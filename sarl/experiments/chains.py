@@ -56,8 +56,7 @@ from services.learner.settings import LearnerSettings
 from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params
 from services.world_control.tasks import TaskCatalog
 
-#: A chain's base learner: a lifelong learner's (LIFELONG_BASES), or for the single-task methods CMA-ES too.
-BASES = (*LIFELONG_BASES, "cma-es")
+BASES = LIFELONG_BASES
 METHODS = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw", "oracle")
 LIFELONG = ("pg-ella", "lpg-ftw")
 #: The methods whose start is set from outside the learner (`_start`): they run in process only.

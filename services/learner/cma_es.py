@@ -43,11 +43,11 @@ from typing import ClassVar
 import numpy as np
 
 from schemas.messages import PolicyParams, Trajectory
-from services.features import FeatureMap
+from services.features import N_ACTIONS, FeatureMap
 from services.learner import persistence as ps
 from services.learner.gaussian_pg import GaussianTasks, PGConfig, consume_continuous
 from services.learner.reinforce import discounted_return
-from services.policies import ParameterExploringPolicy, gaussian_params
+from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, gaussian_params
 
 
 def default_population(n: int) -> int:
@@ -151,7 +151,7 @@ def update(search: Search, steps: np.ndarray, returns: np.ndarray, constants: Co
 
 
 class Generation:
-    """Per task: the search and the steps y_i and returns R_i of the generation in progress."""
+    """One task's search and the steps y_i and returns R_i of its generation in progress."""
 
     def __init__(self, search: Search):
         self.search = search
@@ -170,12 +170,88 @@ class Generation:
         self.returns.append(float(ret))
 
 
+class Searches:
+    """Per task a CMA-ES search of vec θ under `config` (σ₀ `cma_sigma`, λ `cma_population`, C₀ of eq. C0),
+    kept for whoever owns the task's θ: the `cma-es` learner, or a lifelong learner with base = cma-es. A
+    task's search follows its θ: when the owner moved θ for another reason (a clone of user episodes, an
+    adoption, a warm or zero-shot start) the next `generation` restarts the search there."""
+
+    def __init__(self, config: PGConfig):
+        self.config = config
+        self.generations: dict[int, Generation] = {}
+
+    def constants(self) -> Constants:
+        n = N_ACTIONS * self.config.feature_map.n
+        return Constants.of(n, self.config.cma_population or default_population(n))
+
+    def first_variances(self) -> np.ndarray:
+        """C₀'s diagonal (2, n): 1 along the controller's weights and the constants, `cma_other_variance` along
+        the rest (eq. C0)."""
+        return np.where(self.config.feature_map.controller_mask, 1.0, self.config.cma_other_variance)
+
+    def generation(self, task: int, theta: np.ndarray) -> Generation:
+        """The task's generation in progress, a new search at `theta` (the task's θ now) when it has none or
+        its mean is not `theta`."""
+        g = self.generations.get(task)
+        if g is None or not np.array_equal(g.search.mean, np.asarray(theta).reshape(-1)):
+            c = self.config
+            g = self.generations[task] = Generation(Search.start(theta, c.cma_sigma, self.first_variances()))
+        return g
+
+    def add(self, task: int, theta: np.ndarray, z: np.ndarray | None, ret: float) -> bool:
+        """An episode of the task's search around `theta`; True when its generation is complete."""
+        g = self.generation(task, theta)
+        g.add(z, ret)
+        return len(g.steps) >= self.constants().lam
+
+    def step(self, task: int) -> np.ndarray:
+        """The complete generation's update (eqs. C1-C5): the new mean (d,), where the next one searches."""
+        g = self.generations[task]
+        search = update(g.search, np.array(g.steps), np.array(g.returns), self.constants())
+        self.generations[task] = Generation(search)
+        return search.mean.copy()
+
+    def exploring(self, task: int, policy: GaussianLinearPolicy) -> ParameterExploringPolicy:
+        """`policy` (the task's mean θ) as the agent runs it: m + A z, z ~ N(0, σ² I)."""
+        g = self.generation(task, policy.theta)
+        return ParameterExploringPolicy(policy, g.search.sigma, g.root)
+
+    def restart(self, task: int) -> None:
+        self.generations.pop(task, None)
+
+    def state(self, prefix: str = "cma") -> tuple[dict, dict[str, np.ndarray]]:
+        """(meta, arrays) of every task's search (its m, σ, C, paths and the generation in progress)."""
+        g = self.generations
+        meta = {str(t): {"sigma": x.search.sigma, "generation": x.search.generation} for t, x in g.items()}
+        parts = {"mean": lambda x: x.search.mean, "cov": lambda x: x.search.cov, "p_sigma": lambda x: x.search.p_sigma,
+                 "p_c": lambda x: x.search.p_c, "steps": lambda x: np.array(x.steps).reshape(len(x.steps), -1),
+                 "returns": lambda x: np.array(x.returns)}  # fmt: skip
+        arrays = {}
+        for name, get in parts.items():
+            arrays.update(ps.pack_task_arrays(f"{prefix}_{name}", {t: get(x) for t, x in g.items()}))
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, config: PGConfig, meta: dict, arrays: dict[str, np.ndarray], prefix: str = "cma") -> Searches:
+        """The searches `state` saved (none in a checkpoint from before them)."""
+        out = cls(config)
+        part = {name: ps.unpack_task_arrays(f"{prefix}_{name}", arrays) for name in
+                ("mean", "cov", "p_sigma", "p_c", "steps", "returns")}  # fmt: skip
+        for key, scalars in meta.items():
+            t = int(key)
+            search = Search(part["mean"][t], float(scalars["sigma"]), part["cov"][t], part["p_sigma"][t],
+                            part["p_c"][t], int(scalars["generation"]))  # fmt: skip
+            generation = Generation(search)
+            generation.steps, generation.returns = list(part["steps"][t]), part["returns"][t].tolist()
+            out.generations[t] = generation
+        return out
+
+
 class CMAES:
-    """Single-task CMA-ES on vec θ: per task one search, started at the task's first θ (θ_u, or what
-    `initial`, `transfer`, cloning or an adoption gives it) with σ₀ = `cma_sigma`, stepped every λ learned
-    episodes (eqs. C1-C5). The published policy is the mean θ = m with the generation's σ and A on the
-    parameter-exploring wire (`ParameterExploringPolicy`: the agent runs m + A z, z ~ N(0, σ² I), and
-    sends z back)."""
+    """Single-task CMA-ES on vec θ: per task one search (`Searches`), started at the task's first θ (θ_u, or
+    what `initial`, `transfer`, cloning or an adoption gives it), stepped every λ learned episodes (eqs.
+    C1-C5). The published policy is the mean θ = m with the generation's σ and A on the parameter-exploring
+    wire (`ParameterExploringPolicy`: the agent runs m + A z, z ~ N(0, σ² I), and sends z back)."""
 
     name: ClassVar[str] = "cma-es"
     on_policy: ClassVar[bool] = True  # a generation's candidates come from its own (m, σ, C) (core.py)
@@ -184,56 +260,30 @@ class CMAES:
     def __init__(self, config: PGConfig | None = None):
         self.config = config or self.default_config
         self.tasks = GaussianTasks(self.config)
-        self.generations: dict[int, Generation] = {}
+        self.searches = Searches(self.config)
 
     @property
     def feature_map(self) -> FeatureMap:
         return self.config.feature_map
 
-    def constants(self) -> Constants:
-        n = self.tasks.initial_theta().size
-        return Constants.of(n, self.config.cma_population or default_population(n))
-
-    def first_variances(self) -> np.ndarray:
-        """C₀'s diagonal (2, n): 1 along the controller's weights and the constants, `cma_other_variance` along
-        the rest (eq. C0)."""
-        return np.where(self.feature_map.controller_mask, 1.0, self.config.cma_other_variance)
-
-    def generation(self, task: int) -> Generation:
-        """The task's generation in progress (a new search at the task's θ when it has none)."""
-        if task not in self.generations:
-            c = self.config
-            self.generations[task] = Generation(Search.start(self.tasks.policy(task).theta, c.cma_sigma,
-                                                             self.first_variances()))  # fmt: skip
-        return self.generations[task]
-
     def observe(self, task: int, inputs: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                 from_user: bool = False, noise: np.ndarray | None = None) -> bool:  # fmt: skip
         """Take one episode (with its z); True when the published policy changed (a generation's end, or a
-        user episode cloned into θ, which restarts the search there)."""
+        user episode cloned into θ, where the search then restarts)."""
         if from_user:
-            self.generations.pop(task, None)
             return self.tasks.observe(task, (inputs, actions, rewards), True, lambda p, b: p)
-        generation, k = self.generation(task), self.constants()
-        generation.add(noise, discounted_return(rewards, self.config.gamma))
-        if len(generation.steps) < k.lam:
-            return False
-        search = update(generation.search, np.array(generation.steps), np.array(generation.returns), k)
         policy = self.tasks.policy(task)
-        self.tasks.policies[task] = replace(policy, theta=search.mean.reshape(policy.theta.shape))
-        self.tasks.updates[task] = search.generation
-        self.generations[task] = Generation(search)
+        if not self.searches.add(task, policy.theta, noise, discounted_return(rewards, self.config.gamma)):
+            return False
+        self.tasks.policies[task] = replace(policy, theta=self.searches.step(task).reshape(policy.theta.shape))
+        self.tasks.updates[task] = self.tasks.updates.get(task, 0) + 1
         return True
 
     def consume(self, trajectory: Trajectory) -> list[int]:
         return consume_continuous(self.observe, trajectory, self.feature_map, pgpe=True)
 
-    def acting_policy(self, task: int) -> ParameterExploringPolicy:
-        generation = self.generation(task)
-        return ParameterExploringPolicy(self.tasks.policy(task), generation.search.sigma, generation.root)
-
     def policy_params(self, task: int, version: int) -> PolicyParams:
-        return gaussian_params(self.name, task, version, self.acting_policy(task))
+        return gaussian_params(self.name, task, version, self.searches.exploring(task, self.tasks.policy(task)))
 
     def known_tasks(self) -> list[int]:
         return sorted(self.tasks.policies)
@@ -242,36 +292,19 @@ class CMAES:
         return 0  # a generation holds each episode's y and return, not its steps
 
     def adopt(self, params: PolicyParams) -> bool:
-        """Start a task from another PG learner's policy: a new search at its θ."""
-        self.generations.pop(params.task_index, None)
+        """Start a task from another PG learner's policy (the search restarts at its θ)."""
+        self.searches.restart(params.task_index)
         return self.tasks.adopt(params)
 
     def state_dict(self) -> tuple[dict, dict[str, np.ndarray]]:
         meta, arrays = self.tasks.state_dict()
-        g = self.generations
-        meta["cma"] = {str(t): {"sigma": x.search.sigma, "generation": x.search.generation} for t, x in g.items()}
-        packed = {
-            **ps.pack_task_arrays("cma_mean", {t: x.search.mean for t, x in g.items()}),
-            **ps.pack_task_arrays("cma_cov", {t: x.search.cov for t, x in g.items()}),
-            **ps.pack_task_arrays("cma_p_sigma", {t: x.search.p_sigma for t, x in g.items()}),
-            **ps.pack_task_arrays("cma_p_c", {t: x.search.p_c for t, x in g.items()}),
-            **ps.pack_task_arrays("cma_steps", {t: np.array(x.steps).reshape(len(x.steps), -1) for t, x in g.items()}),
-            **ps.pack_task_arrays("cma_returns", {t: np.array(x.returns) for t, x in g.items()}),
-        }
-        return meta, {**arrays, **packed}
+        meta["cma"], searches = self.searches.state()
+        return meta, {**arrays, **searches}
 
     @classmethod
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> CMAES:
         learner = cls()
         learner.tasks = GaussianTasks.from_state(meta, arrays)
         learner.config = learner.tasks.config
-        part = {name: ps.unpack_task_arrays(f"cma_{name}", arrays) for name in
-                ("mean", "cov", "p_sigma", "p_c", "steps", "returns")}  # fmt: skip
-        for key, scalars in meta.get("cma", {}).items():
-            t = int(key)
-            search = Search(part["mean"][t], float(scalars["sigma"]), part["cov"][t], part["p_sigma"][t],
-                            part["p_c"][t], int(scalars["generation"]))  # fmt: skip
-            generation = Generation(search)
-            generation.steps, generation.returns = list(part["steps"][t]), part["returns"][t].tolist()
-            learner.generations[t] = generation
+        learner.searches = Searches.from_state(learner.config, meta.get("cma", {}), arrays)
         return learner

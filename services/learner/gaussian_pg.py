@@ -27,7 +27,7 @@ Batch = list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (inputs (H+1, n_input
 PG_SIGMA = (0.3, 0.5)
 INITIAL_POLICIES = ("zero", "user")
 #: The single-task learners a lifelong learner (PG-ELLA, LPG-FTW) takes its steps with.
-LIFELONG_BASES = ("reinforce", "enac", "pgpe")
+LIFELONG_BASES = ("reinforce", "enac", "pgpe", "cma-es")
 TRANSFERS = ("none", "previous", "mean")
 
 

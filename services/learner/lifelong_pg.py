@@ -2,7 +2,8 @@
 
 Both lifelong learners take, per task, trajectories in sessions of `pg.batch_size`: a user episode (the
 paper's π_u schedule) is cloned into the task's θ, a learned one joins the task's session (with base =
-pgpe, its z joins the task's perturbations), and a full session becomes one step of the learner's own
+pgpe, its z joins the task's perturbations; with base = cma-es, its z joins the generation of the task's
+search, and a session is one generation, λ episodes), and a full session becomes one step of the learner's own
 (`_session`). Both keep per task σ, the session in progress, the user's cloning statistics, the number of
 steps taken, the descriptor the trajectories carried, and PGPE's perturbations; they differ in the model
 those steps feed (PG-ELLA's L from every α, `pg_ella.py`; LPG-FTW's L that later tasks search in,
@@ -24,6 +25,7 @@ import numpy as np
 from schemas.messages import Trajectory
 from services.learner import enac, reinforce
 from services.learner import persistence as ps
+from services.learner.cma_es import Searches
 from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor
 from services.learner.gaussian_pg import Batch, consume_continuous
 from services.learner.pgpe import Perturbations
@@ -48,6 +50,7 @@ class LifelongPGLearner:
         self.updates: dict[int, int] = {}  # base-learner steps per task (the step rule's k)
         self.descriptors: dict[int, np.ndarray] = {}  # m_t, from the task's trajectories
         self.perturbations = Perturbations.of(config.pg)  # base = pgpe: each session's z
+        self.searches = Searches(config.pg)  # base = cma-es: each task's search, its generation the session
 
     @property
     def feature_map(self):
@@ -64,6 +67,10 @@ class LifelongPGLearner:
 
     def _search_size(self, task: int) -> int:
         """With base = pgpe: the number of directions the task's parameter search draws."""
+        raise NotImplementedError
+
+    def _acting_theta(self, task: int) -> np.ndarray:
+        """With base = cma-es: the θ (2, n) the task's episodes now explore around (its search's mean)."""
         raise NotImplementedError
 
     def _before_learned(self, trajectory: Trajectory) -> list[int]:
@@ -91,11 +98,15 @@ class LifelongPGLearner:
             self._clone(task, np.asarray(stats.theta(), dtype=np.float64).reshape(-1))
             self.perturbations.reset(task)
             return True
+        session_size = pg.batch_size
         if self.config.base == "pgpe":
             self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), self._search_size(task))
+        elif self.config.base == "cma-es":  # a session is one generation of the task's search
+            self.searches.add(task, self._acting_theta(task), noise, discounted_return(rewards, pg.gamma))
+            session_size = self.searches.constants().lam
         session = self.sessions.setdefault(task, [])
         session.append((inputs, actions, rewards))
-        if len(session) < pg.batch_size:
+        if len(session) < session_size:
             return self.config.base == "pgpe"  # the next episode runs the twin
         self.sessions[task] = []
         self._session(task, session)
@@ -109,7 +120,8 @@ class LifelongPGLearner:
         changed = []
         if trajectory.mode == "continuous" and trajectory.policy_source == "learned":
             changed = self._before_learned(trajectory)
-        observed = consume_continuous(self.observe, trajectory, self.feature_map, self.config.base == "pgpe")
+        explores_theta = self.config.base in ("pgpe", "cma-es")  # its episodes carry their z
+        observed = consume_continuous(self.observe, trajectory, self.feature_map, explores_theta)
         return sorted(set(changed) | set(observed))
 
     def buffered_steps(self) -> int:
@@ -128,6 +140,9 @@ class LifelongPGLearner:
             **self.perturbations.state("pgpe"),
         }
         meta = {"config": asdict(self.config), "updates": {str(t): n for t, n in self.updates.items()}}
+        if self.searches.generations:  # (absent otherwise: checkpoints without a search stay as they were)
+            meta["cma"], searches = self.searches.state()
+            arrays.update(searches)
         return meta, arrays
 
     def _restore_shared(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
@@ -137,3 +152,4 @@ class LifelongPGLearner:
         self.updates = {int(t): n for t, n in meta["updates"].items()}
         self.descriptors = ps.unpack_task_arrays("descriptor", arrays)  # none in a checkpoint from before them
         self.perturbations = Perturbations.of(self.config.pg, arrays)
+        self.searches = Searches.from_state(self.config.pg, meta.get("cma", {}), arrays)

@@ -28,6 +28,7 @@ import numpy as np
 from schemas.messages import PolicyParams
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
+from services.learner.cma_es import Searches
 from services.learner.descriptors import DESCRIPTOR_LENGTH, check_map, checked_descriptor, code_for
 from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig, adoptable_theta, lifelong_config_from_dict
 from services.learner.lifelong_pg import BASE_LEARNERS, LifelongPGLearner
@@ -143,8 +144,10 @@ class PGELLALearner(LifelongPGLearner):
         return GaussianLinearPolicy(to_theta(alpha), sigma.copy(), features=self.config.pg.features)
 
     def published_policy(self, task: int) -> GaussianLinearPolicy | ParameterExploringPolicy:
-        """What the agent runs: the acting policy, explored in θ with base = pgpe."""
+        """What the agent runs: the acting policy, explored in θ with base = pgpe or cma-es."""
         policy, pg = self.acting_policy(task), self.config.pg
+        if self.config.base == "cma-es":
+            return self.searches.exploring(task, policy)
         if self.config.base != "pgpe":
             return policy
         p = self.perturbations
@@ -169,6 +172,9 @@ class PGELLALearner(LifelongPGLearner):
     def _search_size(self, task: int) -> int:
         return search_size(self.config.pg)
 
+    def _acting_theta(self, task: int) -> np.ndarray:
+        return self.acting_policy(task).theta
+
     def _step(
         self, policy: GaussianLinearPolicy, batch: list, k: int = 0, task: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -178,6 +184,8 @@ class PGELLALearner(LifelongPGLearner):
         if self.config.base == "pgpe":
             returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
             stepped = replace(policy, theta=theta_step(policy, pg, self.perturbations, task, returns))
+        elif self.config.base == "cma-es":  # the generation the session was (eqs. C1-C5)
+            stepped = replace(policy, theta=to_theta(self.searches.step(task)))
         else:
             stepped = BASE_LEARNERS[self.config.base](policy, batch, pg.at_update(k))
         features = [self.config.pg.feature_map(x[: len(r)]) for x, _, r in batch]
@@ -244,6 +252,8 @@ class PGELLALearner(LifelongPGLearner):
         policy = GaussianLinearPolicy(to_theta(theta), np.array(pg.sigma_init), features=pg.features)
         if self.config.base == "pgpe":
             policy = exploring(policy, pg.parameter_sigma, None, theta_basis(pg))
+        elif self.config.base == "cma-es":  # a fresh search's first generation there (nothing recorded)
+            policy = Searches(pg).exploring(task, policy)
         return gaussian_params(self.name, task, version, policy)
 
     def known_tasks(self) -> list[int]:
@@ -258,6 +268,7 @@ class PGELLALearner(LifelongPGLearner):
         theta, sigma = found
         self.alpha[params.task_index], self.sigma[params.task_index] = to_vec(theta), sigma
         self.perturbations.reset(params.task_index)
+        self.searches.restart(params.task_index)
         self.sessions.pop(params.task_index, None)
         self.warm_started.add(params.task_index)
         return True

@@ -77,14 +77,14 @@ def test_the_covariance_learns_an_ill_conditioned_valley():
 
 def test_the_learner_steps_once_a_generation_over_the_wire_and_finds_the_optimum():
     learner = algorithms.make("cma-es", config=RICH_PG)
-    lam = learner.constants().lam
+    lam = learner.searches.constants().lam
     target = np.random.default_rng(1).normal(size=(2, RICH.n))
     rng, start = np.random.default_rng(2), np.linalg.norm(target)
     for seq in range(60 * lam):
         params = decode(PolicyParams, encode(learner.policy_params(4, seq)))
         policy = from_params(params)
         assert isinstance(policy, ParameterExploringPolicy)
-        g = learner.generations[4]
+        g = learner.searches.generations[4]
         assert np.allclose(params.noise_basis @ params.noise_basis.T, g.search.cov)  # A Aᵀ = C
         assert params.parameter_sigma == g.search.sigma
         run, z = policy.draw(rng)
@@ -98,17 +98,17 @@ def test_the_learner_steps_once_a_generation_over_the_wire_and_finds_the_optimum
 def test_a_checkpoint_mid_generation_restores_bit_for_bit():
     learner = algorithms.make("cma-es", config=RICH_PG)
     rng = np.random.default_rng(5)
-    for seq in range(learner.constants().lam + 3):
+    for seq in range(learner.searches.constants().lam + 3):
         run, z = from_params(learner.policy_params(2, seq)).draw(rng)
         learner.consume(_episode(2, z, float(run.theta.sum()), seq))
     again = CMAES.from_state(*learner.state_dict())
     for a, b in ((learner, again), (again, learner)):
         assert a.config == b.config and a.known_tasks() == b.known_tasks()
-    g, h = learner.generations[2], again.generations[2]
+    g, h = learner.searches.generations[2], again.searches.generations[2]
     assert np.array_equal(g.search.cov, h.search.cov) and g.search.sigma == h.search.sigma
     assert np.array_equal(np.array(g.steps), np.array(h.steps)) and g.returns == h.returns
     # the same episodes after the restore take both to the same next generation
-    for seq in range(20, 20 + learner.constants().lam):
+    for seq in range(20, 20 + learner.searches.constants().lam):
         z = rng.normal(size=2 * RICH.n)
         for x in (learner, again):
             x.consume(_episode(2, z, float(z.sum()), seq))
@@ -125,7 +125,7 @@ def test_a_wrong_length_z_is_refused_naming_it_and_an_adoption_restarts_the_sear
         learner.consume(_episode(1, np.ones(2 * RICH.n), 1.0, seq))
     assert learner.adopt(other.policy_params(1, 0).model_copy(update={"theta": theta}))
     assert np.array_equal(from_params(learner.policy_params(1, 1)).theta, theta)
-    fresh = learner.generations[1]
+    fresh = learner.searches.generations[1]
     assert np.array_equal(fresh.search.mean, theta.reshape(-1)) and fresh.steps == []
     assert fresh.search.sigma == RICH_PG.cma_sigma and fresh.search.generation == 0
     with pytest.raises(ValueError, match="cma_sigma"):
@@ -140,3 +140,31 @@ def test_the_first_covariance_favours_the_controllers_weights_and_the_constants(
     assert RICH.controller_mask.sum() == 4 and RICH.controller_mask[1, RICH.labels.index("ω")]
     with pytest.raises(ValueError, match="cma_other_variance"):
         replace(RICH_PG, cma_other_variance=0.0)
+
+
+def test_pg_ella_with_cma_es_takes_a_generation_a_session_and_folds_its_mean():
+    """base = cma-es: the published policy is the task's α explored through its search; after λ episodes one
+    generation steps α (eqs. C1-C5) and PG-ELLA folds the new α into L; the state round-trips mid-generation."""
+    from services.learner.lpg_ftw_basis import LPGFTWConfig
+    from services.learner.pg_ella import PGELLAConfig, PGELLALearner
+
+    learner = PGELLALearner(PGELLAConfig(k=1, base="cma-es", pg=RICH_PG))
+    lam = learner.searches.constants().lam
+    target = np.random.default_rng(6).normal(size=(2, RICH.n))
+    rng = np.random.default_rng(7)
+    for seq in range(lam * 30):
+        params = learner.policy_params(1, seq)
+        g = learner.searches.generations[1]
+        assert np.array_equal(params.theta.reshape(-1), g.search.mean) and params.parameter_sigma == g.search.sigma
+        run, z = from_params(params).draw(rng)
+        changed = learner.consume(_episode(1, z, -float(np.sum((run.theta - target) ** 2)), seq))
+        assert changed == ([1] if (seq + 1) % lam == 0 else [])
+    assert learner.model.T == 1 and learner.updates[1] == 30
+    assert np.array_equal(learner.alpha[1], learner.searches.generations[1].search.mean)  # α is the search's mean
+    assert np.linalg.norm(learner.alpha[1] - target.reshape(-1)) < 0.5 * np.linalg.norm(target)
+    learner.consume(_episode(1, rng.normal(size=2 * RICH.n), -1.0, 500))  # mid-generation
+    again = PGELLALearner.from_state(*learner.state_dict())
+    assert again.policy_params(1, 0) == learner.policy_params(1, 0)
+    assert again.searches.generations[1].returns == learner.searches.generations[1].returns
+    with pytest.raises(ValueError, match="cma-es is PG-ELLA's only"):
+        LPGFTWConfig(base="cma-es")
