@@ -39,6 +39,8 @@ from services.policies import THETA_USER, GaussianLinearPolicy, ParameterExplori
 
 #: How a new task's exploratory session becomes its start (`PGELLALearner._warm_start_code`).
 WARM_STARTS = ("step", "spread")
+#: What a task left for another publishes (`PGELLAConfig.publish`).
+PUBLISHES = ("model", "alpha")
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,9 @@ class PGELLAConfig:
     zero_shot: start a new task from its descriptor when it has one (descriptors.py); zero_shot_map: how
     the code comes from the descriptor (``regression``, or TaDeLL's ``dictionary``), with its ridge and the
     dictionary's L1 weight.
+    publish: what a task publishes once a learned episode of another task has arrived (the task is left):
+    ``model``, θ = L s⁽ᵗ⁾, the paper's policy and what Final measures, and a return to the task resumes its
+    search from there; ``alpha``, its exploration policy α⁽ᵗ⁾ as while it was trained (before issue 38).
     """
 
     k: int = 3
@@ -69,6 +74,7 @@ class PGELLAConfig:
     zero_shot_map: str = "regression"
     zero_shot_ridge: float = 1.0
     zero_shot_mu: float = 1e-3
+    publish: str = "model"
 
     def __post_init__(self) -> None:
         if self.base not in LIFELONG_BASES:
@@ -80,6 +86,8 @@ class PGELLAConfig:
         if self.seeding not in SEEDINGS:
             raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {self.seeding!r}")
         check_map(self.zero_shot_map, "zero_shot_map")
+        if self.publish not in PUBLISHES:
+            raise ValueError(f"publish must be one of {', '.join(PUBLISHES)}, got {self.publish!r}")
         if self.observe_tasks is not None and self.observe_tasks < 1:
             raise ValueError(f"observe_tasks must be >= 1 or None, got {self.observe_tasks}")
 
@@ -99,6 +107,8 @@ class PGELLALearner(LifelongPGLearner):
         self.encoded: dict[int, np.ndarray] = {}  # codes of tasks met after L froze (observe_tasks)
         self.alpha: dict[int, np.ndarray] = {}  # exploration policy α⁽ᵗ⁾ (d,)
         self.warm_started: set[int] = set()
+        self.current: int | None = None  # the task of the last learned episode
+        self.left: set[int] = set()  # tasks left for another since their last learned episode
 
     # --------------------------------------------------------------------------------- policies
 
@@ -132,7 +142,11 @@ class PGELLALearner(LifelongPGLearner):
         return self.zero_shot_theta(self.descriptors[task])
 
     def acting_policy(self, task: int) -> GaussianLinearPolicy:
-        """The policy the agent should run on `task` now."""
+        """The policy the agent should run on `task` now: a task left for another (`publish = model`) runs
+        its L s⁽ᵗ⁾."""
+        if task in self.left and task in self.model.tasks:
+            sigma = self.sigma.get(task, np.array(self.config.pg.sigma_init))
+            return GaussianLinearPolicy(self.theta(task), sigma.copy(), features=self.config.pg.features)
         alpha = self.alpha.get(task)
         if alpha is None:
             alpha = self._zero_shot_start(task)
@@ -174,6 +188,23 @@ class PGELLALearner(LifelongPGLearner):
 
     def _acting_theta(self, task: int) -> np.ndarray:
         return self.acting_policy(task).theta
+
+    def _before_learned(self, trajectory) -> list[int]:
+        """With `publish = model`: a learned episode of another task leaves the last one, which then publishes
+        L s⁽ᵗ⁾; one of a task left resumes it from there (α⁽ᵗ⁾ = L s⁽ᵗ⁾: that is what the episode ran)."""
+        task, changed = trajectory.task_index, []
+        if self.config.publish != "model":
+            return changed
+        if self.current is not None and self.current != task and self.current in self.model.tasks:
+            self.left.add(self.current)
+            changed.append(self.current)
+        if task in self.left:
+            self.alpha[task] = to_vec(self.theta(task))
+            self.left.discard(task)
+            self.perturbations.reset(task)
+            self.sessions.pop(task, None)  # (episodes of α before it was left)
+        self.current = task
+        return changed
 
     def _step(
         self, policy: GaussianLinearPolicy, batch: list, k: int = 0, task: int | None = None
@@ -285,7 +316,8 @@ class PGELLALearner(LifelongPGLearner):
             **ps.pack_task_arrays("alpha", self.alpha),
             **ps.pack_task_arrays("encoded", self.encoded),
         })  # fmt: skip
-        meta.update({"warm_started": sorted(self.warm_started), "model_order": list(m.tasks)})
+        meta.update({"warm_started": sorted(self.warm_started), "model_order": list(m.tasks), "left": sorted(self.left),
+                     "current": self.current})  # fmt: skip
         return meta, arrays
 
     @classmethod
@@ -304,4 +336,5 @@ class PGELLALearner(LifelongPGLearner):
             ps.unpack_task_arrays("encoded", arrays),
         )
         learner.warm_started = set(meta["warm_started"])
+        learner.left, learner.current = set(meta.get("left", [])), meta.get("current")  # (older: none left)
         return learner

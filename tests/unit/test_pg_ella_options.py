@@ -135,3 +135,37 @@ def test_pg_ella_starts_a_described_new_task_from_its_descriptor_and_steps_from_
     a, b = plain.active.state_dict(), quiet.active.state_dict()
     assert {k: v for k, v in a[0].items() if k != "config"} == {k: v for k, v in b[0].items() if k != "config"}
     assert a[1].keys() == b[1].keys() and all(np.array_equal(a[1][k], b[1][k]) for k in a[1])
+
+
+def _trajectory(task: int, seq: int, rng):
+    from schemas.messages import Trajectory
+
+    (states, actions, rewards), h = _episodes(rng, np.zeros((2, 2)), 1, np.eye(2))[0], 10
+    return Trajectory(episode=seq, seq=seq, task_index=task, states=states, discrete_states=np.zeros((h + 1, 4), int),
+                      actions=actions, action_indices=np.full(h, -1), rewards=rewards, terminated=False,
+                      truncated=True, success=False)  # fmt: skip
+
+
+def test_a_task_left_for_another_publishes_its_model_policy_and_resumes_from_it():
+    """publish = model (the default): once a learned episode of another task arrives, the task publishes
+    θ = L s⁽ᵗ⁾ (what Final measures) and a return to it starts its α there; publish = alpha keeps α."""
+    rng = np.random.default_rng(3)
+    by_option = {}
+    for option in ("model", "alpha"):
+        learner = _learner(publish=option)
+        for seq, task in enumerate((1, 1, 1, 1, 2)):
+            changed = learner.consume(_trajectory(task, seq, np.random.default_rng(seq)))
+        by_option[option] = (learner, changed)
+    model, changed = by_option["model"]
+    alpha_learner, _ = by_option["alpha"]
+    assert 1 in changed  # left: its published policy changed
+    assert np.allclose(model.policy_params(1, 0).theta, model.theta(1))
+    assert not np.allclose(to_vec(model.theta(1)), model.alpha[1])  # (L s is not α: the test means something)
+    assert np.allclose(alpha_learner.policy_params(1, 0).theta.reshape(-1), alpha_learner.alpha[1])
+    left_at = to_vec(model.theta(1))
+    model.consume(_trajectory(1, 10, rng))  # back to task 1 (one episode of a session of 4): α starts from L s
+    assert np.array_equal(model.alpha[1], left_at) and 1 not in model.left
+    again = PGELLALearner.from_state(*model.state_dict())
+    assert again.left == model.left and again.current == model.current == 1
+    with pytest.raises(ValueError, match="publish"):
+        PGELLAConfig(publish="theta")
