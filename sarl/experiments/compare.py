@@ -15,6 +15,7 @@ tasks), and Update beside a run over the services (there it is Tune's figure).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -82,8 +83,8 @@ def first_tasks(run: Path, figures: dict, n: int) -> dict:
     chains = [json.loads(p.read_text()) for p in sorted((run / "jobs").glob("[0-9][0-9][0-9][0-9].json"))]
     if not chains:
         raise CompareError(f"{run}/jobs holds no chains to recompute its first {n} tasks from")
-    p = figures["profile"]
-    profile = Profile(seeds=p["seeds"], quick=p["quick"], tasks=n)
+    known = {f.name for f in dataclasses.fields(Profile)} - {"tasks", "over_services"}
+    profile = Profile(**{k: v for k, v in figures["profile"].items() if k in known}, tasks=n)  # (criterion too)
     return {**figures, **lifelong_family.analyze([cut(c) for c in chains], profile)}
 
 

@@ -34,6 +34,12 @@ class ExperimentOptions:
         "lifelong, lifelong-family: only the first N tasks of each seed's order (default: all: 35, 30); family: N "
         "sampled tasks (40)",
     )
+    criterion: float | None = option(
+        None, "lifelong-family: train each task until its policy succeeds on this share of 10 check starts "
+        "(e.g. 0.9; docs/lifelong.md, \"Train to criterion\")"
+    )  # fmt: skip
+    check_every: int = option(10, "lifelong-family, with --criterion: trajectories between two checks")
+    cap: int = option(300, "lifelong-family, with --criterion: the most trajectories a task trains for")
     family: str | None = option(None, "gone: the study on the rescue family is `sarl experiment lifelong-family`")
     interim: bool = option(False, "print the figures of the finished chains in --out and exit (a study under way)")
     ray: str | None = option(
@@ -60,6 +66,11 @@ class ExperimentOptions:
             raise ValueError("--tasks applies to the lifelong, lifelong-family and family experiments only")
         if self.ray is not None and self.over_services:
             raise ValueError("--ray runs in-process chains; --over-services runs them through sarl up on this host")
+        if self.criterion is not None and self.name != "lifelong-family":
+            raise ValueError("--criterion applies to the lifelong-family experiment only")
+        if self.criterion is not None and not (0 < self.criterion <= 1 and self.check_every >= 1 and self.cap >= 1):
+            raise ValueError(f"need 0 < --criterion <= 1, --check-every >= 1 and --cap >= 1, got {self.criterion}, "
+                             f"{self.check_every}, {self.cap}")  # fmt: skip
         if self.tasks is not None and self.tasks < 1:
             raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
         if self.interim and (self.out is None or not self.out.is_dir()):
@@ -76,6 +87,8 @@ class ExperimentOptions:
         again += f" --seeds {self.seeds}" if self.seeds else ""
         again += " --over-services" if self.over_services else ""
         again += (" --ray" + ("" if self.ray == "local" else f" {self.ray}")) if self.ray else ""
+        if self.criterion:
+            again += f" --criterion {self.criterion} --check-every {self.check_every} --cap {self.cap}"
         return again + (f" --tasks {self.tasks}" if self.tasks else "")
 
 
@@ -107,7 +120,7 @@ def launch(opts: ExperimentOptions) -> int:
         out = base / name if opts.name == "all" else base
         # `all --resume` resumes what had started and starts the rest
         resume = opts.resume and (opts.name != "all" or (out / "experiment.json").exists())
-        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks)
+        profile = Profile(seeds, opts.quick, opts.over_services, opts.tasks, opts.criterion, opts.check_every, opts.cap)
         try:
             figures = _with_progress(name, partial(run, experiment, profile, out, opts.workers, resume, ray=opts.ray))
         except (ExperimentError, ClusterError) as exc:

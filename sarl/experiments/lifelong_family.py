@@ -47,7 +47,28 @@ ABLATIONS = (
 )
 
 
+#: The criterion study's base learner and training reward (docs/lifelong.md, "Train to criterion"): CMA-ES from
+#: θ_u with its first covariance on the controller's weights and constants, under the progress reward (the
+#: potential-based shaping that keeps the optimal policies; the paper's reward is flat until a success).
+CRITERION_PG = {"cma_other_variance": 0.05}
+CRITERION_BASE, CRITERION_REWARD, CHECK_STARTS = "cma-es", "progress", 10
+#: The methods whose learner cannot take the criterion study's base yet (LPG-FTW refuses base = cma-es).
+NOT_ON_CMA = ("lpg-ftw",)
+
+
 def settings(profile: Profile) -> dict:
+    out = _budget_settings(profile)
+    if profile.criterion is not None:
+        quick = profile.quick
+        out.update(criterion=profile.criterion, check_every=2 if quick else profile.check_every,
+                   n_check=1 if quick else CHECK_STARTS, budget=4 if quick else profile.cap, bases=[CRITERION_BASE],
+                   reward=CRITERION_REWARD, pg={**out["pg"], **CRITERION_PG}, ablations=[])  # fmt: skip
+        if not quick:
+            out["eval_every"] = 50 if profile.cap % 50 == 0 else profile.cap
+    return out
+
+
+def _budget_settings(profile: Profile) -> dict:
     if profile.quick:
         out = {"tasks": 3, "budget": 4, "eval_every": 2, "n_eval": 1, "k": 1, "pg": {"batch_size": 2},
                "bases": ["pgpe"], "lpg_ftw": LPG_FTW, "ablation_tasks": 3, "ablations": ["zero-shot off"],
@@ -97,6 +118,8 @@ def jobs(profile: Profile) -> list[ChainJob]:
     s, (stars, best) = settings(profile), family_report()
     orders = task_orders(profile)
     common = {"budget": s["budget"], "eval_every": s["eval_every"], "n_eval": s["n_eval"], "k": s["k"], "pg": s["pg"]}
+    if "criterion" in s:
+        common.update(criterion=s["criterion"], check_every=s["check_every"], n_check=s["n_check"], reward=s["reward"])
     as_tuple = lambda theta: tuple(map(tuple, theta))  # noqa: E731 (hashable, for the job's identity)
     # The oracle is evaluated, not trained, so one chain over every task any order meets serves all seeds
     # (the full study's orders are permutations of one set: that chain is seed 0's order)
@@ -104,6 +127,8 @@ def jobs(profile: Profile) -> list[ChainJob]:
     out = [ChainJob("oracle", "reinforce", 0, every, **common, oracle=tuple(as_tuple(stars[t]) for t in every))]
     # over the services, only the methods a learner runs as its own settings (the others set starts from outside)
     methods = [m for m in MAIN if not (profile.over_services and m in OUTSIDE_STARTS)]
+    if "cma-es" in s["bases"]:
+        methods = [m for m in methods if m not in NOT_ON_CMA]
 
     def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> ChainJob:
         extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
@@ -137,6 +162,9 @@ def task_figures(result: dict) -> dict[int, dict[str, float]]:
         update = r["update"]["success_rate"] if "update" in r else float(y[-1])
         out[r["task"]] = {"start": float(y[0]), "tune": float(y[-1]), "update": update, "final": final[r["task"]],
                           "auc": auc}  # fmt: skip
+        if "solved" in r:  # trained to criterion (lifelong_criterion.py)
+            out[r["task"]].update(solved=bool(r["solved"]), trajectories=r["trajectories"],
+                                  check_episodes=r["check_episodes"])  # fmt: skip
     return out
 
 
@@ -198,7 +226,16 @@ def analyze(results: list[dict], profile: Profile) -> dict:
         "ablations": _ablations(results, s, orders),
         "task_means": {label: stats.task_means(c) for label, c in chains.items()},
     }
-    figures["targets"] = targets(figures)
+    if "criterion" in s:
+        from sarl.experiments import lifelong_criterion as lc
+
+        base, cap = s["bases"][0], s["budget"]
+        figures["criterion"] = {label: lc.summary(c, orders, cap) for label, c in chains.items() if label != "oracle"}
+        scratch = figures["criterion"].get(f"scratch/{base}")
+        figures["targets"] = {**(lc.base_learner_target(scratch) if scratch else {}),
+                              **lc.targets(chains, orders, base, cap)}  # fmt: skip
+    else:
+        figures["targets"] = targets(figures)
     return figures
 
 

@@ -61,6 +61,8 @@ def report(f: dict) -> str:
         for label, a in f["ablations"].items():
             lines.append(f"| {label} | " + " | ".join(_marked(a[x]) for x in FIGURES) + " |")
         lines.append("")
+    if f.get("criterion"):
+        lines += _criterion_section(f)
     lines += ["## Targets", "", "| target | measured | threshold | holds |", "|---|---|---|---|"]
     for name, t in f["targets"].items():
         lines.append(f"| {name} | {t['value']:.3f} | {t['op']} {t['threshold']} | {'yes' if t['holds'] else 'NO'} |")
@@ -72,6 +74,26 @@ def report(f: dict) -> str:
                  f"time {real['job_seconds']:.0f} s.")  # fmt: skip
     lines += ["", f"Plots: {', '.join(f['plots'])}.", took]
     return "\n".join(lines) + "\n"
+
+
+def _criterion_section(f: dict) -> list[str]:
+    """Share solved, trajectories to criterion and check episodes per method, then share solved by kind."""
+    s = f["settings"]
+    kinds = sorted({k for c in f["criterion"].values() for k in c["by_kind"]})
+    lines = [
+        f"## Trained to criterion ({s['criterion']:.0%} of {s['n_check']} check starts, checked every "
+        f"{s['check_every']} trajectories, cap {s['budget']})",
+        "",
+        "| method | solved (%) | trajectories to criterion (median per order, censored at the cap) | check "
+        "episodes per order | " + " | ".join(f"solved, {k} (%)" for k in kinds) + " |",
+        "|---" * (4 + len(kinds)) + "|",
+    ]
+    for label, c in f["criterion"].items():
+        by_kind = [stats.fmt(c["by_kind"][k]["solved"], 100) if k in c["by_kind"] else "—" for k in kinds]
+        lines.append(f"| {label} | {stats.fmt(c['solved'], 100)} | {stats.fmt(c['trajectories'])} | "
+                     f"{stats.fmt(c['check_episodes'], 1, 0)} | " + " | ".join(by_kind) + " |")  # fmt: skip
+    return [*lines, "", "Check episodes run on starts of their own and are not training trajectories; Tune is "
+            "evaluated on the report's starts at the count a task stopped at.", ""]  # fmt: skip
 
 
 def plots(f: dict, results: list[dict], out: Path) -> list[str]:

@@ -44,12 +44,17 @@ class ExperimentError(SarlError):
 class Profile:
     """seeds: independent repetitions; quick: the small CI profile (under 2 minutes); over_services: run
     through the real services where the experiment can (the lifelong studies); tasks: only the first N
-    tasks of each task sequence (the lifelong studies; family: N sampled tasks), None for all."""
+    tasks of each task sequence (the lifelong studies; family: N sampled tasks), None for all; criterion,
+    check_every, cap: train each task to criterion (lifelong-family; docs/lifelong.md), None for a fixed
+    budget."""
 
     seeds: int
     quick: bool = False
     over_services: bool = False
     tasks: int | None = None
+    criterion: float | None = None
+    check_every: int = 10
+    cap: int = 300
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,8 @@ def _prepare(experiment: Experiment, profile: Profile, out: Path, resume: bool) 
         meta["over_services"] = True
     if profile.tasks is not None:
         meta["tasks"] = profile.tasks
+    if profile.criterion is not None:
+        meta.update(criterion=profile.criterion, check_every=profile.check_every, cap=profile.cap)
     marker = out / "experiment.json"
     if resume:
         if not marker.exists():
@@ -147,7 +154,9 @@ def _run(experiment: Experiment, profile: Profile, out: Path, workers: int, resu
         "over_services": profile.over_services,
         "tasks": profile.tasks,
         "workers": workers,
-    }
+        **({"criterion": profile.criterion, "check_every": profile.check_every, "cap": profile.cap}
+           if profile.criterion is not None else {}),
+    }  # fmt: skip
     figures["seconds_this_run"] = time.perf_counter() - t0
     figures["real_time"] = {"seconds": sum(x["seconds"] for x in sessions), "sessions": sessions,
                             "job_seconds": sum(r.get("seconds", 0.0) for r in results)}  # fmt: skip

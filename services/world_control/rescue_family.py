@@ -109,6 +109,17 @@ def sample_rescue_task(
     )
 
 
+#: A task's kind: the sign of its bearing offset and the side of its worn wheel (`fault_kind`).
+FAULT_KINDS = ("b+/right", "b-/left", "b+/left", "b-/right")
+
+
+def fault_kind(task: TaskSpec) -> str:
+    """The kind of a family task, its bearing offset's sign and its worn side ("b+/right": the reading too
+    high, the right wheel worn): the two factors that decide its θ* (docs/family.md)."""
+    side = "left" if task.wheel_gain_left < task.wheel_gain_right else "right"
+    return f"b{'+' if task.bearing_offset > 0 else '-'}/{side}"
+
+
 def _share(task: TaskSpec, kind: str) -> float:
     area = sum((p.x_max - p.x_min) * (p.y_max - p.y_min) for p in task.patches if p.kind == kind)
     return min(area / (2 * task.arena_half_extent) ** 2, 1.0)

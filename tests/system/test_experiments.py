@@ -176,6 +176,8 @@ def test_bad_requests_are_one_line_errors_without_a_traceback(tmp_path):
         (("experiment", "pg-vs-user", "--resume"), "--resume needs --out"),
         (("experiment", "lifelong", "--family", "rescue"), "its own experiment, `sarl experiment lifelong-family`"),
         (("experiment", "family", "--over-services"), "the lifelong and lifelong-family experiments only"),
+        (("experiment", "lifelong", "--criterion", "0.9"), "--criterion applies to the lifelong-family experiment"),
+        (("experiment", "lifelong-family", "--criterion", "1.5"), "need 0 < --criterion <= 1"),
         (
             ("experiment", "pg-vs-user", "--quick", "--out", str(tmp_path / "none"), "--resume"),
             "no experiment to resume",

@@ -1,0 +1,122 @@
+"""The lifelong-family study trained to criterion (`--criterion`; docs/lifelong.md, "Train to criterion"): the
+figures a fixed budget has no use for, and the study's targets (issue 38).
+
+Per task of a chain (`chains._train_task`): solved (its check reached the criterion within the cap) and the
+trajectories it took, censored at the cap when it was not solved. Per method, over each order's tasks: the
+share solved and the median of the censored trajectories (the median of a censored sample is itself only
+censored where more than half the tasks went unsolved); both also by kind (`rescue_family.fault_kind`).
+Intervals are 95% t-intervals over orders; differences are paired by order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sarl.experiments import stats
+from sarl.experiments.chains import family_task
+from services.world_control.rescue_family import FAULT_KINDS, fault_kind
+
+#: The tasks of each order the targets are measured on: after the first 10 (a basis has something by then);
+#: an order of 10 tasks or fewer (`--tasks`, the quick profile) is measured on all of its tasks.
+LATE_FROM = 10
+
+
+def kinds(tasks: list[int]) -> dict[int, str]:
+    return {t: fault_kind(family_task(t)) for t in tasks}
+
+
+def _per_seed(chain: dict[int, dict], tasks: list[int], cap: int) -> dict[str, float]:
+    """One order's share solved and median trajectories to criterion (censored at the cap) over `tasks`."""
+    rows = [chain[t] for t in tasks if t in chain and "solved" in chain[t]]
+    if not rows:
+        return {}
+    return {"solved": float(np.mean([r["solved"] for r in rows])),
+            "trajectories": float(np.median([r["trajectories"] if r["solved"] else cap for r in rows])),
+            "check_episodes": float(np.sum([r["check_episodes"] for r in rows]))}  # fmt: skip
+
+
+def summary(chains: dict[int, dict[int, dict]], orders: list[tuple], cap: int) -> dict:
+    """{solved, trajectories, check_episodes: intervals over orders, by_kind: {kind: {solved, trajectories,
+    start, tune, tasks}}} of one method's chains (seed -> task -> figures)."""
+    kind_of = kinds(sorted({t for o in orders for t in o}))
+
+    def over(select) -> dict:
+        per = [_per_seed(chains[s], [t for t in orders[s] if select(t)], cap) for s in sorted(chains)]
+        per = [p for p in per if p]
+        if not per:
+            return {}
+        return {x: stats.interval([p[x] for p in per]) for x in ("solved", "trajectories", "check_episodes")}
+
+    out = over(lambda t: True)
+    out["by_kind"] = {}
+    for kind in FAULT_KINDS:
+        figures = over(lambda t, k=kind: kind_of[t] == k)
+        if not figures:
+            continue
+        for x in ("start", "tune"):
+            figures[x] = stats.interval([float(np.mean([chains[s][t][x] for t in orders[s] if kind_of[t] == kind]))
+                                         for s in sorted(chains)])  # fmt: skip
+        figures["tasks"] = sum(kind_of[t] == kind for t in orders[0])
+        out["by_kind"][kind] = figures
+    return out
+
+
+def _late(chains: dict[int, dict[int, dict]], orders: list[tuple], figure: str, cap: int) -> list[float]:
+    """Per order, the mean of `figure` (or the median censored trajectories) over tasks 11-30."""
+    out = []
+    for s in sorted(chains):
+        late = orders[s][LATE_FROM:] if len(orders[s]) > LATE_FROM else orders[s]  # (a short profile: all)
+        tasks = [t for t in late if t in chains[s]]
+        if figure == "trajectories":
+            censored = [chains[s][t]["trajectories"] if chains[s][t]["solved"] else cap for t in tasks]
+            out.append(float(np.median(censored)))
+        else:
+            out.append(float(np.mean([chains[s][t][figure] for t in tasks])))
+    return out
+
+
+def targets(chains: dict[str, dict], orders: list[tuple], base: str, cap: int) -> dict:
+    """Issue 38's targets over tasks 11-30 of each order: {name: {value, threshold, op, holds}}; the best
+    lifelong learner is the one with the fewest trajectories to criterion there."""
+    lifelong = [x for x in (f"pg-ella/{base}", f"lpg-ftw/{base}") if x in chains]
+    scratch = chains.get(f"scratch/{base}")
+    if not lifelong or scratch is None:
+        return {}
+    best = min(lifelong, key=lambda x: np.mean(_late(chains[x], orders, "trajectories", cap)))
+    ratio = [math.log(max(a, 1.0) / max(b, 1.0)) for a, b in
+             zip(_late(chains[best], orders, "trajectories", cap), _late(scratch, orders, "trajectories", cap),
+                 strict=True)]  # fmt: skip
+    r = stats.interval(ratio)
+    out = {f"{best} trajectories to criterion over scratch's (log-ratio)": (r["mean"], "<=", math.log(1 / 3)),
+           f"{best} log-ratio's interval, high end": (np.nan_to_num(r["high"], nan=1.0), "<", 0.0)}  # fmt: skip
+    start = _late(chains[best], orders, "start", cap)
+    if "oracle" in chains:
+        oracle = float(np.mean(_late(chains["oracle"], orders, "start", cap)))
+        out[f"{best} zero-shot Start over the oracle's"] = (float(np.mean(start)) / max(oracle, 1e-9), ">=", 0.8)
+    for other, margin in ((f"single-best/{base}", 0.15), (f"regression/{base}", 0.0)):
+        if other in chains:
+            d = stats.paired(start, _late(chains[other], orders, "start", cap))
+            name = f"{best} Start minus {other.split('/')[0]}'s"
+            out[name] = (d["mean"], ">=" if margin else ">", margin)
+            out[f"{name}, interval low"] = (np.nan_to_num(d["low"], nan=-1.0), ">", 0.0)
+    mine, theirs = summary(chains[best], orders, cap), summary(scratch, orders, cap)
+    out[f"{best} share solved minus scratch's"] = (mine["solved"]["mean"] - theirs["solved"]["mean"], ">=", 0.0)
+    for kind, figures in mine["by_kind"].items():
+        out[f"{best} share solved minus scratch's, {kind}"] = (
+            figures["solved"]["mean"] - theirs["by_kind"][kind]["solved"]["mean"], ">=", 0.0)  # fmt: skip
+    final, tune = np.mean(_late(chains[best], orders, "final", cap)), np.mean(_late(chains[best], orders, "tune", cap))
+    out[f"{best} Final minus Tune"] = (float(final - tune), ">=", -0.02)
+    verdict = {">=": lambda v, t: v >= t, ">": lambda v, t: v > t, "<=": lambda v, t: v <= t, "<": lambda v, t: v < t}
+    return {name: {"value": float(v), "threshold": t, "op": op, "holds": bool(verdict[op](v, t))}
+            for name, (v, op, t) in out.items()}  # fmt: skip
+
+
+def base_learner_target(scratch: dict) -> dict:
+    """Deliverable 1: the scratch row solves >= 90% of the tasks and >= 75% of each kind's (means over orders)."""
+    out = {"scratch share solved": (scratch["solved"]["mean"], ">=", 0.9)}
+    for kind, figures in scratch["by_kind"].items():
+        out[f"scratch share solved, {kind}"] = (figures["solved"]["mean"], ">=", 0.75)
+    return {name: {"value": float(v), "threshold": t, "op": op, "holds": bool(v >= t)}
+            for name, (v, op, t) in out.items()}  # fmt: skip

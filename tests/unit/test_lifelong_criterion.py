@@ -1,0 +1,63 @@
+"""The criterion study's figures (sarl/experiments/lifelong_criterion.py) on made-up chains whose answers are
+known: share solved and median trajectories censored at the cap, overall and by kind, and the targets'
+verdicts over tasks 11-30."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sarl.experiments import lifelong_criterion as lc
+
+# rescue tasks of the study by kind (lifelong_criterion.kinds): 6, 13 b-/right; 7, 8 b+/right; 11 b+/left
+KINDS = {6: "b-/right", 13: "b-/right", 7: "b+/right", 8: "b+/right", 11: "b+/left"}
+
+
+def _figures(solved: bool, n: int, start: float = 0.0, tune: float = 1.0) -> dict:
+    return {"solved": solved, "trajectories": n, "check_episodes": 10, "start": start, "tune": tune,
+            "final": tune, "update": tune, "auc": tune}  # fmt: skip
+
+
+def test_kinds_are_the_offsets_sign_and_the_worn_side():
+    assert lc.kinds(list(KINDS)) == KINDS
+
+
+def test_share_solved_and_censored_median_overall_and_by_kind():
+    order = (6, 7, 8, 11, 13)
+    chain = {
+        6: _figures(False, 300),
+        7: _figures(True, 0),
+        8: _figures(True, 20),
+        11: _figures(True, 40),
+        13: _figures(False, 120),
+    }  # fmt: skip (13: not solved at 120 of a cap of 300: censored there)
+    s = lc.summary({0: chain, 1: chain}, [order, order], cap=300)
+    assert s["solved"]["mean"] == pytest.approx(0.6)
+    assert s["trajectories"]["mean"] == 40  # median of 300, 0, 20, 40, 300
+    assert s["check_episodes"]["mean"] == 50
+    assert s["by_kind"]["b-/right"]["solved"]["mean"] == 0.0 and s["by_kind"]["b-/right"]["trajectories"]["mean"] == 300
+    assert s["by_kind"]["b+/right"]["solved"]["mean"] == 1.0 and s["by_kind"]["b+/right"]["tasks"] == 2
+    assert "b-/left" not in s["by_kind"]
+
+
+def test_the_targets_compare_the_best_lifelong_learner_with_scratch_paired_by_order():
+    orders = [(6, 7, 8, 11, 13), (13, 11, 8, 7, 6)]
+    scratch = {s: {t: _figures(True, 120, start=0.2) for t in o} for s, o in enumerate(orders)}
+    fast = {s: {t: _figures(True, 30 + 2 * s, start=0.9) for t in o} for s, o in enumerate(orders)}
+    chains = {"scratch/cma-es": scratch, "pg-ella/cma-es": fast,
+              "single-best/cma-es": {s: {t: _figures(True, 100, start=0.5 + 0.1 * s) for t in o}
+                                     for s, o in enumerate(orders)},
+              "oracle": {s: {t: _figures(True, 0, start=1.0) for t in o} for s, o in enumerate(orders)}}  # fmt: skip
+    t = lc.targets(chains, orders, "cma-es", cap=300)
+    ratio = t["pg-ella/cma-es trajectories to criterion over scratch's (log-ratio)"]
+    assert ratio["value"] == pytest.approx((math.log(30 / 120) + math.log(32 / 120)) / 2) and ratio["holds"]
+    assert t["pg-ella/cma-es zero-shot Start over the oracle's"]["value"] == pytest.approx(0.9)
+    assert t["pg-ella/cma-es Start minus single-best's"]["value"] == pytest.approx(0.35)
+    assert t["pg-ella/cma-es share solved minus scratch's"]["holds"]
+    slow = {s: {t: _figures(s == 0, 200) for t in o} for s, o in enumerate(orders)}
+    t = lc.targets({**chains, "pg-ella/cma-es": slow}, orders, "cma-es", cap=300)
+    assert not t["pg-ella/cma-es trajectories to criterion over scratch's (log-ratio)"]["holds"]
+    assert not t["pg-ella/cma-es share solved minus scratch's, b-/right"]["holds"]
+    base = lc.base_learner_target(lc.summary(scratch, orders, cap=300))
+    assert all(x["holds"] for x in base.values()) and "scratch share solved, b+/left" in base
