@@ -278,6 +278,8 @@ def run_chain(job: ChainJob) -> dict:
             record.update(start_theta=np.asarray(start.theta).tolist(), theta=theta.tolist())
             if isinstance(learner, LPGFTWLearner):
                 learner.end_task(index)
+            elif isinstance(learner, PGELLALearner):  # (with fold = solved, its verdict decides whether it enters L)
+                learner.end_task(index, bool(record.get("solved", True)))
             model = modelled_theta(learner, index)
             if model is not None:
                 record["update"] = asdict(chain.evaluate(model, index, job.budget, position, curve=False))

@@ -52,6 +52,8 @@ ABLATIONS = (
 #: potential-based shaping that keeps the optimal policies; the paper's reward is flat until a success).
 CRITERION_PG = {"cma_other_variance": 0.05}
 CRITERION_BASE, CRITERION_REWARD, CHECK_STARTS = "cma-es", "progress", 10
+#: PG-ELLA's settings in the criterion study: only tasks that met the criterion enter L (docs/pgella.md).
+CRITERION_PG_ELLA = {"fold": "solved"}
 #: The methods whose learner cannot take the criterion study's base yet (LPG-FTW refuses base = cma-es).
 NOT_ON_CMA = ("lpg-ftw",)
 
@@ -62,7 +64,8 @@ def settings(profile: Profile) -> dict:
         quick = profile.quick
         out.update(criterion=profile.criterion, check_every=2 if quick else profile.check_every,
                    n_check=1 if quick else CHECK_STARTS, budget=4 if quick else profile.cap, bases=[CRITERION_BASE],
-                   reward=CRITERION_REWARD, pg={**out["pg"], **CRITERION_PG}, ablations=[])  # fmt: skip
+                   reward=CRITERION_REWARD, pg={**out["pg"], **CRITERION_PG}, ablations=[],
+                   pg_ella=CRITERION_PG_ELLA)  # fmt: skip
         if not quick:
             out["eval_every"] = 50 if profile.cap % 50 == 0 else profile.cap
     return out
@@ -132,11 +135,17 @@ def jobs(profile: Profile) -> list[ChainJob]:
 
     def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> ChainJob:
         extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
-        learner = {**s["lpg_ftw"], **change.get("learner", {})} if method == "lpg-ftw" else change.get("learner", {})
+        own = {"lpg-ftw": s["lpg_ftw"], "pg-ella": s.get("pg_ella", {})}.get(method, {})
+        learner = {**own, **change.get("learner", {})}
         return ChainJob(method, base, seed, tasks, **{**common, **change, "learner": learner}, **extra,
                         variant=variant, over_services=profile.over_services, study="family")  # fmt: skip
 
     ablations = [] if profile.over_services else [a for a in ABLATIONS if a[0] in s["ablations"]]
+    # Trained to criterion, the base learner's chains first, every seed's: its row is the first thing the
+    # study measures (can it reach every kind?) and every transfer figure's reference
+    if "criterion" in s:
+        out += [chain("scratch", base, seed, order, {}) for base in s["bases"] for seed, order in enumerate(orders)]
+        methods = [m for m in methods if m != "scratch"]
     # Seed by seed (a run cut short has every method on its first seeds), LPG-FTW's chains last: the
     # other methods' finished chains do not depend on its settings, and a resume keeps them (runner.py).
     for last in (False, True):

@@ -41,6 +41,8 @@ from services.policies import THETA_USER, GaussianLinearPolicy, ParameterExplori
 WARM_STARTS = ("step", "spread")
 #: What a task left for another publishes (`PGELLAConfig.publish`).
 PUBLISHES = ("model", "alpha")
+#: When a task's (α, Γ) enters L (`PGELLAConfig.fold`).
+FOLDS = ("session", "solved")
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,9 @@ class PGELLAConfig:
     publish: what a task publishes once a learned episode of another task has arrived (the task is left):
     ``model``, θ = L s⁽ᵗ⁾, the paper's policy and what Final measures, and a return to the task resumes its
     search from there; ``alpha``, its exploration policy α⁽ᵗ⁾ as while it was trained (before issue 38).
+    fold: ``session``, every session's (α, Γ) is observed into L as it comes (the paper's Algorithm 1);
+    ``solved``, a task enters L (and so the zero-shot map) only when `end_task` says it met its criterion,
+    with its last session's (α, Γ); a task that did not keeps its own α, and L holds no failure.
     """
 
     k: int = 3
@@ -75,6 +80,7 @@ class PGELLAConfig:
     zero_shot_ridge: float = 1.0
     zero_shot_mu: float = 1e-3
     publish: str = "model"
+    fold: str = "session"
 
     def __post_init__(self) -> None:
         if self.base not in LIFELONG_BASES:
@@ -86,6 +92,8 @@ class PGELLAConfig:
         if self.seeding not in SEEDINGS:
             raise ValueError(f"seeding must be one of {', '.join(SEEDINGS)}, got {self.seeding!r}")
         check_map(self.zero_shot_map, "zero_shot_map")
+        if self.fold not in FOLDS:
+            raise ValueError(f"fold must be one of {', '.join(FOLDS)}, got {self.fold!r}")
         if self.publish not in PUBLISHES:
             raise ValueError(f"publish must be one of {', '.join(PUBLISHES)}, got {self.publish!r}")
         if self.observe_tasks is not None and self.observe_tasks < 1:
@@ -109,6 +117,7 @@ class PGELLALearner(LifelongPGLearner):
         self.warm_started: set[int] = set()
         self.current: int | None = None  # the task of the last learned episode
         self.left: set[int] = set()  # tasks left for another since their last learned episode
+        self.unfolded: dict[int, np.ndarray] = {}  # fold = solved: Γ of the task's last session, until end_task
 
     # --------------------------------------------------------------------------------- policies
 
@@ -242,7 +251,19 @@ class PGELLALearner(LifelongPGLearner):
         if frozen and task not in self.model.tasks:
             self.encoded[task] = self.model.encode(alpha, hessian, self.encoded.get(task))
             return
+        if self.config.fold == "solved":  # L waits for the task's verdict (`end_task`)
+            self.unfolded[task] = hessian
+            return
         self.model.observe(task, alpha, hessian)
+
+    def end_task(self, task: int, solved: bool) -> list[int]:
+        """With fold = solved: a task that met its criterion enters L with its last session's (α, Γ); one that
+        did not keeps its own α. Returns the tasks whose policy changed (those with a code, when L moved)."""
+        hessian = self.unfolded.pop(task, None)
+        if self.config.fold != "solved" or hessian is None or not solved:
+            return []
+        self.model.observe(task, self.alpha[task], hessian)
+        return self.modelled_tasks()
 
     def _warm_start_code(self, alpha: np.ndarray, hessian: np.ndarray) -> np.ndarray:
         """s of a new task from its exploratory session's (α, Γ) (eq. 5; `PGELLAConfig.warm_start`)."""
@@ -315,6 +336,7 @@ class PGELLALearner(LifelongPGLearner):
             **ps.pack_task_arrays("model_s", {t: v.s for t, v in m.tasks.items()}),
             **ps.pack_task_arrays("alpha", self.alpha),
             **ps.pack_task_arrays("encoded", self.encoded),
+            **ps.pack_task_arrays("unfolded", self.unfolded),
         })  # fmt: skip
         meta.update({"warm_started": sorted(self.warm_started), "model_order": list(m.tasks), "left": sorted(self.left),
                      "current": self.current})  # fmt: skip
@@ -337,4 +359,5 @@ class PGELLALearner(LifelongPGLearner):
         )
         learner.warm_started = set(meta["warm_started"])
         learner.left, learner.current = set(meta.get("left", [])), meta.get("current")  # (older: none left)
+        learner.unfolded = ps.unpack_task_arrays("unfolded", arrays)
         return learner

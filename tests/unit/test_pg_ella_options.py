@@ -169,3 +169,25 @@ def test_a_task_left_for_another_publishes_its_model_policy_and_resumes_from_it(
     assert again.left == model.left and again.current == model.current == 1
     with pytest.raises(ValueError, match="publish"):
         PGELLAConfig(publish="theta")
+
+
+def test_with_fold_solved_only_a_task_that_met_its_criterion_enters_the_basis():
+    """fold = solved: sessions step α but leave L alone; end_task(t, solved) folds the task's last (α, Γ) in
+    only when it met its criterion, and a failed task keeps its own α (and is no zero-shot neighbour)."""
+    learner, rng = _learner(fold="solved"), np.random.default_rng(2)
+    goods = [np.array([[0.3, 0.0], [0.0, 2.5]]), np.array([[0.6, 0.0], [0.0, 3.5]])]
+    _train(learner, 1, rng, goods[0], 3)
+    assert learner.model.T == 0 and 1 in learner.unfolded  # trained, not folded
+    alpha = learner.alpha[1].copy()
+    assert learner.end_task(1, solved=False) == [] and learner.model.T == 0
+    assert np.array_equal(learner.alpha[1], alpha) and learner.modelled_tasks() == []
+    _train(learner, 2, rng, goods[1], 3)
+    again = PGELLALearner.from_state(*learner.state_dict())  # the verdict still to come survives a checkpoint
+    assert np.array_equal(again.unfolded[2], learner.unfolded[2])
+    assert learner.end_task(2, solved=True) == [2] and list(learner.model.tasks) == [2]
+    assert np.allclose(learner.model.tasks[2].alpha, learner.alpha[2])
+    session = _learner()  # fold = session, the paper's: every session already went into L
+    _train(session, 1, np.random.default_rng(2), goods[0], 3)
+    assert session.model.T == 1 and session.end_task(1, solved=False) == []
+    with pytest.raises(ValueError, match="fold"):
+        PGELLAConfig(fold="never")
