@@ -171,43 +171,45 @@ class Generation:
 
 
 class Searches:
-    """Per task a CMA-ES search of vec θ under `config` (σ₀ `cma_sigma`, λ `cma_population`, C₀ of eq. C0),
-    kept for whoever owns the task's θ: the `cma-es` learner, or a lifelong learner with base = cma-es. A
-    task's search follows its θ: when the owner moved θ for another reason (a clone of user episodes, an
-    adoption, a warm or zero-shot start) the next `generation` restarts the search there."""
+    """Per task a CMA-ES search under `config` (σ₀ `cma_sigma`, λ `cma_population`), of vec θ (C₀ of eq. C0)
+    or of another mean its owner searches (LPG-FTW's code s, with C₀ = I), kept for whoever owns the task's
+    policy: the `cma-es` learner, or a lifelong learner with base = cma-es. A task's search follows its mean:
+    when the owner moved it for another reason (a clone of user episodes, an adoption, a warm or zero-shot
+    start, a fold) the next `generation` restarts the search there."""
 
     def __init__(self, config: PGConfig):
         self.config = config
         self.generations: dict[int, Generation] = {}
 
-    def constants(self) -> Constants:
-        n = N_ACTIONS * self.config.feature_map.n
+    def constants(self, n: int | None = None) -> Constants:
+        """The strategy's constants for a search of n numbers (default: vec θ's d)."""
+        n = N_ACTIONS * self.config.feature_map.n if n is None else n
         return Constants.of(n, self.config.cma_population or default_population(n))
 
     def first_variances(self) -> np.ndarray:
-        """C₀'s diagonal (2, n): 1 along the controller's weights and the constants, `cma_other_variance` along
-        the rest (eq. C0)."""
+        """C₀'s diagonal (2, n) of a search of θ: 1 along the controller's weights and the constants,
+        `cma_other_variance` along the rest (eq. C0)."""
         return np.where(self.config.feature_map.controller_mask, 1.0, self.config.cma_other_variance)
 
-    def generation(self, task: int, theta: np.ndarray) -> Generation:
-        """The task's generation in progress, a new search at `theta` (the task's θ now) when it has none or
-        its mean is not `theta`."""
+    def generation(self, task: int, mean: np.ndarray, of_theta: bool = True) -> Generation:
+        """The task's generation in progress, a new search at `mean` (θ, or with `of_theta` false another
+        mean, whose C₀ is I) when it has none or its mean is not `mean`."""
         g = self.generations.get(task)
-        if g is None or not np.array_equal(g.search.mean, np.asarray(theta).reshape(-1)):
-            c = self.config
-            g = self.generations[task] = Generation(Search.start(theta, c.cma_sigma, self.first_variances()))
+        if g is None or not np.array_equal(g.search.mean, np.asarray(mean).reshape(-1)):
+            variances = self.first_variances() if of_theta else None
+            g = self.generations[task] = Generation(Search.start(mean, self.config.cma_sigma, variances))
         return g
 
-    def add(self, task: int, theta: np.ndarray, z: np.ndarray | None, ret: float) -> bool:
-        """An episode of the task's search around `theta`; True when its generation is complete."""
-        g = self.generation(task, theta)
+    def add(self, task: int, mean: np.ndarray, z: np.ndarray | None, ret: float, of_theta: bool = True) -> bool:
+        """An episode of the task's search around `mean`; True when its generation is complete."""
+        g = self.generation(task, mean, of_theta)
         g.add(z, ret)
-        return len(g.steps) >= self.constants().lam
+        return len(g.steps) >= self.constants(g.search.n).lam
 
     def step(self, task: int) -> np.ndarray:
-        """The complete generation's update (eqs. C1-C5): the new mean (d,), where the next one searches."""
+        """The complete generation's update (eqs. C1-C5): the new mean, where the next one searches."""
         g = self.generations[task]
-        search = update(g.search, np.array(g.steps), np.array(g.returns), self.constants())
+        search = update(g.search, np.array(g.steps), np.array(g.returns), self.constants(g.search.n))
         self.generations[task] = Generation(search)
         return search.mean.copy()
 
@@ -215,6 +217,12 @@ class Searches:
         """`policy` (the task's mean θ) as the agent runs it: m + A z, z ~ N(0, σ² I)."""
         g = self.generation(task, policy.theta)
         return ParameterExploringPolicy(policy, g.search.sigma, g.root)
+
+    def exploring_code(self, task: int, policy: GaussianLinearPolicy, code: np.ndarray,
+                       L: np.ndarray) -> ParameterExploringPolicy:  # fmt: skip
+        """`policy` (θ = L s) searched in its code s: the agent runs L (s + A z), so its directions are L A."""
+        g = self.generation(task, code, of_theta=False)
+        return ParameterExploringPolicy(policy, g.search.sigma, L @ g.root)
 
     def restart(self, task: int) -> None:
         self.generations.pop(task, None)
@@ -224,7 +232,7 @@ class Searches:
         g = self.generations
         meta = {str(t): {"sigma": x.search.sigma, "generation": x.search.generation} for t, x in g.items()}
         parts = {"mean": lambda x: x.search.mean, "cov": lambda x: x.search.cov, "p_sigma": lambda x: x.search.p_sigma,
-                 "p_c": lambda x: x.search.p_c, "steps": lambda x: np.array(x.steps).reshape(len(x.steps), -1),
+                 "p_c": lambda x: x.search.p_c, "steps": lambda x: np.array(x.steps).reshape(len(x.steps), x.search.n),
                  "returns": lambda x: np.array(x.returns)}  # fmt: skip
         arrays = {}
         for name, get in parts.items():

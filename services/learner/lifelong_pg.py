@@ -69,8 +69,9 @@ class LifelongPGLearner:
         """With base = pgpe: the number of directions the task's parameter search draws."""
         raise NotImplementedError
 
-    def _acting_theta(self, task: int) -> np.ndarray:
-        """With base = cma-es: the θ (2, n) the task's episodes now explore around (its search's mean)."""
+    def _search_mean(self, task: int) -> tuple[np.ndarray, bool]:
+        """With base = cma-es: what the task's episodes now explore around, the mean of its search, and
+        whether it is θ (else a code, LPG-FTW's s)."""
         raise NotImplementedError
 
     def _before_learned(self, trajectory: Trajectory) -> list[int]:
@@ -98,15 +99,15 @@ class LifelongPGLearner:
             self._clone(task, np.asarray(stats.theta(), dtype=np.float64).reshape(-1))
             self.perturbations.reset(task)
             return True
-        session_size = pg.batch_size
+        complete = None
         if self.config.base == "pgpe":
             self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), self._search_size(task))
         elif self.config.base == "cma-es":  # a session is one generation of the task's search
-            self.searches.add(task, self._acting_theta(task), noise, discounted_return(rewards, pg.gamma))
-            session_size = self.searches.constants().lam
+            mean, of_theta = self._search_mean(task)
+            complete = self.searches.add(task, mean, noise, discounted_return(rewards, pg.gamma), of_theta)
         session = self.sessions.setdefault(task, [])
         session.append((inputs, actions, rewards))
-        if len(session) < session_size:
+        if not (len(session) >= pg.batch_size if complete is None else complete):
             return self.config.base == "pgpe"  # the next episode runs the twin
         self.sessions[task] = []
         self._session(task, session)

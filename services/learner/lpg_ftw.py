@@ -1,7 +1,8 @@
 """LPG-FTW as a session loop over incoming trajectories (docs/lifelong.md; the model in lpg_ftw_basis.py).
 
-Per task t, trajectories arrive in sessions of `pg.batch_size`, and each session is one base-learner step
-(`base`: REINFORCE or eNAC):
+Per task t, trajectories arrive in sessions of `pg.batch_size` (with base = cma-es, one generation of its
+search), and each session is one base-learner step (`base`: REINFORCE, eNAC, PGPE or CMA-ES: a column task's
+search is of θ, a basis task's of its code s, its directions L A):
 
 - the first k tasks each make a column of L: θ⁽ᵗ⁾ is trained directly (s⁽ᵗ⁾ = e_j), starting from the
   mean θ of the tasks before it (the first from `pg.initial`);
@@ -32,6 +33,7 @@ import numpy as np
 from schemas.messages import PolicyParams, Trajectory
 from services.features import N_ACTIONS
 from services.learner import persistence as ps
+from services.learner.cma_es import Searches
 from services.learner.descriptors import DESCRIPTOR_LENGTH, checked_descriptor, code_for
 from services.learner.gaussian_pg import Batch, adoptable_theta
 from services.learner.lifelong_pg import BASE_LEARNERS, LifelongPGLearner
@@ -137,15 +139,37 @@ class LPGFTWLearner(LifelongPGLearner):
         full = np.linalg.qr(self.basis.L, mode="complete")[0]
         return full * np.r_[np.ones(self.config.k), np.full(self.basis.d - self.config.k, rho)]
 
+    def _code_of(self, task: int) -> np.ndarray:
+        """A basis task's code: its own, or the one `_meet` would give it (nothing recorded)."""
+        if task in self.codes:
+            return self.codes[task]
+        if task in self.starts:
+            return np.linalg.lstsq(self.basis.L, self.starts[task], rcond=None)[0]
+        if self._zero_shot_applies(task):
+            return self._zero_shot_code(self.descriptors[task])
+        return self._mean_code()
+
     def published_policy(self, task: int) -> GaussianLinearPolicy | ParameterExploringPolicy:
-        """What the agent runs: the acting policy; with base = pgpe, explored in θ (a column task) or in
-        the span of L (a basis task)."""
+        """What the agent runs: the acting policy; with base = pgpe or cma-es, explored in θ (a column task)
+        or in the span of L (a basis task: with cma-es, a search of its code s, directions L A)."""
         policy, pg = self.acting_policy(task), self.config.pg
+        if self.config.base == "cma-es":
+            if self._in_basis(task):
+                return self.searches.exploring_code(task, policy, self._code_of(task), self.basis.L)
+            return self.searches.exploring(task, policy)
         if self.config.base != "pgpe":
             return policy
         basis = self._code_directions() if self._in_basis(task) else theta_basis(pg)
         p = self.perturbations
         return exploring(policy, p.sigma_of(task), p.mirror(task), basis)
+
+    def _search_mean(self, task: int) -> tuple[np.ndarray, bool]:
+        """base = cma-es: a column task searches θ, a basis task its code (the task is met here, at its first
+        learned episode, as its first session would meet it)."""
+        self._meet(task)
+        if self._in_basis(task):
+            return self.codes[task], False
+        return self.direct[task], True
 
     def _search_size(self, task: int) -> int:
         if not self._in_basis(task):
@@ -194,6 +218,11 @@ class LPGFTWLearner(LifelongPGLearner):
         policy = self.acting_policy(task)
         if self.config.base == "pgpe":
             self._pgpe_session(task, policy, batch)
+        elif self.config.base == "cma-es":  # the generation the session was (eqs. C1-C5): on θ or on s
+            if self._in_basis(task):
+                self.codes[task] = self.searches.step(task)
+            else:
+                self.direct[task] = self.searches.step(task)
         elif task in self.column:  # a column task trains θ itself
             stepped = BASE_LEARNERS[self.config.base](policy, batch, pg)
             self.direct[task], self.sigma[task] = to_vec(stepped.theta), stepped.sigma
@@ -279,6 +308,8 @@ class LPGFTWLearner(LifelongPGLearner):
         policy = GaussianLinearPolicy(theta, np.array(pg.sigma_init), features=pg.features)
         if self.config.base == "pgpe":  # a basis task to be: its search is in the span of L
             policy = exploring(policy, pg.parameter_sigma, None, folded._code_directions())
+        elif self.config.base == "cma-es":  # its code's first generation (on a copy: nothing recorded)
+            policy = Searches(pg).exploring_code(task, policy, folded._zero_shot_code(m), folded.basis.L)
         return gaussian_params(self.name, task, version, policy)
 
     def _folded(self) -> LPGFTWLearner:
@@ -304,6 +335,7 @@ class LPGFTWLearner(LifelongPGLearner):
             return False
         theta, self.sigma[params.task_index] = to_vec(found[0]), found[1]
         self.perturbations.reset(params.task_index)
+        self.searches.restart(params.task_index)
         self.sessions.pop(params.task_index, None)
         if params.task_index in self.codes:
             self._set_theta(params.task_index, theta)

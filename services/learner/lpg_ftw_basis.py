@@ -90,10 +90,8 @@ class LPGFTWConfig:
     residual: bool = False
 
     def __post_init__(self) -> None:
-        if self.base not in LIFELONG_BASES or self.base == "cma-es":
-            bases = ", ".join(b for b in LIFELONG_BASES if b != "cma-es")
-            raise ValueError(f"LPG-FTW's base learner must be one of {bases} (cma-es is PG-ELLA's only), "
-                             f"got {self.base!r}")  # fmt: skip
+        if self.base not in LIFELONG_BASES:
+            raise ValueError(f"base learner must be one of {', '.join(LIFELONG_BASES)}, got {self.base!r}")
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         check_map(self.zero_shot_map, "zero_shot_map")

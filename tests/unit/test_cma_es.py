@@ -101,6 +101,9 @@ def test_a_checkpoint_mid_generation_restores_bit_for_bit():
     for seq in range(learner.searches.constants().lam + 3):
         run, z = from_params(learner.policy_params(2, seq)).draw(rng)
         learner.consume(_episode(2, z, float(run.theta.sum()), seq))
+    fresh = algorithms.make("cma-es", config=RICH_PG)  # a generation just begun holds no steps yet
+    fresh.policy_params(2, 0)
+    assert CMAES.from_state(*fresh.state_dict()).searches.generations[2].steps == []
     again = CMAES.from_state(*learner.state_dict())
     for a, b in ((learner, again), (again, learner)):
         assert a.config == b.config and a.known_tasks() == b.known_tasks()
@@ -166,5 +169,41 @@ def test_pg_ella_with_cma_es_takes_a_generation_a_session_and_folds_its_mean():
     again = PGELLALearner.from_state(*learner.state_dict())
     assert again.policy_params(1, 0) == learner.policy_params(1, 0)
     assert again.searches.generations[1].returns == learner.searches.generations[1].returns
-    with pytest.raises(ValueError, match="cma-es is PG-ELLA's only"):
-        LPGFTWConfig(base="cma-es")
+    with pytest.raises(ValueError, match="base learner must be one of"):
+        LPGFTWConfig(base="cmaes")
+
+
+def test_lpg_ftw_with_cma_es_searches_a_column_tasks_theta_and_a_later_tasks_code():
+    """base = cma-es, k = 1: the first task searches θ (directions A, d × d); once folded, a later task
+    searches its code s (directions L A, d × k), steps s once a generation of the code's λ, and the state
+    round-trips mid-generation."""
+    from services.learner.lpg_ftw import LPGFTWLearner
+    from services.learner.lpg_ftw_basis import LPGFTWConfig
+
+    learner = LPGFTWLearner(LPGFTWConfig(k=1, base="cma-es", pg=RICH_PG, zero_shot=False))
+    rng, d = np.random.default_rng(8), 2 * RICH.n
+    lam_theta, lam_code = learner.searches.constants(d).lam, learner.searches.constants(1).lam
+    seq = 0
+    for _ in range(2 * lam_theta):
+        params = learner.policy_params(1, seq)
+        assert params.noise_basis.shape == (d, d)
+        run, z = from_params(params).draw(rng)
+        learner.consume(_episode(1, z, -float(np.sum((run.theta - 1.0) ** 2)), seq))
+        seq += 1
+    learner.end_task(1)
+    assert learner.updates[1] == 2 and learner.basis.T == 1  # folded: L's column is its θ
+    assert np.array_equal(learner.basis.L[:, 0], learner.direct[1])
+    code = learner.codes.get(2, learner._mean_code()).copy()
+    for i in range(lam_code):
+        params = learner.policy_params(2, seq)
+        assert params.noise_basis.shape == (d, 1)  # the search is in L's span
+        assert np.allclose(params.noise_basis, learner.basis.L @ learner.searches.generations[2].root)
+        run, z = from_params(params).draw(rng)
+        assert z.shape == (1,)
+        changed = learner.consume(_episode(2, z, -float(np.sum((run.theta - 2.0) ** 2)), seq))
+        assert (2 in changed) == (i == lam_code - 1)
+        seq += 1
+    assert not np.array_equal(learner.codes[2], code) and learner.updates[2] == 1
+    learner.consume(_episode(2, np.array([0.1]), -1.0, seq))  # mid-generation
+    again = LPGFTWLearner.from_state(*learner.state_dict())
+    assert again.policy_params(2, 0) == learner.policy_params(2, 0)
