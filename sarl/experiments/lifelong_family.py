@@ -54,8 +54,6 @@ CRITERION_PG = {"cma_other_variance": 0.05}
 CRITERION_BASE, CRITERION_REWARD, CHECK_STARTS = "cma-es", "progress", 10
 #: PG-ELLA's settings in the criterion study: only tasks that met the criterion enter L (docs/pgella.md).
 CRITERION_PG_ELLA = {"fold": "solved"}
-#: The methods whose learner cannot take the criterion study's base yet (LPG-FTW refuses base = cma-es).
-NOT_ON_CMA = ("lpg-ftw",)
 
 
 def settings(profile: Profile) -> dict:
@@ -130,8 +128,6 @@ def jobs(profile: Profile) -> list[ChainJob]:
     out = [ChainJob("oracle", "reinforce", 0, every, **common, oracle=tuple(as_tuple(stars[t]) for t in every))]
     # over the services, only the methods a learner runs as its own settings (the others set starts from outside)
     methods = [m for m in MAIN if not (profile.over_services and m in OUTSIDE_STARTS)]
-    if "cma-es" in s["bases"]:
-        methods = [m for m in methods if m not in NOT_ON_CMA]
 
     def chain(method: str, base: str, seed: int, tasks: tuple, change: dict, variant: str = "") -> ChainJob:
         extra = {"single_best": as_tuple(best)} if method == "single-best" else {}
