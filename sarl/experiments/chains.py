@@ -276,9 +276,7 @@ def run_chain(job: ChainJob) -> dict:
             theta = np.array(published(learner, index, descriptor).theta)
             tuned[index] = (spec.descriptor, theta)
             record.update(start_theta=np.asarray(start.theta).tolist(), theta=theta.tolist())
-            if isinstance(learner, LPGFTWLearner):
-                learner.end_task(index)
-            elif isinstance(learner, PGELLALearner):  # (with fold = solved, its verdict decides whether it enters L)
+            if isinstance(learner, LPGFTWLearner | PGELLALearner):  # (fold = solved: the verdict decides)
                 learner.end_task(index, bool(record.get("solved", True)))
             model = modelled_theta(learner, index)
             if model is not None:

@@ -62,6 +62,7 @@ class LPGFTWLearner(LifelongPGLearner):
         self.starts: dict[int, np.ndarray] = {}  # θ (d,) adopted for a task not met yet
         self.last: dict[int, Batch] = {}  # each task's last session: the data of its fold
         self.pending: set[int] = set()  # trained since their last fold
+        self.kept: set[int] = set()  # fold = solved: tasks that failed their criterion, each keeping its θ in `direct`
         self.current: int | None = None  # the task of the last learned trajectory
         self.outcomes: dict[int, list[bool]] = {}  # the last RECENT learned episodes' successes, per task
 
@@ -103,6 +104,8 @@ class LPGFTWLearner(LifelongPGLearner):
         return to_vec(fmap.embed(THETA_USER) if self.config.pg.initial == "user" else np.zeros((N_ACTIONS, fmap.n)))
 
     def _theta_vec(self, task: int) -> np.ndarray:
+        if task in self.kept:
+            return self.direct[task]
         if task in self.column and (task in self.pending or task not in self.basis.terms):
             return self.direct[task]
         if task in self.codes:
@@ -127,7 +130,9 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _in_basis(self, task: int) -> bool:
         """The task searches its code s (L fixed), not θ: it is not a column, and the columns are made."""
-        return task not in self.column and (task in self.codes or len(self.column) >= self.config.k)
+        if task in self.column or task in self.kept:
+            return False
+        return task in self.codes or len(self.column) >= self.config.k
 
     def _code_directions(self) -> np.ndarray:
         """B of a code search: Q (d, k), orthonormal with the span of L, so σ_p means a step of the same
@@ -178,12 +183,12 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _meet(self, task: int) -> None:
         """Give a new task its column (while fewer than k) or its code s̄ (or the projection of an adopted θ)."""
-        if task in self.codes:
+        if task in self.codes or task in self.kept:
             return
         theta0 = self.starts.pop(task, None)
         start = self._start_theta() if theta0 is None else theta0
         if len(self.column) < self.config.k:
-            j = len(self.column)
+            j = self._free_column()
             self.column[task], self.codes[task], self.direct[task] = j, np.eye(self.config.k)[j], start
         elif theta0 is not None:
             self._code(task, theta0)
@@ -191,6 +196,10 @@ class LPGFTWLearner(LifelongPGLearner):
             self.codes[task] = self._zero_shot_code(self.descriptors[task])
         else:
             self.codes[task] = self._mean_code()
+
+    def _free_column(self) -> int:
+        """The first column no task holds (a failed column task gives its column back, fold = solved)."""
+        return min(set(range(self.config.k)) - set(self.column.values()))
 
     def _code(self, task: int, theta: np.ndarray) -> None:
         """Code θ for a basis task: the s whose L s is nearest θ (least squares), and with `residual` the
@@ -201,7 +210,7 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _set_theta(self, task: int, theta: np.ndarray) -> None:
         self._meet(task)
-        if task in self.column:
+        if task in self.column or task in self.kept:
             self.direct[task] = theta
         else:
             self._code(task, theta)
@@ -223,7 +232,7 @@ class LPGFTWLearner(LifelongPGLearner):
                 self.codes[task] = self.searches.step(task)
             else:
                 self.direct[task] = self.searches.step(task)
-        elif task in self.column:  # a column task trains θ itself
+        elif task in self.column or task in self.kept:  # a column task (or a kept one) trains θ itself
             stepped = BASE_LEARNERS[self.config.base](policy, batch, pg)
             self.direct[task], self.sigma[task] = to_vec(stepped.theta), stepped.sigma
         else:
@@ -239,7 +248,7 @@ class LPGFTWLearner(LifelongPGLearner):
         shrinkage after it)."""
         pg = self.config.pg
         returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
-        if task in self.column:
+        if task in self.column or task in self.kept:
             self.direct[task] = to_vec(theta_step(policy, pg, self.perturbations, task, returns))
             return
         step = self.perturbations.step(task, returns, pg.pgpe_alpha, pg.return_floor, pg.pgpe_alpha_sigma)
@@ -249,12 +258,18 @@ class LPGFTWLearner(LifelongPGLearner):
         if self.config.residual:  # the rest steps r (eq. F6); without it, it only informs the L-update
             self.residuals[task] = self.residuals.get(task, 0.0) + directions[:, k:] @ step[k:]
 
-    def end_task(self, task: int | None = None) -> list[int]:
-        """Fold a trained task (default: the current one) into L (eqs. F3-F5); returns the tasks whose
+    def end_task(self, task: int | None = None, solved: bool = True) -> list[int]:
+        """Fold a trained task (default: the current one) into L (eqs. F3-F5); with fold = solved, only if it
+        met its criterion (`solved`), else it keeps the θ it trained (`_keep`). Returns the tasks whose
         policy changed (every task met when L was re-solved)."""
         task = self.current if task is None else task
         if task is None or task not in self.pending:
             return []
+        if self.config.fold == "solved":
+            if not solved:
+                self._keep(task)
+                return []
+            self._admit(task)
         theta, batch = self._theta_vec(task), self.last[task]  # while pending: the θ it trained
         self.pending.discard(task)
         c, was_folded = self.config, task in self.basis.terms
@@ -277,6 +292,26 @@ class LPGFTWLearner(LifelongPGLearner):
                 self.basis.L[:, self.column[task]] = theta
             return []
         return sorted(self.codes)
+
+    def _keep(self, task: int) -> None:
+        """A task that failed its criterion: out of L's columns, codes and zero-shot map, with its θ as it is."""
+        self.direct[task] = self._theta_vec(task)
+        self.pending.discard(task)
+        self.column.pop(task, None)
+        self.codes.pop(task, None)
+        self.residuals.pop(task, None)
+        self.kept.add(task)
+
+    def _admit(self, task: int) -> None:
+        """A kept task trained again and solved now: it takes a free column, or its code in L."""
+        if task not in self.kept:
+            return
+        self.kept.discard(task)
+        if len(self.column) < self.config.k:
+            j = self._free_column()
+            self.column[task], self.codes[task] = j, np.eye(self.config.k)[j]
+        else:
+            self._code(task, self.direct[task])
 
     # ------------------------------------------------------------------ the learner interface
 
@@ -357,7 +392,7 @@ class LPGFTWLearner(LifelongPGLearner):
         })  # fmt: skip
         column = {str(t): j for t, j in self.column.items()}
         meta.update({"column": column, "term_order": list(b.terms), "code_order": list(self.codes),
-                     "pending": sorted(self.pending), "current": self.current})  # fmt: skip
+                     "pending": sorted(self.pending), "current": self.current, "kept": sorted(self.kept)})  # fmt: skip
         return meta, arrays
 
     @classmethod
@@ -377,5 +412,6 @@ class LPGFTWLearner(LifelongPGLearner):
         learner.direct, learner.starts = ps.unpack_task_arrays("direct", arrays), ps.unpack_task_arrays("start", arrays)
         learner.last = ps.unpack_episode_lists("last", arrays, 3)
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
+        learner.kept = set(meta.get("kept", []))  # (none in a checkpoint from before fold = solved)
         learner.outcomes = {t: a.tolist() for t, a in ps.unpack_task_arrays("outcomes", arrays).items()}
         return learner

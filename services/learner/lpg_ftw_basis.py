@@ -53,6 +53,8 @@ from services.learner.step_size import step_scale
 
 #: How a folded task weighs in the zero-shot map (`LPGFTWConfig.zero_shot_weights`).
 ZERO_SHOT_WEIGHTS = ("equal", "success")
+#: Which tasks enter L (`LPGFTWConfig.fold`).
+FOLDS = ("task", "solved")
 
 
 @dataclass(frozen=True)
@@ -71,7 +73,10 @@ class LPGFTWConfig:
     first k tasks did not span (0: the search stays in the span, and so does L);
     residual: with outside_sigma, a basis task also steps those directions, into its own residual r⁽ᵗ⁾
     outside L's span: θ⁽ᵗ⁾ = L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eq. F6). Its fold sees the whole θ it trained, and then r⁽ᵗ⁾ is
-    what the new L leaves over, so the task keeps its trained policy (docs/lifelong.md, "The residual")."""
+    what the new L leaves over, so the task keeps its trained policy (docs/lifelong.md, "The residual");
+    fold: ``task``, every trained task is folded into L when it ends (the paper's); ``solved``, only a task
+    that met its criterion (`end_task(t, solved)`): a column only ever comes from a solved task (a failed one
+    frees its column for the next), and a failed task keeps the θ it trained, outside L and the zero-shot map."""
 
     k: int = 3
     mu: float = 1e-5
@@ -88,6 +93,7 @@ class LPGFTWConfig:
     zero_shot_weights: str = "equal"
     outside_sigma: float = 0.0
     residual: bool = False
+    fold: str = "task"
 
     def __post_init__(self) -> None:
         if self.base not in LIFELONG_BASES:
@@ -95,6 +101,8 @@ class LPGFTWConfig:
         if self.k < 1 or self.mu < 0 or self.lam <= 0:
             raise ValueError(f"need k >= 1, mu >= 0 and lam > 0, got k={self.k}, mu={self.mu}, lam={self.lam}")
         check_map(self.zero_shot_map, "zero_shot_map")
+        if self.fold not in FOLDS:
+            raise ValueError(f"fold must be one of {', '.join(FOLDS)}, got {self.fold!r}")
         if self.zero_shot_weights not in ZERO_SHOT_WEIGHTS:
             raise ValueError(f"zero_shot_weights must be one of {', '.join(ZERO_SHOT_WEIGHTS)}, "
                              f"got {self.zero_shot_weights!r}")  # fmt: skip

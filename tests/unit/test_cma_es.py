@@ -207,3 +207,28 @@ def test_lpg_ftw_with_cma_es_searches_a_column_tasks_theta_and_a_later_tasks_cod
     learner.consume(_episode(2, np.array([0.1]), -1.0, seq))  # mid-generation
     again = LPGFTWLearner.from_state(*learner.state_dict())
     assert again.policy_params(2, 0) == learner.policy_params(2, 0)
+
+
+def test_lpg_ftw_with_fold_solved_builds_its_columns_only_from_solved_tasks():
+    """fold = solved, k = 2: task 1 solves and makes column 0; task 2 fails, keeps the θ it trained and gives
+    its column back; task 3 solves and takes column 1; a later task's start comes from tasks 1 and 3 only."""
+    from services.learner.lpg_ftw import LPGFTWLearner
+    from services.learner.lpg_ftw_basis import LPGFTWConfig
+
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, base="cma-es", pg=RICH_PG, zero_shot=False, fold="solved"))
+    rng, seq = np.random.default_rng(9), 0
+    for task, solved in ((1, True), (2, False), (3, True)):
+        for _ in range(learner.searches.constants(2 * RICH.n).lam):
+            run, z = from_params(learner.policy_params(task, seq)).draw(rng)
+            learner.consume(_episode(task, z, -float(np.sum((run.theta - task) ** 2)), seq))
+            seq += 1
+        trained = learner.theta(task).copy()
+        learner.end_task(task, solved)
+        assert np.array_equal(learner.theta(task), trained)  # the task keeps what it trained, folded or not
+    assert learner.column == {1: 0, 3: 1} and learner.kept == {2} and 2 not in learner.codes
+    assert np.array_equal(learner.basis.L[:, 1], learner.direct[3])  # column 1 is the solved task's θ
+    assert np.allclose(learner._mean_code(), np.mean([np.eye(2)[0], np.eye(2)[1]], axis=0))  # 1 and 3 only
+    again = LPGFTWLearner.from_state(*learner.state_dict())
+    assert again.kept == {2} and np.array_equal(again.theta(2), learner.theta(2))
+    with pytest.raises(ValueError, match="fold must be one of"):
+        LPGFTWConfig(fold="session")
