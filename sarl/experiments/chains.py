@@ -53,7 +53,7 @@ from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.learner.pg_ella_basis import effective_rank
 from services.learner.pgpe import PGPE
 from services.learner.settings import LearnerSettings
-from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params
+from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params, user_theta
 from services.world_control.tasks import TaskCatalog
 
 BASES = LIFELONG_BASES
@@ -301,6 +301,13 @@ def _train_task(chain: _Chain, learner, spec: TaskSpec, position: int, start) ->
     job, index, descriptor = chain.job, spec.index, chain.descriptor(spec)
     curve, at, checks, n = [], [], [], 0
     checked = chain.check_episodes
+    # a learner that may fall back from its basis to θ_u hears of θ_u's success on the same check starts
+    falls_back = job.criterion is not None and getattr(learner.config, "fallback", False)
+    user = (
+        chain.check(GaussianLinearPolicy(user_theta(chain.study.features), features=chain.study.features), index)
+        if falls_back
+        else None
+    )
     while True:
         evaluated, checked_now = n % job.eval_every == 0, job.criterion is not None and n % job.check_every == 0
         if evaluated or checked_now:
@@ -312,6 +319,8 @@ def _train_task(chain: _Chain, learner, spec: TaskSpec, position: int, start) ->
             checks.append([n, chain.check(policy, index)])
             if checks[-1][1] >= job.criterion:
                 break
+            if falls_back:
+                learner.observe_check(index, checks[-1][1], user)
         if n == job.budget:
             break
         chain.train(learner, spec, n, position)

@@ -53,8 +53,9 @@ ABLATIONS = (
 CRITERION_PG = {"cma_other_variance": 0.05}
 CRITERION_BASE, CRITERION_REWARD, CHECK_STARTS = "cma-es", "progress", 10
 #: PG-ELLA's settings in the criterion study: only tasks that met the criterion enter L (docs/pgella.md);
-#: LPG-FTW's likewise (`fold = "solved"`, over its study settings `LPG_FTW`).
+#: LPG-FTW's likewise, and a basis task without progress falls back to a search of all of θ (over `LPG_FTW`).
 CRITERION_PG_ELLA = {"fold": "solved"}
+CRITERION_LPG_FTW = {"fold": "solved", "fallback": True}
 
 
 def settings(profile: Profile) -> dict:
@@ -64,7 +65,7 @@ def settings(profile: Profile) -> dict:
         out.update(criterion=profile.criterion, check_every=2 if quick else profile.check_every,
                    n_check=1 if quick else CHECK_STARTS, budget=4 if quick else profile.cap, bases=[CRITERION_BASE],
                    reward=CRITERION_REWARD, pg={**out["pg"], **CRITERION_PG}, ablations=[],
-                   pg_ella=CRITERION_PG_ELLA, lpg_ftw={**out["lpg_ftw"], "fold": "solved"})  # fmt: skip
+                   pg_ella=CRITERION_PG_ELLA, lpg_ftw={**out["lpg_ftw"], **CRITERION_LPG_FTW})  # fmt: skip
         if not quick:
             out["eval_every"] = 50 if profile.cap % 50 == 0 else profile.cap
     return out

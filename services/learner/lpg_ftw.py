@@ -63,6 +63,8 @@ class LPGFTWLearner(LifelongPGLearner):
         self.last: dict[int, Batch] = {}  # each task's last session: the data of its fold
         self.pending: set[int] = set()  # trained since their last fold
         self.kept: set[int] = set()  # fold = solved: tasks that failed their criterion, each keeping its θ in `direct`
+        self.full: set[int] = set()  # fallback: basis tasks that left L's span, searching θ (in `direct`)
+        self.checks: dict[int, list[float]] = {}  # each task's criterion checks so far (`observe_check`)
         self.current: int | None = None  # the task of the last learned trajectory
         self.outcomes: dict[int, list[bool]] = {}  # the last RECENT learned episodes' successes, per task
 
@@ -104,7 +106,7 @@ class LPGFTWLearner(LifelongPGLearner):
         return to_vec(fmap.embed(THETA_USER) if self.config.pg.initial == "user" else np.zeros((N_ACTIONS, fmap.n)))
 
     def _theta_vec(self, task: int) -> np.ndarray:
-        if task in self.kept:
+        if task in self.kept or task in self.full:
             return self.direct[task]
         if task in self.column and (task in self.pending or task not in self.basis.terms):
             return self.direct[task]
@@ -130,7 +132,7 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _in_basis(self, task: int) -> bool:
         """The task searches its code s (L fixed), not θ: it is not a column, and the columns are made."""
-        if task in self.column or task in self.kept:
+        if task in self.column or task in self.kept or task in self.full:
             return False
         return task in self.codes or len(self.column) >= self.config.k
 
@@ -210,7 +212,7 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _set_theta(self, task: int, theta: np.ndarray) -> None:
         self._meet(task)
-        if task in self.column or task in self.kept:
+        if task in self.column or task in self.kept or task in self.full:
             self.direct[task] = theta
         else:
             self._code(task, theta)
@@ -232,7 +234,7 @@ class LPGFTWLearner(LifelongPGLearner):
                 self.codes[task] = self.searches.step(task)
             else:
                 self.direct[task] = self.searches.step(task)
-        elif task in self.column or task in self.kept:  # a column task (or a kept one) trains θ itself
+        elif not self._in_basis(task):  # a column task (or a kept or fallen-back one) trains θ itself
             stepped = BASE_LEARNERS[self.config.base](policy, batch, pg)
             self.direct[task], self.sigma[task] = to_vec(stepped.theta), stepped.sigma
         else:
@@ -248,7 +250,7 @@ class LPGFTWLearner(LifelongPGLearner):
         shrinkage after it)."""
         pg = self.config.pg
         returns = np.array([discounted_return(r, pg.gamma) for _, _, r in batch])
-        if task in self.column or task in self.kept:
+        if not self._in_basis(task):
             self.direct[task] = to_vec(theta_step(policy, pg, self.perturbations, task, returns))
             return
         step = self.perturbations.step(task, returns, pg.pgpe_alpha, pg.return_floor, pg.pgpe_alpha_sigma)
@@ -270,6 +272,11 @@ class LPGFTWLearner(LifelongPGLearner):
                 self._keep(task)
                 return []
             self._admit(task)
+        if task in self.full:  # it searched all of θ: coded in L with the rest as its residual (eq. F6)
+            theta = self.direct.pop(task)
+            self.full.discard(task)
+            self.codes[task] = np.linalg.lstsq(self.basis.L, theta, rcond=None)[0]
+            self.residuals[task] = theta - self.basis.L @ self.codes[task]
         theta, batch = self._theta_vec(task), self.last[task]  # while pending: the θ it trained
         self.pending.discard(task)
         c, was_folded = self.config, task in self.basis.terms
@@ -293,6 +300,24 @@ class LPGFTWLearner(LifelongPGLearner):
             return []
         return sorted(self.codes)
 
+    def observe_check(self, task: int, success: float, user_success: float | None = None) -> list[int]:
+        """A criterion check of the task's policy (its success rate on the check starts; `user_success`: θ_u's
+        on the same starts). With `fallback`, a basis task whose last two checks gained nothing over the one
+        before searches all of θ from then on, from the better of L s⁽ᵗ⁾ (its best check) and θ_u. Returns the
+        tasks whose policy changed."""
+        rates = self.checks.setdefault(task, [])
+        rates.append(float(success))
+        stalled = len(rates) >= 3 and max(rates[-2:]) <= rates[-3]
+        if not (self.config.fallback and stalled and self._in_basis(task) and task in self.codes):
+            return []
+        theta_u = to_vec(self.feature_map.embed(THETA_USER))
+        use_user = user_success is not None and user_success > max(rates)
+        self.direct[task] = theta_u if use_user else self._theta_vec(task)
+        self.full.add(task)
+        self.perturbations.reset(task)
+        self.sessions.pop(task, None)
+        return [task]
+
     def _keep(self, task: int) -> None:
         """A task that failed its criterion: out of L's columns, codes and zero-shot map, with its θ as it is."""
         self.direct[task] = self._theta_vec(task)
@@ -300,6 +325,7 @@ class LPGFTWLearner(LifelongPGLearner):
         self.column.pop(task, None)
         self.codes.pop(task, None)
         self.residuals.pop(task, None)
+        self.full.discard(task)
         self.kept.add(task)
 
     def _admit(self, task: int) -> None:
@@ -392,7 +418,8 @@ class LPGFTWLearner(LifelongPGLearner):
         })  # fmt: skip
         column = {str(t): j for t, j in self.column.items()}
         meta.update({"column": column, "term_order": list(b.terms), "code_order": list(self.codes),
-                     "pending": sorted(self.pending), "current": self.current, "kept": sorted(self.kept)})  # fmt: skip
+                     "pending": sorted(self.pending), "current": self.current, "kept": sorted(self.kept),
+                     "full": sorted(self.full), "checks": {str(t): v for t, v in self.checks.items()}})  # fmt: skip
         return meta, arrays
 
     @classmethod
@@ -413,5 +440,7 @@ class LPGFTWLearner(LifelongPGLearner):
         learner.last = ps.unpack_episode_lists("last", arrays, 3)
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
         learner.kept = set(meta.get("kept", []))  # (none in a checkpoint from before fold = solved)
+        learner.full = set(meta.get("full", []))
+        learner.checks = {int(t): list(v) for t, v in meta.get("checks", {}).items()}
         learner.outcomes = {t: a.tolist() for t, a in ps.unpack_task_arrays("outcomes", arrays).items()}
         return learner

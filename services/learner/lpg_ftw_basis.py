@@ -76,7 +76,10 @@ class LPGFTWConfig:
     what the new L leaves over, so the task keeps its trained policy (docs/lifelong.md, "The residual");
     fold: ``task``, every trained task is folded into L when it ends (the paper's); ``solved``, only a task
     that met its criterion (`end_task(t, solved)`): a column only ever comes from a solved task (a failed one
-    frees its column for the next), and a failed task keeps the θ it trained, outside L and the zero-shot map."""
+    frees its column for the next), and a failed task keeps the θ it trained, outside L and the zero-shot map;
+    fallback: a basis task whose criterion checks (`observe_check`) show no gain over two checks (the last
+    two no better than the one before) leaves the span of L: it searches all of θ from the better of L s⁽ᵗ⁾
+    and θ_u (by their check success), and once folded keeps what it trained as L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eqs. F6-F7)."""
 
     k: int = 3
     mu: float = 1e-5
@@ -94,6 +97,7 @@ class LPGFTWConfig:
     outside_sigma: float = 0.0
     residual: bool = False
     fold: str = "task"
+    fallback: bool = False
 
     def __post_init__(self) -> None:
         if self.base not in LIFELONG_BASES:

@@ -232,3 +232,38 @@ def test_lpg_ftw_with_fold_solved_builds_its_columns_only_from_solved_tasks():
     assert again.kept == {2} and np.array_equal(again.theta(2), learner.theta(2))
     with pytest.raises(ValueError, match="fold must be one of"):
         LPGFTWConfig(fold="session")
+
+
+def test_lpg_ftw_fallback_leaves_the_span_after_two_checks_without_gain_and_keeps_what_it_trains():
+    """fallback: a basis task whose checks go 0.2, 0.2, 0.1 (no gain over two) searches all of θ from θ_u
+    when θ_u did better on the check starts (else from L s); folded, it keeps its θ as L s + r."""
+    from services.learner.lpg_ftw import LPGFTWLearner
+    from services.learner.lpg_ftw_basis import LPGFTWConfig
+    from services.policies import user_theta
+
+    learner = LPGFTWLearner(LPGFTWConfig(k=1, base="cma-es", pg=replace(RICH_PG, initial="user"),
+                                         zero_shot=False, fallback=True))  # fmt: skip
+    rng, seq, d = np.random.default_rng(10), 0, 2 * RICH.n
+
+    def train(task: int, generations: int = 1) -> None:
+        nonlocal seq
+        for _ in range(generations * learner.searches.constants(learner._search_mean(task)[0].size).lam):
+            run, z = from_params(learner.policy_params(task, seq)).draw(rng)
+            learner.consume(_episode(task, z, -float(np.sum((run.theta - 1.0) ** 2)), seq))
+            seq += 1
+
+    train(1)
+    learner.end_task(1)
+    train(2)
+    assert learner.policy_params(2, 0).noise_basis.shape == (d, 1)  # in L's span
+    assert learner.observe_check(2, 0.2, user_success=0.5) == [] and learner.observe_check(2, 0.2, 0.5) == []
+    assert learner.observe_check(2, 0.1, user_success=0.5) == [2] and learner.full == {2}
+    assert np.array_equal(learner.theta(2), user_theta(RICH.name))  # θ_u did better than any check of L s
+    assert learner.policy_params(2, 0).noise_basis.shape == (d, d)  # all of θ now
+    train(2, generations=2)
+    trained = learner.theta(2).copy()
+    learner.end_task(2)
+    assert learner.full == set() and 2 in learner.residuals
+    assert np.allclose(learner.theta(2), trained)  # folded, it keeps what it trained (L s + r)
+    again = LPGFTWLearner.from_state(*learner.state_dict())
+    assert again.checks == learner.checks and again.full == set()
