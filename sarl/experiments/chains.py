@@ -223,17 +223,22 @@ class _Chain:
         self.check_episodes += len(self.check_seeds)
         return evaluate(self.eval_env, policy.deterministic(), task, self.check_seeds).success_rate
 
-    def train(self, learner, spec: TaskSpec, n: int, position: int) -> None:
-        """One learned trajectory of the task's published policy (carrying its descriptor) into `consume`."""
+    def rollout(self, learner, spec: TaskSpec):
+        """One episode of the task's published policy (carrying its descriptor), not yet given to the learner."""
         tag = EpisodeTag(episode=self.episode, seq=self.episode, task=spec.index, source="learned",
                          version=self.episode)  # fmt: skip
         descriptor = self.descriptor(spec)
-        policy = published(learner, spec.index, descriptor)
-        trajectory = rollout(self.train_env, policy, self.rng, tag, int(self.rng.integers(2**62)))
-        learner.consume(trajectory.model_copy(update={"task_descriptor": descriptor}) if descriptor else trajectory)
+        trajectory = rollout(self.train_env, published(learner, spec.index, descriptor), self.rng, tag,
+                             int(self.rng.integers(2**62)))  # fmt: skip
+        self.episode += 1
+        return trajectory.model_copy(update={"task_descriptor": descriptor}) if descriptor else trajectory
+
+    def train(self, learner, spec: TaskSpec, n: int, position: int) -> None:
+        """One learned trajectory of the task's published policy into `consume`."""
+        trajectory = self.rollout(learner, spec)
+        learner.consume(trajectory)
         if self.log:
             self.log.training(self.job.name, self.job.method, self.job.seed, spec.index, n, trajectory, position)
-        self.episode += 1
 
     def close(self) -> None:
         self.train_env.core.close()
@@ -276,7 +281,11 @@ def run_chain(job: ChainJob) -> dict:
             theta = np.array(published(learner, index, descriptor).theta)
             tuned[index] = (spec.descriptor, theta)
             record.update(start_theta=np.asarray(start.theta).tolist(), theta=theta.tolist())
-            if isinstance(learner, LPGFTWLearner | PGELLALearner):  # (fold = solved: the verdict decides)
+            if isinstance(learner, LPGFTWLearner) and learner.config.fold_rollouts:  # the authors' fold data
+                record["fold_episodes"] = learner.config.fold_rollouts
+                rollouts = [chain.rollout(learner, spec) for _ in range(learner.config.fold_rollouts)]
+                learner.end_task(index, bool(record.get("solved", True)), rollouts)
+            elif isinstance(learner, LPGFTWLearner | PGELLALearner):  # (fold = solved: the verdict decides)
                 learner.end_task(index, bool(record.get("solved", True)))
             model = modelled_theta(learner, index)
             if model is not None:

@@ -260,10 +260,13 @@ class LPGFTWLearner(LifelongPGLearner):
         if self.config.residual:  # the rest steps r (eq. F6); without it, it only informs the L-update
             self.residuals[task] = self.residuals.get(task, 0.0) + directions[:, k:] @ step[k:]
 
-    def end_task(self, task: int | None = None, solved: bool = True) -> list[int]:
+    def end_task(
+        self, task: int | None = None, solved: bool = True, rollouts: list[Trajectory] | None = None
+    ) -> list[int]:
         """Fold a trained task (default: the current one) into L (eqs. F3-F5); with fold = solved, only if it
-        met its criterion (`solved`), else it keeps the θ it trained (`_keep`). Returns the tasks whose
-        policy changed (every task met when L was re-solved)."""
+        met its criterion (`solved`), else it keeps the θ it trained (`_keep`). `rollouts`: fresh episodes of
+        the trained policy, the fold's data in place of the task's last session (`fold_rollouts`). Returns
+        the tasks whose policy changed (every task met when L was re-solved)."""
         task = self.current if task is None else task
         if task is None or task not in self.pending:
             return []
@@ -278,6 +281,9 @@ class LPGFTWLearner(LifelongPGLearner):
             self.codes[task] = np.linalg.lstsq(self.basis.L, theta, rcond=None)[0]
             self.residuals[task] = theta - self.basis.L @ self.codes[task]
         theta, batch = self._theta_vec(task), self.last[task]  # while pending: the θ it trained
+        if rollouts:
+            fmap = self.feature_map
+            batch = [(fmap.trajectory_inputs(t), t.actions, t.rewards) for t in rollouts]
         self.pending.discard(task)
         c, was_folded = self.config, task in self.basis.terms
         if c.update_tasks is not None and c.update_tasks <= self.basis.T and not was_folded:

@@ -79,7 +79,10 @@ class LPGFTWConfig:
     frees its column for the next), and a failed task keeps the θ it trained, outside L and the zero-shot map;
     fallback: a basis task whose criterion checks (`observe_check`) show no gain over two checks (the last
     two no better than the one before) leaves the span of L: it searches all of θ from the better of L s⁽ᵗ⁾
-    and θ_u (by their check success), and once folded keeps what it trained as L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eqs. F6-F7)."""
+    and θ_u (by their check success), and once folded keeps what it trained as L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eqs. F6-F7);
+    fold_rollouts: the fold's data is this many fresh rollouts of the trained policy, which whoever ends the
+    task runs and hands to `end_task` (the authors' fold; 0: the task's last session, sarl's departure for a
+    learner that cannot ask for rollouts of its own)."""
 
     k: int = 3
     mu: float = 1e-5
@@ -98,6 +101,7 @@ class LPGFTWConfig:
     residual: bool = False
     fold: str = "task"
     fallback: bool = False
+    fold_rollouts: int = 0
 
     def __post_init__(self) -> None:
         if self.base not in LIFELONG_BASES:
@@ -114,6 +118,8 @@ class LPGFTWConfig:
             raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
         if self.residual and (self.base != "pgpe" or self.outside_sigma == 0.0):
             raise ValueError("residual needs base = pgpe and outside_sigma > 0 (its search outside L's span)")
+        if self.fold_rollouts < 0:
+            raise ValueError(f"fold_rollouts must be >= 0, got {self.fold_rollouts}")
         if self.update_tasks is not None and self.update_tasks < self.k:
             raise ValueError(f"update_tasks must be >= k ({self.k}) or None, got {self.update_tasks}")
 

@@ -267,3 +267,31 @@ def test_lpg_ftw_fallback_leaves_the_span_after_two_checks_without_gain_and_keep
     assert np.allclose(learner.theta(2), trained)  # folded, it keeps what it trained (L s + r)
     again = LPGFTWLearner.from_state(*learner.state_dict())
     assert again.checks == learner.checks and again.full == set()
+
+
+def test_lpg_ftw_folds_fresh_rollouts_when_it_is_handed_them():
+    """fold_rollouts: end_task(t, solved, rollouts) takes the fold's (H, target) from those episodes; handed
+    none it folds the task's last session, as before."""
+    import copy
+
+    from services.learner.lpg_ftw import LPGFTWLearner
+    from services.learner.lpg_ftw_basis import LPGFTWConfig
+
+    learner = LPGFTWLearner(LPGFTWConfig(k=1, base="cma-es", pg=RICH_PG, zero_shot=False, fold_rollouts=2))
+    rng = np.random.default_rng(11)
+    for seq in range(learner.searches.constants(2 * RICH.n).lam):
+        run, z = from_params(learner.policy_params(1, seq)).draw(rng)
+        learner.consume(_episode(1, z, -float(np.sum(run.theta**2)), seq))
+    fresh = [_episode(1, None, -1.0, 100).model_copy(update={"actions": rng.normal(size=(3, 2))}) for _ in range(2)]
+    last, rolled = copy.deepcopy(learner), copy.deepcopy(learner)
+    last.end_task(1)
+    rolled.end_task(1, True, fresh)
+    assert not np.allclose(last.basis.terms[1][2], rolled.basis.terms[1][2])  # another H θ + g (their actions)
+    again = copy.deepcopy(learner)
+    again.end_task(1, True, [_episode(1, None, 0.0, 0)])  # (the same data as a session gives the same terms)
+    same = copy.deepcopy(learner)
+    same.last[1] = [(RICH.trajectory_inputs(_episode(1, None, 0.0, 0)), np.zeros((3, 2)), np.r_[0.0, 0, 0])]
+    same.end_task(1)
+    assert np.allclose(again.basis.terms[1][2], same.basis.terms[1][2])
+    with pytest.raises(ValueError, match="fold_rollouts"):
+        LPGFTWConfig(fold_rollouts=-1)
