@@ -53,10 +53,10 @@ ABLATIONS = (
 CRITERION_PG = {"cma_other_variance": 0.05}
 CRITERION_BASE, CRITERION_REWARD, CHECK_STARTS = "cma-es", "progress", 10
 #: PG-ELLA's settings in the criterion study: only tasks that met the criterion enter L (docs/pgella.md);
-#: LPG-FTW's likewise, a basis task without progress falls back to a search of all of θ, and a task folds ten
-#: fresh rollouts of its trained policy (the authors' fold), over `LPG_FTW`.
+#: LPG-FTW as its authors build it (a basis grown to k columns, a fold of ten fresh rollouts), only solved tasks
+#: in L likewise, and a basis task without progress falling back to a search of all of θ; over `LPG_FTW`.
 CRITERION_PG_ELLA = {"fold": "solved"}
-CRITERION_LPG_FTW = {"fold": "solved", "fallback": True, "fold_rollouts": 10}
+CRITERION_LPG_FTW = {"grow": True, "fold": "solved", "fallback": True, "fold_rollouts": 10}
 
 
 def settings(profile: Profile) -> dict:

@@ -191,18 +191,19 @@ class Searches:
         `cma_other_variance` along the rest (eq. C0)."""
         return np.where(self.config.feature_map.controller_mask, 1.0, self.config.cma_other_variance)
 
-    def generation(self, task: int, mean: np.ndarray, of_theta: bool = True) -> Generation:
-        """The task's generation in progress, a new search at `mean` (θ, or with `of_theta` false another
-        mean, whose C₀ is I) when it has none or its mean is not `mean`."""
+    def generation(self, task: int, mean: np.ndarray, variances: np.ndarray | str | None = "theta") -> Generation:
+        """The task's generation in progress, a new search at `mean` when it has none or its mean is not `mean`:
+        C₀ = diag(`variances`), "theta" for a search of θ (eq. C0), None for I."""
         g = self.generations.get(task)
         if g is None or not np.array_equal(g.search.mean, np.asarray(mean).reshape(-1)):
-            variances = self.first_variances() if of_theta else None
-            g = self.generations[task] = Generation(Search.start(mean, self.config.cma_sigma, variances))
+            first = self.first_variances() if isinstance(variances, str) else variances
+            g = self.generations[task] = Generation(Search.start(mean, self.config.cma_sigma, first))
         return g
 
-    def add(self, task: int, mean: np.ndarray, z: np.ndarray | None, ret: float, of_theta: bool = True) -> bool:
+    def add(self, task: int, mean: np.ndarray, z: np.ndarray | None, ret: float,
+            variances: np.ndarray | str | None = "theta") -> bool:  # fmt: skip
         """An episode of the task's search around `mean`; True when its generation is complete."""
-        g = self.generation(task, mean, of_theta)
+        g = self.generation(task, mean, variances)
         g.add(z, ret)
         return len(g.steps) >= self.constants(g.search.n).lam
 
@@ -218,10 +219,11 @@ class Searches:
         g = self.generation(task, policy.theta)
         return ParameterExploringPolicy(policy, g.search.sigma, g.root)
 
-    def exploring_code(self, task: int, policy: GaussianLinearPolicy, code: np.ndarray,
-                       L: np.ndarray) -> ParameterExploringPolicy:  # fmt: skip
-        """`policy` (θ = L s) searched in its code s: the agent runs L (s + A z), so its directions are L A."""
-        g = self.generation(task, code, of_theta=False)
+    def exploring_code(self, task: int, policy: GaussianLinearPolicy, code: np.ndarray, L: np.ndarray,
+                       variances: np.ndarray | None = None) -> ParameterExploringPolicy:  # fmt: skip
+        """`policy` (θ = L x) searched in x (a code s, or LPG-FTW's [s; ε] with L = [L, I]): the agent runs
+        L (x + A z), so its directions are L A."""
+        g = self.generation(task, code, variances)
         return ParameterExploringPolicy(policy, g.search.sigma, L @ g.root)
 
     def restart(self, task: int) -> None:

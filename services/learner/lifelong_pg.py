@@ -69,9 +69,9 @@ class LifelongPGLearner:
         """With base = pgpe: the number of directions the task's parameter search draws."""
         raise NotImplementedError
 
-    def _search_mean(self, task: int) -> tuple[np.ndarray, bool]:
-        """With base = cma-es: what the task's episodes now explore around, the mean of its search, and
-        whether it is θ (else a code, LPG-FTW's s)."""
+    def _search_mean(self, task: int) -> tuple[np.ndarray, np.ndarray | str | None]:
+        """With base = cma-es: what the task's episodes now explore around, the mean of its search, and its
+        first variances (`Searches.generation`: "theta" for θ, None for a code)."""
         raise NotImplementedError
 
     def _before_learned(self, trajectory: Trajectory) -> list[int]:
@@ -103,8 +103,8 @@ class LifelongPGLearner:
         if self.config.base == "pgpe":
             self.perturbations.add(task, noise, discounted_return(rewards, pg.gamma), self._search_size(task))
         elif self.config.base == "cma-es":  # a session is one generation of the task's search
-            mean, of_theta = self._search_mean(task)
-            complete = self.searches.add(task, mean, noise, discounted_return(rewards, pg.gamma), of_theta)
+            mean, variances = self._search_mean(task)
+            complete = self.searches.add(task, mean, noise, discounted_return(rewards, pg.gamma), variances)
         session = self.sessions.setdefault(task, [])
         session.append((inputs, actions, rewards))
         if not (len(session) >= pg.batch_size if complete is None else complete):

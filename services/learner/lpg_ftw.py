@@ -54,7 +54,9 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def __init__(self, config: LPGFTWConfig | None = None):
         super().__init__(config or LPGFTWConfig())
-        self.basis = FTWBasis(N_ACTIONS * self.config.pg.feature_map.n, self.config.k, self.config.lam)
+        d = N_ACTIONS * self.config.pg.feature_map.n
+        self.basis = FTWBasis(d, 0 if self.config.grow else self.config.k, self.config.lam)
+        self.growth: dict[int, np.ndarray] = {}  # grow: ε (d,) of a task that will make L's next column
         self.column: dict[int, int] = {}  # the first k tasks: their column of L
         self.direct: dict[int, np.ndarray] = {}  # a column task's θ (d,) as trained
         self.codes: dict[int, np.ndarray] = {}  # s⁽ᵗ⁾ (k,) of every task met
@@ -108,7 +110,9 @@ class LPGFTWLearner(LifelongPGLearner):
     def _theta_vec(self, task: int) -> np.ndarray:
         if task in self.kept or task in self.full:
             return self.direct[task]
-        if task in self.column and (task in self.pending or task not in self.basis.terms):
+        if task in self.growth:  # θ = L s + ε while its column grows
+            return self.basis.L @ self.codes[task] + self.growth[task]
+        if task in self.column and not self.config.grow and (task in self.pending or task not in self.basis.terms):
             return self.direct[task]
         if task in self.codes:
             return self.basis.L @ self.codes[task] + self.residuals.get(task, 0.0)  # eq. F6
@@ -132,7 +136,9 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _in_basis(self, task: int) -> bool:
         """The task searches its code s (L fixed), not θ: it is not a column, and the columns are made."""
-        if task in self.column or task in self.kept or task in self.full:
+        if task in self.column:  # (grown, a column's task is L s like any other: it searches its code)
+            return self.config.grow
+        if task in self.kept or task in self.full or task in self.growth:
             return False
         return task in self.codes or len(self.column) >= self.config.k
 
@@ -163,6 +169,9 @@ class LPGFTWLearner(LifelongPGLearner):
         if self.config.base == "cma-es":
             if self._in_basis(task):
                 return self.searches.exploring_code(task, policy, self._code_of(task), self.basis.L)
+            if self.config.grow and self._grows(task):
+                mean, variances = self._growth_search(task)
+                return self.searches.exploring_code(task, policy, mean, self._growth_directions(), variances)
             return self.searches.exploring(task, policy)
         if self.config.base != "pgpe":
             return policy
@@ -170,13 +179,40 @@ class LPGFTWLearner(LifelongPGLearner):
         p = self.perturbations
         return exploring(policy, p.sigma_of(task), p.mirror(task), basis)
 
-    def _search_mean(self, task: int) -> tuple[np.ndarray, bool]:
-        """base = cma-es: a column task searches θ, a basis task its code (the task is met here, at its first
-        learned episode, as its first session would meet it)."""
+    def _search_mean(self, task: int) -> tuple[np.ndarray, np.ndarray | str | None]:
+        """base = cma-es: a column task searches θ, a basis task its code, a growing task [s; ε] (the task is
+        met here, at its first learned episode, as its first session would meet it)."""
         self._meet(task)
+        if task in self.growth:
+            return self._growth_search(task)
         if self._in_basis(task):
-            return self.codes[task], False
-        return self.direct[task], True
+            return self.codes[task], None
+        return self.direct[task], "theta"
+
+    def _grows(self, task: int) -> bool:
+        """With grow: the task is (or, met now, would be) one that makes L's next column."""
+        if task in self.growth:
+            return True
+        met = task in self.codes or task in self.kept or task in self.full
+        return not met and len(self.column) < self.config.k
+
+    def _growth_search(self, task: int) -> tuple[np.ndarray, np.ndarray]:
+        """A growing task's search: its mean [s; ε] (its own, or what `_meet` would give it) and C₀'s diagonal
+        (1 for the code, eq. C0's for ε)."""
+        if task in self.growth:
+            s, eps = self.codes[task], self.growth[task]
+        else:
+            s = self._growth_code()
+            eps = self._start_theta() - self.basis.L @ s
+        return np.r_[s, eps], np.r_[np.ones(self.basis.k), self.searches.first_variances().reshape(-1)]
+
+    def _growth_directions(self) -> np.ndarray:
+        """[L, I] (d, k + d): how a growing task's [s; ε] makes θ."""
+        return np.column_stack((self.basis.L, np.eye(self.basis.d)))
+
+    def _growth_code(self) -> np.ndarray:
+        """A growing task's first code: the mean code of the folded tasks (none before the first column)."""
+        return self._mean_code() if self.basis.k and (self.basis.terms or self.codes) else np.zeros(self.basis.k)
 
     def _search_size(self, task: int) -> int:
         if not self._in_basis(task):
@@ -189,7 +225,10 @@ class LPGFTWLearner(LifelongPGLearner):
             return
         theta0 = self.starts.pop(task, None)
         start = self._start_theta() if theta0 is None else theta0
-        if len(self.column) < self.config.k:
+        if self.config.grow and len(self.column) < self.config.k:  # it will make the next column: [s; ε]
+            self.codes[task] = self._growth_code()
+            self.growth[task] = start - self.basis.L @ self.codes[task]
+        elif len(self.column) < self.config.k:
             j = self._free_column()
             self.column[task], self.codes[task], self.direct[task] = j, np.eye(self.config.k)[j], start
         elif theta0 is not None:
@@ -212,7 +251,9 @@ class LPGFTWLearner(LifelongPGLearner):
 
     def _set_theta(self, task: int, theta: np.ndarray) -> None:
         self._meet(task)
-        if task in self.column or task in self.kept or task in self.full:
+        if task in self.growth:
+            self.growth[task] = theta - self.basis.L @ self.codes[task]
+        elif task in self.column or task in self.kept or task in self.full:
             self.direct[task] = theta
         else:
             self._code(task, theta)
@@ -229,8 +270,11 @@ class LPGFTWLearner(LifelongPGLearner):
         policy = self.acting_policy(task)
         if self.config.base == "pgpe":
             self._pgpe_session(task, policy, batch)
-        elif self.config.base == "cma-es":  # the generation the session was (eqs. C1-C5): on θ or on s
-            if self._in_basis(task):
+        elif self.config.base == "cma-es":  # the generation the session was (eqs. C1-C5): on θ, s or [s; ε]
+            if task in self.growth:
+                x, k = self.searches.step(task), self.basis.k
+                self.codes[task], self.growth[task] = x[:k], x[k:]
+            elif self._in_basis(task):
                 self.codes[task] = self.searches.step(task)
             else:
                 self.direct[task] = self.searches.step(task)
@@ -275,6 +319,8 @@ class LPGFTWLearner(LifelongPGLearner):
                 self._keep(task)
                 return []
             self._admit(task)
+        if task in self.growth:  # its ε becomes L's next column, its code [s; 1]
+            self._grow(task)
         if task in self.full:  # it searched all of θ: coded in L with the rest as its residual (eq. F6)
             theta = self.direct.pop(task)
             self.full.discard(task)
@@ -294,14 +340,16 @@ class LPGFTWLearner(LifelongPGLearner):
         sigma = self.sigma.get(task, np.array(c.pg.sigma_init))
         hessian, target = expansion(to_theta(theta), sigma, features, [a for _, a, _ in batch], returns,
                                     c.gradient_term, c.normalize_hessian)  # fmt: skip
-        solve = self.basis.T + (0 if was_folded else 1) > c.k  # from the (k+1)-th task on (eq. F5)
+        solve = (
+            self.basis.T + (0 if was_folded else 1) > self.basis.k
+        )  # once there are more tasks than columns (eq. F5)
         if task in self.residuals:  # the code that explains most of the trained θ, in H's metric (eq. F7)
             self.codes[task] = weighted_code(self.basis.L, hessian, theta)
         self.basis.fold(task, self.codes[task], hessian, target, solve)
         if solve and task in self.residuals:  # the task keeps what it trained; r is what L leaves over
             self.residuals[task] = theta - self.basis.L @ self.codes[task]
         if not solve:
-            if task in self.column:  # column j is task j's θ until then (a basis task folded early waits)
+            if task in self.column and not c.grow:  # column j is task j's θ until then (a basis task waits)
                 self.basis.L[:, self.column[task]] = theta
             return []
         return sorted(self.codes)
@@ -324,6 +372,15 @@ class LPGFTWLearner(LifelongPGLearner):
         self.sessions.pop(task, None)
         return [task]
 
+    def _grow(self, task: int) -> None:
+        """A growing task folded: L gains its ε as a column, every code a 0 for it, and its own code a 1."""
+        eps = self.growth.pop(task)
+        self.basis.grow(eps)
+        for t in self.codes:
+            self.codes[t] = np.r_[self.codes[t], 1.0 if t == task else 0.0]
+        self.column[task] = self.basis.k - 1
+        self.searches.restart(task)
+
     def _keep(self, task: int) -> None:
         """A task that failed its criterion: out of L's columns, codes and zero-shot map, with its θ as it is."""
         self.direct[task] = self._theta_vec(task)
@@ -332,6 +389,7 @@ class LPGFTWLearner(LifelongPGLearner):
         self.codes.pop(task, None)
         self.residuals.pop(task, None)
         self.full.discard(task)
+        self.growth.pop(task, None)
         self.kept.add(task)
 
     def _admit(self, task: int) -> None:
@@ -419,6 +477,7 @@ class LPGFTWLearner(LifelongPGLearner):
             **ps.pack_task_arrays("term_target", {t: v[2] for t, v in b.terms.items()}),
             **ps.pack_task_arrays("direct", self.direct), **ps.pack_task_arrays("code", self.codes),
             **ps.pack_task_arrays("residual", self.residuals), **ps.pack_task_arrays("start", self.starts),
+            **ps.pack_task_arrays("growth", self.growth),
             **ps.pack_episode_lists("last", self.last),
             **ps.pack_task_arrays("outcomes", {t: np.array(v, bool) for t, v in self.outcomes.items()}),
         })  # fmt: skip
@@ -432,6 +491,8 @@ class LPGFTWLearner(LifelongPGLearner):
     def from_state(cls, meta: dict, arrays: dict[str, np.ndarray]) -> LPGFTWLearner:
         learner = cls(LPGFTWConfig.from_dict(meta["config"]))
         b = learner.basis
+        if learner.config.grow:  # its columns so far
+            b.k = arrays["L"].shape[1]
         if arrays["L"].shape != (b.d, b.k):
             raise ValueError(f"L has shape {arrays['L'].shape}, expected {(b.d, b.k)}")
         b.L, b.A, b.b = arrays["L"].copy(), arrays["A"].copy(), arrays["b"].copy()
@@ -447,6 +508,7 @@ class LPGFTWLearner(LifelongPGLearner):
         learner.pending, learner.current = set(meta["pending"]), meta["current"]
         learner.kept = set(meta.get("kept", []))  # (none in a checkpoint from before fold = solved)
         learner.full = set(meta.get("full", []))
+        learner.growth = ps.unpack_task_arrays("growth", arrays)
         learner.checks = {int(t): list(v) for t, v in meta.get("checks", {}).items()}
         learner.outcomes = {t: a.tolist() for t, a in ps.unpack_task_arrays("outcomes", arrays).items()}
         return learner

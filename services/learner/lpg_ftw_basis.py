@@ -82,7 +82,11 @@ class LPGFTWConfig:
     and θ_u (by their check success), and once folded keeps what it trained as L s⁽ᵗ⁾ + r⁽ᵗ⁾ (eqs. F6-F7);
     fold_rollouts: the fold's data is this many fresh rollouts of the trained policy, which whoever ends the
     task runs and hands to `end_task` (the authors' fold; 0: the task's last session, sarl's departure for a
-    learner that cannot ask for rollouts of its own)."""
+    learner that cannot ask for rollouts of its own);
+    grow: the authors' basis, which grows from no column to k: while it has fewer than k columns, a task trains
+    its code s over the columns there are together with a new column ε of its own, θ = L s + ε (a search of
+    both, base = cma-es), and, once folded, ε becomes L's next column; later tasks search their code only
+    (False: today's fixed k, the first k tasks' θ making the columns)."""
 
     k: int = 3
     mu: float = 1e-5
@@ -102,6 +106,7 @@ class LPGFTWConfig:
     fold: str = "task"
     fallback: bool = False
     fold_rollouts: int = 0
+    grow: bool = False
 
     def __post_init__(self) -> None:
         if self.base not in LIFELONG_BASES:
@@ -118,6 +123,8 @@ class LPGFTWConfig:
             raise ValueError(f"outside_sigma must be in [0, 1], got {self.outside_sigma}")
         if self.residual and (self.base != "pgpe" or self.outside_sigma == 0.0):
             raise ValueError("residual needs base = pgpe and outside_sigma > 0 (its search outside L's span)")
+        if self.grow and self.base != "cma-es":
+            raise ValueError("grow needs base = cma-es (a search of a task's code and its new column together)")
         if self.fold_rollouts < 0:
             raise ValueError(f"fold_rollouts must be >= 0, got {self.fold_rollouts}")
         if self.update_tasks is not None and self.update_tasks < self.k:
@@ -166,8 +173,8 @@ class FTWBasis:
     """L, A, b and each folded task's terms; see the module docstring."""
 
     def __init__(self, d: int, k: int, lam: float = 1e-5):
-        if not (d >= 1 and k >= 1 and lam > 0):
-            raise ValueError(f"need d >= 1, k >= 1 and lam > 0, got d={d}, k={k}, lam={lam}")
+        if not (d >= 1 and k >= 0 and lam > 0):
+            raise ValueError(f"need d >= 1, k >= 0 and lam > 0, got d={d}, k={k}, lam={lam}")
         self.d, self.k, self.lam = d, k, lam
         self.L = np.zeros((d, k))
         self.A = np.zeros((d * k, d * k))
@@ -199,6 +206,17 @@ class FTWBasis:
             system = self.A / T + self.lam * np.eye(self.d * self.k)
             # eq. F5, kept in C order as a loaded checkpoint's is: the products then round alike
             self.L = np.ascontiguousarray(mat(np.linalg.solve(system, self.b / T), self.d, self.k))
+
+    def grow(self, column: np.ndarray) -> None:
+        """Append a column to L (`LPGFTWConfig.grow`): every folded task's code gains a 0 for it, so A and b
+        gain a zero block each (vec L is column-major: the new column's block comes last)."""
+        column = np.asarray(column, np.float64).reshape(self.d)
+        n = self.d * self.k
+        A, b = np.zeros((n + self.d, n + self.d)), np.zeros(n + self.d)
+        A[:n, :n], b[:n] = self.A, self.b
+        self.A, self.b, self.k = A, b, self.k + 1
+        self.L = np.ascontiguousarray(np.column_stack((self.L, column)))
+        self.terms = {t: (np.r_[s, 0.0], h, g) for t, (s, h, g) in self.terms.items()}
 
     def residual(self) -> float:
         """‖(A/T + λI) vec L − b/T‖: zero right after a solve (a check for tests)."""

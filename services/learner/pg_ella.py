@@ -195,8 +195,8 @@ class PGELLALearner(LifelongPGLearner):
     def _search_size(self, task: int) -> int:
         return search_size(self.config.pg)
 
-    def _search_mean(self, task: int) -> tuple[np.ndarray, bool]:
-        return self.acting_policy(task).theta, True
+    def _search_mean(self, task: int) -> tuple[np.ndarray, str]:
+        return self.acting_policy(task).theta, "theta"
 
     def _before_learned(self, trajectory) -> list[int]:
         """With `publish = model`: a learned episode of another task leaves the last one, which then publishes

@@ -295,3 +295,33 @@ def test_lpg_ftw_folds_fresh_rollouts_when_it_is_handed_them():
     assert np.allclose(again.basis.terms[1][2], same.basis.terms[1][2])
     with pytest.raises(ValueError, match="fold_rollouts"):
         LPGFTWConfig(fold_rollouts=-1)
+
+
+def test_lpg_ftw_grows_its_basis_from_no_column_to_k_each_from_a_task_that_trained_it():
+    """grow, k = 2: task 1 searches θ = ε (no column yet) and makes column 1; task 2 searches [s; ε] (its
+    directions [L, I] A) and makes column 2, task 1's code becoming [1, 0]; task 3 searches its code only.
+    Each folded task keeps what it trained until L is solved (from the third task on)."""
+    from services.learner.lpg_ftw import LPGFTWLearner
+    from services.learner.lpg_ftw_basis import LPGFTWConfig
+
+    learner = LPGFTWLearner(LPGFTWConfig(k=2, base="cma-es", pg=RICH_PG, zero_shot=False, grow=True))
+    rng, seq, d = np.random.default_rng(12), 0, 2 * RICH.n
+    shapes = {}
+    for task in (1, 2, 3):
+        shapes[task] = learner.policy_params(task, seq).noise_basis.shape
+        mean, _ = learner._search_mean(task)
+        for _ in range(learner.searches.constants(mean.size).lam):
+            run, z = from_params(learner.policy_params(task, seq)).draw(rng)
+            learner.consume(_episode(task, z, -float(np.sum((run.theta - task) ** 2)), seq))
+            seq += 1
+        trained = learner.theta(task).copy()
+        learner.end_task(task)
+        if task < 3:
+            assert learner.basis.k == task and np.allclose(learner.theta(task), trained)
+    assert shapes == {1: (d, d), 2: (d, 1 + d), 3: (d, 2)}
+    assert learner.column == {1: 0, 2: 1} and np.array_equal(learner.codes[1], [1.0, 0.0])
+    assert learner.growth == {} and learner.basis.T == 3
+    again = LPGFTWLearner.from_state(*learner.state_dict())
+    assert again.basis.k == 2 and again.policy_params(3, 0) == learner.policy_params(3, 0)
+    with pytest.raises(ValueError, match="grow needs base = cma-es"):
+        LPGFTWConfig(grow=True, base="pgpe")
