@@ -44,7 +44,16 @@ ABLATIONS = (
     ("zero-shot weighted by success", "lpg-ftw", {"learner": {"zero_shot_weights": "success"}}),
     ("residual outside L's span", "lpg-ftw", {"learner": {"outside_sigma": 0.5, "residual": True}}),
     ("PG-ELLA zero-shot off", "pg-ella", {"learner": {"zero_shot": False}}),
+    # the criterion study's: each of LPG-FTW's departures from its authors' code, and PG-ELLA's only-solved basis
+    ("fixed k", "lpg-ftw", {"learner": {"grow": False}}),
+    ("fold of the last session", "lpg-ftw", {"learner": {"fold_rollouts": 0}}),
+    ("every task in L", "lpg-ftw", {"learner": {"fold": "task"}}),
+    ("no fallback", "lpg-ftw", {"learner": {"fallback": False}}),
+    ("PG-ELLA with every task in L", "pg-ella", {"learner": {"fold": "session"}}),
 )
+#: The fixed-budget study's ablations (the first eight) and the criterion study's (the rest).
+BUDGET_ABLATIONS = tuple(a[0] for a in ABLATIONS[:8])
+CRITERION_ABLATIONS = tuple(a[0] for a in ABLATIONS[8:])
 
 
 #: The criterion study's base learner and training reward (docs/lifelong.md, "Train to criterion"): CMA-ES from
@@ -65,7 +74,8 @@ def settings(profile: Profile) -> dict:
         quick = profile.quick
         out.update(criterion=profile.criterion, check_every=2 if quick else profile.check_every,
                    n_check=1 if quick else CHECK_STARTS, budget=4 if quick else profile.cap, bases=[CRITERION_BASE],
-                   reward=CRITERION_REWARD, pg={**out["pg"], **CRITERION_PG}, ablations=[],
+                   reward=CRITERION_REWARD, pg={**out["pg"], **CRITERION_PG},
+                   ablations=[] if quick else list(CRITERION_ABLATIONS),
                    pg_ella=CRITERION_PG_ELLA, lpg_ftw={**out["lpg_ftw"], **CRITERION_LPG_FTW})  # fmt: skip
         if not quick:
             out["eval_every"] = 50 if profile.cap % 50 == 0 else profile.cap
@@ -79,7 +89,7 @@ def _budget_settings(profile: Profile) -> dict:
                "ablation_seeds": profile.seeds}  # fmt: skip
     else:  # PGPE: the one base learner that learns a family task's correction within the budget (docs/lifelong.md)
         out = {"tasks": 30, "budget": 40, "eval_every": 20, "n_eval": 20, "k": 3, "pg": {}, "bases": ["pgpe"],
-               "lpg_ftw": LPG_FTW, "ablation_tasks": 10, "ablations": [a[0] for a in ABLATIONS],
+               "lpg_ftw": LPG_FTW, "ablation_tasks": 10, "ablations": list(BUDGET_ABLATIONS),
                "ablation_seeds": min(profile.seeds, 3)}  # fmt: skip
     if profile.tasks is not None:
         out["tasks"] = profile.tasks
