@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -44,6 +45,7 @@ from services.agent.evaluation import Evaluation, check_seeds, evaluate, evaluat
 from services.agent.rollout import EpisodeTag, rollout
 from services.environment.config import EnvConfig
 from services.features import DEFAULT_FEATURES, RICH
+from services.learner import algorithms
 from services.learner.cma_es import CMAES
 from services.learner.enac import ENAC
 from services.learner.gaussian_pg import LIFELONG_BASES, PGConfig
@@ -293,6 +295,8 @@ def run_chain(job: ChainJob) -> dict:
                 record["update_theta"] = np.asarray(model).tolist()
             records.append(record)
         out = {"job": job_dict(job), "tasks": records, "final": _final(learner, job, chain, records)}
+        if job.log and job.method in LIFELONG:  # the learner as the chain left it (the demo restores one)
+            algorithms.save(learner, checkpoint_path(job))
         if job.method in LIFELONG:
             L = learner.model.L if isinstance(learner, PGELLALearner) else learner.basis.L
             out["basis"] = {"L": L.tolist(), "singular_values": np.linalg.svd(L, compute_uv=False).tolist(),
@@ -345,6 +349,11 @@ def _train_task(chain: _Chain, learner, spec: TaskSpec, position: int, start) ->
     solved = checks[-1][1] >= job.criterion
     return {"at": at, "curve": [asdict(e) for e in curve], "checks": checks, "solved": solved, "trajectories": n,
             "check_episodes": chain.check_episodes - checked}  # fmt: skip
+
+
+def checkpoint_path(job: ChainJob) -> Path:
+    """Where a lifelong chain with a log writes its final learner: beside the log, `NNNN.learner.npz`."""
+    return Path(job.log).with_suffix(".learner.npz")  # type: ignore[arg-type]
 
 
 def _final(learner, job: ChainJob, chain: _Chain, records: list[dict]) -> list[dict]:

@@ -193,25 +193,34 @@ def _defining(value: Any) -> Any:
     return value
 
 
+#: What a job leaves beside its result, named after its log (`episodes/NNNN.csv`): its episodes, and a lifelong
+#: chain's final learner checkpoint (`chains.checkpoint_path`).
+JOB_FILES = (".csv", ".learner.npz")
+
+
 def _relocate(out: Path, jobs: list) -> None:
-    """Move each finished result (and its episodes) to the index its job has now, through temporary names,
-    so that a reordered list swaps files without overwriting one; results no job claims stay put."""
+    """Move each finished result (and its episodes and checkpoint) to the index its job has now, through
+    temporary names, so that a reordered list swaps files without overwriting one; results no job claims stay
+    put."""
     wanted = {job_id(job): i for i, job in enumerate(jobs)}
     moves = []
     for path in sorted((out / "jobs").glob("[0-9][0-9][0-9][0-9].json")):
         i = wanted.get(json.loads(path.read_text()).get("job_id"))
         if i is not None and path.stem != f"{i:04d}":
-            moves.append((path, out / "episodes" / f"{path.stem}.csv", i))
+            moves.append((path, path.stem, i))
     staged = []
-    for path, log, i in moves:
+    for path, stem, i in moves:
         staged.append((path.rename(path.with_name(f"moving-{i:04d}.json")), i))
-        if log.exists():
-            log.rename(log.with_name(f"moving-{i:04d}.csv"))
+        for suffix in JOB_FILES:
+            kept = out / "episodes" / f"{stem}{suffix}"
+            if kept.exists():
+                kept.rename(kept.with_name(f"moving-{i:04d}{suffix}"))
     for path, i in staged:
         os.replace(path, out / "jobs" / f"{i:04d}.json")
-        log = out / "episodes" / f"moving-{i:04d}.csv"
-        if log.exists():
-            os.replace(log, out / "episodes" / f"{i:04d}.csv")
+        for suffix in JOB_FILES:
+            kept = out / "episodes" / f"moving-{i:04d}{suffix}"
+            if kept.exists():
+                os.replace(kept, out / "episodes" / f"{i:04d}{suffix}")
 
 
 def _finished(path: Path, job: Any) -> bool:
@@ -222,7 +231,8 @@ def _finished(path: Path, job: Any) -> bool:
     if json.loads(path.read_text()).get("job_id") == job_id(job):
         return True
     path.unlink()
-    Path(job.log).unlink(missing_ok=True)
+    for suffix in JOB_FILES:
+        Path(job.log).with_suffix(suffix).unlink(missing_ok=True)
     return False
 
 

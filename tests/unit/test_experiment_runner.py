@@ -76,6 +76,7 @@ def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_
     moves each result and its episodes to the job's new index and runs only the new job."""
     out = tmp_path / "toy"
     runner.run(_toy((1, 2, 3)), runner.Profile(seeds=1), out, workers=1)
+    (out / "episodes" / "0000.learner.npz").write_text("checkpoint of 1")  # what a lifelong chain leaves too
     first = {r["square"]: r["seconds"] for r in (json.loads(p.read_text()) for p in (out / "jobs").iterdir())}
     for path in (out / "jobs").iterdir():  # mark each finished result: a job run again would lose its mark
         result = json.loads(path.read_text())
@@ -89,6 +90,7 @@ def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_
     assert results[1]["seconds"] > 0 and results[1]["seconds"] not in first.values()
     assert [(out / "episodes" / f"{i:04d}.csv").read_text() for i in range(4)] == ["3\n", "7\n", "1\n", "2\n"]
     assert sorted(p.name for p in (out / "jobs").iterdir()) == [f"{i:04d}.json" for i in range(4)]
+    assert (out / "episodes" / "0002.learner.npz").read_text() == "checkpoint of 1"  # moved with its job
 
 
 def _lifelong(directory: Path, intervals: dict[str, tuple[float, float]]) -> Path:

@@ -33,3 +33,17 @@ def test_without_a_criterion_a_record_has_no_checks_and_a_bad_criterion_is_named
     assert "checks" not in record and record["at"] == [0, 2]
     with pytest.raises(ValueError, match="criterion must be in"):
         ChainJob("scratch", "pgpe", 0, (9,), budget=2, eval_every=2, criterion=1.5)
+
+
+def test_a_lifelong_chain_with_a_log_leaves_its_final_learner_beside_it(tmp_path):
+    from sarl.experiments.chains import checkpoint_path
+    from services.learner import algorithms
+
+    job = ChainJob("pg-ella", "pgpe", 0, (9, 6), budget=2, eval_every=2, n_eval=1, k=1, log=str(tmp_path / "0007.csv"))
+    result = run_chain(job)
+    learner = algorithms.load(checkpoint_path(job))
+    assert checkpoint_path(job).name == "0007.learner.npz" and learner.name == "pg-ella"
+    assert learner.known_tasks() == [6, 9] and learner.model.L.tolist() == result["basis"]["L"]
+    scratch = ChainJob("scratch", "pgpe", 0, (9,), budget=2, eval_every=2, n_eval=1, log=str(tmp_path / "0008.csv"))
+    run_chain(scratch)
+    assert not checkpoint_path(scratch).exists()  # only the lifelong learners' (a basis to restore)
