@@ -139,9 +139,12 @@ class ChainJob:
             raise ValueError("single_best is the single-best method's θ, and only its")
         if self.method == "oracle" and (self.oracle is None or len(self.oracle) != len(self.tasks)):
             raise ValueError("the oracle needs θ*_t for each of its tasks")
-        if self.criterion is not None and not (0 < self.criterion <= 1 and self.check_every >= 1 and self.n_check >= 1):
-            raise ValueError(f"criterion must be in (0, 1] with check_every >= 1 and n_check >= 1, got "
-                             f"{self.criterion}, {self.check_every}, {self.n_check}")  # fmt: skip
+        checks_fit = self.criterion is None or (1 <= self.check_every <= self.budget and self.n_check >= 1)
+        if self.criterion is not None and not (0 < self.criterion <= 1 and checks_fit):
+            got = f"{self.criterion}, {self.check_every} (budget {self.budget}), {self.n_check}"
+            raise ValueError(
+                f"criterion must be in (0, 1] with 1 <= check_every <= budget (the cap) and n_check >= 1, got {got}"
+            )
 
     @property
     def name(self) -> str:

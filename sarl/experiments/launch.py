@@ -71,6 +71,9 @@ class ExperimentOptions:
         if self.criterion is not None and not (0 < self.criterion <= 1 and self.check_every >= 1 and self.cap >= 1):
             raise ValueError(f"need 0 < --criterion <= 1, --check-every >= 1 and --cap >= 1, got {self.criterion}, "
                              f"{self.check_every}, {self.cap}")  # fmt: skip
+        if self.criterion is not None and self.cap < self.check_every:
+            raise ValueError(f"--cap ({self.cap}) is below --check-every ({self.check_every}): no check would "
+                             "come after the first")  # fmt: skip
         if self.tasks is not None and self.tasks < 1:
             raise ValueError(f"--tasks must be >= 1, got {self.tasks}")
         if self.interim and (self.out is None or not self.out.is_dir()):

@@ -179,6 +179,10 @@ def test_bad_requests_are_one_line_errors_without_a_traceback(tmp_path):
         (("experiment", "lifelong", "--criterion", "0.9"), "--criterion applies to the lifelong-family experiment"),
         (("experiment", "lifelong-family", "--criterion", "1.5"), "need 0 < --criterion <= 1"),
         (
+            ("experiment", "lifelong-family", "--criterion", "0.9", "--cap", "5"),
+            "--cap (5) is below --check-every (10)",
+        ),
+        (
             ("experiment", "pg-vs-user", "--quick", "--out", str(tmp_path / "none"), "--resume"),
             "no experiment to resume",
         ),
