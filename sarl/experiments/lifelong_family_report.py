@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.lifelong_family import FIGURES, MAIN, by_label, settings_text
+from sarl.experiments.lifelong_family import FIGURES, MAIN, by_label, settings, settings_text
+from sarl.experiments.runner import Profile
 
 HEAD = {"start": "Start", "tune": "Tune", "update": "Update", "final": "Final", "auc": "AUC"}
 
@@ -26,6 +27,7 @@ def report(f: dict) -> str:
     lines = [
         "# Lifelong on the rescue family: LPG-FTW and PG-ELLA against every simple start",
         "",
+        *_reduced(f),
         settings_text(f),
         "",
         "## Success rate (%)",
@@ -74,6 +76,15 @@ def report(f: dict) -> str:
                  f"time {real['job_seconds']:.0f} s.")  # fmt: skip
     lines += ["", f"Plots: {', '.join(f['plots'])}.", took]
     return "\n".join(lines) + "\n"
+
+
+def _reduced(f: dict) -> list[str]:
+    """A warning line for a run on fewer orders or tasks than the study's (for iterating, never published)."""
+    p, full = f.get("profile", {}), settings(Profile(5, quick=False))["tasks"]
+    if p.get("quick") or (p.get("seeds", 5) >= 5 and len(f["tasks"]) >= full):
+        return []
+    return [f"**Reduced**: {p.get('seeds')} seeds and {len(f['tasks'])} tasks where the study has 5 and {full}; "
+            "for iterating, never the published figure.", ""]
 
 
 def _criterion_section(f: dict) -> list[str]:

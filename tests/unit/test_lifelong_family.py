@@ -98,3 +98,11 @@ def test_a_shorter_study_is_the_full_studys_first_tasks():
     oracle = lf.jobs(Profile(5, tasks=5))[0]  # evaluated, not trained: one chain over every task met
     assert oracle.method == "oracle" and set(oracle.tasks) == {t for o in short for t in o}
     assert lf.jobs(Profile(5))[0].tasks == full[0]  # the full study's oracle chain, as it ran
+
+
+def test_a_reduced_run_says_so_in_its_report():
+    from sarl.experiments.lifelong_family_report import _reduced
+
+    assert "Reduced" in _reduced({"profile": {"seeds": 3, "quick": False}, "tasks": list(range(20))})[0]
+    assert _reduced({"profile": {"seeds": 5, "quick": False}, "tasks": list(range(30))}) == []
+    assert _reduced({"profile": {"seeds": 2, "quick": True}, "tasks": [1, 2, 3]}) == []  # (the quick profile's own)
