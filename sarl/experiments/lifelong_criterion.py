@@ -113,6 +113,32 @@ def targets(chains: dict[str, dict], orders: list[tuple], base: str, cap: int) -
             for name, (v, op, t) in out.items()}  # fmt: skip
 
 
+def agreement(results: list[dict], label: str, features: str) -> dict:
+    """How alike one method's solutions of a task are across orders: for every task solved in two orders, the
+    cosine between their changes from θ_u (θ_t − θ_u, vec); their mean with a 95% t-interval over the pairs,
+    and the pairs' count. Issue 38 measured 0.13 for PGPE at 40 trajectories."""
+    from services.policies import user_theta
+
+    theta_u = user_theta(features).reshape(-1)
+    solved: dict[int, list[np.ndarray]] = {}
+    for r in results:
+        j = r["job"]
+        if f"{j['method']}/{j['base']}" != label or j["variant"]:
+            continue
+        for t in r["tasks"]:
+            if t.get("solved"):
+                solved.setdefault(t["task"], []).append(np.asarray(t["theta"]).reshape(-1) - theta_u)
+    cosines = []
+    for changes in solved.values():
+        for i in range(len(changes)):
+            for k in range(i + 1, len(changes)):
+                a, b = changes[i], changes[k]
+                norm = float(np.linalg.norm(a) * np.linalg.norm(b))
+                if norm > 0:
+                    cosines.append(float(a @ b) / norm)
+    return {**stats.interval(cosines), "pairs": len(cosines)} if cosines else {"pairs": 0}
+
+
 def base_learner_target(scratch: dict) -> dict:
     """Deliverable 1: the scratch row solves >= 90% of the tasks and >= 75% of each kind's (means over orders)."""
     out = {"scratch share solved": (scratch["solved"]["mean"], ">=", 0.9)}

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.chains import OUTSIDE_STARTS, ChainJob, family_task
+from sarl.experiments.chains import OUTSIDE_STARTS, STUDIES, ChainJob, family_task
 from sarl.experiments.runner import ExperimentError, Profile
 from schemas.messages import TaskSpec
 
@@ -249,6 +249,8 @@ def analyze(results: list[dict], profile: Profile) -> dict:
 
         base, cap = s["bases"][0], s["budget"]
         figures["criterion"] = {label: lc.summary(c, orders, cap) for label, c in chains.items() if label != "oracle"}
+        for label, c in figures["criterion"].items():  # do two orders' solutions of a task agree?
+            c["agreement"] = lc.agreement(results, label, STUDIES["family"].features)
         scratch = figures["criterion"].get(f"scratch/{base}")
         figures["targets"] = {**(lc.base_learner_target(scratch) if scratch else {}),
                               **lc.targets(chains, orders, base, cap)}  # fmt: skip

@@ -103,8 +103,14 @@ def _criterion_section(f: dict) -> list[str]:
         by_kind = [stats.fmt(c["by_kind"][k]["solved"], 100) if k in c["by_kind"] else "—" for k in kinds]
         lines.append(f"| {label} | {stats.fmt(c['solved'], 100)} | {stats.fmt(c['trajectories'])} | "
                      f"{stats.fmt(c['check_episodes'], 1, 0)} | " + " | ".join(by_kind) + " |")  # fmt: skip
-    return [*lines, "", "Check episodes run on starts of their own and are not training trajectories; Tune is "
-            "evaluated on the report's starts at the count a task stopped at.", ""]  # fmt: skip
+    lines += ["", "Check episodes run on starts of their own and are not training trajectories; Tune is evaluated "
+              "on the report's starts at the count a task stopped at. Agreement across orders (the cosine of two "
+              "orders' changes from θ_u on a task both solved):", ""]  # fmt: skip
+    for label, c in f["criterion"].items():
+        a = c.get("agreement", {})
+        told = f"{stats.fmt(a, 1, 2)} over {a['pairs']} pairs" if a.get("pairs") else "no task solved in two orders"
+        lines.append(f"- {label}: {told}")
+    return [*lines, ""]
 
 
 def plots(f: dict, results: list[dict], out: Path) -> list[str]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from sarl.experiments import lifelong_criterion as lc
@@ -61,3 +62,21 @@ def test_the_targets_compare_the_best_lifelong_learner_with_scratch_paired_by_or
     assert not t["pg-ella/cma-es share solved minus scratch's, b-/right"]["holds"]
     base = lc.base_learner_target(lc.summary(scratch, orders, cap=300))
     assert all(x["holds"] for x in base.values()) and "scratch share solved, b+/left" in base
+
+
+def test_agreement_is_the_cosine_of_two_orders_changes_from_theta_u_on_tasks_both_solved():
+    from services.policies import user_theta
+
+    u = user_theta("rich")
+    change = np.zeros_like(u)
+    change[1, 0] = 1.0  # the bias on v_ω
+    other = np.zeros_like(u)
+    other[0, 0] = 1.0
+
+    def chain(seed: int, thetas: dict, solved: bool = True) -> dict:
+        tasks = [{"task": t, "solved": solved, "theta": (u + th).tolist()} for t, th in thetas.items()]
+        return {"job": {"method": "scratch", "base": "cma-es", "variant": "", "seed": seed}, "tasks": tasks}
+
+    results = [chain(0, {6: change, 7: change}), chain(1, {6: 2 * change, 7: other}), chain(2, {6: -change}, False)]
+    a = lc.agreement(results, "scratch/cma-es", "rich")
+    assert a["pairs"] == 2 and a["mean"] == pytest.approx(0.5)  # task 6: 1.0; task 7: 0.0; order 2 unsolved
