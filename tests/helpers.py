@@ -464,3 +464,17 @@ def rrd_rows(path: Path) -> Counter:
     for chunk in RrdReader(path).stream():
         rows[chunk.entity_path] += chunk.num_rows
     return rows
+
+
+def exploring_episode(task: int, z, ret: float, seq: int = 0, h: int = 3):
+    """A continuous learned episode of `h` steps whose return is `ret` (its first reward), carrying the
+    parameter perturbation z (`Trajectory.parameter_noise`): what a parameter-exploring learner learns from."""
+    import numpy as np
+
+    from schemas.messages import Trajectory
+
+    return Trajectory(
+        episode=seq, seq=seq, task_index=task, states=np.ones((h + 1, 2)), discrete_states=np.zeros((h + 1, 4), int),
+        actions=np.zeros((h, 2)), action_indices=np.full(h, -1), rewards=np.r_[ret, np.zeros(h - 1)],
+        readings=np.zeros((h + 1, 5)), terminated=False, truncated=True, success=False, parameter_noise=z,
+    )  # fmt: skip

@@ -1,7 +1,10 @@
 """CMA-ES (services/learner/cma_es.py): the strategy's generation (eqs. C1-C5) finds a known optimum far
 from its start, growing σ on the way; the learner runs it over the parameter-exploring wire (the agent's z
 through A, with A Aᵀ = C), steps once a generation, checkpoints mid-generation bit for bit, and refuses a z
-of the wrong length."""
+of the wrong length. As the lifelong learners' base: PG-ELLA folds its searches' means; LPG-FTW searches a
+column task's θ, a basis task's code, a growing task's [s; ε] (`grow`), and with `fold = "solved"`,
+`fallback` and `fold_rollouts` takes only solved tasks into L, leaves a stalled basis search, and folds
+fresh rollouts."""
 
 from __future__ import annotations
 
@@ -11,23 +14,18 @@ import numpy as np
 import pytest
 
 from schemas.codec import decode, encode
-from schemas.messages import PolicyParams, Trajectory
+from schemas.messages import PolicyParams
 from services.features import RICH
 from services.learner import algorithms
 from services.learner.cma_es import CMAES, Constants, Search, default_population, update
 from services.learner.gaussian_pg import PGConfig
+from services.learner.lpg_ftw import LPGFTWLearner
+from services.learner.lpg_ftw_basis import LPGFTWConfig
+from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.policies import ParameterExploringPolicy, from_params
+from tests.helpers import exploring_episode
 
 RICH_PG = PGConfig(features=RICH.name, mirror=False, initial="zero", cma_sigma=0.5)
-
-
-def _episode(task: int, z: np.ndarray | None, ret: float, seq: int = 0, h: int = 3) -> Trajectory:
-    """A continuous learned episode whose return is `ret` (one reward), carrying z."""
-    return Trajectory(
-        episode=seq, seq=seq, task_index=task, states=np.ones((h + 1, 2)), discrete_states=np.zeros((h + 1, 4), int),
-        actions=np.zeros((h, 2)), action_indices=np.full(h, -1), rewards=np.r_[ret, np.zeros(h - 1)],
-        readings=np.zeros((h + 1, 5)), terminated=False, truncated=True, success=False, parameter_noise=z,
-    )  # fmt: skip
 
 
 def _minimize(target: np.ndarray, sigma0: float, generations: int, rng: np.random.Generator) -> list[Search]:
@@ -88,7 +86,7 @@ def test_the_learner_steps_once_a_generation_over_the_wire_and_finds_the_optimum
         assert np.allclose(params.noise_basis @ params.noise_basis.T, g.search.cov)  # A Aᵀ = C
         assert params.parameter_sigma == g.search.sigma
         run, z = policy.draw(rng)
-        changed = learner.consume(_episode(4, z, -float(np.sum((run.theta - target) ** 2)), seq))
+        changed = learner.consume(exploring_episode(4, z, -float(np.sum((run.theta - target) ** 2)), seq))
         assert changed == ([4] if (seq + 1) % lam == 0 else [])  # the policy moves at a generation's end
     end = np.linalg.norm(learner.tasks.policy(4).theta - target)
     assert end < 0.05 * start, (start, end)
@@ -100,7 +98,7 @@ def test_a_checkpoint_mid_generation_restores_bit_for_bit():
     rng = np.random.default_rng(5)
     for seq in range(learner.searches.constants().lam + 3):
         run, z = from_params(learner.policy_params(2, seq)).draw(rng)
-        learner.consume(_episode(2, z, float(run.theta.sum()), seq))
+        learner.consume(exploring_episode(2, z, float(run.theta.sum()), seq))
     fresh = algorithms.make("cma-es", config=RICH_PG)  # a generation just begun holds no steps yet
     fresh.policy_params(2, 0)
     assert CMAES.from_state(*fresh.state_dict()).searches.generations[2].steps == []
@@ -114,18 +112,18 @@ def test_a_checkpoint_mid_generation_restores_bit_for_bit():
     for seq in range(20, 20 + learner.searches.constants().lam):
         z = rng.normal(size=2 * RICH.n)
         for x in (learner, again):
-            x.consume(_episode(2, z, float(z.sum()), seq))
+            x.consume(exploring_episode(2, z, float(z.sum()), seq))
     assert np.array_equal(learner.tasks.policy(2).theta, again.tasks.policy(2).theta)
 
 
 def test_a_wrong_length_z_is_refused_naming_it_and_an_adoption_restarts_the_search():
     learner = algorithms.make("cma-es", config=RICH_PG)
     with pytest.raises(ValueError, match="3 entries, CMA-ES searches 20"):
-        learner.consume(_episode(1, np.zeros(3), 0.0))
+        learner.consume(exploring_episode(1, np.zeros(3), 0.0))
     theta = np.full((2, RICH.n), 0.25)
     other = algorithms.make("reinforce", config=replace(RICH_PG, initial="user"))
     for seq in range(3):  # a generation under way, then another learner's θ: a fresh search there
-        learner.consume(_episode(1, np.ones(2 * RICH.n), 1.0, seq))
+        learner.consume(exploring_episode(1, np.ones(2 * RICH.n), 1.0, seq))
     assert learner.adopt(other.policy_params(1, 0).model_copy(update={"theta": theta}))
     assert np.array_equal(from_params(learner.policy_params(1, 1)).theta, theta)
     fresh = learner.searches.generations[1]
@@ -148,8 +146,6 @@ def test_the_first_covariance_favours_the_controllers_weights_and_the_constants(
 def test_pg_ella_with_cma_es_takes_a_generation_a_session_and_folds_its_mean():
     """base = cma-es: the published policy is the task's α explored through its search; after λ episodes one
     generation steps α (eqs. C1-C5) and PG-ELLA folds the new α into L; the state round-trips mid-generation."""
-    from services.learner.lpg_ftw_basis import LPGFTWConfig
-    from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 
     learner = PGELLALearner(PGELLAConfig(k=1, base="cma-es", pg=RICH_PG))
     lam = learner.searches.constants().lam
@@ -160,12 +156,12 @@ def test_pg_ella_with_cma_es_takes_a_generation_a_session_and_folds_its_mean():
         g = learner.searches.generations[1]
         assert np.array_equal(params.theta.reshape(-1), g.search.mean) and params.parameter_sigma == g.search.sigma
         run, z = from_params(params).draw(rng)
-        changed = learner.consume(_episode(1, z, -float(np.sum((run.theta - target) ** 2)), seq))
+        changed = learner.consume(exploring_episode(1, z, -float(np.sum((run.theta - target) ** 2)), seq))
         assert changed == ([1] if (seq + 1) % lam == 0 else [])
     assert learner.model.T == 1 and learner.updates[1] == 30
     assert np.array_equal(learner.alpha[1], learner.searches.generations[1].search.mean)  # α is the search's mean
     assert np.linalg.norm(learner.alpha[1] - target.reshape(-1)) < 0.5 * np.linalg.norm(target)
-    learner.consume(_episode(1, rng.normal(size=2 * RICH.n), -1.0, 500))  # mid-generation
+    learner.consume(exploring_episode(1, rng.normal(size=2 * RICH.n), -1.0, 500))  # mid-generation
     again = PGELLALearner.from_state(*learner.state_dict())
     assert again.policy_params(1, 0) == learner.policy_params(1, 0)
     assert again.searches.generations[1].returns == learner.searches.generations[1].returns
@@ -177,8 +173,6 @@ def test_lpg_ftw_with_cma_es_searches_a_column_tasks_theta_and_a_later_tasks_cod
     """base = cma-es, k = 1: the first task searches θ (directions A, d × d); once folded, a later task
     searches its code s (directions L A, d × k), steps s once a generation of the code's λ, and the state
     round-trips mid-generation."""
-    from services.learner.lpg_ftw import LPGFTWLearner
-    from services.learner.lpg_ftw_basis import LPGFTWConfig
 
     learner = LPGFTWLearner(LPGFTWConfig(k=1, base="cma-es", pg=RICH_PG, zero_shot=False))
     rng, d = np.random.default_rng(8), 2 * RICH.n
@@ -188,7 +182,7 @@ def test_lpg_ftw_with_cma_es_searches_a_column_tasks_theta_and_a_later_tasks_cod
         params = learner.policy_params(1, seq)
         assert params.noise_basis.shape == (d, d)
         run, z = from_params(params).draw(rng)
-        learner.consume(_episode(1, z, -float(np.sum((run.theta - 1.0) ** 2)), seq))
+        learner.consume(exploring_episode(1, z, -float(np.sum((run.theta - 1.0) ** 2)), seq))
         seq += 1
     learner.end_task(1)
     assert learner.updates[1] == 2 and learner.basis.T == 1  # folded: L's column is its θ
@@ -200,11 +194,11 @@ def test_lpg_ftw_with_cma_es_searches_a_column_tasks_theta_and_a_later_tasks_cod
         assert np.allclose(params.noise_basis, learner.basis.L @ learner.searches.generations[2].root)
         run, z = from_params(params).draw(rng)
         assert z.shape == (1,)
-        changed = learner.consume(_episode(2, z, -float(np.sum((run.theta - 2.0) ** 2)), seq))
+        changed = learner.consume(exploring_episode(2, z, -float(np.sum((run.theta - 2.0) ** 2)), seq))
         assert (2 in changed) == (i == lam_code - 1)
         seq += 1
     assert not np.array_equal(learner.codes[2], code) and learner.updates[2] == 1
-    learner.consume(_episode(2, np.array([0.1]), -1.0, seq))  # mid-generation
+    learner.consume(exploring_episode(2, np.array([0.1]), -1.0, seq))  # mid-generation
     again = LPGFTWLearner.from_state(*learner.state_dict())
     assert again.policy_params(2, 0) == learner.policy_params(2, 0)
 
@@ -212,15 +206,13 @@ def test_lpg_ftw_with_cma_es_searches_a_column_tasks_theta_and_a_later_tasks_cod
 def test_lpg_ftw_with_fold_solved_builds_its_columns_only_from_solved_tasks():
     """fold = solved, k = 2: task 1 solves and makes column 0; task 2 fails, keeps the θ it trained and gives
     its column back; task 3 solves and takes column 1; a later task's start comes from tasks 1 and 3 only."""
-    from services.learner.lpg_ftw import LPGFTWLearner
-    from services.learner.lpg_ftw_basis import LPGFTWConfig
 
     learner = LPGFTWLearner(LPGFTWConfig(k=2, base="cma-es", pg=RICH_PG, zero_shot=False, fold="solved"))
     rng, seq = np.random.default_rng(9), 0
     for task, solved in ((1, True), (2, False), (3, True)):
         for _ in range(learner.searches.constants(2 * RICH.n).lam):
             run, z = from_params(learner.policy_params(task, seq)).draw(rng)
-            learner.consume(_episode(task, z, -float(np.sum((run.theta - task) ** 2)), seq))
+            learner.consume(exploring_episode(task, z, -float(np.sum((run.theta - task) ** 2)), seq))
             seq += 1
         trained = learner.theta(task).copy()
         learner.end_task(task, solved)
@@ -237,8 +229,6 @@ def test_lpg_ftw_with_fold_solved_builds_its_columns_only_from_solved_tasks():
 def test_lpg_ftw_fallback_leaves_the_span_after_two_checks_without_gain_and_keeps_what_it_trains():
     """fallback: a basis task whose checks go 0.2, 0.2, 0.1 (no gain over two) searches all of θ from θ_u
     when θ_u did better on the check starts (else from L s); folded, it keeps its θ as L s + r."""
-    from services.learner.lpg_ftw import LPGFTWLearner
-    from services.learner.lpg_ftw_basis import LPGFTWConfig
     from services.policies import user_theta
 
     learner = LPGFTWLearner(LPGFTWConfig(k=1, base="cma-es", pg=replace(RICH_PG, initial="user"),
@@ -249,7 +239,7 @@ def test_lpg_ftw_fallback_leaves_the_span_after_two_checks_without_gain_and_keep
         nonlocal seq
         for _ in range(generations * learner.searches.constants(learner._search_mean(task)[0].size).lam):
             run, z = from_params(learner.policy_params(task, seq)).draw(rng)
-            learner.consume(_episode(task, z, -float(np.sum((run.theta - 1.0) ** 2)), seq))
+            learner.consume(exploring_episode(task, z, -float(np.sum((run.theta - 1.0) ** 2)), seq))
             seq += 1
 
     train(1)
@@ -274,23 +264,22 @@ def test_lpg_ftw_folds_fresh_rollouts_when_it_is_handed_them():
     none it folds the task's last session, as before."""
     import copy
 
-    from services.learner.lpg_ftw import LPGFTWLearner
-    from services.learner.lpg_ftw_basis import LPGFTWConfig
-
     learner = LPGFTWLearner(LPGFTWConfig(k=1, base="cma-es", pg=RICH_PG, zero_shot=False, fold_rollouts=2))
     rng = np.random.default_rng(11)
     for seq in range(learner.searches.constants(2 * RICH.n).lam):
         run, z = from_params(learner.policy_params(1, seq)).draw(rng)
-        learner.consume(_episode(1, z, -float(np.sum(run.theta**2)), seq))
-    fresh = [_episode(1, None, -1.0, 100).model_copy(update={"actions": rng.normal(size=(3, 2))}) for _ in range(2)]
+        learner.consume(exploring_episode(1, z, -float(np.sum(run.theta**2)), seq))
+    fresh = [
+        exploring_episode(1, None, -1.0, 100).model_copy(update={"actions": rng.normal(size=(3, 2))}) for _ in range(2)
+    ]
     last, rolled = copy.deepcopy(learner), copy.deepcopy(learner)
     last.end_task(1)
     rolled.end_task(1, True, fresh)
     assert not np.allclose(last.basis.terms[1][2], rolled.basis.terms[1][2])  # another H θ + g (their actions)
     again = copy.deepcopy(learner)
-    again.end_task(1, True, [_episode(1, None, 0.0, 0)])  # (the same data as a session gives the same terms)
+    again.end_task(1, True, [exploring_episode(1, None, 0.0, 0)])  # (the same data as a session gives the same terms)
     same = copy.deepcopy(learner)
-    same.last[1] = [(RICH.trajectory_inputs(_episode(1, None, 0.0, 0)), np.zeros((3, 2)), np.r_[0.0, 0, 0])]
+    same.last[1] = [(RICH.trajectory_inputs(exploring_episode(1, None, 0.0, 0)), np.zeros((3, 2)), np.r_[0.0, 0, 0])]
     same.end_task(1)
     assert np.allclose(again.basis.terms[1][2], same.basis.terms[1][2])
     with pytest.raises(ValueError, match="fold_rollouts"):
@@ -301,8 +290,6 @@ def test_lpg_ftw_grows_its_basis_from_no_column_to_k_each_from_a_task_that_train
     """grow, k = 2: task 1 searches θ = ε (no column yet) and makes column 1; task 2 searches [s; ε] (its
     directions [L, I] A) and makes column 2, task 1's code becoming [1, 0]; task 3 searches its code only.
     Each folded task keeps what it trained until L is solved (from the third task on)."""
-    from services.learner.lpg_ftw import LPGFTWLearner
-    from services.learner.lpg_ftw_basis import LPGFTWConfig
 
     learner = LPGFTWLearner(LPGFTWConfig(k=2, base="cma-es", pg=RICH_PG, zero_shot=False, grow=True))
     rng, seq, d = np.random.default_rng(12), 0, 2 * RICH.n
@@ -312,7 +299,7 @@ def test_lpg_ftw_grows_its_basis_from_no_column_to_k_each_from_a_task_that_train
         mean, _ = learner._search_mean(task)
         for _ in range(learner.searches.constants(mean.size).lam):
             run, z = from_params(learner.policy_params(task, seq)).draw(rng)
-            learner.consume(_episode(task, z, -float(np.sum((run.theta - task) ** 2)), seq))
+            learner.consume(exploring_episode(task, z, -float(np.sum((run.theta - task) ** 2)), seq))
             seq += 1
         trained = learner.theta(task).copy()
         learner.end_task(task)

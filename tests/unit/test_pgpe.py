@@ -24,17 +24,9 @@ from services.learner.lpg_ftw_basis import LPGFTWConfig
 from services.learner.pg_ella import PGELLAConfig, PGELLALearner
 from services.learner.pgpe import PGPE, Perturbations, direction, search_size
 from services.policies import ParameterExploringPolicy, from_params
+from tests.helpers import exploring_episode
 
 RICH_PG = PGConfig(batch_size=2, features=RICH.name, mirror=False, initial="zero")
-
-
-def _episode(task: int, z: np.ndarray | None, ret: float, seq: int = 0, h: int = 3) -> Trajectory:
-    """A continuous learned episode whose return is `ret` (one reward), carrying z."""
-    return Trajectory(
-        episode=seq, seq=seq, task_index=task, states=np.ones((h + 1, 2)), discrete_states=np.zeros((h + 1, 4), int),
-        actions=np.zeros((h, 2)), action_indices=np.full(h, -1), rewards=np.r_[ret, np.zeros(h - 1)],
-        readings=np.zeros((h + 1, 5)), terminated=False, truncated=True, success=False, parameter_noise=z,
-    )  # fmt: skip
 
 
 def test_a_pair_steps_along_its_better_twin():
@@ -72,11 +64,11 @@ def test_the_learner_asks_for_the_twin_and_finds_the_optimum():
             assert np.array_equal(z, -previous)  # the antithetic twin of the episode before
         previous = z
         assert np.allclose(run.theta, policy.theta + z.reshape(policy.theta.shape)) and not run.exploring
-        learner.consume(_episode(4, z, -float(np.sum((run.theta - target) ** 2)), seq))
+        learner.consume(exploring_episode(4, z, -float(np.sum((run.theta - target) ** 2)), seq))
     end = np.linalg.norm(learner.tasks.policy(4).theta - target)
     assert end < 0.25 * start, (start, end)
     # the state, mid-pair included, survives a checkpoint
-    learner.consume(_episode(4, rng.normal(size=2 * RICH.n), -1.0, 400))
+    learner.consume(exploring_episode(4, rng.normal(size=2 * RICH.n), -1.0, 400))
     again = PGPE.from_state(*learner.state_dict())
     assert again.policy_params(4, 0) == learner.policy_params(4, 0)
     assert again.policy_params(4, 0).noise_mirror is not None
@@ -98,8 +90,8 @@ def test_an_episode_runs_one_perturbed_theta_and_carries_it():
 def test_an_episode_without_z_moves_nothing_but_the_scale():
     learner = algorithms.make("pgpe", config=RICH_PG)
     before = learner.tasks.policy(2).theta.copy()
-    learner.consume(_episode(2, None, 5.0, 0))  # an agent from before PGPE: z = 0
-    learner.consume(_episode(2, None, 1.0, 1))
+    learner.consume(exploring_episode(2, None, 5.0, 0))  # an agent from before PGPE: z = 0
+    learner.consume(exploring_episode(2, None, 1.0, 1))
     assert np.array_equal(learner.tasks.policy(2).theta, before)
     assert learner.perturbations.recent[2] == [5.0, 1.0]
 
@@ -124,16 +116,16 @@ def test_lpg_ftw_searches_a_later_task_in_the_span_of_its_basis():
     d = 2 * RICH.n
     for seq in range(4):  # task 1 makes the column: it searches θ
         assert learner.policy_params(1, seq).noise_basis is None
-        learner.consume(_episode(1, rng.normal(size=d), float(rng.normal()), seq))
+        learner.consume(exploring_episode(1, rng.normal(size=d), float(rng.normal()), seq))
     learner.end_task(1)
     params = learner.policy_params(2, 0)
     assert params.noise_basis.shape == (d, 1)
     assert np.allclose(np.linalg.norm(params.noise_basis), 1.0)  # orthonormal: σ_p means the same step in θ
     with pytest.raises(LEARNING_ERRORS, match="20 entries, the policy searches 1"):
-        learner.consume(_episode(2, rng.normal(size=d), 0.0, 4))
+        learner.consume(exploring_episode(2, rng.normal(size=d), 0.0, 4))
     before = learner.theta(2).reshape(-1)
-    learner.consume(_episode(2, np.array([0.5]), 2.0, 5))
-    learner.consume(_episode(2, np.array([-0.5]), 0.0, 6))
+    learner.consume(exploring_episode(2, np.array([0.5]), 2.0, 5))
+    learner.consume(exploring_episode(2, np.array([-0.5]), 0.0, 6))
     moved = learner.theta(2).reshape(-1) - before
     assert moved @ params.noise_basis[:, 0] > 0.01  # toward the better twin, θ + B z
     assert np.allclose(moved, (moved @ params.noise_basis[:, 0]) * params.noise_basis[:, 0])  # within span L
@@ -146,7 +138,7 @@ def test_pg_ella_with_pgpe_publishes_explored_policies():
     for seq in range(4):
         params = learner.policy_params(1, seq)
         assert params.parameter_sigma == RICH_PG.parameter_sigma
-        learner.consume(_episode(1, rng.normal(size=search_size(RICH_PG)), float(seq), seq))
+        learner.consume(exploring_episode(1, rng.normal(size=search_size(RICH_PG)), float(seq), seq))
     assert learner.model.T == 1  # its sessions were folded in
     assert PGELLALearner.from_state(*learner.state_dict()).policy_params(1, 0) == learner.policy_params(1, 0)
 
@@ -172,7 +164,7 @@ def test_lpg_ftw_outside_sigma_perturbs_beyond_the_span_and_steps_the_code_withi
     learner, rng = LPGFTWLearner(config), np.random.default_rng(5)
     d = 2 * RICH.n
     for seq in range(4):
-        learner.consume(_episode(1, rng.normal(size=d), float(rng.normal()), seq))
+        learner.consume(exploring_episode(1, rng.normal(size=d), float(rng.normal()), seq))
     learner.end_task(1)
     params = learner.policy_params(2, 0)
     basis = params.noise_basis
@@ -182,8 +174,8 @@ def test_lpg_ftw_outside_sigma_perturbs_beyond_the_span_and_steps_the_code_withi
     assert np.allclose(abs(basis[:, 0] @ span), 1.0) and np.allclose(basis[:, 1:].T @ span, 0.0)
     before = learner.theta(2).reshape(-1)
     z = np.r_[0.5, np.full(d - 1, 0.4)]
-    learner.consume(_episode(2, z, 2.0, 4))
-    learner.consume(_episode(2, -z, 0.0, 5))
+    learner.consume(exploring_episode(2, z, 2.0, 4))
+    learner.consume(exploring_episode(2, -z, 0.0, 5))
     moved = learner.theta(2).reshape(-1) - before
     assert np.linalg.norm(moved) > 0.01 and np.allclose(moved, (moved @ span) * span)  # the code moved, in span
     with pytest.raises(ValueError, match="outside_sigma"):
@@ -197,13 +189,13 @@ def test_lpg_ftw_residual_steps_outside_the_span_and_the_task_keeps_it_through_i
     learner, rng = LPGFTWLearner(config), np.random.default_rng(5)
     d = 2 * RICH.n
     for seq in range(4):
-        learner.consume(_episode(1, rng.normal(size=d), float(rng.normal()), seq))
+        learner.consume(exploring_episode(1, rng.normal(size=d), float(rng.normal()), seq))
     learner.end_task(1)
     span = learner.basis.L[:, 0] / np.linalg.norm(learner.basis.L[:, 0])
     before = learner.theta(2).reshape(-1)
     z = np.r_[0.5, np.full(d - 1, 0.4)]
     for seq in range(4, 8):
-        learner.consume(_episode(2, z if seq % 2 == 0 else -z, 2.0 if seq % 2 == 0 else 0.0, seq))
+        learner.consume(exploring_episode(2, z if seq % 2 == 0 else -z, 2.0 if seq % 2 == 0 else 0.0, seq))
     trained = learner.theta(2).reshape(-1)
     moved = trained - before
     outside = moved - (moved @ span) * span
@@ -228,10 +220,10 @@ def test_a_zero_shot_query_after_a_tasks_first_episode_asks_for_its_twin():
     learner, rng = LPGFTWLearner(config), np.random.default_rng(7)
     descriptor = tuple(rng.normal(size=len(DESCRIPTOR_FIELDS)))
     for seq in range(4):
-        learner.consume(_episode(1, rng.normal(size=2 * RICH.n), float(seq), seq))
+        learner.consume(exploring_episode(1, rng.normal(size=2 * RICH.n), float(seq), seq))
     learner.end_task(1)
     first = learner.zero_shot_params(2, 0, descriptor)
     assert first.noise_mirror is None and first.noise_basis.shape == (2 * RICH.n, 1)
     z = np.array([0.3])
-    learner.consume(_episode(2, z, 1.0, 4).model_copy(update={"task_descriptor": descriptor}))
+    learner.consume(exploring_episode(2, z, 1.0, 4).model_copy(update={"task_descriptor": descriptor}))
     assert np.array_equal(learner.zero_shot_params(2, 0, descriptor).noise_mirror, z)
