@@ -60,7 +60,7 @@ def test_bench_record_times_the_codec_and_both_recording_writers():
 def test_bench_learner_replays_trajectories_at_a_learner_service():
     figures = learner_load.run(count=60, recorded=2)  # 12 per task: past one PG batch of 10
     json.dumps(figures)
-    assert set(figures["algorithms"]) == {"q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw", "pgpe"}
+    assert set(figures["algorithms"]) == {"q-learning", "reinforce", "pg-ella", "enac", "lpg-ftw", "pgpe", "cma-es"}
     for a in figures["algorithms"].values():
         assert a["trajectories_per_s"] > 0 and a["robots_served"] == pytest.approx(a["trajectories_per_s"] * 20)
         assert a["payload_bytes"] > 200 * 16  # 200-step trajectories
