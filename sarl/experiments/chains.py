@@ -59,7 +59,10 @@ from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, fr
 from services.world_control.tasks import TaskCatalog
 
 BASES = LIFELONG_BASES
-METHODS = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw", "oracle")
+#: The upper-bound arm (issue 38): each lifelong learner fed the family report's θ*_t as every task's trained
+#: policy (never trained), so that its starts show what the family allows a basis built online to reach.
+FED = ("pg-ella-fed", "lpg-ftw-fed")
+METHODS = ("scratch", "zero", "previous", "mean", "single-best", "regression", "pg-ella", "lpg-ftw", "oracle", *FED)
 LIFELONG = ("pg-ella", "lpg-ftw")
 #: The methods whose start is set from outside the learner (`_start`): they run in process only.
 OUTSIDE_STARTS = ("single-best", "regression")
@@ -137,8 +140,8 @@ class ChainJob:
             raise ValueError(f"budget ({self.budget}) must be a positive multiple of eval_every ({self.eval_every})")
         if (self.method == "single-best") != (self.single_best is not None):
             raise ValueError("single_best is the single-best method's θ, and only its")
-        if self.method == "oracle" and (self.oracle is None or len(self.oracle) != len(self.tasks)):
-            raise ValueError("the oracle needs θ*_t for each of its tasks")
+        if self.method in ("oracle", *FED) and (self.oracle is None or len(self.oracle) != len(self.tasks)):
+            raise ValueError(f"{self.method} needs θ*_t for each of its tasks")
         checks_fit = self.criterion is None or (1 <= self.check_every <= self.budget and self.n_check >= 1)
         if self.criterion is not None and not (0 < self.criterion <= 1 and checks_fit):
             got = f"{self.criterion}, {self.check_every} (budget {self.budget}), {self.n_check}"
@@ -168,10 +171,10 @@ def pg_config(job: ChainJob) -> PGConfig:
 def settings(job: ChainJob) -> LearnerSettings:
     """The chain's learner, as one typed object: in process it makes the learner, over the services it is the
     learner's --config file."""
-    pg = pg_config(job)
-    if job.method == "pg-ella":
+    pg, method = pg_config(job), job.method.removesuffix("-fed")
+    if method == "pg-ella":
         return LearnerSettings("pg-ella", PGELLAConfig(k=job.k, base=job.base, pg=pg, **job.learner))
-    if job.method == "lpg-ftw":
+    if method == "lpg-ftw":
         return LearnerSettings("lpg-ftw", LPGFTWConfig(k=job.k, base=job.base, pg=pg, **job.learner))
     return LearnerSettings(job.base, pg)
 
@@ -230,11 +233,14 @@ class _Chain:
 
     def rollout(self, learner, spec: TaskSpec):
         """One episode of the task's published policy (carrying its descriptor), not yet given to the learner."""
+        return self.run(published(learner, spec.index, self.descriptor(spec)), spec)
+
+    def run(self, policy, spec: TaskSpec):
+        """One training episode of `policy` on the task (a trajectory carrying its descriptor)."""
         tag = EpisodeTag(episode=self.episode, seq=self.episode, task=spec.index, source="learned",
                          version=self.episode)  # fmt: skip
         descriptor = self.descriptor(spec)
-        trajectory = rollout(self.train_env, published(learner, spec.index, descriptor), self.rng, tag,
-                             int(self.rng.integers(2**62)))  # fmt: skip
+        trajectory = rollout(self.train_env, policy, self.rng, tag, int(self.rng.integers(2**62)))
         self.episode += 1
         return trajectory.model_copy(update={"task_descriptor": descriptor}) if descriptor else trajectory
 
@@ -273,6 +279,8 @@ def run_chain(job: ChainJob) -> dict:
     try:
         if job.method == "oracle":
             return _oracle(job, chain)
+        if job.method in FED:
+            return _fed(job, chain)
         learner, records, tuned = settings(job).make(), [], {}
         for position, index in enumerate(job.tasks):
             spec = chain.study.task(index)
@@ -364,13 +372,41 @@ def _final(learner, job: ChainJob, chain: _Chain, records: list[dict]) -> list[d
     out = []
     for r in records:
         model = modelled_theta(learner, r["task"])
-        if job.method not in LIFELONG or model is None:
+        if job.method not in (*LIFELONG, *FED) or model is None:
             out.append({"task": r["task"], **r["curve"][-1]})
             continue
         chain.eval_env.set_task(chain.study.task(r["task"]))
         e = chain.evaluate(model, r["task"], job.budget, r["position"], curve=False)
         out.append({"task": r["task"], "theta": np.asarray(model).tolist(), **asdict(e)})
     return out
+
+
+#: Rollouts of θ*_t (the Gaussian policy at σ_init) a fed learner estimates each task's curvature from, as
+#: `sarl basis` does.
+FED_ROLLOUTS = 3
+
+
+def _fed(job: ChainJob, chain: _Chain) -> dict:
+    """The upper-bound arm: per task, Start is what the learner's basis of the θ* fed so far gives it (its
+    zero-shot start), Tune is θ*_t's own figure, and the task's θ*_t is then fed in (`feed`) and Update
+    evaluated; Final after the last, as for the learners that train."""
+    learner, records = settings(job).make(), []
+    sigma = np.array(learner.config.pg.sigma_init)
+    for position, (index, star) in enumerate(zip(job.tasks, job.oracle, strict=True)):
+        spec, theta = chain.study.task(index), np.array(star)
+        chain.train_env.set_task(spec)
+        chain.eval_env.set_task(spec)
+        start = published(learner, index, chain.descriptor(spec))
+        curve = [chain.evaluate(start, index, 0, position), chain.evaluate(theta, index, job.budget, position)]
+        expert = GaussianLinearPolicy(theta, sigma, features=chain.study.features)
+        learner.feed(index, theta, [chain.run(expert, spec) for _ in range(FED_ROLLOUTS)])
+        record = {"position": position, "task": index, "name": spec.name, "at": [0, job.budget], "theta": star,
+                  "curve": [asdict(e) for e in curve], "start_theta": np.asarray(start.theta).tolist()}  # fmt: skip
+        model = modelled_theta(learner, index)
+        if model is not None:
+            record["update"] = asdict(chain.evaluate(model, index, job.budget, position, curve=False))
+        records.append(record)
+    return {"job": job_dict(job), "tasks": records, "final": _final(learner, job, chain, records)}
 
 
 def _oracle(job: ChainJob, chain: _Chain) -> dict:

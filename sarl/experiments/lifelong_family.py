@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.chains import OUTSIDE_STARTS, STUDIES, ChainJob, family_task
+from sarl.experiments.chains import FED, OUTSIDE_STARTS, STUDIES, ChainJob, family_task
 from sarl.experiments.runner import ExperimentError, Profile
 from schemas.messages import TaskSpec
 
@@ -164,6 +164,12 @@ def jobs(profile: Profile) -> list[ChainJob]:
         for label, method, change in [a for a in ablations if (a[1] == "lpg-ftw") == last]:
             for seed in range(s["ablation_seeds"]):
                 out.append(chain(method, s["bases"][0], seed, orders[seed][: s["ablation_tasks"]], change, f" {label}"))
+    if "criterion" in s and not profile.over_services:  # the upper-bound arm: each lifelong learner fed θ*_t
+        for seed, order in enumerate(orders):
+            for fed in FED:
+                own = {"lpg-ftw-fed": s["lpg_ftw"], "pg-ella-fed": s.get("pg_ella", {})}[fed]
+                out.append(ChainJob(fed, s["bases"][0], seed, order, **common, learner=dict(own), study="family",
+                                    oracle=tuple(as_tuple(stars[t]) for t in order)))  # fmt: skip
     return out
 
 
@@ -248,7 +254,8 @@ def analyze(results: list[dict], profile: Profile) -> dict:
         from sarl.experiments import lifelong_criterion as lc
 
         base, cap = s["bases"][0], s["budget"]
-        figures["criterion"] = {label: lc.summary(c, orders, cap) for label, c in chains.items() if label != "oracle"}
+        trained = [label for label in chains if label != "oracle" and label.split("/")[0] not in FED]
+        figures["criterion"] = {label: lc.summary(chains[label], orders, cap) for label in trained}
         for label, c in figures["criterion"].items():  # do two orders' solutions of a task agree?
             c["agreement"] = lc.agreement(results, label, STUDIES["family"].features)
         scratch = figures["criterion"].get(f"scratch/{base}")

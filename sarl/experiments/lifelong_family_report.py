@@ -83,8 +83,11 @@ def _reduced(f: dict) -> list[str]:
     p, full = f.get("profile", {}), settings(Profile(5, quick=False))["tasks"]
     if p.get("quick") or (p.get("seeds", 5) >= 5 and len(f["tasks"]) >= full):
         return []
-    return [f"**Reduced**: {p.get('seeds')} seeds and {len(f['tasks'])} tasks where the study has 5 and {full}; "
-            "for iterating, never the published figure.", ""]
+    return [
+        f"**Reduced**: {p.get('seeds')} seeds and {len(f['tasks'])} tasks where the study has 5 and {full}; "
+        "for iterating, never the published figure.",
+        "",
+    ]
 
 
 def _criterion_section(f: dict) -> list[str]:

@@ -354,6 +354,20 @@ class LPGFTWLearner(LifelongPGLearner):
             return []
         return sorted(self.codes)
 
+    def feed(self, task: int, theta: np.ndarray, episodes: list[Trajectory]) -> list[int]:
+        """Take θ (2, n) as the task's trained policy without training it (the study's upper-bound arm): the
+        task is met with θ as its start (a column, a growing task's ε, or a basis task's code), and folded
+        from `episodes` (Trajectories of the Gaussian policy at θ). Returns the tasks whose policy changed."""
+        if episodes and episodes[0].task_descriptor and task not in self.descriptors:
+            self.descriptors[task] = checked_descriptor(episodes[0].task_descriptor, DESCRIPTOR_LENGTH)
+        self.starts[task] = to_vec(theta)
+        self._meet(task)
+        fmap = self.feature_map
+        self.last[task] = [(fmap.trajectory_inputs(t), t.actions, t.rewards) for t in episodes]
+        self.pending.add(task)
+        self.current = task
+        return self.end_task(task)
+
     def observe_check(self, task: int, success: float, user_success: float | None = None) -> list[int]:
         """A criterion check of the task's policy (its success rate on the check starts; `user_success`: θ_u's
         on the same starts). With `fallback`, a basis task whose last two checks gained nothing over the one

@@ -256,6 +256,21 @@ class PGELLALearner(LifelongPGLearner):
             return
         self.model.observe(task, alpha, hessian)
 
+    def feed(self, task: int, theta: np.ndarray, episodes: list) -> list[int]:
+        """Take θ (2, n) as the task's trained policy without training it (the study's upper-bound arm, as
+        `sarl basis` fits the experts' θ*): α⁽ᵗ⁾ = θ, Γ⁽ᵗ⁾ from `episodes` (Trajectories of the Gaussian policy at
+        θ), observed into L. Returns the tasks whose policy changed."""
+        fmap, pg = self.config.pg.feature_map, self.config.pg
+        features = [fmap(fmap.trajectory_inputs(t)[: len(t.rewards)]) for t in episodes]
+        returns = np.array([float(np.sum(t.rewards)) / max(len(t.rewards), 1) for t in episodes])
+        hessian = gaussian_hessian(features, returns, np.array(pg.sigma_init), normalize=self.config.normalize_hessian)
+        if episodes and episodes[0].task_descriptor and task not in self.descriptors:
+            self.descriptors[task] = checked_descriptor(episodes[0].task_descriptor, DESCRIPTOR_LENGTH)
+        self.alpha[task] = to_vec(theta)
+        self.warm_started.add(task)
+        self.model.observe(task, self.alpha[task], hessian)
+        return self.modelled_tasks()
+
     def end_task(self, task: int, solved: bool) -> list[int]:
         """With fold = solved: a task that met its criterion enters L with its last session's (α, Γ); one that
         did not keeps its own α. Returns the tasks whose policy changed (those with a code, when L moved)."""

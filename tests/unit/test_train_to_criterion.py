@@ -47,3 +47,21 @@ def test_a_lifelong_chain_with_a_log_leaves_its_final_learner_beside_it(tmp_path
     scratch = ChainJob("scratch", "pgpe", 0, (9,), budget=2, eval_every=2, n_eval=1, log=str(tmp_path / "0008.csv"))
     run_chain(scratch)
     assert not checkpoint_path(scratch).exists()  # only the lifelong learners' (a basis to restore)
+
+
+@pytest.mark.parametrize("method", ["pg-ella-fed", "lpg-ftw-fed"])
+def test_the_upper_bound_arm_feeds_each_tasks_theta_star_and_starts_later_tasks_from_that_basis(method):
+    """pg-ella-fed, lpg-ftw-fed: never trained; each task's Tune is θ*_t's own figure, Start what the basis fed so
+    far gives it, and the learner ends holding every task's θ*_t in L (Update evaluated)."""
+    from sarl.experiments.lifelong_family import family_report
+
+    stars, _ = family_report()
+    tasks = (9, 25, 31)  # three tasks of one kind (b-/left): a basis of two of them should start the third
+    job = ChainJob(method, "cma-es", 0, tasks, budget=2, eval_every=2, n_eval=2, k=2, reward="progress",
+                   oracle=tuple(tuple(map(tuple, stars[t])) for t in tasks))  # fmt: skip
+    out = run_chain(job)
+    assert [r["task"] for r in out["tasks"]] == list(tasks) and all("update" in r for r in out["tasks"])
+    assert all(r["curve"][1]["success_rate"] >= 0.5 for r in out["tasks"])  # θ*_t's own figure
+    assert out["tasks"][2]["start_theta"] != out["tasks"][0]["start_theta"]  # the third starts from the basis
+    with pytest.raises(ValueError, match="needs θ\\*_t for each of its tasks"):
+        ChainJob(method, "cma-es", 0, tasks, budget=2, eval_every=2)
