@@ -2,8 +2,10 @@
 while it is still running or cut off between sessions (docs/lifelong.md, "The study on the family").
 
 Per method and chain variant: the mean over each finished chain's tasks of Start, Tune, Update, Final and
-AUC (success rates, as in the study's report), and the seeds (task orders) behind it. With one or two
-seeds these are figures of those orders, not intervals over orders: the table says how many.
+AUC (success rates, as in the study's report), and the seeds (task orders) behind it; trained to criterion,
+the share of tasks solved and the median trajectories to criterion over every finished task (a task not
+solved counted at the cap). With one or two seeds these are figures of those orders, not intervals over
+orders: the table says how many.
 """
 
 from __future__ import annotations
@@ -37,6 +39,11 @@ def interim_figures(results: list[dict]) -> dict[str, dict]:
         per_seed = {f: [float(np.mean([t[f] for t in tasks.values()])) for tasks in by_seed.values()] for f in FIGURES}
         out[label] = {"seeds": sorted(by_seed), "tasks": len(next(iter(by_seed.values()))),
                       **{f: float(np.mean(v)) for f, v in per_seed.items()}}  # fmt: skip
+        rows = [t for tasks in by_seed.values() for t in tasks.values() if "solved" in t]
+        if rows:  # trained to criterion: the share solved and the trajectories it took (a miss at the cap)
+            cap = max(t["trajectories"] for t in rows)
+            out[label]["solved"] = float(np.mean([t["solved"] for t in rows]))
+            out[label]["trajectories"] = float(np.median([t["trajectories"] if t["solved"] else cap for t in rows]))
     return out
 
 
@@ -44,10 +51,14 @@ def interim_table(out: Path) -> str:
     """A markdown table of `interim_figures` for the run in `out`, with the jobs finished of all."""
     results = finished_chains(out)
     total = len(json.loads((out / "sessions.json").read_text())) if (out / "sessions.json").exists() else 0
-    rows = ["| chains | seeds | tasks | Start | Tune | Update | Final | AUC |", "|---|---|---|---|---|---|---|---|"]
+    rows = [
+        "| chains | seeds | tasks | Start | Tune | Update | Final | AUC | solved | trajectories to criterion |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for label, f in interim_figures(results).items():
         cells = " | ".join(f"{100 * f[x]:.1f}%" for x in FIGURES)
-        rows.append(f"| {label} | {','.join(map(str, f['seeds']))} | {f['tasks']} | {cells} |")
+        criterion = f"{100 * f['solved']:.1f}% | {f['trajectories']:.0f}" if "solved" in f else "— | —"
+        rows.append(f"| {label} | {','.join(map(str, f['seeds']))} | {f['tasks']} | {cells} | {criterion} |")
     head = (f"{out}: {len(results)} jobs finished ({total} session(s) ended); each figure the mean over a chain's "
             "tasks, then over the seeds listed (no interval: an interim table)")  # fmt: skip
     return "\n".join([head, "", *rows])

@@ -360,8 +360,8 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
     for label, figures in f["summary"].items():
         row = next(line for line in interim.stdout.splitlines() if line.startswith(f"| {label} |"))
         cells = [c.strip() for c in row.strip("|").split("|")]
-        assert cells[1] == ("0" if label == "oracle" else "0,1")
-        for figure, cell in zip(("start", "tune", "update", "final", "auc"), cells[3:], strict=True):
+        assert cells[1] == ("0" if label == "oracle" else "0,1") and cells[8:] == ["—", "—"]  # (no criterion)
+        for figure, cell in zip(("start", "tune", "update", "final", "auc"), cells[3:8], strict=True):
             assert float(cell.rstrip("%")) == pytest.approx(100 * figures[figure]["mean"], abs=0.051), (label, figure)
 
 

@@ -80,3 +80,17 @@ def test_agreement_is_the_cosine_of_two_orders_changes_from_theta_u_on_tasks_bot
     results = [chain(0, {6: change, 7: change}), chain(1, {6: 2 * change, 7: other}), chain(2, {6: -change}, False)]
     a = lc.agreement(results, "scratch/cma-es", "rich")
     assert a["pairs"] == 2 and a["mean"] == pytest.approx(0.5)  # task 6: 1.0; task 7: 0.0; order 2 unsolved
+
+
+def test_the_interim_table_gives_a_criterion_chains_share_solved_and_trajectories():
+    from sarl.experiments.interim import interim_figures
+
+    def record(task: int, solved: bool, n: int) -> dict:
+        e = {"success_rate": 1.0 if solved else 0.0}
+        return {"task": task, "at": [0, 300], "curve": [e, e], "solved": solved, "trajectories": n, "check_episodes": 10}
+
+    tasks = [record(6, True, 40), record(7, True, 0), record(8, False, 300)]
+    result = {"job": {"method": "scratch", "base": "cma-es", "variant": "", "seed": 0}, "tasks": tasks,
+              "final": [{"task": t["task"], "success_rate": t["curve"][-1]["success_rate"]} for t in tasks]}  # fmt: skip
+    f = interim_figures([result])["scratch/cma-es"]
+    assert f["solved"] == pytest.approx(2 / 3) and f["trajectories"] == 40
