@@ -87,10 +87,11 @@ def test_the_interim_table_gives_a_criterion_chains_share_solved_and_trajectorie
 
     def record(task: int, solved: bool, n: int) -> dict:
         e = {"success_rate": 1.0 if solved else 0.0}
-        return {"task": task, "at": [0, 300], "curve": [e, e], "solved": solved, "trajectories": n, "check_episodes": 10}
+        return {"task": task, "at": [0, 300], "curve": [e, e], "solved": solved, "trajectories": n,
+                "check_episodes": 10}  # fmt: skip
 
     tasks = [record(6, True, 40), record(7, True, 0), record(8, False, 300)]
-    result = {"job": {"method": "scratch", "base": "cma-es", "variant": "", "seed": 0}, "tasks": tasks,
-              "final": [{"task": t["task"], "success_rate": t["curve"][-1]["success_rate"]} for t in tasks]}  # fmt: skip
+    final = [{"task": t["task"], "success_rate": t["curve"][-1]["success_rate"]} for t in tasks]
+    result = {"job": {"method": "scratch", "base": "cma-es", "variant": "", "seed": 0}, "tasks": tasks, "final": final}
     f = interim_figures([result])["scratch/cma-es"]
     assert f["solved"] == pytest.approx(2 / 3) and f["trajectories"] == 40
