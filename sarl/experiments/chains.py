@@ -58,7 +58,6 @@ from services.learner.settings import LearnerSettings
 from services.policies import GaussianLinearPolicy, ParameterExploringPolicy, from_params, gaussian_params, user_theta
 from services.world_control.tasks import TaskCatalog
 
-BASES = LIFELONG_BASES
 #: The upper-bound arm (issue 38): each lifelong learner fed the family report's θ*_t as every task's trained
 #: policy (never trained), so that its starts show what the family allows a basis built online to reach.
 FED = ("pg-ella-fed", "lpg-ftw-fed")
@@ -132,8 +131,8 @@ class ChainJob:
     n_check: int = 10
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS or self.base not in BASES:
-            raise ValueError(f"method must be one of {METHODS} and base one of {BASES}")
+        if self.method not in METHODS or self.base not in LIFELONG_BASES:
+            raise ValueError(f"method must be one of {METHODS} and base one of {LIFELONG_BASES}")
         if self.study not in STUDIES:
             raise ValueError(f"study must be one of {', '.join(STUDIES)}, got {self.study!r}")
         if self.budget < self.eval_every or self.budget % self.eval_every:

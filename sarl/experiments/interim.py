@@ -40,10 +40,9 @@ def interim_figures(results: list[dict]) -> dict[str, dict]:
         out[label] = {"seeds": sorted(by_seed), "tasks": len(next(iter(by_seed.values()))),
                       **{f: float(np.mean(v)) for f, v in per_seed.items()}}  # fmt: skip
         rows = [t for tasks in by_seed.values() for t in tasks.values() if "solved" in t]
-        if rows:  # trained to criterion: the share solved and the trajectories it took (a miss at the cap)
-            cap = max(t["trajectories"] for t in rows)
+        if rows:  # trained to criterion: the share solved and the trajectories taken (a task not solved ran to the cap)
             out[label]["solved"] = float(np.mean([t["solved"] for t in rows]))
-            out[label]["trajectories"] = float(np.median([t["trajectories"] if t["solved"] else cap for t in rows]))
+            out[label]["trajectories"] = float(np.median([t["trajectories"] for t in rows]))
     return out
 
 
