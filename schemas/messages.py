@@ -42,8 +42,9 @@ EpisodeMode = Literal["continuous", "discrete"]
 PolicySource = Literal["learned", "user", "mix", "random", "teleop"]
 #: Which evaluation an episode belongs to: "" a training episode; "user" θ_u alone, "start" the policy a
 #: task starts from, "end" the policy it ends with, each run deterministically on the evaluation starts;
-#: "check" a train-to-criterion check of the task's policy, on check starts of their own (`Stage.criterion`).
-EvaluationPhase = Literal["", "user", "start", "end", "check"]
+#: "check" a train-to-criterion check of the task's policy, on check starts of their own (`Stage.criterion`),
+#: "user-check" θ_u on those starts; "during" the task's policy between its start and end (`Stage.evaluate_every`).
+EvaluationPhase = Literal["", "user", "start", "end", "check", "user-check", "during"]
 #: preempted: a higher-priority velocity source (teleop) took the robot over (services/environment/mux.py)
 TruncationReason = Literal["", "step_limit", "left_arena", "preempted"]
 Controller = Literal["agent", "teleop"]
@@ -342,6 +343,29 @@ class TaskRequest(Message):
 READING_FIELDS = ("odom_linear", "odom_angular", "previous_linear", "previous_angular", "target_visible")
 
 
+class CheckTag(Message):
+    """What an episode of a train-to-criterion stage is to the learner, which never learns from it
+    (docs/lifelong.md, "Train to criterion", "Over the services"): one of a round of `round` episodes, a
+    check of the task's deterministic policy (`check`), of θ_u on the same starts (`user`), or a fresh
+    rollout of the trained policy for the fold (`fold`), after the task's `trained` training trajectories.
+    A check round that succeeds on at least `criterion` of its episodes solves the task; one at `cap`
+    trajectories that does not ends it unsolved. A fold round carries the agent's verdict (`solved`)."""
+
+    kind: Literal["check", "user", "fold"]
+    trained: int = Field(ge=0, le=MAX_COUNT, description="the task's training trajectories before the episode")
+    round: int = Field(ge=1, le=1000, description="episodes of the episode's round (check starts, fold rollouts)")
+    index: int = Field(ge=0, le=999, description="the episode's place in its round")
+    criterion: float = Field(gt=0.0, le=1.0, description="share of a check round's starts that solves the task")
+    cap: int = Field(ge=1, le=MAX_COUNT, description="training trajectories at which an unsolved task ends")
+    solved: bool = Field(False, description="a fold round's: the task met its criterion")
+
+    @model_validator(mode="after")
+    def _in_round(self) -> CheckTag:
+        if self.index >= self.round:
+            raise ValueError(f"index {self.index} is outside a round of {self.round} episodes")
+        return self
+
+
 class Trajectory(Message):
     """One episode of experience, as arrays. H = number of actions taken (at most 100,000: 80 bytes a step).
 
@@ -392,6 +416,10 @@ class Trajectory(Message):
         description="(m,) z of a parameter-exploring episode: it ran θ + B z deterministically "
         "(PolicyParams.parameter_sigma, noise_basis); none for action noise",
     )
+    check: CheckTag | None = Field(
+        None, description="a train-to-criterion episode the learner judges by and never learns from (CheckTag); "
+        "none for a training episode"
+    )  # fmt: skip
 
     @model_validator(mode="after")
     def _shapes(self) -> Trajectory:
@@ -612,7 +640,9 @@ class EpisodeMetrics(Message):
     final_omega_deg: float = Field(ge=-180.0, le=180.0, description="ω at the end, deg")
     distance_driven: float = Field(ge=0.0, description="path length, m")
     truncation_reason: TruncationReason = ""
-    evaluation: EvaluationPhase = Field("", description="'' training; else user, start, end or check (deterministic)")
+    evaluation: EvaluationPhase = Field(
+        "", description="'' training; else user, start, during, end, check or user-check (deterministic)"
+    )
 
 
 #: Every wire model, for `sarl schema` and tests.
@@ -629,6 +659,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     Obstacle,
     TaskSpec,
     TaskRequest,
+    CheckTag,
     Trajectory,
     Demonstration,
     PolicyQuery,

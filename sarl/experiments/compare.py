@@ -3,7 +3,8 @@
 Meant for a run in process beside the same study over the services (`--over-services`, docs/experiments.md,
 "Over the services"): the two draw different episodes, so their figures agree only statistically. For
 every method and figure (success rate: start, jumpstart, AUC, final; on the family: start, tune, update,
-final, AUC, forward transfer) and every difference both runs report, it
+final, AUC, forward transfer; trained to criterion, the share solved and the trajectories to criterion) and
+every difference both runs report, it
 puts the two intervals side by side and says whether they overlap. Returns are left out: over the services
 they are under the training reward.
 
@@ -49,20 +50,26 @@ def _figures(entry: dict) -> dict[str, dict]:
     return {k: v for k, v in inner.items() if isinstance(v, dict) and "low" in v}
 
 
+#: What a run trained to criterion adds (lifelong_criterion.summary): the share solved, and the median
+#: trajectories to criterion (a count, not a rate). Check episodes follow from these.
+CRITERION = ("solved", "trajectories")
+
+
 def agreement(a: dict, b: dict, left_out: frozenset[str] = frozenset()) -> list[dict]:
     """One row per (what, figure) both runs report, but the figures `left_out`: their success intervals
     and whether they overlap."""
     if a["tasks"] != b["tasks"] or a["profile"]["seeds"] != b["profile"]["seeds"]:
         raise CompareError("the runs differ in tasks or seeds; compare runs of the same study")
     rows = []
-    sections = (("summary", a["summary"], b["summary"]), ("comparisons", a["comparisons"], b["comparisons"]))
-    for _, left, right in sections:
+    sections = (("summary", a["summary"], b["summary"]), ("comparisons", a["comparisons"], b["comparisons"]),
+                ("criterion", a.get("criterion", {}), b.get("criterion", {})))  # fmt: skip
+    for section, left, right in sections:
         for what in left:
             if what not in right:
                 continue
             for figure, x in _figures(left[what]).items():  # start, jumpstart, auc, final, ...
                 y = _figures(right[what]).get(figure)
-                if y is None or figure in left_out:
+                if y is None or figure in left_out or (section == "criterion" and figure not in CRITERION):
                     continue
                 rows.append({"what": what, "figure": figure, "a": x, "b": y, "overlap": _overlap(x, y)})
     return rows
@@ -116,10 +123,12 @@ def compare(run_a: Path, run_b: Path) -> str:
     """The agreement of two runs as a markdown table, with a count of the intervals that overlap."""
     a, b, left_out, notes = aligned(run_a, run_b)
     rows = agreement(a, b, left_out)
-    lines = [f"# {run_a} (A) against {run_b} (B): success, 95% intervals", "", *notes, *([""] if notes else [])]
+    lines = [f"# {run_a} (A) against {run_b} (B): success (%), trajectories to criterion, 95% intervals", "", *notes,
+             *([""] if notes else [])]  # fmt: skip
     lines += ["| method or difference | figure | A | B | overlap |", "|---|---|---|---|---|"]
     for r in rows:
-        a, b = stats.fmt(r["a"], 100), stats.fmt(r["b"], 100)
+        scale = 1 if r["figure"] == "trajectories" else 100
+        a, b = stats.fmt(r["a"], scale), stats.fmt(r["b"], scale)
         lines.append(f"| {r['what']} | {r['figure']} | {a} | {b} | {'yes' if r['overlap'] else '**no**'} |")
     agree = sum(r["overlap"] for r in rows)
     lines += ["", f"{agree} of {len(rows)} interval pairs overlap."]

@@ -126,7 +126,7 @@ def agreement(results: list[dict], label: str, features: str) -> dict:
         if f"{j['method']}/{j['base']}" != label or j["variant"]:
             continue
         for t in r["tasks"]:
-            if t.get("solved"):
+            if t.get("solved") and "theta" in t:  # (a chain over the services has no θ per task)
                 solved.setdefault(t["task"], []).append(np.asarray(t["theta"]).reshape(-1) - theta_u)
     cosines = []
     for changes in solved.values():

@@ -21,6 +21,8 @@ same test. Update, which falls between two tasks, is not measured (its figure is
   it (the zero-shot start). Only what its record reads is evaluated: each stage's start and the task's end,
   and a last stage evaluates every task again (its Final) before one more trajectory of it.
 
+A chain trained to criterion has a curriculum and record of its own (`over_services_criterion.py`).
+
 Only the methods a learner runs as its own settings run over the services: not those whose start is set
 from outside the learner (`chains.OUTSIDE_STARTS`), nor the oracle, which is not trained.
 """
@@ -28,12 +30,14 @@ from outside the learner (`chains.OUTSIDE_STARTS`), nor the oracle, which is not
 from __future__ import annotations
 
 import io
+import json
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from sarl.experiments.chains import LIFELONG, OUTSIDE_STARTS, STUDIES, ChainJob, job_dict, run_chain, settings
+from sarl.experiments.over_services_criterion import criterion_curriculum, criterion_records, judged_alike
 from services.agent.curriculum import Curriculum, Stage
 from services.session import free_port
 
@@ -79,16 +83,23 @@ def run_chain_over_services(job: ChainJob) -> dict:
     family = job.study == "family"
     study = STUDIES[job.study]
     world = ["--family", study.family, "--seed", str(study.catalog_seed)] if family else []
-    metrics = _run_supervised(job, curriculum(job), world)
-    records = records_from_metrics(job, metrics, final_stage=family)
+    if job.criterion is not None:  # trained to criterion (over_services_criterion.py)
+        hub: dict = {}
+        metrics = _run_supervised(job, criterion_curriculum(job), world, hub)
+        records = criterion_records(job, metrics, ROBOT, _evaluation)
+        judged_alike(job, records, hub)
+    else:
+        metrics = _run_supervised(job, curriculum(job), world)
+        records = records_from_metrics(job, metrics, final_stage=family)
     finals = [{"task": r["task"], **(r.pop("final") if family else r["curve"][-1])} for r in records]
     if job.log:
         _log_episodes(job, metrics, records)
     return {"job": job_dict(job), "tasks": records, "final": finals}
 
 
-def _run_supervised(job: ChainJob, curriculum: Curriculum, world: list[str]) -> list:
-    """Run `curriculum` through one supervised system; the agent's EpisodeMetrics."""
+def _run_supervised(job: ChainJob, curriculum: Curriculum, world: list[str], hub: dict | None = None) -> list:
+    """Run `curriculum` through one supervised system; the agent's EpisodeMetrics. `hub`, if given, gets the
+    learner's last checkpoint's bookkeeping (its hub.json, written as it stopped)."""
     from deploy.supervisor import Supervisor
     from sarl.metrics_watcher import MetricsWatcher
 
@@ -111,6 +122,8 @@ def _run_supervised(job: ChainJob, curriculum: Curriculum, world: list[str]) -> 
                 raise RuntimeError(f"{job.name}: {sup.failure}\n{log.getvalue()[-2000:]}")
         finally:
             sup.stop()
+        if hub is not None:
+            hub.update(json.loads((Path(tmp) / "learner" / "hub.json").read_text()))
     restarts = {c.name: c.restarts for c in sup.children if c.restarts}
     if restarts:  # its metrics may hold an evaluation twice: the records would not be the chain's
         lines = [ln for ln in log.getvalue().splitlines() if "restarting" in ln or "exited" in ln]

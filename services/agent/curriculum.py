@@ -4,7 +4,8 @@ A curriculum is a list of stages; each runs `episodes_per_task` episodes on each
 stage with a `criterion` trains each task to criterion instead: its deterministic policy is checked on
 `check_starts` starts of their own (`evaluation.check_seeds`) before its first episode and every
 `check_every` after, and the task stops at the first check that succeeds on at least that share of them,
-or at `episodes_per_task` (the cap). Check episodes are evaluation episodes (phase "check"), never learned from.
+or at `episodes_per_task` (the cap). Check episodes are evaluation episodes (phase "check"): the learner
+hears them, tagged, to judge the task as the agent does, and never learns from them (schemas CheckTag).
 Which policy acts (`policy`):
 
 - ``learned``: the learner's latest policy for the task (PG: a ~ N(θ φ(s), σ²); Q: greedy);
@@ -60,6 +61,16 @@ class Stage(BaseModel):
     )  # fmt: skip
     check_every: int = Field(10, ge=1, le=1_000_000, description="with `criterion`: trajectories between checks")
     check_starts: int = Field(10, ge=1, le=1000, description="with `criterion`: starts of each check")
+    check_user: bool = Field(
+        False, description="with `criterion`: θ_u too on the check starts at the first check (the learner's fallback)"
+    )
+    fold_rollouts: int = Field(
+        0, ge=0, le=1000, description="with `criterion`: fresh rollouts of the trained policy at each task's end, "
+        "for the learner's fold"
+    )  # fmt: skip
+    evaluate_every: int | None = Field(
+        None, ge=1, le=1_000_000, description="with `evaluate`: the task's policy every this many trajectories too"
+    )
 
 
 class Curriculum(BaseModel):
@@ -76,12 +87,14 @@ class Curriculum(BaseModel):
 
     @property
     def most_evaluation_episodes(self) -> int:
-        """An upper bound on evaluation episodes: θ_u, start and end (where the stage has them) on every
-        evaluated task, and every check a stage with a criterion may run."""
+        """An upper bound on the episodes beside training ones: θ_u, start, during and end (where the stage
+        has them) on every evaluated task, and every check and fold rollout a stage with a criterion may run."""
 
         def per_task(s: Stage) -> int:
-            checks = 0 if s.criterion is None else (s.episodes_per_task // s.check_every + 1) * s.check_starts
-            return (1 + s.evaluate_user + s.evaluate_end) * s.evaluate + checks
+            rounds = s.episodes_per_task // s.check_every + 1 + s.check_user
+            checks = 0 if s.criterion is None else rounds * s.check_starts + s.fold_rollouts
+            during = 0 if not s.evaluate_every else (s.episodes_per_task - 1) // s.evaluate_every
+            return (1 + s.evaluate_user + s.evaluate_end + during) * s.evaluate + checks
 
         return sum(per_task(s) * len(s.tasks) for s in self.stages)
 

@@ -18,13 +18,18 @@ from services.atomic_files import atomic_write
 class Progress:
     """run: the run id; episode, seq: the next episode and sequence numbers; units_done: curriculum
     steps completed (`AgentRunner._units`); task_solved: the task in progress met its stage's criterion, so
-    its remaining training steps are skipped (a file from before criteria has none: False)."""
+    its remaining training steps are skipped (a file from before criteria has none: False); trained, folded:
+    the training episodes and fold rollouts sent (their draws' indices; -1: a file from before, every seq a
+    training episode); last_check: the task's training episodes at its last check."""
 
     run: str
     episode: int
     seq: int
     units_done: int
     task_solved: bool = False
+    trained: int = -1
+    folded: int = 0
+    last_check: int = 0
 
 
 class ProgressFile:

@@ -22,11 +22,13 @@ import numpy as np
 
 from schemas.errors import SarlError
 from schemas.keys import DEFAULT_ROBOT
-from schemas.messages import PolicyParams, TaskSpec, Trajectory
+from schemas.messages import CheckTag, PolicyParams, TaskSpec, Trajectory
 from services.agent.curriculum import Curriculum, Stage, UserPolicies, choose_policy
 from services.agent.evaluation import check_seeds, evaluation_seeds
 from services.agent.progress import Progress
 from services.agent.rollout import Env, EpisodeLost, EpisodeTag, Preempted, StopRequested, rollout
+from services.criterion import solves
+from services.learner.verdicts import Verdicts
 
 
 def new_run_id() -> str:
@@ -34,12 +36,17 @@ def new_run_id() -> str:
     return f"{os.getpid()}-{time.time_ns()}"
 
 
+#: Added to a fold rollout's number for its generator's key: a stream apart from the training episodes'.
+FOLD_STREAM = 2**40
+
+
 def episode_rng(curriculum_seed: int, robot: str, index: int) -> np.random.Generator:
-    """The generator of a run's training episode number `index` (0, 1, 2, ...: its trajectory's seq), for
-    its start and its policy noise, from (curriculum seed, robot, index) alone: an agent that resumes at
-    training episode k, or runs it again after the environment lost it, draws what an undisturbed run drew
-    there (evaluations and abandoned attempts do not shift it), and two robots of one curriculum draw
-    differently."""
+    """The generator of a run's training episode number `index` (0, 1, 2, ...: its trajectory's seq where
+    the run sends nothing else, `AgentRunner.trained`), for its start and its policy noise, from
+    (curriculum seed, robot, index) alone: an agent that resumes at training episode k, or runs it again
+    after the environment lost it, draws what an undisturbed run drew there (evaluations, checks and
+    abandoned attempts do not shift it), and two robots of one curriculum draw differently. Fold rollouts
+    draw from `FOLD_STREAM` + their own number."""
     robot_key = int.from_bytes(hashlib.sha256(robot.encode()).digest()[:8], "little")
     return np.random.default_rng(np.random.SeedSequence([curriculum_seed, robot_key, index]))
 
@@ -73,11 +80,13 @@ class LearnerLink(Protocol):
 @dataclass
 class InProcessLearner:
     """A learner of this process as the runner's `LearnerLink` (`learner` None: no policy, as before the
-    learner's first publication). `sent` keeps every trajectory handed on when `keep` is set."""
+    learner's first publication). `sent` keeps every trajectory handed on when `keep` is set. Check
+    episodes go to `verdicts`, as in the learner service (services/learner/core.py)."""
 
     learner: Any = None  # consume(trajectory), policy_params(task, version)
     keep: bool = False
     sent: list[Trajectory] = field(default_factory=list)
+    verdicts: Verdicts = field(default_factory=Verdicts)
 
     def policy(self, task: int) -> PolicyParams | None:
         return None if self.learner is None else self.learner.policy_params(task, 0)
@@ -88,8 +97,14 @@ class InProcessLearner:
     def send(self, traj: Trajectory) -> None:
         if self.keep:
             self.sent.append(traj)
-        if self.learner is not None:
-            self.learner.consume(traj)
+        if self.learner is None:
+            return
+        if traj.check is not None:  # judged by, never learned from, as the learner service does
+            self.verdicts.take(traj, self.learner)
+            return
+        if self.verdicts.judged:
+            self.verdicts.before(traj, self.learner)
+        self.learner.consume(traj)
 
 
 @dataclass
@@ -119,13 +134,18 @@ class AgentRunner:
     def __post_init__(self) -> None:
         self.episode = 0
         self.seq = 0
+        self.trained = 0  # training episodes sent (their draws' index, `episode_rng`)
+        self.folded = 0  # fold rollouts sent (theirs, after FOLD_STREAM)
         self.lost = 0  # episodes abandoned because the environment stopped answering
         self.units_done = 0  # curriculum steps completed (`_units`)
         self.task_solved = False  # the task in progress met its stage's criterion (`_check`)
+        self.last_check = 0  # the task's training episodes at its last check
 
-    def run_episode(self, task: int, stage: Stage, episode_on_task: int) -> Trajectory:
-        """One episode of the curriculum on `task` (already selected); emits and returns its trajectory."""
+    def run_episode(self, task: int, stage: Stage, episode_on_task: int, check: CheckTag | None = None) -> Trajectory:
+        """One episode of the curriculum on `task` (already selected); emits and returns its trajectory. With
+        `check` (a fold rollout), it is sent tagged, and draws from its own stream."""
         params = self.learner.policy(task)
+        index = self.trained if check is None else FOLD_STREAM + self.folded
         policy, source = choose_policy(params, stage, episode_on_task, self.curriculum.default_algorithm, self.user)
 
         def one() -> Trajectory:  # the tag is read per attempt: a lost one moves the episode number on
@@ -139,13 +159,17 @@ class AgentRunner:
                 algorithm=None if params is None else params.algorithm,
                 version=-1 if params is None else params.version,
             )
-            rng, seed = episode_start(self.curriculum.seed, self.robot, self.seq)
+            rng, seed = episode_start(self.curriculum.seed, self.robot, index)
             return rollout(self.env, policy, rng, tag, seed, self.curriculum.max_steps, stop=self.stop)
 
         traj = self._attempt(one, task)
+        if check is not None:
+            traj = traj.model_copy(update={"check": check})
         self.learner.send(traj)
         self.seq += 1
         self.episode += 1
+        self.trained += check is None
+        self.folded += check is not None
         return traj
 
     def _attempt(self, run_one: Callable[[], Trajectory], task: int) -> Trajectory:
@@ -182,11 +206,12 @@ class AgentRunner:
 
     def evaluate(self, task: int, stage: Stage, phase: str) -> list[Trajectory]:
         """Evaluation episodes (services/agent/evaluation.py): the deterministic version of the policy the
-        task starts from (`start`), ends with (`end`) or of π_u (`user`), once from each of the first
-        `stage.evaluate` evaluation starts; a `check` (train to criterion) runs the policy `end` would on the
-        stage's check starts. Handed to `hooks.on_evaluation`, never to the learner."""
+        task starts from (`start`), has now (`during`), ends with (`end`) or of π_u (`user`), once from each of
+        the first `stage.evaluate` evaluation starts; a `check` (train to criterion) runs the policy `end`
+        would on the stage's check starts, a `user-check` π_u on them. Handed to `hooks.on_evaluation`; only
+        checks go to the learner too, tagged (`_tell`)."""
         params = self.learner.evaluation_policy(task)
-        if phase == "user":
+        if phase in ("user", "user-check"):
             policy, source = self.user.gaussian(), "user"
         else:
             k = 0 if phase == "start" else stage.episodes_per_task + stage.user_episodes
@@ -194,7 +219,8 @@ class AgentRunner:
         deterministic, rng = policy.deterministic(), np.random.default_rng(0)
         out = []
         learned = params is not None and source != "user"
-        seeds = check_seeds(stage.check_starts) if phase == "check" else evaluation_seeds(stage.evaluate)
+        checking = phase in ("check", "user-check")
+        seeds = check_seeds(stage.check_starts) if checking else evaluation_seeds(stage.evaluate)
         for seed in seeds:
 
             def one(seed: int = seed) -> Trajectory:
@@ -224,16 +250,50 @@ class AgentRunner:
         if source != "user":
             self.evaluate(task, stage, "user")
 
-    def _check(self, task: int, stage: Stage) -> None:
-        """A train-to-criterion check (skipped once the task is solved): the task is solved when its policy
-        succeeds on at least `stage.criterion` of the check starts."""
-        if not self.task_solved:
-            episodes = self.evaluate(task, stage, "check")
-            self.task_solved = sum(t.success for t in episodes) >= stage.criterion * len(episodes)
+    def _check(self, task: int, stage: Stage, k: int) -> None:
+        """A train-to-criterion check after `k` training episodes of the task (skipped once it is solved): the
+        task is solved when its policy succeeds on at least `stage.criterion` of the check starts. The
+        learner hears every check episode (and, with `check_user`, θ_u's on the same starts at the first),
+        so that it judges the task as the agent does (services/learner/verdicts.py)."""
+        if self.task_solved:
+            return
+        if k == 0 and stage.check_user:
+            self._tell(self.evaluate(task, stage, "user-check"), "user", k, stage)
+        episodes = self.evaluate(task, stage, "check")
+        self.task_solved = solves(sum(t.success for t in episodes), len(episodes), stage.criterion)  # type: ignore[arg-type]
+        self.last_check = k
+        self._tell(episodes, "check", k, stage)
+
+    def _tell(self, episodes: list[Trajectory], kind: str, k: int, stage: Stage) -> None:
+        """Check episodes to the learner, tagged and numbered as trajectories of this run."""
+        for i, traj in enumerate(episodes):
+            tag = CheckTag(kind=kind, trained=k, round=len(episodes), index=i, criterion=stage.criterion,
+                           cap=stage.episodes_per_task)  # type: ignore[arg-type]  # fmt: skip
+            self.learner.send(traj.model_copy(update={"seq": self.seq, "check": tag}))
+            self.seq += 1
+
+    def _fold(self, task: int, stage: Stage) -> None:
+        """The task's fold rollouts (`stage.fold_rollouts`): fresh episodes of its trained policy, which the
+        learner folds the task from instead of its last session (LPG-FTW's `fold_rollouts`)."""
+        for i in range(stage.fold_rollouts):
+            tag = CheckTag(kind="fold", trained=self.last_check, round=stage.fold_rollouts, index=i,
+                           criterion=stage.criterion, cap=stage.episodes_per_task, solved=self.task_solved)  # type: ignore[arg-type]  # fmt: skip
+            self.run_episode(task, stage, stage.episodes_per_task + stage.user_episodes, check=tag)
 
     def _train(self, task: int, stage: Stage, k: int) -> None:
         if not self.task_solved:
             self.run_episode(task, stage, k)
+
+    def _during(self, task: int, stage: Stage) -> None:
+        if not self.task_solved:
+            self.evaluate(task, stage, "during")
+
+    def _end(self, task: int, stage: Stage) -> None:
+        """The task's end evaluation, unless under `evaluate_every` a solved task's policy was evaluated at the
+        count it stopped at (its start, or a `during` evaluation there)."""
+        every = stage.evaluate_every
+        if not (every and self.task_solved and self.last_check % every == 0):
+            self.evaluate(task, stage, "end")
 
     def _units(self, task: int, stage: Stage) -> list[Callable[[], object]]:
         """The steps of one task's part of the curriculum, in order: evaluations, checks and training
@@ -243,27 +303,33 @@ class AgentRunner:
         if stage.evaluate:
             units.append(lambda: self._evaluate_user(task, stage))
             units.append(lambda: self.evaluate(task, stage, "start"))
-        if stage.criterion is None:
-            units += [lambda k=k: self.run_episode(task, stage, k) for k in range(stage.episodes_per_task)]
-        else:
-            for k in range(stage.episodes_per_task + 1):
-                if k % stage.check_every == 0:
-                    units.append(lambda: self._check(task, stage))
-                if k < stage.episodes_per_task:
-                    units.append(lambda k=k: self._train(task, stage, k))
+        every = stage.evaluate_every if stage.evaluate else None
+        for k in range(stage.episodes_per_task + 1):
+            if every and 0 < k < stage.episodes_per_task and k % every == 0:
+                units.append(lambda: self._during(task, stage))
+            if stage.criterion is not None and k % stage.check_every == 0:
+                units.append(lambda k=k: self._check(task, stage, k))
+            if k < stage.episodes_per_task:
+                units.append(lambda k=k: self._train(task, stage, k))
+        if stage.criterion is not None and stage.fold_rollouts:
+            units.append(lambda: self._fold(task, stage))
         if stage.evaluate and stage.evaluate_end:
-            units.append(lambda: self.evaluate(task, stage, "end"))
+            units.append(lambda: self._end(task, stage))
         return units
 
     def progress(self) -> Progress:
         return Progress(run=self.run_id, episode=self.episode, seq=self.seq, units_done=self.units_done,
-                        task_solved=self.task_solved)  # fmt: skip
+                        task_solved=self.task_solved, trained=self.trained, folded=self.folded,
+                        last_check=self.last_check)  # fmt: skip
 
     def resume(self, progress: Progress) -> None:
         """Continue a run where `progress` left it: the same run id and sequence numbers (so the learner's
         exactly-once count goes on), the same episode numbers and draws, the curriculum's next step."""
         self.run_id, self.episode, self.seq = progress.run, progress.episode, progress.seq
         self.units_done, self.task_solved = progress.units_done, progress.task_solved
+        # a file from before checks were sent has none: every seq was a training episode's
+        self.trained = progress.seq if progress.trained < 0 else progress.trained
+        self.folded, self.last_check = progress.folded, progress.last_check
 
     def run(self) -> int:
         """The whole curriculum (from `units_done` on, after a `resume`); returns the number of episodes done

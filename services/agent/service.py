@@ -118,13 +118,15 @@ class AgentService:
         if descriptor:
             traj = traj.model_copy(update={"task_descriptor": descriptor})
         self.delivery.send(traj)
+        if traj.check is not None:  # a check's metrics went out as an evaluation's; a fold rollout has none
+            return
         self._metrics_pub.put(encode(episode_metrics(traj)))
-        if self.recorder is not None and self.task_spec is not None:
-            _, start_seed = episode_start(self.runner.curriculum.seed, self.robot, traj.seq)
+        if self.recorder is not None and self.task_spec is not None:  # (`runner.trained` moves on after this)
+            _, start_seed = episode_start(self.runner.curriculum.seed, self.robot, self.runner.trained)
             self.recorder.add(traj, self.task_spec, start_seed)
 
     def publish_evaluation(self, traj: Trajectory, phase: str) -> None:
-        """An evaluation episode: its metrics only; the learner never sees evaluation starts."""
+        """An evaluation episode: its metrics (a check goes to the learner too, tagged: `AgentRunner._tell`)."""
         self._metrics_pub.put(encode(episode_metrics(traj, phase)))
 
     def select_task(self, index: int) -> TaskSpec:

@@ -30,6 +30,7 @@ from services.learner import algorithms
 from services.learner.algorithms import Learner, carry_over
 from services.learner.exactly_once import SeqLedger, stream_of
 from services.learner.journal import Journal
+from services.learner.verdicts import Verdicts
 
 #: Bounds on what one client can make the learner hold (docs/reliability.md): tasks with state and agent runs
 #: with a sequence count. The length of an episode it learns from is the core's `max_steps` (`sarl learner
@@ -98,6 +99,7 @@ class LearnerCore:
         self.carried: tuple[str, ...] = ()
         self.published: dict[int, int] = {}  # task -> version of its last publication
         self.stale = 0
+        self.verdicts = Verdicts()  # train to criterion over the wire (verdicts.py)
 
     # ------------------------------------------------------------------------------- algorithms
 
@@ -169,6 +171,8 @@ class LearnerCore:
         if steps > self.max_steps:  # taken (so not resent, not lost) but not learned from
             raise TrajectoryRefused(f"an episode of {steps} steps, over the learner's limit of {self.max_steps} "
                                     "(sarl learner --max-steps)")  # fmt: skip
+        if traj.check is not None:  # judged by, never learned from
+            return self._publishable(self.verdicts.take(traj, self.active))
         held = getattr(self.active, "buffered_steps", lambda: 0)()  # user episodes are cloned, not held
         if traj.policy_source != "user" and held + steps > MAX_BUFFERED_STEPS:
             bound = MAX_BUFFERED_STEPS
@@ -176,10 +180,12 @@ class LearnerCore:
         self.consumed += 1
         self.per_robot[traj.robot] = self.per_robot.get(traj.robot, 0) + 1
         self.tasks_seen.add(traj.task_index)
+        ended = self.verdicts.before(traj, self.active) if self.verdicts.judged else []
         if self.is_stale(traj):
             self.stale += 1
-            return []
-        return self._publishable(self.active.consume(traj))
+            return self._publishable(ended)
+        changed = self.active.consume(traj)
+        return self._publishable([*ended, *(t for t in changed if t not in ended)])
 
     def applied(self, traj: Trajectory) -> bool:
         """True if this run's trajectory of this seq was taken already."""
@@ -242,6 +248,7 @@ class LearnerCore:
             "tasks_seen": sorted(self.tasks_seen),
             "published": {str(t): v for t, v in self.published.items()},
             "stale": self.stale,
+            "verdicts": self.verdicts.state(),
         }
         atomic_write(root / "hub.json", json.dumps(meta, indent=2).encode())
         return self.status(f"checkpoint written to {root}", str(root))
@@ -272,6 +279,11 @@ class LearnerCore:
         core.tasks_seen = set(meta["tasks_seen"])
         core.published = {int(t): int(v) for t, v in meta.get("published", {}).items()}
         core.stale = int(meta.get("stale", 0))
+        if "verdicts" in meta:  # a checkpoint from before train to criterion over the wire has none
+            try:
+                core.verdicts = Verdicts.from_state(meta["verdicts"])
+            except ValueError as exc:
+                raise ValueError(f"{root}/hub.json: field 'verdicts': {exc}") from exc
         return core
 
     def jump_versions(self) -> None:

@@ -62,7 +62,9 @@ class LearnerService:
         self.inbox.serve(keys.LEARNER_POLICY_ALL, self._policy_ask)
         rt.figures = lambda: {"consumed": core.consumed, "duplicates": core.duplicates, "lost": core.lost,
                               "awaiting_resend": core.missing(), "receipts_sent": self.receipts,
-                              "stale": core.stale, "policy_version": core.version}  # fmt: skip
+                              "stale": core.stale, "policy_version": core.version, "checks": core.verdicts.checks,
+                              "tasks_solved": sum(core.verdicts.ended.values()),
+                              "tasks_unsolved": sum(not s for s in core.verdicts.ended.values())}  # fmt: skip
 
     def _policy_ask(self, q: zenoh.Query) -> Asked | None:
         try:

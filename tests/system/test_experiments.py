@@ -396,3 +396,30 @@ def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_f
     assert set(task_figures(over)) == {7, 8, 9}
     with pytest.raises(ValueError, match="in process only"):
         learner_config(ChainJob("regression", "reinforce", 0, (7,), budget=2, eval_every=2), tmp_path)
+
+
+def test_a_chain_trained_to_criterion_over_the_services_is_judged_by_its_learner_as_by_its_agent():
+    """LPG-FTW as the criterion study runs it (CMA-ES base, fold = solved, fallback, fold rollouts) on two
+    family tasks through `sarl up --sync`: task 9, which θ_u solves, stops at its first check; task 6 runs to
+    the cap. The agent sent its checks, θ_u's check and the fold rollouts to the learner as tagged
+    trajectories, and the learner's checkpoint judged each task as the agent did (`learner_solved`). The
+    record has the in-process record's fields, and the same verdicts and trajectories as in process."""
+    from sarl.experiments.chains import ChainJob, run_chain
+    from sarl.experiments.over_services import run_chain_over_services
+
+    learner = {"grow": True, "fold": "solved", "fallback": True, "fold_rollouts": 2}
+    job = ChainJob("lpg-ftw", "cma-es", 0, (9, 6), budget=4, eval_every=2, n_eval=1, k=1, criterion=0.9,
+                   check_every=2, n_check=2, reward="progress", pg={"cma_other_variance": 0.05}, learner=learner,
+                   over_services=True, study="family")  # fmt: skip
+    over = run_chain_over_services(job)
+    nine, six = over["tasks"]
+    assert (nine["solved"], nine["trajectories"], nine["checks"], nine["at"]) == (True, 0, [[0, 1.0]], [0, 4])
+    assert nine["check_episodes"] == 2 + 2  # θ_u's check and one of its policy, on two starts each
+    assert not six["solved"] and six["trajectories"] == 4 and [n for n, _ in six["checks"]] == [0, 2, 4]
+    assert six["at"] == [0, 2, 4] and six["check_episodes"] == 2 + 3 * 2
+    assert [t["learner_solved"] for t in over["tasks"]] == [True, False] and nine["fold_episodes"] == 2
+    local = run_chain(dataclasses.replace(job, over_services=False))
+    for mine, theirs in zip(over["tasks"], local["tasks"], strict=True):
+        assert (mine["solved"], mine["trajectories"], mine["check_episodes"]) == (
+            theirs["solved"], theirs["trajectories"], theirs["check_episodes"])  # fmt: skip
+    assert nine["curve"][0]["success_rate"] == local["tasks"][0]["curve"][0]["success_rate"]

@@ -86,6 +86,7 @@ SAMPLES: list[m.Message] = [
         obstacles=(m.Obstacle(x=-2, y=0, length=1, width=0.1),),
     ),
     m.TaskRequest(index=4, robot="tb1"),
+    m.CheckTag(kind="check", trained=20, round=10, index=3, criterion=0.9, cap=300),
     _trajectory(),
     m.Demonstration(
         task_index=1,

@@ -292,7 +292,12 @@ def test_a_stage_with_a_criterion_checks_on_starts_of_its_own_and_stops_a_solved
     phases, evaluated, sent = run()
     checks_of_2 = [(2, "check")] * 2 * 3  # at 0, 2 and 4 trajectories, two starts each
     assert phases == [(1, "start"), (1, "check"), (1, "check"), (1, "end"), (2, "start"), *checks_of_2, (2, "end")]
-    assert [t.task_index for t in sent] == [2, 2, 2, 2]  # task 1 solved at 0 trajectories: none of it trained
+    trained = [t.task_index for t in sent if t.check is None]
+    assert trained == [2, 2, 2, 2]  # task 1 solved at 0 trajectories: none of it trained
+    # every check episode went to the learner too, tagged, numbered in the run's one sequence
+    told = [(t.task_index, t.check.trained, t.check.index) for t in sent if t.check is not None]
+    assert told == [(1, 0, 0), (1, 0, 1), *[(2, n, i) for n in (0, 2, 4) for i in (0, 1)]]
+    assert [t.seq for t in sent] == list(range(len(sent)))
     checks = {tuple(np.round(t.states[0], 9)) for _, p, t in evaluated if p == "check"}
     ends = {tuple(np.round(t.states[0], 9)) for _, p, t in evaluated if p in ("start", "end")}
     assert len(checks) == len(check_seeds(2)) == 2 and not checks & ends  # starts of their own, the same each time

@@ -119,6 +119,28 @@ def test_compare_counts_the_interval_pairs_that_overlap(tmp_path):
         compare(a, tmp_path)
 
 
+def test_compare_puts_a_criterion_runs_share_solved_and_trajectories_side_by_side(tmp_path):
+    """Trained to criterion, the share solved (%) and the median trajectories to criterion (a count) are
+    compared too; check episodes (which follow from them) and the figures by kind are not."""
+    from sarl.experiments.compare import compare
+
+    def interval(lo: float, hi: float) -> dict:
+        return {"mean": (lo + hi) / 2, "low": lo, "high": hi, "half": (hi - lo) / 2, "n": 5}
+
+    runs = []
+    for name, solved, trajectories in (("a", (0.8, 0.9), (40, 50)), ("b", (0.85, 0.95), (60, 70))):
+        run = _lifelong(tmp_path / name, {"scratch/cma-es": (0.5, 0.7)})
+        figures = json.loads((run / "results.json").read_text())
+        figures["criterion"] = {"scratch/cma-es": {"solved": interval(*solved), "trajectories": interval(*trajectories),
+                                                   "check_episodes": interval(0, 1000), "by_kind": {}}}  # fmt: skip
+        (run / "results.json").write_text(json.dumps(figures))
+        runs.append(run)
+    text = compare(*runs)
+    assert "| scratch/cma-es | solved | 85.0 ± 5.0 | 90.0 ± 5.0 | yes |" in text, text
+    assert "| scratch/cma-es | trajectories | 45.0 ± 5.0 | 65.0 ± 5.0 | **no** |" in text, text
+    assert "check_episodes" not in text and text.endswith("2 of 3 interval pairs overlap.\n")
+
+
 def test_compare_a_shorter_family_run_with_the_longer_ones_first_tasks(tmp_path):
     """The full family study (results/lifelong-family) beside a 5-task run of it: its figures are
     recomputed over each order's first 5 tasks, Final (after all 30 there) and, beside a run over the
