@@ -18,7 +18,7 @@ $(VENV)/.base: pyproject.toml
 	touch $@
 
 $(VENV)/.test: $(VENV)/.base
-	$(PY) -m pip install -q -e '.[test,cluster,view]'
+	$(PY) -m pip install -q -e '.[test,cluster,view,ros2]'
 	touch $@
 
 demo: $(VENV)/.base

@@ -117,9 +117,14 @@ class Supervisor:
         link: str = "peer",
         pace: str | None = None,
         secure: SecureProfile | None = None,
+        enable: tuple[str, ...] = (),  # optional services to start too ("ros2_bridge")
     ):
         self.topology = topology or load_topology()
-        self.robots, self.skip = robots, set(skip)
+        unknown = [n for n in enable if not getattr(self.topology.services.get(n), "optional", False)]
+        if unknown:
+            raise ValueError(f"not optional services of the topology: {', '.join(unknown)}")
+        optional = {n for n, s in self.topology.services.items() if s.optional and n not in enable}
+        self.robots, self.skip = robots, set(skip) | optional
         if secure is not None:  # the router's endpoints are the profile's: tls/ only, checked again here
             secure = replace(secure, listen=tuple(listen or secure.listen))
             link = "router"

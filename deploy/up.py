@@ -88,6 +88,10 @@ class UpOptions:
     )
     secrets: Path | None = option(None, "the secrets directory `sarl certs` wrote (default: ~/.sarl/secure)")
     record: Path | None = option(None, "record the run to this .mcap file, ROS 2 messages (docs/recordings.md)")
+    ros2: bool = option(
+        False, "mirror each robot into ROS 2 (/R/odom, /R/pose, ...) and take /R/cmd_vel back, with /clock from "
+        "the first robot's simulation clock in lockstep runs (the ros2 extra; docs/ros2.md)"
+    )  # fmt: skip
     view: bool = option(False, "serve the live view: rerun's web viewer and relay (the view extra; docs/view.md)")
     view_rrd: Path | None = option(None, "write the live view to this .rrd file too (`rerun FILE` replays it)")
     view_port: int | None = option(None, "the web viewer's port for --view (default: a free one)")
@@ -104,6 +108,16 @@ class UpOptions:
         self.robot_ids()  # ValueError naming a robot id outside the topology's pattern
         if self.secrets is not None and not self.secure:
             raise ValueError("--secrets needs --secure")
+        if self.ros2:
+            from services.ros2.main import MISSING, ros2_available
+            from services.ros2.names import RosNameError, namespaces
+
+            if not ros2_available():
+                raise ValueError(MISSING.replace("sarl ros2", "--ros2"))
+            try:
+                namespaces(self.robot_ids())
+            except RosNameError as exc:
+                raise ValueError(f"--ros2: {exc}") from None
         if (self.view_rrd is not None or self.view_port is not None) and not self.view:
             raise ValueError("--view-rrd and --view-port need --view")
         if self.demos_target is not None:
@@ -166,8 +180,11 @@ def service_arguments(opts: UpOptions, state_dir: Path) -> dict[str, list[str]]:
     learner = LearnerOptions(algorithm=opts.algorithm, checkpoint_dir=opts.checkpoint_dir or state_dir / "learner")
     environment = EnvironmentOptions(reward=opts.reward, mode="realtime" if opts.teleop else "lockstep")
     world = WorldControlOptions(family=opts.family, tasks_file=opts.tasks_file)  # a bad tasks file fails here
-    return {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment),
-            "world_control": to_argv(world)}  # fmt: skip
+    out = {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment),
+           "world_control": to_argv(world)}  # fmt: skip
+    if opts.ros2 and not opts.teleop:  # /clock: the first robot's simulation clock (docs/ros2.md, "Clock")
+        out[f"ros2_bridge/{opts.robot_ids()[0]}"] = ["--clock"]
+    return out
 
 
 def supervisor(opts: UpOptions) -> Supervisor:
@@ -191,6 +208,7 @@ def supervisor(opts: UpOptions) -> Supervisor:
         link=opts.link,
         pace=opts.pace,
         secure=secure,
+        enable=("ros2_bridge",) if opts.ros2 else (),
     )
 
 

@@ -34,6 +34,7 @@ class ServiceSpec:
     keys: dict[str, tuple[str, ...]]  # kind -> KEY_SPACE names
     remote_ok: bool = False
     finishes: bool = False
+    optional: bool = False  # started only when asked for (`Supervisor(enable=...)`, e.g. `sarl up --ros2`)
     peer_link: bool = False  # takes `--link peer` when the supervisor runs a co-located pair
     watches: tuple[str, ...] = ()  # services whose liveliness tokens it follows ("*": all of them)
     per_robot_peers: tuple[str, ...] = ()  # the topology's per-robot services (set by load_topology)
@@ -178,6 +179,7 @@ def _spec(path: Path, section: str, name: str, raw: dict, client: bool) -> Servi
         keys=keys,
         remote_ok=bool(raw.get("remote_ok", False)),
         finishes=bool(raw.get("finishes", False)),
+        optional=bool(raw.get("optional", False)),
         peer_link=bool(raw.get("peer_link", False)),
         watches=tuple(watches),
     )

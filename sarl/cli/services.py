@@ -1,4 +1,4 @@
-"""`sarl environment|world_control|agent|learner|teleop`: one service each, with the options its
+"""`sarl environment|world_control|agent|learner|teleop|ros2`: one service each, with the options its
 `python -m services.<name>` takes (the same dataclass, services/<name>/main.py); and the running learner's
 control commands, `sarl learner status|checkpoint|swap`."""
 
@@ -15,6 +15,7 @@ SERVICES = {
     "agent": ("services.agent.main", "AgentOptions", "run a curriculum on one robot"),
     "learner": ("services.learner.main", "LearnerOptions", "fit the active algorithm, publish policies"),
     "teleop": ("services.teleop.main", "TeleopOptions", "drive a robot from the keyboard"),
+    "ros2": ("services.ros2.main", "Ros2Options", "mirror a robot into ROS 2 and take its cmd_vel back (ros2 extra)"),
 }
 NAMES = tuple(SERVICES)
 CONTROL_HELP = {
