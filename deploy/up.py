@@ -113,7 +113,7 @@ class UpOptions:
             from services.ros2.names import RosNameError, namespaces
 
             if not ros2_available():
-                raise ValueError(MISSING.replace("sarl ros2", "--ros2"))
+                raise ValueError(f"--ros2: {MISSING}")
             try:
                 namespaces(self.robot_ids())
             except RosNameError as exc:

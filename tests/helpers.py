@@ -363,6 +363,15 @@ class Lines:
             return "".join(self.lines)
 
 
+def step_result(step: int, x: float, yaw: float = 0.4, **fields):
+    """A StepResult of episode 0 at `step`, the robot at (x, 0) heading `yaw`, 0.1 s a step."""
+    from schemas.messages import StepResult
+
+    obs = observation().model_copy(update={"pose": observation().pose.model_copy(update={"x": x, "yaw": yaw})})
+    return StepResult(episode=0, step=step, observation=obs, reward=0.5 * step, terminated=False, truncated=False,
+                      success=False, sim_time=0.1 * step, applied_linear=0.3, **fields)  # fmt: skip
+
+
 def trajectory(robot: str, seq: int, task: int = 1, h: int = 5, source: str = "learned"):
     """A Trajectory of `h` random steps (drawn from `seq`), as an agent run's seq-th would be."""
     import numpy as np

@@ -16,7 +16,7 @@ from services.ros2.names import RosNameError, namespaces, parse_mapping
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import SessionConfig
 
-MISSING = "sarl ros2 needs the ros2 extra (rclpy and the ROS 2 message packages): pip install 'sarl[ros2]'"
+MISSING = "the ros2 extra (rclpy and the ROS 2 message packages) is not installed: pip install 'sarl[ros2]'"
 #: Set in a process this module started again with the venv's lib/ on the loader's path.
 REEXEC = "SARL_ROS2_LIBRARY_PATH"
 
@@ -60,7 +60,7 @@ def load_rclpy() -> None:
 
 def run(opts: Ros2Options) -> int:
     if not ros2_available():
-        print(f"sarl: {MISSING}", file=sys.stderr)
+        print(f"sarl ros2: {MISSING}", file=sys.stderr)
         return 2
     load_rclpy()
     from services.ros2.bridge import SERVICE, Bridge

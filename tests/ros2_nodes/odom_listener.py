@@ -30,8 +30,10 @@ def main() -> None:
 
         return on
 
-    subs = [node.create_subscription(Odometry, topic, keep("default"), 10),
-            node.create_subscription(Odometry, topic, keep("sensor_data"), qos_profile_sensor_data)]
+    subs = [
+        node.create_subscription(Odometry, topic, keep("default"), 10),
+        node.create_subscription(Odometry, topic, keep("sensor_data"), qos_profile_sensor_data),
+    ]
     expected = []
     threading.Thread(target=lambda: expected.append(int(sys.stdin.readline())), daemon=True).start()
     ready = False

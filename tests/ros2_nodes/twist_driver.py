@@ -15,7 +15,13 @@ from rclpy.qos import qos_profile_sensor_data
 
 
 def main() -> None:
-    topic, linear, angular, count, qos = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+    topic, linear, angular, count, qos = (
+        sys.argv[1],
+        float(sys.argv[2]),
+        float(sys.argv[3]),
+        int(sys.argv[4]),
+        sys.argv[5],
+    )
     rclpy.init()
     node = Node("twist_driver")
     pub = node.create_publisher(Twist, topic, qos_profile_sensor_data if qos == "sensor_data" else 10)

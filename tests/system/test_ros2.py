@@ -18,7 +18,17 @@ import pytest
 from deploy.supervisor import Supervisor
 from schemas import keys
 from schemas.messages import StepResult
-from tests.helpers import Collector, Lines, endpoint, free_port, require_extra, spawn, stop
+from tests.helpers import (
+    Collector,
+    Lines,
+    endpoint,
+    free_port,
+    require_extra,
+    service_drops,
+    spawn,
+    step_result,
+    stop,
+)
 
 require_extra("rclpy", "ros2")
 
@@ -38,10 +48,11 @@ def _curriculum(tmp_path: Path, episodes: int) -> Path:
     return path
 
 
-def _system(port: int, **kwargs) -> tuple[Supervisor, io.StringIO]:
+def _system(port: int, extra_args: dict | None = None, **kwargs) -> tuple[Supervisor, io.StringIO]:
     log = io.StringIO()
-    sup = Supervisor(listen=(endpoint(port),), out=log, env=ros_env(port), enable=("ros2_bridge",),
-                     extra_args={"ros2_bridge/tb0": ["--clock"]}, **kwargs)  # fmt: skip
+    extra = {"ros2_bridge/tb0": ["--clock"], **(extra_args or {})}
+    sup = Supervisor(listen=(endpoint(port),), out=log, env=ros_env(port), enable=("ros2_bridge",), extra_args=extra,
+                     **kwargs)  # fmt: skip
     return sup, log
 
 
@@ -50,8 +61,8 @@ def test_a_ros2_node_sees_every_step_of_a_sarl_robot_with_either_qos(tmp_path):
     pose, equal within float precision and in order; one with `qos_profile_sensor_data` hears them too."""
     port = free_port()
     sup, log = _system(port, skip=("agent",))
-    listener = subprocess.Popen([sys.executable, str(NODES / "odom_listener.py"), "/tb0/odom", str(tmp_path / "heard.json")],
-                                env=ros_env(port), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    node = [sys.executable, str(NODES / "odom_listener.py"), "/tb0/odom", str(tmp_path / "heard.json")]
+    listener = subprocess.Popen(node, env=ros_env(port), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     seen: list = []
     try:
         sup.start(on_router=lambda router: seen.append(Collector(router, keys.env_state("tb0"), StepResult)))
@@ -78,3 +89,69 @@ def test_a_ros2_node_sees_every_step_of_a_sarl_robot_with_either_qos(tmp_path):
     assert len(heard["sensor_data"]) >= 0.9 * len(steps)  # best effort: received, and nearly all of them
     stamps = [sec * 10**9 + ns for sec, ns, *_ in heard["default"]]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)  # the robot's clock only grows
+
+
+def _drive(port: int, linear: float, count: int, qos: str, *extra: str) -> None:
+    driver = subprocess.run([sys.executable, str(NODES / "twist_driver.py"), "/tb0/cmd_vel", str(linear), "0.0",
+                             str(count), qos, *extra], env=ros_env(port), capture_output=True, text=True,
+                            timeout=60)  # fmt: skip
+    assert driver.returncode == 0 and "sent" in driver.stdout, driver.stdout + driver.stderr
+
+
+def test_a_ros2_node_publishing_twist_drives_the_robot_and_the_agent_gets_it_back(tmp_path):
+    """Mid-run, an rclpy node publishing Twist on /tb0/cmd_vel (the default QoS, then sensor_data) takes tb0
+    from the training agent through the environment's mux: the robot moves as commanded, forward then
+    backward; a NaN command is counted and never applied; once the node is silent past the dead-man the
+    agent has the robot again and finishes its curriculum."""
+    port = free_port()
+    sup, log = _system(port, extra_args={"agent": ["--curriculum", str(_curriculum(tmp_path, 30))]})
+    seen: list = []
+    try:
+        sup.start(on_router=lambda router: seen.append((router, Collector(router, keys.env_state("tb0"), StepResult))))
+        router, states = seen[0]
+        assert states.wait(50, timeout=60), log.getvalue()
+        _drive(port, 0.3, 30, "default", "--nan")
+        _drive(port, -0.2, 30, "sensor_data")
+        status = service_drops(router, "ros2_bridge", "tb0", "ros2 cmd_vel", at_least=1)
+        sup.run(until=lambda: sup.finished("agent"))
+        assert sup.failure is None, log.getvalue()
+    finally:
+        sup.stop()
+    assert status.dropped.get("ros2 cmd_vel") == 1 and status.figures["commands"] == 60, status
+    driven = [s for s in states.items if s.controlled_by == "teleop"]
+    forward = [s for s in driven if s.applied_linear == pytest.approx(0.3)]
+    backward = [s for s in driven if s.applied_linear == pytest.approx(-0.2)]
+    assert len(forward) >= 10 and len(backward) >= 10, [s.applied_linear for s in driven]
+    for phase, sign in ((forward, 1), (backward, -1)):  # the pose moves along the heading, as commanded
+        a, b = phase[0].observation.pose, phase[-1].observation.pose
+        moved = (b.x - a.x) * math.cos(a.yaw) + (b.y - a.y) * math.sin(a.yaw)
+        assert sign * moved > 0.1, (phase[0], phase[-1])
+    assert all(math.isfinite(s.applied_linear) for s in states.items)
+    text = log.getvalue()
+    assert "teleop took the robot over" in text and "the robot is the agent's again" in text, text
+    last_teleop = max(i for i, s in enumerate(states.items) if s.controlled_by == "teleop")
+    assert any(s.controlled_by == "agent" for s in states.items[last_teleop:])  # trained on after it
+
+
+def test_the_bridges_frames_become_rclpy_messages_field_for_field_and_no_extra_is_one_line():
+    """What `frames.py` makes (markers with a patch, odometry, the clock) as rclpy messages; and without
+    the extra, `sarl ros2` and `sarl up --ros2` say so in one line and exit 2."""
+    from schemas.messages import TaskSpec, TerrainPatch
+    from services.ros2.frames import BridgeFrames
+    from services.ros2.messages import to_ros
+
+    frames = BridgeFrames("tb0", 10, clock=True)
+    patch = TerrainPatch(x_min=0, y_min=0, x_max=1, y_max=1, mu1=0.5, mu2=0.5)
+    frames.on_world(TaskSpec(index=3, name="t", mu1=1.0, mu2=1.0, patches=(patch,)))
+    out = {m.topic: m for m in frames.on_step(step_result(0, 1.0)) + frames.on_step(step_result(1, 1.25))}
+    markers = to_ros(out["/tb0/markers"].datatype, out["/tb0/markers"].message)
+    assert [m.ns for m in markers.markers] == ["arena", "target", "patches"] and len(markers.markers[0].points) == 5
+    assert markers.markers[2].scale.x == 1.0 and markers.markers[2].color.a == pytest.approx(0.6)
+    odom = to_ros(out["/tb0/odom"].datatype, out["/tb0/odom"].message)
+    assert (odom.pose.pose.position.x, odom.header.frame_id, odom.child_frame_id) == (1.25, "tb0/odom", "tb0/base_link")
+    clock = to_ros(out["/clock"].datatype, out["/clock"].message)
+    assert (clock.clock.sec, clock.clock.nanosec) == (0, 100_000_000)
+    for argv in ("['ros2']", "['up', '--ros2']"):
+        code = f"import sys; sys.modules['rclpy'] = None; from sarl.cli import main; sys.exit(main({argv}))"
+        run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+        assert run.returncode == 2 and run.stderr.count("\n") == 1 and "pip install 'sarl[ros2]'" in run.stderr, run

@@ -39,7 +39,12 @@ def test_the_access_control_grants_each_identity_only_its_part_of_the_topology()
     assert who("put", "ingress", keys.agent_trajectory("tb1")) == {"agent.tb1"}
     assert who("put", "ingress", keys.learner_policy("pg-ella", 3)) == {"learner"}
     assert who("put", "ingress", keys.learner_ack("tb1")) == {"learner"}
-    assert who("put", "ingress", keys.env_cmd_vel("tb0")) == {"teleop.tb0"}
+    # a robot's commands: its teleop and its ROS 2 bridge (docs/ros2.md), no other robot's
+    assert who("put", "ingress", keys.env_cmd_vel("tb0")) == {"teleop.tb0", "ros2_bridge.tb0"}
+    assert who("put", "egress", keys.env_state("tb0")) & {"ros2_bridge.tb0", "ros2_bridge.tb1"} == {"ros2_bridge.tb0"}
+    bridge = {k for r in acl["rules"] if r["id"].startswith("ros2_bridge.tb1.") and r["flows"] == ["ingress"]
+              for k in r["key_exprs"]}  # fmt: skip  # what it may do itself: with tb1's keys only
+    assert bridge and all("/tb1/" in k or k.endswith("/tb1") for k in bridge), bridge
     assert who("query", "ingress", keys.LEARNER_CONTROL) == {"operator"}
     assert who("query", "ingress", keys.world_task("tb1")) == {"agent.tb1"}
     assert who("query", "egress", keys.env_reset("tb1")) == {"environment.tb1"}  # whom tb1's reset reaches
