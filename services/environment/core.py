@@ -100,13 +100,20 @@ class StepOutcome:
         )
 
 
+class RobotHolds(RuntimeError):
+    """Raised by a `sim` whose robot waits for its operator (placed by hand, services/ros2/robot_link.py): the
+    reset is refused as held, as while teleop holds the robot, not failed."""
+
+
 class RescueEnvCore:
     """Episodes of "drive to the located target" under one task at a time. See the module docstring."""
 
-    def __init__(self, config: EnvConfig | None = None, task: TaskSpec | None = None):
+    def __init__(self, config: EnvConfig | None = None, task: TaskSpec | None = None, sim=None):
+        """`sim`: what the robot is (build, drive, pose, wheel_rates, close): pybullet's TurtleBotSim unless
+        given, e.g. a ROS 2 robot (services/ros2/robot_link.py)."""
         self.config = config or EnvConfig()
         c = self.config
-        self.sim = TurtleBotSim(c)
+        self.sim = sim if sim is not None else TurtleBotSim(c)
         self.task = self.set_task(task or TaskSpec(index=1, name="paper-1 (100,50)", mu1=100.0, mu2=50.0))
         self._mode: Mode = "continuous"
         self._max_steps = c.max_steps
@@ -204,7 +211,12 @@ class RescueEnvCore:
 
     def _drive(self, applied: tuple[float, float]) -> None:
         x0, y0, _ = self.sim.pose()
-        self.sim.drive(*self._actuators.wheel_rates(*robot.wheel_speeds(*self._actuators.acting(applied))))
+        acting = self._actuators.acting(applied)
+        rates = self._actuators.wheel_rates(*robot.wheel_speeds(*acting))
+        if getattr(self.sim, "takes_twist", False):  # a robot driven by its body velocity (a ROS 2 cmd_vel)
+            self.sim.drive_twist(*(acting if self._actuators.unit_gains else robot.body_twist(*rates)))
+        else:
+            self.sim.drive(*rates)
         x1, y1, _ = self.sim.pose()
         self._driven += math.hypot(x1 - x0, y1 - y0)
         self._ticks += 1
@@ -225,7 +237,13 @@ class RescueEnvCore:
         """The task's arrival test (TaskSpec.arrival_turn_rate): the body turning slower than its bound, read
         from the wheel rates, so that a robot spinning in place as it faces the target has not arrived."""
         bound = self.task.arrival_turn_rate
-        return bound is None or abs(robot.body_twist(*self.sim.wheel_rates())[1]) < bound
+        return bound is None or abs(self._body_twist()[1]) < bound
+
+    def _body_twist(self) -> tuple[float, float]:
+        """(v m/s, ω rad/s) as the wheel encoders read it; a robot that reports its body velocity (a ROS 2
+        robot's odometry) is taken at its word."""
+        report = getattr(self.sim, "body_twist", None)
+        return report() if report is not None else robot.body_twist(*self.sim.wheel_rates())
 
     def _left_arena(self) -> bool:
         x, y, _ = self.sim.pose()
@@ -241,7 +259,7 @@ class RescueEnvCore:
         success = self._success(g.d, g.omega_deg)
         d, omega, visible = (self._sensors.read if after_action else self._sensors.start)(g.d, g.omega_deg)
         read = g if (d, omega) == (g.d, g.omega_deg) else geometry.RelativeGeometry(d, omega, g.beta_deg, g.zeta_deg)
-        odometry = robot.body_twist(*self.sim.wheel_rates()) if after_action else (0.0, 0.0)
+        odometry = self._body_twist() if after_action else (0.0, 0.0)
         reward, reason = 0.0, ""
         if after_action:
             if self._mode == "continuous":

@@ -35,6 +35,11 @@ class Actuators:
         self._queue.append(command)
         return self._queue.popleft()
 
+    @property
+    def unit_gains(self) -> bool:
+        """Both wheels achieve what they are commanded (no worn wheel)."""
+        return self.gains == (1.0, 1.0)
+
     def wheel_rates(self, left: float, right: float) -> tuple[float, float]:
         """The wheel rates (rad/s) the motors achieve for commanded ones."""
         gain_left, gain_right = self.gains

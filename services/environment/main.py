@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from schemas.keys import DEFAULT_ROBOT
 from services.environment.config import REWARD_OPTIONS, EnvConfig
 from services.inbox import PACES, RECEIVE_MODES, Inbox, Wait
-from services.options import connect_option, endpoints, option, parse_options
+from services.options import ConfigError, connect_option, endpoints, option, parse_options
 from services.runtime import ServiceRuntime, setup_logging
 from services.session import LINKS, SessionConfig, peer_socket, with_peer_link
 
@@ -30,12 +30,33 @@ class EnvironmentOptions:
     pace: str = option("hot", "lockstep: how to wait (docs/transport.md)", choices=tuple(PACES))
     spin: float | None = option(None, "lockstep: s to spin for the next action (overrides --pace)")
     link: str = option("router", "peer: a direct link for a co-located agent", choices=LINKS)
+    backend: str = option("pybullet", "the robot: sarl's pybullet TurtleBot, or a ROS 2 robot through its own "
+                          "cmd_vel and odom (the ros2 extra; docs/ros2.md)", choices=("pybullet", "ros2"))  # fmt: skip
+    ros2_namespace: str | None = option(None, "--backend ros2: the robot's ROS 2 namespace (default: the robot id)")
+    ros2_pace: str = option("lockstep", "--backend ros2: lockstep (a simulator that steps once per Twist) or "
+                            "realtime (a real robot: each command held one control period)",
+                            choices=("lockstep", "realtime"))  # fmt: skip
 
     def config(self) -> EnvConfig:
         return EnvConfig(physics_hz=self.physics_hz, control_hz=self.control_hz, reward=self.reward)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         self.config()  # a bad rate or reward fails here, named
+        if self.backend == "ros2":
+            self.ros2_link()
+
+    def ros2_link(self) -> tuple[str, str]:
+        """(namespace, pace) of the ROS 2 robot; ConfigError naming a bad namespace or a missing extra."""
+        from services.ros2.main import MISSING, ros2_available
+        from services.ros2.names import RosNameError, namespaces
+
+        if not ros2_available():
+            raise ConfigError(f"--backend ros2: {MISSING}")
+        try:
+            mapping = {self.robot: self.ros2_namespace} if self.ros2_namespace else {}
+            return namespaces((self.robot,), mapping)[self.robot], self.ros2_pace
+        except RosNameError as exc:
+            raise ConfigError(f"--backend ros2: {exc}") from None
 
 
 def run(opts: EnvironmentOptions) -> int:
@@ -51,7 +72,7 @@ def run(opts: EnvironmentOptions) -> int:
     if opts.link == "peer":
         session = with_peer_link(session, peer_socket(opts.robot, session.connect[0]), serve=True)
     realtime = opts.mode == "realtime"
-    core = RescueEnvCore(config, paper_task(1))
+    core = RescueEnvCore(config, paper_task(1), sim=_ros2_robot(opts) if opts.backend == "ros2" else None)
     try:
         with ServiceRuntime(SERVICE, opts.robot, session) as rt:
             wait = PACES[opts.pace][SERVICE]
@@ -64,6 +85,19 @@ def run(opts: EnvironmentOptions) -> int:
     finally:
         core.close()
     return 0
+
+
+def _ros2_robot(opts: EnvironmentOptions):
+    """The ROS 2 robot the core drives in pybullet's place; ConfigError in one line when it is not there."""
+    from services.ros2.main import load_rclpy
+    from services.ros2.robot_link import RobotMissing, Ros2Robot
+
+    load_rclpy()
+    namespace, pace = opts.ros2_link()
+    try:
+        return Ros2Robot(namespace, opts.control_hz, pace)
+    except RobotMissing as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def main(argv: list[str] | None = None) -> int:

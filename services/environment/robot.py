@@ -25,6 +25,11 @@ LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT = "wheel_left_joint", "wheel_right_joint"
 CASTER_LINKS = ("caster_front_link", "caster_back_link")
 
 
+def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
+    """The rotation about z of a quaternion (x, y, z, w), rad."""
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
 def clip_command(linear: float, angular: float) -> tuple[float, float]:
     """Clip (v_l m/s, v_ω rad/s) to [-1.5, 1.5] each, as the paper does. NaN/inf are refused."""
     if not (math.isfinite(linear) and math.isfinite(angular)):

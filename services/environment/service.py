@@ -19,6 +19,7 @@ import zenoh
 from schemas import keys
 from schemas.codec import encode
 from schemas.messages import Action, ResetRequest, StepResult, TaskSpec, Twist
+from services.environment.core import RobotHolds
 from services.environment.lockstep import ActionRefused, LockstepEnv, WrongTask
 from services.environment.realtime import RealtimeRobot, next_tick
 from services.environment.takeover import SharedRobot
@@ -58,6 +59,9 @@ class EnvironmentService:
             return reply_error(q, "wrong_task", str(exc))
         except ValueError as exc:  # a start or target the arena cannot hold
             return reply_error(q, "invalid", f"reset failed: {exc}")
+        except RobotHolds as exc:  # a robot placed by hand waits for its operator: held, as by teleop
+            self.rt.log.info("reset held: %s", exc)
+            return reply_error(q, "teleop_holds", f"reset held: the operator places the robot: {exc}")
         except RuntimeError as exc:  # the simulation failed on it
             return reply_error(q, "internal", f"reset failed: {exc}")
         if self.realtime is not None:

@@ -148,10 +148,15 @@ class TurtleBotSim:
     def pose(self) -> tuple[float, float, float]:
         """(x, y, yaw) of base_link on the ground, m and rad."""
         (cx, cy, _), (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(self._robot, physicsClientId=self._client)
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        yaw = robot.yaw_of(qx, qy, qz, qw)
         ox, oy, _ = robot.COM_OFFSET  # pybullet reports the centre of mass; tilt is negligible
         c, s = math.cos(yaw), math.sin(yaw)
         return cx - (c * ox - s * oy), cy - (s * ox + c * oy), yaw
+
+    def orientation(self) -> tuple[float, float, float, float]:
+        """The base's orientation as pybullet holds it, a quaternion (x, y, z, w): what an odometry message
+        carries, from which `robot.yaw_of` gives `pose`'s yaw to the last bit."""
+        return tuple(pb.getBasePositionAndOrientation(self._robot, physicsClientId=self._client)[1])  # type: ignore[return-value]
 
     # -------------------------------------------------------------------------------- helpers
 

@@ -11,13 +11,15 @@ import math
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from deploy.supervisor import Supervisor
 from schemas import keys
-from schemas.messages import StepResult
+from schemas.messages import EpisodeMetrics, StepResult, Trajectory
 from tests.helpers import (
     Collector,
     Lines,
@@ -155,3 +157,68 @@ def test_the_bridges_frames_become_rclpy_messages_field_for_field_and_no_extra_i
         code = f"import sys; sys.modules['rclpy'] = None; from sarl.cli import main; sys.exit(main({argv}))"
         run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
         assert run.returncode == 2 and run.stderr.count("\n") == 1 and "pip install 'sarl[ros2]'" in run.stderr, run
+
+
+def _train(port: int, curriculum: Path, backend: str, out: dict) -> None:
+    """Task 3 trained by PGPE from θ_u through one supervised system, on `backend`; its trajectories and
+    metrics into `out`."""
+    extra = {"agent": ["--curriculum", str(curriculum), "--sync"],
+             "learner": ["--algorithm", "pgpe", "--set", "pgpe.initial=user"]}  # fmt: skip
+    if backend == "ros2":
+        extra["environment"] = ["--backend", "ros2"]
+    log = io.StringIO()
+    sup = Supervisor(listen=(endpoint(port),), out=log, env=ros_env(port), extra_args=extra)
+    seen: list = []
+    try:
+        sup.start(
+            on_router=lambda r: seen.extend(
+                (
+                    Collector(r, keys.AGENT_TRAJECTORY_ALL, Trajectory),
+                    Collector(r, keys.agent_metrics("tb0"), EpisodeMetrics),
+                )
+            )
+        )
+        sup.run(until=lambda: sup.finished("agent"))
+        out.update(failure=sup.failure, log=log.getvalue())
+    finally:
+        sup.stop()
+    out.update(trajectories=sorted(seen[0].items, key=lambda t: t.seq), metrics=seen[1].items)
+
+
+def test_training_through_ros2_equals_the_native_backend_and_learns_task_3(tmp_path):
+    """A separate-process ROS 2 robot (sarl's pybullet TurtleBot in an rclpy node, stepping once per Twist,
+    with a reset service: `services.ros2.standin`) is trained through `sarl environment --backend ros2` by
+    the unchanged agent and learner, under --sync, beside the same run on the native backend: the
+    trajectories are equal within 1e-9 with identical successes, and PGPE takes task 3 from θ_u's 10% to
+    at least 90% of 10 held-out starts on both."""
+    path = tmp_path / "curriculum.json"
+    stage = {"tasks": [3], "episodes_per_task": 30, "policy": "learned", "evaluate": 10, "evaluate_user": False}
+    path.write_text(json.dumps({"stages": [stage], "default_algorithm": "pgpe"}))
+    native_port, ros_port = free_port(), free_port()
+    command = [sys.executable, "-m", "services.ros2.standin", "--robot", "tb0"]
+    standin = subprocess.Popen(
+        command, env=ros_env(ros_port), stdout=subprocess.PIPE, text=True, start_new_session=True
+    )
+    runs: dict[str, dict] = {"native": {}, "ros2": {}}
+    try:
+        assert Lines(standin).wait("stand-in robot /tb0/sim up", timeout=60)
+        plan = (("native", native_port, "pybullet"), ("ros2", ros_port, "ros2"))
+        threads = [
+            threading.Thread(target=_train, args=(port, path, backend, runs[name])) for name, port, backend in plan
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=280)
+    finally:
+        stop(standin)
+    for name, run in runs.items():
+        assert run.get("failure") is None and len(run.get("trajectories", [])) == 30, (name, run.get("log", "")[-3000:])
+    native, ros = runs["native"]["trajectories"], runs["ros2"]["trajectories"]
+    for a, b in zip(native, ros, strict=True):
+        assert a.states.shape == b.states.shape and a.success == b.success, a.seq
+        for field in ("states", "actions", "rewards", "readings"):
+            assert float(np.max(np.abs(getattr(a, field) - getattr(b, field)))) <= 1e-9, (a.seq, field)
+    for run in runs.values():
+        rate = {p: np.mean([m.success for m in run["metrics"] if m.evaluation == p]) for p in ("start", "end")}
+        assert rate["start"] <= 0.2 and rate["end"] >= 0.9, rate
