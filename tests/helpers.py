@@ -4,6 +4,7 @@ output, collectors of what a key carries, a second host in a network namespace, 
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import shutil
 import signal
@@ -331,6 +332,24 @@ class Host:
 
     def __exit__(self, *exc) -> None:
         self.second.__exit__()
+
+
+class OutputLog(io.StringIO):
+    """A supervisor's output, and `wait_for(text)`: until a write holding it, or `timeout` s."""
+
+    def __init__(self):
+        super().__init__()
+        self.cond = threading.Condition()
+
+    def write(self, text: str) -> int:
+        with self.cond:
+            n = super().write(text)
+            self.cond.notify_all()
+            return n
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: text in self.getvalue(), timeout)
 
 
 class Lines:

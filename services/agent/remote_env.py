@@ -51,7 +51,7 @@ class RemoteEnv:
 
         def teleop_holds(exc: QueryError) -> bool:
             if exc.code == "teleop_holds" and not told:
-                self.rt.log.info("teleop holds the robot: waiting until it lets go")
+                self.rt.log.info("the robot is held (%s): waiting until it is let go", exc.text)
                 told.append(exc)
             return exc.code == "teleop_holds"
 

@@ -88,15 +88,16 @@ def run(opts: EnvironmentOptions) -> int:
 
 
 def _ros2_robot(opts: EnvironmentOptions):
-    """The ROS 2 robot the core drives in pybullet's place; ConfigError in one line when it is not there."""
+    """The ROS 2 robot the core drives in pybullet's place. A robot not there is a ConnectionError (restarted),
+    a topic of another type a ConfigError (not)."""
     from services.ros2.main import load_rclpy
-    from services.ros2.robot_link import RobotMissing, Ros2Robot
+    from services.ros2.robot_link import Ros2Robot, TopicTypeMismatch
 
     load_rclpy()
     namespace, pace = opts.ros2_link()
-    try:
+    try:  # (RobotMissing, a ConnectionError: one line and exit 1, which the supervisor restarts)
         return Ros2Robot(namespace, opts.control_hz, pace)
-    except RobotMissing as exc:
+    except TopicTypeMismatch as exc:
         raise ConfigError(str(exc)) from None
 
 

@@ -42,9 +42,11 @@ class EnvironmentService:
         inbox.subscribe_messages(keys.env_cmd_vel(robot), Twist, "env/cmd_vel", ring=1)  # only the newest counts
         if not realtime:
             inbox.subscribe_messages(keys.env_action(robot), Action, "env/action", fifo=4096)
+        self._held = False  # the last reset was held for the robot's operator
         self.taken = {"actions": 0, "commands": 0}  # Actions stepped or refused, Twists latched
+        robot_figures = getattr(env.core.sim, "figures", dict)  # a ROS 2 robot's (services/ros2/robot_link.py)
         rt.figures = lambda: {"episode": env.episode, "teleop_takeovers": self.shared.takeovers,
-                              **{f"{k}_taken": v for k, v in self.taken.items()}}  # fmt: skip
+                              **{f"{k}_taken": v for k, v in self.taken.items()}, **robot_figures()}  # fmt: skip
 
     def publish(self, results: list[StepResult]) -> None:
         for result in results:
@@ -60,10 +62,13 @@ class EnvironmentService:
         except ValueError as exc:  # a start or target the arena cannot hold
             return reply_error(q, "invalid", f"reset failed: {exc}")
         except RobotHolds as exc:  # a robot placed by hand waits for its operator: held, as by teleop
-            self.rt.log.info("reset held: %s", exc)
+            if not self._held:  # said once, not at every one of the agent's asks
+                self.rt.log.info("reset held: %s", exc)
+            self._held = True
             return reply_error(q, "teleop_holds", f"reset held: the operator places the robot: {exc}")
         except RuntimeError as exc:  # the simulation failed on it
             return reply_error(q, "internal", f"reset failed: {exc}")
+        self._held = False
         if self.realtime is not None:
             result = result.model_copy(update={"controlled_by": "teleop"})
         self.publish([result])

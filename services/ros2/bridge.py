@@ -116,7 +116,8 @@ class Bridge:
                     continue
                 with self.rt.guard("ros2 publish"):
                     self._publish(message)
-        finally:
-            executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
+        finally:  # the executor's thread stopped before the process ends (one left running aborts it)
             self.context.try_shutdown()
+            executor.shutdown(timeout_sec=1.0)
+            spinner.join(timeout=2.0)
+            self.node.destroy_node()

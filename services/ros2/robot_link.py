@@ -19,8 +19,8 @@ for the operator, who places the robot and calls `/R/sarl/placed` (std_srvs/Trig
 reset is refused as held (`RobotHolds`, the environment's reply `teleop_holds`), as while teleop holds.
 
 Bad input: an Odometry with a value that is not finite is dropped and counted, never used; a topic no robot
-publishes fails the link in one line naming it within `discovery_timeout` s; a topic of another type is
-refused naming both types.
+publishes fails the link in one line naming it within `discovery_timeout` s (`RobotMissing`); a topic of
+another type is refused naming both types (`TopicTypeMismatch`).
 """
 
 from __future__ import annotations
@@ -44,8 +44,13 @@ PHYSICAL = ("friction", "patches", "obstacles", "payload")
 ODOM, TWIST = "nav_msgs/msg/Odometry", "geometry_msgs/msg/Twist"
 
 
-class RobotMissing(RuntimeError):
-    """A topic of the robot never appeared, or carries another type (one line naming it)."""
+class RobotMissing(ConnectionError):
+    """A topic of the robot never appeared (one line naming it): exit 1, which the supervisor restarts, as
+    for a router not there yet."""
+
+
+class TopicTypeMismatch(ValueError):
+    """A topic of the robot carries another type than sarl's (one line naming both): no restart mends it."""
 
 
 def physical_factors(task: TaskSpec) -> list[str]:
@@ -87,6 +92,7 @@ class Ros2Robot:
         self.applied: list[str] = []  # the physical factors the robot took at its last reset
         self.task: TaskSpec | None = None
         self._built = False
+        self._said: int | None = None  # the task whose factors were last said
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self._cmd = self.node.create_publisher(message_class(TWIST), f"/{namespace}/cmd_vel", reliable)
         self.node.create_subscription(message_class(ODOM), f"/{namespace}/odom", self._on_odom, reliable)
@@ -96,7 +102,8 @@ class Ros2Robot:
         self.node.create_service(Trigger, f"/{namespace}/sarl/placed", self._on_placed)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
-        threading.Thread(target=self._executor.spin, name="ros2-robot", daemon=True).start()
+        self._spinner = threading.Thread(target=self._executor.spin, name="ros2-robot", daemon=True)
+        self._spinner.start()
         self._discover(discovery_timeout)
         self.simulator = self._reset.wait_for_service(timeout_sec=1.0)
         if self.simulator:
@@ -116,7 +123,7 @@ class Ros2Robot:
             for topic, (kind, _) in wanted.items():
                 other = [t for t in types.get(topic, []) if t != kind]
                 if other:
-                    raise RobotMissing(
+                    raise TopicTypeMismatch(
                         f"{topic} carries {', '.join(other)}, not {kind}: is this the robot's namespace?"
                     )
             missing = [t for t, (_, count) in wanted.items() if count(t) == 0]
@@ -169,6 +176,7 @@ class Ros2Robot:
             with self._cond:
                 placed, self.placed = self.placed, False
             if not placed:
+                self._say_physics(task, [])
                 raise RobotHolds(f"place the robot at x={start[0]:.2f} m, y={start[1]:.2f} m, yaw={start[2]:.2f} rad "
                                  f"(its odom frame), then: ros2 service call /{self.ns}/sarl/placed "
                                  "std_srvs/srv/Trigger")  # fmt: skip
@@ -189,10 +197,15 @@ class Ros2Robot:
             self.applied = list(json.loads(reply.message).get("applied", []))
         except (ValueError, AttributeError):
             self.applied = []
-        left_out = [f for f in physical_factors(task) if f not in self.applied]
-        if left_out:
-            log.info("task %d: the robot does not take %s; it runs with its own", task.index, ", ".join(left_out))
+        self._say_physics(task, self.applied)
         self._built = True
+
+    def _say_physics(self, task: TaskSpec, applied: list[str]) -> None:
+        """Which of the task's physical factors the robot does not take (said once a task)."""
+        left_out = [f for f in physical_factors(task) if f not in applied]
+        if left_out and self._said != task.index:
+            log.info("task %d: the robot does not take %s; it runs with its own", task.index, ", ".join(left_out))
+        self._said = task.index
 
     def _wait(self, future, what: str):
         done = threading.Event()
@@ -237,7 +250,13 @@ class Ros2Robot:
             raise RuntimeError(f"no Odometry on /{self.ns}/odom yet")
         return robot.wheel_speeds(self._odom[3], self._odom[4])
 
+    def figures(self) -> dict[str, int]:
+        """For `sarl status`: the Odometry messages taken and those refused (not finite)."""
+        return {"odometry": self.odometry, "odometry_refused": self.refused}
+
     def close(self) -> None:
-        self._executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
+        """Stop the executor's thread before the process ends (a thread of rclpy's left running aborts it)."""
         self.context.try_shutdown()
+        self._executor.shutdown(timeout_sec=1.0)
+        self._spinner.join(timeout=2.0)
+        self.node.destroy_node()

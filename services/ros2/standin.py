@@ -8,6 +8,10 @@ Its parameters `task` (a TaskSpec as JSON), `start` ([x, y, yaw]) and `target` (
 std_srvs/Trigger `/R/sim/reset`, place the robot and build the task's world (friction, patches,
 obstacles, payload: the physical factors it applies, named in the reply). The task's other factors
 (latency, wheel gains, the sensors') are the environment's to apply, as on any robot.
+
+With `--hand-placed` it stands in for a real robot instead: no reset service (an operator places it), and it
+runs in real time, a control period per tick of its own clock with the newest command (zero once the
+commands are 0.5 s old), publishing an Odometry each tick.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import json
 import math
 import signal
 import threading
+import time
 
 from schemas.messages import TaskSpec
 from services.environment import robot
@@ -24,9 +29,12 @@ from services.environment.config import EnvConfig
 from services.ros2.names import RosNameError, namespaces
 from services.ros2.robot_link import physical_factors
 
+#: s after which a hand-placed stand-in's command is zero (a real robot's dead-man)
+COMMAND_TIMEOUT = 0.5
+
 
 class StandIn:
-    def __init__(self, namespace: str, config: EnvConfig):
+    def __init__(self, namespace: str, config: EnvConfig, hand_placed: bool = False):
         import rclpy
         from geometry_msgs.msg import Twist
         from nav_msgs.msg import Odometry
@@ -45,7 +53,13 @@ class StandIn:
         self._odom_type = Odometry
         self._odom = self.node.create_publisher(Odometry, f"/{namespace}/odom", 10)
         self.node.create_subscription(Twist, f"/{namespace}/cmd_vel", self._on_twist, 10)
-        self.node.create_service(Trigger, "~/reset", self._on_reset)
+        self.command, self.commanded = (0.0, 0.0), 0.0  # hand-placed: the newest command, its time.monotonic()
+        if hand_placed:
+            self.sim.build(TaskSpec(index=1, name="default", mu1=100, mu2=50), (0.0, 0.0, 0.0), (1.0, 0.0))
+            self.node.create_timer(1.0 / config.control_hz, self._tick)
+        else:
+            self.node.create_service(Trigger, "~/reset", self._on_reset)
+        self.hand_placed = hand_placed
 
     def _on_reset(self, request, response):
         try:
@@ -64,7 +78,17 @@ class StandIn:
     def _on_twist(self, msg) -> None:
         if not self.sim.built or not (math.isfinite(msg.linear.x) and math.isfinite(msg.angular.z)):
             return
-        self.sim.drive(*robot.wheel_speeds(msg.linear.x, msg.angular.z))
+        if self.hand_placed:  # driven by its own clock (`_tick`)
+            self.command, self.commanded = (msg.linear.x, msg.angular.z), time.monotonic()
+            return
+        self._step(msg.linear.x, msg.angular.z)
+
+    def _tick(self) -> None:
+        fresh = time.monotonic() - self.commanded < COMMAND_TIMEOUT
+        self._step(*(self.command if fresh else (0.0, 0.0)))
+
+    def _step(self, linear: float, angular: float) -> None:
+        self.sim.drive(*robot.wheel_speeds(linear, angular))
         self.steps += 1
         self._publish(*robot.body_twist(*self.sim.wheel_rates()))
 
@@ -96,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot", default="tb0", help="its ROS 2 namespace (default: tb0)")
     p.add_argument("--physics-hz", type=int, default=EnvConfig().physics_hz)
     p.add_argument("--control-hz", type=int, default=EnvConfig().control_hz)
+    p.add_argument("--hand-placed", action="store_true", help="stand in for a real robot: no reset service, real time")
     args = p.parse_args(argv)
     try:
         namespace = namespaces((args.robot,))[args.robot]
@@ -104,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    standin = StandIn(namespace, EnvConfig(physics_hz=args.physics_hz, control_hz=args.control_hz))
+    config = EnvConfig(physics_hz=args.physics_hz, control_hz=args.control_hz)
+    standin = StandIn(namespace, config, hand_placed=args.hand_placed)
     print(f"stand-in robot /{namespace}/sim up", flush=True)
     standin.spin(stop)
     return 0

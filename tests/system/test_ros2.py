@@ -6,6 +6,7 @@ hear each other."""
 from __future__ import annotations
 
 import io
+import itertools
 import json
 import math
 import os
@@ -23,10 +24,13 @@ from schemas.messages import EpisodeMetrics, StepResult, Trajectory
 from tests.helpers import (
     Collector,
     Lines,
+    OutputLog,
     endpoint,
     free_port,
     require_extra,
+    router,
     service_drops,
+    service_env,
     spawn,
     step_result,
     stop,
@@ -125,9 +129,12 @@ def test_a_ros2_node_publishing_twist_drives_the_robot_and_the_agent_gets_it_bac
     backward = [s for s in driven if s.applied_linear == pytest.approx(-0.2)]
     assert len(forward) >= 10 and len(backward) >= 10, [s.applied_linear for s in driven]
     for phase, sign in ((forward, 1), (backward, -1)):  # the pose moves along the heading, as commanded
-        a, b = phase[0].observation.pose, phase[-1].observation.pose
-        moved = (b.x - a.x) * math.cos(a.yaw) + (b.y - a.y) * math.sin(a.yaw)
-        assert sign * moved > 0.1, (phase[0], phase[-1])
+        moved = 0.0  # (step by step within an episode: teleop's episodes restart at a new start as they end)
+        for s0, s1 in itertools.pairwise(phase):
+            if (s1.episode, s1.step) == (s0.episode, s0.step + 1):
+                a, b = s0.observation.pose, s1.observation.pose
+                moved += (b.x - a.x) * math.cos(a.yaw) + (b.y - a.y) * math.sin(a.yaw)
+        assert sign * moved > 0.1, moved
     assert all(math.isfinite(s.applied_linear) for s in states.items)
     text = log.getvalue()
     assert "teleop took the robot over" in text and "the robot is the agent's again" in text, text
@@ -222,3 +229,117 @@ def test_training_through_ros2_equals_the_native_backend_and_learns_task_3(tmp_p
     for run in runs.values():
         rate = {p: np.mean([m.success for m in run["metrics"] if m.evaluation == p]) for p in ("start", "end")}
         assert rate["start"] <= 0.2 and rate["end"] >= 0.9, rate
+
+
+def test_a_robot_placed_by_hand_holds_the_reset_until_its_operator_says_and_runs_with_its_own_physics(tmp_path):
+    """A ROS 2 robot without a simulator's reset (the stand-in as a real robot: `--hand-placed`, real time):
+    the agent's reset is held, not failed, while the operator has not placed the robot; once they call
+    /tb0/sarl/placed the episode runs, and the environment says the robot takes none of task 3's physics."""
+    path = tmp_path / "curriculum.json"
+    stage = {"tasks": [3], "episodes_per_task": 1, "policy": "user"}
+    path.write_text(json.dumps({"stages": [stage], "default_algorithm": "reinforce", "max_steps": 10}))
+    port = free_port()
+    command = [sys.executable, "-m", "services.ros2.standin", "--robot", "tb0", "--hand-placed"]
+    standin = subprocess.Popen(command, env=ros_env(port), stdout=subprocess.PIPE, text=True, start_new_session=True)
+    log = OutputLog()
+    extra = {"agent": ["--curriculum", str(path)], "environment": ["--backend", "ros2", "--ros2-pace", "realtime"]}
+    sup = Supervisor(listen=(endpoint(port),), out=log, env=ros_env(port), extra_args=extra)
+    seen: list = []
+    try:
+        assert Lines(standin).wait("stand-in robot /tb0/sim up", timeout=60)
+        sup.start(on_router=lambda r: seen.append(Collector(r, keys.AGENT_TRAJECTORY_ALL, Trajectory)))
+        assert log.wait_for("reset held", timeout=60), log.getvalue()
+        assert not seen[0].items and not sup.finished("agent")  # held: no episode, and nothing failed
+        operator = subprocess.run([sys.executable, str(NODES / "call_trigger.py"), "/tb0/sarl/placed"],
+                                  env=ros_env(port), capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert "success=True" in operator.stdout, operator.stdout + operator.stderr
+        sup.run(until=lambda: sup.finished("agent"))
+        assert sup.failure is None, log.getvalue()
+    finally:
+        sup.stop()
+        stop(standin)
+    assert len(seen[0].items) == 1 and seen[0].items[0].horizon == 10
+    text = log.getvalue()
+    assert text.count("sarl.environment: reset held") == 1, text  # said once, however often the agent asks
+    assert "task 3: the robot does not take friction; it runs with its own" in text, text
+    assert "terminate called" not in text, text  # rclpy's thread stopped before the process ended
+
+
+def test_no_robot_fails_the_environment_in_one_line_naming_the_topics(tmp_path):
+    """`sarl environment --backend ros2` with no robot on its domain: one line naming both topics, exit 1
+    (which the supervisor restarts, as for a router not up yet), within the 10 s it waits."""
+    port = free_port()
+    with router(port):
+        command = [sys.executable, "-m", "sarl.cli", "environment", "--backend", "ros2"]
+        env = {**ros_env(port), **service_env(port)}
+        run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
+    rc, out = run.returncode, run.stdout + run.stderr
+    assert rc == 1, out
+    lines = [ln for ln in out.splitlines() if "no robot" in ln]
+    assert len(lines) == 1 and "/tb0/odom" in lines[0] and "/tb0/cmd_vel" in lines[0] and "(waited 10 s)" in lines[0], (
+        out
+    )
+
+
+def test_a_topic_of_another_type_is_refused_naming_both_types():
+    """A node publishing geometry_msgs/PoseStamped on /tb0/odom: the environment refuses it in one line
+    naming both types, with the exit status of a configuration no restart mends."""
+    from services.runtime import EXIT_UNMENDABLE
+
+    port = free_port()
+    wrong = subprocess.Popen([sys.executable, str(NODES / "wrong_odom.py"), "/tb0", "type"], env=ros_env(port),
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert Lines(wrong).wait("up", timeout=60)
+        with router(port):
+            command = [sys.executable, "-m", "services.environment", "--backend", "ros2"]
+            run = subprocess.run(command, env={**ros_env(port), **service_env(port)}, capture_output=True, text=True,
+                                 timeout=60)  # fmt: skip
+    finally:
+        wrong.stdin.close()
+        wrong.wait(timeout=30)
+    out = run.stdout + run.stderr
+    assert run.returncode == EXIT_UNMENDABLE, out
+    assert "/tb0/odom carries geometry_msgs/msg/PoseStamped, not nav_msgs/msg/Odometry" in out, out
+
+
+def test_an_odometry_that_is_not_finite_is_dropped_and_counted_never_used():
+    """A robot whose every other Odometry holds a NaN: the environment takes the finite ones and counts the
+    others (`sarl status`: odometry_refused), and keeps serving."""
+    port = free_port()
+    robot = subprocess.Popen([sys.executable, str(NODES / "wrong_odom.py"), "/tb0", "nan"], env=ros_env(port),
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert Lines(robot).wait("up", timeout=60)
+        with router(port) as session:
+            env = subprocess.Popen([sys.executable, "-m", "services.environment", "--backend", "ros2"],
+                                   env={**ros_env(port), **service_env(port)}, start_new_session=True,
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+            try:
+                status = _figures_once(session, lambda f: f.get("odometry_refused", 0) >= 3 and f["odometry"] >= 3)
+            finally:
+                rc, out = stop(env)
+    finally:
+        robot.stdin.close()
+        robot.wait(timeout=30)
+    assert status is not None and rc == 0, out  # and it stopped cleanly, still serving
+    assert "dropped an Odometry on /tb0/odom with a value that is not finite" in out, out
+
+
+def _figures_once(session, ready, timeout: float = 30.0):
+    """The environment's status figures once `ready(figures)` holds (None after `timeout` s)."""
+    import time
+
+    from schemas.messages import ServiceStatus
+    from services.queries import QueryError, query
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            figures = query(session, keys.service_status("environment", "tb0"), None, ServiceStatus, 2.0).figures
+        except QueryError:  # not up yet
+            figures = {}
+        if figures and ready(figures):
+            return figures
+        time.sleep(0.2)
+    return None

@@ -18,7 +18,7 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import EpisodeMetrics, LearnerCommand, LearnerStatus, StepResult, Trajectory
 from services.queries import query
-from tests.helpers import Collector, client, endpoint, free_port, service_env, stop
+from tests.helpers import Collector, OutputLog, client, endpoint, free_port, service_env, stop
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -29,24 +29,6 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
-
-
-class _Log(io.StringIO):
-    """The supervisor's output, and `wait_for(text)`: until a write holding it, or `timeout` s."""
-
-    def __init__(self):
-        super().__init__()
-        self.cond = threading.Condition()
-
-    def write(self, text: str) -> int:
-        with self.cond:
-            n = super().write(text)
-            self.cond.notify_all()
-            return n
-
-    def wait_for(self, text: str, timeout: float) -> bool:
-        with self.cond:
-            return self.cond.wait_for(lambda: text in self.getvalue(), timeout)
 
 
 def _supervisor(port, **kwargs) -> Supervisor:
@@ -199,7 +181,7 @@ def test_a_hung_agent_that_exits_cleanly_on_the_supervisors_sigterm_is_restarted
     """Found by `sarl bench chaos`: an agent stopped (SIGSTOP) past the hang limit and resumed while the
     supervisor's SIGTERM waited for it exits 0, as on any stop; the supervisor took that for the end of its
     curriculum and the robot's run ended with most of it undone."""
-    port, log = free_port(), _Log()
+    port, log = free_port(), OutputLog()
     extra = {"agent": ["--episodes", "50", "--state-dir", str(tmp_path / "agent")]}
     sup = _supervisor(port, out=log, hung_after=1.0, startup_grace=1.0, grace=10.0, extra_args=extra)
     try:
