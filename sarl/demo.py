@@ -68,6 +68,7 @@ class DemoPlan:
     reward: str = "exit"  # the environments' reward option (module docstring)
     seed: int = 0  # tb0's curriculum seed; tb1's is seed + 1; tb2's (the unseen task) seed + 2
     unseen_episodes: int = 20  # the unseen family task (demo_unseen.py); 0 leaves that part out
+    basis: str = ""  # the checkpoint the unseen task starts from ("": the expert basis, sarl/expert_basis.py)
 
 
 def demo_curricula(plan: DemoPlan = DemoPlan(), seed: int = 0) -> dict[str, Curriculum]:
@@ -213,14 +214,19 @@ def run_demo(runs_dir: Path = Path("runs"), plan: DemoPlan = DemoPlan(), listen:
     metrics, status, interrupted = run.metrics, run.status, run.interrupted
     unseen = None
     if not interrupted and plan.unseen_episodes > 0:
-        unseen = demo_unseen.run(out, plan, listen, console, view=view)
+        from sarl.expert_basis import EXPERT_BASIS
+
+        unseen = demo_unseen.run(
+            out, plan, listen, console, Path(plan.basis) if plan.basis else EXPERT_BASIS, view=view
+        )
         metrics, interrupted = metrics + unseen.run.metrics, unseen.run.interrupted
-    _write_results(out, metrics, status, time.monotonic() - t0, plan.reward, interrupted, console, unseen)
+    _write_results(out, metrics, status, time.monotonic() - t0, plan.reward, interrupted, console, unseen,
+                   plan.basis or "expert basis")  # fmt: skip
     return out
 
 
 def _write_results(out: Path, metrics, status, seconds: float, reward: str, interrupted: bool, console,
-                   unseen=None) -> None:  # fmt: skip
+                   unseen=None, basis: str = "expert basis") -> None:  # fmt: skip
     """metrics.csv, learning_curve.png, summary.txt and summary.json, for a whole run or the part done."""
     from sarl import demo_unseen
 
@@ -230,7 +236,7 @@ def _write_results(out: Path, metrics, status, seconds: float, reward: str, inte
     verdict = None
     if unseen is not None and unseen.mean_theta is not None and str(unseen.task) in figures:
         task = figures[str(unseen.task)]
-        task["starts_from"] = "expert basis"
+        task["starts_from"] = basis
         e = unseen.mean_theta
         task["mean_theta"] = {"success": e["success_rate"], "return": e["mean_return"], "path_m": e["mean_distance"],
                               "starts": e["episodes"]}  # fmt: skip

@@ -36,6 +36,11 @@ from services.policies import GaussianLinearPolicy
 
 #: Where the committed expert basis lives (made by `sarl basis`, read by `make demo`).
 EXPERT_BASIS = Path(__file__).resolve().parents[1] / "results" / "family-basis"
+#: The basis sarl learned online (docs/lifelong.md, "What the demo restores"): PG-ELLA's final learner on order 0
+#: of the criterion study, as a checkpoint directory (`sarl basis --learned`), with its gate on the unseen task.
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+LEARNED_CHAIN = RESULTS / "lifelong-family-criterion" / "episodes" / "0011.learner.npz"
+LEARNED_BASIS = RESULTS / "learned-basis"
 
 
 def expert_config(k: int = 3) -> PGELLAConfig:
@@ -79,6 +84,40 @@ def write(out: Path, learner: PGELLALearner) -> Path:
     core.instances["pg-ella"] = learner
     core.tasks_seen = set(learner.model.tasks)
     core.checkpoint(out)
+    return out
+
+
+def from_chain(path: Path) -> PGELLALearner:
+    """The PG-ELLA learner a lifelong chain left (`chains.checkpoint_path`); ValueError naming the file and
+    what it holds when that is not PG-ELLA."""
+    from services.learner import algorithms
+
+    learner = algorithms.load(path)
+    if not isinstance(learner, PGELLALearner):
+        raise ValueError(f"{path} holds a {type(learner).__name__}; the demo restores a PG-ELLA basis")
+    return learner
+
+
+def gate(learner: PGELLALearner, task: int, n: int, reward: str) -> dict:
+    """The demo's unseen-task figures of a basis, in process, on the demo's `n` evaluation starts: its
+    zero-shot start from the task's descriptor, θ_u and the mean θ (success rates), and whether the start
+    beats both by the demo's margin (`demo_unseen.START_GAIN`)."""
+    from sarl.demo_unseen import START_GAIN
+    from services.agent.evaluation import evaluate, evaluation_seeds
+    from services.policies import from_params, user_theta
+
+    spec = family_task(task)
+    env = make_env(spec, EnvConfig(reward=reward))
+    seeds, features = evaluation_seeds(n), learner.config.pg.features
+    try:
+        start = from_params(learner.zero_shot_params(task, 0, tuple(spec.descriptor))).deterministic()
+        rate = lambda policy: evaluate(env, policy, task, seeds).success_rate  # noqa: E731
+        out = {"task": task, "starts": n, "tasks_in_basis": learner.model.T, "start": rate(start),
+               "pi_u": rate(GaussianLinearPolicy(user_theta(features), features=features)),
+               "mean_theta": rate(GaussianLinearPolicy(mean_theta(learner), features=features))}  # fmt: skip
+    finally:
+        env.core.close()
+    out["holds"] = min(out["start"] - out["pi_u"], out["start"] - out["mean_theta"]) >= START_GAIN
     return out
 
 

@@ -17,6 +17,12 @@ class EnvOptions:
 
 
 @dataclass(frozen=True)
+class Ros2BenchOptions:
+    steps: int = option(600, "control steps per block")
+    rounds: int = option(5, "interleaved rounds")
+
+
+@dataclass(frozen=True)
 class TransportOptions:
     steps: int = option(100, "control steps per block")
     rounds: int = option(40, "interleaved blocks per variant")
@@ -114,5 +120,6 @@ OPTIONS = {
     "learner-load": LearnerLoadOptions,
     "ppo": PPOOptions,
     "record": RecordOptions,
+    "ros2": Ros2BenchOptions,
     "transport": TransportOptions,
 }

@@ -20,6 +20,7 @@ SUMMARIES = {
     "learner-load": "trajectories per second a learner service takes, beside its core alone",
     "ppo": "Stable-Baselines3's PPO on the Gymnasium environment (needs the rl extra)",
     "record": "the wire codec and a ROS 2 recording, per control step, in one process",
+    "ros2": "the ROS 2 backend's steps/s beside pybullet's, the bridge's latency, a stalled subscriber (ros2 extra)",
     "transport": "the lockstep loop over zenoh beside the in-process loop",
 }
 

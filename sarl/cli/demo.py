@@ -33,6 +33,8 @@ def add_parsers(sub) -> None:
         type=int,
         help=f"the curricula's seed (default {plan.seed}); with --scripted, of the start/target draw ({SEED})",
     )
+    p.add_argument("--basis", default="", help="the checkpoint directory the unseen family task starts from (default: "
+                   "the expert basis, results/family-basis; sarl's learned one: results/learned-basis)")  # fmt: skip
     p.set_defaults(func=demo)
 
 
@@ -51,9 +53,8 @@ def demo(args, parser) -> int:
     warning = open_listen_warning(listen or ())
     if warning:
         print(warning, file=sys.stderr, flush=True)
-    plan = DemoPlan(
-        evaluate=args.evaluate, skid=args.skid_episodes, **({"seed": args.seed} if args.seed is not None else {})
-    )
+    plan = DemoPlan(evaluate=args.evaluate, skid=args.skid_episodes, basis=args.basis,
+                    **({"seed": args.seed} if args.seed is not None else {}))  # fmt: skip
     from services.view.rerun_sink import ViewUnavailable
 
     try:

@@ -37,6 +37,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--k", type=int, default=3, help="columns of L (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=3, help="rollouts of each θ*_t for its Γ_t (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="the rollouts' seed (default: %(default)s)")
+    p.add_argument("--learned", nargs="?", const="", metavar="CHECKPOINT",
+                   help="instead: the basis a lifelong chain learned (default: the criterion study's PG-ELLA on order "
+                        "0) as a checkpoint directory (default --out: results/learned-basis), with its gate on the "
+                        "demo's unseen task in gate.json")  # fmt: skip
     p.set_defaults(func=basis)
 
 
@@ -82,6 +86,8 @@ def basis(args, parser) -> int:
     from sarl import expert_basis
     from sarl.experiments.runner import ExperimentError
 
+    if args.learned is not None:
+        return _learned_basis(args)
     if args.k < 1 or args.episodes < 1:
         return _fail(f"--k and --episodes must be >= 1, got {args.k} and {args.episodes}")
     try:
@@ -90,4 +96,32 @@ def basis(args, parser) -> int:
         return _fail(str(exc))
     out = expert_basis.write(Path(args.out) if args.out else expert_basis.EXPERT_BASIS, learner)
     print(f"{out}: PG-ELLA (k = {args.k}) fit to {learner.model.T} tasks of the family report")
+    return 0
+
+
+def _learned_basis(args) -> int:
+    import json
+
+    from sarl import expert_basis
+    from sarl.demo import DemoPlan
+    from sarl.demo_unseen import UNSEEN_TASK
+
+    chain = Path(args.learned) if args.learned else expert_basis.LEARNED_CHAIN
+    try:
+        learner = expert_basis.from_chain(chain)
+    except (OSError, ValueError) as exc:
+        return _fail(str(exc))
+    out = expert_basis.write(Path(args.out) if args.out else expert_basis.LEARNED_BASIS, learner)
+    plan = DemoPlan()
+    shown = (
+        chain.resolve().relative_to(expert_basis.RESULTS.parent)
+        if chain.resolve().is_relative_to(expert_basis.RESULTS.parent)
+        else chain
+    )
+    figures = {"chain": str(shown), **expert_basis.gate(learner, UNSEEN_TASK, plan.evaluate, plan.reward)}
+    (out / "gate.json").write_text(json.dumps(figures, indent=2) + "\n")
+    verdict = "holds" if figures["holds"] else "misses"
+    print(f"{out}: PG-ELLA learned online ({figures['tasks_in_basis']} tasks in L); on task {UNSEEN_TASK}, "
+          f"{figures['starts']} starts: zero-shot start {figures['start']:.0%}, theta_u {figures['pi_u']:.0%}, mean "
+          f"theta {figures['mean_theta']:.0%}: the demo's gate (30 points over both) {verdict}")  # fmt: skip
     return 0

@@ -21,7 +21,7 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.messages import StepResult, TaskSpec
 from services.ros2.frames import BridgeFrames, command
-from services.ros2.messages import message_class, to_ros
+from services.ros2.messages import message_class, spin, to_ros
 from services.runtime import ServiceRuntime
 
 SERVICE = "ros2_bridge"
@@ -105,7 +105,7 @@ class Bridge:
 
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self.node)
-        spinner = threading.Thread(target=executor.spin, name="ros2-executor", daemon=True)
+        spinner = threading.Thread(target=spin, args=(executor,), name="ros2-executor", daemon=True)
         spinner.start()
         self.rt.announce()
         try:

@@ -3,6 +3,7 @@ back; needs the `ros2` extra. A type is named as ROS 2 names it, "nav_msgs/msg/O
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 from functools import cache
 from typing import Any
@@ -13,6 +14,14 @@ def message_class(datatype: str) -> type:
     """The rclpy class of "pkg/msg/Name" (or the "pkg/Name" a field's type string gives)."""
     package, *_, name = datatype.split("/")
     return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def spin(executor) -> None:
+    """`executor.spin()` until its context is shut down (which ends it with ExternalShutdownException)."""
+    from rclpy.executors import ExternalShutdownException
+
+    with contextlib.suppress(ExternalShutdownException):
+        executor.spin()
 
 
 def to_ros(datatype: str, fields: dict) -> Any:

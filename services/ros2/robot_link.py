@@ -34,7 +34,7 @@ import time
 from schemas.messages import TaskSpec
 from services.environment import robot
 from services.environment.core import RobotHolds
-from services.ros2.messages import message_class
+from services.ros2.messages import message_class, spin
 
 log = logging.getLogger("sarl.environment")
 
@@ -102,7 +102,7 @@ class Ros2Robot:
         self.node.create_service(Trigger, f"/{namespace}/sarl/placed", self._on_placed)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
-        self._spinner = threading.Thread(target=self._executor.spin, name="ros2-robot", daemon=True)
+        self._spinner = threading.Thread(target=spin, args=(self._executor,), name="ros2-robot", daemon=True)
         self._spinner.start()
         self._discover(discovery_timeout)
         self.simulator = self._reset.wait_for_service(timeout_sec=1.0)

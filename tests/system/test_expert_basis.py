@@ -58,3 +58,29 @@ def test_sarl_basis_refuses_bad_arguments_in_one_line(tmp_path):
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 2 and done.stderr.strip().splitlines()[-1].startswith("sarl: --k and --episodes")
     assert not (tmp_path / "b").exists()
+
+
+def test_the_learned_basis_is_the_criterion_studys_pg_ella_on_order_0_and_its_gate_is_recorded(tmp_path):
+    """`sarl basis --learned` (issue 38, the demo's learned basis): the committed `results/learned-basis` is
+    the learner that PG-ELLA's chain on order 0 of the criterion study left, its gate on the unseen task is
+    in gate.json (measured on the demo's 50 starts: it misses, so the demo keeps the expert basis), and a
+    checkpoint of another learner is refused naming what it holds."""
+    import json
+
+    from services.learner import algorithms
+    from services.learner.cma_es import CMAES
+
+    chain = expert_basis.from_chain(expert_basis.LEARNED_CHAIN)
+    committed = LearnerCore.restore(expert_basis.LEARNED_BASIS).instances["pg-ella"]
+    assert np.array_equal(committed.model.L, chain.model.L) and sorted(committed.model.tasks) == sorted(
+        chain.model.tasks
+    )
+    assert chain.config.base == "cma-es" and chain.config.fold == "solved" and chain.model.T == 24
+    gate = json.loads((expert_basis.LEARNED_BASIS / "gate.json").read_text())
+    assert gate["chain"] == "results/lifelong-family-criterion/episodes/0011.learner.npz" and gate["starts"] == 50
+    assert gate["holds"] is False and gate["start"] - max(gate["pi_u"], gate["mean_theta"]) < 0.30
+    few = expert_basis.gate(chain, UNSEEN_TASK, 4, "exit")  # the measurement itself, on a few starts
+    assert set(few) >= {"start", "pi_u", "mean_theta", "holds"} and few["starts"] == 4
+    algorithms.save(CMAES(), tmp_path / "cma.npz")
+    with pytest.raises(ValueError, match="holds a CMAES; the demo restores a PG-ELLA basis"):
+        expert_basis.from_chain(tmp_path / "cma.npz")
