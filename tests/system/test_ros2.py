@@ -343,3 +343,31 @@ def _figures_once(session, ready, timeout: float = 30.0):
             return figures
         time.sleep(0.2)
     return None
+
+
+def test_the_bridge_runs_under_the_secure_profile_with_its_own_identity(secrets, tmp_path):
+    """`sarl up --secure --ros2`: the bridge connects as ros2_bridge.tb0 (which may use tb0's keys only,
+    tests/system/test_security.py), and a plain rclpy node hears tb0's odometry through it."""
+    from deploy.secure import SecureProfile
+    from tests.helpers import tls
+
+    port = free_port()
+    profile = SecureProfile(secrets, (tls(port),))
+    log = OutputLog()  # (30 episodes: the run outlasts the listener's start)
+    sup = Supervisor(robots=("tb0",), out=log, env=ros_env(port), secure=profile, enable=("ros2_bridge",),
+                     extra_args={"agent": ["--curriculum", str(_curriculum(tmp_path, 30))]})  # fmt: skip
+    node = [sys.executable, str(NODES / "odom_listener.py"), "/tb0/odom", str(tmp_path / "heard.json")]
+    listener = subprocess.Popen(node, env=ros_env(port), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        sup.start()
+        assert keys.alive("ros2_bridge", "tb0") in sup.alive, log.getvalue()
+        assert Lines(listener).wait("ready", timeout=60), log.getvalue()
+        listener.stdin.write("1\n")  # one message is enough: it came through the secure router
+        listener.stdin.flush()
+        assert listener.wait(timeout=30) == 0
+    finally:
+        if listener.poll() is None:
+            listener.kill()
+        sup.stop()
+    assert json.loads((tmp_path / "heard.json").read_text())["default"], log.getvalue()
+    assert "ros2_bridge" in log.getvalue() and "refused" not in log.getvalue().lower(), log.getvalue()

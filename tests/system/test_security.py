@@ -346,6 +346,8 @@ def test_the_admin_space_is_closed_to_every_identity(secrets, router, change, an
         # a receipt: tb1's agent would drop a trajectory the learner never had from its outbox
         (keys.learner_ack("tb1"), keys.learner_ack("tb1"), "agent.tb1", "agent.tb0", "learner"),
         (keys.env_cmd_vel("tb1"), keys.env_cmd_vel("tb1"), "environment.tb1", "teleop.tb0", "teleop.tb1"),
+        # tb0's ROS 2 bridge drives tb0 only (docs/ros2.md, "Secure profile")
+        (keys.env_cmd_vel("tb1"), keys.env_cmd_vel("tb1"), "environment.tb1", "ros2_bridge.tb0", "ros2_bridge.tb1"),
     ],
 )
 def test_a_robots_identity_cannot_publish_for_another_robot(network, key, subscribed, subscriber, sender, rightful):
