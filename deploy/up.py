@@ -88,6 +88,9 @@ class UpOptions:
     )
     secrets: Path | None = option(None, "the secrets directory `sarl certs` wrote (default: ~/.sarl/secure)")
     record: Path | None = option(None, "record the run to this .mcap file, ROS 2 messages (docs/recordings.md)")
+    backend: str = option("pybullet", "the robots: sarl's pybullet TurtleBots, or ROS 2 robots (or simulators) "
+                          "through their own cmd_vel and odom (the ros2 extra; docs/ros2.md)",
+                          choices=("pybullet", "ros2"))  # fmt: skip
     ros2: bool = option(
         False, "mirror each robot into ROS 2 (/R/odom, /R/pose, ...) and take /R/cmd_vel back, with /clock from "
         "the first robot's simulation clock in lockstep runs (the ros2 extra; docs/ros2.md)"
@@ -178,7 +181,8 @@ def service_arguments(opts: UpOptions, state_dir: Path) -> dict[str, list[str]]:
         **({"episodes": opts.episodes} if opts.episodes is not None else {}),
     )
     learner = LearnerOptions(algorithm=opts.algorithm, checkpoint_dir=opts.checkpoint_dir or state_dir / "learner")
-    environment = EnvironmentOptions(reward=opts.reward, mode="realtime" if opts.teleop else "lockstep")
+    environment = EnvironmentOptions(reward=opts.reward, mode="realtime" if opts.teleop else "lockstep",
+                                     backend=opts.backend)  # fmt: skip
     world = WorldControlOptions(family=opts.family, tasks_file=opts.tasks_file)  # a bad tasks file fails here
     out = {"agent": to_argv(agent), "learner": to_argv(learner), "environment": to_argv(environment),
            "world_control": to_argv(world)}  # fmt: skip

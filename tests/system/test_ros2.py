@@ -41,10 +41,18 @@ require_extra("rclpy", "ros2")
 NODES = Path(__file__).parents[1] / "ros2_nodes"
 
 
+_DOMAINS = itertools.count()
+
+
 def ros_env(port: int) -> dict[str, str]:
-    """A ROS 2 domain of this test's own (from its zenoh port, which no other running test holds), found on
-    this host only."""
-    return {**os.environ, "ROS_DOMAIN_ID": str(1 + port % 200), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    """A ROS 2 domain of this test's own, found on this host only. The id is this test worker's (xdist's
+    gw0, gw1, ...: 70 ids each, within ROS 2's 0-232) and the port's, which no other running test holds."""
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0) % 3
+    domain = _DOMAIN_IDS.setdefault(port, 1 + 70 * worker + next(_DOMAINS) % 70)
+    return {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
+_DOMAIN_IDS: dict[int, int] = {}  # port -> its domain (asked again for the same run, the same domain)
 
 
 def _curriculum(tmp_path: Path, episodes: int) -> Path:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,6 +87,10 @@ def test_sarl_up_hands_each_service_only_what_it_changes(tmp_path):
     assert args["world_control"] == ["--family", "rescue"]
     assert parse_options(AgentOptions, args["agent"], "a", "").episodes == 4
     assert service_arguments(UpOptions(), tmp_path)["environment"] == []
+    if importlib.util.find_spec("rclpy") is not None:  # the ros2 extra (without it, --backend ros2 is refused)
+        ros = service_arguments(UpOptions(backend="ros2", ros2=True, robots="tb0,tb1"), tmp_path)
+        assert ros["environment"] == ["--backend", "ros2"] and ros["ros2_bridge/tb0"] == ["--clock"]
+        assert "ros2_bridge/tb1" not in ros  # /clock is the first robot's alone
 
 
 def test_the_checks_of_the_service_options_name_the_flag(tmp_path):
