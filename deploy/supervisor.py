@@ -41,6 +41,7 @@ from schemas.topology import Topology, load_topology
 from services.inbox import choose_pace
 from services.process_guard import SUPERVISOR_PID_ENV
 from services.queries import reply_ok
+from services.ros2.main import library_env
 from services.runtime import EXIT_UNMENDABLE, set_from_signal_handler
 from services.session import SessionConfig, open_session
 
@@ -153,6 +154,7 @@ class Supervisor:
             SUPERVISOR_PID_ENV: str(os.getpid()),  # services die with us (services/process_guard.py)
             **(env or {}),
         }
+        self._env = library_env(self._env)  # the ros2 extra's libraries, for a service that loads rclpy
         for name in self.topology.start_order():
             if name in self.skip:
                 continue

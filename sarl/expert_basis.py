@@ -98,11 +98,10 @@ def from_chain(path: Path) -> PGELLALearner:
     return learner
 
 
-def gate(learner: PGELLALearner, task: int, n: int, reward: str) -> dict:
+def gate(learner: PGELLALearner, task: int, n: int, reward: str, margin: float) -> dict:
     """The demo's unseen-task figures of a basis, in process, on the demo's `n` evaluation starts: its
     zero-shot start from the task's descriptor, θ_u and the mean θ (success rates), and whether the start
-    beats both by the demo's margin (`demo_unseen.START_GAIN`)."""
-    from sarl.demo_unseen import START_GAIN
+    beats both by `margin` (the demo's: `demo_unseen.START_GAIN`)."""
     from services.agent.evaluation import evaluate, evaluation_seeds
     from services.policies import from_params, user_theta
 
@@ -117,7 +116,7 @@ def gate(learner: PGELLALearner, task: int, n: int, reward: str) -> dict:
                "mean_theta": rate(GaussianLinearPolicy(mean_theta(learner), features=features))}  # fmt: skip
     finally:
         env.core.close()
-    out["holds"] = min(out["start"] - out["pi_u"], out["start"] - out["mean_theta"]) >= START_GAIN
+    out["holds"] = min(out["start"] - out["pi_u"], out["start"] - out["mean_theta"]) >= margin
     return out
 
 

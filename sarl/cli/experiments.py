@@ -104,7 +104,7 @@ def _learned_basis(args) -> int:
 
     from sarl import expert_basis
     from sarl.demo import DemoPlan
-    from sarl.demo_unseen import UNSEEN_TASK
+    from sarl.demo_unseen import START_GAIN, UNSEEN_TASK
 
     chain = Path(args.learned) if args.learned else expert_basis.LEARNED_CHAIN
     try:
@@ -118,7 +118,7 @@ def _learned_basis(args) -> int:
         if chain.resolve().is_relative_to(expert_basis.RESULTS.parent)
         else chain
     )
-    figures = {"chain": str(shown), **expert_basis.gate(learner, UNSEEN_TASK, plan.evaluate, plan.reward)}
+    figures = {"chain": str(shown), **expert_basis.gate(learner, UNSEEN_TASK, plan.evaluate, plan.reward, START_GAIN)}
     (out / "gate.json").write_text(json.dumps(figures, indent=2) + "\n")
     verdict = "holds" if figures["holds"] else "misses"
     print(f"{out}: PG-ELLA learned online ({figures['tasks_in_basis']} tasks in L); on task {UNSEEN_TASK}, "

@@ -44,18 +44,26 @@ def ros2_available() -> bool:
     return importlib.util.find_spec("rclpy") is not None
 
 
+def library_env(env: dict[str, str]) -> dict[str, str]:
+    """`env` with the venv's lib/ first on LD_LIBRARY_PATH, where the ros2 extra is installed: what a process
+    that loads rclpy may need at its start (docs/ros2.md, "Installing"). The supervisor gives it to every
+    service it starts."""
+    if not ros2_available():
+        return env
+    lib = str(Path(sys.prefix) / "lib")
+    paths = [p for p in env.get("LD_LIBRARY_PATH", "").split(":") if p and p != lib]
+    return {**env, "LD_LIBRARY_PATH": ":".join([lib, *paths])}
+
+
 def load_rclpy() -> None:
     """Import rclpy; where its libraries are not found, run this process again with the venv's lib/ on
     LD_LIBRARY_PATH (the dynamic loader reads it only at a process's start)."""
     try:
         import rclpy  # noqa: F401
     except ImportError:
-        lib = str(Path(sys.prefix) / "lib")
         if os.environ.get(REEXEC):
             raise
-        paths = [p for p in os.environ.get("LD_LIBRARY_PATH", "").split(":") if p]
-        env = {**os.environ, "LD_LIBRARY_PATH": ":".join([lib, *paths]), REEXEC: "1"}
-        os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
+        os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], {**library_env(dict(os.environ)), REEXEC: "1"})
 
 
 def run(opts: Ros2Options) -> int:

@@ -26,6 +26,7 @@ import time
 from schemas.messages import TaskSpec
 from services.environment import robot
 from services.environment.config import EnvConfig
+from services.ros2.main import load_rclpy
 from services.ros2.names import RosNameError, namespaces
 from services.ros2.robot_link import physical_factors
 
@@ -126,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         namespace = namespaces((args.robot,))[args.robot]
     except RosNameError as exc:
         p.error(str(exc))
+    load_rclpy()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

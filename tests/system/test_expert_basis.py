@@ -79,7 +79,7 @@ def test_the_learned_basis_is_the_criterion_studys_pg_ella_on_order_0_and_its_ga
     gate = json.loads((expert_basis.LEARNED_BASIS / "gate.json").read_text())
     assert gate["chain"] == "results/lifelong-family-criterion/episodes/0011.learner.npz" and gate["starts"] == 50
     assert gate["holds"] is False and gate["start"] - max(gate["pi_u"], gate["mean_theta"]) < 0.30
-    few = expert_basis.gate(chain, UNSEEN_TASK, 4, "exit")  # the measurement itself, on a few starts
+    few = expert_basis.gate(chain, UNSEEN_TASK, 4, "exit", 0.30)  # the measurement itself, on a few starts
     assert set(few) >= {"start", "pi_u", "mean_theta", "holds"} and few["starts"] == 4
     algorithms.save(CMAES(), tmp_path / "cma.npz")
     with pytest.raises(ValueError, match="holds a CMAES; the demo restores a PG-ELLA basis"):
