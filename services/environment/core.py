@@ -22,6 +22,7 @@ from typing import Literal
 
 import numpy as np
 
+from schemas.errors import SarlError
 from schemas.messages import Observation, Point2D, Pose2D, StepResult, TaskSpec
 from services.environment import geometry, robot
 from services.environment.config import EnvConfig
@@ -100,7 +101,7 @@ class StepOutcome:
         )
 
 
-class RobotHolds(RuntimeError):
+class RobotHolds(SarlError, RuntimeError):
     """Raised by a `sim` whose robot waits for its operator (placed by hand, services/ros2/robot_link.py): the
     reset is refused as held, as while teleop holds the robot, not failed."""
 

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import re
 
+from schemas.errors import SarlError
+
 #: A ROS 2 name token, as rcl validates one.
 TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 RULE = "letters, digits and '_', not starting with a digit"
 
 
-class RosNameError(ValueError):
+class RosNameError(SarlError, ValueError):
     """A robot id or namespace ROS 2 would reject (one line naming the rule)."""
 
 

@@ -31,6 +31,7 @@ import math
 import threading
 import time
 
+from schemas.errors import SarlError
 from schemas.messages import TaskSpec
 from services.environment import robot
 from services.environment.core import RobotHolds
@@ -44,12 +45,12 @@ PHYSICAL = ("friction", "patches", "obstacles", "payload")
 ODOM, TWIST = "nav_msgs/msg/Odometry", "geometry_msgs/msg/Twist"
 
 
-class RobotMissing(ConnectionError):
+class RobotMissing(SarlError, ConnectionError):
     """A topic of the robot never appeared (one line naming it): exit 1, which the supervisor restarts, as
     for a router not there yet."""
 
 
-class TopicTypeMismatch(ValueError):
+class TopicTypeMismatch(SarlError, ValueError):
     """A topic of the robot carries another type than sarl's (one line naming both): no restart mends it."""
 
 

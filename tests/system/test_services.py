@@ -394,8 +394,10 @@ def test_the_learner_answers_its_operator_between_two_trajectories_of_a_backlog(
             session.put(keys.agent_trajectory("tb8"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
         asked = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 60.0)
         later = query(session, keys.LEARNER_CONTROL, LearnerCommand(command="status"), LearnerStatus, 60.0)
-        # answered mid-backlog, not after it: most of it is still to do, and the learner is at work on it
-        assert asked.trajectories_consumed < 1000 and later.trajectories_consumed < 2000, (asked, later)
+        # answered mid-backlog, not after it (a busy host slows the puts, so how far the learner got by then
+        # varies: 1,503 of 2,000 once beside the rest of the suite), and the learner is at work on it
+        assert asked.trajectories_consumed < 2000 and asked.trajectories_consumed <= later.trajectories_consumed, (
+            asked, later)  # fmt: skip
         # and every put arrived: the learner works off the whole backlog, none dropped on the way
         done = learner_status(session, 2000, timeout=60)  # (3 s here when nothing else runs)
         assert done.trajectories_consumed == 2000 and "awaiting resend 0" in done.message, done

@@ -220,7 +220,9 @@ def test_curriculum_chooses_the_policy_for_each_episode():
 def test_topology_names_real_keys_and_binds_robots():
     topo = load_topology()
     order = topo.start_order()
-    assert order.index("environment") < order.index("world_control") and order[-1] == "agent"
+    started = [n for n in order if not topo.services[n].optional]  # (the optional ones only when asked for)
+    assert order.index("environment") < order.index("world_control") and started[-1] == "agent"
+    assert [n for n in order if topo.services[n].optional] == ["ros2_bridge"]
     env, learner = topo.spec("environment").allowed("tb7"), topo.spec("learner").allowed("0")
     assert env["publishes"] == ("sarl/tb7/env/state", "sarl/tb7/env/world")
     assert set(env["queryables"]) == {"sarl/tb7/env/reset", "sarl/tb7/env/task", "sarl/status/environment/tb7"}
