@@ -40,7 +40,7 @@ def criterion_records(job: ChainJob, metrics: list, robot: str, evaluation) -> l
     [[n, success rate], ...]; solved, trajectories, check_episodes; and `final` (the last stage's
     evaluation). `evaluation(episodes)` makes one curve point. RuntimeError naming the task when its
     metrics are not a whole chain's."""
-    records = []
+    records, fold = [], int(getattr(settings(job).config, "fold_rollouts", 0))
     for position, index in enumerate(job.tasks):
         mine = [m for m in metrics if m.task_index == index and m.robot == robot]
         groups = _groups(mine)
@@ -61,7 +61,6 @@ def criterion_records(job: ChainJob, metrics: list, robot: str, evaluation) -> l
         record = {"position": position, "task": index, "name": STUDIES[job.study].task(index).name, "at": at,
                   "curve": points, "checks": rates, "solved": solved, "trajectories": stopped,
                   "check_episodes": checked, "final": evaluation(final[2])}  # fmt: skip
-        fold = int(getattr(settings(job).config, "fold_rollouts", 0))
         if fold:
             record["fold_episodes"] = fold
         records.append(record)

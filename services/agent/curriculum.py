@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from schemas.messages import Algorithm, PolicyParams
 from services.demonstrations import load_demonstrations, user_policies
@@ -71,6 +71,15 @@ class Stage(BaseModel):
     evaluate_every: int | None = Field(
         None, ge=1, le=1_000_000, description="with `evaluate`: the task's policy every this many trajectories too"
     )
+
+    @model_validator(mode="after")
+    def _needs(self) -> Stage:
+        """An option that only means something beside another is refused without it, naming both."""
+        if self.criterion is None and (self.check_user or self.fold_rollouts):
+            raise ValueError("check_user and fold_rollouts need a criterion")
+        if self.evaluate_every is not None and not self.evaluate:
+            raise ValueError("evaluate_every needs evaluate > 0")
+        return self
 
 
 class Curriculum(BaseModel):

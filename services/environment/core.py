@@ -111,7 +111,8 @@ class RescueEnvCore:
 
     def __init__(self, config: EnvConfig | None = None, task: TaskSpec | None = None, sim=None):
         """`sim`: what the robot is (build, drive, pose, wheel_rates, close): pybullet's TurtleBotSim unless
-        given, e.g. a ROS 2 robot (services/ros2/robot_link.py)."""
+        given; a robot that `takes_twist` is driven by body velocity (`drive_twist`) and reports its own
+        (`body_twist`) instead, as a ROS 2 robot does (services/ros2/robot_link.py)."""
         self.config = config or EnvConfig()
         c = self.config
         self.sim = sim if sim is not None else TurtleBotSim(c)

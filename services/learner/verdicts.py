@@ -56,7 +56,7 @@ class Verdicts:
         self.checks += 1
         if tag.kind == "fold":
             self.folds.setdefault(task, {})[tag.index] = traj
-            return self._fold_if_ready(task, tag, learner)
+            return self._fold_if_ready(task, learner)
         held = self.rounds.setdefault((task, tag.kind, tag.trained), {})
         held[tag.index] = bool(traj.success)
         if len(held) < tag.round:
@@ -80,23 +80,20 @@ class Verdicts:
 
     def _judge(self, task: int, tag: CheckTag, successes: int, learner) -> list[int]:
         solved = solves(successes, tag.round, tag.criterion)
-        if not solved and tag.trained < tag.cap:
-            observe = getattr(learner, "observe_check", None)
-            return [] if observe is None else list(observe(task, successes / tag.round, self.user.get(task)))
         observe = getattr(learner, "observe_check", None)
-        if not solved and observe is not None:  # the chains tell the learner of the last unsolved check too
-            observe(task, successes / tag.round, self.user.get(task))
+        changed = []
+        if not solved and observe is not None:  # every unsolved check, the last one at the cap too (the chains')
+            changed = list(observe(task, successes / tag.round, self.user.get(task)))
+        if not solved and tag.trained < tag.cap:
+            return changed
         if _wants_rollouts(learner) and hasattr(learner, "end_task"):
             self.judged[task] = solved
-            return self._fold_if_ready(task, None, learner)
+            return self._fold_if_ready(task, learner)
         return self._end(task, solved, None, learner)
 
-    def _fold_if_ready(self, task: int, tag: CheckTag | None, learner) -> list[int]:
+    def _fold_if_ready(self, task: int, learner) -> list[int]:
         held = self.folds.get(task, {})
-        if task not in self.judged or not held:
-            return []
-        first = tag if tag is not None else next(iter(held.values())).check
-        if first is None or len(held) < first.round:
+        if task not in self.judged or not held or len(held) < next(iter(held.values())).check.round:  # type: ignore[union-attr]
             return []
         rollouts = [held[i] for i in sorted(held)]
         self.folds.pop(task)

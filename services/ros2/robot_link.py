@@ -1,10 +1,12 @@
 """A ROS 2 robot in the place of pybullet (`sarl environment --backend ros2`, docs/ros2.md, "Your robot as a
-sarl environment"): the environment's core (services/environment/core.py) drives it as it drives
-`TurtleBotSim`, through `build`, `drive`, `pose` and `wheel_rates`, and keeps everything else (the task's
-geometry, rewards, success, sensor factors, latency and wheel gains) as on the native backend.
+sarl environment"): the environment's core (services/environment/core.py) drives it in `TurtleBotSim`'s
+place, through `build`, `drive_twist` (it `takes_twist`: body velocities, not wheel rates), `pose` and
+`body_twist`, and keeps everything else (the task's geometry, rewards, success, sensor factors, latency
+and wheel gains) as on the native backend.
 
 The robot's own topics, under its namespace R: it takes `/R/cmd_vel` (geometry_msgs/Twist) and publishes
-`/R/odom` (nav_msgs/Odometry, the pose in its odom frame). `drive` sends the command for one control period:
+`/R/odom` (nav_msgs/Odometry, the pose in its odom frame). `drive_twist` sends the command for one control
+period:
 
 - ``lockstep`` (a simulator that steps once per Twist and answers with one Odometry, as the stand-in does,
   `standin.py`): the next Odometry after the command is the state after the period;
@@ -218,10 +220,6 @@ class Ros2Robot:
     #: the core sends this robot body velocities (`drive_twist`), not wheel rates
     takes_twist = True
 
-    def drive(self, left: float, right: float) -> None:
-        """Wheel rates (rad/s) as the robot's Twist for one control period."""
-        self.drive_twist(*robot.body_twist(left, right))
-
     def drive_twist(self, linear: float, angular: float) -> None:
         """(v m/s, ω rad/s) as the robot's Twist for one control period (module docstring)."""
         msg = message_class(TWIST)()
@@ -235,21 +233,16 @@ class Ros2Robot:
 
     def pose(self) -> tuple[float, float, float]:
         """(x, y, yaw) of the newest Odometry, m and rad."""
-        if self._odom is None:
-            raise RuntimeError(f"no Odometry on /{self.ns}/odom yet")
-        return self._odom[:3]
+        return self._newest()[:3]
 
     def body_twist(self) -> tuple[float, float]:
         """(v m/s, ω rad/s) of the newest Odometry's twist."""
-        if self._odom is None:
-            raise RuntimeError(f"no Odometry on /{self.ns}/odom yet")
-        return self._odom[3], self._odom[4]
+        return self._newest()[3:]
 
-    def wheel_rates(self) -> tuple[float, float]:
-        """(left, right) wheel rates, rad/s, from the newest Odometry's twist."""
+    def _newest(self) -> tuple[float, float, float, float, float]:
         if self._odom is None:
             raise RuntimeError(f"no Odometry on /{self.ns}/odom yet")
-        return robot.wheel_speeds(self._odom[3], self._odom[4])
+        return self._odom
 
     def figures(self) -> dict[str, int]:
         """For `sarl status`: the Odometry messages taken and those refused (not finite)."""

@@ -86,14 +86,10 @@ def test_a_ros2_node_sees_every_step_of_a_sarl_robot_with_either_qos(tmp_path):
                        str(_curriculum(tmp_path, 3)), "--sync"], port)  # fmt: skip
         assert agent.wait(timeout=120) == 0, stop(agent)[1]
         results = seen[0]
-        listener.stdin.write(f"{len(results.items)}\n")
-        listener.stdin.flush()
-        assert listener.wait(timeout=30) == 0
+        heard = _heard(listener, len(results.items), tmp_path / "heard.json")
     finally:
-        if listener.poll() is None:
-            listener.kill()
+        _ended(listener)
         sup.stop()
-    heard = json.loads((tmp_path / "heard.json").read_text())
     steps = results.items
     assert len(steps) > 30 and len(heard["default"]) == len(steps), (len(heard["default"]), len(steps))
     for (_, _, x, y, qz, qw), s in zip(heard["default"], steps, strict=True):
@@ -103,6 +99,20 @@ def test_a_ros2_node_sees_every_step_of_a_sarl_robot_with_either_qos(tmp_path):
     assert len(heard["sensor_data"]) >= 0.9 * len(steps)  # best effort: received, and nearly all of them
     stamps = [sec * 10**9 + ns for sec, ns, *_ in heard["default"]]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)  # the robot's clock only grows
+
+
+def _heard(listener: subprocess.Popen, n: int, out: Path) -> dict:
+    """Tell the odometry listener to stop once it has heard `n` messages; what it heard."""
+    listener.stdin.write(f"{n}\n")
+    listener.stdin.flush()
+    assert listener.wait(timeout=30) == 0
+    return json.loads(out.read_text())
+
+
+def _ended(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:  # (a test that failed before telling it to stop)
+        proc.kill()
+        proc.wait(timeout=10)
 
 
 def _drive(port: int, linear: float, count: int, qos: str, *extra: str) -> None:
@@ -204,8 +214,8 @@ def test_training_through_ros2_equals_the_native_backend_and_learns_task_3(tmp_p
     """A separate-process ROS 2 robot (sarl's pybullet TurtleBot in an rclpy node, stepping once per Twist,
     with a reset service: `services.ros2.standin`) is trained through `sarl environment --backend ros2` by
     the unchanged agent and learner, under --sync, beside the same run on the native backend: the
-    trajectories are equal within 1e-9 with identical successes, and PGPE takes task 3 from θ_u's 10% to
-    at least 90% of 10 held-out starts on both."""
+    trajectories are equal to the last bit (the issue asks 1e-9) with identical successes, and PGPE takes
+    task 3 from θ_u's 10% to at least 90% of 10 held-out starts on both."""
     path = tmp_path / "curriculum.json"
     stage = {"tasks": [3], "episodes_per_task": 30, "policy": "learned", "evaluate": 10, "evaluate_user": False}
     path.write_text(json.dumps({"stages": [stage], "default_algorithm": "pgpe"}))
@@ -232,8 +242,8 @@ def test_training_through_ros2_equals_the_native_backend_and_learns_task_3(tmp_p
     native, ros = runs["native"]["trajectories"], runs["ros2"]["trajectories"]
     for a, b in zip(native, ros, strict=True):
         assert a.states.shape == b.states.shape and a.success == b.success, a.seq
-        for field in ("states", "actions", "rewards", "readings"):
-            assert float(np.max(np.abs(getattr(a, field) - getattr(b, field)))) <= 1e-9, (a.seq, field)
+        for field in ("states", "actions", "rewards", "readings"):  # (the issue asks 1e-9; it is the same floats)
+            assert np.array_equal(getattr(a, field), getattr(b, field)), (a.seq, field)
     for run in runs.values():
         rate = {p: np.mean([m.success for m in run["metrics"] if m.evaluation == p]) for p in ("start", "end")}
         assert rate["start"] <= 0.2 and rate["end"] >= 0.9, rate
@@ -370,12 +380,9 @@ def test_the_bridge_runs_under_the_secure_profile_with_its_own_identity(secrets,
         sup.start()
         assert keys.alive("ros2_bridge", "tb0") in sup.alive, log.getvalue()
         assert Lines(listener).wait("ready", timeout=60), log.getvalue()
-        listener.stdin.write("1\n")  # one message is enough: it came through the secure router
-        listener.stdin.flush()
-        assert listener.wait(timeout=30) == 0
+        heard = _heard(listener, 1, tmp_path / "heard.json")  # one message is enough: it came through the router
     finally:
-        if listener.poll() is None:
-            listener.kill()
+        _ended(listener)
         sup.stop()
-    assert json.loads((tmp_path / "heard.json").read_text())["default"], log.getvalue()
+    assert heard["default"], log.getvalue()
     assert "ros2_bridge" in log.getvalue() and "refused" not in log.getvalue().lower(), log.getvalue()

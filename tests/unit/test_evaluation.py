@@ -265,6 +265,8 @@ def test_a_stage_with_a_criterion_checks_on_starts_of_its_own_and_stops_a_solved
     the evaluation starts); a task solved at its first check trains not at all, one never solved runs to the
     cap; the end evaluation follows either way. A run resumed after the check that solved its task skips the
     task's remaining episodes (Progress.task_solved)."""
+    from pydantic import ValidationError
+
     from services.agent.curriculum import Curriculum, Stage
     from services.agent.evaluation import check_seeds
     from services.agent.progress import Progress
@@ -272,6 +274,10 @@ def test_a_stage_with_a_criterion_checks_on_starts_of_its_own_and_stops_a_solved
     from services.learner.enac import ENAC
     from services.learner.gaussian_pg import PGConfig
 
+    for needs, why in (({"fold_rollouts": 2}, "need a criterion"), ({"check_user": True}, "need a criterion"),
+                       ({"evaluate_every": 5}, "evaluate_every needs evaluate")):  # fmt: skip
+        with pytest.raises(ValidationError, match=why):
+            Stage(tasks=(1,), episodes_per_task=4, **needs)
     learner = ENAC(PGConfig(batch_size=2))
     learner.tasks.policy(1).theta = controller_theta(0.5, 2.0)  # θ_u: it reaches task 1's target from anywhere
     # task 2 starts at θ = 0, which never succeeds
