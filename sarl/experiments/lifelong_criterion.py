@@ -22,6 +22,9 @@ from services.world_control.rescue_family import FAULT_KINDS, fault_kind
 #: an order of 10 tasks or fewer (`--tasks`, the quick profile) is measured on all of its tasks.
 LATE_FROM = 10
 
+#: The success-rate figures `summary` gives by kind beside share solved and trajectories to criterion.
+BY_KIND_FIGURES = ("start", "tune", "final", "auc")
+
 
 def kinds(tasks: list[int]) -> dict[int, str]:
     return {t: fault_kind(family_task(t)) for t in tasks}
@@ -39,7 +42,7 @@ def _per_seed(chain: dict[int, dict], tasks: list[int], cap: int) -> dict[str, f
 
 def summary(chains: dict[int, dict[int, dict]], orders: list[tuple], cap: int) -> dict:
     """{solved, trajectories, check_episodes: intervals over orders, by_kind: {kind: {solved, trajectories,
-    start, tune, tasks}}} of one method's chains (seed -> task -> figures)."""
+    check_episodes, start, tune, final, auc, tasks}}} of one method's chains (seed -> task -> figures)."""
     kind_of = kinds(sorted({t for o in orders for t in o}))
 
     def over(select) -> dict:
@@ -55,7 +58,7 @@ def summary(chains: dict[int, dict[int, dict]], orders: list[tuple], cap: int) -
         figures = over(lambda t, k=kind: kind_of[t] == k)
         if not figures:
             continue
-        for x in ("start", "tune"):
+        for x in BY_KIND_FIGURES:
             figures[x] = stats.interval([float(np.mean([chains[s][t][x] for t in orders[s] if kind_of[t] == kind]))
                                          for s in sorted(chains)])  # fmt: skip
         figures["tasks"] = sum(kind_of[t] == kind for t in orders[0])
@@ -85,6 +88,12 @@ def targets(chains: dict[str, dict], orders: list[tuple], base: str, cap: int) -
     if not lifelong or scratch is None:
         return {}
     best = min(lifelong, key=lambda x: np.mean(_late(chains[x], orders, "trajectories", cap)))
+    # paired by order: only the orders every compared method ran (all of them, once a study is complete)
+    compared = [c for c in (best, f"scratch/{base}", f"single-best/{base}", f"regression/{base}", "oracle")
+                if c in chains]  # fmt: skip
+    common = set.intersection(*(set(chains[c]) for c in compared))
+    chains = {c: {s: chains[c][s] for s in sorted(common)} for c in compared}
+    scratch = chains[f"scratch/{base}"]
     ratio = [math.log(max(a, 1.0) / max(b, 1.0)) for a, b in
              zip(_late(chains[best], orders, "trajectories", cap), _late(scratch, orders, "trajectories", cap),
                  strict=True)]  # fmt: skip

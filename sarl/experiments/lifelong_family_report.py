@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
+from sarl.experiments.lifelong_criterion import BY_KIND_FIGURES
 from sarl.experiments.lifelong_family import FIGURES, MAIN, by_label, settings, settings_text
 from sarl.experiments.runner import Profile
 
@@ -113,7 +114,25 @@ def _criterion_section(f: dict) -> list[str]:
         a = c.get("agreement", {})
         told = f"{stats.fmt(a, 1, 2)} over {a['pairs']} pairs" if a.get("pairs") else "no task solved in two orders"
         lines.append(f"- {label}: {told}")
-    return [*lines, ""]
+    return [*lines, "", *_by_kind_tables(f, kinds)]
+
+
+def _by_kind_tables(f: dict, kinds: list[str]) -> list[str]:
+    """One table per kind of task (sign of the bearing offset, worn side): every criterion figure of each
+    method over that kind's tasks of each order, with intervals over orders."""
+    head = ["solved", "trajectories to criterion", *(HEAD[x] for x in BY_KIND_FIGURES)]
+    lines = ["## By kind", ""]
+    for kind in kinds:
+        rows = {label: c["by_kind"][kind] for label, c in f["criterion"].items() if kind in c["by_kind"]}
+        tasks = next(iter(rows.values()))["tasks"]
+        lines += [f"### {kind} ({tasks} tasks of each order)", "", "| method | " + " | ".join(head) + " |",
+                  "|---" * (1 + len(head)) + "|"]  # fmt: skip
+        for label, k in rows.items():
+            cells = [stats.fmt(k["solved"], 100), stats.fmt(k["trajectories"]),
+                     *(stats.fmt(k[x], 100) for x in BY_KIND_FIGURES)]  # fmt: skip
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
 
 
 def plots(f: dict, results: list[dict], out: Path) -> list[str]:

@@ -15,9 +15,10 @@ from sarl.experiments import lifelong_criterion as lc
 KINDS = {6: "b-/right", 13: "b-/right", 7: "b+/right", 8: "b+/right", 11: "b+/left"}
 
 
-def _figures(solved: bool, n: int, start: float = 0.0, tune: float = 1.0) -> dict:
+def _figures(solved: bool, n: int, start: float = 0.0, tune: float = 1.0, final: float | None = None) -> dict:
+    final = tune if final is None else final
     return {"solved": solved, "trajectories": n, "check_episodes": 10, "start": start, "tune": tune,
-            "final": tune, "update": tune, "auc": tune}  # fmt: skip
+            "final": final, "update": tune, "auc": (start + tune) / 2}  # fmt: skip
 
 
 def test_kinds_are_the_offsets_sign_and_the_worn_side():
@@ -42,6 +43,22 @@ def test_share_solved_and_censored_median_overall_and_by_kind():
     assert "b-/left" not in s["by_kind"]
 
 
+def test_every_figure_is_given_by_kind_and_the_report_has_a_table_per_kind():
+    from sarl.experiments.lifelong_family_report import _by_kind_tables
+
+    order = (6, 7, 8, 13)
+    chain = {6: _figures(False, 300, 0.0, 0.4, final=0.2), 7: _figures(True, 0, 1.0, 1.0),
+             8: _figures(True, 20, 0.5, 1.0, final=0.9), 13: _figures(True, 60, 0.0, 0.9, final=0.6)}  # fmt: skip
+    s = lc.summary({0: chain, 1: chain}, [order, order], cap=300)
+    b_right = s["by_kind"]["b-/right"]
+    assert b_right["final"]["mean"] == pytest.approx(0.4) and b_right["auc"]["mean"] == pytest.approx(0.325)
+    assert s["by_kind"]["b+/right"]["start"]["mean"] == pytest.approx(0.75)
+    lines = _by_kind_tables({"criterion": {"pg-ella/cma-es": s}}, sorted(s["by_kind"]))
+    assert "### b-/right (2 tasks of each order)" in lines
+    # solved 50%, median trajectories of 300 (censored) and 60, Start 0, Tune 65, Final 40, AUC 32.5
+    assert "| pg-ella/cma-es | 50.0 ± 0.0 | 180.0 ± 0.0 | 0.0 ± 0.0 | 65.0 ± 0.0 | 40.0 ± 0.0 | 32.5 ± 0.0 |" in lines
+
+
 def test_the_targets_compare_the_best_lifelong_learner_with_scratch_paired_by_order():
     orders = [(6, 7, 8, 11, 13), (13, 11, 8, 7, 6)]
     scratch = {s: {t: _figures(True, 120, start=0.2) for t in o} for s, o in enumerate(orders)}
@@ -60,6 +77,10 @@ def test_the_targets_compare_the_best_lifelong_learner_with_scratch_paired_by_or
     t = lc.targets({**chains, "pg-ella/cma-es": slow}, orders, "cma-es", cap=300)
     assert not t["pg-ella/cma-es trajectories to criterion over scratch's (log-ratio)"]["holds"]
     assert not t["pg-ella/cma-es share solved minus scratch's, b-/right"]["holds"]
+    # a study under way: the targets pair only the orders every compared method ran
+    one_order = {**chains, "pg-ella/cma-es": {0: fast[0]}}
+    t = lc.targets(one_order, orders, "cma-es", cap=300)
+    assert t["pg-ella/cma-es Start minus single-best's"]["value"] == pytest.approx(0.4)
     base = lc.base_learner_target(lc.summary(scratch, orders, cap=300))
     assert all(x["holds"] for x in base.values()) and "scratch share solved, b+/left" in base
 
