@@ -2,7 +2,8 @@
 
 pybullet and numpy do not scale over threads in one process (docs/transport.md), so independent jobs run
 in worker processes, one per core by default. A worker ignores Ctrl-C: the parent takes it, terminates the
-jobs still running and re-raises, so an interrupted run stops at once and keeps what finished.
+jobs still running and re-raises, so an interrupted run stops at once and keeps what finished. A drain
+(`stop`) is the gentle stop: no new job starts, and the running ones finish.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from itertools import islice
 from typing import Any
 
 
@@ -22,21 +24,31 @@ def default_workers(jobs: int) -> int:
     return max(1, min(jobs, os.cpu_count() or 1))
 
 
-def run_each(jobs: Sequence[Any], fn: Callable[[Any], Any], workers: int | None = None) -> Iterator[tuple[int, Any]]:
+def run_each(
+    jobs: Sequence[Any], fn: Callable[[Any], Any], workers: int | None = None, stop: Callable[[], bool] | None = None
+) -> Iterator[tuple[int, Any]]:
     """`fn(job)` for every job; yields (index into `jobs`, result) as each finishes. With one worker (or one
-    job) the jobs run here, in order. An exception in a job propagates, and stops the others."""
+    job) the jobs run here, in order. An exception in a job propagates, and stops the others. `stop`, asked
+    before each job starts: once it says True no further job starts, the running ones finish and are
+    yielded, and the generator ends (a drain; the caller sees fewer results than jobs)."""
+    stop = stop or (lambda: False)
     workers = default_workers(len(jobs)) if workers is None else workers
     if workers <= 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
+            if stop():
+                return
             yield i, fn(job)
         return
     pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_ignore_sigint)
-    try:
-        pending = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+    waiting = iter(enumerate(jobs))
+    try:  # at most `workers` jobs submitted at a time, so that a drain leaves none queued in the pool
+        pending = {pool.submit(fn, job): i for i, job in islice(waiting, workers)}
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
                 yield pending.pop(future), future.result()
+                for i, job in islice(waiting, 0 if stop() else 1):
+                    pending[pool.submit(fn, job)] = i
     except BaseException:
         for process in list(getattr(pool, "_processes", {}).values()):  # stop running jobs now
             process.terminate()

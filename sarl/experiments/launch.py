@@ -101,10 +101,10 @@ def _fail(message: str) -> int:
 
 
 def launch(opts: ExperimentOptions) -> int:
-    """Run the experiment(s); the exit status (0, 2 for a refused request, 130 on Ctrl-C)."""
+    """Run the experiment(s); the exit status (0, also when drained; 2 for a refused request; 130 on Ctrl-C)."""
     from sarl.cluster import ClusterError, JobFailed
     from sarl.experiments.registry import registry
-    from sarl.experiments.runner import ExperimentError, Profile, run
+    from sarl.experiments.runner import Drained, ExperimentError, Profile, run
 
     if opts.interim:
         from sarl.experiments.interim import interim_table
@@ -131,6 +131,10 @@ def launch(opts: ExperimentOptions) -> int:
         except JobFailed as exc:
             print(f"sarl: {name}: {exc}", file=sys.stderr)
             return 1
+        except Drained as exc:
+            print(f"sarl: {exc}; every finished job is in {out}/jobs/. Resume with: {opts.resume_command(base)}",
+                  file=sys.stderr)  # fmt: skip
+            return 0
         except KeyboardInterrupt:
             print(f"sarl: {name} interrupted; every finished episode is in {out}/episodes.csv and every finished "
                   f"job in {out}/jobs/. Resume with: {opts.resume_command(base)}", file=sys.stderr)  # fmt: skip

@@ -15,7 +15,10 @@ function that runs one (in a worker), and the analysis of all their results. The
 - ``results.json``: every reported figure and its interval; ``report.md``; ``*.png``.
 
 Interrupted (Ctrl-C), it keeps every finished episode and job, writes ``episodes.csv`` and says how to
-resume. docs/experiments.md has the layout and every experiment's protocol.
+resume. Drained (a file ``drain`` made in the directory while it runs, local workers only), it starts no
+new job, lets the running ones finish, ends the session and raises `Drained`: nothing is lost. A ``drain``
+left from before is removed when a run starts. docs/experiments.md has the layout and every experiment's
+protocol.
 """
 
 from __future__ import annotations
@@ -38,6 +41,18 @@ from schemas.errors import SarlError
 
 class ExperimentError(SarlError):
     """A bad request (name, seeds, directory): the CLI prints it as one line and exits 2."""
+
+
+class Drained(Exception):  # (not an error: the run stopped where it was asked to)
+    """A run ended by its ``drain`` file: every job that started finished and is saved; `left` did not start."""
+
+    def __init__(self, out: Path, finished: int, left: int):
+        super().__init__(f"{out}: drained after {finished} job(s) this session, {left} left")
+        self.out, self.finished, self.left = out, finished, left
+
+
+#: The file that drains a run: made in its directory, no new job starts there (`Drained`).
+DRAIN_FILE = "drain"
 
 
 @dataclass(frozen=True)
@@ -138,13 +153,18 @@ def _run(experiment: Experiment, profile: Profile, out: Path, workers: int, resu
         if progress:
             progress(len(jobs) - n, len(jobs))
 
+    (out / DRAIN_FILE).unlink(missing_ok=True)  # (one left from a drained session must not stop this one)
+    stop = None if ray else (out / DRAIN_FILE).exists
     try:
-        _execute(experiment, jobs, todo, done, workers, left, ray)
+        _execute(experiment, jobs, todo, done, workers, left, ray, stop)
     finally:
         merge([out / "episodes" / f"{i:04d}.csv" for i in range(len(jobs))], out / "episodes.csv")
         entry = {"started": started, "seconds": time.perf_counter() - t0, "jobs_finished": finished[0],
                  "workers": workers, **({"ray": ray} if ray else {})}  # fmt: skip
         sessions = _log_session(out, entry)
+    if finished[0] < len(todo):
+        (out / DRAIN_FILE).unlink(missing_ok=True)
+        raise Drained(out, finished[0], len(todo) - finished[0])
     results = [json.loads(done[i].read_text()) for i in range(len(jobs))]
     figures = experiment.analyze(results, profile)
     figures["experiment"] = experiment.name
@@ -261,11 +281,12 @@ def _timed(run_job: Callable[[Any], dict], job: Any) -> dict:
 
 
 def _execute(experiment: Experiment, jobs: list, todo: list[int], done: dict, workers: int, left,
-             ray: str | None = None) -> None:  # fmt: skip
-    """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run."""
+             ray: str | None = None, stop: Callable[[], bool] | None = None) -> None:  # fmt: skip
+    """Run jobs `todo`, saving each result as it finishes; `left(n)` reports the number still to run. `stop`
+    (local workers): asked before each job starts; once True the run drains (`run_each`)."""
     timed, chosen = partial(_timed, experiment.run_job), [jobs[i] for i in todo]
     if ray is None:
-        finishing = run_each(chosen, timed, workers)
+        finishing = run_each(chosen, timed, workers, stop)
     else:
         from sarl import cluster
 

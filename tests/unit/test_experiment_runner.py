@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +92,42 @@ def test_resume_finds_finished_jobs_by_identity_after_the_list_is_reordered_and_
     assert [(out / "episodes" / f"{i:04d}.csv").read_text() for i in range(4)] == ["3\n", "7\n", "1\n", "2\n"]
     assert sorted(p.name for p in (out / "jobs").iterdir()) == [f"{i:04d}.json" for i in range(4)]
     assert (out / "episodes" / "0002.learner.npz").read_text() == "checkpoint of 1"  # moved with its job
+
+
+def _square_and_drain_at_1(job: _Job) -> dict:
+    """`_square`, and job 1 asks its run to drain (the `drain` file beside `episodes/`) before it returns;
+    job 2, which two workers start beside it, returns only once job 1 has asked (so neither finishes before
+    the drain is asked for, and no third job may start)."""
+    run_dir = Path(job.log).parents[1]
+    if job.value == 1:
+        (run_dir / runner.DRAIN_FILE).touch()
+        (run_dir / "asked").touch()  # (the drain file goes with the drain; this stays)
+    if job.value == 2:
+        deadline = time.monotonic() + 30
+        while not (run_dir / "asked").exists():
+            assert time.monotonic() < deadline, "job 1 never asked for the drain"
+            time.sleep(0.01)
+    return _square(job)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_drained_run_finishes_the_jobs_it_started_starts_none_and_resumes_to_the_same_figures(tmp_path, workers):
+    """Drained by its `drain` file, a run lets the jobs that started finish (one worker: job 1; two: jobs 1
+    and 2, started together), starts no other, logs its session and raises Drained; the drain file is gone,
+    so the resume runs the rest to the figures of an undrained run."""
+    values, out = (1, 2, 3, 4, 5), tmp_path / "toy"
+    toy = replace(_toy(values), run_job=_square_and_drain_at_1)
+    with pytest.raises(runner.Drained) as drained:
+        runner.run(toy, runner.Profile(seeds=1), out, workers=workers)
+    started = workers  # the jobs running when job 1 asked
+    assert (drained.value.finished, drained.value.left) == (started, len(values) - started)
+    assert sorted(p.name for p in (out / "jobs").iterdir()) == [f"{i:04d}.json" for i in range(started)]
+    assert not (out / "episodes" / f"{started:04d}.csv").exists()  # the next job never started
+    assert not (out / runner.DRAIN_FILE).exists()
+    assert json.loads((out / "sessions.json").read_text())[0]["jobs_finished"] == started
+    figures = runner.run(toy, runner.Profile(seeds=1), out, workers=workers, resume=True)
+    assert figures["squares"] == [v * v for v in values]
+    assert [x["jobs_finished"] for x in json.loads((out / "sessions.json").read_text())] == [started, 5 - started]
 
 
 def _lifelong(directory: Path, intervals: dict[str, tuple[float, float]]) -> Path:
