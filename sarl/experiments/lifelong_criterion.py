@@ -148,6 +148,40 @@ def agreement(results: list[dict], label: str, features: str) -> dict:
     return {**stats.interval(cosines), "pairs": len(cosines)} if cosines else {"pairs": 0}
 
 
+def basis_fit(results: list[dict], label: str) -> dict:
+    """How well a lifelong chain's final L holds the solutions it folded (the solved tasks it trained: fold =
+    solved takes no others, and a task solved at 0 trajectories is never trained): per order, the share of
+    their centred θ's variance that span(L) holds, and the median distance from a θ_t to span(L) beside the
+    median |θ_t| (the scale: these policies lose their success to a change of a few tenths); 95% t-intervals
+    over orders. {} for a method without a basis."""
+    per: dict[str, list[float]] = {"variance_in_span": [], "distance": [], "norm": []}
+    for r in results:
+        j = r["job"]
+        if f"{j['method']}/{j['base']}" != label or j["variant"] or "basis" not in r:
+            continue
+        thetas = [np.asarray(t["theta"]).reshape(-1) for t in r["tasks"] if t.get("solved") and t["trajectories"]]
+        if len(thetas) < 2:
+            continue
+        T, Q = np.array(thetas), np.linalg.qr(np.asarray(r["basis"]["L"]))[0]
+        centred = T - T.mean(axis=0)
+        per["variance_in_span"].append(float(np.sum((centred @ Q) ** 2) / max(np.sum(centred**2), 1e-12)))
+        per["distance"].append(float(np.median(np.linalg.norm(T - T @ Q @ Q.T, axis=1))))
+        per["norm"].append(float(np.median(np.linalg.norm(T, axis=1))))
+    return {x: stats.interval(v) for x, v in per.items()} if per["norm"] else {}
+
+
+def below_user(chains: dict[int, dict], scratch: dict[int, dict], orders: list[tuple]) -> dict:
+    """Per order, the share of tasks 11-30 whose Start is below θ_u's (scratch's Start on the same task: scratch
+    starts every task at θ_u), as a 95% t-interval over the orders both ran."""
+    shares = []
+    for s in sorted(set(chains) & set(scratch)):
+        late = orders[s][LATE_FROM:] if len(orders[s]) > LATE_FROM else orders[s]
+        tasks = [t for t in late if t in chains[s] and t in scratch[s]]
+        if tasks:
+            shares.append(float(np.mean([chains[s][t]["start"] < scratch[s][t]["start"] for t in tasks])))
+    return stats.interval(shares) if shares else {}
+
+
 def base_learner_target(scratch: dict) -> dict:
     """Deliverable 1: the scratch row solves >= 90% of the tasks and >= 75% of each kind's (means over orders)."""
     out = {"scratch share solved": (scratch["solved"]["mean"], ">=", 0.9)}

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl.experiments import stats
-from sarl.experiments.chains import FED, OUTSIDE_STARTS, STUDIES, ChainJob, family_task
+from sarl.experiments.chains import FED, LIFELONG, OUTSIDE_STARTS, STUDIES, ChainJob, family_task
 from sarl.experiments.runner import ExperimentError, Profile
 from schemas.messages import TaskSpec
 
@@ -258,6 +258,10 @@ def analyze(results: list[dict], profile: Profile) -> dict:
         figures["criterion"] = {label: lc.summary(chains[label], orders, cap) for label in trained}
         for label, c in figures["criterion"].items():  # do two orders' solutions of a task agree?
             c["agreement"] = lc.agreement(results, label, STUDIES["family"].features)
+            if label.split("/")[0] in LIFELONG:  # why a basis start or Final falls short
+                c["basis_fit"] = lc.basis_fit(results, label)
+            if f"scratch/{base}" in chains and label != f"scratch/{base}":
+                c["below_user"] = lc.below_user(chains[label], chains[f"scratch/{base}"], orders)
         scratch = figures["criterion"].get(f"scratch/{base}")
         figures["targets"] = {**(lc.base_learner_target(scratch) if scratch else {}),
                               **lc.targets(chains, orders, base, cap)}  # fmt: skip

@@ -114,7 +114,28 @@ def _criterion_section(f: dict) -> list[str]:
         a = c.get("agreement", {})
         told = f"{stats.fmt(a, 1, 2)} over {a['pairs']} pairs" if a.get("pairs") else "no task solved in two orders"
         lines.append(f"- {label}: {told}")
-    return [*lines, "", *_by_kind_tables(f, kinds)]
+    return [*lines, "", *_shortfalls(f), *_by_kind_tables(f, kinds)]
+
+
+def _shortfalls(f: dict) -> list[str]:
+    """Why a start or a Final falls short: each method's share of tasks 11-30 that start below θ_u's, and how
+    well each lifelong learner's final L holds the solutions it folded."""
+    lines = [
+        "Starts below θ_u's (the share of tasks 11-30, all of a shorter order, whose Start is below "
+        "scratch's, which is θ_u's):",
+        "",
+    ]
+    lines += [f"- {label}: {stats.fmt(c['below_user'], 100)}%" for label, c in f["criterion"].items()
+              if c.get("below_user")]  # fmt: skip
+    fits = {label: c["basis_fit"] for label, c in f["criterion"].items() if c.get("basis_fit")}
+    if fits:
+        lines += ["", "The final basis and the solutions it folded (the solved tasks it trained): the share of "
+                  "their centred variance span(L) holds, and the median distance from a θ_t to span(L) beside "
+                  "the median |θ_t|:", ""]  # fmt: skip
+        lines += [f"- {label}: {stats.fmt(b['variance_in_span'], 100)}% of the variance; distance "
+                  f"{stats.fmt(b['distance'], 1, 2)} against |θ_t| {stats.fmt(b['norm'], 1, 2)}"
+                  for label, b in fits.items()]  # fmt: skip
+    return [*lines, ""]
 
 
 def _by_kind_tables(f: dict, kinds: list[str]) -> list[str]:

@@ -116,3 +116,28 @@ def test_the_interim_table_gives_a_criterion_chains_share_solved_and_trajectorie
     result = {"job": {"method": "scratch", "base": "cma-es", "variant": "", "seed": 0}, "tasks": tasks, "final": final}
     f = interim_figures([result])["scratch/cma-es"]
     assert f["solved"] == pytest.approx(2 / 3) and f["trajectories"] == 40
+
+
+def test_basis_fit_measures_the_folded_solutions_against_the_span_of_the_final_basis():
+    """Only the solved tasks that trained count (the others never entered L); with L the first two axes of
+    θ-space (d = 4), the third axis holds what span(L) misses."""
+    trained = [([[1.0, 0.0], [0.5, 0.0]], 10), ([[0.0, 2.0], [0.0, 0.0]], 20), ([[1.0, 1.0], [1.0, 0.0]], 30)]
+    tasks = [{"task": i, "theta": th, "solved": True, "trajectories": n} for i, (th, n) in enumerate(trained)]
+    tasks += [{"task": 7, "theta": [[9.0, 9.0], [9.0, 9.0]], "solved": False, "trajectories": 300},
+              {"task": 8, "theta": [[0.0, 0.0], [0.0, 9.0]], "solved": True, "trajectories": 0}]  # fmt: skip
+    L = np.eye(4)[:, :2].tolist()
+    result = {"job": {"method": "pg-ella", "base": "cma-es", "variant": ""}, "tasks": tasks, "basis": {"L": L}}
+    ablation = {**result, "job": {**result["job"], "variant": " an ablation"}, "tasks": tasks[3:]}
+    fit = lc.basis_fit([result, ablation], "pg-ella/cma-es")
+    assert fit["variance_in_span"]["mean"] == pytest.approx(16 / 19)  # the centred third axis: 0.5 of 19/6
+    assert fit["distance"]["mean"] == pytest.approx(0.5)  # distances 0.5, 0, 1
+    assert fit["norm"]["mean"] == pytest.approx(math.sqrt(3))
+    assert lc.basis_fit([result], "lpg-ftw/cma-es") == {}
+
+
+def test_below_user_is_the_share_of_late_tasks_that_start_below_theta_u():
+    order = tuple(range(20, 32))  # tasks 11-30 of an order of 12: its last two
+    scratch = {0: {t: _figures(True, 0, start=0.5) for t in order}}
+    chain = {0: {t: _figures(True, 0, start=0.5) for t in order}}
+    chain[0][31]["start"], chain[0][20]["start"] = 0.2, 0.0  # (task 20 is among the first ten: not counted)
+    assert lc.below_user(chain, scratch, [order])["mean"] == pytest.approx(0.5)
