@@ -5,7 +5,9 @@ Per method and chain variant: the mean over each finished chain's tasks of Start
 AUC (success rates, as in the study's report), and the seeds (task orders) behind it; trained to criterion,
 the share of tasks solved and the median trajectories to criterion over every finished task (a task not
 solved counted at the cap). With one or two seeds these are figures of those orders, not intervals over
-orders: the table says how many.
+orders: the table says how many. A study trained to criterion gets its report's criterion sections too
+(share solved by kind, the shortfalls, a table per kind) and its targets, each over the orders the methods
+it compares have finished: interim verdicts, never the published ones.
 """
 
 from __future__ import annotations
@@ -60,4 +62,23 @@ def interim_table(out: Path) -> str:
         rows.append(f"| {label} | {','.join(map(str, f['seeds']))} | {f['tasks']} | {cells} | {criterion} |")
     head = (f"{out}: {len(results)} jobs finished ({total} session(s) ended); each figure the mean over a chain's "
             "tasks, then over the seeds listed (no interval: an interim table)")  # fmt: skip
-    return "\n".join([head, "", *rows])
+    return "\n".join([head, "", *rows, *_criterion_sections(out, results)])
+
+
+def _criterion_sections(out: Path, results: list[dict]) -> list[str]:
+    """For a criterion study with its oracle and scratch chains finished: the report's criterion sections and
+    targets over the finished chains, headed as interim; nothing otherwise."""
+    from sarl.experiments.lifelong_family import analyze
+    from sarl.experiments.lifelong_family_report import _criterion_section, targets_table
+    from sarl.experiments.runner import Profile
+
+    meta = json.loads((out / "experiment.json").read_text())
+    methods = {r["job"]["method"] for r in results}
+    if meta.get("criterion") is None or not {"oracle", "scratch"} <= methods:
+        return []
+    profile = Profile(meta["seeds"], meta["quick"], meta.get("over_services", False), meta.get("tasks"),
+                      meta["criterion"], meta["check_every"], meta["cap"])  # fmt: skip
+    f = analyze(results, profile)
+    note = ("**Interim**: over the chains finished so far; an interval over fewer than five orders is wide or "
+            "missing, and each target pairs only the orders its methods have all finished.")  # fmt: skip
+    return ["", note, "", *_criterion_section(f), *targets_table(f)]

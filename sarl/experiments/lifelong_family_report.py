@@ -66,9 +66,7 @@ def report(f: dict) -> str:
         lines.append("")
     if f.get("criterion"):
         lines += _criterion_section(f)
-    lines += ["## Targets", "", "| target | measured | threshold | holds |", "|---|---|---|---|"]
-    for name, t in f["targets"].items():
-        lines.append(f"| {name} | {t['value']:.3f} | {t['op']} {t['threshold']} | {'yes' if t['holds'] else 'NO'} |")
+    lines += targets_table(f)
     real = f.get("real_time")
     took = f"Took {f['seconds_this_run']:.0f} s this run."
     if real:  # a study resumed over several sessions: the sum of their wall times
@@ -77,6 +75,14 @@ def report(f: dict) -> str:
                  f"time {real['job_seconds']:.0f} s.")  # fmt: skip
     lines += ["", f"Plots: {', '.join(f['plots'])}.", took]
     return "\n".join(lines) + "\n"
+
+
+def targets_table(f: dict) -> list[str]:
+    """The targets: each one's measured value, threshold and verdict."""
+    lines = ["## Targets", "", "| target | measured | threshold | holds |", "|---|---|---|---|"]
+    for name, t in f["targets"].items():
+        lines.append(f"| {name} | {t['value']:.3f} | {t['op']} {t['threshold']} | {'yes' if t['holds'] else 'NO'} |")
+    return lines
 
 
 def _reduced(f: dict) -> list[str]:

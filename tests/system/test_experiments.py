@@ -365,6 +365,52 @@ def test_the_lifelong_study_on_the_family_runs_every_method_and_its_figures_foll
             assert float(cell.rstrip("%")) == pytest.approx(100 * figures[figure]["mean"], abs=0.051), (label, figure)
 
 
+def test_the_study_trained_to_criterion_reports_every_figure_by_kind_from_its_jobs_and_so_does_interim(tmp_path):
+    """`lifelong-family --quick --criterion`: each chain's trajectories to criterion are its training rows
+    in episodes.csv (checks are not training), each method's share solved by kind follows from its jobs, the
+    report has a table per kind with a row per method, every target's verdict follows from its value, and
+    `--interim` on the finished run gives the same targets under its interim note."""
+    from sarl.experiments.lifelong_criterion import kinds
+
+    out = tmp_path / "criterion"
+    done = _sarl("experiment", "lifelong-family", "--quick", "--criterion", "0.9", "--check-every", "2", "--cap", "4",
+                 "--out", str(out))  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    f = json.loads((out / "results.json").read_text())
+    jobs = [json.loads(p.read_text()) for p in (out / "jobs").glob("*.json")]
+    train = {}
+    for r in csv.DictReader((out / "episodes.csv").open()):
+        if r["kind"] == "train":
+            train[(r["run"], int(r["task"]))] = train.get((r["run"], int(r["task"])), 0) + 1
+    chains = [j for j in jobs if "checks" in j["tasks"][0] and not j["job"]["variant"]]
+    assert chains
+    for j in chains:
+        for t in j["tasks"]:
+            assert t["trajectories"] == train.get((j["job"]["name"], t["task"]), 0), (j["job"]["name"], t["task"])
+    kind_of = kinds(f["tasks"])
+    report = (out / "report.md").read_text()
+    for label, c in f["criterion"].items():
+        mine = [j for j in chains if f"{j['job']['method']}/{j['job']['base']}" == label]
+        for kind, figures in c["by_kind"].items():
+            per_seed = [np.mean([t["solved"] for t in j["tasks"] if kind_of[t["task"]] == kind]) for j in mine]
+            assert figures["solved"]["mean"] == pytest.approx(np.mean(per_seed)), (label, kind)
+            assert {"start", "tune", "final", "auc"} <= set(figures)
+    for kind in {k for c in f["criterion"].values() for k in c["by_kind"]}:
+        table = report.split(f"### {kind} (")[1].split("\n\n")[1]
+        assert {line.split(" | ")[0].lstrip("| ") for line in table.splitlines()[2:]} == set(f["criterion"])
+    ops = {">=": lambda v, t: v >= t, ">": lambda v, t: v > t, "<=": lambda v, t: v <= t, "<": lambda v, t: v < t}
+    assert "scratch share solved" in f["targets"]
+    for t in f["targets"].values():
+        assert t["holds"] == ops[t["op"]](t["value"], t["threshold"])
+    interim = _sarl("experiment", "lifelong-family", "--quick", "--criterion", "0.9", "--check-every", "2", "--cap",
+                    "4", "--out", str(out), "--interim")  # fmt: skip
+    assert interim.returncode == 0 and "**Interim**" in interim.stdout, interim.stderr[-2000:]
+    for name, t in f["targets"].items():
+        assert f"| {name} | {t['value']:.3f} | {t['op']} {t['threshold']} | {'yes' if t['holds'] else 'NO'} |" in (
+            interim.stdout
+        ), name
+
+
 def test_a_family_chain_over_the_services_has_the_in_process_records_shape_and_first_start(tmp_path):
     """LPG-FTW on three family tasks through `sarl up --family rescue --sync`: every task's curve and its
     Final (the curriculum's last stage) come from the agent's metrics; the first task starts at θ_u on the
