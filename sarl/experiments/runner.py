@@ -43,7 +43,7 @@ class ExperimentError(SarlError):
     """A bad request (name, seeds, directory): the CLI prints it as one line and exits 2."""
 
 
-class Drained(Exception):  # (not an error: the run stopped where it was asked to)
+class Drained(SarlError):  # (not a failure: the run stopped where it was asked to)
     """A run ended by its ``drain`` file: every job that started finished and is saved; `left` did not start."""
 
     def __init__(self, out: Path, finished: int, left: int):

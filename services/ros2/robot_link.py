@@ -107,7 +107,11 @@ class Ros2Robot:
         self._executor.add_node(self.node)
         self._spinner = threading.Thread(target=spin, args=(self._executor,), name="ros2-robot", daemon=True)
         self._spinner.start()
-        self._discover(discovery_timeout)
+        try:
+            self._discover(discovery_timeout)
+        except BaseException:  # (no robot, or a topic of another type): a spinner left running aborts the process
+            self.close()
+            raise
         self.simulator = self._reset.wait_for_service(timeout_sec=1.0)
         if self.simulator:
             from rclpy.parameter_client import AsyncParameterClient
