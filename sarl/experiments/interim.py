@@ -69,7 +69,7 @@ def _criterion_sections(out: Path, results: list[dict]) -> list[str]:
     """For a criterion study with its oracle and scratch chains finished: the report's criterion sections and
     targets over the finished chains, headed as interim; nothing otherwise."""
     from sarl.experiments.lifelong_family import analyze
-    from sarl.experiments.lifelong_family_report import _criterion_section, targets_table
+    from sarl.experiments.lifelong_family_report import criterion_section, targets_table
     from sarl.experiments.runner import Profile
 
     meta = json.loads((out / "experiment.json").read_text())
@@ -81,4 +81,4 @@ def _criterion_sections(out: Path, results: list[dict]) -> list[str]:
     f = analyze(results, profile)
     note = ("**Interim**: over the chains finished so far; an interval over fewer than five orders is wide or "
             "missing, and each target pairs only the orders its methods have all finished.")  # fmt: skip
-    return ["", note, "", *_criterion_section(f), *targets_table(f)]
+    return ["", note, "", *criterion_section(f), *targets_table(f)]

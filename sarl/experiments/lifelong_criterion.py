@@ -66,7 +66,7 @@ def summary(chains: dict[int, dict[int, dict]], orders: list[tuple], cap: int) -
     return out
 
 
-def _late(chains: dict[int, dict[int, dict]], orders: list[tuple], figure: str, cap: int) -> list[float]:
+def late_figure(chains: dict[int, dict[int, dict]], orders: list[tuple], figure: str, cap: int) -> list[float]:
     """Per order, the mean of `figure` (or the median censored trajectories) over tasks 11-30."""
     out = []
     for s in sorted(chains):
@@ -87,26 +87,25 @@ def targets(chains: dict[str, dict], orders: list[tuple], base: str, cap: int) -
     scratch = chains.get(f"scratch/{base}")
     if not lifelong or scratch is None:
         return {}
-    best = min(lifelong, key=lambda x: np.mean(_late(chains[x], orders, "trajectories", cap)))
+    best = min(lifelong, key=lambda x: np.mean(late_figure(chains[x], orders, "trajectories", cap)))
     # paired by order: only the orders every compared method ran (all of them, once a study is complete)
     compared = [c for c in (best, f"scratch/{base}", f"single-best/{base}", f"regression/{base}", "oracle")
                 if c in chains]  # fmt: skip
     common = set.intersection(*(set(chains[c]) for c in compared))
     chains = {c: {s: chains[c][s] for s in sorted(common)} for c in compared}
     scratch = chains[f"scratch/{base}"]
-    ratio = [math.log(max(a, 1.0) / max(b, 1.0)) for a, b in
-             zip(_late(chains[best], orders, "trajectories", cap), _late(scratch, orders, "trajectories", cap),
-                 strict=True)]  # fmt: skip
+    mine, theirs = (late_figure(c, orders, "trajectories", cap) for c in (chains[best], scratch))
+    ratio = [math.log(max(a, 1.0) / max(b, 1.0)) for a, b in zip(mine, theirs, strict=True)]
     r = stats.interval(ratio)
     out = {f"{best} trajectories to criterion over scratch's (log-ratio)": (r["mean"], "<=", math.log(1 / 3)),
            f"{best} log-ratio's interval, high end": (np.nan_to_num(r["high"], nan=1.0), "<", 0.0)}  # fmt: skip
-    start = _late(chains[best], orders, "start", cap)
+    start = late_figure(chains[best], orders, "start", cap)
     if "oracle" in chains:
-        oracle = float(np.mean(_late(chains["oracle"], orders, "start", cap)))
+        oracle = float(np.mean(late_figure(chains["oracle"], orders, "start", cap)))
         out[f"{best} zero-shot Start over the oracle's"] = (float(np.mean(start)) / max(oracle, 1e-9), ">=", 0.8)
     for other, margin in ((f"single-best/{base}", 0.15), (f"regression/{base}", 0.0)):
         if other in chains:
-            d = stats.paired(start, _late(chains[other], orders, "start", cap))
+            d = stats.paired(start, late_figure(chains[other], orders, "start", cap))
             name = f"{best} Start minus {other.split('/')[0]}'s"
             out[name] = (d["mean"], ">=" if margin else ">", margin)
             out[f"{name}, interval low"] = (np.nan_to_num(d["low"], nan=-1.0), ">", 0.0)
@@ -115,7 +114,10 @@ def targets(chains: dict[str, dict], orders: list[tuple], base: str, cap: int) -
     for kind, figures in mine["by_kind"].items():
         out[f"{best} share solved minus scratch's, {kind}"] = (
             figures["solved"]["mean"] - theirs["by_kind"][kind]["solved"]["mean"], ">=", 0.0)  # fmt: skip
-    final, tune = np.mean(_late(chains[best], orders, "final", cap)), np.mean(_late(chains[best], orders, "tune", cap))
+    final, tune = (
+        np.mean(late_figure(chains[best], orders, "final", cap)),
+        np.mean(late_figure(chains[best], orders, "tune", cap)),
+    )
     out[f"{best} Final minus Tune"] = (float(final - tune), ">=", -0.02)
     verdict = {">=": lambda v, t: v >= t, ">": lambda v, t: v > t, "<=": lambda v, t: v <= t, "<": lambda v, t: v < t}
     return {name: {"value": float(v), "threshold": t, "op": op, "holds": bool(verdict[op](v, t))}

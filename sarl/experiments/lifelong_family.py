@@ -262,6 +262,9 @@ def analyze(results: list[dict], profile: Profile) -> dict:
                 c["basis_fit"] = lc.basis_fit(results, label)
             if f"scratch/{base}" in chains and label != f"scratch/{base}":
                 c["below_user"] = lc.below_user(chains[label], chains[f"scratch/{base}"], orders)
+        figures["late_start"] = {
+            label: stats.interval(lc.late_figure(c, orders, "start", cap)) for label, c in chains.items()
+        }
         scratch = figures["criterion"].get(f"scratch/{base}")
         figures["targets"] = {**(lc.base_learner_target(scratch) if scratch else {}),
                               **lc.targets(chains, orders, base, cap)}  # fmt: skip

@@ -65,7 +65,7 @@ def report(f: dict) -> str:
             lines.append(f"| {label} | " + " | ".join(_marked(a[x]) for x in FIGURES) + " |")
         lines.append("")
     if f.get("criterion"):
-        lines += _criterion_section(f)
+        lines += criterion_section(f)
     lines += targets_table(f)
     real = f.get("real_time")
     took = f"Took {f['seconds_this_run']:.0f} s this run."
@@ -97,7 +97,7 @@ def _reduced(f: dict) -> list[str]:
     ]
 
 
-def _criterion_section(f: dict) -> list[str]:
+def criterion_section(f: dict) -> list[str]:
     """Share solved, trajectories to criterion and check episodes per method, then share solved by kind."""
     s = f["settings"]
     kinds = sorted({k for c in f["criterion"].values() for k in c["by_kind"]})
@@ -133,6 +133,13 @@ def _shortfalls(f: dict) -> list[str]:
     ]
     lines += [f"- {label}: {stats.fmt(c['below_user'], 100)}%" for label, c in f["criterion"].items()
               if c.get("below_user")]  # fmt: skip
+    if f.get("late_start"):  # the tasks the Start targets are measured on, for every chain
+        lines += [
+            "",
+            "Start on tasks 11-30 (all of a shorter order), every chain with the oracle and the fed arms:",
+            "",
+        ]
+        lines += [f"- {label}: {stats.fmt(i, 100)}%" for label, i in f["late_start"].items()]
     fits = {label: c["basis_fit"] for label, c in f["criterion"].items() if c.get("basis_fit")}
     if fits:
         lines += ["", "The final basis and the solutions it folded (the solved tasks it trained): the share of "

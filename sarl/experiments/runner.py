@@ -162,8 +162,8 @@ def _run(experiment: Experiment, profile: Profile, out: Path, workers: int, resu
         entry = {"started": started, "seconds": time.perf_counter() - t0, "jobs_finished": finished[0],
                  "workers": workers, **({"ray": ray} if ray else {})}  # fmt: skip
         sessions = _log_session(out, entry)
+        (out / DRAIN_FILE).unlink(missing_ok=True)  # (asked for too late to stop anything, it goes as well)
     if finished[0] < len(todo):
-        (out / DRAIN_FILE).unlink(missing_ok=True)
         raise Drained(out, finished[0], len(todo) - finished[0])
     results = [json.loads(done[i].read_text()) for i in range(len(jobs))]
     figures = experiment.analyze(results, profile)

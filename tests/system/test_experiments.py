@@ -398,6 +398,11 @@ def test_the_study_trained_to_criterion_reports_every_figure_by_kind_from_its_jo
     for kind in {k for c in f["criterion"].values() for k in c["by_kind"]}:
         table = report.split(f"### {kind} (")[1].split("\n\n")[1]
         assert {line.split(" | ")[0].lstrip("| ") for line in table.splitlines()[2:]} == set(f["criterion"])
+    # Start on the targets' tasks for every chain (a quick order is short: all of its tasks)
+    assert set(f["late_start"]) == set(f["summary"])
+    oracle = next(j for j in jobs if j["job"]["method"] == "oracle")
+    assert f["late_start"]["oracle"]["mean"] == pytest.approx(np.mean([t["curve"][0]["success_rate"]
+                                                                       for t in oracle["tasks"]]))  # fmt: skip
     ops = {">=": lambda v, t: v >= t, ">": lambda v, t: v > t, "<=": lambda v, t: v <= t, "<": lambda v, t: v < t}
     assert "scratch share solved" in f["targets"]
     for t in f["targets"].values():
